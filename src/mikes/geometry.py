@@ -1,0 +1,71 @@
+"""Poses, angles and frame conversions: the one place where units and frames change.
+
+Internal convention, the same as what a person reads (robot.md) but in radians: positions in
+millimetres in the map frame (origin lower-left, x right, y up); headings in radians clockwise
+from map up (+y). A direction ``a`` in that convention points along ``(sin a, cos a)``. Lidar beam
+angles are clockwise from the robot's front, so a beam at ``b`` from a robot at heading ``h``
+points along the map direction ``h + b``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A pose in the map frame: x, y in mm, heading in radians clockwise from map up."""
+
+    x_mm: float
+    y_mm: float
+    heading_rad: float
+
+    @property
+    def heading_deg(self) -> float:
+        """Heading in degrees 0..360, clockwise from map up, as a compass reads."""
+        return heading_rad_to_deg(self.heading_rad)
+
+    @classmethod
+    def from_deg(cls, x_mm: float, y_mm: float, heading_deg: float) -> Pose:
+        """Build from a heading in degrees (the way configs and people give it)."""
+        return cls(float(x_mm), float(y_mm), math.radians(heading_deg))
+
+    def as_array(self) -> np.ndarray:
+        """``[x_mm, y_mm, heading_rad]`` as a float64 array (one particle's layout)."""
+        return np.array([self.x_mm, self.y_mm, self.heading_rad], dtype=np.float64)
+
+    def forward(self, distance_mm: float) -> tuple[float, float]:
+        """The map point ``distance_mm`` ahead of this pose."""
+        return (
+            self.x_mm + distance_mm * math.sin(self.heading_rad),
+            self.y_mm + distance_mm * math.cos(self.heading_rad),
+        )
+
+    def __str__(self) -> str:
+        return f"x={self.x_mm:.0f} mm y={self.y_mm:.0f} mm heading={self.heading_deg:.1f}°"
+
+
+def wrap_angle(a):
+    """Wrap an angle (scalar or array, radians) into [-π, π)."""
+    return (a + math.pi) % TWO_PI - math.pi
+
+
+def heading_rad_to_deg(h_rad: float) -> float:
+    """Internal heading (radians, clockwise from up) → degrees in [0, 360)."""
+    deg = math.degrees(h_rad) % 360.0
+    return 0.0 if deg >= 360.0 else deg
+
+
+def direction(a_rad):
+    """Unit vector(s) ``(dx, dy)`` of a map direction clockwise from +y (scalar or array)."""
+    return np.sin(a_rad), np.cos(a_rad)
+
+
+def angle_of(dx, dy):
+    """Map direction (radians clockwise from +y) of the vector ``(dx, dy)``."""
+    return np.arctan2(dx, dy)

@@ -1,0 +1,65 @@
+"""Per-run log files with the standard logging module.
+
+One file per run in the configured directory (``mikes-YYYYmmdd-HHMMSS.log``), a ``last`` link
+to the newest, each line with the seconds since start, the level and the module. The console
+shows warnings and errors, or everything when ``print_all_logs_to_console`` is set.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from pathlib import Path
+
+_START = time.monotonic()
+
+
+class _SinceStart(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        record.since_start = record.created - _WALL_START
+        return super().format(record)
+
+
+_WALL_START = time.time()
+FORMAT = "%(since_start)9.3f %(levelname)-7s %(name)s: %(message)s"
+
+
+def setup_logging(
+    log_dir: str | os.PathLike[str] | None,
+    *,
+    debug: bool = False,
+    console_all: bool = False,
+) -> Path | None:
+    """Configure the root logger; return the path of this run's log file (None: no file)."""
+    root = logging.getLogger()
+    for handler in list(root.handlers):
+        root.removeHandler(handler)
+        handler.close()
+    level = logging.DEBUG if debug else logging.INFO
+    root.setLevel(level)
+    formatter = _SinceStart(FORMAT)
+    console = logging.StreamHandler()
+    console.setFormatter(formatter)
+    console.setLevel(level if console_all else logging.WARNING)
+    root.addHandler(console)
+    if log_dir is None:
+        return None
+    directory = Path(log_dir)
+    directory.mkdir(parents=True, exist_ok=True)
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(_WALL_START))
+    path = directory / f"mikes-{stamp}-{os.getpid()}.log"
+    file_handler = logging.FileHandler(path, encoding="utf-8")
+    file_handler.setFormatter(formatter)
+    file_handler.setLevel(level)
+    root.addHandler(file_handler)
+    last = directory / "last"
+    try:
+        tmp = directory / f".last-{os.getpid()}"
+        tmp.unlink(missing_ok=True)
+        tmp.symlink_to(path.name)
+        tmp.replace(last)
+    except OSError as exc:
+        logging.getLogger(__name__).warning("cannot update %s: %s", last, exc)
+    logging.getLogger(__name__).info("log file %s", path)
+    return path

@@ -1,0 +1,289 @@
+"""Every parameter of mikes, with its default, unit and meaning: the one place of defaults.
+
+One frozen dataclass per module (beluga's habit: one parameter struct per model). Field names
+carry their unit (``_mm``, ``_deg``, ``_s``). Each field is declared with :func:`param`, whose
+``doc`` and ``unit`` become the comment in config/mikes.yaml (``mikes config defaults``
+regenerates it) and whose ``min``/``max`` are checked when a config is loaded.
+
+Conventions (robot.md): positions in mm in the map frame (origin lower-left, y up); headings in
+degrees clockwise from map up; lidar angles in degrees clockwise from the robot's front.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+
+def param(
+    default: Any,
+    doc: str,
+    unit: str | None = None,
+    *,
+    min: float | None = None,  # noqa: A002 - reads naturally at the call sites
+    max: float | None = None,  # noqa: A002
+    nonempty: bool = False,
+) -> Any:
+    """A config field: its default, a one-line meaning, its unit and its allowed range."""
+    meta = {"doc": doc, "unit": unit, "min": min, "max": max, "nonempty": nonempty}
+    if isinstance(default, list | dict):
+        return field(default_factory=lambda: type(default)(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def section(cls: type, doc: str) -> Any:
+    """A nested section of the config, built from its class's defaults."""
+    return field(default_factory=cls, metadata={"doc": doc})
+
+
+# --------------------------------------------------------------------------------------------
+# The robot's body
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """Geometry of Mikeš (robot.md, base-protocol.md)."""
+
+    wheel_base_mm: float = param(
+        325.0, "distance between the wheel centres", "mm", min=50, max=2000
+    )
+    wheel_perimeter_mm: float = param(
+        493.0, "wheel perimeter used for odometry (the old code's integer of 157·π)", "mm",
+        min=10, max=5000,
+    )
+    ticks_per_revolution: int = param(144, "encoder ticks per wheel revolution", min=1, max=100000)
+    radius_mm: float = param(
+        250.0, "radius of a circle that holds the robot's body (walls are grown by it)", "mm",
+        min=50, max=2000,
+    )
+    lidar_offset_mm: float = param(
+        70.0, "how far the lidar sits ahead of the axle centre", "mm", min=-1000, max=1000
+    )
+    lidar_rear_sector_deg: list[float] = param(
+        [120.0, 240.0],
+        "lidar angles [from, to] hidden by the robot's own frame; those beams are ignored",
+        "deg clockwise from front",
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# The building map
+
+
+@dataclass(frozen=True)
+class MapParams:
+    """How the map file becomes a corridor, a planner grid and a distance field."""
+
+    path: str = param("maps/pavilion_i.svg", "map file: the lab's SVG or a ROS map_server YAML",
+                      nonempty=True)
+    grid_cell_mm: float = param(250.0, "planner grid cell side", "mm", min=10, max=2000)
+    inflation_cells: int = param(
+        1, "cells next to a blocked cell that are blocked too (walls grown by the robot)",
+        min=0, max=20,
+    )
+    distance_field_cell_mm: float = param(
+        50.0, "resolution of the distance-to-nearest-wall field used by the localizer", "mm",
+        min=5, max=1000,
+    )
+    distance_field_max_mm: float = param(
+        2000.0, "distances in the field are capped at this value", "mm", min=100, max=100000
+    )
+    glass_doors: list[str] = param(
+        [], "door names whose doorway is glass: lidar beams pass through it"
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Serial links
+
+
+@dataclass(frozen=True)
+class BaseLinkParams:
+    """The Arduino base board's serial link (base-protocol.md)."""
+
+    device: str = param("/dev/base", "serial device of the base board", nonempty=True)
+    baud: int = param(115200, "baud rate, 8N1", min=1200, max=4000000)
+    firmware: Literal["current", "2017", "2016"] = param(
+        "current", "status-line variant: current (timestamp first), 2017 (no timestamp), "
+        "2016 (no timestamp, trailing debug field)"
+    )
+    stale_after_ms: float = param(
+        200.0, "the link is stale after this long without a status line", "ms", min=10, max=10000
+    )
+    reconnect_min_s: float = param(0.1, "first reconnect delay after a failure", "s", min=0.01,
+                                   max=60)
+    reconnect_max_s: float = param(2.0, "longest reconnect delay (doubles up to it)", "s",
+                                   min=0.01, max=600)
+
+
+@dataclass(frozen=True)
+class LidarLinkParams:
+    """The RPLidar A2's serial link (rplidar-protocol.md)."""
+
+    device: str = param("/dev/lidar", "serial device of the lidar", nonempty=True)
+    bauds: list[int] = param(
+        [115200, 256000], "baud rates probed with GET_INFO, in order (A2M8 115200, A2M12 256000)"
+    )
+    motor_pwm: int = param(660, "motor PWM while scanning (660 ≈ 10 Hz)", min=0, max=1023)
+    spinup_s: float = param(1.5, "wait after starting the motor before scanning", "s", min=0,
+                            max=10)
+    scan_mode: Literal["express", "standard"] = param(
+        "express", "preferred scan mode; standard is used when express is not supported"
+    )
+    stale_after_ms: float = param(
+        300.0, "no complete scan for this long marks the lidar stale", "ms", min=50, max=10000
+    )
+    reconnect_min_s: float = param(0.2, "first reconnect delay after a failure", "s", min=0.01,
+                                   max=60)
+    reconnect_max_s: float = param(3.0, "longest reconnect delay (doubles up to it)", "s",
+                                   min=0.01, max=600)
+
+
+# --------------------------------------------------------------------------------------------
+# Simulator
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """The simulated world behind the emulators (noise no kinder than the real robot)."""
+
+    map_azimuth_deg: float = param(
+        0.0, "compass heading of map-up in the simulated world", "deg", min=0, max=360
+    )
+    time_scale: float = param(1.0, "simulated seconds per wall-clock second (emulators)",
+                              min=0.01, max=100)
+
+
+# --------------------------------------------------------------------------------------------
+# Localization
+
+
+@dataclass(frozen=True)
+class MclParams:
+    """Monte Carlo localization (Probabilistic Robotics, ch. 8)."""
+
+    particles_max: int = param(20000, "most particles (global localization)", min=10,
+                               max=1000000)
+    particles_min: int = param(500, "fewest particles (KLD sampling lower bound)", min=10,
+                               max=1000000)
+    beams: int = param(60, "lidar beams used per update, spread evenly over valid beams",
+                       min=1, max=720)
+    compass_map_azimuth_deg: float = param(
+        0.0, "compass heading of map-up (what the compass reads when the robot faces +y)", "deg",
+        min=0, max=360,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Navigation
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    """A* on the occupancy grid."""
+
+    wall_cost_weight: float = param(
+        1.0, "extra cost per cell for passing near walls (0 = shortest path)", min=0, max=1000
+    )
+    replan_distance_mm: float = param(
+        750.0, "replan when the robot is farther than this from its path", "mm", min=50,
+        max=100000,
+    )
+
+
+@dataclass(frozen=True)
+class FollowerParams:
+    """Path following ("ride")."""
+
+    lookahead_mm: float = param(600.0, "look-ahead distance along the path", "mm", min=10,
+                                max=10000)
+    goal_tolerance_mm: float = param(150.0, "arrived when this close to the goal point", "mm",
+                                     min=10, max=2000)
+
+
+@dataclass(frozen=True)
+class DriverParams:
+    """Obstacle-avoiding driving ("steering")."""
+
+    stop_distance_mm: float = param(
+        350.0, "an obstacle ahead closer than this (from the lidar) stops forward motion", "mm",
+        min=50, max=5000,
+    )
+    command: Literal["velocity", "power"] = param(
+        "velocity", "base-board command used: velocity (@V regulated) or power (@M open loop)"
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Daemon and views
+
+
+@dataclass(frozen=True)
+class SafetyParams:
+    """When the driver must stop the motors. None of these can be switched off."""
+
+    scan_max_age_ms: float = param(300.0, "newest lidar scan older than this → stop", "ms",
+                                   min=50, max=5000)
+
+
+@dataclass(frozen=True)
+class RenderParams:
+    """PNG pictures of what the robot thinks."""
+
+    output_dir: str = param("out", "directory the PNGs are written to", nonempty=True)
+    period_s: float = param(1.0, "write the pictures every this many seconds", "s", min=0.05,
+                            max=3600)
+    scale_px_per_m: float = param(20.0, "map picture scale", "px/m", min=1, max=500)
+
+
+@dataclass(frozen=True)
+class WebParams:
+    """The web page and its JSON API."""
+
+    enabled: bool = param(True, "serve the web page")
+    host: str = param("127.0.0.1", "address to bind; 0.0.0.0 serves the whole network",
+                      nonempty=True)
+    port: int = param(8080, "TCP port", min=1, max=65535)
+    token: str = param("change-me", "token commands must carry (header X-Mikes-Token)",
+                       nonempty=True)
+    public_status: bool = param(True, "status and map picture readable without the token")
+
+
+@dataclass(frozen=True)
+class StartPose:
+    """A pose in the map frame, as a person reads it."""
+
+    x_mm: float = param(2000.0, "x in the map frame", "mm")
+    y_mm: float = param(2000.0, "y in the map frame", "mm")
+    heading_deg: float = param(0.0, "heading, clockwise from map up", "deg", min=-360, max=360)
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration (config/mikes.yaml)."""
+
+    autostart: bool = param(
+        True, "when started as `mikes autostart` (at boot), run only if this is true"
+    )
+    show_gui: bool = param(True, "write the PNG pictures (the old program's GUI windows)")
+    print_all_logs_to_console: bool = param(False, "mirror every log line to the console")
+    print_debug_logs: bool = param(False, "log at debug level")
+    teleop: bool = param(False, "drive with the keyboard instead of the autopilot at start")
+    sim: bool = param(False, "run against the built-in simulator instead of /dev/base, /dev/lidar")
+    seed: int = param(1, "seed of every random generator (simulator, localizer)", min=0)
+    log_dir: str = param("logs", "directory of the per-run log files", nonempty=True)
+    start_pose: StartPose = section(
+        StartPose, "where the robot believes it starts before localization"
+    )
+    robot: RobotParams = section(RobotParams, "the robot's body")
+    map: MapParams = section(MapParams, "the building map")
+    base: BaseLinkParams = section(BaseLinkParams, "serial link to the Arduino base board")
+    lidar: LidarLinkParams = section(LidarLinkParams, "serial link to the RPLidar A2")
+    simulator: SimParams = section(SimParams, "the simulator (used when sim is true)")
+    mcl: MclParams = section(MclParams, "Monte Carlo localization")
+    planner: PlannerParams = section(PlannerParams, "A* planner")
+    follower: FollowerParams = section(FollowerParams, "path follower")
+    driver: DriverParams = section(DriverParams, "obstacle-avoiding driver")
+    safety: SafetyParams = section(SafetyParams, "safety stop thresholds")
+    render: RenderParams = section(RenderParams, "PNG pictures")
+    web: WebParams = section(WebParams, "web page and JSON API")

@@ -1,0 +1,148 @@
+"""Plain records that cross module boundaries: what the codecs produce and the core consumes.
+
+Frozen dataclasses with units in their names. Device units are converted once, in the codecs.
+Times: ``t_s`` is the host's monotonic receive time in seconds (``time.monotonic()`` in the
+daemon, simulated time in the lockstep runner); ``board_us`` is the base board's own clock.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# --------------------------------------------------------------------------------------------
+# Base board → host
+
+
+@dataclass(frozen=True)
+class BaseStatus:
+    """One status line of the base board (base-protocol.md), decoded."""
+
+    t_s: float
+    board_us: int | None  # board micros(), None on the 2016/2017 firmware
+    ticks_left: int
+    ticks_right: int
+    speed_left_dps: int  # wheel rotation, degrees per second
+    speed_right_dps: int
+    ir_raw: tuple[int, int, int]  # SHARP 2Y0A21 ADC readings 0..1023
+    cube_raw: int
+    compass_deg: int  # magnetic heading 0..359
+    accel: tuple[int, int, int]  # m/s², integers
+    gyro: tuple[int, int, int]  # deg/s, integers
+    debug: int | None = None  # 2016 firmware's trailing bitmask
+
+
+# --------------------------------------------------------------------------------------------
+# Host → base board commands (each encodes to exactly one command of base-protocol.md)
+
+
+@dataclass(frozen=True)
+class MotorPower:
+    """``@M``: open-loop power, each wheel −90..90."""
+
+    left: int
+    right: int
+
+
+@dataclass(frozen=True)
+class Velocity:
+    """``@V``: regulated wheel speeds in degrees of wheel rotation per second, −999..999."""
+
+    left_dps: int
+    right_dps: int
+
+
+@dataclass(frozen=True)
+class FollowAzimuth:
+    """``@A``: steer toward a compass heading 0..359 at the mean of the last ``@M`` powers."""
+
+    heading_deg: int
+
+
+@dataclass(frozen=True)
+class CancelAzimuth:
+    """``@X``: leave azimuth mode (does not stop the wheels)."""
+
+
+@dataclass(frozen=True)
+class Stop:
+    """``@S``: ramp both motors to zero within about 0.5 s."""
+
+
+@dataclass(frozen=True)
+class ResetCounters:
+    """``@R``: zero both tick counters."""
+
+
+@dataclass(frozen=True)
+class PauseStatus:
+    """``@-``: stop sending status lines."""
+
+
+@dataclass(frozen=True)
+class ResumeStatus:
+    """``@+``: send status lines again."""
+
+
+@dataclass(frozen=True)
+class Laziness:
+    """``@L XX``: 1/acceleration of the velocity regulator, 0..99 (default 7)."""
+
+    value: int
+
+
+@dataclass(frozen=True)
+class StopAfterTicks:
+    """``@DXXX``: stop once either counter advanced this many ticks, 0..999 (newer firmware)."""
+
+    ticks: int
+
+
+BaseCommand = (
+    MotorPower | Velocity | FollowAzimuth | CancelAzimuth | Stop | ResetCounters | PauseStatus
+    | ResumeStatus | Laziness | StopAfterTicks
+)
+
+
+# --------------------------------------------------------------------------------------------
+# Lidar → host
+
+
+@dataclass(frozen=True)
+class LidarInfo:
+    """GET_INFO answer."""
+
+    model: int
+    firmware_major: int
+    firmware_minor: int
+    hardware: int
+    serial_hex: str
+
+
+@dataclass(frozen=True)
+class LidarHealth:
+    """GET_HEALTH answer: status 0 good, 1 warning, 2 error (protection stop)."""
+
+    status: int
+    error_code: int
+
+
+@dataclass(frozen=True, eq=False)
+class Scan:
+    """One lidar revolution, sorted by angle.
+
+    Arrays of equal length (at most 720): ``angles_deg`` clockwise from the robot's front in
+    [0, 360), ``ranges_mm`` (0 where there was no return), ``quality`` (0..63; express scans
+    carry none and report 0 for valid samples... see the codec) and ``valid`` (a usable return).
+    The geometry is any: the localizer accepts scans of any count and field of view.
+    """
+
+    t_s: float
+    angles_deg: np.ndarray
+    ranges_mm: np.ndarray
+    quality: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.uint8))
+    valid: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+
+    def __len__(self) -> int:
+        return int(self.angles_deg.shape[0])
