@@ -8,6 +8,7 @@ cd "$(dirname "$0")/.."
 need_apt=()
 dpkg -s libcairo2-dev >/dev/null 2>&1 || need_apt+=(libcairo2-dev)
 dpkg -s pkg-config >/dev/null 2>&1 || dpkg -s pkgconf >/dev/null 2>&1 || need_apt+=(pkg-config)
+command -v cc >/dev/null 2>&1 || need_apt+=(build-essential)
 python3 -c 'import venv, ensurepip' >/dev/null 2>&1 || need_apt+=(python3-venv)
 python3 -c 'import sysconfig, os, sys; sys.exit(not os.path.exists(sysconfig.get_paths()["include"] + "/Python.h"))' \
   >/dev/null 2>&1 || need_apt+=(python3-dev)

@@ -12,8 +12,6 @@ import os
 import time
 from pathlib import Path
 
-_START = time.monotonic()
-
 
 class _SinceStart(logging.Formatter):
     def format(self, record: logging.LogRecord) -> str:
