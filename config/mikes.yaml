@@ -135,6 +135,27 @@ driver:
 safety:
   # newest lidar scan older than this → stop [ms]
   scan_max_age_ms: 300.0
+  # newest base-board status line older than this → stop [ms]
+  base_max_age_ms: 250.0
+  # the driver re-checks freshness this often even without a new scan [ms]
+  check_period_ms: 20.0
+  # localization lost (not localized) for longer than this while driving → stop [s]
+  lost_max_s: 0.5
+
+# daemon start-up and keyboard driving
+daemon:
+  # initialise MCL around start_pose, or uniformly over the corridor (global)
+  localize_from: start_pose
+  # position spread of the start_pose initialisation [mm]
+  start_spread_mm: 300.0
+  # heading spread of the start_pose initialisation [deg]
+  start_spread_deg: 15.0
+  # keyboard forward/backward wheel speed [deg/s of wheel rotation]
+  teleop_speed_dps: 240
+  # keyboard turn-in-place wheel speed [deg/s of wheel rotation]
+  teleop_turn_dps: 120
+  # driven trajectory kept for the pictures (points)
+  trajectory_points: 5000
 
 # PNG pictures
 render:

@@ -224,6 +224,36 @@ class SafetyParams:
 
     scan_max_age_ms: float = param(300.0, "newest lidar scan older than this → stop", "ms",
                                    min=50, max=5000)
+    base_max_age_ms: float = param(
+        250.0, "newest base-board status line older than this → stop", "ms", min=20, max=5000
+    )
+    check_period_ms: float = param(
+        20.0, "the driver re-checks freshness this often even without a new scan", "ms",
+        min=5, max=100,
+    )
+    lost_max_s: float = param(
+        0.5, "localization lost (not localized) for longer than this while driving → stop", "s",
+        min=0, max=5,
+    )
+
+
+@dataclass(frozen=True)
+class DaemonParams:
+    """How the daemon starts its localizer and drives by keyboard."""
+
+    localize_from: Literal["start_pose", "global"] = param(
+        "start_pose", "initialise MCL around start_pose, or uniformly over the corridor (global)"
+    )
+    start_spread_mm: float = param(300.0, "position spread of the start_pose initialisation",
+                                   "mm", min=1, max=100000)
+    start_spread_deg: float = param(15.0, "heading spread of the start_pose initialisation",
+                                    "deg", min=0.1, max=180)
+    teleop_speed_dps: int = param(240, "keyboard forward/backward wheel speed",
+                                  "deg/s of wheel rotation", min=10, max=999)
+    teleop_turn_dps: int = param(120, "keyboard turn-in-place wheel speed",
+                                 "deg/s of wheel rotation", min=10, max=999)
+    trajectory_points: int = param(5000, "driven trajectory kept for the pictures (points)",
+                                   min=10, max=1000000)
 
 
 @dataclass(frozen=True)
@@ -285,5 +315,6 @@ class Config:
     follower: FollowerParams = section(FollowerParams, "path follower")
     driver: DriverParams = section(DriverParams, "obstacle-avoiding driver")
     safety: SafetyParams = section(SafetyParams, "safety stop thresholds")
+    daemon: DaemonParams = section(DaemonParams, "daemon start-up and keyboard driving")
     render: RenderParams = section(RenderParams, "PNG pictures")
     web: WebParams = section(WebParams, "web page and JSON API")

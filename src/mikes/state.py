@@ -1,0 +1,274 @@
+"""The daemon's shared state: small lock-guarded structs, copied out under the lock.
+
+Every piece of state that crosses threads is a frozen dataclass held in a :class:`Cell`. A
+writer builds a new value (or ``update(**changes)``) and swaps it in under the cell's lock; a
+reader takes the current value under the lock and works on it outside (it is immutable, so the
+copy is the reference). Arrays stored in these structs are private copies and are never written
+after they are published. One lock per cell: no thread ever holds two, so there is no lock order
+to get wrong.
+
+Times are ``time.monotonic()`` seconds (the links stamp records with it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Generic, TypeVar
+
+import numpy as np
+
+from mikes.geometry import Pose
+from mikes.records import BaseStatus, Scan
+
+T = TypeVar("T")
+
+
+class Cell(Generic[T]):
+    """One guarded value: ``get()`` copies out, ``set()``/``update()`` swap in, under a lock."""
+
+    def __init__(self, value: T) -> None:
+        self._lock = threading.Lock()
+        self._value = value
+        self._version = 0
+        self._changed = threading.Condition(self._lock)
+
+    def get(self) -> T:
+        """The current value (immutable: safe to use outside the lock)."""
+        with self._lock:
+            return self._value
+
+    def get_versioned(self) -> tuple[T, int]:
+        """The current value and its version (bumped on every change)."""
+        with self._lock:
+            return self._value, self._version
+
+    def set(self, value: T) -> None:
+        """Replace the value and wake waiters."""
+        with self._lock:
+            self._value = value
+            self._version += 1
+            self._changed.notify_all()
+
+    def update(self, **changes: Any) -> T:
+        """Replace some fields of the dataclass value; return the new value."""
+        with self._lock:
+            self._value = dataclasses.replace(self._value, **changes)  # type: ignore[type-var]
+            self._version += 1
+            self._changed.notify_all()
+            return self._value
+
+    def modify(self, fn: Callable[[T], T]) -> T:
+        """Replace the value by ``fn(old)`` atomically (``fn`` must be quick); return it."""
+        with self._lock:
+            self._value = fn(self._value)
+            self._version += 1
+            self._changed.notify_all()
+            return self._value
+
+    def wait_newer(self, version: int, timeout_s: float) -> tuple[T, int]:
+        """Wait up to ``timeout_s`` for a version newer than ``version``; (value, version)."""
+        with self._lock:
+            if self._version == version:
+                self._changed.wait(timeout_s)
+            return self._value, self._version
+
+
+# --------------------------------------------------------------------------------------------
+# The structs
+
+
+@dataclass(frozen=True)
+class RobotPose:
+    """Where the daemon believes the robot is, and where that belief comes from.
+
+    ``source``: ``"start"`` (config start pose, nothing better yet), ``"odometry"`` (dead
+    reckoning since the last localized fix) or ``"mcl"`` (set from a localized MCL estimate).
+    """
+
+    pose: Pose
+    source: str = "start"
+    t_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Localization:
+    """The localizer's latest estimate, plus a thinned copy of its particles for pictures."""
+
+    pose: Pose | None = None
+    spread_mm: float = float("inf")
+    spread_deg: float = float("inf")
+    localized: bool = False
+    particles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    updates: int = 0
+    update_ms: float = 0.0
+    t_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class LatestScan:
+    """The newest complete lidar scan and when the host received it (``scan.t_s``)."""
+
+    scan: Scan | None = None
+    count: int = 0
+
+
+@dataclass(frozen=True)
+class BaseState:
+    """The newest base-board status line and the link's health."""
+
+    status: BaseStatus | None = None
+    count: int = 0
+
+
+@dataclass(frozen=True)
+class LinkHealth:
+    """Health of both serial links as the daemon sees it."""
+
+    base_connected: bool = False
+    lidar_connected: bool = False
+    base_last_s: float = 0.0  # receive time of the newest status line (0: never)
+    lidar_last_s: float = 0.0  # receive time of the newest scan (0: never)
+    base_detail: str = ""
+    lidar_detail: str = ""
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Where the robot is sent and how it gets there.
+
+    ``queue`` holds the door names still to visit, the first being the current goal; ``path_xy``
+    is the driving path (mm, (K,2)) toward that goal; ``version`` grows with every new goal list,
+    so the planner notices a change even when the names repeat.
+    """
+
+    queue: tuple[str, ...] = ()
+    goal_xy: tuple[float, float] | None = None
+    path_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    path_length_mm: float = 0.0
+    version: int = 0
+    planned_version: int = -1
+    replan: bool = False
+    error: str = ""
+    arrived: tuple[str, ...] = ()
+    t_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class DriverState:
+    """What the driving thread is doing and, when stopped, why.
+
+    ``mode``: ``"idle"``, ``"localizing"``, ``"driving"``, ``"arrived"``, ``"stopped"`` (a safety
+    stop: ``reason`` says which), ``"teleop"``, ``"failed"`` (the goal was given up) or
+    ``"shutdown"``.
+    """
+
+    mode: str = "idle"
+    reason: str = ""
+    autopilot: bool = True
+    last_command: str = ""
+    commands_sent: int = 0
+    distance_to_goal_mm: float | None = None
+    remaining_mm: float | None = None
+    eta_s: float | None = None
+    follower_state: str = ""
+    t_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class TeleopWish:
+    """The keyboard's wished wheel speeds (deg/s of wheel rotation); ``None`` = no wish."""
+
+    left_dps: int = 0
+    right_dps: int = 0
+    active: bool = False
+    t_s: float = 0.0
+
+
+class Trajectory:
+    """The driven trajectory: a bounded ring of (x_mm, y_mm), thinned by distance."""
+
+    def __init__(self, max_points: int, min_step_mm: float = 50.0) -> None:
+        self._lock = threading.Lock()
+        self._points: deque[tuple[float, float]] = deque(maxlen=max_points)
+        self._min_step_mm = min_step_mm
+
+    def add(self, x_mm: float, y_mm: float) -> None:
+        """Append a point unless it is within ``min_step_mm`` of the previous one."""
+        with self._lock:
+            if self._points:
+                px, py = self._points[-1]
+                if (px - x_mm) ** 2 + (py - y_mm) ** 2 < self._min_step_mm**2:
+                    return
+            self._points.append((float(x_mm), float(y_mm)))
+
+    def clear(self) -> None:
+        with self._lock:
+            self._points.clear()
+
+    def array(self) -> np.ndarray:
+        """A copy as a (K,2) float array."""
+        with self._lock:
+            if not self._points:
+                return np.zeros((0, 2))
+            return np.array(self._points, dtype=np.float64)
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._points)
+
+
+class ErrorLog:
+    """The last few errors and warnings people should see (bounded)."""
+
+    def __init__(self, max_items: int = 20) -> None:
+        self._lock = threading.Lock()
+        self._items: deque[tuple[float, str]] = deque(maxlen=max_items)
+
+    def add(self, t_s: float, message: str) -> None:
+        with self._lock:
+            self._items.append((t_s, message))
+
+    def items(self) -> list[tuple[float, str]]:
+        with self._lock:
+            return list(self._items)
+
+
+class SharedState:
+    """All the daemon's shared state, one :class:`Cell` per struct."""
+
+    def __init__(self, start_pose: Pose, trajectory_points: int = 5000) -> None:
+        self.pose: Cell[RobotPose] = Cell(RobotPose(start_pose, "start"))
+        self.localization: Cell[Localization] = Cell(Localization())
+        self.scan: Cell[LatestScan] = Cell(LatestScan())
+        self.base: Cell[BaseState] = Cell(BaseState())
+        self.links: Cell[LinkHealth] = Cell(LinkHealth())
+        self.plan: Cell[Plan] = Cell(Plan())
+        self.driver: Cell[DriverState] = Cell(DriverState())
+        self.teleop: Cell[TeleopWish] = Cell(TeleopWish())
+        self.true_pose: Cell[Pose | None] = Cell(None)  # simulation only
+        self.trajectory = Trajectory(trajectory_points)
+        self.errors = ErrorLog()
+        self.exit_requested = threading.Event()
+        self._exit_lock = threading.Lock()
+        self.exit_code = 0
+        self.exit_reason = ""
+
+    def request_exit(self, code: int, reason: str) -> None:
+        """Ask the main thread to shut down; the first non-zero code wins."""
+        with self._exit_lock:
+            if code != 0 and self.exit_code == 0:
+                self.exit_code = code
+            if not self.exit_reason:
+                self.exit_reason = reason
+        self.exit_requested.set()
+
+    def set_goals(self, doors: list[str], t_s: float) -> Plan:
+        """Replace the goal queue (an empty list clears it)."""
+        return self.plan.modify(
+            lambda old: Plan(queue=tuple(doors), version=old.version + 1, t_s=t_s)
+        )
