@@ -98,6 +98,83 @@ simulator:
   map_azimuth_deg: 0.0
   # simulated seconds per wall-clock second (emulators)
   time_scale: 1.0
+  # longest physics integration step [s]
+  physics_step_s: 0.005
+  # wheel rotation speed at motor power 90 (about 0.82 m/s), also the @V limit [deg/s]
+  max_wheel_speed_dps: 600.0
+  # the board scales the left wheel's @M power by this (the firmware's asymmetry)
+  left_power_scale: 1.09
+  # first-order response of a wheel's speed to its motor command [s]
+  motor_time_constant_s: 0.12
+  # wheel speed decay when @D cuts the motors [s]
+  brake_time_constant_s: 0.05
+  # velocity regulator (@V) time constant per unit of laziness (@L, default 7) [s]
+  laziness_time_constant_s: 0.05
+  # @S ramps both wheels linearly to zero in this time [s]
+  stop_ramp_s: 0.4
+  # @A steering: power difference per degree of compass heading error [power/deg]
+  azimuth_gain_power_per_deg: 0.8
+  # @A steering: largest power added to / taken from a wheel [power]
+  azimuth_max_correction_power: 40.0
+  # σ of each wheel's constant travel scale error (true perimeter vs the odometry's), drawn once per world
+  wheel_scale_error_frac: 0.02
+  # σ of random wheel travel error over 1 m of travel (grows with √distance)
+  wheel_travel_noise_frac: 0.02
+  # fraction of the wheels' differential (turning) travel lost to slip
+  turn_slip_bias_frac: 0.03
+  # σ of slip noise over 1 m of differential wheel travel (grows with √distance)
+  turn_slip_noise_frac: 0.05
+  # σ of the compass reading [deg]
+  compass_noise_deg: 3.0
+  # local magnetic disturbances placed at random when the scenario gives none
+  compass_disturbances: 3
+  # largest offset of a random magnetic disturbance (sign random) [deg]
+  compass_disturbance_deg: 20.0
+  # radius of a random magnetic disturbance (full offset inside half of it) [mm]
+  compass_disturbance_radius_mm: 1500.0
+  # σ of each accelerometer axis [m/s²]
+  accel_noise_mps2: 0.3
+  # σ of each gyroscope axis [deg/s]
+  gyro_noise_dps: 1.0
+  # directions of the infrared sensors D1, D2, D3 [deg clockwise from front]
+  ir_angles_deg: [-40.0, 0.0, 40.0]
+  # the infrared sensors sit this far from the axle centre [mm]
+  ir_mount_mm: 200.0
+  # σ of an infrared reading [ADC counts]
+  ir_noise_adc: 4.0
+  # raw ADC of the payload sensor (60 = no payload)
+  cube_raw: 60
+  # board micros() at simulated time 0 (set near 4294967295 to test the wrap) [µs]
+  board_clock_start_us: 0
+  # lidar revolutions per second [Hz]
+  lidar_rate_hz: 10.0
+  # lidar samples in one revolution
+  lidar_samples_per_rev: 400
+  # σ of a sample's angle around its nominal one [deg]
+  lidar_angle_jitter_deg: 0.05
+  # σ of a range reading as a fraction of the range, up to lidar_far_mm
+  lidar_range_noise_frac: 0.01
+  # beyond this range the far noise applies [mm]
+  lidar_far_mm: 3000.0
+  # σ of a range reading as a fraction of the range, beyond lidar_far_mm
+  lidar_range_noise_far_frac: 0.02
+  # fraction of samples randomly lost (range 0)
+  lidar_dropout_frac: 0.02
+  # farther than this: no return (range 0) [mm]
+  lidar_max_range_mm: 8000.0
+  # nearer than this: no return (range 0) [mm]
+  lidar_min_range_mm: 150.0
+  # a beam meeting a glass doorway returns nothing with this probability, else it passes through
+  lidar_glass_no_return_frac: 0.3
+  # each sample is taken at its own time's pose (a moving robot skews its scans)
+  lidar_motion_skew: true
+  # radius of a simulated walking person [mm]
+  person_radius_mm: 250.0
+
+# wheel odometry
+odometry:
+  # a counter change larger than this in one status line is a counter reset, not motion (pose kept) [ticks]
+  max_jump_ticks: 1000
 
 # Monte Carlo localization
 mcl:
@@ -178,3 +255,5 @@ web:
   token: change-me
   # status and map picture readable without the token
   public_status: true
+  # POST /api/stop works without the token (anyone may stop the robot)
+  open_stop: true

@@ -114,6 +114,10 @@ class BaseLinkParams:
                                    max=60)
     reconnect_max_s: float = param(2.0, "longest reconnect delay (doubles up to it)", "s",
                                    min=0.01, max=600)
+    max_ticks_per_s: float = param(
+        600.0, "fastest plausible wheel (ticks/s); a larger counter change is a discontinuity "
+        "the link hides with an offset", "ticks/s", min=10, max=100000,
+    )
 
 
 @dataclass(frozen=True)
@@ -152,10 +156,126 @@ class SimParams:
     )
     time_scale: float = param(1.0, "simulated seconds per wall-clock second (emulators)",
                               min=0.01, max=100)
+    physics_step_s: float = param(0.005, "longest physics integration step", "s", min=0.0005,
+                                  max=0.02)
+    max_wheel_speed_dps: float = param(
+        600.0, "wheel rotation speed at motor power 90 (about 0.82 m/s), also the @V limit",
+        "deg/s", min=10, max=3000,
+    )
+    left_power_scale: float = param(
+        1.09, "the board scales the left wheel's @M power by this (the firmware's asymmetry)",
+        min=0.5, max=2,
+    )
+    motor_time_constant_s: float = param(
+        0.12, "first-order response of a wheel's speed to its motor command", "s", min=0,
+        max=2,
+    )
+    brake_time_constant_s: float = param(
+        0.05, "wheel speed decay when @D cuts the motors", "s", min=0, max=2
+    )
+    laziness_time_constant_s: float = param(
+        0.05, "velocity regulator (@V) time constant per unit of laziness (@L, default 7)",
+        "s", min=0, max=1,
+    )
+    stop_ramp_s: float = param(0.4, "@S ramps both wheels linearly to zero in this time", "s",
+                               min=0, max=0.5)
+    azimuth_gain_power_per_deg: float = param(
+        0.8, "@A steering: power difference per degree of compass heading error",
+        "power/deg", min=0, max=10,
+    )
+    azimuth_max_correction_power: float = param(
+        40.0, "@A steering: largest power added to / taken from a wheel", "power", min=0,
+        max=90,
+    )
+    wheel_scale_error_frac: float = param(
+        0.02, "σ of each wheel's constant travel scale error (true perimeter vs the odometry's),"
+        " drawn once per world", min=0, max=0.5,
+    )
+    wheel_travel_noise_frac: float = param(
+        0.02, "σ of random wheel travel error over 1 m of travel (grows with √distance)",
+        min=0, max=0.5,
+    )
+    turn_slip_bias_frac: float = param(
+        0.03, "fraction of the wheels' differential (turning) travel lost to slip", min=0,
+        max=0.5,
+    )
+    turn_slip_noise_frac: float = param(
+        0.05, "σ of slip noise over 1 m of differential wheel travel (grows with √distance)",
+        min=0, max=1,
+    )
+    compass_noise_deg: float = param(3.0, "σ of the compass reading", "deg", min=0, max=90)
+    compass_disturbances: int = param(
+        3, "local magnetic disturbances placed at random when the scenario gives none",
+        min=0, max=100,
+    )
+    compass_disturbance_deg: float = param(
+        20.0, "largest offset of a random magnetic disturbance (sign random)", "deg", min=0,
+        max=180,
+    )
+    compass_disturbance_radius_mm: float = param(
+        1500.0, "radius of a random magnetic disturbance (full offset inside half of it)",
+        "mm", min=10, max=100000,
+    )
+    accel_noise_mps2: float = param(0.3, "σ of each accelerometer axis", "m/s²", min=0,
+                                    max=20)
+    gyro_noise_dps: float = param(1.0, "σ of each gyroscope axis", "deg/s", min=0, max=100)
+    ir_angles_deg: list[float] = param(
+        [-40.0, 0.0, 40.0], "directions of the infrared sensors D1, D2, D3",
+        "deg clockwise from front",
+    )
+    ir_mount_mm: float = param(200.0, "the infrared sensors sit this far from the axle centre",
+                               "mm", min=0, max=2000)
+    ir_noise_adc: float = param(4.0, "σ of an infrared reading", "ADC counts", min=0, max=200)
+    cube_raw: int = param(60, "raw ADC of the payload sensor (60 = no payload)", min=0,
+                          max=1023)
+    board_clock_start_us: int = param(
+        0, "board micros() at simulated time 0 (set near 4294967295 to test the wrap)", "µs",
+        min=0, max=4294967295,
+    )
+    lidar_rate_hz: float = param(10.0, "lidar revolutions per second", "Hz", min=1, max=20)
+    lidar_samples_per_rev: int = param(400, "lidar samples in one revolution", min=8, max=720)
+    lidar_angle_jitter_deg: float = param(0.05, "σ of a sample's angle around its nominal one",
+                                          "deg", min=0, max=5)
+    lidar_range_noise_frac: float = param(
+        0.01, "σ of a range reading as a fraction of the range, up to lidar_far_mm", min=0,
+        max=0.5,
+    )
+    lidar_far_mm: float = param(3000.0, "beyond this range the far noise applies", "mm",
+                                min=0, max=100000)
+    lidar_range_noise_far_frac: float = param(
+        0.02, "σ of a range reading as a fraction of the range, beyond lidar_far_mm", min=0,
+        max=0.5,
+    )
+    lidar_dropout_frac: float = param(0.02, "fraction of samples randomly lost (range 0)",
+                                      min=0, max=0.9)
+    lidar_max_range_mm: float = param(8000.0, "farther than this: no return (range 0)", "mm",
+                                      min=100, max=100000)
+    lidar_min_range_mm: float = param(150.0, "nearer than this: no return (range 0)", "mm",
+                                      min=0, max=5000)
+    lidar_glass_no_return_frac: float = param(
+        0.3, "a beam meeting a glass doorway returns nothing with this probability, else it "
+        "passes through", min=0, max=1,
+    )
+    lidar_motion_skew: bool = param(
+        True, "each sample is taken at its own time's pose (a moving robot skews its scans)"
+    )
+    person_radius_mm: float = param(250.0, "radius of a simulated walking person", "mm",
+                                    min=50, max=2000)
 
 
 # --------------------------------------------------------------------------------------------
 # Localization
+
+
+@dataclass(frozen=True)
+class OdometryParams:
+    """Wheel odometry from the base board's tick counters (mikes.odometry)."""
+
+    max_jump_ticks: int = param(
+        1000, "a counter change larger than this in one status line is a counter reset, not "
+        "motion (pose kept)", "ticks", min=1, max=1000000,
+    )
+
 
 
 @dataclass(frozen=True)
@@ -188,6 +308,18 @@ class PlannerParams:
     replan_distance_mm: float = param(
         750.0, "replan when the robot is farther than this from its path", "mm", min=50,
         max=100000,
+    )
+    wall_cost_distance_mm: float = param(
+        1000.0, "the wall-proximity cost falls from full at a wall to zero at this distance",
+        "mm", min=0, max=100000,
+    )
+    snap_radius_mm: float = param(
+        1000.0, "a start or goal in a blocked cell moves to the nearest free cell this close",
+        "mm", min=0, max=100000,
+    )
+    landmarks: int = param(
+        8, "extra ALT landmarks (farthest-point sampled) besides the doors' goal points",
+        min=0, max=256,
     )
 
 
@@ -277,6 +409,9 @@ class WebParams:
     token: str = param("change-me", "token commands must carry (header X-Mikes-Token)",
                        nonempty=True)
     public_status: bool = param(True, "status and map picture readable without the token")
+    open_stop: bool = param(
+        True, "POST /api/stop works without the token (anyone may stop the robot)"
+    )
 
 
 @dataclass(frozen=True)
@@ -310,6 +445,7 @@ class Config:
     base: BaseLinkParams = section(BaseLinkParams, "serial link to the Arduino base board")
     lidar: LidarLinkParams = section(LidarLinkParams, "serial link to the RPLidar A2")
     simulator: SimParams = section(SimParams, "the simulator (used when sim is true)")
+    odometry: OdometryParams = section(OdometryParams, "wheel odometry")
     mcl: MclParams = section(MclParams, "Monte Carlo localization")
     planner: PlannerParams = section(PlannerParams, "A* planner")
     follower: FollowerParams = section(FollowerParams, "path follower")

@@ -1,9 +1,37 @@
-"""``mikes odometry``: being written (see the open issues)."""
+"""``mikes odometry --ticks "L,R L,R …"``: the thesis's experiment 6.1.1 printout.
+
+Starts at x = 0, y = 0, heading 0 and prints one line per tick step,
+``N. pose x y heading: X Y H`` (N from 0, x and y in mm, heading in degrees clockwise from map up,
+two decimals).
+"""
 
 from __future__ import annotations
 
 import argparse
 
+#: The tick steps that reproduce the thesis's printout (ch. 7.1.1): forward 30 ticks twice, a
+#: right turn in place, forward, turn, forward, turn, forward.
+THESIS_TICKS = "30,30 30,30 74,-74 30,30 75,-75 30,30 74,-74 30,30"
+
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """Not registered until the module is written."""
+    p = sub.add_parser("odometry", help="integrate tick steps and print the pose after each",
+                       description=__doc__.splitlines()[0])
+    p.add_argument("--ticks", default=THESIS_TICKS,
+                   help=f'tick increments "L,R L,R ..." (default: the thesis\'s "{THESIS_TICKS}")')
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from mikes.cli import load_args_config
+    from mikes.errors import MikesError
+    from mikes.odometry import odometry_printout
+
+    config = load_args_config(args)
+    try:
+        lines = odometry_printout(args.ticks, config.robot)
+    except ValueError as exc:
+        raise MikesError(f"--ticks: {exc}") from None
+    for line in lines:
+        print(line)
+    return 0
