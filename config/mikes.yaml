@@ -72,6 +72,8 @@ base:
   reconnect_min_s: 0.1
   # longest reconnect delay (doubles up to it) [s]
   reconnect_max_s: 2.0
+  # fastest plausible wheel (ticks/s); a larger counter change is a discontinuity the link hides with an offset [ticks/s]
+  max_ticks_per_s: 600.0
 
 # serial link to the RPLidar A2
 lidar:
@@ -193,6 +195,12 @@ planner:
   wall_cost_weight: 1.0
   # replan when the robot is farther than this from its path [mm]
   replan_distance_mm: 750.0
+  # the wall-proximity cost falls from full at a wall to zero at this distance [mm]
+  wall_cost_distance_mm: 1000.0
+  # a start or goal in a blocked cell moves to the nearest free cell this close [mm]
+  snap_radius_mm: 1000.0
+  # extra ALT landmarks (farthest-point sampled) besides the doors' goal points
+  landmarks: 8
 
 # path follower
 follower:
