@@ -57,6 +57,10 @@ map:
   distance_field_max_mm: 2000.0
   # door names whose doorway is glass: lidar beams pass through it
   glass_doors: []
+  # wall endpoints closer than this are the same corner when polygons are assembled [mm]
+  snap_tolerance_mm: 10.0
+  # a door's goal point is clear of every wall by the robot's radius plus this [mm]
+  door_goal_margin_mm: 50.0
 
 # serial link to the Arduino base board
 base:

@@ -91,6 +91,14 @@ class MapParams:
     glass_doors: list[str] = param(
         [], "door names whose doorway is glass: lidar beams pass through it"
     )
+    snap_tolerance_mm: float = param(
+        10.0, "wall endpoints closer than this are the same corner when polygons are assembled",
+        "mm", min=0, max=1000,
+    )
+    door_goal_margin_mm: float = param(
+        50.0, "a door's goal point is clear of every wall by the robot's radius plus this", "mm",
+        min=0, max=5000,
+    )
 
 
 # --------------------------------------------------------------------------------------------
