@@ -65,7 +65,7 @@ class UnknownDoor(MikesError):  # noqa: N818 - the name is the interface
 # The parts of a map
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Door:
     """A named doorway.
 
@@ -93,7 +93,7 @@ class Door:
         return float(math.hypot(s[2] - s[0], s[3] - s[1]))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class OccupancyGrid:
     """The planner's grid: ``blocked[iy, ix]`` with ``iy`` counted from the bottom (y up).
 
@@ -168,7 +168,7 @@ class OccupancyGrid:
         return self.is_free(ix, iy)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class DistanceField:
     """Distance (mm) from each fine cell's centre to the nearest wall, capped at ``max_mm``."""
 
@@ -195,7 +195,7 @@ class DistanceField:
         return float(res) if res.ndim == 0 else res
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Polygon:
     """One closed wall polygon: its vertices (mm, in chain order) and the lineIds of its edges."""
 
@@ -206,10 +206,21 @@ class Polygon:
 
     @property
     def vertex_count(self) -> int:
+        """Chain vertices, including the points where a doorway splits a straight wall."""
         return int(self.vertices_mm.shape[0])
 
+    @property
+    def corner_count(self) -> int:
+        """Vertices where the outline turns (collinear chain points left out)."""
+        v = self.vertices_mm
+        a = np.roll(v, 1, axis=0) - v
+        b = np.roll(v, -1, axis=0) - v
+        cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+        scale = np.hypot(*a.T) * np.hypot(*b.T)
+        return int(np.count_nonzero(np.abs(cross) > 1e-6 * np.maximum(scale, 1e-12)))
 
-@dataclass(frozen=True)
+
+@dataclass(frozen=True, eq=False)
 class BuildingMap:
     """A loaded map; see the module docstring. Everything in mm, map frame."""
 

@@ -1,0 +1,581 @@
+"""Cairo drawing of the map and of what the robot thinks: the one place pictures are drawn.
+
+A :class:`MapView` owns an image surface laid out as
+
+* a title band at the top,
+* the map (world mm → pixels at ``scale_px_per_m``, map up = picture up) inside a margin wide
+  enough for the labels of doorways on the outer walls,
+* a footer band with the scale bar, the legend and the "N / map up" arrow.
+
+Everybody draws on it with the primitives below (``draw_map``, ``draw_points``, ``draw_path``,
+``draw_pose``, ``draw_rays``, ``draw_legend``, ``draw_scale_bar``, ``draw_north_arrow``) and
+writes it with :meth:`MapView.save_png`, which replaces the file atomically (a web server may be
+reading the previous picture). Pure drawing: no clock, no threads.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import cairo
+import numpy as np
+from scipy import ndimage
+
+Colour = tuple[float, float, float] | tuple[float, float, float, float]
+
+#: The palette every picture uses (RGB 0..1), so that a legend means the same everywhere.
+COLOURS: dict[str, Colour] = {
+    "wall": (0.0, 0.0, 0.0),
+    "door": (0.85, 0.30, 0.05),
+    "glass_door": (0.05, 0.55, 0.90),
+    "door_label": (0.55, 0.18, 0.0),
+    "goal": (0.20, 0.45, 0.20),
+    "corridor": (1.0, 1.0, 1.0),
+    "block": (0.86, 0.86, 0.84),
+    "outside": (0.93, 0.91, 0.86),
+    "blocked_cell": (0.90, 0.35, 0.35, 0.35),
+    "grid_line": (0.75, 0.75, 0.85, 0.6),
+    "particles": (0.10, 0.30, 0.90),
+    "path": (0.0, 0.60, 0.20),
+    "pose": (0.80, 0.0, 0.0),
+    "true_pose": (0.0, 0.0, 0.0),
+    "rays": (0.90, 0.10, 0.60),
+    "text": (0.10, 0.10, 0.10),
+}
+
+FONT = "DejaVu Sans"
+
+
+class MapView:
+    """A picture of a ``width_mm × height_mm`` map area at ``scale_px_per_m``.
+
+    World points (mm, map frame, y up) map to pixels with :meth:`to_px`; the map's lower-left
+    corner sits at the bottom-left of the map area, map up is picture up.
+    """
+
+    def __init__(
+        self,
+        width_mm: float,
+        height_mm: float,
+        scale_px_per_m: float = 20.0,
+        margin_px: int | None = None,
+        title: str | None = None,
+        header_px: int = 40,
+        footer_px: int = 80,
+    ) -> None:
+        self.width_mm = float(width_mm)
+        self.height_mm = float(height_mm)
+        self.scale = float(scale_px_per_m) / 1000.0  # px per mm
+        self.font_px = float(np.clip(scale_px_per_m * 0.6, 9.0, 16.0))
+        self.margin_px = int(margin_px if margin_px is not None else round(self.font_px * 4 + 8))
+        self.header_px = int(header_px)
+        self.footer_px = int(footer_px)
+        map_w = int(math.ceil(self.width_mm * self.scale))
+        map_h = int(math.ceil(self.height_mm * self.scale))
+        self.width_px = max(map_w + 2 * self.margin_px, 420)
+        self.height_px = map_h + 2 * self.margin_px + self.header_px + self.footer_px
+        self.ox = (self.width_px - map_w) / 2.0  # pixel x of map x = 0
+        self.oy = self.header_px + self.margin_px + map_h  # pixel y of map y = 0
+        self.surface = cairo.ImageSurface(cairo.FORMAT_ARGB32, self.width_px, self.height_px)
+        self.ctx = cairo.Context(self.surface)
+        self.ctx.set_source_rgb(1, 1, 1)
+        self.ctx.paint()
+        self.ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_NORMAL)
+        self._legend: list[tuple[str, Colour, str]] = []
+        if title:
+            self.draw_title(title)
+
+    @classmethod
+    def for_map(cls, bmap: Any, scale_px_per_m: float = 20.0, title: str | None = None,
+                **kwargs: Any) -> MapView:
+        """A view fitted to a :class:`~mikes.mapmodel.BuildingMap` with a label margin."""
+        return cls(bmap.width_mm, bmap.height_mm, scale_px_per_m, title=title, **kwargs)
+
+    # ---------------------------------------------------------------- transforms
+    def to_px(self, x_mm, y_mm):
+        """Pixel coordinates of map points (vectorised)."""
+        x = np.asarray(x_mm, dtype=np.float64)
+        y = np.asarray(y_mm, dtype=np.float64)
+        px = self.ox + x * self.scale
+        py = self.oy - y * self.scale
+        if px.ndim == 0:
+            return float(px), float(py)
+        return px, py
+
+    def to_world(self, px, py):
+        """Map points (mm) of pixel coordinates (vectorised)."""
+        x = (np.asarray(px, dtype=np.float64) - self.ox) / self.scale
+        y = (self.oy - np.asarray(py, dtype=np.float64)) / self.scale
+        return x, y
+
+    def _rgb(self, colour: Colour) -> None:
+        if len(colour) == 4:
+            self.ctx.set_source_rgba(*colour)
+        else:
+            self.ctx.set_source_rgb(*colour)
+
+    # ---------------------------------------------------------------- the map
+    def draw_map(self, bmap: Any, grid: bool = False, labels: bool = True,
+                 goals: bool = True) -> None:
+        """Corridor, blocks, walls (black), doorways (coloured, labelled), optionally the grid."""
+        ctx = self.ctx
+        x0, y0 = self.to_px(0.0, self.height_mm)
+        x1, y1 = self.to_px(self.width_mm, 0.0)
+        self._rgb(COLOURS["outside"])
+        ctx.rectangle(x0, y0, x1 - x0, y1 - y0)
+        ctx.fill()
+        if bmap.corridor is not None:
+            self._fill_geometry(bmap.corridor, COLOURS["corridor"])
+            for poly in bmap.polygons[1:]:
+                self._fill_ring(poly.vertices_mm, COLOURS["block"])
+        elif getattr(bmap, "free_raster", None) is not None:
+            free = np.asarray(bmap.free_raster, dtype=bool)
+            self._paint_mask(free, bmap.raster_cell_mm, COLOURS["corridor"])
+        if grid:
+            self.draw_grid(bmap.grid)
+        walls = np.asarray(bmap.walls_mm, dtype=np.float64)
+        doors = np.asarray(bmap.door_mask, dtype=bool)
+        self._segments(walls[~doors], COLOURS["wall"], max(1.5, self.scale * 100))
+        ctx.set_line_cap(cairo.LINE_CAP_BUTT)
+        for d in bmap.doors:
+            colour = COLOURS["glass_door"] if d.glass else COLOURS["door"]
+            self._segments(d.segment_mm[None, :], colour, max(3.0, self.scale * 200))
+        if goals:
+            for d in bmap.doors:
+                gx, gy = self.to_px(d.goal_mm[0], d.goal_mm[1])
+                self._rgb(COLOURS["goal"])
+                ctx.arc(gx, gy, max(1.5, self.font_px * 0.18), 0, 2 * math.pi)
+                ctx.fill()
+        if labels:
+            for d in bmap.doors:
+                self._door_label(d)
+        self._add_legend("wall", COLOURS["wall"], "line")
+        if bmap.doors:
+            self._add_legend("doorway (label = room)", COLOURS["door"], "thick")
+        if any(d.glass for d in bmap.doors):
+            self._add_legend("glass doorway", COLOURS["glass_door"], "thick")
+        if goals and bmap.doors:
+            self._add_legend("door goal point", COLOURS["goal"], "dot")
+        if grid:
+            self._add_legend(f"blocked cell ({bmap.grid.cell_mm / 10:g} cm)",
+                             COLOURS["blocked_cell"], "box")
+
+    def draw_grid(self, grid: Any) -> None:
+        """Blocked planner cells (translucent) and the cell lines where they are legible."""
+        inside = ~np.asarray(grid.outside, dtype=bool)
+        self._paint_mask(np.asarray(grid.blocked, dtype=bool) & inside, grid.cell_mm,
+                         COLOURS["blocked_cell"])
+        cell_px = grid.cell_mm * self.scale
+        step = max(1, int(math.ceil(4.0 / cell_px)))  # lines at least 4 px apart
+        ctx = self.ctx
+        self._rgb(COLOURS["grid_line"])
+        ctx.set_line_width(0.5)
+        rows, cols = grid.shape
+        for ix in range(0, cols + 1, step):
+            px, top = self.to_px(ix * grid.cell_mm, rows * grid.cell_mm)
+            _, bottom = self.to_px(ix * grid.cell_mm, 0.0)
+            ctx.move_to(px, top)
+            ctx.line_to(px, bottom)
+        for iy in range(0, rows + 1, step):
+            left, py = self.to_px(0.0, iy * grid.cell_mm)
+            right, _ = self.to_px(cols * grid.cell_mm, iy * grid.cell_mm)
+            ctx.move_to(left, py)
+            ctx.line_to(right, py)
+        ctx.stroke()
+
+    def _fill_ring(self, verts_mm: np.ndarray, colour: Colour) -> None:
+        px, py = self.to_px(verts_mm[:, 0], verts_mm[:, 1])
+        self.ctx.move_to(px[0], py[0])
+        for a, b in zip(px[1:], py[1:], strict=True):
+            self.ctx.line_to(a, b)
+        self.ctx.close_path()
+        self._rgb(colour)
+        self.ctx.fill()
+
+    def _fill_geometry(self, geom: Any, colour: Colour) -> None:
+        """Fill a shapely (Multi)Polygon with its holes (even-odd)."""
+        polys = list(getattr(geom, "geoms", [geom]))
+        ctx = self.ctx
+        ctx.set_fill_rule(cairo.FILL_RULE_EVEN_ODD)
+        for poly in polys:
+            for ring in [poly.exterior, *poly.interiors]:
+                xy = np.asarray(ring.coords)
+                px, py = self.to_px(xy[:, 0], xy[:, 1])
+                ctx.move_to(px[0], py[0])
+                for a, b in zip(px[1:], py[1:], strict=True):
+                    ctx.line_to(a, b)
+                ctx.close_path()
+        self._rgb(colour)
+        ctx.fill()
+        ctx.set_fill_rule(cairo.FILL_RULE_WINDING)
+
+    def _paint_mask(self, mask: np.ndarray, cell_mm: float, colour: Colour) -> None:
+        """Paint the True cells of a (rows, cols) mask (row 0 at the bottom) in one colour."""
+        rows, cols = mask.shape
+        if rows == 0 or cols == 0 or not mask.any():
+            return
+        r, g, b = colour[:3]
+        a = colour[3] if len(colour) == 4 else 1.0
+        img = np.zeros((rows, cols, 4), dtype=np.uint8)
+        on = mask[::-1]  # picture rows go down
+        # Cairo ARGB32 is premultiplied, native-endian: bytes B, G, R, A on little-endian.
+        img[on] = [round(b * a * 255), round(g * a * 255), round(r * a * 255), round(a * 255)]
+        surf = cairo.ImageSurface.create_for_data(
+            memoryview(np.ascontiguousarray(img)).cast("B"), cairo.FORMAT_ARGB32, cols, rows,
+            cols * 4,
+        )
+        ctx = self.ctx
+        ctx.save()
+        x0, y0 = self.to_px(0.0, rows * cell_mm)
+        ctx.translate(x0, y0)
+        ctx.scale(cell_mm * self.scale, cell_mm * self.scale)
+        ctx.set_source_surface(surf, 0, 0)
+        ctx.get_source().set_filter(cairo.FILTER_NEAREST)
+        ctx.rectangle(0, 0, cols, rows)
+        ctx.fill()
+        ctx.restore()
+
+    def _segments(self, segs_mm: np.ndarray, colour: Colour, width_px: float) -> None:
+        if len(segs_mm) == 0:
+            return
+        ax, ay = self.to_px(segs_mm[:, 0], segs_mm[:, 1])
+        bx, by = self.to_px(segs_mm[:, 2], segs_mm[:, 3])
+        ctx = self.ctx
+        for i in range(len(segs_mm)):
+            ctx.move_to(ax[i], ay[i])
+            ctx.line_to(bx[i], by[i])
+        self._rgb(colour)
+        ctx.set_line_width(width_px)
+        ctx.set_line_cap(cairo.LINE_CAP_SQUARE)
+        ctx.stroke()
+
+    def _door_label(self, door: Any) -> None:
+        """The door's name on the room side of the doorway (away from the corridor)."""
+        ctx = self.ctx
+        ctx.set_font_size(self.font_px)
+        ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_BOLD)
+        ext = ctx.text_extents(door.name)
+        mx, my = self.to_px(door.mid_mm[0], door.mid_mm[1])
+        # Room side: opposite the corridor normal; picture y is flipped.
+        nx, ny = -float(door.normal[0]), float(door.normal[1])
+        gap = 3.0 + max(1.5, self.scale * 100)
+        # Place the label's box so its nearest edge is ``gap`` away from the doorway.
+        cx = mx + nx * (gap + ext.width / 2)
+        cy = my + ny * (gap + self.font_px / 2)
+        tx = cx - ext.width / 2 - ext.x_bearing
+        ty = cy + self.font_px * 0.35
+        ctx.set_source_rgba(1, 1, 1, 0.75)
+        ctx.rectangle(tx + ext.x_bearing - 1, ty + ext.y_bearing - 1, ext.width + 2,
+                      ext.height + 2)
+        ctx.fill()
+        self._rgb(COLOURS["door_label"])
+        ctx.move_to(tx, ty)
+        ctx.show_text(door.name)
+        ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_NORMAL)
+
+    # ---------------------------------------------------------------- what the robot thinks
+    def draw_points(self, xy, weights=None, colour: Colour | None = None,
+                    size_px: int = 3, label: str | None = None) -> None:
+        """Points (e.g. particles, (N, 2) mm) as dots; darker where ``weights`` are higher.
+
+        Vectorised: points are binned into pixels and painted as one image.
+        """
+        pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        if pts.shape[0] == 0:
+            return
+        colour = colour or COLOURS["particles"]
+        px, py = self.to_px(pts[:, 0], pts[:, 1])
+        ix = np.floor(px).astype(np.int64)
+        iy = np.floor(py).astype(np.int64)
+        ok = (ix >= 0) & (ix < self.width_px) & (iy >= 0) & (iy < self.height_px)
+        w = np.ones(pts.shape[0]) if weights is None else np.asarray(weights, float).ravel()
+        acc = np.bincount(iy[ok] * self.width_px + ix[ok], weights=w[ok],
+                          minlength=self.width_px * self.height_px)
+        acc = acc.reshape(self.height_px, self.width_px)
+        if acc.max() <= 0:
+            return
+        alpha = (acc > 0) * 0.35 + 0.65 * np.sqrt(acc / acc.max())
+        if size_px > 1:
+            alpha = ndimage.maximum_filter(alpha, size=size_px)
+        alpha = np.clip(alpha, 0, 1)
+        r, g, b = colour[:3]
+        img = np.empty((self.height_px, self.width_px, 4), dtype=np.uint8)
+        img[..., 0] = np.round(b * alpha * 255)
+        img[..., 1] = np.round(g * alpha * 255)
+        img[..., 2] = np.round(r * alpha * 255)
+        img[..., 3] = np.round(alpha * 255)
+        surf = cairo.ImageSurface.create_for_data(memoryview(img).cast("B"),
+                                                  cairo.FORMAT_ARGB32, self.width_px,
+                                                  self.height_px, self.width_px * 4)
+        self.ctx.set_source_surface(surf, 0, 0)
+        self.ctx.paint()
+        if label:
+            self._add_legend(label, colour, "dot")
+
+    def draw_path(self, xy, colour: Colour | None = None, width: float = 2.5,
+                  label: str | None = None) -> None:
+        """A polyline through (N, 2) map points (mm)."""
+        pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        if pts.shape[0] < 2:
+            return
+        colour = colour or COLOURS["path"]
+        px, py = self.to_px(pts[:, 0], pts[:, 1])
+        ctx = self.ctx
+        ctx.move_to(px[0], py[0])
+        for a, b in zip(px[1:], py[1:], strict=True):
+            ctx.line_to(a, b)
+        self._rgb(colour)
+        ctx.set_line_width(width)
+        ctx.set_line_join(cairo.LINE_JOIN_ROUND)
+        ctx.set_line_cap(cairo.LINE_CAP_ROUND)
+        ctx.stroke()
+        if label:
+            self._add_legend(label, colour, "line")
+
+    def draw_pose(self, pose: Any, colour: Colour | None = None, radius_mm: float = 250.0,
+                  label: str | None = None) -> None:
+        """The robot as a circle of ``radius_mm`` with a heading line (clockwise from map up)."""
+        colour = colour or COLOURS["pose"]
+        x, y, h = _pose_xyh(pose)
+        cx, cy = self.to_px(x, y)
+        r = max(radius_mm * self.scale, 4.0)
+        ctx = self.ctx
+        self._rgb(colour)
+        ctx.set_line_width(2.0)
+        ctx.arc(cx, cy, r, 0, 2 * math.pi)
+        ctx.stroke()
+        ctx.move_to(cx, cy)
+        ctx.line_to(cx + math.sin(h) * r * 1.6, cy - math.cos(h) * r * 1.6)
+        ctx.stroke()
+        if label:
+            self._add_legend(label, colour, "pose")
+
+    def draw_rays(self, pose: Any, scan: Any, colour: Colour | None = None,
+                  lidar_offset_mm: float = 0.0, lines: bool = True,
+                  label: str | None = None) -> None:
+        """A lidar scan seen from ``pose``: beams (thin) to their endpoints (dots), valid only."""
+        colour = colour or COLOURS["rays"]
+        x, y, h = _pose_xyh(pose)
+        lx = x + lidar_offset_mm * math.sin(h)
+        ly = y + lidar_offset_mm * math.cos(h)
+        ang = np.asarray(scan.angles_deg, dtype=np.float64)
+        rng = np.asarray(scan.ranges_mm, dtype=np.float64)
+        valid = np.asarray(getattr(scan, "valid", np.ones(ang.shape, bool)), dtype=bool)
+        if valid.shape != ang.shape:
+            valid = rng > 0
+        a = h + np.radians(ang[valid])
+        ex = lx + rng[valid] * np.sin(a)
+        ey = ly + rng[valid] * np.cos(a)
+        sx, sy = self.to_px(lx, ly)
+        px, py = self.to_px(ex, ey)
+        ctx = self.ctx
+        if lines:
+            c = colour[:3]
+            ctx.set_source_rgba(c[0], c[1], c[2], 0.25)
+            ctx.set_line_width(0.6)
+            for a_, b_ in zip(px, py, strict=True):
+                ctx.move_to(sx, sy)
+                ctx.line_to(a_, b_)
+            ctx.stroke()
+        self._rgb(colour)
+        for a_, b_ in zip(px, py, strict=True):
+            ctx.rectangle(a_ - 1.2, b_ - 1.2, 2.4, 2.4)
+        ctx.fill()
+        if label:
+            self._add_legend(label, colour, "dot")
+
+    def draw_text(self, x_mm: float, y_mm: float, text: str, colour: Colour | None = None,
+                  size_px: float | None = None) -> None:
+        """Text with its left baseline at a map point."""
+        px, py = self.to_px(x_mm, y_mm)
+        self.ctx.set_font_size(size_px or self.font_px)
+        self._rgb(colour or COLOURS["text"])
+        self.ctx.move_to(px, py)
+        self.ctx.show_text(text)
+
+    # ---------------------------------------------------------------- furniture
+    def draw_title(self, text: str, subtitle: str | None = None) -> None:
+        """The title (and an optional smaller line) in the header band."""
+        ctx = self.ctx
+        ctx.set_source_rgb(1, 1, 1)
+        ctx.rectangle(0, 0, self.width_px, self.header_px)
+        ctx.fill()
+        ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_BOLD)
+        ctx.set_font_size(min(18.0, self.header_px * 0.45))
+        self._rgb(COLOURS["text"])
+        ctx.move_to(10, self.header_px * 0.6)
+        ctx.show_text(text)
+        ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_NORMAL)
+        if subtitle:
+            ctx.set_font_size(min(12.0, self.header_px * 0.3))
+            ctx.move_to(10, self.header_px * 0.92)
+            ctx.show_text(subtitle)
+
+    def _add_legend(self, label: str, colour: Colour, kind: str) -> None:
+        if all(item[0] != label for item in self._legend):
+            self._legend.append((label, colour, kind))
+
+    def draw_legend(self, items: Iterable[tuple[str, Colour] | tuple[str, Colour, str]]
+                    | None = None) -> None:
+        """A legend in the footer: ``(label, colour[, kind])`` items, kind line/thick/dot/box/
+        pose; without items, what the draw calls so far registered."""
+        entries: list[tuple[str, Colour, str]] = list(self._legend)
+        for item in items or []:
+            kind = item[2] if len(item) > 2 else "line"  # type: ignore[misc]
+            if all(e[0] != item[0] for e in entries):
+                entries.append((item[0], item[1], kind))
+        if not entries:
+            return
+        ctx = self.ctx
+        fs = 12.0
+        ctx.set_font_size(fs)
+        row_h = fs + 6
+        top = self.height_px - self.footer_px + 8
+        left = 200.0
+        per_col = max(1, int((self.footer_px - 12) // row_h))
+        col_w = 0.0
+        x = left
+        for i, (label, colour, kind) in enumerate(entries):
+            if i and i % per_col == 0:
+                x += col_w + 24
+                col_w = 0.0
+            y = top + (i % per_col) * row_h + row_h / 2
+            self._legend_symbol(x, y, colour, kind)
+            self._rgb(COLOURS["text"])
+            ctx.move_to(x + 26, y + fs * 0.35)
+            ctx.show_text(label)
+            col_w = max(col_w, 26 + ctx.text_extents(label).x_advance)
+
+    def _legend_symbol(self, x: float, y: float, colour: Colour, kind: str) -> None:
+        ctx = self.ctx
+        self._rgb(colour)
+        if kind in ("line", "thick"):
+            ctx.set_line_width(4.0 if kind == "thick" else 2.0)
+            ctx.set_line_cap(cairo.LINE_CAP_BUTT)
+            ctx.move_to(x, y)
+            ctx.line_to(x + 20, y)
+            ctx.stroke()
+        elif kind == "box":
+            ctx.rectangle(x + 4, y - 6, 12, 12)
+            ctx.fill()
+        elif kind == "pose":
+            ctx.set_line_width(2.0)
+            ctx.arc(x + 10, y, 6, 0, 2 * math.pi)
+            ctx.stroke()
+            ctx.move_to(x + 10, y)
+            ctx.line_to(x + 10, y - 10)
+            ctx.stroke()
+        else:
+            ctx.arc(x + 10, y, 3.5, 0, 2 * math.pi)
+            ctx.fill()
+
+    def draw_scale_bar(self, length_m: float | None = None) -> None:
+        """A scale bar in the footer's left corner (a round length of about 150 px)."""
+        if length_m is None:
+            target = 150.0 / (self.scale * 1000.0)
+            length_m = min((c for c in (1, 2, 5, 10, 20, 50, 100) if c >= target * 0.6),
+                           default=100)
+        px_len = length_m * 1000.0 * self.scale
+        ctx = self.ctx
+        x0 = 15.0
+        y0 = self.height_px - self.footer_px / 2
+        ctx.set_line_width(1.0)
+        halves = 2
+        for i in range(halves):
+            ctx.rectangle(x0 + i * px_len / halves, y0, px_len / halves, 6)
+            if i % 2 == 0:
+                ctx.set_source_rgb(0, 0, 0)
+                ctx.fill_preserve()
+            ctx.set_source_rgb(0, 0, 0)
+            ctx.stroke()
+        ctx.set_font_size(12.0)
+        ctx.move_to(x0, y0 - 5)
+        ctx.show_text("0")
+        label = f"{length_m:g} m"
+        ext = ctx.text_extents(label)
+        ctx.move_to(x0 + px_len - ext.width / 2, y0 - 5)
+        ctx.show_text(label)
+
+    def draw_north_arrow(self) -> None:
+        """An arrow labelled "N / map up" in the footer's right corner (heading 0 = up)."""
+        ctx = self.ctx
+        cx = self.width_px - 45.0
+        base = self.height_px - 14.0
+        tip = self.height_px - self.footer_px + 22.0
+        ctx.set_source_rgb(0, 0, 0)
+        ctx.set_line_width(2.5)
+        ctx.move_to(cx, base)
+        ctx.line_to(cx, tip + 8)
+        ctx.stroke()
+        ctx.move_to(cx, tip)
+        ctx.line_to(cx - 7, tip + 14)
+        ctx.line_to(cx + 7, tip + 14)
+        ctx.close_path()
+        ctx.fill()
+        ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_BOLD)
+        ctx.set_font_size(12.0)
+        label = "N / map up"
+        ext = ctx.text_extents(label)
+        ctx.move_to(min(cx - ext.width / 2, self.width_px - ext.width - 4), tip - 5)
+        ctx.show_text(label)
+        ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_NORMAL)
+
+    def finish(self) -> None:
+        """Footer furniture: scale bar, legend and up arrow."""
+        self.draw_scale_bar()
+        self.draw_legend()
+        self.draw_north_arrow()
+
+    # ---------------------------------------------------------------- output
+    def png_bytes(self) -> bytes:
+        """The picture as PNG bytes (for the web page)."""
+        import io
+
+        buf = io.BytesIO()
+        self.surface.flush()
+        self.surface.write_to_png(buf)
+        return buf.getvalue()
+
+    def save_png(self, path: str | os.PathLike[str]) -> Path:
+        """Write the picture, replacing ``path`` atomically (temp file + ``os.replace``)."""
+        dest = Path(path)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                self.surface.flush()
+                self.surface.write_to_png(f)
+            os.replace(tmp, dest)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return dest
+
+
+def _pose_xyh(pose: Any) -> tuple[float, float, float]:
+    """``(x_mm, y_mm, heading_rad)`` of a Pose or a ``[x, y, heading_rad]`` sequence."""
+    if hasattr(pose, "x_mm"):
+        return float(pose.x_mm), float(pose.y_mm), float(pose.heading_rad)
+    seq: Sequence[float] = pose
+    return float(seq[0]), float(seq[1]), float(seq[2])
+
+
+def render_map(bmap: Any, scale_px_per_m: float = 20.0, grid: bool = False,
+               labels: bool = True, title: str | None = None) -> MapView:
+    """The standard map picture: title, map, labels, scale bar, legend and up arrow."""
+    name = Path(bmap.source).name
+    view = MapView.for_map(bmap, scale_px_per_m)
+    view.draw_title(
+        title or f"{name} — {bmap.width_mm / 1000:.1f} m × {bmap.height_mm / 1000:.1f} m",
+        f"{len(bmap.doors)} doorways, labelled on the room side · corridor white · "
+        f"map frame: origin lower-left, x right, y up",
+    )
+    view.draw_map(bmap, grid=grid, labels=labels)
+    view.finish()
+    return view
