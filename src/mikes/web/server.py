@@ -1,0 +1,314 @@
+"""The web page and its JSON API, on the standard library's ``ThreadingHTTPServer``.
+
+The server only talks to a :class:`WebBackend` (the daemon implements it); it owns no robot
+state. It binds ``WebParams.host`` (127.0.0.1 unless configured otherwise).
+
+JSON API
+========
+
+All answers are JSON (``Content-Type: application/json``) except the page, its static files and
+``/map.png``. Errors are ``{"error": "<one line naming the problem>"}`` with a 4xx status.
+Commands carry the token of ``web.token`` in the header ``X-Mikes-Token``; a missing token gets
+401, a wrong one 403. ``GET`` of status, doors and the map needs the token only when
+``web.public_status`` is false. ``POST /api/stop`` needs no token while ``web.open_stop`` is true
+(anyone may stop the robot).
+
+``GET /api/status``
+    The robot's state::
+
+        {"mode": "driving", "reason": "", "autopilot": true,
+         "pose": {"x_mm": 5230, "y_mm": 8120, "heading_deg": 91.5, "source": "mcl"},
+         "localized": true, "spread_mm": 21.0, "spread_deg": 0.8,
+         "goal": "I17", "queue": ["I17", "wc"], "arrived": ["H3"],
+         "distance_to_goal_mm": 4210, "remaining_mm": 5020, "eta_s": 17.5,
+         "plan_error": "", "links": {"base": "ok", "lidar": "ok"},
+         "true_pose": {...} (simulation only), "errors": ["..."], "uptime_s": 81.2}
+
+``GET /api/doors``
+    The map's doors in the map's order:
+    ``{"doors": [{"name": "I17", "label": "I17", "x_mm": 5230, "y_mm": 8120, "glass": false}]}``.
+
+``GET /map.png``
+    The newest live picture (PNG); 503 while none has been drawn yet (or ``show_gui`` is false).
+
+``POST /api/goal`` with ``{"doors": ["I17", "wc"]}``
+    Replace the goal queue: visit the doors in this order. 200 ``{"ok": true, "queue": [...]}``;
+    an unknown door → 404 naming it; bad JSON or not a non-empty list of names → 400.
+
+``POST /api/stop``
+    Stop the motors now and clear the goal queue. 200 ``{"ok": true}``.
+
+``POST /api/teleop`` with ``{"command": "forward"|"backward"|"left"|"right"|"stop"}`` or
+``{"autopilot": true|false}``
+    Drive by hand (switches the autopilot off) or switch the autopilot; the safety stop still
+    applies. 200 ``{"ok": true, "autopilot": false}``; anything else → 400.
+
+The page itself is ``GET /`` (``static/index.html``) with ``/static/app.js`` and
+``/static/style.css``: no framework, no CDN.
+"""
+
+from __future__ import annotations
+
+import hmac
+import json
+import logging
+import threading
+from http import HTTPStatus
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+from typing import Any, Protocol
+
+from mikes.errors import MikesError
+from mikes.params import WebParams
+
+log = logging.getLogger(__name__)
+
+STATIC_DIR = Path(__file__).with_name("static")
+MAX_BODY_BYTES = 64 * 1024
+TOKEN_HEADER = "X-Mikes-Token"
+_CONTENT_TYPES = {
+    ".html": "text/html; charset=utf-8",
+    ".js": "text/javascript; charset=utf-8",
+    ".css": "text/css; charset=utf-8",
+    ".png": "image/png",
+    ".svg": "image/svg+xml",
+}
+TELEOP_COMMANDS = ("forward", "backward", "left", "right", "stop")
+
+
+class WebBackend(Protocol):
+    """What the web server needs from the daemon."""
+
+    def status(self) -> dict[str, Any]: ...
+
+    def doors(self) -> list[dict[str, Any]]: ...
+
+    def map_png(self) -> bytes | None: ...
+
+    def set_goals(self, doors: list[str]) -> list[str]:
+        """Queue the doors (raises a MikesError whose message names an unknown door)."""
+        ...
+
+    def stop(self) -> None: ...
+
+    def teleop(self, command: str | None, autopilot: bool | None) -> bool:
+        """Apply a keyboard-like command or an autopilot switch; return the autopilot flag."""
+        ...
+
+
+class RequestError(Exception):
+    """A bad request: HTTP status and a one-line message."""
+
+    def __init__(self, status: HTTPStatus, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+def make_server(params: WebParams, backend: WebBackend, port: int | None = None
+                ) -> ThreadingHTTPServer:
+    """Bind the server (``port`` overrides the config, 0 picks a free port)."""
+    handler = _make_handler(params, backend)
+    server = ThreadingHTTPServer((params.host, params.port if port is None else port), handler)
+    server.daemon_threads = True
+    return server
+
+
+class WebServerThread(threading.Thread):
+    """Serves until :meth:`stop`; the bound address is known once constructed."""
+
+    def __init__(self, params: WebParams, backend: WebBackend, port: int | None = None) -> None:
+        super().__init__(name="web", daemon=True)
+        self.server = make_server(params, backend, port)
+        host, bound_port = self.server.server_address[:2]
+        self.url = f"http://{host}:{bound_port}/"
+
+    def run(self) -> None:
+        self.server.serve_forever(poll_interval=0.2)
+
+    def stop(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+
+
+def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPRequestHandler]:
+    class Handler(BaseHTTPRequestHandler):
+        server_version = "mikes/0.1"
+        protocol_version = "HTTP/1.1"
+
+        def log_message(self, fmt: str, *args: Any) -> None:  # route to logging, not stderr
+            log.debug("%s %s", self.address_string(), fmt % args)
+
+        # -- dispatch ------------------------------------------------------------------------
+        def do_GET(self) -> None:  # noqa: N802 - the standard library's name
+            self._dispatch("GET")
+
+        def do_POST(self) -> None:  # noqa: N802
+            self._dispatch("POST")
+
+        def do_PUT(self) -> None:  # noqa: N802
+            self._dispatch("PUT")
+
+        def do_DELETE(self) -> None:  # noqa: N802
+            self._dispatch("DELETE")
+
+        def _dispatch(self, method: str) -> None:
+            path = self.path.split("?", 1)[0].split("#", 1)[0]
+            routes = {
+                ("GET", "/"): self._page,
+                ("GET", "/index.html"): self._page,
+                ("GET", "/api/status"): self._status,
+                ("GET", "/api/doors"): self._doors,
+                ("GET", "/map.png"): self._map,
+                ("POST", "/api/goal"): self._goal,
+                ("POST", "/api/stop"): self._stop,
+                ("POST", "/api/teleop"): self._teleop,
+            }
+            try:
+                route = routes.get((method, path))
+                if route is None and method == "GET" and path.startswith("/static/"):
+                    self._static(path[len("/static/"):])
+                    return
+                if route is None:
+                    if any(p == path for (_, p) in routes):
+                        raise RequestError(HTTPStatus.METHOD_NOT_ALLOWED,
+                                           f"{method} is not allowed on {path}")
+                    raise RequestError(HTTPStatus.NOT_FOUND, f"no such page: {path}")
+                route()
+            except RequestError as exc:
+                self._drain_body()
+                self._json(exc.status, {"error": str(exc)})
+            except MikesError as exc:
+                self._json(HTTPStatus.BAD_REQUEST, {"error": str(exc)})
+            except Exception:  # a bug in a backend call: answer, log, keep serving
+                log.exception("web request %s %s failed", method, path)
+                self._json(HTTPStatus.INTERNAL_SERVER_ERROR, {"error": "internal error"})
+
+        # -- helpers -------------------------------------------------------------------------
+        def _send(self, status: HTTPStatus, body: bytes, content_type: str,
+                  cache: bool = False) -> None:
+            self.send_response(status)
+            self.send_header("Content-Type", content_type)
+            self.send_header("Content-Length", str(len(body)))
+            if not cache:
+                self.send_header("Cache-Control", "no-store")
+            self.end_headers()
+            if self.command != "HEAD":
+                self.wfile.write(body)
+
+        def _json(self, status: HTTPStatus, payload: Any) -> None:
+            body = json.dumps(payload, ensure_ascii=False, allow_nan=False).encode("utf-8")
+            self._send(status, body, "application/json; charset=utf-8")
+
+        def _check_token(self) -> None:
+            given = self.headers.get(TOKEN_HEADER)
+            if given is None:
+                raise RequestError(HTTPStatus.UNAUTHORIZED,
+                                   f"this needs the token in the header {TOKEN_HEADER}")
+            if not hmac.compare_digest(given.encode("utf-8"), params.token.encode("utf-8")):
+                raise RequestError(HTTPStatus.FORBIDDEN, "wrong token")
+
+        def _check_read(self) -> None:
+            if not params.public_status:
+                self._check_token()
+
+        def _drain_body(self) -> None:
+            length = self.headers.get("Content-Length")
+            try:
+                n = int(length) if length else 0
+            except ValueError:
+                n = 0
+            if 0 < n <= MAX_BODY_BYTES and not getattr(self, "_body_read", False):
+                self._body_read = True
+                self.rfile.read(n)
+            elif n > MAX_BODY_BYTES:
+                self.close_connection = True
+
+        def _body_json(self) -> Any:
+            length = self.headers.get("Content-Length")
+            try:
+                n = int(length) if length is not None else 0
+            except ValueError:
+                raise RequestError(HTTPStatus.BAD_REQUEST, "bad Content-Length") from None
+            if n > MAX_BODY_BYTES:
+                raise RequestError(HTTPStatus.REQUEST_ENTITY_TOO_LARGE,
+                                   f"request body over {MAX_BODY_BYTES} bytes")
+            raw = self.rfile.read(n) if n > 0 else b""
+            self._body_read = True
+            if not raw.strip():
+                raise RequestError(HTTPStatus.BAD_REQUEST, "the request needs a JSON body")
+            try:
+                return json.loads(raw.decode("utf-8"))
+            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+                raise RequestError(HTTPStatus.BAD_REQUEST, f"body is not valid JSON: {exc}") \
+                    from None
+
+        # -- routes --------------------------------------------------------------------------
+        def _page(self) -> None:
+            self._static("index.html")
+
+        def _static(self, name: str) -> None:
+            target = (STATIC_DIR / name).resolve()
+            if STATIC_DIR.resolve() not in target.parents or not target.is_file():
+                raise RequestError(HTTPStatus.NOT_FOUND, f"no such file: {name}")
+            kind = _CONTENT_TYPES.get(target.suffix, "application/octet-stream")
+            self._send(HTTPStatus.OK, target.read_bytes(), kind)
+
+        def _status(self) -> None:
+            self._check_read()
+            self._json(HTTPStatus.OK, backend.status())
+
+        def _doors(self) -> None:
+            self._check_read()
+            self._json(HTTPStatus.OK, {"doors": backend.doors()})
+
+        def _map(self) -> None:
+            self._check_read()
+            png = backend.map_png()
+            if png is None:
+                raise RequestError(HTTPStatus.SERVICE_UNAVAILABLE, "no picture drawn yet")
+            self._send(HTTPStatus.OK, png, "image/png")
+
+        def _goal(self) -> None:
+            self._check_token()
+            body = self._body_json()
+            doors = body.get("doors") if isinstance(body, dict) else None
+            if (not isinstance(doors, list) or not doors
+                    or not all(isinstance(d, str) and d.strip() for d in doors)):
+                raise RequestError(HTTPStatus.BAD_REQUEST,
+                                   'expected {"doors": ["NAME", ...]} with at least one name')
+            try:
+                queue = backend.set_goals([d.strip() for d in doors])
+            except MikesError as exc:
+                raise RequestError(HTTPStatus.NOT_FOUND, str(exc)) from None
+            self._json(HTTPStatus.OK, {"ok": True, "queue": queue})
+
+        def _stop(self) -> None:
+            if not params.open_stop:
+                self._check_token()
+            self._drain_body()
+            backend.stop()
+            self._json(HTTPStatus.OK, {"ok": True})
+
+        def _teleop(self) -> None:
+            self._check_token()
+            body = self._body_json()
+            if not isinstance(body, dict):
+                raise RequestError(HTTPStatus.BAD_REQUEST, "expected a JSON object")
+            command = body.get("command")
+            autopilot = body.get("autopilot")
+            unknown = set(body) - {"command", "autopilot"}
+            if unknown:
+                raise RequestError(HTTPStatus.BAD_REQUEST,
+                                   f"unknown field(s): {', '.join(sorted(unknown))}")
+            if command is None and autopilot is None:
+                raise RequestError(HTTPStatus.BAD_REQUEST, 'expected "command" or "autopilot"')
+            if command is not None and command not in TELEOP_COMMANDS:
+                raise RequestError(HTTPStatus.BAD_REQUEST,
+                                   f"unknown command {command!r}; use one of "
+                                   + ", ".join(TELEOP_COMMANDS))
+            if autopilot is not None and not isinstance(autopilot, bool):
+                raise RequestError(HTTPStatus.BAD_REQUEST, '"autopilot" must be true or false')
+            state = backend.teleop(command, autopilot)
+            self._json(HTTPStatus.OK, {"ok": True, "autopilot": state})
+
+    return Handler

@@ -1,0 +1,108 @@
+"""Pure pieces of the daemon: state cells, the safety rule, distances along a path, motors."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from mikes.config import ConfigError, config_from_dict
+from mikes.daemon import Motors, remaining_along, safety_reason
+from mikes.geometry import Pose
+from mikes.params import SafetyParams
+from mikes.records import Stop, Velocity
+from mikes.state import Cell, Plan, SharedState, Trajectory
+
+S = SafetyParams()
+
+
+def fresh(**kw):
+    args = dict(scan_t_s=9.95, base_t_s=9.99, lidar_up=True, base_up=True)
+    args.update(kw)
+    return safety_reason(10.0, S, **args)
+
+
+def test_fresh_data_is_safe():
+    assert fresh() is None
+
+
+@pytest.mark.parametrize("kw, words", [
+    ({"scan_t_s": 9.6}, "lidar scan too old"),
+    ({"scan_t_s": None}, "no lidar scan"),
+    ({"lidar_up": False}, "lidar link down"),
+    ({"base_t_s": 9.7}, "base link stale"),
+    ({"base_t_s": None}, "no status"),
+    ({"base_up": False}, "base link down"),
+])
+def test_stale_or_missing_data_stops(kw, words):
+    assert words in fresh(**kw)
+
+
+def test_scan_age_threshold_is_the_config_value():
+    assert fresh(scan_t_s=10.0 - 0.299) is None
+    assert fresh(scan_t_s=10.0 - 0.301) is not None
+
+
+def test_safety_thresholds_cannot_be_switched_off():
+    for key, value in (("scan_max_age_ms", 0), ("scan_max_age_ms", 1e9),
+                       ("base_max_age_ms", -1), ("check_period_ms", 10000)):
+        with pytest.raises(ConfigError):
+            config_from_dict({"safety": {key: value}})
+
+
+def test_remaining_along_path():
+    path = np.array([[0.0, 0.0], [1000.0, 0.0], [1000.0, 1000.0]])
+    assert remaining_along(path, 0.0, 0.0) == pytest.approx(2000.0)
+    assert remaining_along(path, 500.0, 100.0) == pytest.approx(100.0 + 500.0 + 1000.0)
+    assert remaining_along(path, 1000.0, 1000.0) == pytest.approx(0.0)
+
+
+def test_cell_copy_out_and_wait():
+    cell = Cell(Plan())
+    value, version = cell.get_versioned()
+    done = threading.Event()
+
+    def writer():
+        cell.update(queue=("I17",))
+        done.set()
+
+    threading.Timer(0.05, writer).start()
+    new, v2 = cell.wait_newer(version, 5.0)
+    assert v2 > version and new.queue == ("I17",)
+    assert value.queue == ()  # the old copy is untouched
+
+
+def test_goal_queue_versions():
+    st = SharedState(Pose(0, 0, 0))
+    a = st.set_goals(["I17"], 1.0)
+    b = st.set_goals(["I17"], 2.0)
+    assert b.version == a.version + 1 and b.queue == ("I17",)
+
+
+def test_trajectory_is_bounded_and_thinned():
+    tr = Trajectory(max_points=10, min_step_mm=50)
+    for i in range(100):
+        tr.add(i * 10.0, 0.0)  # 10 mm steps: every 5th kept
+    arr = tr.array()
+    assert len(arr) == 10 and arr.shape == (10, 2)
+    assert np.all(np.diff(arr[:, 0]) >= 50)
+
+
+class FakeLink:
+    def __init__(self):
+        self.sent = []
+
+    def send(self, cmd):
+        self.sent.append(cmd)
+        return True
+
+
+def test_motors_gate_sends_stop_then_nothing():
+    link = FakeLink()
+    m = Motors(link)
+    assert m.send(Velocity(100, 100))
+    m.shutdown()
+    m.shutdown()
+    assert not m.send(Velocity(100, 100))
+    assert link.sent == [Velocity(100, 100), Stop()]

@@ -1,0 +1,92 @@
+"""Keyboard teleop: key decoding and mapping (pure), raw-mode restore through a pty."""
+
+from __future__ import annotations
+
+import os
+import pty
+import termios
+import threading
+import time
+
+from mikes.params import DaemonParams
+from mikes.teleop import RawTerminal, TeleopAction, TeleopThread, decode_keys, key_action
+
+P = DaemonParams(teleop_speed_dps=200, teleop_turn_dps=100)
+
+
+def test_decode_arrows_letters_space_and_esc():
+    data = b"\x1b[A\x1b[B\x1b[C\x1b[D\x1bOAw \x1b"
+    assert decode_keys(data) == ["up", "down", "right", "left", "up", "w", "space", "esc"]
+
+
+def test_decode_skips_other_escape_sequences():
+    assert decode_keys(b"\x1b[15~q") == ["q"]  # F5, then q
+
+
+def test_key_mapping():
+    assert key_action("up", P) == TeleopAction("drive", 200, 200)
+    assert key_action("w", P) == TeleopAction("drive", 200, 200)
+    assert key_action("down", P) == TeleopAction("drive", -200, -200)
+    assert key_action("s", P) == TeleopAction("drive", -200, -200)
+    # heading grows clockwise: turning right drives the left wheel forward
+    assert key_action("right", P) == TeleopAction("drive", 100, -100)
+    assert key_action("d", P) == TeleopAction("drive", 100, -100)
+    assert key_action("left", P) == TeleopAction("drive", -100, 100)
+    assert key_action("space", P) == TeleopAction("stop")
+    assert key_action("a", P) == TeleopAction("autopilot")
+    assert key_action("q", P) == TeleopAction("quit")
+    assert key_action("esc", P) == TeleopAction("quit")
+    assert key_action("x", P) is None
+
+
+def test_raw_terminal_is_restored():
+    master, slave = pty.openpty()
+    try:
+        before = termios.tcgetattr(slave)
+        term = RawTerminal(slave)
+        assert term.enter()
+        during = termios.tcgetattr(slave)
+        assert during[3] & termios.ICANON == 0 and during[3] & termios.ECHO == 0
+        term.restore()
+        term.restore()  # idempotent
+        assert termios.tcgetattr(slave) == before
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_not_a_terminal_changes_nothing():
+    r, w = os.pipe()
+    try:
+        assert RawTerminal(r).enter() is False
+    finally:
+        os.close(r)
+        os.close(w)
+
+
+def test_thread_reads_keys_from_a_pty_and_restores_it():
+    master, slave = pty.openpty()
+    before = termios.tcgetattr(slave)
+    actions: list[TeleopAction] = []
+    got = threading.Event()
+
+    def on_action(a):
+        actions.append(a)
+        if a.kind == "quit":
+            got.set()
+
+    t = TeleopThread(slave, P, on_action)
+    try:
+        t.start()
+        deadline = time.monotonic() + 5
+        while termios.tcgetattr(slave)[3] & termios.ICANON and time.monotonic() < deadline:
+            time.sleep(0.01)
+        os.write(master, b"w\x1b[C q")
+        assert got.wait(5)
+        t.stop()
+        t.join(5)
+        assert [a.kind for a in actions] == ["drive", "drive", "stop", "quit"]
+        assert termios.tcgetattr(slave) == before
+    finally:
+        os.close(master)
+        os.close(slave)

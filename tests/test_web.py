@@ -1,0 +1,194 @@
+"""The web server and JSON API against a fake backend (no robot, no daemon)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import urllib.error
+import urllib.request
+
+import pytest
+
+from mikes.errors import MikesError
+from mikes.params import WebParams
+from mikes.web.server import WebServerThread
+
+TOKEN = "s3cret"
+
+
+class FakeBackend:
+    def __init__(self) -> None:
+        self.goals: list[list[str]] = []
+        self.stops = 0
+        self.teleops: list[tuple] = []
+        self.autopilot = True
+
+    def status(self):
+        return {"mode": "idle", "queue": [], "goal": None}
+
+    def doors(self):
+        return [{"name": "I17", "label": "I17", "x_mm": 1.0, "y_mm": 2.0, "glass": False},
+                {"name": "wc", "label": "wc", "x_mm": 3.0, "y_mm": 4.0, "glass": True}]
+
+    def map_png(self):
+        return b"\x89PNG fake"
+
+    def set_goals(self, doors):
+        for d in doors:
+            if d not in ("I17", "wc"):
+                raise MikesError(f"unknown door {d!r}; close names: I17")
+        self.goals.append(doors)
+        return doors
+
+    def stop(self):
+        self.stops += 1
+
+    def teleop(self, command, autopilot):
+        self.teleops.append((command, autopilot))
+        if autopilot is not None:
+            self.autopilot = autopilot
+        return self.autopilot
+
+
+@pytest.fixture
+def server():
+    backend = FakeBackend()
+    params = WebParams(token=TOKEN)
+    thread = WebServerThread(params, backend, port=0)
+    thread.start()
+    yield thread.url.rstrip("/"), backend
+    thread.stop()
+
+
+def call(url, path, body=None, token=None, method=None, raw=None):
+    data = raw if raw is not None else (json.dumps(body).encode() if body is not None else None)
+    req = urllib.request.Request(url + path, data=data, method=method)
+    if token is not None:
+        req.add_header("X-Mikes-Token", token)
+    if data is not None:
+        req.add_header("Content-Type", "application/json")
+    try:
+        with urllib.request.urlopen(req, timeout=5) as r:
+            return r.status, r.headers.get("Content-Type"), r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, e.headers.get("Content-Type"), e.read()
+
+
+def test_binds_localhost_by_default():
+    assert WebParams().host == "127.0.0.1"
+    thread = WebServerThread(WebParams(), FakeBackend(), port=0)
+    try:
+        assert thread.server.server_address[0] == "127.0.0.1"
+    finally:
+        thread.server.server_close()
+
+
+def test_page_and_static_files(server):
+    url, _ = server
+    status, kind, body = call(url, "/")
+    assert status == 200 and kind.startswith("text/html")
+    assert b'id="stop"' in body and b"/static/app.js" in body
+    for name, kind_prefix in (("app.js", "text/javascript"), ("style.css", "text/css")):
+        status, kind, _ = call(url, "/static/" + name)
+        assert status == 200 and kind.startswith(kind_prefix)
+    status, _, body = call(url, "/static/../server.py")
+    assert status == 404
+
+
+def test_status_doors_map_are_public(server):
+    url, _ = server
+    status, _, body = call(url, "/api/status")
+    assert status == 200 and json.loads(body)["mode"] == "idle"
+    status, _, body = call(url, "/api/doors")
+    assert [d["name"] for d in json.loads(body)["doors"]] == ["I17", "wc"]
+    status, kind, body = call(url, "/map.png")
+    assert status == 200 and kind == "image/png" and body.startswith(b"\x89PNG")
+
+
+def test_status_needs_token_when_not_public():
+    thread = WebServerThread(WebParams(token=TOKEN, public_status=False), FakeBackend(), port=0)
+    thread.start()
+    try:
+        url = thread.url.rstrip("/")
+        assert call(url, "/api/status")[0] == 401
+        assert call(url, "/api/status", token=TOKEN)[0] == 200
+    finally:
+        thread.stop()
+
+
+def test_goal_needs_the_token(server):
+    url, backend = server
+    status, _, body = call(url, "/api/goal", {"doors": ["I17"]})
+    assert status == 401 and "X-Mikes-Token" in json.loads(body)["error"]
+    status, _, body = call(url, "/api/goal", {"doors": ["I17"]}, token="wrong")
+    assert status == 403
+    status, _, body = call(url, "/api/goal", {"doors": ["I17", "wc"]}, token=TOKEN)
+    assert status == 200 and json.loads(body) == {"ok": True, "queue": ["I17", "wc"]}
+    assert backend.goals == [["I17", "wc"]]
+
+
+def test_bad_goal_requests(server):
+    url, backend = server
+    status, _, body = call(url, "/api/goal", {"doors": ["I99"]}, token=TOKEN)
+    assert status == 404 and "I99" in json.loads(body)["error"]
+    status, _, body = call(url, "/api/goal", raw=b"{not json", token=TOKEN)
+    assert status == 400 and "JSON" in json.loads(body)["error"]
+    for bad in ({"doors": []}, {"doors": "I17"}, {"door": ["I17"]}, [1, 2], {"doors": [3]}):
+        status, kind, body = call(url, "/api/goal", bad, token=TOKEN)
+        assert status == 400, bad
+        assert kind.startswith("application/json") and json.loads(body)["error"]
+    assert backend.goals == []
+
+
+def test_unknown_route_and_method(server):
+    url, _ = server
+    status, _, body = call(url, "/api/nothing")
+    assert status == 404 and json.loads(body)["error"]
+    status, _, body = call(url, "/api/goal", method="GET")
+    assert status == 405
+
+
+def test_stop_is_open_by_default_and_can_require_the_token(server):
+    url, backend = server
+    assert call(url, "/api/stop", {})[0] == 200
+    assert backend.stops == 1
+    closed = WebServerThread(dataclasses.replace(WebParams(token=TOKEN), open_stop=False),
+                             backend, port=0)
+    closed.start()
+    try:
+        u = closed.url.rstrip("/")
+        assert call(u, "/api/stop", {})[0] == 401
+        assert call(u, "/api/stop", {}, token=TOKEN)[0] == 200
+    finally:
+        closed.stop()
+    assert backend.stops == 2
+
+
+def test_teleop(server):
+    url, backend = server
+    status, _, body = call(url, "/api/teleop", {"command": "forward"}, token=TOKEN)
+    assert status == 200
+    status, _, body = call(url, "/api/teleop", {"autopilot": False}, token=TOKEN)
+    assert json.loads(body) == {"ok": True, "autopilot": False}
+    for bad in ({"command": "jump"}, {}, {"autopilot": "yes"}, {"command": "stop", "x": 1}):
+        assert call(url, "/api/teleop", bad, token=TOKEN)[0] == 400, bad
+    assert call(url, "/api/teleop", {"command": "stop"})[0] == 401
+    assert backend.teleops == [("forward", None), (None, False)]
+
+
+def test_keep_alive_survives_an_error_with_a_body(server):
+    """An error answered before the body was read must not poison the next request."""
+    import http.client
+
+    url, _ = server
+    host, port = url.removeprefix("http://").split(":")
+    conn = http.client.HTTPConnection(host, int(port), timeout=5)
+    conn.request("POST", "/api/goal", body=json.dumps({"doors": ["I17"]}),
+                 headers={"Content-Type": "application/json"})
+    r = conn.getresponse()
+    assert r.status == 401
+    r.read()
+    conn.request("GET", "/api/status")
+    r = conn.getresponse()
+    assert r.status == 200 and json.loads(r.read())["mode"] == "idle"
+    conn.close()
