@@ -93,6 +93,8 @@ lidar:
   scan_mode: express
   # no complete scan for this long marks the lidar stale [ms]
   stale_after_ms: 300.0
+  # no byte for this long while scanning (or a bring-up answer missing this long): reopen the port and repeat the bring-up [s]
+  read_timeout_s: 1.0
   # first reconnect delay after a failure [s]
   reconnect_min_s: 0.2
   # longest reconnect delay (doubles up to it) [s]

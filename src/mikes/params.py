@@ -145,6 +145,10 @@ class LidarLinkParams:
     stale_after_ms: float = param(
         300.0, "no complete scan for this long marks the lidar stale", "ms", min=50, max=10000
     )
+    read_timeout_s: float = param(
+        1.0, "no byte for this long while scanning (or a bring-up answer missing this long): "
+        "reopen the port and repeat the bring-up", "s", min=0.1, max=60,
+    )
     reconnect_min_s: float = param(0.2, "first reconnect delay after a failure", "s", min=0.01,
                                    max=60)
     reconnect_max_s: float = param(3.0, "longest reconnect delay (doubles up to it)", "s",

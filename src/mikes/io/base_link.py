@@ -1,0 +1,427 @@
+"""The base board's serial link: a thread that owns ``/dev/base`` (base-protocol.md).
+
+:class:`BaseLink` opens the port (115200 8N1), reads whatever arrived (``in_waiting or 1`` with
+a short timeout, pyserial's ReaderThread habit), decodes status lines with the codec's
+:class:`~mikes.protocol.base.BaseDecoder`, stamps them with the host's receive time
+(``time.monotonic()``) and publishes them: the newest one under a lock (``last_status``) and to
+an optional callback. ``send(cmd)`` encodes a command record and writes it (thread-safe).
+
+Counters the odometry can trust: :class:`CounterTracker` (pure, no I/O) makes the published tick
+counters and board clock continuous. A board reset or ``@R`` (counters back to ~0), or a change
+impossible for the elapsed time, becomes a :class:`CounterDiscontinuity` event with the offset
+now added to the raw counts, and the odometry never sees the jump. The board's 32-bit
+``micros()`` wrap (every ~71.6 min) and board resets are removed from ``board_us``, which is
+therefore a monotonic microsecond clock. The raw line is kept as ``last_raw_status``.
+
+Failures (unplug, read/write errors) never leave the thread: the link logs them, reports
+``connected = False`` (and so ``stale``), and reconnects with exponential back-off
+(:class:`~mikes.io.serial_port.Backoff`; a re-plugged device is retried at once).
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import dataclasses
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from mikes.io.serial_port import PORT_ERRORS, Backoff, ByteTee, LinkCounters, open_port
+from mikes.params import BaseLinkParams
+from mikes.records import BaseCommand, BaseStatus, ResetCounters
+
+log = logging.getLogger(__name__)
+
+_WRAP_US = 1 << 32
+
+
+@dataclass(frozen=True)
+class CounterDiscontinuity:
+    """The raw tick counters (or the board clock) jumped; the link hid it with an offset.
+
+    ``kind``: ``"reset"`` (counters restarted from ~0: ``@R`` or a board reset), ``"jump"`` (a
+    change impossible at ``max_wheel_speed_dps`` for the elapsed time; assumed no motion).
+    ``board_reset``: the board clock restarted too (the board rebooted). ``offset_left/right``
+    are now added to the raw counters to give the published, continuous ones.
+    """
+
+    t_s: float
+    kind: str
+    board_reset: bool
+    raw_before: tuple[int, int]
+    raw_after: tuple[int, int]
+    offset_left: int
+    offset_right: int
+
+
+class CounterTracker:
+    """Make tick counters and the board clock continuous across resets, jumps and wraps (pure).
+
+    Parameters
+    ----------
+    ticks_per_s_max:
+        The fastest a wheel can turn, in ticks per second; a larger change (with slack for
+        receive jitter) is a jump.
+    reset_window_s:
+        How long after the host sent ``@R`` counters near zero are taken for that reset.
+    """
+
+    def __init__(self, ticks_per_s_max: float, reset_window_s: float = 1.0) -> None:
+        self.ticks_per_s_max = float(ticks_per_s_max)
+        self.reset_window_s = float(reset_window_s)
+        self.offset = [0, 0]
+        self._prev: BaseStatus | None = None  # previous raw status
+        self._prev_board_out: int | None = None
+        self._board_base = 0  # added to the raw (wrapped) board clock
+        self._reset_sent_t: float | None = None
+
+    def note_reset_sent(self, t_s: float) -> None:
+        """The host just sent ``@R``: expect the counters to restart from zero."""
+        self._reset_sent_t = t_s
+
+    def _allowed(self, dt_s: float) -> float:
+        return self.ticks_per_s_max * max(dt_s, 0.0) * 1.5 + 8.0
+
+    def update(self, raw: BaseStatus) -> tuple[BaseStatus, CounterDiscontinuity | None]:
+        """The continuous version of ``raw``, and the discontinuity it revealed (or None)."""
+        prev = self._prev
+        event = None
+        board_reset = False
+        board_out = None
+        if prev is None:
+            if raw.board_us is not None:
+                board_out = raw.board_us
+        else:
+            dt = raw.t_s - prev.t_s
+            if raw.board_us is not None and prev.board_us is not None:
+                delta_us = (raw.board_us - prev.board_us) % _WRAP_US
+                if abs(delta_us * 1e-6 - dt) <= 0.5 + 0.1 * abs(dt):
+                    board_out = self._prev_board_out + delta_us
+                else:
+                    board_reset = True
+                    board_out = self._prev_board_out + max(int(dt * 1e6), 1)
+                    self._board_base = board_out - raw.board_us
+            elif raw.board_us is not None:
+                board_out = raw.board_us + self._board_base
+            d_left = raw.ticks_left - prev.ticks_left
+            d_right = raw.ticks_right - prev.ticks_right
+            allowed = self._allowed(dt)
+            reset_sent = (
+                self._reset_sent_t is not None
+                and raw.t_s - self._reset_sent_t <= self.reset_window_s + max(dt, 0.0)
+            )
+            near_zero = max(abs(raw.ticks_left), abs(raw.ticks_right)) <= self._allowed(
+                min(max(dt, 0.0), self.reset_window_s)
+            )
+            moved = d_left != 0 or d_right != 0
+            kind = None
+            if (board_reset or reset_sent) and near_zero and moved:
+                kind = "reset"
+                self._reset_sent_t = None
+            elif abs(d_left) > allowed or abs(d_right) > allowed:
+                kind = "reset" if near_zero else "jump"
+            if kind is not None or board_reset:
+                cont_prev = (prev.ticks_left + self.offset[0], prev.ticks_right + self.offset[1])
+                if kind == "reset" or (kind is None and board_reset):
+                    # counts since the restart are real motion
+                    self.offset = [cont_prev[0], cont_prev[1]]
+                    kind = "reset"
+                else:
+                    self.offset = [cont_prev[0] - raw.ticks_left, cont_prev[1] - raw.ticks_right]
+                event = CounterDiscontinuity(
+                    t_s=raw.t_s,
+                    kind=kind,
+                    board_reset=board_reset,
+                    raw_before=(prev.ticks_left, prev.ticks_right),
+                    raw_after=(raw.ticks_left, raw.ticks_right),
+                    offset_left=self.offset[0],
+                    offset_right=self.offset[1],
+                )
+        self._prev = raw
+        self._prev_board_out = board_out
+        out = dataclasses.replace(
+            raw,
+            ticks_left=raw.ticks_left + self.offset[0],
+            ticks_right=raw.ticks_right + self.offset[1],
+            board_us=board_out,
+        )
+        return out, event
+
+
+class BaseLink:
+    """Thread owning the base board's port: status lines in, commands out.
+
+    Parameters
+    ----------
+    params:
+        Device, baud, firmware variant, stale timeout, back-off.
+    on_status:
+        Called from the link thread with every (continuous) :class:`BaseStatus`; keep it short.
+    on_discontinuity:
+        Called with every :class:`CounterDiscontinuity`.
+    tee:
+        Gets a copy of every byte read and written (``mikes record``).
+    """
+
+    device_name = "base"
+
+    def __init__(
+        self,
+        params: BaseLinkParams,
+        on_status: Callable[[BaseStatus], None] | None = None,
+        *,
+        on_discontinuity: Callable[[CounterDiscontinuity], None] | None = None,
+        tee: ByteTee | None = None,
+    ) -> None:
+        self.params = params
+        self.on_status = on_status
+        self.on_discontinuity = on_discontinuity
+        self.tee = tee
+        self._lock = threading.Lock()
+        self._write_lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._port = None
+        self._connected = False
+        self._last_status: BaseStatus | None = None
+        self._last_raw: BaseStatus | None = None
+        self._last_rx_t: float | None = None
+        self._status_count = 0
+        self._malformed_total = 0
+        self._decoder = None
+        self._io = LinkCounters()
+        self._commands_sent = 0
+        self._commands_dropped = 0
+        self._tracker = CounterTracker(params.max_ticks_per_s)
+        self._discontinuities: collections.deque[CounterDiscontinuity] = collections.deque(
+            maxlen=100
+        )
+        self._last_error: str | None = None
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    def start(self) -> BaseLink:
+        """Start the link thread (idempotent); returns self."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="base-link", daemon=True)
+            self._thread.start()
+        return self
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        """Stop the thread and close the port (the board keeps its last command)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+
+    def __enter__(self) -> BaseLink:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- state -----------------------------------------------------------------------------------
+    @property
+    def connected(self) -> bool:
+        """True while the port is open."""
+        return self._connected
+
+    @property
+    def stale(self) -> bool:
+        """No status line for ``stale_after_ms`` (or not connected)."""
+        with self._lock:
+            if not self._connected or self._last_rx_t is None:
+                return True
+            return time.monotonic() - self._last_rx_t > self.params.stale_after_ms / 1000.0
+
+    @property
+    def last_status(self) -> BaseStatus | None:
+        """The newest status (continuous counters), or None before the first one."""
+        with self._lock:
+            return self._last_status
+
+    @property
+    def last_raw_status(self) -> BaseStatus | None:
+        """The newest status exactly as the board sent it."""
+        with self._lock:
+            return self._last_raw
+
+    @property
+    def last_error(self) -> str | None:
+        """Text of the latest port error (None if none yet)."""
+        return self._last_error
+
+    @property
+    def discontinuities(self) -> list[CounterDiscontinuity]:
+        """The most recent counter discontinuities (oldest first)."""
+        with self._lock:
+            return list(self._discontinuities)
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """statuses, malformed, discontinuities, commands_sent/_dropped, bytes, (dis)connects."""
+        with self._lock:
+            out = self._io.as_dict()
+            malformed = self._malformed_total + (
+                self._decoder.malformed if self._decoder is not None else 0
+            )
+            out.update(
+                statuses=self._status_count,
+                malformed=malformed,
+                discontinuities=len(self._discontinuities),
+                commands_sent=self._commands_sent,
+                commands_dropped=self._commands_dropped,
+            )
+            return out
+
+    def wait_status(self, timeout_s: float, after_t_s: float | None = None) -> BaseStatus | None:
+        """Block until a status received after ``after_t_s`` (default: now) arrives, or None."""
+        after = time.monotonic() if after_t_s is None else after_t_s
+        deadline = time.monotonic() + timeout_s
+        with self._changed:
+            while self._last_status is None or self._last_status.t_s <= after:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._changed.wait(left)
+            return self._last_status
+
+    # -- commands --------------------------------------------------------------------------------
+    def send(self, cmd: BaseCommand) -> bool:
+        """Encode and write one command; False when not connected (the command is dropped).
+
+        Raises ``ValueError`` (from the codec) for a command out of range, before anything is
+        written.
+        """
+        from mikes.protocol.base import encode_command
+
+        data = encode_command(cmd)
+        with self._write_lock:
+            port = self._port
+            if port is None or not self._connected:
+                with self._lock:
+                    self._commands_dropped += 1
+                return False
+            now = time.monotonic()
+            try:
+                port.write(data)
+            except PORT_ERRORS as exc:
+                self._last_error = f"write: {exc}"
+                log.warning("base: write failed: %s", exc)
+                with self._lock:
+                    self._commands_dropped += 1
+                return False
+        if isinstance(cmd, ResetCounters):
+            with self._lock:
+                self._tracker.note_reset_sent(now)
+        with self._lock:
+            self._commands_sent += 1
+            self._io.bytes_tx += len(data)
+        self._tee("tx", data, now)
+        return True
+
+    # -- thread ----------------------------------------------------------------------------------
+    def _tee(self, direction: str, data: bytes, t_s: float) -> None:
+        if self.tee is not None:
+            try:
+                self.tee.record(self.device_name, direction, data, t_s)
+            except Exception:  # noqa: BLE001 - a recorder problem must not stop the link
+                log.exception("base: recorder failed; recording stopped")
+                self.tee = None
+
+    def _run(self) -> None:
+        from mikes.protocol.base import BaseDecoder
+
+        backoff = Backoff(self.params.reconnect_min_s, self.params.reconnect_max_s)
+        device = self.params.device
+        while not self._stop.is_set():
+            try:
+                port = open_port(device, self.params.baud, timeout_s=0.02)
+            except PORT_ERRORS as exc:
+                self._note_error(f"open {device}: {exc}", first_only=True)
+                if backoff.wait(self._stop, device):
+                    break
+                continue
+            port.reset_input_buffer()
+            decoder = BaseDecoder(self.params.firmware)
+            with self._write_lock, self._lock:
+                self._port = port
+                self._connected = True
+                self._decoder = decoder
+                self._io.connects += 1
+            self._tee("event", f"open {device} {self.params.baud}".encode(), time.monotonic())
+            log.info("base: connected to %s", device)
+            reason = "closed"
+            try:
+                reason = self._read_loop(port, decoder, backoff)
+            except PORT_ERRORS as exc:
+                reason = f"error: {exc}"
+                self._note_error(f"{device}: {exc}")
+            except Exception as exc:  # noqa: BLE001 - never raise out of the thread
+                reason = f"bug: {exc!r}"
+                log.exception("base: unexpected error in the link thread")
+            with self._write_lock, self._lock:
+                self._port = None
+                self._connected = False
+                self._malformed_total += decoder.malformed
+                self._decoder = None
+                self._io.disconnects += 1
+                self._changed.notify_all()
+            with contextlib.suppress(*PORT_ERRORS):
+                port.close()
+            self._tee("event", f"close {reason}".encode(), time.monotonic())
+            if self._stop.is_set():
+                break
+            log.warning("base: disconnected (%s); reconnecting", reason)
+            if backoff.wait(self._stop, device):
+                break
+
+    def _note_error(self, text: str, first_only: bool = False) -> None:
+        with self._lock:
+            self._io.errors += 1
+        if not first_only or self._last_error != text:
+            log.warning("base: %s", text)
+        self._last_error = text
+
+    def _read_loop(self, port, decoder, backoff: Backoff) -> str:
+        while not self._stop.is_set():
+            data = port.read(port.in_waiting or 1)
+            if not data:
+                continue
+            now = time.monotonic()
+            self._tee("rx", data, now)
+            statuses = decoder.feed(data, now)
+            published = []
+            events = []
+            with self._lock:
+                self._io.bytes_rx += len(data)
+                for raw in statuses:
+                    status, event = self._tracker.update(raw)
+                    self._last_raw = raw
+                    self._last_status = status
+                    self._last_rx_t = now
+                    self._status_count += 1
+                    published.append(status)
+                    if event is not None:
+                        self._discontinuities.append(event)
+                        events.append(event)
+                if statuses:
+                    self._changed.notify_all()
+            if published:
+                backoff.reset()
+            for event in events:
+                log.warning("base: counter discontinuity %s", event)
+                self._call(self.on_discontinuity, event)
+            for status in published:
+                self._call(self.on_status, status)
+        return "closed"
+
+    def _call(self, fn, arg) -> None:
+        if fn is None:
+            return
+        try:
+            fn(arg)
+        except Exception:  # noqa: BLE001 - a consumer's bug must not kill the link
+            log.exception("base: callback failed")

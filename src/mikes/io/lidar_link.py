@@ -1,0 +1,496 @@
+"""The RPLidar A2's serial link: a thread that owns ``/dev/lidar`` (rplidar-protocol.md).
+
+:class:`LidarLink` runs the SDK's bring-up, then reads scans forever:
+
+1. open the port with DTR low (created unopened, ``dtr = False``, then opened);
+2. STOP, wait 100 ms, flush;
+3. GET_INFO, probing each baud of ``params.bauds`` in order;
+4. GET_HEALTH; on status 2 (protection stop) RESET, wait for quiet, flush, retry once;
+5. GET_ACC_BOARD_FLAG; when bit 0 (motor PWM control) is set, SET_MOTOR_PWM ``motor_pwm``;
+6. wait ``spinup_s`` for the motor;
+7. EXPRESS_SCAN (legacy mode), or SCAN when express is not wanted, not supported (firmware
+   older than 1.17) or not answered with its descriptor;
+8. decode with :class:`~mikes.protocol.rplidar.RplidarDecoder` and publish each complete
+   :class:`~mikes.records.Scan` (host receive time ``time.monotonic()``) under a lock
+   (``last_scan``) and to an optional callback.
+
+On ``close()``: STOP, wait ~200 ms, PWM 0, close. No bytes for ``read_timeout_s`` while scanning,
+a bring-up step unanswered, an unplug or a port error: close, back off exponentially, reopen and
+repeat the bring-up. Nothing raises out of the thread; ``state`` and ``last_error`` say what is
+going on, ``stale`` is true when no scan came for ``stale_after_ms``.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import logging
+import threading
+import time
+from collections.abc import Callable
+
+from mikes.io.serial_port import PORT_ERRORS, Backoff, ByteTee, LinkCounters, open_port
+from mikes.params import LidarLinkParams
+from mikes.records import LidarHealth, LidarInfo, Scan
+
+log = logging.getLogger(__name__)
+
+
+class BringupError(Exception):
+    """A bring-up step failed (no answer, bad health): reconnect with back-off."""
+
+
+class LidarLink:
+    """Thread owning the lidar's port: bring-up, scans in, orderly shutdown.
+
+    Parameters
+    ----------
+    params:
+        Device, bauds to probe, PWM, spin-up, scan mode, stale timeout, back-off.
+    on_scan:
+        Called from the link thread with every complete :class:`Scan`; keep it short.
+    tee:
+        Gets a copy of every byte read and written (``mikes record``).
+    """
+
+    device_name = "lidar"
+
+    def __init__(
+        self,
+        params: LidarLinkParams,
+        on_scan: Callable[[Scan], None] | None = None,
+        *,
+        tee: ByteTee | None = None,
+    ) -> None:
+        self.params = params
+        self.on_scan = on_scan
+        self.tee = tee
+        self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._state = "stopped"
+        self._connected = False
+        self._last_scan: Scan | None = None
+        self._last_scan_t: float | None = None
+        self._info: LidarInfo | None = None
+        self._health: LidarHealth | None = None
+        self._baud: int | None = None
+        self._scan_mode: str | None = None
+        self._pwm_supported: bool | None = None
+        self._last_error: str | None = None
+        self._io = LinkCounters()
+        self._scans = 0
+        self._decoder_totals: collections.Counter[str] = collections.Counter()
+        self._decoder = None
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    def start(self) -> LidarLink:
+        """Start the link thread (idempotent); returns self."""
+        if self._thread is None:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, name="lidar-link", daemon=True)
+            self._thread.start()
+        return self
+
+    def close(self, timeout_s: float = 3.0) -> None:
+        """Orderly shutdown: STOP, ~200 ms, PWM 0, close the port; then the thread ends."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+
+    def __enter__(self) -> LidarLink:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- state -----------------------------------------------------------------------------------
+    @property
+    def state(self) -> str:
+        """``stopped``, ``connecting``, ``bringup``, ``spinup``, ``scanning``, ``backoff``."""
+        return self._state
+
+    @property
+    def connected(self) -> bool:
+        """True while the port is open."""
+        return self._connected
+
+    @property
+    def stale(self) -> bool:
+        """No complete scan for ``stale_after_ms`` (or not scanning)."""
+        with self._lock:
+            if self._state != "scanning" or self._last_scan_t is None:
+                return True
+            return time.monotonic() - self._last_scan_t > self.params.stale_after_ms / 1000.0
+
+    @property
+    def last_scan(self) -> Scan | None:
+        """The newest complete scan, or None."""
+        with self._lock:
+            return self._last_scan
+
+    @property
+    def info(self) -> LidarInfo | None:
+        """GET_INFO of the current (or last) connection."""
+        return self._info
+
+    @property
+    def health(self) -> LidarHealth | None:
+        """GET_HEALTH of the current (or last) connection."""
+        return self._health
+
+    @property
+    def baud(self) -> int | None:
+        """The baud rate that answered GET_INFO."""
+        return self._baud
+
+    @property
+    def scan_mode(self) -> str | None:
+        """``express`` or ``standard`` once scanning."""
+        return self._scan_mode
+
+    @property
+    def last_error(self) -> str | None:
+        """Text of the latest failure (None if none yet)."""
+        return self._last_error
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """scans, bytes, (dis)connects, errors, and the decoder's counters (summed)."""
+        with self._lock:
+            out = self._io.as_dict()
+            out["scans"] = self._scans
+            totals = collections.Counter(self._decoder_totals)
+            if self._decoder is not None:
+                totals.update(_decoder_counters(self._decoder))
+            out.update(totals)
+            return out
+
+    def wait_scan(self, timeout_s: float, after_t_s: float | None = None) -> Scan | None:
+        """Block until a scan received after ``after_t_s`` (default: now) arrives, or None."""
+        after = time.monotonic() if after_t_s is None else after_t_s
+        deadline = time.monotonic() + timeout_s
+        with self._changed:
+            while self._last_scan is None or self._last_scan_t <= after:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._changed.wait(left)
+            return self._last_scan
+
+    # -- thread ----------------------------------------------------------------------------------
+    def _tee(self, direction: str, data: bytes) -> None:
+        if self.tee is not None:
+            try:
+                self.tee.record(self.device_name, direction, data, time.monotonic())
+            except Exception:  # noqa: BLE001 - a recorder problem must not stop the link
+                log.exception("lidar: recorder failed; recording stopped")
+                self.tee = None
+
+    def _set_state(self, state: str) -> None:
+        with self._lock:
+            self._state = state
+            self._changed.notify_all()
+
+    def _run(self) -> None:
+        backoff = Backoff(self.params.reconnect_min_s, self.params.reconnect_max_s)
+        device = self.params.device
+        while not self._stop.is_set():
+            self._set_state("connecting")
+            try:
+                port = open_port(device, self.params.bauds[0], timeout_s=0.02, dtr=False)
+            except PORT_ERRORS as exc:
+                self._note_error(f"open {device}: {exc}", repeat=False)
+                self._set_state("backoff")
+                if backoff.wait(self._stop, device):
+                    break
+                continue
+            with self._lock:
+                self._connected = True
+                self._io.connects += 1
+            self._tee("event", f"open {device} {self.params.bauds[0]}".encode())
+            reason = "closed"
+            session = _Session(self, port)
+            try:
+                session.run(backoff)
+            except BringupError as exc:
+                reason = f"bring-up: {exc}"
+                self._note_error(str(exc))
+            except PORT_ERRORS as exc:
+                reason = f"error: {exc}"
+                self._note_error(f"{device}: {exc}")
+            except Exception as exc:  # noqa: BLE001 - never raise out of the thread
+                reason = f"bug: {exc!r}"
+                log.exception("lidar: unexpected error in the link thread")
+            if self._stop.is_set():
+                session.shutdown()
+            with contextlib.suppress(*PORT_ERRORS):
+                port.close()
+            with self._lock:
+                self._connected = False
+                self._io.disconnects += 1
+                if self._decoder is not None:
+                    self._decoder_totals.update(_decoder_counters(self._decoder))
+                    self._decoder = None
+            self._tee("event", f"close {reason}".encode())
+            if self._stop.is_set():
+                break
+            log.warning("lidar: disconnected (%s); reconnecting", reason)
+            self._set_state("backoff")
+            if backoff.wait(self._stop, device):
+                break
+        self._set_state("stopped")
+
+    def _note_error(self, text: str, repeat: bool = True) -> None:
+        with self._lock:
+            self._io.errors += 1
+        if repeat or self._last_error != text:
+            log.warning("lidar: %s", text)
+        self._last_error = text
+
+    def _publish(self, scan: Scan) -> None:
+        with self._lock:
+            self._last_scan = scan
+            self._last_scan_t = time.monotonic()
+            self._scans += 1
+            self._changed.notify_all()
+        if self.on_scan is not None:
+            try:
+                self.on_scan(scan)
+            except Exception:  # noqa: BLE001 - a consumer's bug must not kill the link
+                log.exception("lidar: on_scan callback failed")
+
+
+def _decoder_counters(decoder) -> dict[str, int]:
+    """The integer counters a decoder exposes (malformed, overruns, ...)."""
+    counters = getattr(decoder, "counters", None)
+    if callable(counters):
+        counters = counters()
+    if isinstance(counters, dict):
+        return {k: int(v) for k, v in counters.items()}
+    return {}
+
+
+class _Stopping(Exception):  # noqa: N818 - a signal, not an error
+    """close() was called during the bring-up: leave, then shut down in order."""
+
+
+#: firmware from which the A2 supports the legacy express scan (the SDK's check, 1.17)
+EXPRESS_MIN_FIRMWARE = (1, 17)
+
+
+class _Session:
+    """One connection: the bring-up, then reading scans until a failure or close()."""
+
+    def __init__(self, link: LidarLink, port) -> None:
+        from mikes.protocol.rplidar import RplidarDecoder
+
+        self.link = link
+        self.port = port
+        self.decoder = RplidarDecoder()
+        self.pwm_supported = False
+        self.started = False
+        with link._lock:
+            link._decoder = self.decoder
+
+    # -- small steps -----------------------------------------------------------------------------
+    def write(self, data: bytes) -> None:
+        self.port.write(data)
+        with self.link._lock:
+            self.link._io.bytes_tx += len(data)
+        self.link._tee("tx", data)
+
+    def read(self) -> bytes:
+        data = self.port.read(self.port.in_waiting or 1)
+        if data:
+            with self.link._lock:
+                self.link._io.bytes_rx += len(data)
+            self.link._tee("rx", data)
+        return data
+
+    def sleep(self, seconds: float) -> None:
+        """Wait, reading (and discarding) what arrives; raises _Stopping on close()."""
+        deadline = time.monotonic() + seconds
+        while True:
+            if self.link._stop.is_set():
+                raise _Stopping
+            if time.monotonic() >= deadline:
+                return
+            self.read()
+
+    def flush(self) -> None:
+        """Drop everything received so far; the decoder waits for a descriptor again."""
+        self.port.reset_input_buffer()
+        self.decoder.reset()
+
+    def await_event(self, want, timeout_s: float) -> tuple[object | None, list]:
+        """Read until an event for which ``want(event)`` holds; returns it and later events."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.link._stop.is_set():
+                raise _Stopping
+            data = self.read()
+            if not data:
+                continue
+            events = self.decoder.feed(data, time.monotonic())
+            for i, event in enumerate(events):
+                if want(event):
+                    return event, events[i + 1 :]
+        return None, []
+
+    def request(self, data: bytes, record_type: type, timeout_s: float):
+        """Send a request that has a single answer; return the answer record or None."""
+        self.decoder.reset()
+        self.write(data)
+        event, _ = self.await_event(lambda e: isinstance(e, record_type), timeout_s)
+        return event
+
+    # -- the bring-up --------------------------------------------------------------------------
+    def run(self, backoff: Backoff) -> None:
+        try:
+            self._bringup()
+            self._scan_forever(backoff)
+        except _Stopping:
+            return
+
+    def _bringup(self) -> None:
+        from mikes.protocol import rplidar as rp
+        from mikes.records import LidarFlags
+
+        link, p = self.link, self.link.params
+        link._set_state("bringup")
+        self.write(rp.encode_request(rp.CMD_STOP))
+        self.sleep(0.1)
+        self.flush()
+        info = None
+        for baud in p.bauds:
+            if self.port.baudrate != baud:
+                self.port.baudrate = baud
+                link._tee("event", f"baud {baud}".encode())
+            self.flush()
+            info = self.request(rp.encode_request(rp.CMD_GET_INFO), LidarInfo, 0.5)
+            if info is not None:
+                link._baud = baud
+                break
+        if info is None:
+            raise BringupError(
+                f"no answer to GET_INFO at {', '.join(str(b) for b in p.bauds)} baud")
+        link._info = info
+        log.info("lidar: model 0x%02X firmware %d.%02d hardware %d serial %s at %d baud",
+                 info.model, info.firmware_major, info.firmware_minor, info.hardware,
+                 info.serial_hex, link._baud)
+        health = self.request(rp.encode_request(rp.CMD_GET_HEALTH), LidarHealth, 0.5)
+        if health is None:
+            raise BringupError("no answer to GET_HEALTH")
+        if health.status == rp.HEALTH_ERROR:
+            log.warning("lidar: health error (code 0x%04X): RESET and retry once",
+                        health.error_code)
+            self.write(rp.encode_request(rp.CMD_RESET))
+            self._wait_reset()
+            self.flush()
+            health = self.request(rp.encode_request(rp.CMD_GET_HEALTH), LidarHealth, 0.5)
+            if health is None:
+                raise BringupError("no answer to GET_HEALTH after RESET")
+        link._health = health
+        if health.status == rp.HEALTH_ERROR:
+            raise BringupError(f"health error code 0x{health.error_code:04X} after RESET")
+        if health.status == rp.HEALTH_WARNING:
+            log.warning("lidar: health warning (code 0x%04X); scanning anyway",
+                        health.error_code)
+        flags = self.request(rp.request_board_flag(), LidarFlags, 0.3)
+        self.pwm_supported = flags is not None and flags.motor_pwm_supported
+        link._pwm_supported = self.pwm_supported
+        if self.pwm_supported:
+            self.write(rp.request_set_motor_pwm(p.motor_pwm))
+        link._set_state("spinup")
+        self.sleep(p.spinup_s)
+
+    def _wait_reset(self) -> None:
+        """After RESET: wait for the banner (~0.7 s) and then for quiet (at most 2 s)."""
+        deadline = time.monotonic() + 2.0
+        last_data: float | None = None
+        while time.monotonic() < deadline:
+            if self.link._stop.is_set():
+                raise _Stopping
+            if self.read():
+                last_data = time.monotonic()
+            elif last_data is not None and time.monotonic() - last_data > 0.15:
+                return
+
+    def _start_scan(self):
+        """EXPRESS_SCAN (or SCAN); returns the events that followed the descriptor."""
+        from mikes.protocol import rplidar as rp
+        from mikes.protocol.rplidar import Descriptor
+
+        link, p = self.link, self.link.params
+        info = link._info
+        firmware = (info.firmware_major, info.firmware_minor) if info else (0, 0)
+        express = p.scan_mode == "express" and firmware >= EXPRESS_MIN_FIRMWARE
+        timeout = max(0.5, p.read_timeout_s)
+        if express:
+            self.decoder.reset()
+            self.write(rp.request_express_scan())
+            desc, rest = self.await_event(
+                lambda e: isinstance(e, Descriptor) and e.data_type == rp.ANS_TYPE_EXPRESS,
+                timeout)
+            if desc is not None:
+                link._scan_mode = "express"
+                return rest
+            log.warning("lidar: EXPRESS_SCAN not answered; using the standard SCAN")
+            self.write(rp.encode_request(rp.CMD_STOP))
+            self.sleep(0.1)
+            self.flush()
+        self.decoder.reset()
+        self.write(rp.encode_request(rp.CMD_SCAN))
+        desc, rest = self.await_event(
+            lambda e: isinstance(e, Descriptor) and e.data_type == rp.ANS_TYPE_MEASUREMENT,
+            timeout)
+        if desc is None:
+            raise BringupError("no descriptor in answer to SCAN")
+        link._scan_mode = "standard"
+        return rest
+
+    def _scan_forever(self, backoff: Backoff) -> None:
+        link, p = self.link, self.link.params
+        pending = self._start_scan()
+        self.started = True
+        link._set_state("scanning")
+        log.info("lidar: scanning (%s)", link._scan_mode)
+        now = time.monotonic()
+        last_data = last_scan = now
+        # samples arrive only once the motor is stable: allow the spin-up once more
+        scan_timeout = max(2.0, 3.0 * p.read_timeout_s) + p.spinup_s
+        first = True
+        while not link._stop.is_set():
+            for event in pending:
+                if isinstance(event, Scan):
+                    link._publish(event)
+                    last_scan = time.monotonic()
+                    if first:
+                        backoff.reset()
+                        first = False
+            data = self.read()
+            now = time.monotonic()
+            if data:
+                last_data = now
+                pending = self.decoder.feed(data, now)
+                continue
+            pending = []
+            if now - last_data > p.read_timeout_s:
+                raise BringupError(f"no data for {p.read_timeout_s:.1f} s while scanning")
+            if now - last_scan > scan_timeout:
+                raise BringupError(f"bytes but no complete scan for {scan_timeout:.1f} s")
+
+    def shutdown(self) -> None:
+        """close(): STOP, ~200 ms, PWM 0 (each step best-effort on a dying port)."""
+        from mikes.protocol import rplidar as rp
+
+        try:
+            self.write(rp.encode_request(rp.CMD_STOP))
+            time.sleep(0.2)
+            if self.pwm_supported:
+                self.write(rp.request_set_motor_pwm(0))
+            self.port.flush()
+        except PORT_ERRORS as exc:
+            log.info("lidar: shutdown on a failing port: %s", exc)
