@@ -124,14 +124,18 @@ simulator:
   azimuth_gain_power_per_deg: 0.8
   # @A steering: largest power added to / taken from a wheel [power]
   azimuth_max_correction_power: 40.0
-  # σ of each wheel's constant travel scale error (true perimeter vs the odometry's), drawn once per world
+  # σ of the constant travel scale error of both wheels (true perimeter vs the odometry's), drawn once per world
   wheel_scale_error_frac: 0.02
-  # σ of random wheel travel error over 1 m of travel (grows with √distance)
+  # σ of each wheel's own extra scale error (makes straight drives curve), drawn once per world
+  wheel_mismatch_frac: 0.004
+  # σ of random travel error over 1 m of travel (grows with √distance)
   wheel_travel_noise_frac: 0.02
+  # σ of random heading error over 1 m of travel (grows with √distance) [deg]
+  heading_noise_deg: 0.5
   # fraction of the wheels' differential (turning) travel lost to slip
-  turn_slip_bias_frac: 0.03
-  # σ of slip noise over 1 m of differential wheel travel (grows with √distance)
-  turn_slip_noise_frac: 0.05
+  turn_slip_bias_frac: 0.02
+  # σ of slip noise over 1 m of differential wheel travel (grows with √distance; 0.01 ≈ 3° per turn in place)
+  turn_slip_noise_frac: 0.01
   # σ of the compass reading [deg]
   compass_noise_deg: 3.0
   # local magnetic disturbances placed at random when the scenario gives none

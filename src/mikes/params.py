@@ -200,20 +200,28 @@ class SimParams:
         max=90,
     )
     wheel_scale_error_frac: float = param(
-        0.02, "σ of each wheel's constant travel scale error (true perimeter vs the odometry's),"
-        " drawn once per world", min=0, max=0.5,
+        0.02, "σ of the constant travel scale error of both wheels (true perimeter vs the "
+        "odometry's), drawn once per world", min=0, max=0.5,
+    )
+    wheel_mismatch_frac: float = param(
+        0.004, "σ of each wheel's own extra scale error (makes straight drives curve), drawn "
+        "once per world", min=0, max=0.5,
     )
     wheel_travel_noise_frac: float = param(
-        0.02, "σ of random wheel travel error over 1 m of travel (grows with √distance)",
+        0.02, "σ of random travel error over 1 m of travel (grows with √distance)",
         min=0, max=0.5,
     )
+    heading_noise_deg: float = param(
+        0.5, "σ of random heading error over 1 m of travel (grows with √distance)", "deg",
+        min=0, max=45,
+    )
     turn_slip_bias_frac: float = param(
-        0.03, "fraction of the wheels' differential (turning) travel lost to slip", min=0,
+        0.02, "fraction of the wheels' differential (turning) travel lost to slip", min=0,
         max=0.5,
     )
     turn_slip_noise_frac: float = param(
-        0.05, "σ of slip noise over 1 m of differential wheel travel (grows with √distance)",
-        min=0, max=1,
+        0.01, "σ of slip noise over 1 m of differential wheel travel (grows with √distance; "
+        "0.01 ≈ 3° per turn in place)", min=0, max=1,
     )
     compass_noise_deg: float = param(3.0, "σ of the compass reading", "deg", min=0, max=90)
     compass_disturbances: int = param(

@@ -7,7 +7,7 @@ wall segment it crosses, or ``max_range_mm`` when it crosses none within that ra
 Method: the ray ``p + t·d`` meets the segment ``q + u·s`` where ``t = (q−p)×s / d×s`` and
 ``u = (q−p)×d / d×s``; a hit needs ``t ≥ 0`` and ``0 ≤ u ≤ 1``. All rays × segments of a chunk
 are computed at once in float64. Rays are ordered by where they start and cut into chunks, and
-each chunk only tests the segments whose bounding box comes within ``max_range_mm`` of the
+each group only tests the segments whose bounding box comes within ``max_range_mm`` of the
 chunk's origins, so memory stays bounded and a short-range lidar in a big building is cheap.
 """
 
@@ -56,14 +56,6 @@ def cast(
 
     dx = np.sin(ang)
     dy = np.cos(ang)
-    # Order rays by origin (coarse cells of the max range) so a chunk covers a small area.
-    cell = max(float(max_range_mm), 1.0)
-    if n > 1 and (np.ptp(px) > cell or np.ptp(py) > cell):
-        key = np.floor(px / cell) * 1e6 + np.floor(py / cell)
-        order = np.argsort(key, kind="stable")
-    else:
-        order = np.arange(n)
-
     qx, qy = walls[:, 0], walls[:, 1]
     sx, sy = walls[:, 2] - walls[:, 0], walls[:, 3] - walls[:, 1]
     wx_lo = np.minimum(walls[:, 0], walls[:, 2])
@@ -71,22 +63,30 @@ def cast(
     wy_lo = np.minimum(walls[:, 1], walls[:, 3])
     wy_hi = np.maximum(walls[:, 1], walls[:, 3])
 
-    start = 0
-    while start < n:
-        # Grow the chunk only as far as the memory bound allows for the candidate segments.
-        k_est = walls.shape[0]
-        size = max(1, CHUNK_ELEMENTS // max(k_est, 1))
-        idx = order[start : start + size]
-        start += size
-        cx, cy = px[idx], py[idx]
-        lo_x, hi_x = cx.min() - max_range_mm, cx.max() + max_range_mm
-        lo_y, hi_y = cy.min() - max_range_mm, cy.max() + max_range_mm
-        near = (wx_hi >= lo_x) & (wx_lo <= hi_x) & (wy_hi >= lo_y) & (wy_lo <= hi_y)
-        if not near.any():
+    # Group rays by the cell (half the max range) their origin is in; each group only tests the
+    # segments whose bounding box comes within max range of the group's origins.
+    cell = max(float(max_range_mm) / 2.0, 1.0)
+    if n > 1 and (np.ptp(px) > cell or np.ptp(py) > cell):
+        key = np.floor(px / cell) * 1e6 + np.floor(py / cell)
+        order = np.argsort(key, kind="stable")
+        cuts = np.flatnonzero(np.diff(key[order])) + 1
+        groups = np.split(order, cuts)
+    else:
+        groups = [np.arange(n)]
+
+    for group in groups:
+        gx, gy = px[group], py[group]
+        lo_x, hi_x = gx.min() - max_range_mm, gx.max() + max_range_mm
+        lo_y, hi_y = gy.min() - max_range_mm, gy.max() + max_range_mm
+        near = np.flatnonzero((wx_hi >= lo_x) & (wx_lo <= hi_x)
+                              & (wy_hi >= lo_y) & (wy_lo <= hi_y))
+        if near.size == 0:
             continue
-        out[idx] = _cast_chunk(
-            cx, cy, dx[idx], dy[idx], qx[near], qy[near], sx[near], sy[near], max_range_mm
-        )
+        size = max(1, CHUNK_ELEMENTS // near.size)
+        for start in range(0, group.size, size):
+            idx = group[start : start + size]
+            out[idx] = _cast_chunk(px[idx], py[idx], dx[idx], dy[idx], qx[near], qy[near],
+                                   sx[near], sy[near], max_range_mm)
     return out.reshape(shape)
 
 

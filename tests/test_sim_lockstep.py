@@ -1,0 +1,105 @@
+"""The lockstep runner: rates, the codec path, commands, teleport, determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mikes.geometry import Pose
+from mikes.mapmodel import load_map
+from mikes.params import Config
+from mikes.records import PauseStatus, ResumeStatus, Stop, Velocity
+from mikes.sim.lockstep import LockstepSim
+from mikes.sim.scenario import Scenario
+
+CFG = Config()
+
+
+@pytest.fixture(scope="module")
+def bmap():
+    return load_map("tests/fixtures/maps/lab_small.svg", CFG.map, CFG.robot)
+
+
+def start(bmap) -> Pose:
+    x, y = bmap.sample_free(1, np.random.default_rng(0))[0]
+    return Pose(float(x), float(y), 0.0)
+
+
+@pytest.mark.parametrize("through", [True, False])
+def test_50_status_lines_and_10_scans_a_second(bmap, through):
+    sim = LockstepSim(bmap, CFG, 1, start(bmap), through_codecs=through)
+    statuses, scans = sim.advance(2.0)
+    assert len(statuses) == 100
+    assert len(scans) in (19, 20)  # the first revolution completes when the second begins
+    st2, sc2 = sim.advance(1.0)
+    assert len(st2) == 50 and len(sc2) == 10
+    assert sim.t_s == pytest.approx(3.0)
+    times = np.array([s.t_s for s in statuses])
+    assert np.allclose(np.diff(times), 0.02)
+    assert statuses[-1].board_us == 2_000_000
+    for scan in sc2:
+        assert 390 <= len(scan) <= 410
+        assert scan.valid.any()
+        assert np.all(np.diff(scan.angles_deg) >= 0)
+
+
+def test_odd_steps_keep_the_rates(bmap):
+    sim = LockstepSim(bmap, CFG, 1, start(bmap))
+    n_st = n_sc = 0
+    for _ in range(300):
+        st, sc = sim.advance(0.007)
+        n_st += len(st)
+        n_sc += len(sc)
+    assert sim.t_s == pytest.approx(2.1)
+    assert n_st == 105
+    assert n_sc in (20, 21)
+
+
+def test_commands_drive_the_robot_through_the_codec(bmap):
+    p0 = start(bmap)
+    sim = LockstepSim(bmap, CFG, 2, p0)
+    sim.send(Velocity(200, 200))
+    statuses, _ = sim.advance(1.5)
+    assert statuses[-1].ticks_left > 50
+    assert statuses[-1].speed_left_dps == pytest.approx(200, abs=15)
+    sim.send(Stop())
+    sim.advance(1.0)
+    moved = sim.true_pose.y_mm - p0.y_mm
+    assert moved > 100
+    sim.send(PauseStatus())
+    st, sc = sim.advance(0.5)
+    assert st == [] and len(sc) == 5
+    sim.send(ResumeStatus())
+    st, _ = sim.advance(0.1)
+    assert len(st) == 5
+
+
+def test_status_lines_survive_the_wire_unchanged(bmap):
+    a = LockstepSim(bmap, CFG, 3, start(bmap), through_codecs=True)
+    b = LockstepSim(bmap, CFG, 3, start(bmap), through_codecs=False)
+    for sim in (a, b):
+        sim.send(Velocity(150, 100))
+    sa, _ = a.advance(1.0)
+    sb, _ = b.advance(1.0)
+    assert sa == sb
+
+
+def test_teleport_moves_the_true_pose(bmap):
+    sim = LockstepSim(bmap, CFG, 4, start(bmap))
+    sim.advance(0.2)
+    target = Pose(5000.0, 1000.0, 1.0)
+    sim.teleport(target)
+    assert sim.true_pose.x_mm == target.x_mm
+    statuses, _ = sim.advance(0.2)
+    assert len(statuses) == 10
+
+
+def test_same_seed_same_run(bmap):
+    def run(seed: int):
+        sim = LockstepSim(bmap, CFG, seed, start(bmap), scenario=Scenario())
+        sim.send(Velocity(250, 200))
+        st, sc = sim.advance(1.0)
+        return [s.ticks_left for s in st], [s.ranges_mm.tolist() for s in sc], sim.true_pose
+
+    assert run(5) == run(5)
+    assert run(5) != run(6)
