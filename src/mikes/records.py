@@ -87,7 +87,7 @@ class ResumeStatus:
 
 @dataclass(frozen=True)
 class Laziness:
-    """``@L XX``: 1/acceleration of the velocity regulator, 0..99 (default 7)."""
+    """``@L XX``: 1/acceleration of the velocity regulator, 1..99 (default 7; 0 is refused)."""
 
     value: int
 
@@ -128,13 +128,33 @@ class LidarHealth:
     error_code: int
 
 
+@dataclass(frozen=True)
+class LidarSampleRate:
+    """GET_SAMPLERATE answer: microseconds per sample in standard and in express scans."""
+
+    standard_us: int
+    express_us: int
+
+
+@dataclass(frozen=True)
+class LidarFlags:
+    """GET_ACC_BOARD_FLAG answer: a u32 bit set; bit 0 = motor PWM control supported."""
+
+    flags: int
+
+    @property
+    def motor_pwm_supported(self) -> bool:
+        return bool(self.flags & 1)
+
+
 @dataclass(frozen=True, eq=False)
 class Scan:
     """One lidar revolution, sorted by angle.
 
     Arrays of equal length (at most 720): ``angles_deg`` clockwise from the robot's front in
     [0, 360), ``ranges_mm`` (0 where there was no return), ``quality`` (0..63; express scans
-    carry none and report 0 for valid samples... see the codec) and ``valid`` (a usable return).
+    carry none: like SLAMTEC's SDK the codec reports 47 for a return, 0 for none) and ``valid``
+    (a usable return).
     The geometry is any: the localizer accepts scans of any count and field of view.
     """
 
