@@ -6,9 +6,10 @@ wall segment it crosses, or ``max_range_mm`` when it crosses none within that ra
 
 Method: the ray ``p + t·d`` meets the segment ``q + u·s`` where ``t = (q−p)×s / d×s`` and
 ``u = (q−p)×d / d×s``; a hit needs ``t ≥ 0`` and ``0 ≤ u ≤ 1``. All rays × segments of a chunk
-are computed at once in float64. Rays are ordered by where they start and cut into chunks, and
-each group only tests the segments whose bounding box comes within ``max_range_mm`` of the
-chunk's origins, so memory stays bounded and a short-range lidar in a big building is cheap.
+are computed at once in float64. Rays are grouped by where they start (cells of half the max
+range); each group only tests the segments whose bounding box comes within ``max_range_mm`` of
+its origins and is cut into chunks, so memory stays bounded and a short-range lidar in a big
+building is cheap.
 """
 
 from __future__ import annotations
