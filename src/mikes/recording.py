@@ -212,3 +212,140 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
                 break
             out.records.append(RecordEntry(t_s, DEVICES[dev], DIRECTIONS[dirn], data))
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# Replay: a recording fed back through the codecs
+
+
+@dataclass
+class ReplaySummary:
+    """What a recording holds once decoded (``mikes replay`` prints it)."""
+
+    duration_s: float = 0.0
+    truncated: bool = False
+    bytes: dict[str, int] = field(default_factory=dict)  # "base rx" → byte count
+    events: list[tuple[float, str, str]] = field(default_factory=list)  # (t, device, text)
+    statuses: list[Any] = field(default_factory=list)  # BaseStatus, t_s = recording time
+    commands: list[Any] = field(default_factory=list)  # (t, command record) sent to the base
+    base_counters: dict[str, int] = field(default_factory=dict)
+    scans: list[Any] = field(default_factory=list)  # Scan, t_s = recording time
+    lidar_requests: list[tuple[float, str]] = field(default_factory=list)
+    lidar_answers: list[Any] = field(default_factory=list)  # LidarInfo, LidarHealth, ...
+    lidar_counters: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def connects(self) -> dict[str, int]:
+        """How many times each device was (re)opened."""
+        out = {d: 0 for d in DEVICES}
+        for _, device, text in self.events:
+            if text.startswith("open "):
+                out[device] += 1
+        return out
+
+    def lines(self) -> list[str]:
+        """The human summary, one fact per line."""
+        out = [f"span {self.duration_s:.2f} s" + (", file truncated" if self.truncated else "")]
+        b = self.bytes
+        c = self.base_counters
+        out.append(
+            f"base: {b.get('base rx', 0)} B received, {b.get('base tx', 0)} B sent; "
+            f"{len(self.statuses)} status lines, {c.get('malformed', 0)} malformed, "
+            f"{c.get('garbage_bytes', 0)} garbage bytes; {len(self.commands)} commands; "
+            f"opened {self.connects['base']}x")
+        if self.statuses:
+            first, last = self.statuses[0], self.statuses[-1]
+            out.append(
+                f"base: ticks {first.ticks_left},{first.ticks_right} → "
+                f"{last.ticks_left},{last.ticks_right}; compass {first.compass_deg}° → "
+                f"{last.compass_deg}°")
+        if self.scans:
+            counts = [len(s) for s in self.scans]
+            valid = sum(int(s.valid.sum()) for s in self.scans) / max(1, sum(counts))
+            out.append(
+                f"lidar: {b.get('lidar rx', 0)} B received, {b.get('lidar tx', 0)} B sent; "
+                f"{len(self.scans)} scans of {min(counts)}..{max(counts)} samples "
+                f"({valid:.0%} valid)")
+        else:
+            out.append(f"lidar: {b.get('lidar rx', 0)} B received, {b.get('lidar tx', 0)} B "
+                       "sent; no complete scan")
+        lc = self.lidar_counters
+        if lc:
+            keys = ("overruns", "resync_events", "bad_capsules", "garbage_bytes",
+                    "partial_revolutions")
+            out.append("lidar: " + ", ".join(f"{k} {lc.get(k, 0)}" for k in keys)
+                       + f"; opened {self.connects['lidar']}x")
+        if self.lidar_requests:
+            out.append("lidar requests: " + " ".join(n for _, n in self.lidar_requests))
+        for answer in self.lidar_answers:
+            out.append(f"lidar answer: {answer}")
+        for t, device, text in self.events:
+            out.append(f"{t:8.3f} s {device}: {text}")
+        return out
+
+
+def replay(recording: Recording | str | os.PathLike[str],
+           firmware: str | None = None) -> ReplaySummary:
+    """Feed a recording's bytes through the codecs as the links would; summarise.
+
+    The base board's bytes go through :class:`~mikes.protocol.base.BaseDecoder` (``firmware``,
+    default the header's or ``current``), host commands through the device-side
+    :class:`~mikes.protocol.base.CommandParser`; the lidar's through
+    :class:`~mikes.protocol.rplidar.RplidarDecoder` (reset at each request, as the link does)
+    and its requests through the device-side ``RequestParser``. An ``open`` event starts
+    fresh decoders (a new connection).
+    """
+    from mikes.protocol.base import BaseDecoder, CommandParser
+    from mikes.protocol.rplidar import Descriptor, RequestParser, RplidarDecoder
+    from mikes.records import Scan
+
+    rec = recording if isinstance(recording, Recording) else read_recording(recording)
+    fw = firmware or rec.header.get("devices", {}).get("base", {}).get("firmware", "current")
+    out = ReplaySummary(duration_s=rec.duration_s, truncated=rec.truncated)
+    base_dec = BaseDecoder(fw)
+    cmd_parser = CommandParser()
+    lidar_dec = RplidarDecoder()
+    req_parser = RequestParser()
+    lidar_totals: dict[str, int] = {}
+    names = {0x25: "STOP", 0x40: "RESET", 0x20: "SCAN", 0x21: "FORCE_SCAN",
+             0x82: "EXPRESS_SCAN", 0x50: "GET_INFO", 0x52: "GET_HEALTH", 0x59: "GET_SAMPLERATE",
+             0xFF: "GET_ACC_BOARD_FLAG", 0xF0: "SET_MOTOR_PWM"}
+
+    def fold_lidar() -> None:
+        for k, v in lidar_dec.counters().items():
+            lidar_totals[k] = lidar_totals.get(k, 0) + v
+
+    for r in rec.records:
+        key = f"{r.device} {r.direction}"
+        out.bytes[key] = out.bytes.get(key, 0) + len(r.data)
+        if r.direction == "event":
+            text = r.data.decode("ascii", "replace")
+            out.events.append((r.t_s, r.device, text))
+            if text.startswith("open "):
+                if r.device == "base":
+                    base_dec.reset()
+                    cmd_parser = CommandParser()
+                else:
+                    fold_lidar()
+                    lidar_dec = RplidarDecoder()
+                    req_parser = RequestParser()
+            continue
+        if r.device == "base":
+            if r.direction == "rx":
+                out.statuses.extend(base_dec.feed(r.data, r.t_s))
+            else:
+                out.commands.extend((r.t_s, c) for c in cmd_parser.feed(r.data))
+        elif r.direction == "tx":
+            for req in req_parser.feed(r.data):
+                out.lidar_requests.append((r.t_s, names.get(req.cmd, f"0x{req.cmd:02X}")))
+            lidar_dec.reset()
+        else:
+            for ev in lidar_dec.feed(r.data, r.t_s):
+                if isinstance(ev, Scan):
+                    out.scans.append(ev)
+                elif not isinstance(ev, Descriptor):
+                    out.lidar_answers.append(ev)
+    fold_lidar()
+    out.base_counters = base_dec.counters()
+    out.lidar_counters = lidar_totals
+    return out

@@ -1,9 +1,111 @@
-"""``mikes sim``: being written (see the open issues)."""
+"""``mikes sim base|lidar|both``: serve the device emulators on pseudo-terminals until stopped.
+
+Prints the device path(s) on one line (flushed) as soon as they are ready, so scripts can read
+it, then runs until SIGINT or SIGTERM. Any serial client can open the path: the daemon's links,
+a few lines of pyserial, minicom.
+
+- ``mikes sim base``  → ``/dev/pts/5`` (or the ``--link`` symlink)
+- ``mikes sim lidar`` → ``/dev/pts/6``
+- ``mikes sim both``  → ``base=/tmp/mikes/base lidar=/tmp/mikes/lidar`` (``--link`` is a
+  directory that gets the two symlinks; default a temporary one)
+"""
 
 from __future__ import annotations
 
 import argparse
+import signal
+import sys
+import threading
+
+from mikes.errors import MikesError
+
+
+def _pose(text: str):
+    from mikes.geometry import Pose
+
+    try:
+        x, y, h = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"pose {text!r}: expected X_MM,Y_MM,HEADING_DEG (e.g. 17500,6030,90)") from None
+    return Pose.from_deg(x, y, h)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """Not registered until the module is written."""
+    """Add ``mikes sim``."""
+    p = sub.add_parser("sim", help="serve the base-board and lidar emulators on ptys",
+                       description=__doc__.split("\n\n")[0])
+    p.add_argument("device", choices=("base", "lidar", "both"), help="which emulator(s)")
+    p.add_argument("--link", metavar="PATH",
+                   help="stable symlink to the device (re-pointed after a re-plug); for 'both' "
+                        "a directory that gets 'base' and 'lidar'")
+    p.add_argument("--pose", type=_pose, metavar="X,Y,HEADING_DEG",
+                   help="true start pose in mm and degrees (default: the config's start_pose)")
+    p.add_argument("--map", metavar="PATH", help="map file (default: the config's map.path)")
+    p.add_argument("--scenario", metavar="PATH", help="scenario YAML (boxes, people, glass)")
+    p.add_argument("--seed", type=int, help="seed of the simulated world (default: config)")
+    p.add_argument("--lidar-baud", type=int, default=115200, choices=(115200, 256000),
+                   help="the emulated lidar's baud rate (A2M8 115200, A2M12 256000)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Start the emulator(s), print the path(s), serve until a signal."""
+    import dataclasses
+    import logging
+    from pathlib import Path
+
+    from mikes.cli import load_args_config
+    from mikes.sim.emulators import start_sim
+
+    config = load_args_config(args)
+    if args.map:
+        config = dataclasses.replace(config, map=dataclasses.replace(config.map, path=args.map))
+    if args.seed is not None:
+        config = dataclasses.replace(config, seed=args.seed)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    scenario = None
+    if args.scenario:
+        from mikes.sim.scenario import load_scenario
+
+        scenario = load_scenario(args.scenario)
+    devices = ("base", "lidar") if args.device == "both" else (args.device,)
+    kwargs: dict = {"stable_links": False}
+    if args.link:
+        link = Path(args.link)
+        if args.device == "both":
+            link.mkdir(parents=True, exist_ok=True)
+            kwargs["link_dir"] = link
+        else:
+            if link.exists() and not link.is_symlink():
+                raise MikesError(f"{link}: exists and is not a symlink; refusing to replace it")
+            kwargs[f"{args.device}_link"] = link
+    elif args.device == "both":
+        kwargs["stable_links"] = True
+
+    stop = threading.Event()
+
+    def on_signal(signum, frame):  # noqa: ARG001
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    session = start_sim(config, devices=devices, pose=args.pose, scenario=scenario,
+                        lidar_options={"baud": args.lidar_baud}, **kwargs)
+    try:
+        world = session.robot.world
+        pose = world.true_pose
+        if hasattr(world.bmap, "contains") and not world.bmap.contains(pose.x_mm, pose.y_mm):
+            print(f"mikes sim: warning: start pose {pose} is outside the corridor (the lidar "
+                  "sees no walls); give --pose X,Y,HEADING_DEG", file=sys.stderr, flush=True)
+        if args.device == "both":
+            print(f"base={session.base_path} lidar={session.lidar_path}", flush=True)
+        elif args.device == "base":
+            print(session.base_path, flush=True)
+        else:
+            print(session.lidar_path, flush=True)
+        while not stop.wait(0.5):
+            pass
+    finally:
+        session.close()
+    return 0

@@ -599,15 +599,17 @@ def start_sim(
     scenario: Any = None,
     world: Any = None,
     lidar_options: dict[str, Any] | None = None,
+    stable_links: bool = True,
 ) -> SimSession:
     """Build the world of ``config`` and start the emulators named in ``devices``.
 
     The devices get stable symlinks: ``base_link`` / ``lidar_link`` if given, else ``base`` and
-    ``lidar`` in ``link_dir`` (default: a fresh temporary directory, removed on close). Point
-    the links at them with :meth:`SimSession.link_params`.
+    ``lidar`` in ``link_dir`` (default: a fresh temporary directory, removed on close); with
+    ``stable_links=False`` and no explicit link, the bare ``/dev/pts/N`` is served. Point the
+    links at them with :meth:`SimSession.link_params`.
     """
     tmp = None
-    if link_dir is None and (("base" in devices and base_link is None)
+    if stable_links and link_dir is None and (("base" in devices and base_link is None)
                              or ("lidar" in devices and lidar_link is None)):
         tmp = tempfile.TemporaryDirectory(prefix="mikes-sim-")
         link_dir = tmp.name

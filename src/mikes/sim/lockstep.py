@@ -94,8 +94,12 @@ class LockstepSim:
         self.scan_count = 0
         self.firmware = config.base.firmware
         if through_codecs:
-            from mikes.protocol.base import BaseDecoder, CommandParser
-
+            try:
+                from mikes.protocol.base import BaseDecoder, CommandParser
+            except ImportError:  # pragma: no cover - only while the codecs are being written
+                log.warning("mikes.protocol.base not available: lockstep bypasses the codecs")
+                through_codecs = self.through_codecs = False
+        if through_codecs:
             self.base_decoder = BaseDecoder(self.firmware)
             self.command_parser = CommandParser()
             self._lidar = _make_lidar_pipe(config.lidar.scan_mode)
