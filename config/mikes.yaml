@@ -209,8 +209,8 @@ planner:
   wall_cost_distance_mm: 1000.0
   # a start or goal in a blocked cell moves to the nearest free cell this close [mm]
   snap_radius_mm: 1000.0
-  # extra ALT landmarks (farthest-point sampled) besides the doors' goal points
-  landmarks: 8
+  # extra ALT landmarks (farthest-point sampled by path length) besides the doors' goal points
+  landmarks: 24
 
 # path follower
 follower:
@@ -218,13 +218,74 @@ follower:
   lookahead_mm: 600.0
   # arrived when this close to the goal point [mm]
   goal_tolerance_mm: 150.0
+  # the closest path point is searched from this far behind the last one [mm]
+  search_back_mm: 300.0
+  # … to this far ahead of it (a path that passes a place twice is not confused) [mm]
+  search_ahead_mm: 2000.0
+  # the remaining path must shrink by this much to count as progress [mm]
+  progress_mm: 100.0
+  # no progress for this long → ask for a new path [s]
+  no_progress_s: 10.0
+  # give up (failed) after this many no-progress replans in a row
+  max_replans: 3
+  # this much progress since the last replan resets the no-progress count [mm]
+  progress_reset_mm: 1000.0
+  # closer than this to the goal the speed falls in proportion to the distance [mm]
+  slow_down_mm: 700.0
+  # the slow-down near the goal never goes below this fraction of the speed
+  min_speed_scale: 0.15
+
+# temporary (unmapped) obstacles
+obstacles:
+  # mark unmapped lidar returns as temporary obstacles
+  enabled: true
+  # a return farther than this from every mapped wall is an unmapped obstacle [mm]
+  match_distance_mm: 300.0
+  # an obstacle cell stays blocked this long after it was last seen [s]
+  hold_s: 5.0
+  # only returns this close mark obstacles (and clear the cells before them) [mm]
+  max_range_mm: 4000.0
+  # returns shorter than this are ignored [mm]
+  min_range_mm: 60.0
+  # cells a beam passed through are cleared at once (people walk on)
+  clear_free_space: true
+  # the path this far ahead of the robot is checked for temporary obstacles [mm]
+  check_ahead_mm: 4000.0
+  # replans for a blocked path come at most this often [s]
+  replan_interval_s: 1.0
 
 # obstacle-avoiding driver
 driver:
-  # an obstacle ahead closer than this (from the lidar) stops forward motion [mm]
-  stop_distance_mm: 350.0
+  # less free travel than this along the commanded arc (the body swept, measured from its edge; 150 ≈ 330 mm ahead of the lidar) → no forward motion, turn in place [mm]
+  stop_distance_mm: 150.0
   # base-board command used: velocity (@V regulated) or power (@M open loop)
   command: velocity
+  # free travel below this slows the robot (linearly down to the creep speed at the stop distance) [mm]
+  slow_distance_mm: 900.0
+  # the swept body counts as touching a return closer than this to its edge [mm]
+  clearance_mm: 20.0
+  # cruising speed [mm/s]
+  max_speed_mm_s: 400.0
+  # slowest forward speed (near obstacles and the goal) [mm/s]
+  creep_speed_mm_s: 60.0
+  # arc turn rate per radian of heading error [1/s]
+  heading_gain_per_s: 1.5
+  # fastest turn while driving an arc (keeps it from over-turning) [deg/s]
+  max_arc_rate_deg_s: 45.0
+  # heading errors up to this are driven as an arc, larger ones turn in place [deg]
+  arc_max_error_deg: 90.0
+  # a turn in place ends when the heading error is below this [deg]
+  turn_exit_deg: 30.0
+  # turn rate when turning in place [deg/s]
+  turn_rate_deg_s: 60.0
+  # a return closer than this to the body's side bends the path away from it [mm]
+  side_distance_mm: 250.0
+  # curvature added when a side return touches the body (falls linearly to 0 at side_distance_mm) [1/m]
+  side_gain_per_m: 1.5
+  # lidar returns shorter than this are ignored [mm]
+  min_range_mm: 60.0
+  # @M power per wheel degree per second (power 90 ≈ 600 deg/s) [power·s/deg]
+  power_per_dps: 0.15
 
 # safety stop thresholds
 safety:

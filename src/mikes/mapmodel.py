@@ -665,7 +665,7 @@ def build_distance_field(walls_mm: np.ndarray, width_mm: float, height_mm: float
 
 
 def goals_connected(bmap: BuildingMap) -> tuple[bool, dict[str, int]]:
-    """Whether every door goal lies in one 8-connected component of free cells.
+    """Whether every door goal lies in one 8-connected component of free cells (no doors: True).
 
     Returns the verdict and the component label of each door's goal cell (0 = blocked cell).
     """
@@ -675,7 +675,7 @@ def goals_connected(bmap: BuildingMap) -> tuple[bool, dict[str, int]]:
         ix, iy = bmap.grid.to_cell(d.goal_mm[0], d.goal_mm[1])
         comp[d.name] = int(labels[iy, ix]) if bmap.grid.in_bounds(ix, iy) else 0
     values = set(comp.values())
-    ok = bool(comp) and 0 not in values and len(values) == 1
+    ok = 0 not in values and len(values) <= 1  # vacuously true without doors
     return ok, comp
 
 

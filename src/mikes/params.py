@@ -338,7 +338,8 @@ class PlannerParams:
         "mm", min=0, max=100000,
     )
     landmarks: int = param(
-        8, "extra ALT landmarks (farthest-point sampled) besides the doors' goal points",
+        24, "extra ALT landmarks (farthest-point sampled by path length) besides the doors' goal "
+        "points",
         min=0, max=256,
     )
 
@@ -351,6 +352,67 @@ class FollowerParams:
                                 max=10000)
     goal_tolerance_mm: float = param(150.0, "arrived when this close to the goal point", "mm",
                                      min=10, max=2000)
+    search_back_mm: float = param(
+        300.0, "the closest path point is searched from this far behind the last one", "mm",
+        min=0, max=100000,
+    )
+    search_ahead_mm: float = param(
+        2000.0, "… to this far ahead of it (a path that passes a place twice is not confused)",
+        "mm", min=10, max=100000,
+    )
+    progress_mm: float = param(
+        100.0, "the remaining path must shrink by this much to count as progress", "mm",
+        min=1, max=10000,
+    )
+    no_progress_s: float = param(
+        10.0, "no progress for this long → ask for a new path", "s", min=0.1, max=3600
+    )
+    max_replans: int = param(
+        3, "give up (failed) after this many no-progress replans in a row", min=0, max=1000
+    )
+    progress_reset_mm: float = param(
+        1000.0, "this much progress since the last replan resets the no-progress count", "mm",
+        min=1, max=100000,
+    )
+    slow_down_mm: float = param(
+        700.0, "closer than this to the goal the speed falls in proportion to the distance",
+        "mm", min=0, max=10000,
+    )
+    min_speed_scale: float = param(
+        0.15, "the slow-down near the goal never goes below this fraction of the speed",
+        min=0, max=1,
+    )
+
+
+@dataclass(frozen=True)
+class ObstacleParams:
+    """Temporary obstacles: lidar returns that match no mapped wall."""
+
+    enabled: bool = param(True, "mark unmapped lidar returns as temporary obstacles")
+    match_distance_mm: float = param(
+        300.0, "a return farther than this from every mapped wall is an unmapped obstacle",
+        "mm", min=10, max=10000,
+    )
+    hold_s: float = param(
+        5.0, "an obstacle cell stays blocked this long after it was last seen", "s", min=0,
+        max=3600,
+    )
+    max_range_mm: float = param(
+        4000.0, "only returns this close mark obstacles (and clear the cells before them)",
+        "mm", min=100, max=100000,
+    )
+    min_range_mm: float = param(60.0, "returns shorter than this are ignored", "mm", min=0,
+                                max=1000)
+    clear_free_space: bool = param(
+        True, "cells a beam passed through are cleared at once (people walk on)"
+    )
+    check_ahead_mm: float = param(
+        4000.0, "the path this far ahead of the robot is checked for temporary obstacles", "mm",
+        min=100, max=100000,
+    )
+    replan_interval_s: float = param(
+        1.0, "replans for a blocked path come at most this often", "s", min=0, max=60
+    )
 
 
 @dataclass(frozen=True)
@@ -358,11 +420,54 @@ class DriverParams:
     """Obstacle-avoiding driving ("steering")."""
 
     stop_distance_mm: float = param(
-        350.0, "an obstacle ahead closer than this (from the lidar) stops forward motion", "mm",
-        min=50, max=5000,
+        150.0, "less free travel than this along the commanded arc (the body swept, measured "
+        "from its edge; 150 ≈ 330 mm ahead of the lidar) → no forward motion, turn in place",
+        "mm", min=10, max=5000,
     )
     command: Literal["velocity", "power"] = param(
         "velocity", "base-board command used: velocity (@V regulated) or power (@M open loop)"
+    )
+    slow_distance_mm: float = param(
+        900.0, "free travel below this slows the robot (linearly down to the creep speed at "
+        "the stop distance)", "mm", min=10, max=10000,
+    )
+    clearance_mm: float = param(
+        20.0, "the swept body counts as touching a return closer than this to its edge", "mm",
+        min=0, max=1000,
+    )
+    max_speed_mm_s: float = param(400.0, "cruising speed", "mm/s", min=10, max=1500)
+    creep_speed_mm_s: float = param(
+        60.0, "slowest forward speed (near obstacles and the goal)", "mm/s", min=1, max=1000
+    )
+    heading_gain_per_s: float = param(
+        1.5, "arc turn rate per radian of heading error", "1/s", min=0, max=20
+    )
+    max_arc_rate_deg_s: float = param(
+        45.0, "fastest turn while driving an arc (keeps it from over-turning)", "deg/s", min=1,
+        max=720,
+    )
+    arc_max_error_deg: float = param(
+        90.0, "heading errors up to this are driven as an arc, larger ones turn in place",
+        "deg", min=1, max=180,
+    )
+    turn_exit_deg: float = param(
+        30.0, "a turn in place ends when the heading error is below this", "deg", min=1, max=180
+    )
+    turn_rate_deg_s: float = param(60.0, "turn rate when turning in place", "deg/s", min=1,
+                                   max=720)
+    side_distance_mm: float = param(
+        250.0, "a return closer than this to the body's side bends the path away from it",
+        "mm", min=0, max=5000,
+    )
+    side_gain_per_m: float = param(
+        1.5, "curvature added when a side return touches the body (falls linearly to 0 at "
+        "side_distance_mm)", "1/m", min=0, max=100,
+    )
+    min_range_mm: float = param(60.0, "lidar returns shorter than this are ignored", "mm",
+                                min=0, max=1000)
+    power_per_dps: float = param(
+        0.15, "@M power per wheel degree per second (power 90 ≈ 600 deg/s)", "power·s/deg",
+        min=0.001, max=10,
     )
 
 
@@ -469,6 +574,7 @@ class Config:
     mcl: MclParams = section(MclParams, "Monte Carlo localization")
     planner: PlannerParams = section(PlannerParams, "A* planner")
     follower: FollowerParams = section(FollowerParams, "path follower")
+    obstacles: ObstacleParams = section(ObstacleParams, "temporary (unmapped) obstacles")
     driver: DriverParams = section(DriverParams, "obstacle-avoiding driver")
     safety: SafetyParams = section(SafetyParams, "safety stop thresholds")
     daemon: DaemonParams = section(DaemonParams, "daemon start-up and keyboard driving")

@@ -149,6 +149,8 @@ def run_info(args: argparse.Namespace) -> int:
                f"{d['max_mm']:g} mm")
     verdict = "yes" if s["all_door_goals_reachable"] else (
         "NO — unreachable: " + ", ".join(s["unreachable_doors"]))
+    if not s["doors"]:
+        verdict = "yes (the map has no doors)"
     out.append(f"reachable  all door goals mutually reachable: {verdict}")
     out.append(f"doors      {s['door_count']}")
     out.append(f"  {'name':<9} {'mid x':>8} {'mid y':>8}   {'goal x':>8} {'goal y':>8}  (mm)")

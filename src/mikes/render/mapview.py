@@ -65,7 +65,7 @@ class MapView:
         scale_px_per_m: float = 20.0,
         margin_px: int | None = None,
         title: str | None = None,
-        header_px: int = 40,
+        header_px: int = 46,
         footer_px: int = 80,
     ) -> None:
         self.width_mm = float(width_mm)
@@ -140,11 +140,12 @@ class MapView:
             self.draw_grid(bmap.grid)
         walls = np.asarray(bmap.walls_mm, dtype=np.float64)
         doors = np.asarray(bmap.door_mask, dtype=bool)
-        self._segments(walls[~doors], COLOURS["wall"], max(1.5, self.scale * 100))
+        self._segments(walls[~doors], COLOURS["wall"], float(np.clip(self.scale * 100, 1.5, 3.0)))
         ctx.set_line_cap(cairo.LINE_CAP_BUTT)
+        door_px = float(np.clip(self.scale * 200, 3.0, 6.0))
         for d in bmap.doors:
             colour = COLOURS["glass_door"] if d.glass else COLOURS["door"]
-            self._segments(d.segment_mm[None, :], colour, max(3.0, self.scale * 200))
+            self._segments(d.segment_mm[None, :], colour, door_px)
         if goals:
             for d in bmap.doors:
                 gx, gy = self.to_px(d.goal_mm[0], d.goal_mm[1])
@@ -263,7 +264,7 @@ class MapView:
         mx, my = self.to_px(door.mid_mm[0], door.mid_mm[1])
         # Room side: opposite the corridor normal; picture y is flipped.
         nx, ny = -float(door.normal[0]), float(door.normal[1])
-        gap = 3.0 + max(1.5, self.scale * 100)
+        gap = 3.0 + float(np.clip(self.scale * 200, 3.0, 6.0)) / 2
         # Place the label's box so its nearest edge is ``gap`` away from the doorway.
         cx = mx + nx * (gap + ext.width / 2)
         cy = my + ny * (gap + self.font_px / 2)
@@ -408,12 +409,12 @@ class MapView:
         ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_BOLD)
         ctx.set_font_size(min(18.0, self.header_px * 0.45))
         self._rgb(COLOURS["text"])
-        ctx.move_to(10, self.header_px * 0.6)
+        ctx.move_to(10, self.header_px * 0.48)
         ctx.show_text(text)
         ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_NORMAL)
         if subtitle:
             ctx.set_font_size(min(12.0, self.header_px * 0.3))
-            ctx.move_to(10, self.header_px * 0.92)
+            ctx.move_to(10, self.header_px * 0.88)
             ctx.show_text(subtitle)
 
     def _add_legend(self, label: str, colour: Colour, kind: str) -> None:
@@ -573,8 +574,8 @@ def render_map(bmap: Any, scale_px_per_m: float = 20.0, grid: bool = False,
     view = MapView.for_map(bmap, scale_px_per_m)
     view.draw_title(
         title or f"{name} — {bmap.width_mm / 1000:.1f} m × {bmap.height_mm / 1000:.1f} m",
-        f"{len(bmap.doors)} doorways, labelled on the room side · corridor white · "
-        f"map frame: origin lower-left, x right, y up",
+        (f"{len(bmap.doors)} doorways, named on the room side · " if bmap.doors else "")
+        + "corridor white · origin lower-left, y up",
     )
     view.draw_map(bmap, grid=grid, labels=labels)
     view.finish()

@@ -1,0 +1,651 @@
+"""A* path planning on the occupancy grid (thesis 5.1.2–5.1.3, issue 5).
+
+Method: A* (Hart, Nilsson, Raphael 1968) on the 8-connected grid with exact step lengths (1 and
+√2 cells), no corner cutting (a diagonal step needs both orthogonal neighbours free) and an
+optional wall-proximity term: a step from cell u to v costs ``len · (1 + w · (p[u] + p[v]) / 2)``
+where ``p`` falls linearly from 1 at a wall to 0 at ``wall_cost_distance_mm`` (from a distance
+transform, once per grid). Costs are symmetric, so distances from and to a cell are equal.
+
+Speed without giving up optimality (what a per-grid precompute buys):
+
+- a compact neighbour table per grid (each free cell's free neighbours and step costs), so the
+  search loop does no bounds, corner or cost arithmetic;
+- the ALT heuristic (Goldberg & Harrelson 2005, "A* meets landmarks"): exact distances from a
+  few landmark cells, computed once per grid with ``scipy.sparse.csgraph.dijkstra``, give the
+  admissible, consistent bound ``h(n) = max_L |d(L, goal) − d(L, n)|`` (taken with the octile
+  bound). Door goal points are landmarks, so to a door the bound is exact and A* expands little
+  more than the path itself. It is still an A* query: optimal for any start and goal, and
+  temporary obstacles (which only lengthen paths) keep the bound admissible.
+
+Cells are ``(ix, iy)`` with ``iy`` from the bottom; the flat index is ``iy * cols + ix``.
+World ↔ cell conversion is the grid's own (``grid.to_cell``, ``grid.to_world``).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import weakref
+from collections import OrderedDict
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from mikes.errors import MikesError
+from mikes.params import PlannerParams
+
+SQRT2 = math.sqrt(2.0)
+
+#: (dx, dy, length in cells): the 8 moves, orthogonal first.
+MOVES: tuple[tuple[int, int, float], ...] = (
+    (1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
+    (1, 1, SQRT2), (1, -1, SQRT2), (-1, 1, SQRT2), (-1, -1, SQRT2),
+)
+
+
+class PlanError(MikesError):
+    """A planning request that cannot be served (bad goal, nothing free nearby)."""
+
+
+class NoPath(PlanError):  # noqa: N818 - the interface's name
+    """No free path joins the start and the goal."""
+
+
+@dataclass(frozen=True, eq=False)
+class Path:
+    """One planned leg.
+
+    ``cells`` (n, 2) int ``(ix, iy)`` from the start cell to the goal cell, both included;
+    ``cost`` the A* cost in mm (length weighted by the wall term); ``length_mm`` the geometric
+    length of the cell path; ``waypoints_mm`` (m, 2) the driving path: the start point, the
+    line-of-sight corners of the cell path, and the goal point; ``expanded`` nodes popped.
+    """
+
+    cells: np.ndarray
+    cost: float
+    length_mm: float
+    waypoints_mm: np.ndarray
+    start_mm: tuple[float, float]
+    goal_mm: tuple[float, float]
+    expanded: int = 0
+
+    @property
+    def driving_length_mm(self) -> float:
+        """Length of the driving path (``waypoints_mm``)."""
+        return polyline_length(self.waypoints_mm)
+
+
+@dataclass(frozen=True, eq=False)
+class Route:
+    """A multi-stop route: one :class:`Path` per leg, in the order the stops were given."""
+
+    legs: tuple[Path, ...]
+    stops: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def waypoints_mm(self) -> np.ndarray:
+        """The driving paths of all legs joined (shared stop points once)."""
+        parts = [self.legs[0].waypoints_mm] + [leg.waypoints_mm[1:] for leg in self.legs[1:]]
+        return np.vstack(parts)
+
+    @property
+    def cost(self) -> float:
+        return float(sum(leg.cost for leg in self.legs))
+
+    @property
+    def length_mm(self) -> float:
+        return float(sum(leg.length_mm for leg in self.legs))
+
+
+def polyline_length(xy: np.ndarray) -> float:
+    """Length of a polyline (n, 2) in its own unit."""
+    xy = np.asarray(xy, dtype=float)
+    if len(xy) < 2:
+        return 0.0
+    return float(np.hypot(*np.diff(xy, axis=0).T).sum())
+
+
+def wall_penalty(blocked: np.ndarray, cell_mm: float, distance_mm: float) -> np.ndarray:
+    """Per-cell wall-proximity penalty in [0, 1]: 1 at a blocked cell, 0 beyond ``distance_mm``."""
+    if distance_mm <= 0 or not blocked.any():
+        return np.zeros(blocked.shape, dtype=np.float64)
+    d_mm = ndimage.distance_transform_edt(~blocked) * cell_mm
+    return np.clip(1.0 - d_mm / distance_mm, 0.0, 1.0)
+
+
+class Planner:
+    """A* on one grid with the per-grid precomputation (neighbour table, landmarks, snapping).
+
+    ``grid`` is the MAP helper's ``OccupancyGrid`` (``blocked``, ``cell_mm``, ``to_cell``,
+    ``to_world``). ``landmarks_xy`` are extra landmark points in mm (the doors' goal points);
+    ``params.landmarks`` more are picked by farthest-point sampling.
+    """
+
+    def __init__(
+        self,
+        grid,
+        params: PlannerParams | None = None,
+        landmarks_xy: Sequence[Sequence[float]] | np.ndarray | None = None,
+    ) -> None:
+        self.grid = grid
+        self.params = params or PlannerParams()
+        blocked = np.asarray(grid.blocked, dtype=bool)
+        self.blocked = blocked
+        self.rows, self.cols = blocked.shape
+        self.cell_mm = float(grid.cell_mm)
+        self.free = ~blocked
+        self.penalty = wall_penalty(blocked, self.cell_mm, self.params.wall_cost_distance_mm)
+        self._free_flat = self.free.ravel()
+        # 4-connected components equal the planner's connectivity (no corner cutting).
+        self.component, _ = ndimage.label(self.free)
+        self._component_flat = self.component.ravel()
+        self.clearance = ndimage.distance_transform_edt(self.free)  # cells to nearest blocked
+        self._build_graph()
+        self._build_landmarks(landmarks_xy)
+        self._h_cache: OrderedDict[int, memoryview] = OrderedDict()
+
+    # -- precomputation ------------------------------------------------------------------------
+
+    def _build_graph(self) -> None:
+        rows, cols = self.rows, self.cols
+        free = self.free
+        pen = self.penalty
+        w = float(self.params.wall_cost_weight)
+        src_all, dst_all, cost_all = [], [], []
+        iy, ix = np.mgrid[0:rows, 0:cols]
+        for dx, dy, length in MOVES:
+            nx, ny = ix + dx, iy + dy
+            ok = free & (nx >= 0) & (nx < cols) & (ny >= 0) & (ny < rows)
+            ok[ok] &= free[ny[ok], nx[ok]]
+            if dx and dy:
+                ok[ok] &= free[iy[ok], nx[ok]] & free[ny[ok], ix[ok]]
+            u = (iy * cols + ix)[ok]
+            v = (ny * cols + nx)[ok]
+            c = length * (1.0 + w * 0.5 * (pen.ravel()[u] + pen.ravel()[v]))
+            src_all.append(u)
+            dst_all.append(v)
+            cost_all.append(c)
+        src = np.concatenate(src_all)
+        dst = np.concatenate(dst_all)
+        cost = np.concatenate(cost_all)
+        n = rows * cols
+        self.csgraph = csr_matrix((cost, (src, dst)), shape=(n, n))
+        self.csgraph.sort_indices()
+        indptr = self.csgraph.indptr.tolist()
+        nbs = self.csgraph.indices.tolist()
+        costs = self.csgraph.data.tolist()
+        empty: tuple = ()
+        self.adjacency: list[tuple[tuple[int, float], ...]] = [
+            tuple(zip(nbs[a:b], costs[a:b], strict=True)) if b > a else empty
+            for a, b in zip(indptr[:-1], indptr[1:], strict=True)
+        ]
+
+    def _build_landmarks(self, landmarks_xy) -> None:
+        cells: list[int] = []
+        if landmarks_xy is not None and len(landmarks_xy):
+            for x, y in np.asarray(landmarks_xy, dtype=float).reshape(-1, 2):
+                try:
+                    c = self._snap(float(x), float(y))
+                except PlanError:
+                    continue
+                if c not in cells:
+                    cells.append(c)
+        free_idx = np.flatnonzero(self._free_flat)
+        self._free_idx = free_idx
+        sub = self.csgraph[free_idx][:, free_idx]  # the graph on the free cells only
+        rows_d: list[np.ndarray] = []
+        if cells:
+            pos = np.searchsorted(free_idx, np.array(cells))
+            rows_d = list(dijkstra(sub, directed=True, indices=pos))
+        # Farthest-point sampling by path distance: each extra landmark is the free cell
+        # farthest from all landmarks so far (unreachable cells first: one per component).
+        for _ in range(int(self.params.landmarks) if free_idx.size else 0):
+            if rows_d:
+                mind = np.min(np.where(np.isfinite(rows_d), rows_d, np.inf), axis=0)
+                i = int(np.argmax(mind))
+                if mind[i] <= 0:
+                    break
+            else:
+                i = 0
+            cells.append(int(free_idx[i]))
+            rows_d.append(dijkstra(sub, directed=True, indices=i))
+        self.landmark_cells = np.array(cells, dtype=np.int64)
+        if cells:
+            d = np.array(rows_d)  # exact distances from each landmark on the free cells (L, F)
+            d[~np.isfinite(d)] = 0.0  # other components: never used (see heuristic)
+            self.landmark_dist = np.ascontiguousarray(d)
+        else:
+            self.landmark_dist = np.zeros((0, free_idx.size))
+        self._landmark_row = {int(c): i for i, c in enumerate(cells)}
+        lx = self.landmark_cells % self.cols
+        ly = self.landmark_cells // self.cols
+        self.landmarks_xy = np.column_stack(self.grid.to_world(lx, ly)) if cells else np.zeros(
+            (0, 2))
+
+    def heuristic(self, goal: int) -> memoryview:
+        """Admissible, consistent cost-to-go bound to ``goal`` for every cell (cached)."""
+        h = self._h_cache.get(goal)
+        if h is not None:
+            self._h_cache.move_to_end(goal)
+            return h
+        row = self._landmark_row.get(goal)
+        fi = self._free_idx
+        if row is not None:
+            hf = self.landmark_dist[row]
+        else:
+            gy, gx = divmod(goal, self.cols)
+            hf = _octile(fi % self.cols, fi // self.cols, gx, gy)
+            if len(self.landmark_cells):
+                comp = self._component_flat
+                use = np.flatnonzero(comp[self.landmark_cells] == comp[goal])
+                if use.size:
+                    gpos = int(np.searchsorted(fi, goal))
+                    dg = self.landmark_dist[use, gpos]
+                    alt = np.abs(self.landmark_dist[use] - dg[:, None]).max(axis=0)
+                    hf = np.maximum(hf, alt)
+        arr = np.zeros(self.rows * self.cols)
+        arr[fi] = hf
+        # Rounding: a hair below the exact bound keeps it admissible in floating point.
+        arr = np.ascontiguousarray(arr * (1.0 - 1e-12), dtype=np.float64)
+        h = memoryview(arr)
+        self._h_cache[goal] = h
+        if len(self._h_cache) > 16:
+            self._h_cache.popitem(last=False)
+        return h
+
+    # -- cells and snapping --------------------------------------------------------------------
+
+    def cell_of(self, x_mm: float, y_mm: float) -> int | None:
+        """Flat index of the cell holding a map point, None outside the grid."""
+        ix, iy = self.grid.to_cell(x_mm, y_mm)
+        ix, iy = int(ix), int(iy)
+        if 0 <= ix < self.cols and 0 <= iy < self.rows:
+            return iy * self.cols + ix
+        return None
+
+    def centre_of(self, cell: int) -> tuple[float, float]:
+        iy, ix = divmod(cell, self.cols)
+        x, y = self.grid.to_world(ix, iy)
+        return float(x), float(y)
+
+    def _snap(
+        self, x_mm: float, y_mm: float, component: int | None = None,
+        extra: np.ndarray | None = None,
+    ) -> int:
+        """The free cell nearest the point within ``snap_radius_mm`` (optionally in a component)."""
+        c = self.cell_of(x_mm, y_mm)
+        if (c is not None and self._free_flat[c]
+                and (component is None or self._component_flat[c] == component)
+                and (extra is None or not extra[c])):
+            return c
+        r = int(math.ceil(self.params.snap_radius_mm / self.cell_mm))
+        ix, iy = self.grid.to_cell(x_mm, y_mm)
+        ix, iy = int(ix), int(iy)
+        x0, x1 = max(ix - r, 0), min(ix + r + 1, self.cols)
+        y0, y1 = max(iy - r, 0), min(iy + r + 1, self.rows)
+        if x0 >= x1 or y0 >= y1:
+            raise PlanError(f"point ({x_mm:.0f}, {y_mm:.0f}) mm is outside the map grid")
+        wy, wx = np.mgrid[y0:y1, x0:x1]
+        ok = self.free[y0:y1, x0:x1].copy()
+        if component is not None:
+            ok &= self.component[y0:y1, x0:x1] == component
+        if extra is not None:
+            ok &= ~extra.reshape(self.rows, self.cols)[y0:y1, x0:x1]
+        cx, cy = self.grid.to_world(wx, wy)
+        d = np.hypot(np.asarray(cx) - x_mm, np.asarray(cy) - y_mm)
+        d[~ok] = np.inf
+        d[d > self.params.snap_radius_mm + 0.5 * SQRT2 * self.cell_mm] = np.inf
+        k = int(np.argmin(d))
+        if not np.isfinite(d.flat[k]):
+            raise PlanError(
+                f"no free cell within {self.params.snap_radius_mm:.0f} mm of "
+                f"({x_mm:.0f}, {y_mm:.0f}) mm"
+            )
+        return int(wy.flat[k]) * self.cols + int(wx.flat[k])
+
+    # -- search --------------------------------------------------------------------------------
+
+    def search(self, start: int, goal: int, extra: np.ndarray | None = None,
+               ) -> tuple[list[int], float, int]:
+        """A* from cell ``start`` to ``goal`` (flat indices): (cells, cost in cells, expanded).
+
+        ``extra`` is an optional flat bool array of temporarily blocked cells (the start and
+        goal cells are exempt). Raises :class:`NoPath`.
+        """
+        if start == goal:
+            return [start], 0.0, 0
+        if self._component_flat[start] != self._component_flat[goal]:
+            raise NoPath(self._no_path_text(start, goal))
+        h = self.heuristic(goal)
+        exact = goal in self._landmark_row  # h is the true distance (no temporary blocks)
+        adj = self.adjacency
+        cols = self.cols
+        # Open list keys: f quantised to 1e-6 cells (floating-point ties become real ties),
+        # then h (deeper first). With an exact heuristic (goal is a landmark) f* = h(start) is
+        # known, so nodes with f > f* are never pushed: they could not be popped before the goal.
+        g = {start: 0.0}
+        parent = {start: -1}
+        heap = [(int(h[start] * 1e6), h[start], start)]
+        push, pop, get = heapq.heappush, heapq.heappop, g.get
+        expanded = 0
+        if extra is not None and extra.any():
+            blk = extra.tolist() if isinstance(extra, np.ndarray) else list(extra)
+            blk[start] = False
+            blk[goal] = False
+        else:
+            blk = None
+        bound = (h[start] + 1e-6) if exact and blk is None else math.inf
+        while heap:
+            n = pop(heap)[2]
+            if n == goal:
+                cells = [n]
+                while parent[n] >= 0:
+                    n = parent[n]
+                    cells.append(n)
+                cells.reverse()
+                return cells, g[goal], expanded
+            gn = g[n]
+            if gn < 0:
+                continue  # already closed
+            g[n] = -1.0 - gn  # closed marker, keeps the value recoverable
+            expanded += 1
+            if blk is None:
+                for nb, c in adj[n]:
+                    ng = gn + c
+                    old = get(nb)
+                    if old is None or (0 <= ng < old):
+                        hn = h[nb]
+                        f = ng + hn
+                        if f <= bound:
+                            g[nb] = ng
+                            parent[nb] = n
+                            push(heap, (int(f * 1e6), hn, nb))
+            else:
+                nrow = n - n % cols
+                ncol = n % cols
+                for nb, c in adj[n]:
+                    if blk[nb]:
+                        continue
+                    bcol = nb % cols
+                    if bcol != ncol and nb - bcol != nrow and (
+                        blk[nrow + bcol] or blk[nb - bcol + ncol]
+                    ):
+                        continue  # diagonal past a temporary obstacle
+                    ng = gn + c
+                    old = get(nb)
+                    if old is None or (0 <= ng < old):
+                        hn = h[nb]
+                        f = ng + hn
+                        if f <= bound:
+                            g[nb] = ng
+                            parent[nb] = n
+                            push(heap, (int(f * 1e6), hn, nb))
+        raise NoPath(self._no_path_text(start, goal))
+
+    def _no_path_text(self, start: int, goal: int) -> str:
+        sx, sy = self.centre_of(start)
+        gx, gy = self.centre_of(goal)
+        return f"no free path from ({sx:.0f}, {sy:.0f}) mm to ({gx:.0f}, {gy:.0f}) mm"
+
+    def plan(
+        self,
+        start_xy: Sequence[float],
+        goal_xy: Sequence[float],
+        extra_blocked: np.ndarray | None = None,
+    ) -> Path:
+        """Plan from a map point to a map point (mm); ``extra_blocked`` (rows, cols) bool cells
+        blocked for now (temporary obstacles). Raises :class:`NoPath` / :class:`PlanError`."""
+        sx, sy = float(start_xy[0]), float(start_xy[1])
+        gx, gy = float(goal_xy[0]), float(goal_xy[1])
+        extra = None
+        if extra_blocked is not None:
+            extra = np.asarray(extra_blocked, dtype=bool).ravel()
+            if not extra.any():
+                extra = None
+        s = self._snap(sx, sy)
+        if extra is not None:
+            extra = extra.copy()
+            extra[s] = False
+        gc = self.cell_of(gx, gy)
+        if gc is not None and self._free_flat[gc] and (extra is None or not extra[gc]):
+            g = gc  # a free goal cell is the goal, reachable or not
+        else:
+            try:  # a blocked goal moves to the nearest free cell the robot can reach
+                g = self._snap(gx, gy, component=int(self._component_flat[s]), extra=extra)
+            except PlanError:
+                g = self._snap(gx, gy)  # free cells near it, none reachable: NoPath below
+        cells, cost, expanded = self.search(s, g, extra)
+        return self._make_path(cells, cost, expanded, (sx, sy), (gx, gy), extra)
+
+    def _make_path(self, cells, cost, expanded, start_xy, goal_xy, extra) -> Path:
+        arr = np.array(cells, dtype=np.int64)
+        iy, ix = np.divmod(arr, self.cols)
+        cell_xy = np.column_stack(self.grid.to_world(ix, iy)).astype(float)
+        length = polyline_length(cell_xy) * 1.0
+        # The driving path: start point, shortcut corners, goal point.
+        pts = [np.asarray(start_xy)]
+        lead = 0
+        if self.cell_of(*start_xy) != cells[0]:
+            pts.append(cell_xy[0])  # snapped start: first drive into the free cell
+            lead = 1
+        pts.extend(cell_xy[1:-1])
+        goal_cell = self.cell_of(*goal_xy)
+        goal_near = math.hypot(goal_xy[0] - cell_xy[-1, 0], goal_xy[1] - cell_xy[-1, 1])
+        tail_pts = []
+        if goal_cell == cells[-1] or len(cells) == 1:
+            tail_pts = [np.asarray(goal_xy)]
+        else:
+            tail_pts = [cell_xy[-1]]
+            if goal_near <= 1.5 * self.cell_mm:
+                tail_pts.append(np.asarray(goal_xy))  # short last hop onto the point itself
+        pts.extend(tail_pts[:1])
+        pts = np.array(pts, dtype=float)
+        way = self._shortcut(pts, lead, cells, extra)
+        if len(tail_pts) > 1:
+            way = np.vstack([way, tail_pts[1][None, :]])
+        length = polyline_length(cell_xy)
+        return Path(
+            cells=np.column_stack([ix, iy]),
+            cost=float(cost) * self.cell_mm,
+            length_mm=length,
+            waypoints_mm=way,
+            start_mm=(float(start_xy[0]), float(start_xy[1])),
+            goal_mm=(float(goal_xy[0]), float(goal_xy[1])),
+            expanded=expanded,
+        )
+
+    def _shortcut(self, pts: np.ndarray, lead: int, cells: list[int], extra) -> np.ndarray:
+        """Greedy line-of-sight simplification of a point chain.
+
+        A shortcut from point i to j is taken when every cell the segment passes is free (and
+        not temporarily blocked) and no closer to a wall than the cell path it replaces.
+        """
+        n = len(pts)
+        if n <= 2:
+            return pts
+        # clearance of the cell path at each point (cells index = point index - lead offset)
+        clear = self.clearance.ravel()
+        cell_clear = np.array([clear[c] for c in cells])
+        pc = np.empty(n)
+        off = 0 if lead == 0 else 1
+        for k in range(n):
+            ci = min(max(k - off, 0), len(cells) - 1)
+            pc[k] = cell_clear[ci]
+        out = [pts[0]] if lead == 0 else [pts[0], pts[1]]
+        i = lead
+        while i < n - 1:
+            j = i + 1
+            k = i + 2
+            while k < n:
+                if self._visible(pts[i], pts[k], float(pc[i:k + 1].min()), extra):
+                    j = k
+                    k += 1
+                else:
+                    break
+            out.append(pts[j])
+            i = j
+        return np.array(out, dtype=float)
+
+    def _visible(self, a: np.ndarray, b: np.ndarray, min_clear: float, extra) -> bool:
+        d = float(np.hypot(*(b - a)))
+        steps = max(int(d / (0.25 * self.cell_mm)) + 1, 2)
+        t = np.linspace(0.0, 1.0, steps)
+        x = a[0] + t * (b[0] - a[0])
+        y = a[1] + t * (b[1] - a[1])
+        ix, iy = self.grid.to_cell(x, y)
+        ix = np.asarray(ix, dtype=np.int64)
+        iy = np.asarray(iy, dtype=np.int64)
+        if (ix < 0).any() or (iy < 0).any() or (ix >= self.cols).any() or (iy >= self.rows).any():
+            return False
+        if not self.free[iy, ix].all():
+            return False
+        if extra is not None and extra[iy * self.cols + ix].any():
+            return False
+        return bool(self.clearance[iy, ix].min() >= min_clear - 1e-9)
+
+    # -- routes --------------------------------------------------------------------------------
+
+    def plan_route(
+        self,
+        start_xy: Sequence[float],
+        stops_xy: Sequence[Sequence[float]],
+        names: Sequence[str] = (),
+        extra_blocked: np.ndarray | None = None,
+    ) -> Route:
+        """Visit the stops in the given order; one leg each, from the previous stop's point."""
+        if not len(stops_xy):
+            raise PlanError("a route needs at least one stop")
+        legs = []
+        here = (float(start_xy[0]), float(start_xy[1]))
+        for stop in stops_xy:
+            leg = self.plan(here, stop, extra_blocked)
+            legs.append(leg)
+            here = (float(stop[0]), float(stop[1]))
+        return Route(legs=tuple(legs), stops=tuple(names))
+
+
+def _octile(x0, y0, x1, y1):
+    dx = np.abs(np.asarray(x0) - x1)
+    dy = np.abs(np.asarray(y0) - y1)
+    return np.maximum(dx, dy) + (SQRT2 - 1.0) * np.minimum(dx, dy)
+
+
+# ---------------------------------------------------------------------------------------------
+# Map-level helpers: goals as door names or points, one planner per map / grid.
+
+_PLANNERS: dict[int, tuple[weakref.ref, PlannerParams, Planner]] = {}
+
+
+def planner_for(grid, params: PlannerParams | None = None, landmarks_xy=None) -> Planner:
+    """The cached :class:`Planner` of a grid (built on first use; rebuilt when params change)."""
+    params = params or PlannerParams()
+    key = id(grid)
+    hit = _PLANNERS.get(key)
+    if hit is not None and hit[0]() is grid and hit[1] == params:
+        return hit[2]
+    planner = Planner(grid, params, landmarks_xy)
+    try:
+        ref = weakref.ref(grid, lambda _r, k=key: _PLANNERS.pop(k, None))
+    except TypeError:
+        return planner
+    _PLANNERS[key] = (ref, params, planner)
+    return planner
+
+
+def planner_for_map(bmap, params: PlannerParams | None = None) -> Planner:
+    """The cached planner of a building map, with every door's goal point as a landmark."""
+    goals = np.array([d.goal_mm for d in bmap.doors], dtype=float).reshape(-1, 2)
+    return planner_for(bmap.grid, params, goals)
+
+
+def plan(grid, start_xy: Sequence[float], goal_xy: Sequence[float],
+         params: PlannerParams | None = None, extra_blocked: np.ndarray | None = None) -> Path:
+    """Plan on a grid from a point to a point (mm). Raises :class:`NoPath` / :class:`PlanError`."""
+    return planner_for(grid, params).plan(start_xy, goal_xy, extra_blocked)
+
+
+def resolve_goal(bmap, goal) -> tuple[tuple[float, float], str]:
+    """A goal given as a door name, an ``(x, y)`` pair or an ``"X,Y"`` string → (point, label)."""
+    if isinstance(goal, str):
+        parts = goal.split(",")
+        if len(parts) == 2:
+            try:
+                x, y = float(parts[0]), float(parts[1])
+            except ValueError:
+                pass
+            else:
+                return (x, y), f"({x:.0f}, {y:.0f})"
+        door = bmap.door(goal)  # raises UnknownDoor naming close names
+        return (float(door.goal_mm[0]), float(door.goal_mm[1])), door.name
+    x, y = goal
+    return (float(x), float(y)), f"({float(x):.0f}, {float(y):.0f})"
+
+
+def plan_to(bmap, start, goals: Sequence, params: PlannerParams | None = None,
+            extra_blocked: np.ndarray | None = None) -> Route:
+    """Plan on a building map from a start (point or door) through goals (doors or points)."""
+    if not len(goals):
+        raise PlanError("no goal given")
+    start_xy, _ = resolve_goal(bmap, start)
+    pts, names = [], []
+    for goal in goals:
+        xy, name = resolve_goal(bmap, goal)
+        pts.append(xy)
+        names.append(name)
+    return planner_for_map(bmap, params).plan_route(start_xy, pts, names, extra_blocked)
+
+
+# ---------------------------------------------------------------------------------------------
+# The plain baseline the benchmark measures against (same costs, textbook heapq A*).
+
+
+def baseline_astar(blocked: np.ndarray, penalty: np.ndarray, weight: float,
+                   start: tuple[int, int], goal: tuple[int, int]) -> tuple[list, float, int]:
+    """Plain heapq A* with the octile heuristic on ``blocked[iy, ix]``: (cells, cost, expanded).
+
+    Neighbours, corner checks and step costs are computed per expansion, as a textbook A* does.
+    Costs in cells; the same cost model as :class:`Planner`.
+    """
+    rows, cols = blocked.shape
+    blk = blocked.tolist()
+    pen = penalty.tolist()
+    gx, gy = goal
+
+    def h(x: int, y: int) -> float:
+        dx, dy = abs(x - gx), abs(y - gy)
+        return max(dx, dy) + (SQRT2 - 1.0) * min(dx, dy)
+
+    g = {start: 0.0}
+    parent = {start: None}
+    closed = set()
+    heap = [(h(*start), start)]
+    expanded = 0
+    while heap:
+        _, node = heapq.heappop(heap)
+        if node == goal:
+            path = [node]
+            while parent[node] is not None:
+                node = parent[node]
+                path.append(node)
+            return path[::-1], g[goal], expanded
+        if node in closed:
+            continue
+        closed.add(node)
+        expanded += 1
+        x, y = node
+        for dx, dy, length in MOVES:
+            nx, ny = x + dx, y + dy
+            if not (0 <= nx < cols and 0 <= ny < rows) or blk[ny][nx]:
+                continue
+            if dx and dy and (blk[y][nx] or blk[ny][x]):
+                continue
+            ng = g[node] + length * (1.0 + weight * 0.5 * (pen[y][x] + pen[ny][nx]))
+            if ng < g.get((nx, ny), math.inf):
+                g[(nx, ny)] = ng
+                parent[(nx, ny)] = node
+                heapq.heappush(heap, (ng + h(nx, ny), (nx, ny)))
+    raise NoPath(f"no free path from cell {start} to cell {goal}")
