@@ -91,6 +91,15 @@ def test_duplicate_names_addressable_and_unknown_lists_close(small):
     assert "I1" in str(info.value) and "\n" not in str(info.value)
 
 
+def test_generated_names_never_collide_with_literal_ones(tmp_path):
+    text = FIXTURE.read_text(encoding="utf-8").replace('doors="I2"', 'doors="wc#2"')
+    path = tmp_path / "names.svg"
+    path.write_text(text, encoding="utf-8")
+    bmap = load_map(path, MP, RP)
+    assert bmap.door_names == ["I1", "wc#2", "wc", "wc#3"]
+    assert bmap.door("wc#3").label == "wc"
+
+
 def test_glass_doors_from_params(tmp_path):
     bmap = load_map(FIXTURE, replace(MP, glass_doors=["wc"]), RP)
     assert [d.name for d in bmap.doors if d.glass] == ["wc", "wc#2"]

@@ -531,6 +531,7 @@ def _make_doors(walls: np.ndarray, labels: list[str | None], contains, grid: Occ
                 rp: RobotParams, mp: MapParams, src: Path) -> list[Door]:
     """Doors in file order; the n-th doorway with the same label is named ``label#n``."""
     seen: dict[str, int] = {}
+    taken: set[str] = set()
     doors: list[Door] = []
     clear_mm = rp.radius_mm + mp.door_goal_margin_mm
     depths = np.arange(clear_mm, GOAL_MAX_DEPTH_MM + GOAL_STEP_MM, GOAL_STEP_MM)
@@ -539,6 +540,10 @@ def _make_doors(walls: np.ndarray, labels: list[str | None], contains, grid: Occ
             continue
         seen[label] = seen.get(label, 0) + 1
         name = label if seen[label] == 1 else f"{label}#{seen[label]}"
+        while name in taken:  # a literal "wc#2" in the file must not collide
+            seen[label] += 1
+            name = f"{label}#{seen[label]}"
+        taken.add(name)
         s = walls[i]
         mid = np.array([(s[0] + s[2]) / 2, (s[1] + s[3]) / 2])
         d = np.array([s[2] - s[0], s[3] - s[1]])
