@@ -541,10 +541,14 @@ class RplidarDecoder:
     Standard nodes: a batch is checked with numpy (S ≠ !S, C = 1, angle < 360°, angle step from
     the previous node plausible); at the first failing node the decoder drops one byte at a time
     until a run of ``run_nodes`` plausible nodes (at most one S among them, angles advancing)
-    starts there. Express capsules: sync nibbles, checksum and start angle < 360° are checked per
-    capsule; a bad capsule is skipped by searching for the next position where they hold, and
-    the cached capsule is discarded (as on the S flag). A capsule is decoded when its successor
-    arrives (angle = ω + Δ·k/32 − dθk, distance = d >> 2).
+    starts there, and locks on it once ``lock_nodes`` plausible nodes follow (it waits for them
+    if the data is shorter), so a misaligned run that passes by chance is not taken.
+
+    Express capsules: sync nibbles, checksum and start angle < 360° are checked per capsule; after
+    a bad one the decoder searches for the next position where they hold for that capsule AND
+    its successor (it waits for the successor, which decoding needs anyway), and the cached
+    capsule is discarded (as on the S flag). A capsule is decoded when its successor arrives
+    (angle = ω + Δ·k/32 − dθk with the unsigned dθ subtracted, distance = d >> 2).
 
     Revolutions begin at the S flag (standard) or where the interpolated angle crosses 360°
     (express); a revolution that travels beyond 380° without one is cut there (``missed_starts``).
@@ -559,16 +563,18 @@ class RplidarDecoder:
         self,
         max_samples: int = MAX_SCAN_SAMPLES,
         run_nodes: int = 6,
+        lock_nodes: int = 16,
         min_gap_deg: float = 3.0,
         gap_factor: float = 4.0,
         short_ratio: float = 0.8,
     ) -> None:
         if not 1 <= max_samples <= MAX_SCAN_SAMPLES:
             raise ValueError(f"max_samples must be 1..{MAX_SCAN_SAMPLES}")
-        if run_nodes < 2:
-            raise ValueError("run_nodes must be at least 2")
+        if not 2 <= run_nodes <= lock_nodes:
+            raise ValueError("need 2 <= run_nodes <= lock_nodes")
         self.max_samples = max_samples
         self.run_nodes = run_nodes
+        self.lock_nodes = lock_nodes
         self.min_gap_deg = min_gap_deg
         self.gap_factor = gap_factor
         self.short_ratio = short_ratio
@@ -600,6 +606,7 @@ class RplidarDecoder:
         self._buf = b""
         self._locked = False
         self._prev_q6 = -1
+        self._searching = False  # express: looking for capsule alignment after damage
         self._cached: tuple[int, np.ndarray, np.ndarray] | None = None
         self._last_nominal = -1.0
         self._clear_revolution(started=False)
@@ -676,6 +683,7 @@ class RplidarDecoder:
                 self._state = kind
                 self._locked = False
                 self._prev_q6 = -1
+                self._searching = False
                 self._cached = None
                 self._last_nominal = -1.0
                 self._clear_revolution(started=False)
@@ -765,12 +773,34 @@ class RplidarDecoder:
                 s_count += s1[o : o + c]
                 advance += signed[o - NODE_LEN : o - NODE_LEN + c]
             good &= (s_count <= 1) & (advance > 0)
-            hits = np.flatnonzero(good)
-            if hits.size:
-                p = pos + int(hits[0])
-                self.resync_bytes += p - start
-                return True, p
+            for hit in np.flatnonzero(good):
+                p = pos + int(hit)
+                verdict = self._confirm(b, p)
+                if verdict is None:  # plausible so far, too few bytes to be sure: wait
+                    self.resync_bytes += p - start
+                    return False, p
+                if verdict:
+                    self.resync_bytes += p - start
+                    return True, p
             pos += c
+
+    def _confirm(self, b: np.ndarray, p: int) -> bool | None:
+        """Whether ``lock_nodes`` plausible nodes start at p (None: plausible up to the end of
+        the data, which is too short to tell)."""
+        k = min(self.lock_nodes, (b.shape[0] - p) // NODE_LEN)
+        nodes = b[p : p + k * NODE_LEN].reshape(k, NODE_LEN)
+        b0 = nodes[:, 0]
+        q6 = (nodes[:, 1].astype(np.int32) | (nodes[:, 2].astype(np.int32) << 8)) >> 1
+        ok = ((b0 ^ (b0 >> 1)) & 1).astype(bool) & (nodes[:, 1] & 1).astype(bool)
+        ok &= q6 < ANGLE_FULL_Q6
+        step = np.zeros(k, dtype=np.int32)
+        step[1:] = (q6[1:] - q6[:-1]) % ANGLE_FULL_Q6
+        ok &= (step < _MAX_FWD_Q6) | (step > ANGLE_FULL_Q6 - _MAX_BACK_Q6)
+        ok &= np.cumsum(b0 & 1) <= 1
+        run = k if ok.all() else int(np.argmin(ok))
+        if run >= self.lock_nodes:
+            return True
+        return None if run == k else False
 
     # -- express capsules --------------------------------------------------------------------
 
@@ -778,6 +808,13 @@ class RplidarDecoder:
         b = np.frombuffer(buf, dtype=np.uint8)
         total = b.shape[0]
         while True:
+            if self._searching:
+                p, confirmed = self._find_capsule(b, pos)
+                self.resync_bytes += p - pos
+                pos = p
+                if not confirmed:
+                    return pos
+                self._searching = False
             n = (total - pos) // CAPSULE_LEN
             if n == 0:
                 return pos
@@ -794,23 +831,29 @@ class RplidarDecoder:
             if self._cached is not None:
                 self.discarded_capsules += 1
                 self._cached = None
-            p = self._find_capsule(b, pos + 1)
-            self.resync_bytes += p - pos
-            pos = p
+            self.resync_bytes += 1
+            pos += 1
+            self._searching = True
 
-    def _find_capsule(self, b: np.ndarray, pos: int) -> int:
-        """First offset ≥ pos holding a valid capsule, or the start of the tail that could
-        still become one."""
+    def _find_capsule(self, b: np.ndarray, pos: int) -> tuple[int, bool]:
+        """(offset, True): the first offset ≥ pos where a valid capsule and a valid successor
+        start; (offset, False): nothing sure yet, keep the bytes from offset on and wait."""
         total = b.shape[0]
         last = total - CAPSULE_LEN  # last offset with a whole capsule
         if last >= pos:
             hi = b[pos : last + 2] >> 4
             cands = np.flatnonzero((hi[:-1] == 0xA) & (hi[1:] == 0x5)) + pos
             for p in cands:
+                p = int(p)
                 cap = b[p : p + CAPSULE_LEN].reshape(1, CAPSULE_LEN)
-                if _capsules_ok(cap)[0]:
-                    return int(p)
-        return max(pos, last + 1)
+                if not _capsules_ok(cap)[0]:
+                    continue
+                if p + 2 * CAPSULE_LEN > total:
+                    return p, False  # wait for its successor before trusting it
+                nxt = b[p + CAPSULE_LEN : p + 2 * CAPSULE_LEN].reshape(1, CAPSULE_LEN)
+                if _capsules_ok(nxt)[0]:
+                    return p, True
+        return max(pos, last + 1), False
 
     def _accept_capsules(self, caps: np.ndarray, t_s: float, events: list[LidarEvent]) -> None:
         n = caps.shape[0]
