@@ -93,3 +93,24 @@ def test_save_png_replaces_atomically(small, tmp_path):
     render_map(small, 10).save_png(target)
     assert target.read_bytes()[:4] == b"\x89PNG"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["map.png"]
+
+
+def test_from_background_copies_pixels_and_legend(small):
+    base = MapView.for_map(small, 20)
+    base.draw_map(small)
+    frame = MapView.from_background(base)
+    assert (frame.width_px, frame.height_px) == (base.width_px, base.height_px)
+    assert np.array_equal(pixels(frame), pixels(base))
+    assert [e[0] for e in frame.legend_items] == [e[0] for e in base.legend_items]
+    frame.draw_pose(Pose(5000.0, 1000.0, 0.0), label="estimate")
+    assert "estimate" not in [e[0] for e in base.legend_items]
+
+
+def test_trajectory_png_without_a_map(tmp_path):
+    from mikes.render import draw_trajectory_png
+
+    t = np.linspace(0.0, 3.0, 31)
+    xy = np.column_stack([np.sin(t) * 100.0, t * 30.0 - 50.0])  # negative coordinates too
+    path = draw_trajectory_png(xy, tmp_path / "traj.png", title="30 ticks")
+    png = cairo.ImageSurface.create_from_png(str(path))
+    assert png.get_width() > 300 and png.get_height() > 300

@@ -49,6 +49,8 @@ COLOURS: dict[str, Colour] = {
 }
 
 FONT = "DejaVu Sans"
+#: Scale bar lengths (m) to choose from: the longest that fits in about 170 px.
+_SCALE_BAR_M = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100, 200, 500)
 
 
 class MapView:
@@ -67,7 +69,11 @@ class MapView:
         title: str | None = None,
         header_px: int = 46,
         footer_px: int = 80,
+        x0_mm: float = 0.0,
+        y0_mm: float = 0.0,
     ) -> None:
+        self.x0_mm = float(x0_mm)
+        self.y0_mm = float(y0_mm)
         self.width_mm = float(width_mm)
         self.height_mm = float(height_mm)
         self.scale = float(scale_px_per_m) / 1000.0  # px per mm
@@ -79,8 +85,9 @@ class MapView:
         map_h = int(math.ceil(self.height_mm * self.scale))
         self.width_px = max(map_w + 2 * self.margin_px, 420)
         self.height_px = map_h + 2 * self.margin_px + self.header_px + self.footer_px
-        self.ox = (self.width_px - map_w) / 2.0  # pixel x of map x = 0
-        self.oy = self.header_px + self.margin_px + map_h  # pixel y of map y = 0
+        # Pixel position of the map point (0, 0); the drawn area starts at (x0_mm, y0_mm).
+        self.ox = (self.width_px - map_w) / 2.0 - self.x0_mm * self.scale
+        self.oy = self.header_px + self.margin_px + map_h + self.y0_mm * self.scale
         self.surface = cairo.ImageSurface(cairo.FORMAT_ARGB32, self.width_px, self.height_px)
         self.ctx = cairo.Context(self.surface)
         self.ctx.set_source_rgb(1, 1, 1)
@@ -89,6 +96,26 @@ class MapView:
         self._legend: list[tuple[str, Colour, str]] = []
         if title:
             self.draw_title(title)
+
+    @classmethod
+    def from_background(cls, base: MapView) -> MapView:
+        """A new view with ``base``'s layout, a copy of its pixels and its legend entries.
+
+        Draw the static map once into ``base``, then start every live frame from it.
+        """
+        view = cls(base.width_mm, base.height_mm, base.scale * 1000.0, base.margin_px,
+                   header_px=base.header_px, footer_px=base.footer_px, x0_mm=base.x0_mm,
+                   y0_mm=base.y0_mm)
+        base.surface.flush()
+        view.ctx.set_source_surface(base.surface, 0, 0)
+        view.ctx.paint()
+        view._legend = list(base._legend)
+        return view
+
+    @property
+    def legend_items(self) -> list[tuple[str, Colour, str]]:
+        """``(label, colour, kind)`` entries registered so far by the draw calls."""
+        return list(self._legend)
 
     @classmethod
     def for_map(cls, bmap: Any, scale_px_per_m: float = 20.0, title: str | None = None,
@@ -124,8 +151,8 @@ class MapView:
                  goals: bool = True) -> None:
         """Corridor, blocks, walls (black), doorways (coloured, labelled), optionally the grid."""
         ctx = self.ctx
-        x0, y0 = self.to_px(0.0, self.height_mm)
-        x1, y1 = self.to_px(self.width_mm, 0.0)
+        x0, y0 = self.to_px(self.x0_mm, self.y0_mm + self.height_mm)
+        x1, y1 = self.to_px(self.x0_mm + self.width_mm, self.y0_mm)
         self._rgb(COLOURS["outside"])
         ctx.rectangle(x0, y0, x1 - x0, y1 - y0)
         ctx.fill()
@@ -150,6 +177,7 @@ class MapView:
             for d in bmap.doors:
                 gx, gy = self.to_px(d.goal_mm[0], d.goal_mm[1])
                 self._rgb(COLOURS["goal"])
+                ctx.new_sub_path()
                 ctx.arc(gx, gy, max(1.5, self.font_px * 0.18), 0, 2 * math.pi)
                 ctx.fill()
         if labels:
@@ -348,6 +376,7 @@ class MapView:
         ctx = self.ctx
         self._rgb(colour)
         ctx.set_line_width(2.0)
+        ctx.new_sub_path()
         ctx.arc(cx, cy, r, 0, 2 * math.pi)
         ctx.stroke()
         ctx.move_to(cx, cy)
@@ -454,6 +483,7 @@ class MapView:
 
     def _legend_symbol(self, x: float, y: float, colour: Colour, kind: str) -> None:
         ctx = self.ctx
+        ctx.new_path()  # no stray line from the previous text's current point
         self._rgb(colour)
         if kind in ("line", "thick"):
             ctx.set_line_width(4.0 if kind == "thick" else 2.0)
@@ -466,21 +496,22 @@ class MapView:
             ctx.fill()
         elif kind == "pose":
             ctx.set_line_width(2.0)
+            ctx.new_sub_path()
             ctx.arc(x + 10, y, 6, 0, 2 * math.pi)
             ctx.stroke()
             ctx.move_to(x + 10, y)
             ctx.line_to(x + 10, y - 10)
             ctx.stroke()
         else:
+            ctx.new_sub_path()
             ctx.arc(x + 10, y, 3.5, 0, 2 * math.pi)
             ctx.fill()
 
     def draw_scale_bar(self, length_m: float | None = None) -> None:
         """A scale bar in the footer's left corner (a round length of about 150 px)."""
         if length_m is None:
-            target = 150.0 / (self.scale * 1000.0)
-            length_m = min((c for c in (1, 2, 5, 10, 20, 50, 100) if c >= target * 0.6),
-                           default=100)
+            fits = [c for c in _SCALE_BAR_M if c * 1000.0 * self.scale <= 170.0]
+            length_m = fits[-1] if fits else _SCALE_BAR_M[0]
         px_len = length_m * 1000.0 * self.scale
         ctx = self.ctx
         x0 = 15.0
@@ -497,7 +528,7 @@ class MapView:
         ctx.set_font_size(12.0)
         ctx.move_to(x0, y0 - 5)
         ctx.show_text("0")
-        label = f"{length_m:g} m"
+        label = f"{length_m:g} m" if length_m >= 1 else f"{length_m * 100:g} cm"
         ext = ctx.text_extents(label)
         ctx.move_to(x0 + px_len - ext.width / 2, y0 - 5)
         ctx.show_text(label)
@@ -580,3 +611,52 @@ def render_map(bmap: Any, scale_px_per_m: float = 20.0, grid: bool = False,
     view.draw_map(bmap, grid=grid, labels=labels)
     view.finish()
     return view
+
+
+def draw_trajectory_png(xy_mm, path: str | os.PathLike[str], title: str | None = None,
+                        bmap: Any = None, size_px: int = 800,
+                        colour: Colour | None = None) -> Path:
+    """A trajectory (N, 2) mm as a PNG: on ``bmap`` if given, else on a metre grid fitted to it.
+
+    For experiments such as the thesis's "simulated motion" printout; points in the map frame.
+    """
+    pts = np.asarray(xy_mm, dtype=np.float64).reshape(-1, 2)
+    if bmap is not None:
+        view = MapView.for_map(bmap, 20.0)
+        view.draw_map(bmap, labels=True)
+    else:
+        lo = pts.min(axis=0) if len(pts) else np.zeros(2)
+        hi = pts.max(axis=0) if len(pts) else np.ones(2)
+        span = np.maximum(hi - lo, 200.0)
+        pad = 0.1 * span.max()
+        lo, span = lo - pad, span + 2 * pad
+        scale = float(np.clip(size_px / (span.max() / 1000.0), 1.0, 2000.0))
+        view = MapView(span[0], span[1], scale, margin_px=30, x0_mm=lo[0], y0_mm=lo[1])
+        ctx = view.ctx
+        step_mm = 1000.0 if span.max() > 1500 else 100.0
+        ctx.set_source_rgb(0.85, 0.85, 0.9)
+        ctx.set_line_width(1.0)
+        for gx in np.arange(math.ceil(lo[0] / step_mm) * step_mm, lo[0] + span[0], step_mm):
+            a, top = view.to_px(gx, lo[1] + span[1])
+            _, bottom = view.to_px(gx, lo[1])
+            ctx.move_to(a, top)
+            ctx.line_to(a, bottom)
+        for gy in np.arange(math.ceil(lo[1] / step_mm) * step_mm, lo[1] + span[1], step_mm):
+            left, b = view.to_px(lo[0], gy)
+            right, _ = view.to_px(lo[0] + span[0], gy)
+            ctx.move_to(left, b)
+            ctx.line_to(right, b)
+        ctx.stroke()
+        view._add_legend(f"grid {step_mm / 1000:g} m", (0.85, 0.85, 0.9), "line")
+    view.draw_title(title or "trajectory", f"{len(pts)} points, map frame mm, y up")
+    view.draw_path(pts, colour or COLOURS["path"], width=2.5, label="trajectory")
+    if len(pts):
+        view.draw_points(pts, colour=colour or COLOURS["path"], size_px=5)
+        sx, sy = view.to_px(pts[0, 0], pts[0, 1])
+        view.ctx.set_source_rgb(0, 0, 0)
+        view.ctx.new_sub_path()
+        view.ctx.arc(sx, sy, 5, 0, 2 * math.pi)
+        view.ctx.stroke()
+        view._add_legend("start", (0, 0, 0), "pose")
+    view.finish()
+    return view.save_png(path)
