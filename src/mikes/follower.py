@@ -81,6 +81,7 @@ class Follower:
         self._cum = np.zeros(0)
         self._s = 0.0
         self._best_remaining = math.inf
+        self._start_remaining = math.inf
         self._t_progress = 0.0
         self._replans = 0
         self._done: FollowerOutput | None = None
@@ -153,13 +154,13 @@ class Follower:
         if goal_d <= self.p.goal_tolerance_mm:
             self._done = FollowerOutput(FollowState.ARRIVED, None, 0.0, **base)
             return self._done
-        if remaining < self._best_remaining - self.p.progress_mm:
-            if self._best_remaining - remaining > self.p.progress_reset_mm:
+        if not math.isfinite(self._best_remaining):  # first step on this path
+            self._best_remaining = self._start_remaining = remaining
+        elif remaining < self._best_remaining - self.p.progress_mm:
+            if self._start_remaining - remaining > self.p.progress_reset_mm:
                 self._replans = 0
             self._best_remaining = remaining
             self._t_progress = t_s
-        elif not math.isfinite(self._best_remaining):
-            self._best_remaining = remaining
         if t_s - self._t_progress > self.p.no_progress_s:
             if self._replans >= self.p.max_replans:
                 self._done = FollowerOutput(
