@@ -85,8 +85,15 @@ class CounterTracker:
     def _allowed(self, dt_s: float) -> float:
         return self.ticks_per_s_max * max(dt_s, 0.0) * 1.5 + 8.0
 
-    def update(self, raw: BaseStatus) -> tuple[BaseStatus, CounterDiscontinuity | None]:
-        """The continuous version of ``raw``, and the discontinuity it revealed (or None)."""
+    def update(
+        self, raw: BaseStatus, new_connection: bool = False
+    ) -> tuple[BaseStatus, CounterDiscontinuity | None]:
+        """The continuous version of ``raw``, and the discontinuity it revealed (or None).
+
+        ``new_connection``: ``raw`` is the first line after the port was (re)opened. Opening the
+        port reboots an Arduino (DTR auto-reset), so counters that are now nearer zero than
+        their old values are taken for a reboot even when the board clock cannot tell.
+        """
         prev = self._prev
         event = None
         board_reset = False
@@ -109,6 +116,14 @@ class CounterTracker:
             d_left = raw.ticks_left - prev.ticks_left
             d_right = raw.ticks_right - prev.ticks_right
             allowed = self._allowed(dt)
+            if new_connection and not board_reset and (
+                max(abs(prev.ticks_left), abs(prev.ticks_right)) > self._allowed(0.02)
+                and abs(raw.ticks_left) <= abs(d_left) and abs(raw.ticks_right) <= abs(d_right)
+            ):
+                board_reset = True  # counters restarted with the board
+                if board_out is not None:
+                    board_out = self._prev_board_out + max(int(dt * 1e6), 1)
+                    self._board_base = board_out - raw.board_us
             reset_sent = (
                 self._reset_sent_t is not None
                 and raw.t_s - self._reset_sent_t <= self.reset_window_s + max(dt, 0.0)
@@ -386,6 +401,7 @@ class BaseLink:
         self._last_error = text
 
     def _read_loop(self, port, decoder, backoff: Backoff) -> str:
+        fresh = True  # the next status is the first of this connection
         while not self._stop.is_set():
             data = port.read(port.in_waiting or 1)
             if not data:
@@ -398,7 +414,8 @@ class BaseLink:
             with self._lock:
                 self._io.bytes_rx += len(data)
                 for raw in statuses:
-                    status, event = self._tracker.update(raw)
+                    status, event = self._tracker.update(raw, new_connection=fresh)
+                    fresh = False
                     self._last_raw = raw
                     self._last_status = status
                     self._last_rx_t = now
