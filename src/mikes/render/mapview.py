@@ -462,24 +462,27 @@ class MapView:
         if not entries:
             return
         ctx = self.ctx
-        fs = 12.0
-        ctx.set_font_size(fs)
-        row_h = fs + 6
-        top = self.height_px - self.footer_px + 8
         left = 200.0
-        per_col = max(1, int((self.footer_px - 12) // row_h))
-        col_w = 0.0
+        right = self.width_px - 100.0  # the up arrow's corner
+        # The largest font whose columns fit between the scale bar and the arrow.
+        for fs in (12.0, 10.5, 9.0, 8.0):
+            row_h = fs + 5
+            per_col = max(1, int((self.footer_px - 10) // row_h))
+            ctx.set_font_size(fs)
+            cols = [entries[i : i + per_col] for i in range(0, len(entries), per_col)]
+            widths = [max(26 + ctx.text_extents(e[0]).x_advance for e in col) for col in cols]
+            if left + sum(widths) + 20 * (len(cols) - 1) <= right:
+                break
+        top = self.height_px - self.footer_px + 6
         x = left
-        for i, (label, colour, kind) in enumerate(entries):
-            if i and i % per_col == 0:
-                x += col_w + 24
-                col_w = 0.0
-            y = top + (i % per_col) * row_h + row_h / 2
-            self._legend_symbol(x, y, colour, kind)
-            self._rgb(COLOURS["text"])
-            ctx.move_to(x + 26, y + fs * 0.35)
-            ctx.show_text(label)
-            col_w = max(col_w, 26 + ctx.text_extents(label).x_advance)
+        for col, width in zip(cols, widths, strict=True):
+            for j, (label, colour, kind) in enumerate(col):
+                y = top + j * row_h + row_h / 2
+                self._legend_symbol(x, y, colour, kind)
+                self._rgb(COLOURS["text"])
+                ctx.move_to(x + 26, y + fs * 0.35)
+                ctx.show_text(label)
+            x += width + 20
 
     def _legend_symbol(self, x: float, y: float, colour: Colour, kind: str) -> None:
         ctx = self.ctx
