@@ -354,7 +354,7 @@ def test_express_sdk_angle_rule_subtracts_unsigned_offset():
     dec = RplidarDecoder()
     dec.feed(rp.DESCRIPTOR_EXPRESS, 0.0)
     dec.feed(c0, 0.0)
-    assert dec._cached is not None  # decoded only when the next capsule arrives
+    assert dec.samples == 0  # decoded only when the next capsule arrives
     dec.feed(c1, 0.0)
     assert dec.samples == 32
     # reach into the revolution in progress: 32 samples of capsule 0

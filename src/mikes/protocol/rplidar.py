@@ -528,6 +528,8 @@ _WAIT_DESCRIPTOR, _ANSWER = "descriptor", "answer"
 # plausibility of consecutive standard nodes: forward step < 30°, backward step < 10°
 _MAX_FWD_Q6 = 30 * 64
 _MAX_BACK_Q6 = 10 * 64
+# standard nodes kept undecoded at the end of each chunk until the next one confirms them
+_HOLD_NODES = 2
 
 
 class RplidarDecoder:
@@ -607,7 +609,6 @@ class RplidarDecoder:
         self._locked = False
         self._prev_q6 = -1
         self._searching = False  # express: looking for capsule alignment after damage
-        self._cached: tuple[int, np.ndarray, np.ndarray] | None = None
         self._last_nominal = -1.0
         self._clear_revolution(started=False)
 
@@ -684,7 +685,6 @@ class RplidarDecoder:
                 self._locked = False
                 self._prev_q6 = -1
                 self._searching = False
-                self._cached = None
                 self._last_nominal = -1.0
                 self._clear_revolution(started=False)
             else:
@@ -697,6 +697,7 @@ class RplidarDecoder:
     def _standard(self, buf: bytes, pos: int, t_s: float, events: list[LidarEvent]) -> int:
         b = np.frombuffer(buf, dtype=np.uint8)
         total = b.shape[0]
+        hold = _HOLD_NODES
         while True:
             if not self._locked:
                 found, pos = self._find_run(b, pos)
@@ -705,7 +706,7 @@ class RplidarDecoder:
                 self._locked = True
                 self._prev_q6 = -1
             n = (total - pos) // NODE_LEN
-            if n == 0:
+            if n <= hold:
                 return pos
             nodes = b[pos : pos + n * NODE_LEN].reshape(n, NODE_LEN)
             b0 = nodes[:, 0]
@@ -718,25 +719,61 @@ class RplidarDecoder:
             step[0] = 0 if self._prev_q6 < 0 else q6[0] - self._prev_q6
             step %= ANGLE_FULL_Q6
             ok &= (step < _MAX_FWD_Q6) | (step > ANGLE_FULL_Q6 - _MAX_BACK_Q6)
-            good = n if ok.all() else int(np.argmin(ok))
-            if good:
-                g = nodes[:good]
-                dist_q2 = g[:, 3].astype(np.int32) | (g[:, 4].astype(np.int32) << 8)
-                self._ingest(
-                    q6[:good] * (1.0 / 64.0),
-                    dist_q2 * 0.25,
-                    (g[:, 0] >> 2).astype(np.uint8),
-                    dist_q2 > 0,
-                    (g[:, 0] & 1).astype(bool),
-                    t_s,
-                    events,
-                )
-                self._prev_q6 = int(q6[good - 1])
-                pos += good * NODE_LEN
-            if good == n:
-                return pos
-            self._locked = False
+            if ok.all():
+                # the last nodes are held back: if the next chunk shows they were misaligned
+                # garbage that passed the checks by chance, they are still ours to drop
+                self._take_nodes(nodes, q6, n - hold, t_s, events)
+                return pos + (n - hold) * NODE_LEN
+            bad = int(np.argmin(ok))
             self.resync_events += 1
+            lo = max(0, bad - hold)
+            verdict, q = self._back_search(b, pos, lo, bad)
+            if verdict is None:  # a shifted alignment looks possible: wait for more bytes
+                self._take_nodes(nodes, q6, lo, t_s, events)
+                return pos + lo * NODE_LEN
+            if verdict:  # a byte was lost or added in the nodes before the bad one
+                k = (q - pos) // NODE_LEN
+                self._take_nodes(nodes, q6, k, t_s, events)
+                self.resync_bytes += q - (pos + k * NODE_LEN)
+                pos = q
+                self._prev_q6 = -1
+                continue
+            self._take_nodes(nodes, q6, bad, t_s, events)
+            pos += bad * NODE_LEN
+            self._locked = False
+
+    def _take_nodes(
+        self, nodes: np.ndarray, q6: np.ndarray, k: int, t_s: float, events: list[LidarEvent]
+    ) -> None:
+        """Decode the first k (already checked) nodes into samples."""
+        if k <= 0:
+            return
+        g = nodes[:k]
+        dist_q2 = g[:, 3].astype(np.int32) | (g[:, 4].astype(np.int32) << 8)
+        self._ingest(
+            q6[:k] * (1.0 / 64.0),
+            dist_q2 * 0.25,
+            (g[:, 0] >> 2).astype(np.uint8),
+            dist_q2 > 0,
+            (g[:, 0] & 1).astype(bool),
+            t_s,
+            events,
+        )
+        self._prev_q6 = int(q6[k - 1])
+
+    def _back_search(self, b: np.ndarray, pos: int, lo: int, bad: int) -> tuple[bool | None, int]:
+        """Look for a confirmed alignment at the shifted offsets between node ``lo`` and the bad
+        node (a lost byte there shifts every later node): (True, offset), (None, 0) to wait for
+        more bytes, or (False, 0)."""
+        for q in range(pos + lo * NODE_LEN + 1, pos + bad * NODE_LEN):
+            if (q - pos) % NODE_LEN == 0:
+                continue
+            verdict = self._confirm(b, q)
+            if verdict is None:
+                return None, 0
+            if verdict:
+                return True, q
+        return False, 0
 
     def _find_run(self, b: np.ndarray, pos: int) -> tuple[bool, int]:
         """First offset ≥ pos where ``run_nodes`` plausible nodes start; bytes before it are
@@ -818,21 +855,23 @@ class RplidarDecoder:
             n = (total - pos) // CAPSULE_LEN
             if n == 0:
                 return pos
+            # the capsule at pos is the first one not yet decoded: it waits (held back in the
+            # buffer) for a valid successor, whose start angle its decoding needs
             caps = b[pos : pos + n * CAPSULE_LEN].reshape(n, CAPSULE_LEN)
             ok = _capsules_ok(caps)
             good = n if ok.all() else int(np.argmin(ok))
-            if good:
-                self._accept_capsules(caps[:good], t_s, events)
-                pos += good * CAPSULE_LEN
+            if good >= 2:
+                self._decode_capsules(caps[:good], t_s, events)
             if good == n:
-                return pos
+                return pos + (n - 1) * CAPSULE_LEN
             self.bad_capsules += 1
             self.resync_events += 1
-            if self._cached is not None:
-                self.discarded_capsules += 1
-                self._cached = None
+            if good >= 1:
+                self.discarded_capsules += 1  # valid, but its successor is not
+            # search from just after the start of the last valid capsule: a byte lost at its
+            # very end may have left it valid by chance (1 in 256) and hidden the next start
+            pos += max(good - 1, 0) * CAPSULE_LEN + 1
             self.resync_bytes += 1
-            pos += 1
             self._searching = True
 
     def _find_capsule(self, b: np.ndarray, pos: int) -> tuple[int, bool]:
@@ -855,55 +894,47 @@ class RplidarDecoder:
                     return p, True
         return max(pos, last + 1), False
 
-    def _accept_capsules(self, caps: np.ndarray, t_s: float, events: list[LidarEvent]) -> None:
-        n = caps.shape[0]
+    def _decode_capsules(self, caps: np.ndarray, t_s: float, events: list[LidarEvent]) -> None:
+        """Decode capsules 0..m-2 of m consecutive valid capsules, each with its successor's
+        start angle (the last one is decoded later, with its own successor)."""
+        m = caps.shape[0]
         raw = caps[:, 2].astype(np.int64) | (caps[:, 3].astype(np.int64) << 8)
         sflag = (raw & 0x8000) != 0
         omega = raw & 0x7FFF
-        cab = caps[:, 4:].reshape(n, CABINS_PER_CAPSULE, 5).astype(np.int64)
+        cab = caps[:-1, 4:].reshape(m - 1, CABINS_PER_CAPSULE, 5).astype(np.int64)
         d1 = cab[:, :, 0] | (cab[:, :, 1] << 8)
         d2 = cab[:, :, 2] | (cab[:, :, 3] << 8)
         off = cab[:, :, 4]
-        dist = np.empty((n, SAMPLES_PER_CAPSULE), dtype=np.int64)
+        dist = np.empty((m - 1, SAMPLES_PER_CAPSULE), dtype=np.int64)
         dist[:, 0::2] = d1
         dist[:, 1::2] = d2
-        dth = np.empty((n, SAMPLES_PER_CAPSULE), dtype=np.int64)
+        dth = np.empty((m - 1, SAMPLES_PER_CAPSULE), dtype=np.int64)
         dth[:, 0::2] = (off & 0xF) | ((d1 & 3) << 4)
         dth[:, 1::2] = (off >> 4) | ((d2 & 3) << 4)
-        if self._cached is not None:
-            c_omega, c_dist, c_dth = self._cached
-            omega = np.concatenate([[c_omega], omega])
-            dist = np.concatenate([c_dist[None, :], dist])
-            dth = np.concatenate([c_dth[None, :], dth])
-            sflag = np.concatenate([[False], sflag])
-        # row i is decoded with row i+1's start angle unless row i+1 starts a new scan
+        # a capsule followed by an S capsule (a new scan) is discarded
         decodable = ~sflag[1:]
         self.discarded_capsules += int(np.count_nonzero(sflag[1:]))
-        self._cached = (int(omega[-1]), dist[-1].copy(), dth[-1].copy())
         rows = np.flatnonzero(decodable)
-        if rows.size:
-            w0 = omega[rows].astype(np.float64)
-            delta = ((omega[rows + 1] - omega[rows]) % ANGLE_FULL_Q6).astype(np.float64)
-            k = np.arange(SAMPLES_PER_CAPSULE, dtype=np.float64) / SAMPLES_PER_CAPSULE
-            nominal = (w0[:, None] + delta[:, None] * k) * (1.0 / 64.0)
-            angles = (nominal - dth[rows] * 0.125) % 360.0
-            nominal %= 360.0
-            dmm = dist[rows] >> 2
-        s_rows = np.flatnonzero(sflag)
-        if s_rows.size == 0:
-            if rows.size:
-                self._ingest_express(nominal, angles, dmm, t_s, events)
+        if rows.size == 0:
             return
-        # an S capsule restarts the scan: rows before it finish the old one, rows from it on
-        # (it is decodable from its successor) begin the new one
-        lo = 0
-        for s_row in [*s_rows.tolist(), len(sflag)]:
-            sel = (rows >= lo) & (rows < s_row)
-            if sel.any():
-                self._ingest_express(nominal[sel], angles[sel], dmm[sel], t_s, events)
-            if s_row < len(sflag):
+        w0 = omega[rows].astype(np.float64)
+        delta = ((omega[rows + 1] - omega[rows]) % ANGLE_FULL_Q6).astype(np.float64)
+        k = np.arange(SAMPLES_PER_CAPSULE, dtype=np.float64) / SAMPLES_PER_CAPSULE
+        nominal = (w0[:, None] + delta[:, None] * k) * (1.0 / 64.0)
+        angles = (nominal - dth[rows] * 0.125) % 360.0
+        nominal %= 360.0
+        dmm = dist[rows] >> 2
+        restarts = np.flatnonzero(sflag[rows])  # decoded S capsules begin a new scan
+        if restarts.size == 0:
+            self._ingest_express(nominal, angles, dmm, t_s, events)
+            return
+        bounds = [0, *restarts.tolist(), rows.size]
+        for j in range(len(bounds) - 1):
+            lo, hi = bounds[j], bounds[j + 1]
+            if j > 0:
                 self._express_restart()
-            lo = s_row
+            if hi > lo:
+                self._ingest_express(nominal[lo:hi], angles[lo:hi], dmm[lo:hi], t_s, events)
 
     def _express_restart(self) -> None:
         if self._rev_count:
