@@ -40,6 +40,9 @@ from mikes.params import PlannerParams
 
 SQRT2 = math.sqrt(2.0)
 
+#: Landmarks used for a goal that is not one: those that bound the start best.
+ACTIVE_LANDMARKS = 6
+
 #: (dx, dy, length in cells): the 8 moves, orthogonal first.
 MOVES: tuple[tuple[int, int, float], ...] = (
     (1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
@@ -226,13 +229,19 @@ class Planner:
         self.landmarks_xy = np.column_stack(self.grid.to_world(lx, ly)) if cells else np.zeros(
             (0, 2))
 
-    def heuristic(self, goal: int) -> memoryview:
-        """Admissible, consistent cost-to-go bound to ``goal`` for every cell (cached)."""
-        h = self._h_cache.get(goal)
-        if h is not None:
-            self._h_cache.move_to_end(goal)
-            return h
+    def heuristic(self, goal: int, start: int | None = None) -> memoryview:
+        """Admissible, consistent cost-to-go bound to ``goal`` for every cell (cached).
+
+        To a landmark it is the exact distance. Otherwise the octile distance and the ALT
+        bounds of the ``ACTIVE_LANDMARKS`` landmarks that bound ``start`` best (all of them
+        when no start is given).
+        """
         row = self._landmark_row.get(goal)
+        key = goal if row is not None or start is None else (goal, start)
+        h = self._h_cache.get(key)
+        if h is not None:
+            self._h_cache.move_to_end(key)
+            return h
         fi = self._free_idx
         if row is not None:
             hf = self.landmark_dist[row]
@@ -244,6 +253,10 @@ class Planner:
                 use = np.flatnonzero(comp[self.landmark_cells] == comp[goal])
                 if use.size:
                     gpos = int(np.searchsorted(fi, goal))
+                    if start is not None and use.size > ACTIVE_LANDMARKS:
+                        spos = int(np.searchsorted(fi, start))
+                        gain = np.abs(self.landmark_dist[use, gpos] - self.landmark_dist[use, spos])
+                        use = use[np.argsort(gain)[-ACTIVE_LANDMARKS:]]
                     dg = self.landmark_dist[use, gpos]
                     alt = np.abs(self.landmark_dist[use] - dg[:, None]).max(axis=0)
                     hf = np.maximum(hf, alt)
@@ -252,7 +265,7 @@ class Planner:
         # Rounding: a hair below the exact bound keeps it admissible in floating point.
         arr = np.ascontiguousarray(arr * (1.0 - 1e-12), dtype=np.float64)
         h = memoryview(arr)
-        self._h_cache[goal] = h
+        self._h_cache[key] = h
         if len(self._h_cache) > 16:
             self._h_cache.popitem(last=False)
         return h
@@ -320,7 +333,7 @@ class Planner:
             return [start], 0.0, 0
         if self._component_flat[start] != self._component_flat[goal]:
             raise NoPath(self._no_path_text(start, goal))
-        h = self.heuristic(goal)
+        h = self.heuristic(goal, start)
         exact = goal in self._landmark_row  # h is the true distance (no temporary blocks)
         adj = self.adjacency
         cols = self.cols
@@ -459,53 +472,74 @@ class Planner:
         )
 
     def _shortcut(self, pts: np.ndarray, lead: int, cells: list[int], extra) -> np.ndarray:
-        """Greedy line-of-sight simplification of a point chain.
+        """Line-of-sight simplification of a point chain (greedy, galloping search).
 
         A shortcut from point i to j is taken when every cell the segment passes is free (and
-        not temporarily blocked) and no closer to a wall than the cell path it replaces.
+        not temporarily blocked) and no closer to a wall than the cells of the path it
+        replaces; from each kept point the search gallops ahead (2, 4, 8 … points) and then
+        bisects, so a path of n cells costs O(corners · log n) segment checks.
         """
         n = len(pts)
         if n <= 2:
             return pts
-        # clearance of the cell path at each point (cells index = point index - lead offset)
-        clear = self.clearance.ravel()
-        cell_clear = np.array([clear[c] for c in cells])
-        pc = np.empty(n)
+        clear = self.clearance
+        if extra is not None:
+            clear = clear.copy()
+            clear.ravel()[extra] = 0.0
+        cc = self.clearance.ravel()[np.asarray(cells)]
         off = 0 if lead == 0 else 1
-        for k in range(n):
-            ci = min(max(k - off, 0), len(cells) - 1)
-            pc[k] = cell_clear[ci]
+        pc = cc[np.clip(np.arange(n) - off, 0, len(cells) - 1)]
+
+        def ok(i: int, k: int) -> bool:
+            return self._visible(pts[i], pts[k], float(pc[i:k + 1].min()), clear)
+
         out = [pts[0]] if lead == 0 else [pts[0], pts[1]]
         i = lead
         while i < n - 1:
-            j = i + 1
-            k = i + 2
-            while k < n:
-                if self._visible(pts[i], pts[k], float(pc[i:k + 1].min()), extra):
-                    j = k
-                    k += 1
+            good, bad, step = i + 1, None, 4
+            while good < n - 1:
+                k = min(i + step, n - 1)
+                if ok(i, k):
+                    good = k
+                    step *= 2
                 else:
+                    bad = k
                     break
-            out.append(pts[j])
-            i = j
+            if bad is not None:
+                lo, hi = good, bad
+                while hi - lo > 1:
+                    mid = (lo + hi) // 2
+                    if ok(i, mid):
+                        lo = mid
+                    else:
+                        hi = mid
+                good = lo
+            out.append(pts[good])
+            i = good
         return np.array(out, dtype=float)
 
-    def _visible(self, a: np.ndarray, b: np.ndarray, min_clear: float, extra) -> bool:
-        d = float(np.hypot(*(b - a)))
-        steps = max(int(d / (0.25 * self.cell_mm)) + 1, 2)
-        t = np.linspace(0.0, 1.0, steps)
-        x = a[0] + t * (b[0] - a[0])
-        y = a[1] + t * (b[1] - a[1])
-        ix, iy = self.grid.to_cell(x, y)
-        ix = np.asarray(ix, dtype=np.int64)
-        iy = np.asarray(iy, dtype=np.int64)
-        if (ix < 0).any() or (iy < 0).any() or (ix >= self.cols).any() or (iy >= self.rows).any():
+    def _visible(self, a: np.ndarray, b: np.ndarray, min_clear: float,
+                 clear: np.ndarray) -> bool:
+        """Whether the segment a→b (mm) passes only cells with clearance ≥ ``min_clear``
+        (blocked cells have clearance 0, free ones ≥ 1 cell)."""
+        # Every cell the segment enters (a supercover): split it where it crosses the grid
+        # lines (cell (ix, iy) covers [ix·c, (ix+1)·c) × [iy·c, (iy+1)·c)) and take the cell
+        # of each piece's midpoint.
+        c = self.cell_mm
+        ts = [np.array([0.0, 1.0])]
+        for k in (0, 1):
+            lo, hi = sorted((a[k], b[k]))
+            if hi - lo > 1e-9:
+                lines = np.arange(math.floor(lo / c) + 1, math.ceil(hi / c)) * c
+                ts.append((lines - a[k]) / (b[k] - a[k]))
+        t = np.sort(np.concatenate(ts))
+        t = 0.5 * (t[:-1] + t[1:])
+        x = (a[0] + t * (b[0] - a[0])) // c
+        y = (a[1] + t * (b[1] - a[1])) // c
+        if x.min() < 0 or y.min() < 0 or x.max() >= self.cols or y.max() >= self.rows:
             return False
-        if not self.free[iy, ix].all():
-            return False
-        if extra is not None and extra[iy * self.cols + ix].any():
-            return False
-        return bool(self.clearance[iy, ix].min() >= min_clear - 1e-9)
+        ix, iy = x.astype(np.intp), y.astype(np.intp)
+        return bool(clear[iy, ix].min() >= max(min_clear, 1.0) - 1e-9)
 
     # -- routes --------------------------------------------------------------------------------
 
