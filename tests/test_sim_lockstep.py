@@ -30,7 +30,7 @@ def test_50_status_lines_and_10_scans_a_second(bmap, through):
     sim = LockstepSim(bmap, CFG, 1, start(bmap), through_codecs=through)
     statuses, scans = sim.advance(2.0)
     assert len(statuses) == 100
-    assert len(scans) in (19, 20)  # the first revolution completes when the second begins
+    assert len(scans) in (18, 19)  # the first revolution completes 20 ms into the second
     st2, sc2 = sim.advance(1.0)
     assert len(st2) == 50 and len(sc2) == 10
     assert sim.t_s == pytest.approx(3.0)
@@ -52,7 +52,7 @@ def test_odd_steps_keep_the_rates(bmap):
         n_sc += len(sc)
     assert sim.t_s == pytest.approx(2.1)
     assert n_st == 105
-    assert n_sc in (20, 21)
+    assert n_sc in (19, 20)
 
 
 def test_commands_drive_the_robot_through_the_codec(bmap):
@@ -103,3 +103,25 @@ def test_same_seed_same_run(bmap):
 
     assert run(5) == run(5)
     assert run(5) != run(6)
+
+
+@pytest.mark.parametrize("mode", ["express", "standard"])
+def test_scans_through_the_lidar_codec_match_the_direct_ones(bmap, mode):
+    import dataclasses
+
+    cfg = dataclasses.replace(CFG, lidar=dataclasses.replace(CFG.lidar, scan_mode=mode))
+    wire = LockstepSim(bmap, cfg, 7, start(bmap), through_codecs=True)
+    direct = LockstepSim(bmap, cfg, 7, start(bmap), through_codecs=False)
+    _, sw = wire.advance(1.0)
+    _, sd = direct.advance(1.0)
+    assert len(sw) >= 8 and len(sd) >= 8
+    expect = 400 if mode == "express" else 200  # standard nodes: 2 k samples/s at 115200
+    for scan in sw[1:]:
+        assert abs(len(scan) - expect) <= 4
+    a, b = sw[-1], next(s for s in sd if s.t_s == sw[-1].t_s)
+    j = np.searchsorted(b.angles_deg, a.angles_deg).clip(1, len(b) - 1)
+    j = np.where(np.abs(b.angles_deg[j - 1] - a.angles_deg) < np.abs(b.angles_deg[j] -
+                                                                      a.angles_deg), j - 1, j)
+    same = np.abs(b.ranges_mm[j] - a.ranges_mm) <= 1.0
+    assert same.mean() > 0.95
+    assert np.abs(b.angles_deg[j] - a.angles_deg)[same].max() < 0.2

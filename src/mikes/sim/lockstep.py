@@ -8,10 +8,11 @@
     sim.true_pose, sim.t_s, sim.contacts
 
 Timing: the board's loop runs every 20 ms; at each loop boundary ``k·0.02 s`` the world emits a
-status line (unless paused by ``@-``) and the lidar samples taken since the previous boundary
-are sent. A revolution is complete when the first sample of the next one arrives (as on the
-wire), so a ``Scan`` comes out at the 20 ms boundary after its revolution ended, 10 per second,
-stamped with that boundary's time (the host's receive time; its samples span the 100 ms before).
+status line (unless paused by ``@-``). The lidar's samples (taken at their own times, 4000 a
+second) are sent in 100 ms batches at ``0.02 + m·0.1 s``. A revolution is complete when the
+first samples of the next one arrive (as on the wire), so the ``Scan`` of the revolution
+``[m·0.1, (m+1)·0.1)`` comes out at ``(m+1)·0.1 + 0.02 s``, 10 per second, stamped with that
+time (the host's receive time; its samples span the 100 ms before).
 A command given to :meth:`send` takes effect at once (the next physics step).
 
 With ``through_codecs`` every command goes ``encode_command`` → ``CommandParser`` (host and
@@ -31,12 +32,17 @@ import numpy as np
 
 from mikes.geometry import Pose
 from mikes.params import Config
-from mikes.records import BaseStatus, Scan
+from mikes.records import BaseStatus, Scan, Velocity
 from mikes.sim.lidar_model import LidarSamples
 from mikes.sim.scenario import Scenario
 from mikes.sim.world import BOARD_PERIOD_S, World
 
 log = logging.getLogger(__name__)
+
+#: The lidar's samples are sent every this many board loops (100 ms), 20 ms into each
+#: revolution: enough for the decoder to see the previous revolution end (express capsules
+#: are decoded one capsule late), and 5× fewer encoder/decoder calls than every loop.
+LIDAR_FEED_LOOPS = 5
 
 
 class _DirectScans:
@@ -89,7 +95,7 @@ class LockstepSim:
                            start_pose, scenario)
         self.through_codecs = through_codecs
         self._k = 0  # board loops done; the next status is at (k + 1) · 20 ms
-        self._lidar_t = 0.0  # lidar samples up to this time have been sent
+        self._lidar_t = -1.0  # lidar samples up to this time have been sent (from g = 0)
         self.status_count = 0
         self.scan_count = 0
         self.firmware = config.base.firmware
@@ -153,7 +159,8 @@ class LockstepSim:
             self._k += 1
             if self.world.status_enabled:
                 statuses.extend(self._status(boundary))
-            scans.extend(self._scans(boundary))
+            if self._k % LIDAR_FEED_LOOPS == 1:
+                scans.extend(self._scans(boundary))
         if end - self.world.t_s > 1e-9:
             self.world.step(end - self.world.t_s)
         self.status_count += len(statuses)
@@ -178,6 +185,56 @@ class LockstepSim:
         return self._lidar.feed(samples, t_s)
 
 
+class _WireScans:
+    """Samples → device bytes (express capsules or standard nodes) → RplidarDecoder → Scans.
+
+    Like the device: the stream opens with the scan's response descriptor and its first
+    revolution starts at an S flag; in standard mode only every other sample is sent (a
+    standard scan carries 2 k samples/s at 115200 baud, as the emulator does).
+    """
+
+    def __init__(self, scan_mode: str) -> None:
+        from mikes.protocol import rplidar as rp
+
+        self.rp = rp
+        self.mode = scan_mode
+        self.decoder = rp.RplidarDecoder()
+        self._express = rp.ExpressEncoder()
+        self._started = False
+        self._odd = False
+        self._opened = False
+
+    def feed(self, s: LidarSamples, t_s: float) -> list[Scan]:
+        rp = self.rp
+        head = b""
+        if not self._opened:
+            head = rp.DESCRIPTOR_EXPRESS if self.mode == "express" else rp.DESCRIPTOR_SCAN
+            self._opened = True
+        angles, ranges, quality, new = s.angles_deg, s.ranges_mm, s.quality, s.new_scan
+        if not self._started:  # the device's first sample opens a revolution
+            first = np.flatnonzero(new)
+            if first.size == 0:
+                return self._decode(head, t_s)
+            k = int(first[0])
+            angles, ranges, quality, new = angles[k:], ranges[k:], quality[k:], new[k:]
+            self._started = True
+        if self.mode == "express":
+            data = self._express.encode(angles, np.minimum(ranges, rp.MAX_RANGE_MM_EXPRESS))
+        else:
+            idx = np.arange(len(angles))
+            keep = ((idx + (1 if self._odd else 0)) % 2 == 0) | new
+            self._odd = (len(angles) % 2 == 1) != self._odd
+            data = rp.encode_standard_nodes(
+                angles[keep], np.minimum(ranges[keep], rp.MAX_RANGE_MM_STANDARD),
+                quality[keep].astype(np.int64), new[keep])
+        return self._decode(head + data, t_s)
+
+    def _decode(self, data: bytes, t_s: float) -> list[Scan]:
+        if not data:
+            return []
+        return [e for e in self.decoder.feed(data, t_s) if isinstance(e, Scan)]
+
+
 def _make_lidar_pipe(scan_mode: str) -> Any:
     """The lidar's wire path (device encoder → host decoder) or, while the rplidar codec does
     not exist yet, the direct path (logged)."""
@@ -186,7 +243,7 @@ def _make_lidar_pipe(scan_mode: str) -> Any:
     except ImportError:  # pragma: no cover - only while the rplidar codec is being written
         log.warning("mikes.protocol.rplidar not available: scans bypass the lidar codec")
         return _DirectScans()
-    return _DirectScans()
+    return _WireScans(scan_mode)
 
 
 def run_seconds(sim: LockstepSim, seconds: float, step_s: float = 0.1) -> tuple[int, int]:
@@ -197,3 +254,36 @@ def run_seconds(sim: LockstepSim, seconds: float, step_s: float = 0.1) -> tuple[
         n_st += len(st)
         n_sc += len(sc)
     return n_st, n_sc
+
+
+def measure_speed(bmap: Any, config: Config, seconds: float = 20.0, seed: int = 1
+                  ) -> dict[str, float]:
+    """Simulated seconds per CPU second of a driving robot, with and without the codecs."""
+    import time
+
+    x, y = bmap.sample_free(1, np.random.default_rng(seed))[0]
+    out: dict[str, float] = {}
+    for through in (True, False):
+        sim = LockstepSim(bmap, config, seed, Pose(float(x), float(y), 0.0),
+                          through_codecs=through)
+        sim.send(Velocity(150, 120))
+        sim.advance(0.5)  # warm up
+        t0 = time.process_time()
+        n_st, n_sc = run_seconds(sim, seconds)
+        cpu = time.process_time() - t0
+        key = "codecs" if through else "direct"
+        out[f"{key}_x_real_time"] = seconds / cpu
+        out[f"{key}_status_per_s"] = n_st / seconds
+        out[f"{key}_scans_per_s"] = n_sc / seconds
+    return out
+
+
+if __name__ == "__main__":  # pragma: no cover - `python -m mikes.sim.lockstep [MAP]`
+    import json
+    import sys
+
+    from mikes.mapmodel import load_map
+
+    cfg = Config()
+    path = sys.argv[1] if len(sys.argv) > 1 else cfg.map.path
+    print(json.dumps(measure_speed(load_map(path, cfg.map, cfg.robot), cfg), indent=1))

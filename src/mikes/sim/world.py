@@ -56,6 +56,7 @@ BOARD_PERIOD_S = 0.02  # the firmware's loop: one status line, one compass read,
 VELOCITY_TICKS = 8  # the firmware measures a wheel's velocity every 8 ticks
 VELOCITY_TIMEOUT_S = 0.25  # ... and reports 0 after 250 ms without a tick
 KIND_WALL, KIND_BOX, KIND_PERSON = "wall", "box", "person"
+IR_PERIOD_S = 0.038  # a SHARP 2Y0A21 measures every 38 ms; the board reads the last value
 _HISTORY_S = 0.5  # poses kept for the lidar's per-sample pose (motion skew)
 
 
@@ -124,6 +125,11 @@ class World:
         self._contact_kind = np.array([KIND_WALL] * len(walls) + [KIND_BOX] * len(boxes))
         self._near_centre = (math.inf, math.inf)
         self._near_idx = np.zeros(0, dtype=np.int64)
+        self._near_solid = self._lidar_solid  # lidar/IR geometry near the robot (IR casts)
+        self._near_solid_centre = (math.inf, math.inf)
+        self._free_at = (math.inf, math.inf, 0.0)  # (x, y, static clearance there)
+        self._ir: tuple[int, int, int] | None = None
+        self._ir_t = -math.inf
 
         if self.scenario.compass_disturbances is not None:
             self.disturbances = list(self.scenario.compass_disturbances)
@@ -199,6 +205,7 @@ class World:
         self._history.clear()
         self._history.append((self.t_s, self._x, self._y, self._h))
         self.in_contact = False
+        self._ir = None
 
     def people_xy(self, t_s: float | None = None) -> np.ndarray:
         """(P, 2) centres of the scenario's people at a time (default now)."""
@@ -309,8 +316,8 @@ class World:
             self._wheel = [0.0, 0.0]
             self.mode = "idle"
 
-    def _clearance(self, x: float, y: float, t_s: float) -> tuple[float, str]:
-        """Distance from the robot's centre to the nearest wall, box or person's edge."""
+    def _static_clearance(self, x: float, y: float) -> tuple[float, str]:
+        """Distance from a point to the nearest wall or box segment, and its kind."""
         cx, cy = self._near_centre
         if math.hypot(x - cx, y - cy) > 1000.0:  # refresh the nearby segments
             reach = 1000.0 + self.robot.radius_mm + 1500.0
@@ -318,11 +325,21 @@ class World:
                 np.zeros(0))
             self._near_idx = np.nonzero(d < reach)[0]
             self._near_centre = (x, y)
-        best, kind = math.inf, KIND_WALL
-        if len(self._near_idx):
-            d = _segment_distances(x, y, self._contact_segs[self._near_idx])
-            i = int(np.argmin(d))
-            best, kind = float(d[i]), str(self._contact_kind[self._near_idx[i]])
+        if not len(self._near_idx):
+            return 1500.0 + self.robot.radius_mm, KIND_WALL  # nothing within reach
+        d = _segment_distances(x, y, self._contact_segs[self._near_idx])
+        i = int(np.argmin(d))
+        return float(d[i]), str(self._contact_kind[self._near_idx[i]])
+
+    def _clearance(self, x: float, y: float, t_s: float) -> tuple[float, str]:
+        """Distance from the robot's centre to the nearest wall, box or person's edge."""
+        fx, fy, fc = self._free_at
+        bound = fc - math.hypot(x - fx, y - fy)  # the clearance here is at least this
+        if bound >= self.robot.radius_mm + 20.0:
+            best, kind = bound, KIND_WALL  # surely free: skip the exact distance
+        else:
+            best, kind = self._static_clearance(x, y)
+            self._free_at = (x, y, best)
         for person in self.scenario.people:
             px, py = person.position(t_s)
             d = math.hypot(x - px, y - py) - person.radius_mm
@@ -367,9 +384,8 @@ class World:
         radius = self.robot.radius_mm
         blocked = False
         if moving and (nx != self._x or ny != self._y):
-            before, _ = self._clearance(self._x, self._y, self.t_s)
             after, kind = self._clearance(nx, ny, t_new)
-            if after < radius and after < before:
+            if after < radius and after < self._clearance(self._x, self._y, self.t_s)[0]:
                 blocked = True
                 if not self.in_contact:
                     self._contact(t_new, kind)
@@ -448,12 +464,31 @@ class World:
                                             strict=True)]
         return np.vstack([self._lidar_solid, *people])
 
+    def _ir_geometry(self) -> np.ndarray:
+        """Segments within reach of the infrared sensors (walls, boxes, people now)."""
+        cx, cy = self._near_solid_centre
+        if math.hypot(self._x - cx, self._y - cy) > 800.0:
+            segs = self._lidar_solid
+            if len(segs):
+                d = _segment_distances(self._x, self._y, segs)
+                segs = segs[d < 800.0 + self.p.ir_mount_mm + 2000.0]
+            self._near_solid = segs
+            self._near_solid_centre = (self._x, self._y)
+        if not self.scenario.people:
+            return self._near_solid
+        people = [circle_segments(x, y, person.radius_mm)
+                  for (x, y), person in zip(self.people_xy(), self.scenario.people, strict=True)]
+        return np.vstack([self._near_solid, *people])
+
     def status(self, t_s: float | None = None) -> BaseStatus:
         """The status line the board would send now (``t_s`` defaults to the world's time)."""
         t = self.t_s if t_s is None else t_s
         rng, p = self._rng_sensors, self.p
         pose = np.array([self._x, self._y, self._h])
-        ir = self.lidar.ir_raw(pose, self._solid_now(self.t_s))
+        if self._ir is None or t - self._ir_t >= IR_PERIOD_S - 1e-9:
+            self._ir = self.lidar.ir_raw(pose, self._ir_geometry())
+            self._ir_t = t
+        ir = self._ir
         cube = int(np.clip(round(p.cube_raw + rng.normal(0.0, p.ir_noise_adc)), 0, 1023))
         acc = rng.normal(0.0, p.accel_noise_mps2, 3)
         gyr = rng.normal(0.0, p.gyro_noise_dps, 3)
