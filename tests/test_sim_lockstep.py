@@ -125,3 +125,17 @@ def test_scans_through_the_lidar_codec_match_the_direct_ones(bmap, mode):
     same = np.abs(b.ranges_mm[j] - a.ranges_mm) <= 1.0
     assert same.mean() > 0.95
     assert np.abs(b.angles_deg[j] - a.angles_deg)[same].max() < 0.2
+
+
+def test_a_scan_was_taken_before_it_arrived(bmap):
+    from mikes.sim.lockstep import SCAN_MID_AGE_S
+
+    sim = LockstepSim(bmap, CFG, 8, start(bmap), through_codecs=False)
+    sim.send(Velocity(300, 300))
+    sim.advance(1.0)
+    _, scans = sim.advance(0.1)
+    (scan,) = scans
+    assert scan.t_s == pytest.approx(1.02)
+    mid = sim.true_pose_at(scan.t_s - SCAN_MID_AGE_S)
+    arrival = sim.true_pose_at(scan.t_s)
+    assert 20 < arrival.y_mm - mid.y_mm < 40  # about 0.4 m/s × 70 ms ahead of the scan's pose

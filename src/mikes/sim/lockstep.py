@@ -43,6 +43,9 @@ log = logging.getLogger(__name__)
 #: revolution: enough for the decoder to see the previous revolution end (express capsules
 #: are decoded one capsule late), and 5× fewer encoder/decoder calls than every loop.
 LIDAR_FEED_LOOPS = 5
+#: How long before its arrival a scan's middle sample was taken (its samples span the 100 ms
+#: revolution that ended 20 ms before it arrived).
+SCAN_MID_AGE_S = 0.07
 
 
 class _DirectScans:
@@ -128,6 +131,11 @@ class LockstepSim:
     def contacts(self) -> int:
         """Contacts with walls, boxes or people so far."""
         return self.world.contacts
+
+    def true_pose_at(self, t_s: float) -> Pose:
+        """The true pose at a time within the last 0.5 s (e.g. a scan's mid time,
+        ``scan.t_s - SCAN_MID_AGE_S``)."""
+        return self.world.true_pose_at(t_s)
 
     def teleport(self, pose: Pose) -> None:
         """Kidnap the robot: put it at ``pose`` (odometry is not told)."""

@@ -199,6 +199,16 @@ class World:
         """True wheel rotation speeds (deg/s), left and right."""
         return self._wheel[0], self._wheel[1]
 
+    def true_pose_at(self, t_s: float) -> Pose:
+        """The true pose at a recent time (the last 0.5 s are kept; clamped to that span).
+
+        A scan's samples are taken over the revolution before it arrives, so the truth to
+        compare a scan-based estimate with is the pose at the scan's mid time, not "now".
+        """
+        hist = np.array(self._history)
+        x, y, h = (float(np.interp(t_s, hist[:, 0], hist[:, k])) for k in (1, 2, 3))
+        return Pose(x, y, float(wrap_angle(h)))
+
     def teleport(self, pose: Pose) -> None:
         """Move the robot (kidnapping); wheels and counters are untouched."""
         self._x, self._y, self._h = pose.x_mm, pose.y_mm, pose.heading_rad
@@ -250,7 +260,7 @@ class World:
         elif isinstance(cmd, ResumeStatus):
             self.status_enabled = True
         elif isinstance(cmd, Laziness):
-            self.laziness = int(cmd.value)
+            self.laziness = max(0, int(cmd.value))
         elif isinstance(cmd, StopAfterTicks):
             self._stop_after = int(cmd.ticks) if cmd.ticks > 0 else None
             self._stop_ref = (self._raw[0], self._raw[1])
