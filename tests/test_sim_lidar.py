@@ -9,6 +9,7 @@ import pytest
 from test_sim_support import Room, box_room, make_world
 
 from mikes.geometry import Pose
+from mikes.records import Laziness, Velocity
 from mikes.sim.lidar_model import in_sector, sharp_adc
 from mikes.sim.scenario import Person, Scenario, rect_box
 
@@ -161,3 +162,21 @@ def test_ir_sees_a_near_wall():
     far = make_world(box_room(), Pose.from_deg(2000, 2000, 0), seed=1).status().ir_raw
     near = make_world(box_room(), Pose.from_deg(2000, 3600, 0), seed=1).status().ir_raw
     assert near[1] > far[1] + 100
+
+
+def test_a_turning_robot_skews_its_scan_unless_switched_off():
+    def spin_scan(skew: bool):
+        w = make_world(box_room(W, H), POSE, quiet=True, lidar_motion_skew=skew)
+        w.apply(Laziness(0))
+        w.apply(Velocity(500, -500))  # about 270°/s in place
+        w.step(1.0)
+        return w, w.scan()
+
+    w, skewed = spin_scan(True)
+    v = skewed.valid
+    still = expected_box_ranges(w.true_pose, skewed.angles_deg[v])
+    assert np.median(np.abs(skewed.ranges_mm[v] - still)) > 20  # not one pose's picture
+    w, sharp = spin_scan(False)
+    v = sharp.valid
+    assert np.allclose(sharp.ranges_mm[v], expected_box_ranges(w.true_pose, sharp.angles_deg[v]),
+                       atol=0.5)

@@ -139,3 +139,15 @@ def test_a_scan_was_taken_before_it_arrived(bmap):
     mid = sim.true_pose_at(scan.t_s - SCAN_MID_AGE_S)
     arrival = sim.true_pose_at(scan.t_s)
     assert 20 < arrival.y_mm - mid.y_mm < 40  # about 0.4 m/s × 70 ms ahead of the scan's pose
+
+
+@pytest.mark.parametrize("firmware", ["current", "2017", "2016"])
+def test_every_firmware_variant_goes_through_the_decoder(bmap, firmware):
+    import dataclasses
+
+    cfg = dataclasses.replace(CFG, base=dataclasses.replace(CFG.base, firmware=firmware))
+    sim = LockstepSim(bmap, cfg, 1, start(bmap))
+    statuses, _ = sim.advance(0.5)
+    assert len(statuses) == 25
+    assert sim.base_decoder.malformed == 0
+    assert (statuses[-1].board_us is None) == (firmware != "current")

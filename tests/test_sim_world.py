@@ -327,3 +327,23 @@ def run_statuses(seed: int) -> list:
 def test_same_seed_same_world():
     assert run_statuses(7) == run_statuses(7)
     assert run_statuses(7) != run_statuses(8)
+
+
+def test_new_motor_power_during_azimuth_changes_its_speed():
+    w = make_world(BIG, CENTRE, seed=4)
+    w.apply(MotorPower(10, 10))
+    w.apply(FollowAzimuth(0))
+    w.step(1.5)
+    slow = sum(w.wheel_speeds_dps) / 2
+    w.apply(MotorPower(40, 40))
+    w.step(1.5)
+    fast = sum(w.wheel_speeds_dps) / 2
+    assert w.mode == "azimuth"
+    assert fast > 3 * slow > 0
+
+
+def test_a_robot_placed_touching_a_wall_can_drive_away():
+    w = make_world(pose=Pose.from_deg(2000, 3800, 180))  # 200 mm from the wall at y = 4000
+    w.apply(Velocity(300, 300))  # heading 180: away from it
+    w.step(1.0)
+    assert w.true_pose.y_mm < 3600
