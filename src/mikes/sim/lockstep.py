@@ -266,21 +266,25 @@ def run_seconds(sim: LockstepSim, seconds: float, step_s: float = 0.1) -> tuple[
 
 def measure_speed(bmap: Any, config: Config, seconds: float = 20.0, seed: int = 1
                   ) -> dict[str, float]:
-    """Simulated seconds per CPU second of a driving robot, with and without the codecs."""
+    """Simulated seconds per CPU second (and per wall second) of a robot driving a slow
+    spiral in the open, with and without the codecs."""
     import time
 
-    x, y = bmap.sample_free(1, np.random.default_rng(seed))[0]
+    free = bmap.sample_free(200, np.random.default_rng(seed))
+    x, y = free[int(np.argmax(bmap.distance.lookup(free[:, 0], free[:, 1])))]
     out: dict[str, float] = {}
     for through in (True, False):
         sim = LockstepSim(bmap, config, seed, Pose(float(x), float(y), 0.0),
                           through_codecs=through)
-        sim.send(Velocity(150, 120))
+        sim.send(Velocity(200, -100))  # a slow spiral: moving, turning, clear of the walls
         sim.advance(0.5)  # warm up
-        t0 = time.process_time()
+        t0, w0 = time.process_time(), time.perf_counter()
         n_st, n_sc = run_seconds(sim, seconds)
-        cpu = time.process_time() - t0
+        cpu, wall = time.process_time() - t0, time.perf_counter() - w0
         key = "codecs" if through else "direct"
-        out[f"{key}_x_real_time"] = seconds / cpu
+        out[f"{key}_x_real_time"] = seconds / cpu  # per CPU second (other load excluded)
+        out[f"{key}_x_real_time_wall"] = seconds / wall
+        out[f"{key}_contacts"] = sim.contacts
         out[f"{key}_status_per_s"] = n_st / seconds
         out[f"{key}_scans_per_s"] = n_sc / seconds
     return out

@@ -146,7 +146,7 @@ class World:
         self.tick_deg = 360.0 / robot_params.ticks_per_revolution
 
         self.t_s = 0.0
-        self._x, self._y, self._h = pose.x_mm, pose.y_mm, pose.heading_rad
+        self._x, self._y, self._h = float(pose.x_mm), float(pose.y_mm), float(pose.heading_rad)
         self._history: deque[tuple[float, float, float, float]] = deque()
         self._history.append((0.0, self._x, self._y, self._h))
         # board state
@@ -211,7 +211,7 @@ class World:
 
     def teleport(self, pose: Pose) -> None:
         """Move the robot (kidnapping); wheels and counters are untouched."""
-        self._x, self._y, self._h = pose.x_mm, pose.y_mm, pose.heading_rad
+        self._x, self._y, self._h = float(pose.x_mm), float(pose.y_mm), float(pose.heading_rad)
         self._history.clear()
         self._history.append((self.t_s, self._x, self._y, self._h))
         self.in_contact = False
