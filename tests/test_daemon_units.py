@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mikes.config import ConfigError, config_from_dict
-from mikes.daemon import Motors, remaining_along, safety_reason
+from mikes.daemon import Motors, safety_reason
 from mikes.geometry import Pose
 from mikes.params import SafetyParams
 from mikes.records import Stop, Velocity
@@ -49,13 +49,6 @@ def test_safety_thresholds_cannot_be_switched_off():
                        ("base_max_age_ms", -1), ("check_period_ms", 10000)):
         with pytest.raises(ConfigError):
             config_from_dict({"safety": {key: value}})
-
-
-def test_remaining_along_path():
-    path = np.array([[0.0, 0.0], [1000.0, 0.0], [1000.0, 1000.0]])
-    assert remaining_along(path, 0.0, 0.0) == pytest.approx(2000.0)
-    assert remaining_along(path, 500.0, 100.0) == pytest.approx(100.0 + 500.0 + 1000.0)
-    assert remaining_along(path, 1000.0, 1000.0) == pytest.approx(0.0)
 
 
 def test_cell_copy_out_and_wait():

@@ -8,7 +8,8 @@ Threads, and what each owns:
   robot's map pose moving between localizer fixes.
 - ``mcl``: on every new scan, feeds the odometry increment and the scan (with the compass) to
   :class:`~mikes.mcl.Mcl`; the robot's pose is set from the estimate only when it is
-  ``localized``.
+  ``localized``. With ``daemon.localize_from: start_pose`` the robot may drive by odometry from
+  the configured start pose until the first fix; with ``global`` it waits for one.
 - ``planner``: plans the current leg of the goal queue when it changes, when the follower asks,
   or when a temporary obstacle blocks the path.
 - ``control`` (follower + driver + safety): on every new scan, and every
@@ -30,9 +31,10 @@ order: motors (``@S``), lidar (STOP, PWM 0, close), then everything else; the pr
 within 2 s. A module thread that raises logs its traceback, stops the motors and makes the daemon
 exit with status 1 (systemd's ``Restart=on-failure`` restarts it).
 
-Fault injection (tests, drills): the environment variable ``MIKES_FAULT=THREAD[:AFTER_S]``
-makes the module thread named THREAD (``odometry``, ``mcl``, ``planner``, ``control``,
-``render``) raise ``RuntimeError`` AFTER_S seconds (default 1) after it started.
+Fault injection (tests, drills): the environment variable ``MIKES_FAULT=THREAD[:WHEN]`` makes
+the module thread named THREAD (``odometry``, ``mcl``, ``planner``, ``control``, ``render``)
+raise ``RuntimeError``: WHEN is seconds after the thread started (default 1), or ``@PATH`` to
+raise once the file PATH exists.
 """
 
 from __future__ import annotations
@@ -52,16 +54,16 @@ from typing import Any
 
 import numpy as np
 
-from mikes.errors import MikesError
 from mikes.geometry import Pose
 from mikes.params import Config, SafetyParams
-from mikes.records import BaseCommand, Scan, Stop, Velocity
+from mikes.records import BaseCommand, MotorPower, Scan, Stop, Velocity
 from mikes.state import DriverState, Localization, SharedState, TeleopWish
 
 log = logging.getLogger(__name__)
 
 FAULT_ENV = "MIKES_FAULT"
 NOMINAL_SPEED_MM_S = 300.0  # ETA before any speed has been measured
+STOP_PRESSED = "STOP pressed"
 STOP_REPEAT_S = 1.0  # while stopped, @S is repeated this often (a lost byte costs nothing)
 
 
@@ -100,26 +102,6 @@ def safety_reason(
     return None
 
 
-def remaining_along(path_xy: np.ndarray, x_mm: float, y_mm: float) -> float:
-    """Distance (mm) still to drive along a polyline from the point nearest to (x, y)."""
-    path = np.asarray(path_xy, dtype=float)
-    if len(path) == 0:
-        return 0.0
-    if len(path) == 1:
-        return float(math.hypot(path[0, 0] - x_mm, path[0, 1] - y_mm))
-    a, b = path[:-1], path[1:]
-    ab = b - a
-    seg_len = np.hypot(ab[:, 0], ab[:, 1])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = ((x_mm - a[:, 0]) * ab[:, 0] + (y_mm - a[:, 1]) * ab[:, 1]) / (seg_len**2)
-    t = np.clip(np.nan_to_num(t), 0.0, 1.0)
-    px, py = a[:, 0] + t * ab[:, 0], a[:, 1] + t * ab[:, 1]
-    d = np.hypot(px - x_mm, py - y_mm)
-    i = int(np.argmin(d))
-    rest = float(seg_len[i + 1:].sum())
-    return float(d[i] + (1.0 - t[i]) * seg_len[i] + rest)
-
-
 def command_text(cmd: BaseCommand) -> str:
     """A short human-readable form of a command for the status (``@V 120 120`` style)."""
     from dataclasses import fields
@@ -129,14 +111,17 @@ def command_text(cmd: BaseCommand) -> str:
     return f"{name} {values}".strip()
 
 
-def _parse_fault(env: str | None) -> tuple[str, float] | None:
+def _parse_fault(env: str | None) -> tuple[str, float | str] | None:
+    """``THREAD[:AFTER_S]`` or ``THREAD:@PATH`` → (thread, seconds or path); None when unset."""
     if not env:
         return None
-    name, _, after = env.partition(":")
+    name, _, when = env.partition(":")
+    if when.startswith("@"):
+        return name.strip(), when[1:]
     try:
-        return name.strip(), float(after) if after else 1.0
+        return name.strip(), float(when) if when else 1.0
     except ValueError:
-        log.warning("%s=%r: expected THREAD[:AFTER_S]; ignored", FAULT_ENV, env)
+        log.warning("%s=%r: expected THREAD[:AFTER_S] or THREAD:@PATH; ignored", FAULT_ENV, env)
         return None
 
 
@@ -205,10 +190,10 @@ class ModuleThread(threading.Thread):
         self.d = daemon
         self.period_s = period_s
         self.steps = 0
-        self._fault_at: float | None = None
+        self._fault: float | str | None = None
         fault = _parse_fault(os.environ.get(FAULT_ENV))
         if fault is not None and fault[0] == name:
-            self._fault_at = fault[1]
+            self._fault = fault[1]
 
     def setup(self) -> None:
         """Called once in the thread before the loop."""
@@ -220,6 +205,11 @@ class ModuleThread(threading.Thread):
         """Block until the next step is due (or the daemon stops)."""
         self.d.stopping.wait(self.period_s)
 
+    def _fault_due(self, started: float) -> bool:
+        if isinstance(self._fault, str):
+            return os.path.exists(self._fault)
+        return time.monotonic() - started >= float(self._fault)
+
     def run(self) -> None:
         started = time.monotonic()
         try:
@@ -228,7 +218,7 @@ class ModuleThread(threading.Thread):
                 self.wait_trigger()
                 if self.d.stopping.is_set():
                     break
-                if self._fault_at is not None and time.monotonic() - started >= self._fault_at:
+                if self._fault is not None and self._fault_due(started):
                     raise RuntimeError(f"fault injected by {FAULT_ENV} in thread {self.name}")
                 self.step()
                 self.steps += 1
@@ -279,13 +269,14 @@ class MclThread(ModuleThread):
     """Localizer: one predict + update per new scan; publishes the estimate."""
 
     MAX_DRAWN_PARTICLES = 3000
+    FORCED_UPDATE_S = 0.5
 
     def __init__(self, daemon: Daemon) -> None:
         super().__init__(daemon, "mcl", 0.1)
         self.mcl = None
         self._scan_version = 0
         self._odom_at_last: Pose | None = None
-        self._lost_since: float | None = None
+        self._forced_t = -1e9
 
     def setup(self) -> None:
         from mikes.mcl import Mcl
@@ -294,12 +285,14 @@ class MclThread(ModuleThread):
         rng = np.random.default_rng(d.config.seed)
         self.mcl = Mcl(d.bmap, d.config.mcl, d.config.robot, rng)
         dp = d.config.daemon
-        if dp.localize_from == "global":
+        pose = d.start_pose
+        inside = bool(d.bmap.contains(pose.x_mm, pose.y_mm))
+        if dp.localize_from == "start_pose" and not inside:
+            log.warning("mcl: start_pose %s is not in the corridor; localizing globally", pose)
+        if dp.localize_from == "global" or not inside:
             self.mcl.init_global()
         else:
-            sp = d.config.start_pose
-            pose = Pose.from_deg(sp.x_mm, sp.y_mm, sp.heading_deg)
-            self.mcl.init_pose(pose, (dp.start_spread_mm, math.radians(dp.start_spread_deg)))
+            self.mcl.init_pose(pose, dp.start_spread_mm, dp.start_spread_deg)
         self._publish(time.monotonic(), 0.0)
 
     def wait_trigger(self) -> None:
@@ -321,7 +314,13 @@ class MclThread(ModuleThread):
         compass = float(base.compass_deg) if base is not None else None
         t0 = time.perf_counter()
         self.mcl.predict(delta)
-        self.mcl.update(scan, compass_deg=compass)
+        # Standing still, the filter skips updates (no new information, and repeated updates
+        # of one view deplete the particles); until it is localized, a scan every
+        # FORCED_UPDATE_S is used anyway, so a robot at rest still localizes.
+        loc = self.d.state.localization.get()
+        force = not loc.localized and scan.t_s - self._forced_t >= self.FORCED_UPDATE_S
+        if self.mcl.update(scan, compass_deg=compass, force=force) and force:
+            self._forced_t = scan.t_s
         ms = (time.perf_counter() - t0) * 1000.0
         self._publish(scan.t_s, ms, odom)
 
@@ -338,6 +337,7 @@ class MclThread(ModuleThread):
             pose=est.pose, spread_mm=spread_mm, spread_deg=spread_deg,
             localized=bool(est.localized), particles=np.array(particles, copy=True),
             weights=np.array(weights, copy=True), updates=old.updates + (odom is not None),
+            n_particles=int(est.n_particles),
             update_ms=ms, t_s=t_s,
         )
         self.d.state.localization.set(loc)
@@ -346,66 +346,56 @@ class MclThread(ModuleThread):
 
 
 def _spread_of(est: Any) -> tuple[float, float]:
-    """(position spread mm, heading spread deg) of an estimate, whatever its field names."""
-    for pos_name, head_name, head_is_rad in (
-        ("spread_mm", "spread_deg", False),
-        ("spread_mm", "spread_rad", True),
-        ("position_spread_mm", "heading_spread_rad", True),
-        ("position_spread_mm", "heading_spread_deg", False),
-    ):
-        if hasattr(est, pos_name) and hasattr(est, head_name):
-            h = float(getattr(est, head_name))
-            return float(getattr(est, pos_name)), math.degrees(h) if head_is_rad else h
-    spread = getattr(est, "spread", None)
-    if spread is not None:
-        with contextlib.suppress(TypeError, ValueError, IndexError):
-            return float(spread[0]), math.degrees(float(spread[1]))
-    return float("inf"), float("inf")
+    """(position spread mm, heading spread deg) of an estimate."""
+    return float(est.spread_mm), float(est.spread_deg)
 
 
 class PlannerThread(ModuleThread):
-    """Plans the current leg whenever the goal queue changes or a replan is asked for."""
+    """Plans the route of a new goal list (from a localized pose) into the navigator."""
 
     def __init__(self, daemon: Daemon) -> None:
         super().__init__(daemon, "planner", 0.1)
-        from mikes.planner import planner_for_map
-
-        self.planner = planner_for_map(daemon.bmap, daemon.config.planner)
         self._version = 0
 
     def wait_trigger(self) -> None:
         _, self._version = self.d.state.plan.wait_newer(self._version, self.period_s)
 
     def step(self) -> None:
-        plan = self.d.state.plan.get()
-        if not plan.queue:
-            return
-        if plan.planned_version == plan.version and not plan.replan:
-            return
-        loc = self.d.state.localization.get()
-        if not loc.localized:
-            return  # plan from a pose we believe in; the driver waits ("localizing")
-        pose = self.d.state.pose.get().pose
-        goal = plan.queue[0]
-        try:
-            door = self.d.bmap.door(goal)
-            goal_xy = (float(door.goal_mm[0]), float(door.goal_mm[1]))
-            extra = self.d.temporary_obstacles()
-            path = self.planner.plan((pose.x_mm, pose.y_mm), goal_xy, extra)
-        except MikesError as exc:
-            log.warning("planner: %s → %s: %s", pose, goal, exc)
-            version, text = plan.version, str(exc)
-            self.d.state.plan.modify(lambda p: p if p.version != version else _replace(
-                p, planned_version=version, replan=False, error=text,
-                path_xy=np.zeros((0, 2)), goal_xy=None))
+        from mikes.planner import PlanError
+
+        d = self.d
+        plan = d.state.plan.get()
+        if plan.planned_version == plan.version:
             return
         version = plan.version
-        xy = np.array(path.waypoints_mm, dtype=float, copy=True)
-        self.d.state.plan.modify(lambda p: p if p.version != version else _replace(
-            p, planned_version=version, replan=False, error="", path_xy=xy,
-            goal_xy=goal_xy, path_length_mm=float(path.driving_length_mm),
-            t_s=time.monotonic()))
-        log.info("planner: %s → %s: %.1f m", pose, goal, path.driving_length_mm / 1000.0)
+        if not plan.queue:
+            with d.nav_lock:
+                d.nav.cancel()
+            d.state.plan.modify(lambda p: p if p.version != version else _replace(
+                p, planned_version=version, path_xy=np.zeros((0, 2)), goal_xy=None))
+            return
+        if not d.state.localization.get().localized and (d.ever_localized
+                                                          or not d.trust_start_pose):
+            return  # plan from a pose we believe in; the control thread says why it waits
+        pose = d.state.pose.get().pose
+        now = time.monotonic()
+        try:
+            with d.nav_lock:
+                route = d.nav.set_goals(list(plan.queue), pose, now)
+                path = np.array(d.nav.current_path, dtype=float, copy=True)
+        except PlanError as exc:
+            text = str(exc)
+            log.warning("planner: %s → %s: %s", pose, " → ".join(plan.queue), text)
+            d.state.plan.modify(lambda p: p if p.version != version else _replace(
+                p, planned_version=version, error=text, path_xy=np.zeros((0, 2)),
+                goal_xy=None))
+            return
+        goal = tuple(float(v) for v in path[-1])
+        d.state.plan.modify(lambda p: p if p.version != version else _replace(
+            p, planned_version=version, error="", path_xy=path, goal_xy=goal,
+            path_length_mm=float(route.legs[0].driving_length_mm), t_s=now))
+        log.info("planner: from %s via %s: %.1f m", pose, " → ".join(plan.queue),
+                 sum(leg.driving_length_mm for leg in route.legs) / 1000.0)
 
 
 def _replace(obj: Any, **changes: Any) -> Any:
@@ -415,27 +405,21 @@ def _replace(obj: Any, **changes: Any) -> Any:
 
 
 class ControlThread(ModuleThread):
-    """Follower + driver + safety: decides the one motor command, on every scan."""
+    """Safety + navigator (follower, temporary obstacles, driver): the one motor command.
+
+    Runs on every new scan and every ``safety.check_period_ms`` without one (so stale data stops
+    the motors within that period)."""
 
     def __init__(self, daemon: Daemon) -> None:
         period = daemon.config.safety.check_period_ms / 1000.0
         super().__init__(daemon, "control", period)
         self._scan_count = 0
         self._scan_version = 0
-        self.follower = None
-        self.driver = None
-        self._follow_key: tuple[int, int] | None = None
         self._lost_since: float | None = None
         self._last_stop_t = -1e9
         self._moving = False
-        self.latencies_ms: deque[float] = deque(maxlen=20000)
+        self.latencies_ms: deque[float] = deque(maxlen=100000)
         self._speed_samples: deque[tuple[float, float, float]] = deque(maxlen=100)
-
-    def setup(self) -> None:
-        from mikes.driver import Driver
-
-        cfg = self.d.config
-        self.driver = _construct(Driver, cfg.driver, cfg.robot)
 
     def wait_trigger(self) -> None:
         _, self._scan_version = self.d.state.scan.wait_newer(self._scan_version, self.period_s)
@@ -455,118 +439,111 @@ class ControlThread(ModuleThread):
             base_t_s=links.base_last_s or None,
             lidar_up=links.lidar_connected, base_up=links.base_connected,
         )
-        drv = d.state.driver.get()
-        teleop = d.state.teleop.get()
         if reason is not None:
             self._halt(now, "stopped", reason)
             return
+        teleop = d.state.teleop.get()
         if teleop.active:
             if new_scan:
                 cmd = self._teleop_command(teleop, scan)
-                self._drive(now, cmd, scan, "teleop", "" if cmd is not None else
-                            "obstacle ahead: keyboard forward refused")
+                self._drive(now, cmd, scan, "teleop",
+                            "" if cmd is not None else "obstacle ahead: forward refused")
             return
+        drv = d.state.driver.get()
         if not drv.autopilot:
             self._halt(now, "idle", "autopilot off")
             return
         plan = d.state.plan.get()
         if not plan.queue:
-            if drv.mode in ("stopped", "shutdown") and drv.reason.startswith("STOP"):
-                self._halt(now, "stopped", drv.reason)
-            elif drv.mode == "arrived":
-                self._halt(now, "arrived", drv.reason)
+            if drv.mode in ("arrived", "failed") or drv.reason == STOP_PRESSED:
+                self._halt(now, drv.mode, drv.reason)  # keep saying how the last goal ended
             else:
                 self._halt(now, "idle", "no goal")
             return
         loc = d.state.localization.get()
         if loc.localized:
             self._lost_since = None
-        elif self._moving or self._lost_since is not None:
+        elif d.ever_localized:
             if self._lost_since is None:
                 self._lost_since = now
             if not self._moving or now - self._lost_since > d.config.safety.lost_max_s:
                 self._halt(now, "stopped", "localization lost")
                 return
             # a loss shorter than lost_max_s while driving: carry on by odometry
-        else:
+        elif not d.trust_start_pose:
             self._halt(now, "localizing", "waiting for localization")
             return
-        if plan.error:
-            self._halt(now, "failed", f"no path to {plan.queue[0]}: {plan.error}")
+        # else: not localized yet, driving by odometry from the configured start pose
+        if plan.planned_version != plan.version:
+            self._halt(now, "planning", "planning the route")
             return
-        if plan.planned_version != plan.version or len(plan.path_xy) == 0:
-            self._halt(now, "localizing" if not loc.localized else "planning",
-                       "planning the path")
+        if plan.error:
+            self._halt(now, "failed", f"no path: {plan.error}")
             return
         if not new_scan:
             return
+        self._navigate(now, plan, scan)
+
+    def _navigate(self, now: float, plan, scan: Scan) -> None:
+        from mikes.follower import FollowState
+
+        d = self.d
         pose = d.state.pose.get().pose
-        key = (plan.version, id(plan.path_xy))
-        if key != self._follow_key:
-            self._new_follower(plan)
-            self._follow_key = key
-        out = self.follower.step(pose, now)
-        state = str(getattr(out, "state", ""))
-        remaining = remaining_along(plan.path_xy, pose.x_mm, pose.y_mm)
-        goal_xy = plan.goal_xy or tuple(plan.path_xy[-1])
-        to_goal = math.hypot(goal_xy[0] - pose.x_mm, goal_xy[1] - pose.y_mm)
-        eta = remaining / self._speed_mm_s(now, pose)
-        d.state.driver.update(distance_to_goal_mm=to_goal, remaining_mm=remaining, eta_s=eta,
-                              follower_state=state)
-        if _is_state(state, "arrived"):
-            d.goal_reached(plan.queue[0])
-            self._halt(now, "arrived", f"arrived at {plan.queue[0]}", force=True)
+        with d.nav_lock:
+            cmd, st = d.nav.step(pose, scan, now, new_scan=True)
+            leg = d.nav.leg
+            names = list(d.nav.goal_names)
+            path = d.nav.current_path
+            later = sum(x.driving_length_mm for x in d.nav.route.legs[leg + 1:]) \
+                if d.nav.route is not None else 0.0
+        arrived_now = names[:leg] if st.state is not FollowState.ARRIVED else names
+        if tuple(arrived_now) != plan.arrived or st.replanned:
+            queue = tuple(names[len(arrived_now):])
+            xy = np.array(path, dtype=float, copy=True) if path is not None else np.zeros((0, 2))
+            for name in arrived_now[len(plan.arrived):]:
+                log.info("arrived at %s", name)
+            version = plan.version
+            d.state.plan.modify(lambda p: p if p.version != version else _replace(
+                p, queue=queue, arrived=tuple(arrived_now), path_xy=xy,
+                goal_xy=tuple(float(v) for v in xy[-1]) if len(xy) else None))
+        if st.state is FollowState.ARRIVED:
+            self._halt(now, "arrived", f"arrived at {names[-1]}" if names else "arrived",
+                       force=True)
             return
-        if _is_state(state, "replan"):
-            d.state.plan.update(replan=True)
-        if _is_state(state, "failed") or _is_state(state, "gave_up") or \
-                _is_state(state, "give_up"):
-            d.goal_failed(plan.queue[0], "no progress")
-            self._halt(now, "failed", f"gave up on {plan.queue[0]}: no progress", force=True)
+        if st.state is FollowState.FAILED:
+            d.goal_failed(", ".join(names[leg:]), st.reason)
+            self._halt(now, "failed", f"gave up: {st.reason}", force=True)
             return
-        heading = getattr(out, "desired_heading_rad", None)
-        if heading is None:
-            self._halt(now, "planning", "follower has no heading")
-            return
-        cmd = self._driver_command(heading, scan, to_goal, pose)
-        self._drive(now, cmd, scan, "driving", "")
+        fo = st.follower
+        if fo is not None:
+            remaining = fo.remaining_mm + later
+            d.state.driver.update(distance_to_goal_mm=fo.goal_distance_mm,
+                                  remaining_mm=remaining,
+                                  eta_s=remaining / self._speed_mm_s(now, pose),
+                                  follower_state=str(st.state.value))
+        self._drive(now, cmd, scan, "driving", st.reason)
 
     # -- pieces -------------------------------------------------------------------------------
-    def _new_follower(self, plan) -> None:
-        from mikes.follower import Follower
-
-        self.follower = _construct(Follower, plan.path_xy, self.d.config.follower)
-
-    def _driver_command(self, heading: float, scan: Scan, to_goal_mm: float, pose: Pose):
-        kwargs: dict[str, Any] = {}
-        import inspect
-
-        sig = inspect.signature(self.driver.step)
-        if "pose" in sig.parameters:
-            kwargs["pose"] = pose
-        if "distance_to_goal_mm" in sig.parameters:
-            kwargs["distance_to_goal_mm"] = to_goal_mm
-        if "heading_rad" in sig.parameters:
-            kwargs["heading_rad"] = pose.heading_rad
-        out = self.driver.step(heading, scan, **kwargs)
-        return getattr(out, "command", out)
-
-    def _teleop_command(self, wish: TeleopWish, scan: Scan | None) -> BaseCommand | None:
+    def _teleop_command(self, wish: TeleopWish, scan: Scan) -> BaseCommand | None:
         """The keyboard's wish, unless it drives forward into something inside stop distance."""
-        forward = wish.left_dps + wish.right_dps > 0
-        if forward and scan is not None and _obstacle_ahead(
-                scan, self.d.config.driver.stop_distance_mm, self.d.config.robot):
-            return None
+        if wish.left_dps + wish.right_dps > 0:
+            driver = self.d.nav.driver
+            stop_mm = self.d.config.driver.stop_distance_mm
+            if driver.free_travel(driver.scan_points(scan), 1.0, 0.0, stop_mm) < stop_mm:
+                return None
         return Velocity(int(wish.left_dps), int(wish.right_dps))
 
     def _drive(self, now: float, cmd: BaseCommand | None, scan: Scan, mode: str,
                reason: str) -> None:
-        if cmd is None or isinstance(cmd, Stop):
-            self._halt(now, mode, reason or "driver stopped")
+        if cmd is None or not _moves(cmd):
+            self._halt(now, mode, reason or "holding still")
             return
         if self.d.motors.send(cmd):
             self.latencies_ms.append((time.monotonic() - scan.t_s) * 1000.0)
-        self._moving = _moves(cmd)
+        self._moving = True
+        drv = self.d.state.driver.get()
+        if drv.mode != mode or drv.reason != reason:
+            log.info("driver: %s %s", mode, f"({reason})" if reason else "")
         self.d.state.driver.update(mode=mode, reason=reason, last_command=command_text(cmd),
                                    commands_sent=self.d.motors.sent, t_s=now)
 
@@ -595,38 +572,13 @@ class ControlThread(ModuleThread):
         return max(dist / (s[-1][0] - s[0][0]), 50.0)
 
 
-def _is_state(state: str, name: str) -> bool:
-    return state.lower().rsplit(".", 1)[-1] == name
-
-
 def _moves(cmd: BaseCommand) -> bool:
-    for name in ("left", "right", "left_dps", "right_dps"):
-        if getattr(cmd, name, 0):
-            return True
+    """True for a command that turns a wheel (a zero @V/@M is a stop)."""
+    if isinstance(cmd, Velocity):
+        return cmd.left_dps != 0 or cmd.right_dps != 0
+    if isinstance(cmd, MotorPower):
+        return cmd.left != 0 or cmd.right != 0
     return not isinstance(cmd, Stop)
-
-
-def _obstacle_ahead(scan: Scan, stop_mm: float, robot) -> bool:
-    """Any valid return in the front ±30° closer than ``stop_mm``."""
-    a = np.asarray(scan.angles_deg, dtype=float)
-    r = np.asarray(scan.ranges_mm, dtype=float)
-    valid = np.asarray(scan.valid, dtype=bool) if len(scan.valid) == len(a) else r > 0
-    front = (a <= 30.0) | (a >= 330.0)
-    return bool(np.any(valid & front & (r > 0) & (r < stop_mm)))
-
-
-def _construct(cls: type, *args: Any) -> Any:
-    """Build a core object from the params it declares (tolerant of optional extras)."""
-    import inspect
-
-    try:
-        sig = inspect.signature(cls)
-        n = len([p for p in sig.parameters.values()
-                 if p.default is inspect.Parameter.empty
-                 and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)])
-    except (TypeError, ValueError):
-        n = len(args)
-    return cls(*args[: max(n, 1)])
 
 
 class RenderThread(ModuleThread):
@@ -674,6 +626,11 @@ class Daemon:
         self._anchor_src = "start"
         self._fix_t = 0.0
         self._odom_pose = Pose(0.0, 0.0, 0.0)
+        self.ever_localized = False
+        #: before the first fix, drive by odometry from the start pose (not with a global start)
+        self.trust_start_pose = (config.daemon.localize_from == "start_pose"
+                                 and bool(self.bmap.contains(self.start_pose.x_mm,
+                                                             self.start_pose.y_mm)))
         self.sim = None
         self.base_link = None
         self.lidar_link = None
@@ -681,7 +638,11 @@ class Daemon:
         self.threads: list[ModuleThread] = []
         self.web = None
         self.teleop_thread = None
-        self.obstacles = None
+        from mikes.follower import Navigator
+
+        self.nav = Navigator(self.bmap, config.planner, config.follower, config.driver,
+                             config.obstacles, config.robot, config.safety)
+        self.nav_lock = threading.Lock()
         self._shutdown_done = False
         self._shutdown_lock = threading.Lock()
 
@@ -730,13 +691,10 @@ class Daemon:
 
     def _start_sim(self):
         """The simulated world behind emulators on ptys; link params pointed at them."""
-        import dataclasses
+        from mikes.sim.emulators import start_sim
 
-        from mikes.sim.emulators import start_simulation
-
-        self.sim = start_simulation(self.bmap, self.config, self.start_pose)
-        base = dataclasses.replace(self.config.base, device=self.sim.base_path)
-        lidar = dataclasses.replace(self.config.lidar, device=self.sim.lidar_path)
+        self.sim = start_sim(self.config, pose=self.start_pose, bmap=self.bmap)
+        base, lidar = self.sim.link_params(self.config)
         log.info("simulator: base on %s, lidar on %s", self.sim.base_path, self.sim.lidar_path)
         return base, lidar
 
@@ -751,8 +709,6 @@ class Daemon:
         latest = self.state.scan.get()
         self.state.scan.set(type(latest)(scan=scan, count=latest.count + 1))
         self.state.links.update(lidar_connected=True, lidar_last_s=scan.t_s)
-        if self.obstacles is not None:
-            pass
 
     def _watch_links(self) -> None:
         """Keeps the links' connected flags current (a closed port shows at once)."""
@@ -767,7 +723,7 @@ class Daemon:
                                         lidar_detail=li.last_error or "")
             if self.sim is not None:
                 with contextlib.suppress(Exception):
-                    self.state.true_pose.set(self.sim.true_pose)
+                    self.state.true_pose.set(self.sim.robot.true_pose)
 
     # -- pose bookkeeping -----------------------------------------------------------------------
     def odometry_moved(self, odom: Pose) -> None:
@@ -792,27 +748,16 @@ class Daemon:
         """A localized MCL estimate (for the odometry pose ``odom``): the robot's pose now."""
         from mikes.odometry import OdometryDelta
 
+        if not self.ever_localized:
+            log.info("localized at %s", pose)
+        self.ever_localized = True
         with self._anchor_lock:
             self._anchor_map, self._anchor_odom = pose, odom
             self._anchor_src, self._fix_t = "mcl", time.monotonic()
             now_pose = OdometryDelta.between(odom, self._odom_pose).apply(pose)
         self.state.pose.set(type(self.state.pose.get())(now_pose, "mcl", time.monotonic()))
 
-    def temporary_obstacles(self) -> np.ndarray | None:
-        return None
-
     # -- goals ------------------------------------------------------------------------------------
-    def goal_reached(self, door: str) -> None:
-        log.info("arrived at %s", door)
-
-        def pop(p):
-            if not p.queue or p.queue[0] != door:
-                return p
-            return _replace(p, queue=p.queue[1:], arrived=p.arrived + (door,),
-                            version=p.version + 1, path_xy=np.zeros((0, 2)), goal_xy=None)
-
-        self.state.plan.modify(pop)
-
     def goal_failed(self, door: str, why: str) -> None:
         log.warning("gave up on %s: %s", door, why)
         self.state.errors.add(time.monotonic(), f"gave up on {door}: {why}")
@@ -930,6 +875,8 @@ class Daemon:
                 "lidar": link_text(links.lidar_connected, links.lidar_last_s,
                                    self.config.safety.scan_max_age_ms),
             },
+            "mcl": {"updates": loc.updates, "update_ms": round(loc.update_ms, 1),
+                    "particles": int(loc.n_particles)},
             "errors": [m for _, m in st.errors.items()][-5:],
             "uptime_s": round(now - self.started_s, 1),
         }
@@ -965,7 +912,7 @@ class Daemon:
             self.motors.stop()
         self.state.teleop.set(TeleopWish(0, 0, False, time.monotonic()))
         self.state.set_goals([], time.monotonic())
-        self.state.driver.update(mode="stopped", reason="STOP pressed")
+        self.state.driver.update(mode="stopped", reason=STOP_PRESSED)
         log.warning("STOP from the web page")
 
     def teleop(self, command: str | None, autopilot: bool | None) -> bool:
@@ -1026,6 +973,9 @@ def run_daemon(args: argparse.Namespace) -> int:
     sim = bool(getattr(args, "sim", False) or config.sim)
     teleop = bool(getattr(args, "teleop", False) or config.teleop)
     daemon = Daemon(config, sim=sim, teleop=teleop)
+    import faulthandler
+
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1`: every stack
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     for s in previous:
         signal.signal(s, daemon.on_signal)

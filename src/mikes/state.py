@@ -105,6 +105,7 @@ class Localization:
     particles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
     updates: int = 0
+    n_particles: int = 0
     update_ms: float = 0.0
     t_s: float = 0.0
 

@@ -1,0 +1,171 @@
+"""Test harness: the real daemon (``python -m mikes``) against device emulators over ptys.
+
+The emulators run in the test process (``mikes.sim.emulators.start_sim``), so a test sees every
+command the base board receives (``sim.base.commands``, stamped with simulated time) and can
+kill the lidar; the daemon is a subprocess configured with the emulators' device paths, exactly
+as it would open ``/dev/base`` and ``/dev/lidar``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from mikes.config import config_from_dict
+from mikes.records import Stop
+
+REPO = Path(__file__).resolve().parents[1]
+TOKEN = "test-token"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def base_config(tmp_path: Path, time_scale: float, show_gui: bool) -> dict[str, Any]:
+    """Config shared by the emulators (in this process) and the daemon (subprocess)."""
+    return {
+        "seed": 3,
+        "show_gui": show_gui,
+        "log_dir": str(tmp_path / "logs"),
+        "map": {"path": str(REPO / "maps" / "pavilion_i.svg")},
+        "start_pose": {"x_mm": 23500.0, "y_mm": 41780.0, "heading_deg": 90.0},
+        "simulator": {"time_scale": time_scale},
+        "lidar": {"spinup_s": 0.2},
+        "render": {"output_dir": str(tmp_path / "out"), "period_s": 0.5},
+        "web": {"port": free_port(), "token": TOKEN},
+    }
+
+
+class SimDaemon:
+    """A daemon subprocess driving an in-process simulated robot."""
+
+    def __init__(self, tmp_path: Path, *, time_scale: float = 2.0, show_gui: bool = False,
+                 env: dict[str, str] | None = None, extra: dict[str, Any] | None = None,
+                 args: tuple[str, ...] = (), stdin: Any = subprocess.DEVNULL,
+                 own_sim: bool = True) -> None:
+        from mikes.sim.emulators import start_sim
+
+        self.tmp_path = tmp_path
+        cfg = base_config(tmp_path, time_scale, show_gui)
+        for key, value in (extra or {}).items():
+            if isinstance(value, dict):
+                cfg.setdefault(key, {}).update(value)
+            else:
+                cfg[key] = value
+        self.config = config_from_dict(cfg)
+        self.time_scale = time_scale
+        self.sim = None
+        if own_sim:
+            self.sim = start_sim(self.config)
+            base, lidar = self.sim.link_params(self.config)
+            cfg["base"] = {"device": base.device}
+            cfg.setdefault("lidar", {}).update({"device": lidar.device, "bauds": lidar.bauds})
+        path = tmp_path / "mikes.yaml"
+        path.write_text(yaml.safe_dump(cfg), encoding="utf-8")
+        self.url = f"http://127.0.0.1:{cfg['web']['port']}"
+        self.out_path = tmp_path / "daemon.out"
+        full_env = dict(os.environ)
+        full_env.update(env or {})
+        self._out = open(self.out_path, "wb")  # noqa: SIM115 - closed in close()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "mikes", "--config", str(path), *args],
+            cwd=tmp_path, env=full_env, stdin=stdin, stdout=self._out, stderr=subprocess.STDOUT,
+        )
+
+    # -- web ----------------------------------------------------------------------------------
+    def request(self, method: str, path: str, body: Any = None, token: str | None = TOKEN
+                ) -> tuple[int, Any]:
+        data = json.dumps(body).encode() if body is not None else None
+        req = urllib.request.Request(self.url + path, data=data, method=method)
+        if token is not None:
+            req.add_header("X-Mikes-Token", token)
+        if data is not None:
+            req.add_header("Content-Type", "application/json")
+        try:
+            with urllib.request.urlopen(req, timeout=5) as r:
+                return r.status, json.loads(r.read() or b"null")
+        except urllib.error.HTTPError as e:
+            return e.code, json.loads(e.read() or b"null")
+
+    def status(self) -> dict[str, Any] | None:
+        try:
+            code, body = self.request("GET", "/api/status", token=None)
+        except OSError:
+            return None
+        return body if code == 200 else None
+
+    def wait_status(self, pred, timeout_s: float, what: str) -> dict[str, Any]:
+        """Poll /api/status until ``pred(status)``; fail with the last status and the output."""
+        deadline = time.monotonic() + timeout_s
+        last = None
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise AssertionError(f"daemon exited ({self.proc.returncode}) waiting for {what}"
+                                     f"\n{self.output()}")
+            last = self.status()
+            if last is not None and pred(last):
+                return last
+            time.sleep(0.1)
+        raise AssertionError(f"timeout waiting for {what}; last status {last}\n{self.output()}")
+
+    def wait_ready(self, timeout_s: float = 30.0) -> dict[str, Any]:
+        return self.wait_status(lambda s: s["links"]["lidar"] == "ok"
+                                and s["links"]["base"] == "ok", timeout_s, "links up")
+
+    # -- the simulated robot -----------------------------------------------------------------
+    def sim_now(self) -> float:
+        return self.sim.robot.now()
+
+    def commands_after(self, t_sim: float) -> list:
+        return [cmd for t, cmd in list(self.sim.base.commands) if t >= t_sim]
+
+    def first_stop_after(self, t_sim: float) -> float | None:
+        for t, cmd in list(self.sim.base.commands):
+            if t >= t_sim and isinstance(cmd, Stop):
+                return t
+        return None
+
+    def true_distance_to(self, door: str) -> float:
+        from mikes.mapmodel import load_map
+
+        bmap = load_map(self.config.map.path, self.config.map, self.config.robot)
+        gx, gy = bmap.door(door).goal_mm
+        p = self.sim.robot.true_pose
+        return float(((p.x_mm - gx) ** 2 + (p.y_mm - gy) ** 2) ** 0.5)
+
+    # -- ending -------------------------------------------------------------------------------
+    def terminate(self, timeout_s: float = 5.0) -> tuple[int, float]:
+        """SIGTERM; (exit status, seconds until exit)."""
+        t0 = time.monotonic()
+        self.proc.send_signal(signal.SIGTERM)
+        rc = self.proc.wait(timeout_s)
+        return rc, time.monotonic() - t0
+
+    def output(self) -> str:
+        self._out.flush()
+        try:
+            return self.out_path.read_text(errors="replace")[-4000:]
+        except OSError:
+            return ""
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(5)
+        self._out.close()
+        if self.sim is not None:
+            self.sim.close()
