@@ -151,3 +151,11 @@ def test_every_firmware_variant_goes_through_the_decoder(bmap, firmware):
     assert len(statuses) == 25
     assert sim.base_decoder.malformed == 0
     assert (statuses[-1].board_us is None) == (firmware != "current")
+
+
+def test_contacts_are_reported_by_kind(bmap):
+    sim = LockstepSim(bmap, CFG, 2, start(bmap))
+    sim.send(Velocity(400, 400))
+    sim.advance(30.0)  # straight up until a wall stops it
+    assert sim.contacts == 1
+    assert sim.contact_events[0][1] == "wall"

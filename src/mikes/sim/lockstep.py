@@ -129,8 +129,13 @@ class LockstepSim:
 
     @property
     def contacts(self) -> int:
-        """Contacts with walls, boxes or people so far."""
+        """Contacts with walls, boxes or people so far (each touch counted once)."""
         return self.world.contacts
+
+    @property
+    def contact_events(self) -> list[tuple[float, str]]:
+        """Every contact so far: (t_s, "wall" | "box" | "person")."""
+        return self.world.contact_events
 
     def true_pose_at(self, t_s: float) -> Pose:
         """The true pose at a time within the last 0.5 s (e.g. a scan's mid time,
