@@ -90,3 +90,51 @@ def test_thread_reads_keys_from_a_pty_and_restores_it():
     finally:
         os.close(master)
         os.close(slave)
+
+
+# --------------------------------------------------------------------------------------------
+# The whole daemon driven from a keyboard on a pseudo-terminal
+
+
+def test_daemon_teleop_keys_reach_the_base_board_and_the_terminal_is_restored(tmp_path):
+    from daemon_harness import SimDaemon
+
+    from mikes.records import Stop, Velocity
+
+    master, slave = pty.openpty()
+    before = termios.tcgetattr(slave)
+    d = SimDaemon(tmp_path, args=("--teleop",), stdin=slave,
+                  extra={"daemon": {"teleop_speed_dps": 200, "teleop_turn_dps": 100}})
+    try:
+        d.wait_ready()
+        # the daemon switched its terminal to cbreak mode
+        deadline = time.monotonic() + 10
+        while termios.tcgetattr(slave)[3] & termios.ICANON and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not termios.tcgetattr(slave)[3] & termios.ICANON
+
+        def key_then_command(key: bytes, want, timeout_s: float = 3.0):
+            t = d.sim_now()
+            os.write(master, key)
+            end = time.monotonic() + timeout_s
+            while time.monotonic() < end:
+                if any(c == want for c in d.commands_after(t)):
+                    return
+                time.sleep(0.02)
+            raise AssertionError(f"{key!r}: no {want} in {d.commands_after(t)[:5]}")
+
+        key_then_command(b"w", Velocity(200, 200))
+        s = d.wait_status(lambda s: s["mode"] == "teleop", 3, "teleop mode")
+        assert s["autopilot"] is False
+        key_then_command(b" ", Stop())
+        key_then_command(b"\x1b[C", Velocity(100, -100))
+        key_then_command(b"\x1b[A", Velocity(200, 200))
+        os.write(master, b"q")
+        rc = d.proc.wait(5)
+        assert rc == 0, d.output()
+        assert isinstance(d.sim.base.commands[-1][1], Stop)
+        assert termios.tcgetattr(slave) == before
+    finally:
+        d.close()
+        os.close(master)
+        os.close(slave)
