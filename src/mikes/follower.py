@@ -88,9 +88,10 @@ class Follower:
 
     def set_path(self, waypoints_mm: np.ndarray, t_s: float, replan: bool = False) -> None:
         """Follow a new path from ``t_s``; ``replan=True`` keeps the count of no-progress
-        replans (a fresh goal resets it)."""
+        replans and the no-progress clock (a fresh goal resets both)."""
         way = np.asarray(waypoints_mm, dtype=np.float64).reshape(-1, 2)
         keep = self._replans if replan else 0
+        t_progress = self._t_progress if replan and self.path is not None else t_s
         self.clear()
         self._replans = keep
         if len(way) == 1:
@@ -98,7 +99,7 @@ class Follower:
         self.path = way
         seg = np.hypot(*np.diff(way, axis=0).T)
         self._cum = np.concatenate([[0.0], np.cumsum(seg)])
-        self._t_progress = t_s
+        self._t_progress = t_progress  # a replan does not restart the no-progress clock
 
     @property
     def progress_mm(self) -> float:
@@ -220,6 +221,7 @@ class Navigator:
         self.state = FollowState.IDLE
         self.reason = ""
         self._last_block_replan_s = -math.inf
+        self.replan_reasons: dict[str, int] = {}
 
     # -- goals ---------------------------------------------------------------------------------
 
@@ -262,8 +264,11 @@ class Navigator:
                 self.state, self.reason = FollowState.FAILED, str(exc)
                 return False
         self.replans += 1
+        key = why.split(" ", 1)[0] if why[:1].isdigit() else why
+        key = "off the path" if why.endswith("off the path") else key
+        self.replan_reasons[key] = self.replan_reasons.get(key, 0) + 1
         log.debug("replan (%s): %d waypoints", why, len(path.waypoints_mm))
-        self.follower.set_path(path.waypoints_mm, t_s, replan=count)
+        self.follower.set_path(path.waypoints_mm, t_s, replan=count or why != "next stop")
         return True
 
     # -- the loop step -------------------------------------------------------------------------

@@ -2,10 +2,11 @@
 
 (The thesis's future work, issue 5.) Each scan, given the pose, every usable return is put in the
 map frame (the lidar sits ``RobotParams.lidar_offset_mm`` ahead of the axle). A return in the
-corridor and farther than ``match_distance_mm`` from every mapped wall (the map's distance field)
-is an unmapped obstacle: its grid cell is blocked until ``hold_s`` after it was last seen. Cells
-a beam passed through freely are cleared at once (a person who walked on). The blocked cells
-are grown by the robot's radius for the planner. Mapped walls are the grid's own and never
+corridor and farther than ``match_distance_mm`` (+ ``match_distance_per_m`` per metre of range)
+from every mapped wall (the map's distance field) is an unmapped obstacle: its grid cell is
+blocked until ``hold_s`` after it was last seen. Cells a beam passed through freely are cleared
+at once (a person who walked on). The blocked cells are grown by the robot's radius for the
+planner. Mapped walls are the grid's own and never
 decay; this layer only adds to them.
 """
 
@@ -73,7 +74,9 @@ class ObstacleLayer:
         near = r <= self.p.max_range_mm
         hx = ox + dx[near] * r[near]
         hy = oy + dy[near] * r[near]
-        unmapped = np.asarray(self.bmap.distance.lookup(hx, hy)) > self.p.match_distance_mm
+        # a small heading error displaces far returns more: the match distance grows with range
+        match = self.p.match_distance_mm + self.p.match_distance_per_m * r[near] / 1000.0
+        unmapped = np.asarray(self.bmap.distance.lookup(hx, hy)) > match
         unmapped &= np.asarray(self.bmap.contains(hx, hy), dtype=bool)
         hx, hy = hx[unmapped], hy[unmapped]
         if len(hx):

@@ -393,12 +393,16 @@ class ObstacleParams:
         300.0, "a return farther than this from every mapped wall is an unmapped obstacle",
         "mm", min=10, max=10000,
     )
+    match_distance_per_m: float = param(
+        50.0, "the match distance grows by this per metre of range (heading errors move far "
+        "returns more)", "mm/m", min=0, max=10000,
+    )
     hold_s: float = param(
         5.0, "an obstacle cell stays blocked this long after it was last seen", "s", min=0,
         max=3600,
     )
     max_range_mm: float = param(
-        4000.0, "only returns this close mark obstacles (and clear the cells before them)",
+        3000.0, "only returns this close mark obstacles (and clear the cells before them)",
         "mm", min=100, max=100000,
     )
     min_range_mm: float = param(60.0, "returns shorter than this are ignored", "mm", min=0,

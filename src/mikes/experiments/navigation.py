@@ -1,0 +1,326 @@
+"""Experiment 6.2.3, planning and driving: seeded deliveries in the lockstep simulator.
+
+Each run (seed ``s``): a random corridor start pose (≥ 0.5 m from walls, random heading), a
+random door as the goal, and — in the "with obstacles" condition — random unmapped boxes and
+walking people from the SIM helper's :func:`~mikes.sim.scenario.random_obstacles` (kept clear of
+the start and of door goals). As in the thesis, the robot is told its start pose. Then
+:class:`~mikes.follower.Navigator` plans (A*), follows, drives and replans around temporary
+obstacles, on the pose the robot believes:
+
+- ``odometry``: the start pose integrated with wheel odometry only;
+- ``mcl``: the same, but whenever the localizer (started around the known start pose) reports
+  ``localized`` after an update, the pose is set from its estimate.
+
+Recorded per run: success (the navigator reports arrival and the true pose is within 30 cm of the
+goal point), wall contacts (and contacts with boxes / people), simulated time, driven length
+(true path) over the planned driving-path length, replans. A PNG for every failed run (map,
+obstacles, planned path, true and believed trajectories). JSON metrics on stdout, progress on
+stderr. ``--jobs`` runs seeds in parallel processes (each run is seeded; results are the same).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mikes.geometry import Pose
+
+STEP_S = 0.1
+SUCCESS_MM = 300.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--runs", type=int, default=50, help="deliveries per condition")
+    parser.add_argument("--seed", type=int, default=1, help="seed of the first run")
+    parser.add_argument("--localization", choices=["odometry", "mcl", "both"], default="both",
+                        help="pose source(s) to run")
+    parser.add_argument("--obstacles", choices=["none", "with", "both"], default="both",
+                        help="without and/or with unmapped obstacles")
+    parser.add_argument("--boxes", type=int, default=4, help="unmapped boxes per run")
+    parser.add_argument("--people", type=int, default=2, help="walking people per run")
+    parser.add_argument("--max-time-s", type=float, default=400.0,
+                        help="simulated time limit of a run")
+    parser.add_argument("--min-distance-mm", type=float, default=5000.0,
+                        help="the goal door is at least this far (straight line) from the start")
+    parser.add_argument("--jobs", type=int, default=1, help="parallel worker processes")
+    parser.add_argument("--map", help="map file (default: the config's map.path)")
+    parser.add_argument("--through-codecs", action="store_true",
+                        help="send every record through the wire codecs (slower)")
+    parser.add_argument("--pictures", choices=["failed", "all", "none"], default="failed",
+                        help="which runs get a PNG")
+
+
+@dataclass
+class Delivery:
+    seed: int
+    localization: str
+    obstacles: bool
+    door: str
+    start_mm: tuple[float, float, float]
+    success: bool = False
+    state: str = ""
+    reason: str = ""
+    goal_error_mm: float = math.nan
+    time_s: float = 0.0
+    driven_mm: float = 0.0
+    planned_mm: float = 0.0
+    ratio: float = math.nan
+    wall_contacts: int = 0
+    other_contacts: int = 0
+    replans: int = 0
+    localized_fraction: float = 0.0
+    belief_error_mm_final: float = math.nan
+    png: str | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def _setup(bmap, seed: int, with_obstacles: bool, args):
+    """Start pose, goal door and scenario of run ``seed`` (the same for every pose source)."""
+    from mikes.sim.scenario import Scenario, random_obstacles
+
+    rng = np.random.default_rng(seed)
+    while True:
+        xy = bmap.sample_free(1, rng)[0]
+        if bmap.distance.lookup(xy[0], xy[1]) >= 500.0:
+            break
+    start = Pose(float(xy[0]), float(xy[1]), float(rng.uniform(-math.pi, math.pi)))
+    doors = [d for d in bmap.doors
+             if math.hypot(d.goal_mm[0] - xy[0], d.goal_mm[1] - xy[1]) >= args.min_distance_mm]
+    door = doors[int(rng.integers(len(doors)))] if doors else bmap.doors[0]
+    scen_rng = np.random.default_rng(seed + 50_000)
+    if with_obstacles:
+        scenario = random_obstacles(bmap, scen_rng, args.boxes, args.people,
+                                    keep_clear_xy=[(start.x_mm, start.y_mm)])
+    else:
+        scenario = Scenario(compass_disturbances=None)
+    return start, door, scenario
+
+
+def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, args,
+            mcl_field, out_dir: Path) -> Delivery:
+    from mikes.follower import FollowState, Navigator
+    from mikes.odometry import Odometry, OdometryDelta
+    from mikes.planner import PlanError
+    from mikes.sim.lockstep import LockstepSim
+
+    start, door, scenario = _setup(bmap, seed, with_obstacles, args)
+    res = Delivery(seed, localization, with_obstacles, door.name,
+                   (round(start.x_mm), round(start.y_mm), round(start.heading_deg, 1)))
+    sim = LockstepSim(bmap, config, seed, start, scenario=scenario,
+                      through_codecs=args.through_codecs)
+    odo = Odometry(config.robot, config.odometry)
+    mcl = None
+    if localization == "mcl":
+        from mikes.mcl import Mcl
+
+        mcl = Mcl(bmap, config.mcl, config.robot, np.random.default_rng(seed + 10_000),
+                  mcl_field)
+        mcl.init_pose(start)
+    nav = Navigator(bmap, config.planner, config.follower, config.driver, config.obstacles,
+                    config.robot, config.safety)
+    belief = start
+    statuses, _ = sim.advance(0.04)
+    for s in statuses:
+        odo.update(s)
+    compass = statuses[-1].compass_deg if statuses else None
+    try:
+        route = nav.set_goals([door.name], belief, sim.t_s)
+    except PlanError as exc:
+        res.state, res.reason = "failed", f"plan: {exc}"
+        return res
+    planned = route.legs[0].waypoints_mm.copy()
+    res.planned_mm = route.legs[0].driving_length_mm
+    true_xy, belief_xy = [(start.x_mm, start.y_mm)], [(start.x_mm, start.y_mm)]
+    last_true = start
+    scan = None
+    mcl_delta = OdometryDelta()
+    updates = localized = 0
+    status = None
+    while sim.t_s < args.max_time_s:
+        statuses, scans = sim.advance(STEP_S)
+        for s in statuses:
+            d = odo.update(s)
+            belief = d.apply(belief)
+            mcl_delta = mcl_delta.then(d) if mcl is not None else mcl_delta
+            compass = s.compass_deg
+        for sc in scans:
+            scan = sc
+            if mcl is not None:
+                mcl.predict(mcl_delta)
+                mcl_delta = OdometryDelta()
+                if mcl.update(sc, compass_deg=compass):
+                    updates += 1
+                    est = mcl.estimate()
+                    if est.localized:
+                        localized += 1
+                        belief = est.pose
+        true = sim.true_pose
+        res.driven_mm += math.hypot(true.x_mm - last_true.x_mm, true.y_mm - last_true.y_mm)
+        last_true = true
+        true_xy.append((true.x_mm, true.y_mm))
+        belief_xy.append((belief.x_mm, belief.y_mm))
+        cmd, status = nav.step(belief, scan, sim.t_s, new_scan=bool(scans))
+        sim.send(cmd)
+        if status.state in (FollowState.ARRIVED, FollowState.FAILED):
+            break
+    # let the wheels come to rest before judging where the robot stopped
+    sim.send(nav.driver.stop())
+    sim.advance(0.6)
+    true = sim.true_pose
+    res.driven_mm += math.hypot(true.x_mm - last_true.x_mm, true.y_mm - last_true.y_mm)
+    true_xy.append((true.x_mm, true.y_mm))
+    res.state = status.state.value if status is not None else "failed"
+    if res.state not in ("arrived", "failed"):
+        res.state, res.reason = "timeout", f"not there after {args.max_time_s:g} s"
+    else:
+        res.reason = status.reason
+    res.goal_error_mm = math.hypot(true.x_mm - door.goal_mm[0], true.y_mm - door.goal_mm[1])
+    res.success = res.state == "arrived" and res.goal_error_mm <= SUCCESS_MM
+    res.time_s = sim.t_s
+    res.ratio = res.driven_mm / res.planned_mm if res.planned_mm > 0 else math.nan
+    kinds = [k for _, k in sim.world.contact_events]
+    res.wall_contacts = sum(1 for k in kinds if k == "wall")
+    res.other_contacts = len(kinds) - res.wall_contacts
+    res.replans = nav.replans
+    res.extra["replan_reasons"] = dict(nav.replan_reasons)
+    res.localized_fraction = localized / updates if updates else 0.0
+    res.belief_error_mm_final = math.hypot(belief.x_mm - true.x_mm, belief.y_mm - true.y_mm)
+    if args.pictures == "all" or (args.pictures == "failed" and not res.success):
+        name = (f"6.2.3_{localization}_{'obst' if with_obstacles else 'clear'}_seed{seed}"
+                f"{'' if res.success else '_failed'}.png")
+        res.png = str(out_dir / name)
+        _picture(bmap, scenario, res, planned, nav, np.array(true_xy), np.array(belief_xy),
+                 door, out_dir / name, sim.t_s)
+    return res
+
+
+def _picture(bmap, scenario, res: Delivery, planned, nav, true_xy, belief_xy, door, path: Path,
+             t_s: float) -> None:
+    from mikes.render import COLOURS, MapView
+
+    view = MapView.for_map(bmap, 20.0)
+    view.draw_title(
+        f"6.2.3 delivery seed {res.seed} → {door.name} ({res.localization}, "
+        f"{'with' if res.obstacles else 'no'} obstacles): {res.state}",
+        f"{res.reason or ''} · goal error {res.goal_error_mm:.0f} mm · {res.time_s:.0f} s · "
+        f"driven/planned {res.ratio:.2f} · wall contacts {res.wall_contacts}")
+    view.draw_map(bmap, labels=True)
+    for box in scenario.boxes:
+        v = np.vstack([box.vertices_mm, box.vertices_mm[:1]])
+        view.draw_path(v, (0.45, 0.25, 0.05), width=2.0, label="box")
+    for person in scenario.people:
+        view.draw_path(person.waypoints_mm, (0.6, 0.3, 0.8), width=1.0, label="person's walk")
+        view.draw_points([person.position(t_s)], colour=(0.6, 0.3, 0.8), size_px=9)
+    blocked = nav.obstacles.raw(t_s)
+    if blocked.any():
+        iy, ix = np.nonzero(blocked)
+        cx, cy = bmap.grid.to_world(ix, iy)
+        view.draw_points(np.column_stack([cx, cy]), colour=(0.9, 0.5, 0.0), size_px=5,
+                         label="temporary obstacle cells")
+    view.draw_path(planned, COLOURS.get("path"), width=2.0, label="planned")
+    if nav.current_path is not None:
+        view.draw_path(nav.current_path, (0.2, 0.5, 1.0), width=1.5, label="last plan")
+    view.draw_path(true_xy, (0.0, 0.0, 0.0), width=1.5, label="true path")
+    view.draw_path(belief_xy, (0.85, 0.1, 0.1), width=1.0, label="believed path")
+    view.draw_points([door.goal_mm], colour=(0.1, 0.6, 0.1), size_px=9, label="goal")
+    view.finish()
+    view.save_png(path)
+
+
+def _worker(job):
+    config, map_path, seed, loc, obst, args, out_dir = job
+    bmap, field_ = _load(config, map_path)
+    return run_one(bmap, config, seed, loc, obst, args, field_ if loc == "mcl" else None,
+                   out_dir)
+
+
+_CACHE: dict = {}
+
+
+def _load(config, map_path):
+    if map_path not in _CACHE:
+        from mikes.mapmodel import load_map
+        from mikes.mcl.sensor import refined_distance_field
+
+        bmap = load_map(map_path, config.map, config.robot)
+        _CACHE[map_path] = (bmap, refined_distance_field(bmap))
+    return _CACHE[map_path]
+
+
+def _summary(rs: list[Delivery]) -> dict:
+    n = len(rs)
+    ok = [r for r in rs if r.success]
+    ratios = [r.ratio for r in ok if math.isfinite(r.ratio)]
+    return {
+        "runs": n,
+        "success": len(ok),
+        "success_rate": round(len(ok) / n, 3) if n else None,
+        "wall_contacts": sum(r.wall_contacts for r in rs),
+        "runs_with_wall_contact": sum(1 for r in rs if r.wall_contacts),
+        "box_or_person_contacts": sum(r.other_contacts for r in rs),
+        "time_s_median": round(statistics.median([r.time_s for r in ok]), 1) if ok else None,
+        "driven_over_planned_median": round(statistics.median(ratios), 3) if ratios else None,
+        "driven_over_planned_p90": round(float(np.percentile(ratios, 90)), 3) if ratios else None,
+        "goal_error_mm_median": round(statistics.median([r.goal_error_mm for r in ok]), 0)
+        if ok else None,
+        "replans_median": statistics.median([r.replans for r in rs]) if rs else None,
+        "localized_fraction_median": round(statistics.median(
+            [r.localized_fraction for r in rs]), 3) if rs else None,
+        "failed": [{"seed": r.seed, "door": r.door, "state": r.state, "reason": r.reason,
+                    "goal_error_mm": round(r.goal_error_mm), "png": r.png}
+                   for r in rs if not r.success],
+    }
+
+
+def run(args: argparse.Namespace, config) -> int:
+    map_path = args.map or config.map.path
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    locs = ["odometry", "mcl"] if args.localization == "both" else [args.localization]
+    obsts = [False, True] if args.obstacles == "both" else [args.obstacles == "with"]
+    jobs = [(config, map_path, args.seed + i, loc, obst, args, out)
+            for loc in locs for obst in obsts for i in range(args.runs)]
+    t0 = time.monotonic()
+    results: list[Delivery] = []
+
+    def progress(r: Delivery) -> None:
+        results.append(r)
+        print(f"6.2.3 [{len(results)}/{len(jobs)}] {r.localization:<8} "
+              f"{'obstacles' if r.obstacles else 'clear':<9} seed {r.seed:>3} → {r.door:<6} "
+              f"{'ok  ' if r.success else 'FAIL'} {r.state:<8} err {r.goal_error_mm:5.0f} mm "
+              f"{r.time_s:5.1f} s ratio {r.ratio:4.2f} walls {r.wall_contacts} "
+              f"other {r.other_contacts} replans {r.replans} {r.extra.get('replan_reasons')} "
+              f"{r.reason} "
+              f"({time.monotonic() - t0:.0f} s)", file=sys.stderr, flush=True)
+
+    if args.jobs > 1:
+        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+            for r in pool.map(_worker, jobs, chunksize=1):
+                progress(r)
+    else:
+        for job in jobs:
+            progress(_worker(job))
+    metrics: dict = {"experiment": "6.2.3", "map": str(map_path), "seed": args.seed,
+                     "runs_per_condition": args.runs, "boxes": args.boxes,
+                     "people": args.people, "success_within_mm": SUCCESS_MM,
+                     "seconds": round(time.monotonic() - t0, 1), "conditions": {}}
+    for loc in locs:
+        for obst in obsts:
+            rs = sorted((r for r in results if r.localization == loc and r.obstacles == obst),
+                        key=lambda r: r.seed)
+            metrics["conditions"][f"{loc}/{'obstacles' if obst else 'no_obstacles'}"] = \
+                _summary(rs)
+    metrics["per_run"] = [{k: v for k, v in asdict(r).items() if k != "extra"}
+                          for r in sorted(results, key=lambda r: (r.localization, r.obstacles,
+                                                                  r.seed))]
+    print(json.dumps(metrics, default=float))
+    return 0
