@@ -241,10 +241,12 @@ obstacles:
   enabled: true
   # a return farther than this from every mapped wall is an unmapped obstacle [mm]
   match_distance_mm: 300.0
+  # the match distance grows by this per metre of range (heading errors move far returns more) [mm/m]
+  match_distance_per_m: 50.0
   # an obstacle cell stays blocked this long after it was last seen [s]
   hold_s: 5.0
   # only returns this close mark obstacles (and clear the cells before them) [mm]
-  max_range_mm: 4000.0
+  max_range_mm: 3000.0
   # returns shorter than this are ignored [mm]
   min_range_mm: 60.0
   # cells a beam passed through are cleared at once (people walk on)
