@@ -277,6 +277,7 @@ class MclThread(ModuleThread):
         self._scan_version = 0
         self._odom_at_last: Pose | None = None
         self._forced_t = -1e9
+        self.update_ms_log: deque[float] = deque(maxlen=100000)  # predict + update, ms
 
     def setup(self) -> None:
         from mikes.mcl import Mcl
@@ -319,9 +320,12 @@ class MclThread(ModuleThread):
         # FORCED_UPDATE_S is used anyway, so a robot at rest still localizes.
         loc = self.d.state.localization.get()
         force = not loc.localized and scan.t_s - self._forced_t >= self.FORCED_UPDATE_S
-        if self.mcl.update(scan, compass_deg=compass, force=force) and force:
-            self._forced_t = scan.t_s
+        updated = self.mcl.update(scan, compass_deg=compass, force=force)
         ms = (time.perf_counter() - t0) * 1000.0
+        if updated:
+            self.update_ms_log.append(ms)
+            if force:
+                self._forced_t = scan.t_s
         self._publish(scan.t_s, ms, odom)
 
     def _publish(self, t_s: float, ms: float, odom: Pose | None = None) -> None:
