@@ -56,21 +56,26 @@ def build_streams(
     return b"".join(standard), b"".join(express), revolutions * samples
 
 
-def time_decode(data: bytes, chunk: int, repeat: int) -> tuple[float, int, int]:
-    """Median seconds to decode ``data`` fed in chunks, with samples and scans of one run."""
-    times = []
+def time_decode(data: bytes, chunk: int, repeat: int) -> tuple[float, float, int, int]:
+    """Median wall seconds (perf_counter) and CPU seconds (process_time) to decode ``data``
+    fed in chunks, with the samples and scans of one run. The CPU time is the figure to trust
+    on a loaded machine: the wall time includes waiting for a core."""
+    walls = []
+    cpus = []
     samples = scans = 0
     for _ in range(max(1, repeat)):
         dec = RplidarDecoder()
+        c0 = time.process_time()
         t0 = time.perf_counter()
         n_scans = 0
         for i in range(0, len(data), chunk):
             for ev in dec.feed(data[i : i + chunk], 0.0):
                 if isinstance(ev, Scan):
                     n_scans += 1
-        times.append(time.perf_counter() - t0)
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
         samples, scans = dec.samples, n_scans
-    return statistics.median(times), samples, scans
+    return statistics.median(walls), statistics.median(cpus), samples, scans
 
 
 def run(args: argparse.Namespace, config: Config) -> int:
@@ -78,13 +83,15 @@ def run(args: argparse.Namespace, config: Config) -> int:
     standard, express, _ = build_streams(args.revolutions, args.samples, rng)
     results = {}
     for name, data in (("standard", standard), ("express", express)):
-        seconds, samples, scans = time_decode(data, args.chunk, args.repeat)
+        wall, cpu, samples, scans = time_decode(data, args.chunk, args.repeat)
         results[name] = {
             "bytes": len(data),
             "samples": samples,
             "scans": scans,
-            "seconds": seconds,
-            "samples_per_s": samples / seconds if seconds > 0 else float("inf"),
+            "wall_s": wall,
+            "cpu_s": cpu,
+            "samples_per_s": samples / wall if wall > 0 else float("inf"),
+            "samples_per_cpu_s": samples / cpu if cpu > 0 else float("inf"),
         }
     if args.json:
         print(json.dumps({"chunk_bytes": args.chunk, "repeat": args.repeat, **results}))
@@ -92,7 +99,8 @@ def run(args: argparse.Namespace, config: Config) -> int:
     print(f"RPLidar decode, {args.revolutions} revolutions × {args.samples} samples, "
           f"{args.chunk}-byte feeds, median of {args.repeat}, one core")
     for name, r in results.items():
-        print(f"  {name:8s}: {r['samples_per_s'] / 1e6:6.2f} M samples/s  "
-              f"({r['samples']} samples, {r['scans']} scans, {r['bytes']} bytes "
-              f"in {r['seconds'] * 1e3:.1f} ms)")
+        print(f"  {name:8s}: {r['samples_per_s'] / 1e6:6.2f} M samples/s wall "
+              f"({r['samples_per_cpu_s'] / 1e6:.2f} M/s of CPU time)  "
+              f"{r['samples']} samples, {r['scans']} scans, {r['bytes']} bytes "
+              f"in {r['wall_s'] * 1e3:.1f} ms")
     return 0

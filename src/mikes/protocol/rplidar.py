@@ -530,6 +530,16 @@ _MAX_FWD_Q6 = 30 * 64
 _MAX_BACK_Q6 = 10 * 64
 # standard nodes kept undecoded at the end of each chunk until the next one confirms them
 _HOLD_NODES = 2
+# a standard node as numpy reads it straight from the received bytes (packed, little-endian)
+_NODE_DTYPE = np.dtype([("b0", "u1"), ("angle", "<u2"), ("dist", "<u2")])
+# an express capsule likewise: sync/checksum bytes, start angle word, 16 cabins
+_CABIN_DTYPE = np.dtype([("d1", "<u2"), ("d2", "<u2"), ("off", "u1")])
+_CAPSULE_DTYPE = np.dtype(
+    [("s0", "u1"), ("s1", "u1"), ("start", "<u2"), ("cabins", _CABIN_DTYPE, (16,))]
+)
+_K32 = np.arange(32, dtype=np.float64) / 32.0  # sample k's share of the capsule's Δ
+# a revolution that travels this far without a start has lost its start (S flag or crossing)
+_MAX_TRAVEL_DEG = 380.0
 
 
 class RplidarDecoder:
@@ -708,14 +718,14 @@ class RplidarDecoder:
             n = (total - pos) // NODE_LEN
             if n <= hold:
                 return pos
-            nodes = b[pos : pos + n * NODE_LEN].reshape(n, NODE_LEN)
-            b0 = nodes[:, 0]
-            q6 = (nodes[:, 1].astype(np.int32) | (nodes[:, 2].astype(np.int32) << 8)) >> 1
-            ok = ((b0 ^ (b0 >> 1)) & 1).astype(bool)
-            ok &= (nodes[:, 1] & 1).astype(bool)
+            nodes = np.frombuffer(buf, dtype=_NODE_DTYPE, count=n, offset=pos)
+            b0 = nodes["b0"]
+            raw = nodes["angle"]
+            q6 = (raw >> 1).astype(np.int32)
+            ok = ((b0 ^ (b0 >> 1)) & raw & 1).astype(bool)  # S ≠ !S and C = 1
             ok &= q6 < ANGLE_FULL_Q6
             step = np.empty(n, dtype=np.int32)
-            step[1:] = q6[1:] - q6[:-1]
+            np.subtract(q6[1:], q6[:-1], out=step[1:])
             step[0] = 0 if self._prev_q6 < 0 else q6[0] - self._prev_q6
             step %= ANGLE_FULL_Q6
             ok &= (step < _MAX_FWD_Q6) | (step > ANGLE_FULL_Q6 - _MAX_BACK_Q6)
@@ -748,14 +758,14 @@ class RplidarDecoder:
         """Decode the first k (already checked) nodes into samples."""
         if k <= 0:
             return
-        g = nodes[:k]
-        dist_q2 = g[:, 3].astype(np.int32) | (g[:, 4].astype(np.int32) << 8)
+        b0 = nodes["b0"][:k]
+        dist_q2 = nodes["dist"][:k]
         self._ingest(
             q6[:k] * (1.0 / 64.0),
             dist_q2 * 0.25,
-            (g[:, 0] >> 2).astype(np.uint8),
+            b0 >> 2,
             dist_q2 > 0,
-            (g[:, 0] & 1).astype(bool),
+            (b0 & 1).astype(bool),
             t_s,
             events,
         )
@@ -861,7 +871,8 @@ class RplidarDecoder:
             ok = _capsules_ok(caps)
             good = n if ok.all() else int(np.argmin(ok))
             if good >= 2:
-                self._decode_capsules(caps[:good], t_s, events)
+                rec = np.frombuffer(buf, dtype=_CAPSULE_DTYPE, count=good, offset=pos)
+                self._decode_capsules(rec, t_s, events)
             if good == n:
                 return pos + (n - 1) * CAPSULE_LEN
             self.bad_capsules += 1
@@ -895,39 +906,43 @@ class RplidarDecoder:
         return max(pos, last + 1), False
 
     def _decode_capsules(self, caps: np.ndarray, t_s: float, events: list[LidarEvent]) -> None:
-        """Decode capsules 0..m-2 of m consecutive valid capsules, each with its successor's
-        start angle (the last one is decoded later, with its own successor)."""
+        """Decode capsules 0..m-2 of m consecutive valid capsules (a ``_CAPSULE_DTYPE`` array),
+        each with its successor's start angle (the last one waits for its own successor)."""
         m = caps.shape[0]
-        raw = caps[:, 2].astype(np.int64) | (caps[:, 3].astype(np.int64) << 8)
-        sflag = (raw & 0x8000) != 0
-        omega = raw & 0x7FFF
-        cab = caps[:-1, 4:].reshape(m - 1, CABINS_PER_CAPSULE, 5).astype(np.int64)
-        d1 = cab[:, :, 0] | (cab[:, :, 1] << 8)
-        d2 = cab[:, :, 2] | (cab[:, :, 3] << 8)
-        off = cab[:, :, 4]
-        dist = np.empty((m - 1, SAMPLES_PER_CAPSULE), dtype=np.int64)
-        dist[:, 0::2] = d1
-        dist[:, 1::2] = d2
-        dth = np.empty((m - 1, SAMPLES_PER_CAPSULE), dtype=np.int64)
-        dth[:, 0::2] = (off & 0xF) | ((d1 & 3) << 4)
-        dth[:, 1::2] = (off >> 4) | ((d2 & 3) << 4)
-        # a capsule followed by an S capsule (a new scan) is discarded
+        start = caps["start"].astype(np.int32)
+        sflag = start >= 0x8000
+        omega = start & 0x7FFF
+        cab = caps["cabins"][:-1]
+        d1 = cab["d1"]
+        d2 = cab["d2"]
+        off = cab["off"]
+        d = np.empty((m - 1, CABINS_PER_CAPSULE, 2), dtype=np.uint16)
+        d[:, :, 0] = d1
+        d[:, :, 1] = d2
+        d = d.reshape(m - 1, SAMPLES_PER_CAPSULE)  # cabin order: first, second sample
+        dth = np.empty((m - 1, CABINS_PER_CAPSULE, 2), dtype=np.uint16)
+        dth[:, :, 0] = off & 0xF
+        dth[:, :, 1] = off >> 4
+        dth = dth.reshape(m - 1, SAMPLES_PER_CAPSULE) | ((d & 3) << 4)  # degrees×8, unsigned
+        delta = (omega[1:] - omega[:-1]) % ANGLE_FULL_Q6  # Δ, with 360° added when negative
+        nominal = omega[:-1, None] + delta[:, None] * _K32  # degrees×64
+        nominal *= 1.0 / 64.0
+        angles = nominal - dth * 0.125  # the SDK SUBTRACTS the unsigned offset
+        angles %= 360.0
+        nominal %= 360.0
+        dmm = d >> 2
+        if not sflag[1:].any() and not sflag[0]:
+            self._ingest_express(nominal, angles, dmm, t_s, events)
+            return
+        # a capsule followed by an S capsule (a new scan) is discarded; a decoded S capsule
+        # begins the new scan
         decodable = ~sflag[1:]
         self.discarded_capsules += int(np.count_nonzero(sflag[1:]))
         rows = np.flatnonzero(decodable)
         if rows.size == 0:
             return
-        w0 = omega[rows].astype(np.float64)
-        delta = ((omega[rows + 1] - omega[rows]) % ANGLE_FULL_Q6).astype(np.float64)
-        k = np.arange(SAMPLES_PER_CAPSULE, dtype=np.float64) / SAMPLES_PER_CAPSULE
-        nominal = (w0[:, None] + delta[:, None] * k) * (1.0 / 64.0)
-        angles = (nominal - dth[rows] * 0.125) % 360.0
-        nominal %= 360.0
-        dmm = dist[rows] >> 2
-        restarts = np.flatnonzero(sflag[rows])  # decoded S capsules begin a new scan
-        if restarts.size == 0:
-            self._ingest_express(nominal, angles, dmm, t_s, events)
-            return
+        nominal, angles, dmm = nominal[rows], angles[rows], dmm[rows]
+        restarts = np.flatnonzero(sflag[rows])
         bounds = [0, *restarts.tolist(), rows.size]
         for j in range(len(bounds) - 1):
             lo, hi = bounds[j], bounds[j + 1]
@@ -947,14 +962,13 @@ class RplidarDecoder:
         events: list[LidarEvent],
     ) -> None:
         nom = nominal.ravel()
-        prev = np.empty_like(nom)
-        prev[1:] = nom[:-1]
-        prev[0] = self._last_nominal if self._last_nominal >= 0 else nom[0]
-        starts = nom < prev
+        starts = np.empty(nom.shape[0], dtype=bool)
+        np.less(nom[1:], nom[:-1], out=starts[1:])  # the interpolated angle crossed 360°
+        starts[0] = 0.0 <= nom[0] < self._last_nominal
         self._last_nominal = float(nom[-1])
         d = dmm.ravel()
         valid = d > 0
-        quality = np.where(valid, EXPRESS_QUALITY, 0).astype(np.uint8)
+        quality = valid.astype(np.uint8) * np.uint8(EXPRESS_QUALITY)
         self._ingest(angles.ravel(), d.astype(np.float64), quality, valid, starts, t_s, events)
 
     # -- revolutions -------------------------------------------------------------------------
@@ -984,22 +998,27 @@ class RplidarDecoder:
         step = np.empty(n, dtype=np.float64)
         step[1:] = angles[1:] - angles[:-1]
         step[0] = 0.0 if self._last_angle is None else angles[0] - self._last_angle
-        step = (step + 180.0) % 360.0 - 180.0
-        t = np.cumsum(step)
-        starts = starts.copy()
-        idx = np.arange(n)
-        while True:
-            last_start = np.maximum.accumulate(np.where(starts, idx, -1))
-            base = np.where(last_start >= 0, t[np.maximum(last_start, 0)], -self._travel)
-            travel = t - base
-            over = np.flatnonzero(travel > 380.0)
-            if over.size == 0:
-                break
-            starts[over[0]] = True
-            self.missed_starts += 1
-        self._travel = float(travel[-1])
-        self._last_angle = float(angles[-1])
+        step += 180.0
+        step %= 360.0
+        step -= 180.0
+        t = np.cumsum(step)  # angular travel since the first sample of this batch
         cut = np.flatnonzero(starts)
+        t_max = float(t.max())
+        # any sample's travel since its revolution start is at most this bound
+        if max(t_max - min(float(t.min()), 0.0), t_max + self._travel) > _MAX_TRAVEL_DEG:
+            starts = starts.copy()
+            idx = np.arange(n)
+            while True:
+                last_start = np.maximum.accumulate(np.where(starts, idx, -1))
+                base = np.where(last_start >= 0, t[np.maximum(last_start, 0)], -self._travel)
+                over = np.flatnonzero(t - base > _MAX_TRAVEL_DEG)
+                if over.size == 0:
+                    break
+                starts[over[0]] = True  # the revolution start was lost: cut here
+                self.missed_starts += 1
+            cut = np.flatnonzero(starts)
+        self._travel = float(t[-1] - t[cut[-1]]) if cut.size else self._travel + float(t[-1])
+        self._last_angle = float(angles[-1])
         prev = 0
         for c in cut:
             c = int(c)
