@@ -178,7 +178,7 @@ simulator:
   lidar_min_range_mm: 150.0
   # a beam meeting a glass doorway returns nothing with this probability, else it passes through
   lidar_glass_no_return_frac: 0.3
-  # each sample is taken at its own time's pose (a moving robot skews its scans)
+  # each sample is taken at its own time's pose (a moving robot skews its scans, as the real one does); false: every sample of a batch from the pose when it is sent
   lidar_motion_skew: true
   # radius of a simulated walking person [mm]
   person_radius_mm: 250.0

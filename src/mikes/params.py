@@ -277,7 +277,8 @@ class SimParams:
         "passes through", min=0, max=1,
     )
     lidar_motion_skew: bool = param(
-        True, "each sample is taken at its own time's pose (a moving robot skews its scans)"
+        True, "each sample is taken at its own time's pose (a moving robot skews its scans, "
+        "as the real one does); false: every sample of a batch from the pose when it is sent"
     )
     person_radius_mm: float = param(250.0, "radius of a simulated walking person", "mm",
                                     min=50, max=2000)
