@@ -483,3 +483,28 @@ def test_fixture_bring_up_transcript():
     info = ev[1]
     assert info.model == 0x28 and info.hardware == 7 and info.firmware_major == 1
     assert ev[3] == LidarHealth(status=0, error_code=0)
+
+
+def test_express_whole_capsule_lost_is_not_decoded_with_a_wrong_delta():
+    """A tty overrun of exactly one capsule keeps the alignment; the capsule before the hole
+    would be spread over twice its angle, so it is dropped instead."""
+    n = 320
+    revs = [
+        ((np.arange(n) * 360.0 / n) % 360.0, 100.0 + 4.0 * (j * n + np.arange(n)))
+        for j in range(5)
+    ]
+    enc = ExpressEncoder()
+    stream = b"".join(enc.encode(a, r) for a, r in revs)
+    hole = 15 * 84
+    data = rp.DESCRIPTOR_EXPRESS + stream[:hole] + stream[hole + 84 :]
+    dec = RplidarDecoder()
+    out = scans(dec.feed(data, 0.0))
+    assert dec.lost_capsules == 1 and dec.bad_capsules == 0
+    all_a = np.concatenate([a for a, _ in revs])
+    all_r = np.concatenate([r for _, r in revs])
+    for s in out:
+        match_samples(s, all_a, all_r)  # no sample at a wrong angle
+    got = {float(x) for s in out for x in s.ranges_mm}
+    assert not {float(x) for x in all_r[14 * 32 : 16 * 32]} & got  # capsules 14 and 15 gone
+    assert {float(x) for x in all_r[16 * 32 : 3 * n]} <= got
+    assert dec.gap_revolutions == 1

@@ -605,6 +605,7 @@ class RplidarDecoder:
         self.resync_bytes = 0
         self.bad_capsules = 0
         self.discarded_capsules = 0
+        self.lost_capsules = 0
         self.garbage_bytes = 0
         self.unknown_descriptors = 0
         self.reset()
@@ -619,6 +620,7 @@ class RplidarDecoder:
         self._locked = False
         self._prev_q6 = -1
         self._searching = False  # express: looking for capsule alignment after damage
+        self._delta_ref = 0.0  # express: usual Δ between capsule start angles, degrees×64
         self._last_nominal = -1.0
         self._clear_revolution(started=False)
 
@@ -633,7 +635,7 @@ class RplidarDecoder:
             "samples", "revolutions", "overruns", "gap_revolutions", "short_revolutions",
             "partial_revolutions", "missed_starts", "thinned_revolutions", "oversize_dropped",
             "resync_events", "resync_bytes", "bad_capsules", "discarded_capsules",
-            "garbage_bytes", "unknown_descriptors",
+            "lost_capsules", "garbage_bytes", "unknown_descriptors",
         )
         return {k: int(getattr(self, k)) for k in names}
 
@@ -695,6 +697,7 @@ class RplidarDecoder:
                 self._locked = False
                 self._prev_q6 = -1
                 self._searching = False
+                self._delta_ref = 0.0
                 self._last_nominal = -1.0
                 self._clear_revolution(started=False)
             else:
@@ -925,19 +928,35 @@ class RplidarDecoder:
         dth[:, :, 1] = off >> 4
         dth = dth.reshape(m - 1, SAMPLES_PER_CAPSULE) | ((d & 3) << 4)  # degrees×8, unsigned
         delta = (omega[1:] - omega[:-1]) % ANGLE_FULL_Q6  # Δ, with 360° added when negative
+        # a whole capsule lost (a tty overrun of a multiple of 84 bytes keeps the alignment)
+        # shows as a Δ far above the usual one: the capsule before the hole is not decodable
+        ref = self._delta_ref
+        if ref <= 0 and delta.shape[0] >= 3:
+            ref = float(np.median(delta))
+        lost = delta > 1.5 * ref + 64 if ref > 0 else None
         nominal = omega[:-1, None] + delta[:, None] * _K32  # degrees×64
         nominal *= 1.0 / 64.0
         angles = nominal - dth * 0.125  # the SDK SUBTRACTS the unsigned offset
         angles %= 360.0
         nominal %= 360.0
         dmm = d >> 2
-        if not sflag[1:].any() and not sflag[0]:
+        any_lost = lost is not None and bool(lost.any())
+        if any_lost:
+            assert lost is not None
+            self.lost_capsules += int(np.count_nonzero(lost))
+            if not lost.all():
+                self._delta_ref = float(delta[~lost].mean())
+        else:
+            self._delta_ref = float(delta.mean())
+        if not any_lost and not sflag[1:].any() and not sflag[0]:
             self._ingest_express(nominal, angles, dmm, t_s, events)
             return
         # a capsule followed by an S capsule (a new scan) is discarded; a decoded S capsule
         # begins the new scan
         decodable = ~sflag[1:]
         self.discarded_capsules += int(np.count_nonzero(sflag[1:]))
+        if any_lost:
+            decodable &= ~lost
         rows = np.flatnonzero(decodable)
         if rows.size == 0:
             return
@@ -952,6 +971,7 @@ class RplidarDecoder:
                 self._ingest_express(nominal[lo:hi], angles[lo:hi], dmm[lo:hi], t_s, events)
 
     def _express_restart(self) -> None:
+        self._delta_ref = 0.0
         if self._rev_count:
             self.partial_revolutions += 1
         self._clear_revolution(started=False)
