@@ -347,3 +347,23 @@ def test_a_robot_placed_touching_a_wall_can_drive_away():
     w.apply(Velocity(300, 300))  # heading 180: away from it
     w.step(1.0)
     assert w.true_pose.y_mm < 3600
+
+
+def test_imu_feels_gravity_and_the_turn():
+    w = make_world(BIG, CENTRE, seed=6)
+    w.apply(Laziness(0))
+    w.apply(Velocity(300, -300))  # clockwise in place: about 160 deg/s
+    w.step(1.0)
+    st = w.status()
+    assert st.accel[2] == 10
+    expected = -math.degrees(2 * 300 / 360 * 493 / 325)  # sensor z up: clockwise is negative
+    assert st.gyro[2] == pytest.approx(expected, abs=6)
+
+
+def test_true_pose_at_a_recent_time():
+    w = make_world(BIG, CENTRE, quiet=True)
+    w.apply(Laziness(0))
+    w.apply(Velocity(360, 360))
+    w.step(1.0)
+    earlier = w.true_pose_at(0.8)
+    assert w.true_pose.y_mm - earlier.y_mm == pytest.approx(0.2 * 493, rel=0.02)
