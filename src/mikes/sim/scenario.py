@@ -22,6 +22,7 @@ A malformed file raises :class:`ScenarioError` with one line naming the file and
 
 from __future__ import annotations
 
+import bisect
 import math
 import os
 from dataclasses import dataclass, field
@@ -59,21 +60,32 @@ class Person:
     radius_mm: float = 250.0
     start_mm: float = 0.0  # distance already walked at time 0
 
+    def __post_init__(self) -> None:
+        w = np.asarray(self.waypoints_mm, dtype=np.float64).reshape(-1, 2)
+        if len(w) < 1:
+            raise ValueError("a person needs at least one waypoint")
+        pts = [(float(x), float(y)) for x, y in w]
+        cum = [0.0]
+        for (x0, y0), (x1, y1) in zip(pts[:-1], pts[1:], strict=True):
+            cum.append(cum[-1] + math.hypot(x1 - x0, y1 - y0))
+        object.__setattr__(self, "waypoints_mm", w)
+        object.__setattr__(self, "_pts", pts)  # plain floats: position() runs every step
+        object.__setattr__(self, "_cum", cum)
+
     def position(self, t_s: float) -> tuple[float, float]:
         """Centre (x_mm, y_mm) at time ``t_s``."""
-        w = self.waypoints_mm
-        seg = np.hypot(*(w[1:] - w[:-1]).T)
-        total = float(seg.sum())
+        pts, cum = self._pts, self._cum
+        total = cum[-1]
         if total <= 0.0:
-            return float(w[0, 0]), float(w[0, 1])
+            return pts[0]
         s = (self.start_mm + self.speed_mm_s * t_s) % (2.0 * total)
         if s > total:
             s = 2.0 * total - s
-        cum = np.concatenate([[0.0], np.cumsum(seg)])
-        i = min(int(np.searchsorted(cum, s, side="right")) - 1, len(seg) - 1)
-        f = (s - cum[i]) / seg[i] if seg[i] > 0 else 0.0
-        p = w[i] + f * (w[i + 1] - w[i])
-        return float(p[0]), float(p[1])
+        i = min(bisect.bisect_right(cum, s) - 1, len(pts) - 2)
+        seg = cum[i + 1] - cum[i]
+        f = (s - cum[i]) / seg if seg > 0 else 0.0
+        (x0, y0), (x1, y1) = pts[i], pts[i + 1]
+        return x0 + f * (x1 - x0), y0 + f * (y1 - y0)
 
 
 @dataclass(frozen=True)
