@@ -159,3 +159,17 @@ def test_contacts_are_reported_by_kind(bmap):
     sim.advance(30.0)  # straight up until a wall stops it
     assert sim.contacts == 1
     assert sim.contact_events[0][1] == "wall"
+
+
+def test_speed_benchmark_entry_prints_figures(capsys):
+    import argparse
+    import json
+
+    from mikes.sim import lockstep
+
+    ap = argparse.ArgumentParser()
+    lockstep.add_arguments(ap)
+    assert lockstep.run(ap.parse_args(["--seconds", "0.3"]), CFG) == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["codecs_status_per_s"] == pytest.approx(50, abs=4)
+    assert figures["codecs_x_real_time"] > 0

@@ -272,35 +272,55 @@ def run_seconds(sim: LockstepSim, seconds: float, step_s: float = 0.1) -> tuple[
 def measure_speed(bmap: Any, config: Config, seconds: float = 20.0, seed: int = 1
                   ) -> dict[str, float]:
     """Simulated seconds per CPU second (and per wall second) of a robot driving a slow
-    spiral in the open, with and without the codecs."""
+    spiral in the open: through the codecs, direct, and through the codecs among 6 boxes and
+    2 walking people."""
     import time
 
+    from mikes.sim.scenario import random_obstacles
+
     free = bmap.sample_free(200, np.random.default_rng(seed))
-    x, y = free[int(np.argmax(bmap.distance.lookup(free[:, 0], free[:, 1])))]
+    x, y = (float(v) for v in free[int(np.argmax(bmap.distance.lookup(free[:, 0],
+                                                                        free[:, 1])))])
+    crowd = random_obstacles(bmap, np.random.default_rng(seed), 6, 2, keep_clear_xy=[(x, y)])
     out: dict[str, float] = {}
-    for through in (True, False):
-        sim = LockstepSim(bmap, config, seed, Pose(float(x), float(y), 0.0),
+    for key, through, scenario in (("codecs", True, None), ("direct", False, None),
+                                   ("codecs_obstacles", True, crowd)):
+        sim = LockstepSim(bmap, config, seed, Pose(x, y, 0.0), scenario=scenario,
                           through_codecs=through)
         sim.send(Velocity(200, -100))  # a slow spiral: moving, turning, clear of the walls
         sim.advance(0.5)  # warm up
         t0, w0 = time.process_time(), time.perf_counter()
         n_st, n_sc = run_seconds(sim, seconds)
         cpu, wall = time.process_time() - t0, time.perf_counter() - w0
-        key = "codecs" if through else "direct"
         out[f"{key}_x_real_time"] = seconds / cpu  # per CPU second (other load excluded)
         out[f"{key}_x_real_time_wall"] = seconds / wall
-        out[f"{key}_contacts"] = sim.contacts
         out[f"{key}_status_per_s"] = n_st / seconds
         out[f"{key}_scans_per_s"] = n_sc / seconds
     return out
 
 
-if __name__ == "__main__":  # pragma: no cover - `python -m mikes.sim.lockstep [MAP]`
+def add_arguments(parser: Any) -> None:
+    """``mikes bench sim`` options (this module is a benchmark entry: add_arguments + run)."""
+    parser.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run")
+    parser.add_argument("--seed", type=int, default=1, help="seed of the world")
+
+
+def run(args: Any, config: Config) -> int:
+    """Print the lockstep speed figures as JSON (the bundled map of ``config``)."""
     import json
-    import sys
 
     from mikes.mapmodel import load_map
 
-    cfg = Config()
-    path = sys.argv[1] if len(sys.argv) > 1 else cfg.map.path
-    print(json.dumps(measure_speed(load_map(path, cfg.map, cfg.robot), cfg), indent=1))
+    bmap = load_map(config.map.path, config.map, config.robot)
+    figures = measure_speed(bmap, config, args.seconds, args.seed)
+    print(json.dumps({"benchmark": "sim", "simulated_s": args.seconds,
+                      **{k: round(v, 1) for k, v in figures.items()}}))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover - `python -m mikes.sim.lockstep`
+    import argparse
+
+    ap = argparse.ArgumentParser(description="lockstep simulator speed")
+    add_arguments(ap)
+    raise SystemExit(run(ap.parse_args(), Config()))
