@@ -12,7 +12,11 @@ status line (unless paused by ``@-``). The lidar's samples (taken at their own t
 second) are sent in 100 ms batches at ``0.02 + m·0.1 s``. A revolution is complete when the
 first samples of the next one arrive (as on the wire), so the ``Scan`` of the revolution
 ``[m·0.1, (m+1)·0.1)`` comes out at ``(m+1)·0.1 + 0.02 s``, 10 per second, stamped with that
-time (the host's receive time; its samples span the 100 ms before).
+time ``t_s`` (the host's receive time). Its samples were taken over ``[t_s − 0.12, t_s − 0.02]``
+from the robot's pose at each sample's time (``simulator.lidar_motion_skew``), so the pose a
+scan shows is the one at ``t_s − SCAN_MID_AGE_S``: pair it with odometry interpolated there,
+and compare estimates with ``true_pose_at(t_s − SCAN_MID_AGE_S)``. With the skew switched off,
+every sample is taken from the pose at ``t_s`` (no lag at all: kinder than the robot).
 A command given to :meth:`send` takes effect at once (the next physics step).
 
 With ``through_codecs`` every command goes ``encode_command`` → ``CommandParser`` (host and
