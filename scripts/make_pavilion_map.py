@@ -19,8 +19,16 @@ drawing with three closed polygons —
   the corridor between the blocks. The atrium block has a copier alcove (kopirka) in its east
   side and a lift lobby (vytah, wc) in its south side.
 
-Corridors are 2.5 m wide (2.8 m in the east). The long east and west stretches have evenly
-spaced doors: look-alike corridors on purpose, as the real building has.
+Corridors are 2.5 m wide between the straight walls (2.8 m in the east). The façade walls on
+the drawing's border run 25 cm inside it, so that what is recessed into them stays inside the
+drawing.
+
+Every doorway sits at the back of a door niche: the wall steps back ``NICHE_DEPTH_CM`` away from
+the corridor (into the room) over the door's width plus ``NICHE_SIDE_CM`` on each side, so a
+lidar sees the niche's sides along otherwise flat walls. Niches only widen a corridor. A few
+shallow recesses (``JOGS``, 15–20 cm, at irregular spacing) break up the long north and south
+façades. The long east and west stretches with evenly spaced doors have no jogs: look-alike
+corridors on purpose, as the real building has.
 """
 
 from __future__ import annotations
@@ -31,12 +39,16 @@ from pathlib import Path
 WIDTH_CM = 4578
 HEIGHT_CM = 4303
 DOOR_CM = 90
+NICHE_SIDE_CM = 15  # niche wider than the doorway by this on each side
+NICHE_DEPTH_CM = 25  # how far the wall steps back at a doorway
 GRID_STEP_CM = 100
+BORDER_CM = 25  # façade walls on the drawing's border run this far inside it
 
+B = BORDER_CM
 # Each polygon: its corners in SVG cm (y down), in order, and for each edge (corner i to i+1)
 # the doors on it as (centre coordinate along the edge's varying axis, label).
-OUTER = [(1700, 0), (4578, 0), (4578, 4303), (1700, 4303), (1700, 3100), (0, 3100), (0, 1200),
-         (1700, 1200)]
+OUTER = [(1700, B), (WIDTH_CM - B, B), (WIDTH_CM - B, HEIGHT_CM - B), (1700, HEIGHT_CM - B),
+         (1700, 3100), (B, 3100), (B, 1200), (1700, 1200)]
 OUTER_DOORS: list[list[tuple[int, str]]] = [
     [(2100, "I1"), (2600, "I2"), (3100, "I3"), (3600, "I4"), (4100, "I5")],  # north façade
     [(450, "I6"), (950, "I7"), (1450, "I8"), (1950, "I9"), (2450, "I10"), (2950, "I11"),
@@ -48,8 +60,15 @@ OUTER_DOORS: list[list[tuple[int, str]]] = [
     [(350, "I23"), (800, "I24"), (1300, "I25")],  # north of the H ring
     [(600, "I26")],  # west of the north-east wing
 ]
-ATRIUM = [(1950, 250), (4298, 250), (4298, 1800), (4098, 1800), (4098, 2200), (4298, 2200),
-          (4298, 4053), (3400, 4053), (3400, 3750), (2600, 3750), (2600, 4053), (1950, 4053)]
+# Shallow recesses in the outer façade walls: edge index → (from, to, depth) along the edge.
+OUTER_JOGS: dict[int, list[tuple[int, int, int]]] = {
+    0: [(2735, 2890, 20), (3720, 3810, 15)],  # north façade, between I2/I3 and I4/I5
+    2: [(3480, 3860, 15), (2710, 2790, 20), (1800, 1980, 18)],  # the long south façade
+    5: [(1300, 1480, 18)],  # west façade, north of I22
+}
+ATRIUM = [(1950, 250 + B), (4298 - B, 250 + B), (4298 - B, 1800), (4098 - B, 1800),
+          (4098 - B, 2200), (4298 - B, 2200), (4298 - B, 4053 - B), (3400, 4053 - B),
+          (3400, 3750), (2600, 3750), (2600, 4053 - B), (1950, 4053 - B)]
 ATRIUM_DOORS: list[list[tuple[int, str]]] = [
     [(2350, "I27"), (2850, "I28"), (3350, "I29"), (3850, "I30")],  # north side
     [(700, "I31"), (1250, "I32")],  # east side, north of the alcove
@@ -65,7 +84,7 @@ ATRIUM_DOORS: list[list[tuple[int, str]]] = [
     [(3550, "I38"), (3050, "I39"), (2550, "I40"), (2050, "I41"), (1550, "I42"),
      (1050, "I43"), (600, "I44")],  # west side: seven doors 5 m apart
 ]
-COMPUTER_ROOMS = [(250, 1450), (1700, 1450), (1700, 2850), (250, 2850)]
+COMPUTER_ROOMS = [(250 + B, 1450), (1700, 1450), (1700, 2850), (250 + B, 2850)]
 COMPUTER_DOORS: list[list[tuple[int, str]]] = [
     [(700, "H3"), (1350, "I45")],  # north side
     [(2150, "wc")],  # east side
@@ -78,38 +97,78 @@ DOORWAY = 'style="stroke:rgb(0,0,0);stroke-width:4"'
 GREY = 'style="stroke:rgb(200,200,200);stroke-width:1"'
 
 
-def edge_pieces(a, b, doors):
-    """Split the edge a→b into wall and doorway pieces: [(p, q, label or None), ...]."""
+def room_sides(corners, outer: bool) -> list[tuple[int, int]]:
+    """For each edge, the unit step (dx, dy) away from the corridor (into the rooms).
+
+    The corridor is inside the outer polygon and outside the blocks.
+    """
+    n = len(corners)
+    area2 = sum(corners[i][0] * corners[(i + 1) % n][1] - corners[(i + 1) % n][0] * corners[i][1]
+                for i in range(n))
+    sides = []
+    for i, (x1, y1) in enumerate(corners):
+        x2, y2 = corners[(i + 1) % n]
+        dx, dy = (x2 > x1) - (x2 < x1), (y2 > y1) - (y2 < y1)
+        left = (-dy, dx)  # the interior side when area2 > 0
+        inward = left if area2 > 0 else (dy, -dx)
+        sides.append((-inward[0], -inward[1]) if outer else inward)
+    return sides
+
+
+def edge_pieces(a, b, doors, jogs, room):
+    """Split the edge a→b into wall and doorway pieces: [(p, q, label or None), ...].
+
+    Each door gets a niche stepping ``room`` by NICHE_DEPTH_CM with the doorway across its
+    back; each jog ``(from, to, depth)`` steps the wall back by ``depth`` between the two.
+    """
     (x1, y1), (x2, y2) = a, b
     vertical = x1 == x2
     lo, hi = (y1, y2) if vertical else (x1, x2)
     sign = 1 if hi > lo else -1
-    cuts = []
-    for centre, label in sorted(doors, key=lambda d: sign * d[0]):
-        s, e = centre - sign * DOOR_CM // 2, centre + sign * DOOR_CM // 2
-        if not (min(lo, hi) < min(s, e) and max(s, e) < max(lo, hi)):
-            raise SystemExit(f"door {label} at {centre} does not fit on edge {a}→{b}")
-        cuts.append((s, e, label))
+    half = DOOR_CM // 2 + NICHE_SIDE_CM
+    feats = []  # (start, end, depth, label, centre) in travel order
+    for centre, label in doors:
+        feats.append((centre - sign * half, centre + sign * half, NICHE_DEPTH_CM, label, centre))
+    for p, q, depth in jogs:
+        s, e = (p, q) if sign * (q - p) > 0 else (q, p)
+        feats.append((s, e, depth, None, None))
+    feats.sort(key=lambda f: sign * f[0])
+    prev = lo
+    for s, e, _depth, label, _c in feats:
+        what = f"door {label}" if label else f"jog {s}…{e}"
+        if not (sign * prev < sign * s and sign * e < sign * hi):
+            raise SystemExit(f"{what} does not fit on edge {a}→{b} (overlaps or off the end)")
+        prev = e
+
+    def point(v, off=0):
+        x, y = (x1, v) if vertical else (v, y1)
+        return (x + room[0] * off, y + room[1] * off)
+
     pieces = []
     pos = lo
-    for s, e, label in cuts:
-        pieces.append((pos, s, None))
-        pieces.append((s, e, label))
+    for s, e, depth, label, centre in feats:
+        pieces.append((point(pos), point(s), None))
+        pieces.append((point(s), point(s, depth), None))
+        if label is None:
+            pieces.append((point(s, depth), point(e, depth), None))
+        else:
+            ds, de = centre - sign * DOOR_CM // 2, centre + sign * DOOR_CM // 2
+            pieces.append((point(s, depth), point(ds, depth), None))
+            pieces.append((point(ds, depth), point(de, depth), label))
+            pieces.append((point(de, depth), point(e, depth), None))
+        pieces.append((point(e, depth), point(e), None))
         pos = e
-    pieces.append((pos, hi, None))
-
-    def point(v):
-        return (x1, v) if vertical else (v, y1)
-
-    return [(point(p), point(q), label) for p, q, label in pieces if p != q]
+    pieces.append((point(pos), point(hi), None))
+    return [(p, q, label) for p, q, label in pieces if p != q]
 
 
-def polygon_lines(corners, doors, first_id):
+def polygon_lines(corners, doors, jogs, outer, first_id):
     lines = []
     lid = first_id
+    sides = room_sides(corners, outer)
     for i, a in enumerate(corners):
         b = corners[(i + 1) % len(corners)]
-        for p, q, label in edge_pieces(a, b, doors[i]):
+        for p, q, label in edge_pieces(a, b, doors[i], jogs.get(i, []), sides[i]):
             if label is None:
                 lines.append(f'<line x1="{p[0]}" y1="{p[1]}" x2="{q[0]}" y2="{q[1]}" {WALL} '
                              f'lineId="{lid}" />')
@@ -126,6 +185,7 @@ def build() -> str:
         "<!-- Pavilion I, FMFI UK: a model for the robot Mikes, drawn in the lab's format.",
         "     Units: centimetres, y grows downward. Lines with lineId are walls; lines with",
         "     doors=\"NAME\" are doorways. Grey lines without lineId are a drawing-aid grid.",
+        f"     Each doorway sits at the back of a {NICHE_DEPTH_CM} cm deep door niche.",
         "     Generated by scripts/make_pavilion_map.py; edit that script, not this file. -->",
         f'<svg xmlns="http://www.w3.org/2000/svg" height="{HEIGHT_CM}" width="{WIDTH_CM}">',
         f"<!-- drawing aid: grey grid every {GRID_STEP_CM} cm (not walls) -->",
@@ -135,13 +195,13 @@ def build() -> str:
     for y in range(GRID_STEP_CM, HEIGHT_CM, GRID_STEP_CM):
         out.append(f'<line x1="0" y1="{y}" x2="{WIDTH_CM}" y2="{y}" {GREY} />')
     lid = 0
-    for title, corners, doors in (
-        ("outer boundary of the corridor", OUTER, OUTER_DOORS),
-        ("the atrium and its offices", ATRIUM, ATRIUM_DOORS),
-        ("the computer rooms H3 and H6", COMPUTER_ROOMS, COMPUTER_DOORS),
+    for title, corners, doors, jogs, outer in (
+        ("outer boundary of the corridor", OUTER, OUTER_DOORS, OUTER_JOGS, True),
+        ("the atrium and its offices", ATRIUM, ATRIUM_DOORS, {}, False),
+        ("the computer rooms H3 and H6", COMPUTER_ROOMS, COMPUTER_DOORS, {}, False),
     ):
         out.append(f"<!-- {title} -->")
-        lines, lid = polygon_lines(corners, doors, lid)
+        lines, lid = polygon_lines(corners, doors, jogs, outer, lid)
         out.extend(lines)
     out.append("</svg>")
     return "\n".join(out) + "\n"

@@ -137,13 +137,69 @@ def test_pavilion_acceptance(pavilion):
 
 
 def test_pavilion_corridors_are_wide(pavilion):
-    # Eroding the corridor by 0.99 m leaves it in one piece with both blocks still as holes:
-    # no corridor is narrower than about 2 m.
-    core = pavilion.corridor.buffer(-990)
+    # Eroding the corridor by 1.245 m leaves it in one piece with both blocks still as holes:
+    # no corridor is narrower than 2.49 m (door niches and jogs only widen it).
+    core = pavilion.corridor.buffer(-1245)
     assert core.geom_type == "Polygon"
     assert len(core.interiors) == 2
     # The 25 cm grid with one cell of inflation keeps a lane in every corridor.
     assert pavilion.grid.free_cells * 0.0625 > 0.6 * pavilion.corridor_area_m2
+
+
+NICHE_DEPTH_MM = 250.0
+NICHE_SIDE_MM = 150.0
+
+
+def test_pavilion_doorways_sit_in_niches(pavilion):
+    # Half-way into each niche the corridor reaches past the doorway's ends by the niche's side
+    # width and no farther; beyond the niche's mouth the corridor runs along the wall.
+    for d in pavilion.doors:
+        t = np.array([-d.normal[1], d.normal[0]])
+        half = d.width_mm / 2
+        inside, beyond, past = [], [], []
+        for side in (-1, 1):
+            inside.append(d.mid_mm + d.normal * NICHE_DEPTH_MM / 2
+                          + side * t * (half + NICHE_SIDE_MM - 50))
+            beyond.append(d.mid_mm + d.normal * NICHE_DEPTH_MM / 2
+                          + side * t * (half + NICHE_SIDE_MM + 50))
+            past.append(d.mid_mm + d.normal * (NICHE_DEPTH_MM + 100)
+                        + side * t * (half + NICHE_SIDE_MM + 200))
+        for pts, want in ((inside, True), (beyond, False), (past, True)):
+            pts = np.array(pts)
+            assert (pavilion.contains(pts[:, 0], pts[:, 1]) == want).all(), (d.name, want)
+
+
+def test_pavilion_goals_in_front_of_the_niches(pavilion):
+    # The goal is out of the niche, in the corridor on the door's side, and the straight line
+    # from it to the doorway's middle meets no wall before the doorway.
+    for d in pavilion.doors:
+        off = d.goal_mm - d.mid_mm
+        assert off @ d.normal > NICHE_DEPTH_MM, d.name
+        dist = float(np.hypot(*off))
+        heading = math.atan2(-off[0], -off[1])  # clockwise from +y, towards the doorway
+        r = raycast.cast(pavilion.walls_mm, d.goal_mm[0], d.goal_mm[1], heading, 10000.0)
+        assert r == pytest.approx(dist, abs=1.0), d.name
+        assert off @ d.normal < NICHE_DEPTH_MM + 1250, d.name  # on the door's half of it
+
+
+def test_pavilion_east_corridor_looks_alike(pavilion):
+    # The east façade's doors are 5 m apart with nothing else on the stretch: the view from its
+    # corridor repeats every 5 m (look-alike places for the localizer, on purpose) ...
+    i7, i8 = pavilion.door("I7"), pavilion.door("I8")
+    assert i7.mid_mm[1] - i8.mid_mm[1] == pytest.approx(5000)
+    x = i7.goal_mm[0]
+    ys = np.arange(i8.mid_mm[1] - 2500, i8.mid_mm[1] + 2500, 100.0)
+    ang = np.linspace(-math.pi, math.pi, 90, endpoint=False)
+    a = raycast.cast(pavilion.walls_mm, x, ys[:, None], ang[None, :], 2000.0)
+    b = raycast.cast(pavilion.walls_mm, x, ys[:, None] + 5000.0, ang[None, :], 2000.0)
+    assert np.allclose(a, b)
+    # ... while the north façade's jogs make its stretches differ.
+    i2, i3 = pavilion.door("I2"), pavilion.door("I3")
+    y = i2.goal_mm[1]
+    xs = np.arange(i2.mid_mm[0], i3.mid_mm[0], 100.0)
+    a = raycast.cast(pavilion.walls_mm, xs[:, None], y, ang[None, :], 2000.0)
+    b = raycast.cast(pavilion.walls_mm, xs[:, None] - 5000.0, y, ang[None, :], 2000.0)
+    assert not np.allclose(a, b)
 
 
 def test_generator_reproduces_the_bundled_map():
