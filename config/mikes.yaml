@@ -193,11 +193,105 @@ mcl:
   # most particles (global localization)
   particles_max: 20000
   # fewest particles (KLD sampling lower bound)
-  particles_min: 500
+  particles_min: 2000
   # lidar beams used per update, spread evenly over valid beams
   beams: 60
   # compass heading of map-up (what the compass reads when the robot faces +y) [deg]
   compass_map_azimuth_deg: 0.0
+  # alpha1: variance of each rotation per squared rotation [rad²/rad²]
+  rotation_noise_from_rotation: 0.02
+  # alpha2: variance of each rotation per squared translation [rad²/m²]
+  rotation_noise_from_translation: 0.002
+  # alpha3: variance of the translation per squared translation [m²/m²]
+  translation_noise_from_translation: 0.005
+  # alpha4: variance of the translation per squared rotation [m²/rad²]
+  translation_noise_from_rotation: 0.0005
+  # likelihood_field (distance-field lookups, fast) or beam (ray cast per particle and beam, slow: small particle counts only)
+  sensor_model: likelihood_field
+  # shorter readings are ignored (the robot's own body) [mm]
+  range_min_mm: 150.0
+  # the lidar's maximum range; readings at or beyond it are max-range readings [mm]
+  range_max_mm: 8000.0
+  # standard deviation of a beam endpoint around the nearest wall at zero range (hit component) [mm]
+  hit_sigma_mm: 40.0
+  # the hit sigma grows with the range: sqrt(hit_sigma² + (frac·range)²)
+  hit_sigma_range_frac: 0.02
+  # beams are grouped by range at these edges; each group uses the hit sigma of its longest range [mm]
+  sigma_class_edges_mm: [1500.0, 3000.0, 5000.0]
+  # while not localized the hit sigmas are this many times larger (sparse particles are never exactly at the robot)
+  global_sigma_scale: 6.0
+  # mixture weight of the hit component (endpoint near a wall)
+  z_hit: 0.8
+  # mixture weight of the random component (people, clutter, unmapped things)
+  z_random: 0.2
+  # mixture weight of max-range readings (beam model only; the likelihood field drops them)
+  z_max: 0.05
+  # mixture weight of unexpectedly short readings (beam model)
+  z_short: 0.1
+  # an endpoint beyond a solid wall (outside the corridor, farther than 2 hit sigmas from any wall) is this times as likely as a random reading; 1 switches it off
+  behind_wall_factor: 0.1
+  # beams without a return (none, or beyond range_max) used per update as negative information, spread evenly; 0 switches it off
+  no_return_beams: 20
+  # points along a beam without a return that are checked: one beyond a solid wall means the beam should have hit that wall [mm]
+  no_return_probes_mm: [1500.0, 3500.0, 6500.0]
+  # chance that a beam which should hit a solid wall returns nothing (dropouts, dark or shiny surfaces)
+  no_return_weight: 0.1
+  # behind a glass doorway, endpoints this far from its segment count as seen through the glass (not beyond a solid wall) [mm]
+  glass_room_depth_mm: 8000.0
+  # each scan's log-likelihood is multiplied by this (beams are not independent)
+  likelihood_exponent: 0.1
+  # use the compass at initialisation and in every update
+  compass_enabled: true
+  # compass noise (standard deviation) [deg]
+  compass_sigma_deg: 6.0
+  # mixture weight of a disturbed reading (uniform over the circle)
+  compass_outlier_weight: 0.3
+  # weight of one compass reading in an update (readings are strongly correlated); initialisation uses 1
+  compass_update_exponent: 0.05
+  # update only after this much travel (or the turn below) since the last update [mm]
+  update_min_travel_mm: 20.0
+  # update only after this much turn (or the travel above) [deg]
+  update_min_turn_deg: 2.0
+  # resample when the effective sample size falls below this fraction of N
+  resample_ess_ratio: 0.5
+  # after resampling each particle is jittered by this (standard deviation in x and y; × global_sigma_scale while not localized): copies spread even without motion [mm]
+  roughening_mm: 0.0
+  # …and by this in heading (same scaling) [deg]
+  roughening_deg: 0.0
+  # augmented MCL: inject random particles when the measurement likelihood drops (kidnapping)
+  augmented: true
+  # augmented MCL: smoothing of the long-term likelihood average
+  alpha_slow: 0.002
+  # augmented MCL: smoothing of the short-term likelihood average
+  alpha_fast: 0.1
+  # at most this fraction of particles is replaced by random ones per resampling
+  injection_max_fraction: 0.25
+  # KLD sampling: allowed error between sample and true posterior
+  kld_epsilon: 0.03
+  # KLD sampling: upper standard normal quantile (2.33 = 0.99)
+  kld_z: 2.33
+  # KLD sampling: bin side in x and y [mm]
+  kld_bin_mm: 250.0
+  # KLD sampling: bin size in heading [deg]
+  kld_bin_deg: 10.0
+  # init_pose: standard deviation in x and y [mm]
+  init_spread_mm: 300.0
+  # init_pose: standard deviation in heading [deg]
+  init_spread_deg: 10.0
+  # clustering grid cell in x and y [mm]
+  cluster_cell_mm: 500.0
+  # clustering grid cell in heading [deg]
+  cluster_cell_deg: 30.0
+  # particles this close to a hypothesis peak belong to it [mm]
+  cluster_radius_mm: 750.0
+  # …and this close in heading [deg]
+  cluster_radius_deg: 30.0
+  # localized when the strongest cluster holds at least this fraction of the weight
+  localized_min_weight: 0.9
+  # …and its position spread (standard deviation) is below this [mm]
+  localized_max_spread_mm: 200.0
+  # …and its heading spread is below this [deg]
+  localized_max_spread_deg: 5.0
 
 # A* planner
 planner:

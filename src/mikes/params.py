@@ -305,7 +305,7 @@ class MclParams:
 
     particles_max: int = param(20000, "most particles (global localization)", min=10,
                                max=1000000)
-    particles_min: int = param(500, "fewest particles (KLD sampling lower bound)", min=10,
+    particles_min: int = param(2000, "fewest particles (KLD sampling lower bound)", min=10,
                                max=1000000)
     beams: int = param(60, "lidar beams used per update, spread evenly over valid beams",
                        min=1, max=720)
@@ -313,6 +313,168 @@ class MclParams:
         0.0, "compass heading of map-up (what the compass reads when the robot faces +y)", "deg",
         min=0, max=360,
     )
+    # --- motion model (Probabilistic Robotics table 5.6, sample_motion_model_odometry)
+    rotation_noise_from_rotation: float = param(
+        0.02, "alpha1: variance of each rotation per squared rotation", "rad²/rad²", min=0,
+        max=10,
+    )
+    rotation_noise_from_translation: float = param(
+        0.002, "alpha2: variance of each rotation per squared translation", "rad²/m²", min=0,
+        max=10,
+    )
+    translation_noise_from_translation: float = param(
+        0.005, "alpha3: variance of the translation per squared translation", "m²/m²", min=0,
+        max=10,
+    )
+    translation_noise_from_rotation: float = param(
+        0.0005, "alpha4: variance of the translation per squared rotation", "m²/rad²", min=0,
+        max=10,
+    )
+    # --- sensor model
+    sensor_model: Literal["likelihood_field", "beam"] = param(
+        "likelihood_field", "likelihood_field (distance-field lookups, fast) or beam (ray cast "
+        "per particle and beam, slow: small particle counts only)"
+    )
+    range_min_mm: float = param(150.0, "shorter readings are ignored (the robot's own body)",
+                                "mm", min=0, max=100000)
+    range_max_mm: float = param(
+        8000.0, "the lidar's maximum range; readings at or beyond it are max-range readings",
+        "mm", min=100, max=100000,
+    )
+    hit_sigma_mm: float = param(
+        40.0, "standard deviation of a beam endpoint around the nearest wall at zero range "
+        "(hit component)", "mm", min=1, max=5000,
+    )
+    hit_sigma_range_frac: float = param(
+        0.02, "the hit sigma grows with the range: sqrt(hit_sigma² + (frac·range)²)", min=0,
+        max=1,
+    )
+    sigma_class_edges_mm: list[float] = param(
+        [1500.0, 3000.0, 5000.0], "beams are grouped by range at these edges; each group "
+        "uses the hit sigma of its longest range", "mm",
+    )
+    global_sigma_scale: float = param(
+        6.0, "while not localized the hit sigmas are this many times larger (sparse particles "
+        "are never exactly at the robot)", min=1, max=100,
+    )
+    z_hit: float = param(0.8, "mixture weight of the hit component (endpoint near a wall)",
+                         min=0, max=1)
+    z_random: float = param(
+        0.2, "mixture weight of the random component (people, clutter, unmapped things)",
+        min=0, max=1,
+    )
+    z_max: float = param(
+        0.05, "mixture weight of max-range readings (beam model only; the likelihood field "
+        "drops them)", min=0, max=1,
+    )
+    z_short: float = param(0.1, "mixture weight of unexpectedly short readings (beam model)",
+                           min=0, max=1)
+    behind_wall_factor: float = param(
+        0.1, "an endpoint beyond a solid wall (outside the corridor, farther than 2 hit sigmas "
+        "from any wall) is this times as likely as a random reading; 1 switches it off", min=0,
+        max=1,
+    )
+    no_return_beams: int = param(
+        20, "beams without a return (none, or beyond range_max) used per update as negative "
+        "information, spread evenly; 0 switches it off", min=0, max=720,
+    )
+    no_return_probes_mm: list[float] = param(
+        [1500.0, 3500.0, 6500.0], "points along a beam without a return that are checked: "
+        "one beyond a solid wall means the beam should have hit that wall", "mm",
+    )
+    no_return_weight: float = param(
+        0.1, "chance that a beam which should hit a solid wall returns nothing (dropouts, "
+        "dark or shiny surfaces)", min=0.0001, max=1,
+    )
+    glass_room_depth_mm: float = param(
+        8000.0, "behind a glass doorway, endpoints this far from its segment count as seen "
+        "through the glass (not beyond a solid wall)", "mm", min=0, max=100000,
+    )
+    likelihood_exponent: float = param(
+        0.1, "each scan's log-likelihood is multiplied by this (beams are not independent)",
+        min=0.001, max=1,
+    )
+    # --- compass
+    compass_enabled: bool = param(True, "use the compass at initialisation and in every update")
+    compass_sigma_deg: float = param(6.0, "compass noise (standard deviation)", "deg", min=0.1,
+                                     max=180)
+    compass_outlier_weight: float = param(
+        0.3, "mixture weight of a disturbed reading (uniform over the circle)", min=0, max=1
+    )
+    compass_update_exponent: float = param(
+        0.05, "weight of one compass reading in an update (readings are strongly correlated); "
+        "initialisation uses 1", min=0, max=1,
+    )
+    # --- filter
+    update_min_travel_mm: float = param(
+        20.0, "update only after this much travel (or the turn below) since the last update",
+        "mm", min=0, max=10000,
+    )
+    update_min_turn_deg: float = param(2.0, "update only after this much turn (or the travel "
+                                       "above)", "deg", min=0, max=360)
+    resample_ess_ratio: float = param(
+        0.5, "resample when the effective sample size falls below this fraction of N", min=0,
+        max=1,
+    )
+    roughening_mm: float = param(
+        0.0, "after resampling each particle is jittered by this (standard deviation in x "
+        "and y; × global_sigma_scale while not localized): copies spread even without motion",
+        "mm", min=0, max=10000,
+    )
+    roughening_deg: float = param(0.0, "…and by this in heading (same scaling)", "deg", min=0,
+                                  max=180)
+    augmented: bool = param(True, "augmented MCL: inject random particles when the "
+                            "measurement likelihood drops (kidnapping)")
+    alpha_slow: float = param(0.002, "augmented MCL: smoothing of the long-term likelihood "
+                              "average", min=0, max=1)
+    alpha_fast: float = param(0.1, "augmented MCL: smoothing of the short-term likelihood "
+                              "average", min=0, max=1)
+    injection_max_fraction: float = param(
+        0.25, "at most this fraction of particles is replaced by random ones per resampling",
+        min=0, max=1,
+    )
+    kld_epsilon: float = param(0.03, "KLD sampling: allowed error between sample and true "
+                               "posterior", min=0.001, max=1)
+    kld_z: float = param(2.33, "KLD sampling: upper standard normal quantile (2.33 = 0.99)",
+                         min=0.1, max=10)
+    kld_bin_mm: float = param(250.0, "KLD sampling: bin side in x and y", "mm", min=10,
+                              max=10000)
+    kld_bin_deg: float = param(10.0, "KLD sampling: bin size in heading", "deg", min=1,
+                               max=180)
+    init_spread_mm: float = param(300.0, "init_pose: standard deviation in x and y", "mm",
+                                  min=0, max=100000)
+    init_spread_deg: float = param(10.0, "init_pose: standard deviation in heading", "deg",
+                                   min=0, max=180)
+    # --- estimate
+    cluster_cell_mm: float = param(500.0, "clustering grid cell in x and y", "mm", min=10,
+                                   max=10000)
+    cluster_cell_deg: float = param(30.0, "clustering grid cell in heading", "deg", min=1,
+                                    max=180)
+    cluster_radius_mm: float = param(
+        750.0, "particles this close to a hypothesis peak belong to it", "mm", min=10,
+        max=100000,
+    )
+    cluster_radius_deg: float = param(30.0, "…and this close in heading", "deg", min=1,
+                                      max=180)
+    localized_min_weight: float = param(
+        0.9, "localized when the strongest cluster holds at least this fraction of the weight",
+        min=0, max=1,
+    )
+    localized_max_spread_mm: float = param(
+        200.0, "…and its position spread (standard deviation) is below this", "mm", min=1,
+        max=100000,
+    )
+    localized_max_spread_deg: float = param(5.0, "…and its heading spread is below this",
+                                            "deg", min=0.1, max=180)
+
+    def __post_init__(self) -> None:
+        if self.particles_min > self.particles_max:
+            raise ValueError(f"mcl.particles_min ({self.particles_min}) is above "
+                             f"mcl.particles_max ({self.particles_max})")
+        if self.range_min_mm >= self.range_max_mm:
+            raise ValueError("mcl.range_min_mm must be below mcl.range_max_mm")
+        if self.z_hit + self.z_random <= 0:
+            raise ValueError("mcl.z_hit + mcl.z_random must be positive")
 
 
 # --------------------------------------------------------------------------------------------

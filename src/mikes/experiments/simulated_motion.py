@@ -55,7 +55,7 @@ def run(args: argparse.Namespace, config) -> int:
 def _draw(poses: list[list[float]], out: Path) -> str | None:
     """The trajectory as a PNG with the MAP helper's primitives (skipped if not available)."""
     try:
-        from mikes.render import draw_trajectory_png  # type: ignore[attr-defined]
+        from mikes.render import draw_trajectory_png
     except ImportError:
         return None
     out.mkdir(parents=True, exist_ok=True)

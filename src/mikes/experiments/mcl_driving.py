@@ -1,0 +1,239 @@
+"""Experiment 6.1.4, driving with MCL: seeded runs from random start poses, uniform prior.
+
+Each run: the simulated robot starts at a random corridor pose, the filter starts global
+(uniform over the corridor, headings from the compass), and the robot wanders (the NAVIGATION
+helper's :class:`~mikes.driver.Driver` steering toward the most open direction of each scan).
+Odometry feeds ``predict`` once per scan, the scan and compass feed ``update``. Recorded per
+run: travel until the filter first reports ``localized`` (and whether it was right then: within
+500 mm and 10°), position and heading errors of the estimate at every localized update before
+the kidnapping, and after being teleported to a new random pose (odometry not told) the travel
+until it is localized within 500 mm of the truth again (recovered if within 15 m).
+
+Prints one JSON object (aggregates + per run) and writes a PNG per run for the first
+``--pictures`` runs (map, final particles shaded by weight, true and estimated trajectories).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mikes.geometry import Pose, wrap_angle
+from mikes.odometry import Odometry, OdometryDelta
+
+STEP_S = 0.1
+RIGHT_MM = 500.0
+RIGHT_DEG = 10.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--runs", type=int, default=50, help="number of seeded runs")
+    parser.add_argument("--seed", type=int, default=1, help="seed of the first run")
+    parser.add_argument("--travel-m", type=float, default=14.0,
+                        help="travel before the kidnapping (at least 5 m after localizing)")
+    parser.add_argument("--recover-m", type=float, default=15.0,
+                        help="travel allowed after the kidnapping")
+    parser.add_argument("--pictures", type=int, default=3, help="PNGs for the first N runs")
+    parser.add_argument("--through-codecs", action="store_true",
+                        help="send every record through the wire codecs (slower)")
+
+
+def open_heading(scan, pose: Pose) -> float:
+    """Map heading of the most open direction within ±100° of the front (wandering)."""
+    a = np.radians(np.asarray(scan.angles_deg))
+    r = np.where(np.asarray(scan.valid, dtype=bool) & (scan.ranges_mm > 0),
+                 np.asarray(scan.ranges_mm), 8000.0)
+    cand = np.radians(np.arange(-100, 101, 10))
+    rel = wrap_angle(a[None, :] - cand[:, None])
+    near = np.abs(rel) < math.radians(12)
+    score = np.where(near, np.minimum(r[None, :], 5000.0), np.nan)
+    with np.errstate(all="ignore"):
+        mean = np.nanmean(score, axis=1)
+    mean = np.nan_to_num(mean, nan=0.0) - 8.0 * np.degrees(np.abs(cand))  # prefer straight on
+    return float(wrap_angle(pose.heading_rad + cand[int(np.argmax(mean))]))
+
+
+def start_pose(bmap, rng: np.random.Generator, clearance_mm: float = 500.0) -> Pose:
+    """A random corridor pose at least ``clearance_mm`` from every wall."""
+    while True:
+        xy = bmap.sample_free(1, rng)[0]
+        if bmap.distance.lookup(xy[0], xy[1]) >= clearance_mm:
+            return Pose(float(xy[0]), float(xy[1]), float(rng.uniform(-math.pi, math.pi)))
+
+
+def errors(est_pose: Pose, true: Pose) -> tuple[float, float]:
+    return (math.hypot(est_pose.x_mm - true.x_mm, est_pose.y_mm - true.y_mm),
+            abs(math.degrees(wrap_angle(est_pose.heading_rad - true.heading_rad))))
+
+
+@dataclass
+class RunResult:
+    seed: int
+    localized_travel_m: float | None = None
+    localized_right: bool = False
+    wrong_localizations: int = 0
+    pos_errors_mm: list[float] = field(default_factory=list)
+    heading_errors_deg: list[float] = field(default_factory=list)
+    kidnapped: bool = False
+    recovered_travel_m: float | None = None
+    travel_m: float = 0.0
+    contacts: int = 0
+
+
+def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> RunResult:
+    from mikes.driver import Driver
+    from mikes.mcl import Mcl
+    from mikes.sim.lockstep import LockstepSim
+
+    rng = np.random.default_rng(seed)
+    start = start_pose(bmap, rng)
+    sim = LockstepSim(bmap, config, seed, start, through_codecs=args.through_codecs)
+    mcl = Mcl(bmap, config.mcl, config.robot, np.random.default_rng(seed + 10_000), mcl_field)
+    driver = Driver(config.driver, config.robot, config.safety)
+    odo = Odometry(config.robot, config.odometry)
+    res = RunResult(seed)
+    statuses, _ = sim.advance(0.2)
+    for s in statuses:
+        odo.update(s)
+    compass = statuses[-1].compass_deg if statuses else None
+    mcl.init_global(compass_deg=compass)
+    last = odo.pose
+    travel = 0.0
+    kidnap_at = None
+    true_xy, est_xy = [], []
+    max_travel = 1000.0 * (args.travel_m + args.recover_m + 10.0)
+    while travel < max_travel and sim.t_s < 600:
+        statuses, scans = sim.advance(STEP_S)
+        for s in statuses:
+            odo.update(s)
+            compass = s.compass_deg
+        for scan in scans:
+            delta = OdometryDelta.between(last, odo.pose)
+            last = odo.pose
+            travel += delta.translation_mm
+            mcl.predict(delta)
+            mcl.update(scan, compass_deg=compass)
+            est = mcl.estimate()
+            true = sim.true_pose
+            true_xy.append((true.x_mm, true.y_mm))
+            est_xy.append((est.pose.x_mm, est.pose.y_mm) if est.localized else (np.nan, np.nan))
+            pe, he = errors(est.pose, true)
+            right = pe <= RIGHT_MM and he <= RIGHT_DEG
+            if kidnap_at is None:
+                if est.localized:
+                    if res.localized_travel_m is None:
+                        res.localized_travel_m = travel / 1000.0
+                        res.localized_right = right
+                    if right:
+                        res.pos_errors_mm.append(pe)
+                        res.heading_errors_deg.append(he)
+                    else:
+                        res.wrong_localizations += 1
+                if travel >= 1000.0 * args.travel_m and (
+                        res.localized_travel_m is not None
+                        and travel >= 1000.0 * (res.localized_travel_m + 5.0)
+                        or travel >= 1000.0 * (args.travel_m + 10.0)):
+                    sim.teleport(start_pose(bmap, rng))
+                    kidnap_at = travel
+                    res.kidnapped = True
+            else:
+                if est.localized and right and res.recovered_travel_m is None:
+                    res.recovered_travel_m = (travel - kidnap_at) / 1000.0
+                if res.recovered_travel_m is not None or travel - kidnap_at > 1000.0 * \
+                        args.recover_m:
+                    max_travel = travel  # done
+            sim.send(driver.step(open_heading(scan, odo.pose), odo.pose, scan, t_s=sim.t_s))
+    res.travel_m = travel / 1000.0
+    res.contacts = sim.contacts
+    if picture is not None:
+        _picture(bmap, mcl, np.array(true_xy), np.array(est_xy), picture, seed)
+    return res
+
+
+def _picture(bmap, mcl, true_xy: np.ndarray, est_xy: np.ndarray, path: Path, seed: int) -> None:
+    from mikes.render import COLOURS, MapView
+
+    view = MapView.for_map(bmap, 20.0)
+    view.draw_title(f"6.1.4 driving with MCL — run seed {seed}",
+                    "particles shaded by weight · true path · estimate while localized")
+    view.draw_map(bmap, labels=False)
+    view.draw_points(mcl.particles[:, :2], mcl.weights, label="particles")
+    if len(true_xy):
+        view.draw_path(true_xy, COLOURS.get("true", (0.1, 0.6, 0.1)), label="true path")
+    if len(est_xy):
+        view.draw_path(est_xy, COLOURS.get("estimate", (0.8, 0.1, 0.1)), width=1.5,
+                       label="estimate (localized)")
+    view.draw_pose(mcl.estimate().pose, label="estimate")
+    view.finish()
+    view.save_png(path)
+
+
+def _pct(values: list[float], q: float) -> float | None:
+    return round(float(np.percentile(values, q)), 2) if values else None
+
+
+def run(args: argparse.Namespace, config) -> int:
+    from mikes.mapmodel import load_map
+    from mikes.mcl.sensor import refined_distance_field
+
+    bmap = load_map(config.map.path, config.map, config.robot)
+    mcl_field = refined_distance_field(bmap)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results: list[RunResult] = []
+    t0 = time.monotonic()
+    for i in range(args.runs):
+        seed = args.seed + i
+        pic = out / f"6.1.4_run{seed}.png" if i < args.pictures else None
+        r = run_one(bmap, config, seed, mcl_field, args, pic)
+        results.append(r)
+        done = sum(1 for x in results if x.localized_right and x.localized_travel_m is not None
+                   and x.localized_travel_m <= 10.0)
+        print(f"\r6.1.4: run {i + 1}/{args.runs} seed {seed}: localized "
+              f"{r.localized_travel_m} m right={r.localized_right} recovered "
+              f"{r.recovered_travel_m} m · ok so far {done}/{i + 1} · "
+              f"{time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)
+    pos = [e for r in results for e in r.pos_errors_mm]
+    head = [e for r in results for e in r.heading_errors_deg]
+    n = len(results)
+    loc10 = [r for r in results if r.localized_travel_m is not None
+             and r.localized_travel_m <= 10.0 and r.localized_right]
+    kid = [r for r in results if r.kidnapped]
+    rec = [r for r in kid if r.recovered_travel_m is not None
+           and r.recovered_travel_m <= args.recover_m]
+    travels = [r.localized_travel_m for r in results if r.localized_travel_m is not None]
+    metrics = {
+        "experiment": "6.1.4",
+        "runs": n,
+        "seed": args.seed,
+        "localized_right_within_10m_fraction": round(len(loc10) / n, 3) if n else None,
+        "localized_ever_fraction": round(len(travels) / n, 3) if n else None,
+        "first_localization_wrong_runs": sum(1 for r in results
+                                             if r.localized_travel_m is not None
+                                             and not r.localized_right),
+        "travel_until_localized_m_median": _pct(travels, 50),
+        "travel_until_localized_m_p95": _pct(travels, 95),
+        "position_error_mm_median": _pct(pos, 50),
+        "position_error_mm_p95": _pct(pos, 95),
+        "heading_error_deg_median": _pct(head, 50),
+        "heading_error_deg_p95": _pct(head, 95),
+        "localized_updates_wrong": sum(r.wrong_localizations for r in results),
+        "localized_updates_right": len(pos),
+        "kidnapped_runs": len(kid),
+        "kidnap_recovered_within_m_fraction": round(len(rec) / len(kid), 3) if kid else None,
+        "kidnap_recovery_travel_m_median": _pct([r.recovered_travel_m for r in rec], 50),
+        "contacts_total": sum(r.contacts for r in results),
+        "seconds": round(time.monotonic() - t0, 1),
+        "per_run": [{"seed": r.seed, "localized_m": r.localized_travel_m,
+                     "right": r.localized_right, "recovered_m": r.recovered_travel_m,
+                     "travel_m": round(r.travel_m, 1)} for r in results],
+    }
+    print(json.dumps(metrics))
+    return 0

@@ -1,0 +1,129 @@
+"""The estimate: hypotheses as clusters of particle weight, and when the robot is localized.
+
+A hypothesis is found where the weight is densest on a coarse x/y/heading grid (each cell's
+weight summed with its 26 neighbours, heading wrapping around); its members are the particles
+within ``cluster_radius_mm`` and ``cluster_radius_deg`` of that peak's weighted mean. Its pose is
+the members' weighted mean with a circular mean heading (atan2 of the weighted sine and cosine
+sums, as nav2's ``pf_cluster_stats``), its spread the RMS distance to that mean and the circular
+standard deviation ``sqrt(−2 ln R)``. Removing the members and repeating gives the next one.
+
+The robot is ``localized`` (the thesis: "one hypothesis far above the others") only when the
+strongest hypothesis holds ``localized_min_weight`` of the weight and is compact (spreads below
+``localized_max_spread_mm`` / ``_deg``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+
+from mikes.geometry import Pose, wrap_angle
+from mikes.params import MclParams
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    """One cluster: pose, share of the weight (0..1), spreads and member count."""
+
+    pose: Pose
+    weight: float
+    spread_mm: float
+    spread_deg: float
+    count: int
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """What the filter believes: the strongest hypothesis and whether it clearly dominates."""
+
+    pose: Pose
+    spread_mm: float
+    spread_deg: float
+    weight: float
+    localized: bool
+    n_particles: int
+    t_s: float | None = None
+    hypotheses: list[Hypothesis] = field(default_factory=list)
+
+
+def weighted_pose(particles: np.ndarray, weights: np.ndarray) -> tuple[Pose, float, float]:
+    """Weighted mean pose (circular heading), RMS position spread (mm), heading spread (deg)."""
+    w = weights / weights.sum()
+    mx = float(np.dot(w, particles[:, 0]))
+    my = float(np.dot(w, particles[:, 1]))
+    s = float(np.dot(w, np.sin(particles[:, 2])))
+    c = float(np.dot(w, np.cos(particles[:, 2])))
+    var = float(np.dot(w, (particles[:, 0] - mx) ** 2 + (particles[:, 1] - my) ** 2))
+    r = min(math.hypot(s, c), 1.0)
+    spread_deg = math.degrees(math.sqrt(-2.0 * math.log(r))) if r > 0 else 180.0
+    return Pose(mx, my, math.atan2(s, c)), math.sqrt(max(var, 0.0)), spread_deg
+
+
+def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
+               k: int = 2) -> list[Hypothesis]:
+    """Up to ``k`` hypotheses, strongest first (weights need not be normalised)."""
+    total = float(weights.sum())
+    if particles.shape[0] == 0 or total <= 0:
+        return []
+    w = weights / total
+    cell = params.cluster_cell_mm
+    nh = max(1, int(round(360.0 / params.cluster_cell_deg)))
+    x0 = float(particles[:, 0].min())
+    y0 = float(particles[:, 1].min())
+    bx = ((particles[:, 0] - x0) / cell).astype(np.int64)
+    by = ((particles[:, 1] - y0) / cell).astype(np.int64)
+    bh = (np.mod(particles[:, 2], 2 * math.pi) / (2 * math.pi) * nh).astype(np.int64) % nh
+    nx, ny = int(bx.max()) + 1, int(by.max()) + 1
+    flat = (bx * ny + by) * nh + bh
+    remaining = np.ones(particles.shape[0], dtype=bool)
+    rad_h = math.radians(params.cluster_radius_deg)
+    r2 = params.cluster_radius_mm ** 2
+    out: list[Hypothesis] = []
+    for _ in range(k):
+        if not remaining.any():
+            break
+        grid = np.bincount(flat[remaining], w[remaining], minlength=nx * ny * nh)
+        grid = ndimage.uniform_filter(grid.reshape(nx, ny, nh), size=3,
+                                      mode=("constant", "constant", "wrap"))
+        peak = int(np.argmax(grid))
+        if grid.flat[peak] <= 0:
+            break
+        pbx, rem = divmod(peak, ny * nh)
+        pby, pbh = divmod(rem, nh)
+        near = (remaining & (np.abs(bx - pbx) <= 1) & (np.abs(by - pby) <= 1)
+                & (np.abs((bh - pbh + nh // 2 + nh) % nh - nh // 2) <= 1))
+        if not near.any() or w[near].sum() <= 0:
+            break
+        centre, _, _ = weighted_pose(particles[near], w[near])
+        members = remaining.copy()
+        for _refine in range(2):
+            dx = particles[:, 0] - centre.x_mm
+            dy = particles[:, 1] - centre.y_mm
+            dh = np.abs(wrap_angle(particles[:, 2] - centre.heading_rad))
+            members = remaining & (dx * dx + dy * dy <= r2) & (dh <= rad_h)
+            if not members.any() or w[members].sum() <= 0:
+                members = near
+                break
+            centre, spread_mm, spread_deg = weighted_pose(particles[members], w[members])
+        pose, spread_mm, spread_deg = weighted_pose(particles[members], w[members])
+        out.append(Hypothesis(pose, float(w[members].sum()), spread_mm, spread_deg,
+                              int(members.sum())))
+        remaining &= ~members
+    return out
+
+
+def estimate(particles: np.ndarray, weights: np.ndarray, params: MclParams,
+             t_s: float | None = None, k: int = 2) -> Estimate:
+    """The strongest hypothesis as an :class:`Estimate` with the ``localized`` decision."""
+    hyps = hypotheses(particles, weights, params, k=k)
+    n = int(particles.shape[0])
+    if not hyps:
+        return Estimate(Pose(0.0, 0.0, 0.0), math.inf, 180.0, 0.0, False, n, t_s, [])
+    top = hyps[0]
+    localized = (top.weight >= params.localized_min_weight
+                 and top.spread_mm <= params.localized_max_spread_mm
+                 and top.spread_deg <= params.localized_max_spread_deg)
+    return Estimate(top.pose, top.spread_mm, top.spread_deg, top.weight, localized, n, t_s, hyps)

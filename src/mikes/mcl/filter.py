@@ -1,0 +1,284 @@
+"""The particle filter: composes motion, sensor, compass, resampling, KLD and the estimate.
+
+Augmented MCL (Probabilistic Robotics table 8.3, the thesis's algorithm 3): short- and long-term
+averages ``w_fast``/``w_slow`` of the measurement likelihood; when the short-term one drops
+below the long-term one (the robot was kidnapped, or converged to a wrong place), each resampled
+particle is replaced with probability ``max(0, 1 − w_fast/w_slow)`` (capped by
+``injection_max_fraction``) by a random one: uniform over the corridor, heading from the compass
+when there is a reading. The likelihood averaged is the per-beam geometric mean
+``exp(log p(z|x) / B)``, so it does not depend on how many beams an update used.
+
+Particles outside the corridor get zero weight. If every weight is zero (all particles outside,
+or a scan that nothing explains), the weights fall back to uniform (as nav2's ``pf.c``) and the
+count is kept in :attr:`Mcl.zero_weight_updates`.
+
+Typical use (the daemon, the experiments)::
+
+    mcl = Mcl(bmap, config.mcl, config.robot, np.random.default_rng(config.seed))
+    mcl.init_global(compass_deg=status.compass_deg)
+    ...
+    mcl.predict(OdometryDelta.between(odom_pose_at_last_scan, odometry.pose))
+    mcl.update(scan, compass_deg=status.compass_deg)
+    est = mcl.estimate()  # est.localized → est.pose is trustworthy
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from mikes.geometry import Pose, wrap_angle
+from mikes.mcl.compass import CompassModel
+from mikes.mcl.estimate import Estimate, Hypothesis, estimate, hypotheses
+from mikes.mcl.kld import kld_count
+from mikes.mcl.motion import DifferentialMotionModel
+from mikes.mcl.resample import should_resample, systematic
+from mikes.mcl.sensor import (
+    BeamModel,
+    Beams,
+    LikelihoodFieldModel,
+    refined_distance_field,
+    select_beams,
+)
+from mikes.odometry import OdometryDelta
+from mikes.params import MclParams, RobotParams
+from mikes.records import Scan
+
+log = logging.getLogger(__name__)
+
+
+class CorridorMask:
+    """Vectorised "inside the corridor" on a raster (the distance field's cells) with a ring."""
+
+    def __init__(self, inside: np.ndarray, cell_mm: float,
+                 origin_mm: tuple[float, float] = (0.0, 0.0)) -> None:
+        rows, cols = inside.shape
+        padded = np.zeros((rows + 2, cols + 2), dtype=bool)
+        padded[1:-1, 1:-1] = inside
+        self.flat = padded.ravel()
+        self.rows, self.cols, self.cell_mm = rows, cols, float(cell_mm)
+        self.origin_mm = origin_mm
+
+    @classmethod
+    def from_map(cls, bmap, cell_mm: float, shape: tuple[int, int],
+                 origin_mm: tuple[float, float] = (0.0, 0.0)) -> CorridorMask:
+        rows, cols = shape
+        xs = origin_mm[0] + (np.arange(cols) + 0.5) * cell_mm
+        ys = origin_mm[1] + (np.arange(rows) + 0.5) * cell_mm
+        gx, gy = np.meshgrid(xs, ys)
+        inside = np.asarray(bmap.contains(gx.ravel(), gy.ravel()), dtype=bool).reshape(shape)
+        return cls(inside, cell_mm, origin_mm)
+
+    @property
+    def inside(self) -> np.ndarray:
+        return self.flat.reshape(self.rows + 2, self.cols + 2)[1:-1, 1:-1]
+
+    def contains(self, x_mm: np.ndarray, y_mm: np.ndarray) -> np.ndarray:
+        ix = np.floor((np.asarray(x_mm) - self.origin_mm[0]) / self.cell_mm) + 1
+        iy = np.floor((np.asarray(y_mm) - self.origin_mm[1]) / self.cell_mm) + 1
+        ix = np.clip(ix, 0, self.cols + 1).astype(np.int64)
+        iy = np.clip(iy, 0, self.rows + 1).astype(np.int64)
+        return self.flat[iy * (self.cols + 2) + ix]
+
+
+class Mcl:
+    """Monte Carlo localization on a :class:`~mikes.mapmodel.BuildingMap`.
+
+    ``bmap`` needs ``distance`` (a DistanceField: ``values_mm``, ``cell_mm``), ``contains``,
+    ``sample_free``, ``walls_mm`` and ``glass_door_mask``. ``rng`` is the only randomness.
+    ``field`` is a precomputed :func:`~mikes.mcl.sensor.refined_distance_field` of ``bmap``
+    (building it takes a fraction of a second; experiments share one over many runs).
+    """
+
+    def __init__(self, bmap, params: MclParams, robot: RobotParams,
+                 rng: np.random.Generator, field: tuple | None = None) -> None:
+        self.bmap = bmap
+        self.params = params
+        self.robot = robot
+        self.rng = rng
+        walls = np.asarray(bmap.walls_mm, dtype=np.float64).reshape(-1, 4)
+        glass_mask = np.asarray(getattr(bmap, "glass_door_mask", np.zeros(len(walls), bool)),
+                                dtype=bool)
+        if glass_mask.shape != (len(walls),):
+            glass_mask = np.zeros(len(walls), dtype=bool)
+        self.glass_segments = walls[glass_mask]
+        if field is None:
+            field = refined_distance_field(bmap)
+        values, cell, origin = field
+        self.corridor = CorridorMask.from_map(bmap, cell, values.shape, origin)
+        if params.sensor_model == "beam":
+            self.sensor = BeamModel(walls, params, glass_mask)
+        else:
+            self.sensor = LikelihoodFieldModel(values, cell, params, origin,
+                                               corridor=self.corridor.inside,
+                                               glass_segments_mm=self.glass_segments)
+        self.motion = DifferentialMotionModel(params)
+        self.compass = CompassModel(params)
+        self.particles = np.zeros((0, 3))
+        self.weights = np.zeros(0)
+        self.w_slow = 0.0
+        self.w_fast = 0.0
+        self.t_s: float | None = None
+        self.updates = 0
+        self.resamples = 0
+        self.injected_total = 0
+        self.zero_weight_updates = 0
+        self._since_update_mm = 0.0
+        self._since_update_rad = 0.0
+        self._needs_update = True
+        self._last_compass: float | None = None
+        self._localized = False
+        self._estimate: Estimate | None = None
+
+    # ---------------------------------------------------------------- initialisation
+    def _random_particles(self, n: int, compass_deg: float | None) -> np.ndarray:
+        out = np.empty((n, 3))
+        out[:, :2] = self.bmap.sample_free(n, self.rng)
+        use = compass_deg if self.params.compass_enabled else None
+        out[:, 2] = self.compass.sample(n, use, self.rng)
+        return out
+
+    def _reset_state(self) -> None:
+        n = self.particles.shape[0]
+        self.weights = np.full(n, 1.0 / n)
+        self.w_slow = self.w_fast = 0.0
+        self._needs_update = True
+        self._localized = False
+        self._estimate = None
+
+    def init_global(self, compass_deg: float | None = None, n: int | None = None) -> None:
+        """Particles uniform over the corridor; headings from the compass reading if given
+        (the mixture keeps some uniform), else uniform."""
+        n = n or self.params.particles_max
+        self._last_compass = compass_deg
+        self.particles = self._random_particles(n, compass_deg)
+        self._reset_state()
+
+    def init_pose(self, pose: Pose, spread_mm: float | None = None,
+                  spread_deg: float | None = None, n: int | None = None) -> None:
+        """Particles Gaussian around ``pose`` (spreads default to init_spread_mm/_deg)."""
+        p = self.params
+        n = n or p.particles_min
+        s_mm = p.init_spread_mm if spread_mm is None else spread_mm
+        s_rad = math.radians(p.init_spread_deg if spread_deg is None else spread_deg)
+        noise = self.rng.standard_normal((n, 3))
+        self.particles = np.column_stack([
+            pose.x_mm + s_mm * noise[:, 0],
+            pose.y_mm + s_mm * noise[:, 1],
+            wrap_angle(pose.heading_rad + s_rad * noise[:, 2]),
+        ])
+        self._reset_state()
+
+    # ---------------------------------------------------------------- filter steps
+    def predict(self, delta: OdometryDelta) -> None:
+        """Move the particles by an odometry increment (robot frame) with motion noise."""
+        if self.particles.shape[0] == 0:
+            return
+        self.motion.sample(self.particles, delta, self.rng)
+        self._estimate = None
+        self._since_update_mm += delta.translation_mm
+        self._since_update_rad += abs(delta.turn_rad)
+
+    def beams(self, scan: Scan) -> Beams:
+        """The beams of ``scan`` an update would use."""
+        return select_beams(scan, self.params, self.robot,
+                            include_max=self.params.sensor_model == "beam")
+
+    def update(self, scan: Scan, compass_deg: float | None = None, force: bool = False) -> bool:
+        """Weigh the particles by ``scan`` (and the compass), resample when the ESS drops.
+
+        Skipped (returns False) until the robot moved ``update_min_travel_mm`` or turned
+        ``update_min_turn_deg`` since the last update, unless ``force`` or nothing was updated
+        since initialisation.
+        """
+        p = self.params
+        if self.particles.shape[0] == 0:
+            raise RuntimeError("Mcl.update before init_global/init_pose")
+        moved = (self._since_update_mm >= p.update_min_travel_mm
+                 or math.degrees(self._since_update_rad) >= p.update_min_turn_deg)
+        if not (force or moved or self._needs_update):
+            return False
+        self._needs_update = False
+        self._since_update_mm = self._since_update_rad = 0.0
+        self.t_s = scan.t_s
+        self._last_compass = compass_deg
+        beams = self.beams(scan)
+        if isinstance(self.sensor, LikelihoodFieldModel):
+            self.sensor.coarse = not self._localized
+        ll_scan = self.sensor.log_likelihood(self.particles, beams)
+        inside = self.corridor.contains(self.particles[:, 0], self.particles[:, 1])
+        ll = p.likelihood_exponent * ll_scan
+        if p.compass_enabled and compass_deg is not None:
+            ll += p.compass_update_exponent * self.compass.log_likelihood(
+                self.particles[:, 2], compass_deg)
+        ll[~inside] = -np.inf
+        # Augmented MCL: weighted mean of the per-beam geometric-mean likelihood.
+        if len(beams):
+            q = np.exp(ll_scan / len(beams))
+            q[~inside] = 0.0
+            w_avg = float(np.dot(self.weights, q))
+            if self.w_slow <= 0.0:
+                self.w_slow = self.w_fast = w_avg
+            else:
+                self.w_slow += p.alpha_slow * (w_avg - self.w_slow)
+                self.w_fast += p.alpha_fast * (w_avg - self.w_fast)
+        logw = np.log(np.maximum(self.weights, 1e-300)) + ll
+        top = float(np.max(logw))
+        if not np.isfinite(top):
+            self.zero_weight_updates += 1
+            log.warning("mcl: every particle has zero weight; weights reset to uniform")
+            self.weights = np.full(self.particles.shape[0], 1.0 / self.particles.shape[0])
+        else:
+            w = np.exp(logw - top)
+            self.weights = w / w.sum()
+        self.updates += 1
+        if should_resample(self.weights, p.resample_ess_ratio):
+            self.resample()
+        self._estimate = None
+        self._localized = self.estimate().localized
+        return True
+
+    def injection_probability(self) -> float:
+        """Augmented MCL's ``max(0, 1 − w_fast/w_slow)``, capped by injection_max_fraction."""
+        if not self.params.augmented or self.w_slow <= 0.0:
+            return 0.0
+        return min(max(0.0, 1.0 - self.w_fast / self.w_slow), self.params.injection_max_fraction)
+
+    def resample(self) -> None:
+        """Low-variance resampling to a KLD-chosen count, with augmented-MCL injection."""
+        p = self.params
+        stream_idx = systematic(self.weights, p.particles_max, self.rng)
+        stream = self.particles[self.rng.permutation(stream_idx)]
+        n = kld_count(stream, p)
+        new = self.particles[systematic(self.weights, n, self.rng)]
+        # Roughening (the thesis's "noise every new hypothesis"): copies of one particle spread
+        # out, so the filter can refine even while the robot stands still.
+        scale = 1.0 if self._localized else p.global_sigma_scale
+        if p.roughening_mm > 0 or p.roughening_deg > 0:
+            jitter = self.rng.standard_normal((n, 3))
+            new[:, 0] += scale * p.roughening_mm * jitter[:, 0]
+            new[:, 1] += scale * p.roughening_mm * jitter[:, 1]
+            new[:, 2] = wrap_angle(new[:, 2] + scale * math.radians(p.roughening_deg)
+                                   * jitter[:, 2])
+        p_inj = self.injection_probability()
+        n_inj = int(self.rng.binomial(n, p_inj)) if p_inj > 0 else 0
+        if n_inj:
+            where = self.rng.choice(n, n_inj, replace=False)
+            new[where] = self._random_particles(n_inj, self._last_compass)
+            self.injected_total += n_inj
+        self.particles = new
+        self.weights = np.full(n, 1.0 / n)
+        self.resamples += 1
+
+    # ---------------------------------------------------------------- reading out
+    def estimate(self) -> Estimate:
+        """The strongest hypothesis, its spread and whether the robot is localized."""
+        if self._estimate is None:
+            self._estimate = estimate(self.particles, self.weights, self.params, self.t_s)
+        return self._estimate
+
+    def hypotheses(self, k: int = 5) -> list[Hypothesis]:
+        """The ``k`` strongest hypotheses (for pictures and experiment 6.1.3)."""
+        return hypotheses(self.particles, self.weights, self.params, k=k)

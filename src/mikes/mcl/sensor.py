@@ -1,0 +1,356 @@
+"""Lidar sensor models: the likelihood field (default) and the ray-cast beam model (option).
+
+Likelihood field (Probabilistic Robotics §6.4): a beam's endpoint, put into the map by the
+particle's pose and the lidar's mounting offset, scores by its distance ``d`` to the nearest
+wall: ``p = z_hit·N(d; 0, σ_hit) + z_random/range_max``. The log of that mixture is tabulated
+once per distance-field cell, so an update is one lookup per particle and beam (flat float32
+table, integer cell index, ``np.take``), summed over the beams. Max-range and invalid readings
+are dropped (as nav2 does); the random component keeps people and clutter from killing good
+particles.
+
+Beyond solid walls, and glass doorways
+--------------------------------------
+The plain likelihood field never asks *how* a beam got to its endpoint: an endpoint in the
+middle of the atrium looks as plausible as one in the corridor next to a person. Since the map
+is a corridor bounded by walls, an endpoint well outside the corridor (more than two hit sigmas
+from any wall) can only be explained by a beam that went through a wall. We score such cells
+with ``behind_wall_factor`` times the random density (negative information; 1 turns it off).
+Glass doorways are the exception the lidar really has (robot.md: beams pass through glass and
+hit something behind, or return nothing): cells outside the corridor within
+``glass_room_depth_mm`` of a glass doorway segment may be seen through it, so they keep the
+ordinary random density there, and a beam reading past a glass door is not penalised. (A beam
+that returns nothing is invalid and dropped; an endpoint on a mapped wall behind the glass
+scores as a hit either way.)
+
+Beam model (§6.3): the expected range of every particle × beam is ray cast
+(:func:`mikes.raycast.cast`) and the measured range scores under the hit / short / max /
+random mixture. Glass: the expected range is cast twice, with and without the glass doorway
+segments, and each beam takes the better of the two explanations (reflected by the glass, or
+passed through it). It costs a ray cast per particle and beam: for small particle counts.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mikes.params import MclParams, RobotParams
+from mikes.records import Scan
+
+SQRT_2PI = math.sqrt(2.0 * math.pi)
+
+
+@dataclass(frozen=True)
+class Beams:
+    """The beams of one scan used in an update, in the robot frame (float32 arrays of B).
+
+    ``forward_mm``/``right_mm``: the endpoint relative to the axle centre (the lidar's mounting
+    offset included); ``angle_rad``: beam direction clockwise from the robot's front;
+    ``range_mm``: the measured range; ``is_max``: max-range readings (kept for the beam model
+    only).
+    """
+
+    forward_mm: np.ndarray
+    right_mm: np.ndarray
+    angle_rad: np.ndarray
+    range_mm: np.ndarray
+    is_max: np.ndarray
+    lidar_offset_mm: float
+    t_s: float = 0.0
+    #: Probe points (robot frame, float32) along beams without a return: negative information.
+    probe_forward_mm: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))
+    probe_right_mm: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))
+
+    def __len__(self) -> int:
+        return int(self.range_mm.shape[0])
+
+
+def in_sector(angles_deg: np.ndarray, sector_deg: list[float] | tuple[float, float]) -> np.ndarray:
+    """Which angles (degrees clockwise from the front) lie in ``[from, to]`` (wraps past 360)."""
+    a = np.mod(angles_deg, 360.0)
+    lo, hi = float(sector_deg[0]) % 360.0, float(sector_deg[1]) % 360.0
+    if lo <= hi:
+        return (a >= lo) & (a <= hi)
+    return (a >= lo) | (a <= hi)
+
+
+def select_beams(scan: Scan, params: MclParams, robot: RobotParams,
+                 include_max: bool = False) -> Beams:
+    """Drop invalid, too short, rear-sector (and, unless asked, max-range) readings, then keep
+    ``params.beams`` of the rest spread evenly over them."""
+    angles = np.asarray(scan.angles_deg, dtype=np.float64)
+    ranges = np.asarray(scan.ranges_mm, dtype=np.float64)
+    ok = np.isfinite(ranges) & (ranges > 0) & (ranges >= params.range_min_mm)
+    if len(scan.valid) == len(ranges):
+        ok &= np.asarray(scan.valid, dtype=bool)
+    sector = robot.lidar_rear_sector_deg
+    if sector and len(sector) == 2 and sector[0] != sector[1]:
+        ok &= ~in_sector(angles, sector)
+    is_max = ranges >= params.range_max_mm
+    if not include_max:
+        ok &= ~is_max
+    idx = np.flatnonzero(ok)
+    if idx.size > params.beams:
+        idx = idx[(np.arange(params.beams) * idx.size) // params.beams]
+    # Beams with no return (or beyond the range): the world is open along them.
+    open_ = ~ok & ~(ranges > 0) | (is_max & ~include_max)
+    if len(scan.valid) == len(ranges):
+        open_ |= ~np.asarray(scan.valid, dtype=bool)
+    if sector and len(sector) == 2 and sector[0] != sector[1]:
+        open_ &= ~in_sector(angles, sector)
+    open_idx = np.flatnonzero(open_)
+    nr = params.no_return_beams
+    if open_idx.size > nr:
+        open_idx = open_idx[(np.arange(nr) * open_idx.size) // nr]
+    probes = np.asarray(params.no_return_probes_mm, dtype=np.float64)
+    ob = np.radians(angles[open_idx])[:, None]
+    pf = (robot.lidar_offset_mm + probes[None, :] * np.cos(ob)).ravel().astype(np.float32)
+    pr = (probes[None, :] * np.sin(ob)).ravel().astype(np.float32)
+    b = np.radians(angles[idx])
+    r = np.minimum(ranges[idx], params.range_max_mm)
+    off = robot.lidar_offset_mm
+    return Beams(
+        forward_mm=(off + r * np.cos(b)).astype(np.float32),
+        right_mm=(r * np.sin(b)).astype(np.float32),
+        angle_rad=b.astype(np.float32),
+        range_mm=r.astype(np.float32),
+        is_max=is_max[idx],
+        lidar_offset_mm=off,
+        t_s=float(scan.t_s),
+        probe_forward_mm=pf,
+        probe_right_mm=pr,
+    )
+
+
+def segment_distance(px: np.ndarray, py: np.ndarray, seg: np.ndarray) -> np.ndarray:
+    """Distance (mm) of points to one segment ``x1, y1, x2, y2``."""
+    x1, y1, x2, y2 = (float(v) for v in seg)
+    dx, dy = x2 - x1, y2 - y1
+    L2 = dx * dx + dy * dy
+    t = np.zeros_like(px) if L2 == 0 else np.clip(((px - x1) * dx + (py - y1) * dy) / L2, 0, 1)
+    return np.hypot(px - (x1 + t * dx), py - (y1 + t * dy))
+
+
+class LikelihoodFieldModel:
+    """Likelihood field over a distance grid: ``log_likelihood(particles, beams) -> (N,)``.
+
+    ``distance_mm`` is (rows, cols) indexed ``[iy, ix]`` with ``iy`` from the bottom (y up),
+    cell ``(ix, iy)`` covering ``[ox + ix·cell, ox + (ix+1)·cell)`` in x (and alike in y).
+    ``corridor`` (same shape, bool) marks cells inside the corridor; with it, endpoints beyond
+    solid walls score ``behind_wall_factor`` × random. ``glass_segments_mm`` (G, 4) are the
+    glass doorways (see the module docstring).
+
+    The hit sigma grows with the range (``hit_sigma_range_frac``): beams fall into the range
+    classes cut at ``sigma_class_edges_mm``, each with its own table, and every class has a
+    second, coarse table (sigmas × ``global_sigma_scale``) used while the filter is not
+    localized: sparse particles during global localization are never exactly at the robot, so
+    the field must reward "near" rather than "exact" (annealing).
+    """
+
+    def __init__(self, distance_mm: np.ndarray, cell_mm: float, params: MclParams,
+                 origin_mm: tuple[float, float] = (0.0, 0.0),
+                 corridor: np.ndarray | None = None,
+                 glass_segments_mm: np.ndarray | None = None) -> None:
+        d = np.asarray(distance_mm, dtype=np.float64)
+        self.cell_mm = float(cell_mm)
+        self.origin_mm = (float(origin_mm[0]), float(origin_mm[1]))
+        self.params = params
+        rows, cols = d.shape
+        self.rows, self.cols = rows, cols
+        self.stride = cols + 2
+        self.table_size = (rows + 2) * (cols + 2)
+        p_rand = params.z_random / params.range_max_mm
+        rand = np.full(d.shape, p_rand)
+        self.behind_wall = np.zeros(d.shape, dtype=bool)
+        if corridor is not None and params.behind_wall_factor < 1.0:
+            behind = ~np.asarray(corridor, dtype=bool) & (d > 2.0 * self.sigma_for(0.0))
+            if glass_segments_mm is not None and len(glass_segments_mm):
+                behind &= ~self.glass_region(d.shape, glass_segments_mm,
+                                             params.glass_room_depth_mm)
+            rand[behind] *= params.behind_wall_factor
+            self.behind_wall = behind
+        self.class_edges_mm = np.asarray(sorted(params.sigma_class_edges_mm), dtype=np.float32)
+        uppers = [*self.class_edges_mm.tolist(), params.range_max_mm]
+        self.sigmas_mm = [self.sigma_for(r) for r in uppers]
+        tables = []
+        for scale in (1.0, params.global_sigma_scale):
+            for sigma0 in self.sigmas_mm:
+                sigma = sigma0 * scale
+                p = params.z_hit * np.exp(-0.5 * (d / sigma) ** 2) / (sigma * SQRT_2PI)
+                table = np.full((rows + 2, cols + 2), math.log(p_rand), dtype=np.float32)
+                table[1:-1, 1:-1] = np.log(np.maximum(p + rand, 1e-300))
+                tables.append(table.ravel())
+        #: Flat log-likelihood tables (fine classes, then coarse classes), each with a one-cell
+        #: ring (off the map) around the grid.
+        self.table = np.concatenate(tables)
+        self.n_classes = len(uppers)
+        self.coarse = False
+        # Negative information: a probe point beyond a solid wall (outside the corridor, not
+        # seen through glass, or off the map) along a beam that returned nothing.
+        solid_behind = np.ones(d.shape, dtype=bool)
+        if corridor is not None:
+            solid_behind = ~np.asarray(corridor, dtype=bool)
+            if glass_segments_mm is not None and len(glass_segments_mm):
+                solid_behind &= ~self.glass_region(d.shape, glass_segments_mm,
+                                                   params.glass_room_depth_mm)
+        probe = np.ones((rows + 2, cols + 2), dtype=np.uint8)  # off the map: behind a wall
+        probe[1:-1, 1:-1] = solid_behind
+        self.no_return_log = math.log(params.no_return_weight)
+        self.probe_table = probe.ravel() if corridor is not None else None
+
+    def sigma_for(self, range_mm: float) -> float:
+        """Hit sigma (mm) of a beam of this range."""
+        p = self.params
+        return math.hypot(p.hit_sigma_mm, p.hit_sigma_range_frac * range_mm)
+
+    def beam_offsets(self, beams: Beams, coarse: bool | None = None) -> np.ndarray:
+        """Per-beam offset (int32) of the table its range class (and level) uses."""
+        coarse = self.coarse if coarse is None else coarse
+        cls = np.searchsorted(self.class_edges_mm, beams.range_mm, side="right")
+        cls = cls + (self.n_classes if coarse else 0)
+        return (cls * self.table_size).astype(np.int32)
+
+    def glass_region(self, shape: tuple[int, int], glass_segments_mm: np.ndarray,
+                     depth_mm: float) -> np.ndarray:
+        """Cells within ``depth_mm`` of any glass doorway segment."""
+        rows, cols = shape
+        xs = self.origin_mm[0] + (np.arange(cols) + 0.5) * self.cell_mm
+        ys = self.origin_mm[1] + (np.arange(rows) + 0.5) * self.cell_mm
+        gx, gy = np.meshgrid(xs, ys)
+        region = np.zeros(shape, dtype=bool)
+        for seg in np.asarray(glass_segments_mm, dtype=np.float64).reshape(-1, 4):
+            region |= segment_distance(gx, gy, seg) <= depth_mm
+        return region
+
+    def endpoint_cells(self, particles: np.ndarray, beams: Beams,
+                       points: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """Flat table indices (N, B) int32 of every particle's beam endpoints (or of the given
+        robot-frame ``points`` (forward_mm, right_mm))."""
+        fwd, right = (beams.forward_mm, beams.right_mm) if points is None else points
+        n = particles.shape[0]
+        inv = 1.0 / self.cell_mm
+        h = particles[:, 2]
+        s = np.sin(h).astype(np.float32)
+        c = np.cos(h).astype(np.float32)
+        # Endpoint in cells, shifted by one for the ring: x = px + f·sin h + r·cos h,
+        # y = py + f·cos h − r·sin h, done as two (N,3)@(3,B) products.
+        px = np.empty((n, 3), dtype=np.float32)
+        px[:, 0] = (particles[:, 0] - self.origin_mm[0]) * inv + 1.0
+        px[:, 1] = s
+        px[:, 2] = c
+        py = np.empty((n, 3), dtype=np.float32)
+        py[:, 0] = (particles[:, 1] - self.origin_mm[1]) * inv + 1.0
+        py[:, 1] = c
+        py[:, 2] = -s
+        m = np.empty((3, len(fwd)), dtype=np.float32)
+        m[0] = 1.0
+        m[1] = fwd * np.float32(inv)
+        m[2] = right * np.float32(inv)
+        ix = (px @ m).astype(np.int32)
+        iy = (py @ m).astype(np.int32)
+        # Negative indices become huge as uint32, so one minimum clamps both ends to the ring.
+        np.minimum(ix.view(np.uint32), self.cols + 1, out=ix.view(np.uint32))
+        np.minimum(iy.view(np.uint32), self.rows + 1, out=iy.view(np.uint32))
+        iy *= self.stride
+        iy += ix
+        return iy
+
+    def log_likelihood(self, particles: np.ndarray, beams: Beams,
+                       coarse: bool | None = None) -> np.ndarray:
+        """log p(scan | particle) for every particle, (N,) float64 (0 with no beams)."""
+        n = particles.shape[0]
+        out = np.zeros(n, dtype=np.float64)
+        if n == 0:
+            return out
+        if len(beams):
+            offsets = self.beam_offsets(beams, coarse)
+            chunk = max(1, (1 << 16) // len(beams))  # keep temporaries in cache
+            for a in range(0, n, chunk):
+                idx = self.endpoint_cells(particles[a:a + chunk], beams)
+                idx += offsets
+                out[a:a + chunk] = np.take(self.table, idx).sum(axis=1, dtype=np.float64)
+        if self.probe_table is not None and len(beams.probe_forward_mm):
+            pts = (beams.probe_forward_mm, beams.probe_right_mm)
+            chunk = max(1, (1 << 16) // len(pts[0]))
+            for a in range(0, n, chunk):
+                idx = self.endpoint_cells(particles[a:a + chunk], beams, pts)
+                # a beam is penalised once, whichever of its probes lie beyond a wall
+                hit = np.take(self.probe_table, idx).reshape(idx.shape[0], -1,
+                                                            len(self.params.no_return_probes_mm))
+                out[a:a + chunk] += self.no_return_log * hit.max(axis=2).sum(axis=1)
+        return out
+
+
+def refined_distance_field(bmap, margin_mm: float = 1000.0,
+                           wall_sample_mm: float = 5.0) -> tuple[np.ndarray, float, tuple]:
+    """The map's distance field, padded by ``margin_mm`` on every side and exact near walls.
+
+    Built with the map model's own builder (same cell and cap as ``bmap.distance``) on the map
+    grown by the margin, so endpoints just beyond the outer walls still see them; cells closer
+    than 500 mm to a wall get the exact distance from their centre to the nearest wall (KD-tree
+    over points every ``wall_sample_mm`` along the walls) instead of the cell-centre distance.
+    Returns ``(values_mm, cell_mm, origin_mm)``.
+    """
+    from scipy.spatial import cKDTree
+
+    from mikes.mapmodel import build_distance_field, sample_segments
+    from mikes.params import MapParams
+
+    cell = float(bmap.distance.cell_mm)
+    cap = float(bmap.distance.max_mm)
+    walls = np.asarray(bmap.walls_mm, dtype=np.float64).reshape(-1, 4)
+    mp = MapParams(distance_field_cell_mm=cell, distance_field_max_mm=cap)
+    df = build_distance_field(walls + margin_mm, bmap.width_mm + 2 * margin_mm,
+                              bmap.height_mm + 2 * margin_mm, mp)
+    values = np.array(df.values_mm, dtype=np.float64)
+    refine = min(500.0, cap)
+    iy, ix = np.nonzero(values < refine)
+    if len(walls) and iy.size:
+        tree = cKDTree(sample_segments(walls, wall_sample_mm))
+        q = np.column_stack([-margin_mm + (ix + 0.5) * cell, -margin_mm + (iy + 0.5) * cell])
+        d, _ = tree.query(q, distance_upper_bound=refine + 2 * cell)
+        values[iy, ix] = np.minimum(d, cap)
+    return values, cell, (-margin_mm, -margin_mm)
+
+
+class BeamModel:
+    """Ray-cast beam model with glass doorways: ``log_likelihood(particles, beams) -> (N,)``."""
+
+    def __init__(self, walls_mm: np.ndarray, params: MclParams,
+                 glass_mask: np.ndarray | None = None) -> None:
+        self.walls = np.asarray(walls_mm, dtype=np.float64).reshape(-1, 4)
+        self.params = params
+        self.walls_no_glass = None
+        if glass_mask is not None and np.any(glass_mask):
+            self.walls_no_glass = self.walls[~np.asarray(glass_mask, dtype=bool)]
+
+    def _log_p(self, z: np.ndarray, expected: np.ndarray) -> np.ndarray:
+        p = self.params
+        zmax = p.range_max_mm
+        hit = p.z_hit * np.exp(-0.5 * ((z - expected) / p.hit_sigma_mm) ** 2) / (
+            p.hit_sigma_mm * SQRT_2PI)
+        lam = 1.0 / 1000.0  # short readings: exponential with a 1 m scale
+        short = np.where(z < expected, p.z_short * lam * np.exp(-lam * z), 0.0)
+        mx = np.where(z >= zmax, p.z_max, 0.0)
+        rand = np.where(z < zmax, p.z_random / zmax, 0.0)
+        return np.log(hit + short + mx + rand + 1e-300)
+
+    def log_likelihood(self, particles: np.ndarray, beams: Beams) -> np.ndarray:
+        from mikes.raycast import cast
+
+        n = particles.shape[0]
+        if len(beams) == 0 or n == 0:
+            return np.zeros(n)
+        h = particles[:, 2:3]
+        off = beams.lidar_offset_mm
+        ox = particles[:, 0:1] + off * np.sin(h)
+        oy = particles[:, 1:2] + off * np.cos(h)
+        ang = h + beams.angle_rad.astype(np.float64)[None, :]
+        z = np.broadcast_to(beams.range_mm.astype(np.float64)[None, :], ang.shape)
+        zmax = self.params.range_max_mm
+        ll = self._log_p(z, cast(self.walls, ox, oy, ang, zmax))
+        if self.walls_no_glass is not None:
+            ll = np.maximum(ll, self._log_p(z, cast(self.walls_no_glass, ox, oy, ang, zmax)))
+        return ll.sum(axis=1)

@@ -1,0 +1,79 @@
+"""The composed filter on the bundled map in the lockstep simulator: seeded, deterministic."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mikes.config import Config
+from mikes.geometry import Pose, wrap_angle
+from mikes.mcl import Mcl
+from mikes.mcl.sensor import refined_distance_field
+from mikes.odometry import Odometry, OdometryDelta
+from mikes.records import Velocity
+
+mapmodel = pytest.importorskip("mikes.mapmodel")
+lockstep = pytest.importorskip("mikes.sim.lockstep")
+
+
+@pytest.fixture(scope="module")
+def world():
+    cfg = Config()
+    bmap = mapmodel.load_map(cfg.map.path, cfg.map, cfg.robot)
+    return cfg, bmap, refined_distance_field(bmap)
+
+
+def track(world, seed: int, seconds: float = 4.0):
+    cfg, bmap, field = world
+    rng = np.random.default_rng(seed)
+    while True:
+        xy = bmap.sample_free(1, rng)[0]
+        if bmap.distance.lookup(xy[0], xy[1]) > 1200:
+            break
+    start = Pose(float(xy[0]), float(xy[1]), float(rng.uniform(-math.pi, math.pi)))
+    sim = lockstep.LockstepSim(bmap, cfg, seed, start, through_codecs=False)
+    mcl = Mcl(bmap, cfg.mcl, cfg.robot, np.random.default_rng(seed), field)
+    odo = Odometry(cfg.robot)
+    st, _ = sim.advance(0.2)
+    for s in st:
+        odo.update(s)
+    # a start guess 300 mm and 8° off, with the default spread around it
+    mcl.init_pose(Pose(start.x_mm + 300, start.y_mm - 200, start.heading_rad + 0.14))
+    last = odo.pose
+    sim.send(Velocity(150, 100))
+    for _ in range(int(seconds / 0.1)):
+        st, scans = sim.advance(0.1)
+        for s in st:
+            odo.update(s)
+        for scan in scans:
+            mcl.predict(OdometryDelta.between(last, odo.pose))
+            last = odo.pose
+            mcl.update(scan, compass_deg=st[-1].compass_deg)
+    return mcl, sim.true_pose
+
+
+def test_tracking_converges_near_the_truth(world):
+    mcl, true = track(world, 3)
+    est = mcl.estimate()
+    assert math.hypot(est.pose.x_mm - true.x_mm, est.pose.y_mm - true.y_mm) < 150
+    assert abs(math.degrees(wrap_angle(est.pose.heading_rad - true.heading_rad))) < 3
+
+
+def test_same_seed_same_result(world):
+    a, _ = track(world, 5, seconds=1.0)
+    b, _ = track(world, 5, seconds=1.0)
+    assert np.array_equal(a.particles, b.particles)
+    assert np.array_equal(a.weights, b.weights)
+
+
+def test_particles_outside_get_zero_weight_and_zero_total_falls_back(world):
+    cfg, bmap, field = world
+    mcl = Mcl(bmap, cfg.mcl, cfg.robot, np.random.default_rng(1), field)
+    mcl.init_pose(Pose(-5000.0, -5000.0, 0.0), spread_mm=10, n=100)  # all off the map
+    from mikes.records import Scan
+
+    scan = Scan(0.0, np.arange(0, 360, 3.0), np.full(120, 2000.0), np.zeros(120, np.uint8),
+                np.ones(120, bool))
+    assert mcl.update(scan)
+    assert mcl.zero_weight_updates == 1
+    assert np.allclose(mcl.weights.sum(), 1.0)

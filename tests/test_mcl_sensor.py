@@ -1,0 +1,89 @@
+"""Sensor models on tiny hand-made distance fields; beam selection; compass."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mikes.mcl.compass import CompassModel
+from mikes.mcl.sensor import Beams, LikelihoodFieldModel, select_beams
+from mikes.params import MclParams, RobotParams
+from mikes.records import Scan
+
+
+def beams(fwd, right):
+    f = np.asarray(fwd, np.float32)
+    r = np.asarray(right, np.float32)
+    rng = np.hypot(f, r).astype(np.float32)
+    return Beams(f, r, np.arctan2(r, f).astype(np.float32), rng, np.zeros(len(f), bool), 0.0)
+
+
+def wall_field():
+    """5×5 cells of 100 mm; a wall along column 3 (x in [300, 400))."""
+    d = np.abs(np.arange(5) - 3)[None, :].repeat(5, axis=0) * 100.0
+    return d
+
+
+def test_endpoint_on_wall_scores_best():
+    p = MclParams(hit_sigma_mm=50, hit_sigma_range_frac=0.0, behind_wall_factor=1.0)
+    m = LikelihoodFieldModel(wall_field(), 100.0, p)
+    b = beams([0.0], [200.0])  # one beam 200 mm to the right
+    # facing up (+y) at x=150: the beam ends at x=350, on the wall; at x=50 it ends 100 short
+    parts = np.array([[150.0, 250.0, 0.0], [50.0, 250.0, 0.0], [150.0, 250.0, math.pi]])
+    ll = m.log_likelihood(parts, b)
+    assert ll[0] > ll[1] > ll[2] - 1e-9
+    assert ll[0] == pytest.approx(math.log(p.z_hit / (50 * math.sqrt(2 * math.pi))
+                                           + p.z_random / p.range_max_mm), rel=1e-5)
+    # off the map: the random floor, never an error
+    far = m.log_likelihood(np.array([[1e6, -1e6, 0.0]]), b)
+    assert far[0] == pytest.approx(math.log(p.z_random / p.range_max_mm), rel=1e-5)
+
+
+def test_behind_wall_penalty_and_glass_exemption():
+    # corridor: x < 300; a wall at x in [300, 400); the endpoint at x≈450 is beyond it
+    corridor = np.zeros((5, 5), bool)
+    corridor[:, :3] = True
+    d = np.array([[3, 2, 1, 0, 1]] * 5, float) * 100.0
+    p = MclParams(hit_sigma_mm=20, hit_sigma_range_frac=0.0, behind_wall_factor=0.1)
+    parts = np.array([[150.0, 250.0, 0.0]])
+    b = beams([0.0], [300.0])  # ends at x=450: 100 mm beyond the wall, outside the corridor
+    solid = LikelihoodFieldModel(d, 100.0, p, corridor=corridor)
+    glass = LikelihoodFieldModel(d, 100.0, p, corridor=corridor,
+                                 glass_segments_mm=np.array([[350.0, 0.0, 350.0, 500.0]]))
+    plain = LikelihoodFieldModel(d, 100.0, MclParams(hit_sigma_mm=20, hit_sigma_range_frac=0.0,
+                                                     behind_wall_factor=1.0), corridor=corridor)
+    l_solid, l_glass, l_plain = (m.log_likelihood(parts, b)[0] for m in (solid, glass, plain))
+    assert l_solid == pytest.approx(l_plain + math.log(0.1), abs=0.05)
+    assert l_glass == pytest.approx(l_plain, abs=1e-6)  # seen through glass: not penalised
+
+
+def test_select_beams_drops_invalid_rear_and_thins_evenly():
+    angles = np.arange(0, 360, 1.0)
+    ranges = np.full(360, 2000.0)
+    ranges[::7] = 0.0  # no return
+    scan = Scan(1.0, angles, ranges, np.zeros(360, np.uint8), ranges > 0)
+    p = MclParams(beams=60, no_return_beams=0)
+    b = select_beams(scan, p, RobotParams())
+    assert len(b) == 60
+    deg = np.degrees(b.angle_rad) % 360
+    assert not np.any((deg >= 120) & (deg <= 240))
+    assert np.all(b.range_mm > 0)
+    # the lidar mounting offset is in the forward coordinate
+    front = np.argmin(np.abs(deg))
+    assert b.forward_mm[front] == pytest.approx(70 + 2000 * math.cos(b.angle_rad[front]), abs=1e-2)
+    # fewer valid beams than asked: all of them
+    few = select_beams(scan, MclParams(beams=720, no_return_beams=0), RobotParams())
+    assert len(few) == int(np.sum((ranges > 0) & ~((angles >= 120) & (angles <= 240))))
+
+
+def test_compass_mixture_is_robust():
+    c = CompassModel(MclParams(compass_sigma_deg=5, compass_outlier_weight=0.3,
+                               compass_map_azimuth_deg=30))
+    h = np.radians([0.0, 20.0, 180.0])
+    ll = c.log_likelihood(h, 30.0)  # reading 30 = map heading 0
+    assert ll[0] > ll[1] > -np.inf and ll[1] >= ll[2] - 1e-12
+    # a 20° disturbance costs a bounded factor (the uniform floor), never zero
+    assert ll[0] - ll[1] < math.log(1 + 0.7 / 0.3 * 1 / (5 * math.pi / 180) * 2 * math.pi
+                                    / math.sqrt(2 * math.pi))
+    hs = c.sample(10000, 30.0, np.random.default_rng(1))
+    assert abs(np.median(hs)) < math.radians(1)
