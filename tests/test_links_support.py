@@ -87,7 +87,7 @@ def test_unplugged_pty_makes_the_reader_fail_and_replug_repoints_the_link(tmp_pa
             raised = True
         port.close()
         assert raised
-        assert not os.path.exists(tmp_path / "dev")  # dangling: the device is gone
+        assert not os.path.lexists(tmp_path / "dev")  # removed, as udev does on an unplug
         ep.reopen()
         with _open(str(tmp_path / "dev")) as port:
             ep.write(b"x")

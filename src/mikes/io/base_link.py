@@ -24,6 +24,7 @@ import collections
 import contextlib
 import dataclasses
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -367,7 +368,7 @@ class BaseLink:
                 self._decoder = decoder
                 self._io.connects += 1
             self._tee("event", f"open {device} {self.params.baud}".encode(), time.monotonic())
-            log.info("base: connected to %s", device)
+            log.info("base: connected to %s (%s, fd %s)", device, os.path.realpath(device), port.fd)
             reason = "closed"
             try:
                 reason = self._read_loop(port, decoder, backoff)

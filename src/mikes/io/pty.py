@@ -4,8 +4,9 @@ A :class:`PtyEndpoint` owns one pty pair. The emulator reads host bytes from, an
 bytes to, the master side; clients open the slave side (``slave_path``, e.g. ``/dev/pts/5``) or a
 stable symlink to it (``link_path``), exactly like a USB serial adapter.
 
-Unplug and re-plug: :meth:`PtyEndpoint.close` closes both fds, so a client reading the slave
-sees the device go away (pyserial raises ``SerialException``); :meth:`PtyEndpoint.reopen` makes a
+Unplug and re-plug: :meth:`PtyEndpoint.close` closes both fds and removes the symlink, so a
+client reading the slave sees the device go away (pyserial raises ``SerialException``) and
+cannot reopen it; :meth:`PtyEndpoint.reopen` makes a
 new pty (a new ``/dev/pts/N``) and atomically re-points ``link_path`` at it, the way udev
 re-creates ``/dev/lidar`` after a re-plug. Clients must therefore open ``link_path``.
 
@@ -74,8 +75,11 @@ class PtyEndpoint:
     def close(self) -> None:
         """Unplug: close both sides; a client on the slave sees the device disappear.
 
-        The symlink is left dangling (a missing device, as after a real unplug).
+        The symlink is removed too, as udev removes ``/dev/lidar`` on an unplug: the freed
+        ``/dev/pts/N`` number is soon reused by another program's pty, and a client must not
+        reopen that one through a stale link.
         """
+        self._unlink()
         for name in ("master_fd", "slave_fd"):
             fd = getattr(self, name)
             if fd is not None:
@@ -84,11 +88,14 @@ class PtyEndpoint:
                 setattr(self, name, None)
 
     def destroy(self) -> None:
-        """Close and remove the symlink (if it still points at one of ours)."""
+        """Close for good (the symlink is removed)."""
         self.close()
-        if self.link_path is not None:
+
+    def _unlink(self) -> None:
+        """Remove the symlink if it still points at our slave device."""
+        if self.link_path is not None and self.slave_path is not None:
             with contextlib.suppress(OSError):
-                if os.readlink(self.link_path).startswith("/dev/pts/"):
+                if os.readlink(self.link_path) == self.slave_path:
                     self.link_path.unlink()
 
     # ----------------------------------------------------------------------------------------

@@ -38,6 +38,9 @@ def open_port(
 ) -> serial.Serial:
     """Open ``device`` at ``baud`` 8N1, no flow control; DTR/RTS forced low when ``dtr`` is False.
 
+    The port is opened exclusively (``flock``): two readers of one serial device would each get
+    part of the bytes, so a second daemon (or a link left behind) is refused instead.
+
     Raises ``serial.SerialException`` (or ``OSError``) when the device cannot be opened.
     """
     port = serial.Serial()
@@ -51,6 +54,7 @@ def open_port(
     port.dsrdtr = False
     port.timeout = timeout_s
     port.write_timeout = 1.0
+    port.exclusive = True  # flock: a second mikes process cannot read the same device
     if dtr is not None:
         port.dtr = dtr
         port.rts = dtr
