@@ -538,6 +538,9 @@ _CAPSULE_DTYPE = np.dtype(
     [("s0", "u1"), ("s1", "u1"), ("start", "<u2"), ("cabins", _CABIN_DTYPE, (16,))]
 )
 _K32 = np.arange(32, dtype=np.float64) / 32.0  # sample k's share of the capsule's Δ
+# after damage, the search for the alignment runs once this many bytes beyond the minimum have
+# arrived, so that a byte-by-byte trickle of garbage costs one search per 64 bytes, not per byte
+_SEARCH_SLACK = 64
 # a revolution that travels this far without a start has lost its start (S flag or crossing)
 _MAX_TRAVEL_DEG = 380.0
 
@@ -799,7 +802,7 @@ class RplidarDecoder:
         start = pos
         while True:
             w = b[pos : min(total, pos + window + span)]
-            if w.shape[0] < span:
+            if w.shape[0] < span + _SEARCH_SLACK:  # search once a few more bytes are in
                 self.resync_bytes += pos - start
                 return False, pos
             m = w.shape[0] - (NODE_LEN - 1)
@@ -892,6 +895,8 @@ class RplidarDecoder:
         """(offset, True): the first offset ≥ pos where a valid capsule and a valid successor
         start; (offset, False): nothing sure yet, keep the bytes from offset on and wait."""
         total = b.shape[0]
+        if total - pos < 2 * CAPSULE_LEN + _SEARCH_SLACK:  # search once a few more bytes are in
+            return pos, False
         last = total - CAPSULE_LEN  # last offset with a whole capsule
         if last >= pos:
             hi = b[pos : last + 2] >> 4
