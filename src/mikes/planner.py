@@ -583,7 +583,7 @@ def planner_for(grid, params: PlannerParams | None = None, landmarks_xy=None) ->
         return hit[2]
     planner = Planner(grid, params, landmarks_xy)
     try:
-        ref = weakref.ref(grid, lambda _r, k=key: _PLANNERS.pop(k, None))
+        ref = weakref.ref(grid, lambda _r, k=key, cache=_PLANNERS: cache.pop(k, None))
     except TypeError:
         return planner
     _PLANNERS[key] = (ref, params, planner)
