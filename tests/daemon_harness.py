@@ -1,8 +1,8 @@
 """Test harness: the real daemon (``python -m mikes``) against device emulators over ptys.
 
 The emulators run in the test process (``mikes.sim.emulators.start_sim``), so a test sees every
-command the base board receives (``sim.base.commands``, stamped with simulated time) and can
-kill the lidar; the daemon is a subprocess configured with the emulators' device paths, exactly
+command the base board receives (stamped with the wall clock when the emulator reads it) and
+can kill the lidar; the daemon is a subprocess configured with the emulators' device paths, exactly
 as it would open ``/dev/base`` and ``/dev/lidar``.
 """
 
@@ -69,8 +69,10 @@ class SimDaemon:
         self.config = config_from_dict(cfg)
         self.time_scale = time_scale
         self.sim = None
+        self.received: list[tuple[float, Any]] = []  # (wall receive time, command)
         if own_sim:
             self.sim = start_sim(self.config)
+            self._record_reads()
             base, lidar = self.sim.link_params(self.config)
             cfg["base"] = {"device": base.device}
             cfg.setdefault("lidar", {}).update({"device": lidar.device, "bauds": lidar.bauds})
@@ -85,6 +87,57 @@ class SimDaemon:
             [sys.executable, "-m", "mikes", "--config", str(path), *args],
             cwd=tmp_path, env=full_env, stdin=stdin, stdout=self._out, stderr=subprocess.STDOUT,
         )
+
+    def _record_reads(self) -> None:
+        """Stamp every command the base emulator reads with the wall clock at the read."""
+        import threading
+
+        from mikes.protocol.base import CommandParser
+
+        pty = self.sim.base.pty
+        parser = CommandParser()
+        original = pty.read
+        lock = threading.Lock()
+
+        def read(max_bytes: int = 4096) -> bytes:
+            data = original(max_bytes)
+            if data:
+                t = time.monotonic()
+                with lock:
+                    self.received.extend((t, cmd) for cmd in parser.feed(data))
+            return data
+
+        pty.read = read
+
+    def received_after(self, t_wall: float) -> list:
+        """Commands the base emulator read after the wall-clock time ``t_wall``."""
+        return [cmd for t, cmd in list(self.received) if t >= t_wall]
+
+    def wait_received_after(self, t_wall: float, settle_s: float = 0.3) -> list:
+        """Commands read after ``t_wall`` once the emulator has read everything."""
+        seen, quiet_since = -1, time.monotonic()
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:
+            n = len(self.received_after(t_wall))
+            if n != seen:
+                seen, quiet_since = n, time.monotonic()
+            elif n and time.monotonic() - quiet_since >= settle_s:
+                break
+            time.sleep(0.02)
+        return self.received_after(t_wall)
+
+    def first_stop_wall_after(self, t_wall: float) -> float | None:
+        for t, cmd in list(self.received):
+            if t >= t_wall and isinstance(cmd, Stop):
+                return t
+        return None
+
+    def wait_next_command(self, timeout_s: float = 2.0) -> None:
+        """Return right after the emulator read a new command (a quiet moment follows)."""
+        n = len(self.received)
+        deadline = time.monotonic() + timeout_s
+        while len(self.received) == n and time.monotonic() < deadline:
+            time.sleep(0.001)
 
     # -- web ----------------------------------------------------------------------------------
     def request(self, method: str, path: str, body: Any = None, token: str | None = TOKEN
@@ -127,18 +180,6 @@ class SimDaemon:
                                 and s["links"]["base"] == "ok", timeout_s, "links up")
 
     # -- the simulated robot -----------------------------------------------------------------
-    def sim_now(self) -> float:
-        return self.sim.robot.now()
-
-    def commands_after(self, t_sim: float) -> list:
-        return [cmd for t, cmd in list(self.sim.base.commands) if t >= t_sim]
-
-    def first_stop_after(self, t_sim: float) -> float | None:
-        for t, cmd in list(self.sim.base.commands):
-            if t >= t_sim and isinstance(cmd, Stop):
-                return t
-        return None
-
     def true_distance_to(self, door: str) -> float:
         from mikes.mapmodel import load_map
 

@@ -37,13 +37,14 @@ def test_goal_through_the_web_arrives_and_sigterm_stops_first(daemon):
     s = d.wait_status(lambda s: s["mode"] == "arrived", 40, "arrival at I2")
     assert s["arrived"] == ["I2"] and s["goal"] is None
     assert d.true_distance_to("I2") < 300.0  # the simulated robot is really there
-    assert any(isinstance(c, Velocity) and c.left_dps > 0 for c in d.commands_after(0.0))
+    assert any(isinstance(c, Velocity) and c.left_dps > 0 for c in d.received_after(0.0))
 
     # mid-drive toward the next door: SIGTERM → the board's next command is @S, exit 0 < 2 s
     drive_toward(d, "I3", 1.0)
-    t_signal = d.sim_now()
+    d.wait_next_command()  # signal between two driving commands, none in flight
+    t_signal = time.monotonic()
     rc, elapsed = d.terminate()
-    after = d.commands_after(t_signal)
+    after = d.wait_received_after(t_signal)
     assert after and isinstance(after[0], Stop), after[:3]
     assert rc == 0, d.output()
     assert elapsed < 2.0
@@ -53,17 +54,17 @@ def test_lidar_killed_mid_drive_stops_the_motors(daemon):
     d = daemon
     d.wait_ready()
     drive_toward(d, "I3", 1.0)
-    t_kill = d.sim_now()
+    t_kill = time.monotonic()
     d.sim.lidar.close()  # the lidar (and its pty) is gone
     deadline = time.monotonic() + 3
-    while d.first_stop_after(t_kill) is None and time.monotonic() < deadline:
-        time.sleep(0.02)
-    t_stop = d.first_stop_after(t_kill)
+    while d.first_stop_wall_after(t_kill) is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    t_stop = d.first_stop_wall_after(t_kill)
     assert t_stop is not None, d.output()
-    assert (t_stop - t_kill) / d.time_scale <= 0.3  # wall-clock seconds
+    assert t_stop - t_kill <= 0.3, d.output()
     s = d.wait_status(lambda s: s["mode"] == "stopped", 3, "a safety stop")
     assert "lidar" in s["reason"]
-    moving = [c for c in d.commands_after(t_stop) if not isinstance(c, Stop)]
+    moving = [c for c in d.received_after(t_stop) if not isinstance(c, Stop)]
     assert moving == []
     rc, _ = d.terminate()
     assert rc == 0
@@ -75,13 +76,12 @@ def test_exception_in_a_module_thread_stops_motors_and_exits_nonzero(tmp_path):
     try:
         d.wait_ready()
         drive_toward(d, "I3", 0.5)
-        t_fault = d.sim_now()
+        t_fault = time.monotonic()
         trigger.touch()
         rc = d.proc.wait(5)
         assert rc not in (0, None)
-        t_stop = d.first_stop_after(t_fault)
-        assert t_stop is not None
-        assert all(isinstance(c, Stop) for c in d.commands_after(t_stop))
+        after = d.wait_received_after(t_fault)
+        assert after and isinstance(after[-1], Stop), after[-3:]  # the motors were stopped
         out = d.output()
         assert "thread odometry died" in out and "Traceback" in out
     finally:

@@ -114,14 +114,14 @@ def test_daemon_teleop_keys_reach_the_base_board_and_the_terminal_is_restored(tm
         assert not termios.tcgetattr(slave)[3] & termios.ICANON
 
         def key_then_command(key: bytes, want, timeout_s: float = 3.0):
-            t = d.sim_now()
+            t = time.monotonic()
             os.write(master, key)
             end = time.monotonic() + timeout_s
             while time.monotonic() < end:
-                if any(c == want for c in d.commands_after(t)):
+                if any(c == want for c in d.received_after(t)):
                     return
                 time.sleep(0.02)
-            raise AssertionError(f"{key!r}: no {want} in {d.commands_after(t)[:5]}")
+            raise AssertionError(f"{key!r}: no {want} in {d.received_after(t)[:5]}")
 
         key_then_command(b"w", Velocity(200, 200))
         s = d.wait_status(lambda s: s["mode"] == "teleop", 3, "teleop mode")
@@ -129,10 +129,12 @@ def test_daemon_teleop_keys_reach_the_base_board_and_the_terminal_is_restored(tm
         key_then_command(b" ", Stop())
         key_then_command(b"\x1b[C", Velocity(100, -100))
         key_then_command(b"\x1b[A", Velocity(200, 200))
+        t_quit = time.monotonic()
         os.write(master, b"q")
         rc = d.proc.wait(5)
         assert rc == 0, d.output()
-        assert isinstance(d.sim.base.commands[-1][1], Stop)
+        after = d.wait_received_after(t_quit)
+        assert after and isinstance(after[-1], Stop), after
         assert termios.tcgetattr(slave) == before
     finally:
         d.close()

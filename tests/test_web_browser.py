@@ -7,6 +7,7 @@ is skipped, saying so.
 from __future__ import annotations
 
 import os
+import time
 
 import pytest
 
@@ -48,11 +49,11 @@ def test_pick_a_room_send_it_see_the_state_change_and_stop(tmp_path):
                 # the live picture is there
                 page.wait_for_function(
                     "document.getElementById('map').naturalWidth > 100", timeout=10000)
-                t = d.sim_now()
+                t = time.monotonic()
                 page.click("#stop")
                 expect(page.locator("#mode")).to_have_text("stopped", timeout=5000)
                 expect(page.locator("#s-reason")).to_have_text("STOP pressed")
-                assert any(isinstance(c, Stop) for c in d.commands_after(t))
+                assert any(isinstance(c, Stop) for c in d.received_after(t))
                 # the STOP button stays in view when the page is scrolled
                 page.mouse.wheel(0, 3000)
                 expect(page.locator("#stop")).to_be_in_viewport()

@@ -277,7 +277,7 @@ class MclThread(ModuleThread):
         self._scan_version = 0
         self._odom_at_last: Pose | None = None
         self._forced_t = -1e9
-        self.update_ms_log: deque[float] = deque(maxlen=100000)  # predict + update, ms
+        self.update_ms_log: deque[float] = deque(maxlen=20000)  # predict + update, ms
 
     def setup(self) -> None:
         from mikes.mcl import Mcl
@@ -422,7 +422,7 @@ class ControlThread(ModuleThread):
         self._lost_since: float | None = None
         self._last_stop_t = -1e9
         self._moving = False
-        self.latencies_ms: deque[float] = deque(maxlen=100000)
+        self.latencies_ms: deque[float] = deque(maxlen=20000)
         self._speed_samples: deque[tuple[float, float, float]] = deque(maxlen=100)
 
     def wait_trigger(self) -> None:
