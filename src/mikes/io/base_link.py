@@ -92,8 +92,9 @@ class CounterTracker:
         """The continuous version of ``raw``, and the discontinuity it revealed (or None).
 
         ``new_connection``: ``raw`` is the first line after the port was (re)opened. Opening the
-        port reboots an Arduino (DTR auto-reset), so counters that are now nearer zero than
-        their old values are taken for a reboot even when the board clock cannot tell.
+        port reboots an Arduino (DTR auto-reset), so counters that are now nearer zero than to
+        their old values, or both smaller in magnitude, are taken for a reboot even when the
+        board clock cannot tell (it reads plausibly when the board had run only briefly).
         """
         prev = self._prev
         event = None
@@ -106,7 +107,10 @@ class CounterTracker:
             dt = raw.t_s - prev.t_s
             if raw.board_us is not None and prev.board_us is not None:
                 delta_us = (raw.board_us - prev.board_us) % _WRAP_US
-                if abs(delta_us * 1e-6 - dt) <= 0.5 + 0.1 * abs(dt):
+                # lines buffered during a stall arrive together: be lenient within a connection;
+                # the first line after a (re)open is fresh (the input was flushed)
+                slack = 0.15 + 0.05 * abs(dt) if new_connection else 0.5 + 0.1 * abs(dt)
+                if abs(delta_us * 1e-6 - dt) <= slack:
                     board_out = self._prev_board_out + delta_us
                 else:
                     board_reset = True
@@ -117,9 +121,10 @@ class CounterTracker:
             d_left = raw.ticks_left - prev.ticks_left
             d_right = raw.ticks_right - prev.ticks_right
             allowed = self._allowed(dt)
-            if new_connection and not board_reset and (
-                max(abs(prev.ticks_left), abs(prev.ticks_right)) > self._allowed(0.02)
-                and abs(raw.ticks_left) <= abs(d_left) and abs(raw.ticks_right) <= abs(d_right)
+            if new_connection and not board_reset and (prev.ticks_left or prev.ticks_right) and (
+                (abs(raw.ticks_left) <= abs(d_left) and abs(raw.ticks_right) <= abs(d_right))
+                or (abs(raw.ticks_left) < abs(prev.ticks_left)
+                    and abs(raw.ticks_right) < abs(prev.ticks_right))
             ):
                 board_reset = True  # counters restarted with the board
                 if board_out is not None:
@@ -127,7 +132,7 @@ class CounterTracker:
                     self._board_base = board_out - raw.board_us
             reset_sent = (
                 self._reset_sent_t is not None
-                and raw.t_s - self._reset_sent_t <= self.reset_window_s + max(dt, 0.0)
+                and 0.0 <= raw.t_s - self._reset_sent_t <= self.reset_window_s + max(dt, 0.0)
             )
             near_zero = max(abs(raw.ticks_left), abs(raw.ticks_right)) <= self._allowed(
                 min(max(dt, 0.0), self.reset_window_s)
