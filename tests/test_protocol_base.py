@@ -356,3 +356,13 @@ def test_fixture_stream_decodes():
     out = dec.feed(data, 0.0)
     assert [s.ticks_left for s in out] == [0, 3, 7, 12]
     assert dec.malformed == 2
+
+
+def test_carriage_return_before_newline_is_tolerated_and_counters_add_up():
+    dec = BaseDecoder("2017")
+    line = DOC_LINES["2017"]
+    out = dec.feed(b"xx" + line[:-1] + b"\r\n" + b"$1 2\n" + line, 0.0)
+    assert len(out) == 2 and out[0] == out[1]
+    assert dec.counters() == {"lines": 2, "malformed": 1, "skipped": 0, "garbage_bytes": 2}
+    dec.reset()
+    assert dec.feed(line[5:] + line, 0.0) == [out[0]]  # after reset, the half line is garbage

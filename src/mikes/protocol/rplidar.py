@@ -559,11 +559,13 @@ class RplidarDecoder:
     starts there, and locks on it once ``lock_nodes`` plausible nodes follow (it waits for them
     if the data is shorter), so a misaligned run that passes by chance is not taken.
 
-    Express capsules: sync nibbles, checksum and start angle < 360° are checked per capsule; after
-    a bad one the decoder searches for the next position where they hold for that capsule AND
-    its successor (it waits for the successor, which decoding needs anyway), and the cached
-    capsule is discarded (as on the S flag). A capsule is decoded when its successor arrives
-    (angle = ω + Δ·k/32 − dθk with the unsigned dθ subtracted, distance = d >> 2).
+    Express capsules: sync nibbles, checksum and start angle < 360° are checked per capsule. A
+    capsule is decoded when its successor arrives (angle = ω + Δ·k/32 − dθk with the unsigned dθ
+    subtracted, distance = d >> 2); until then it stays in the buffer. It is discarded instead
+    when its successor is bad, carries the S flag, or starts far more than the usual Δ later
+    (a whole capsule was lost: ``lost_capsules``). After a bad capsule the decoder searches, from
+    just after the start of the capsule before it, for the next position where the checks hold
+    for a capsule AND its successor.
 
     Revolutions begin at the S flag (standard) or where the interpolated angle crosses 360°
     (express); a revolution that travels beyond 380° without one is cut there (``missed_starts``).
@@ -1101,7 +1103,7 @@ class RplidarDecoder:
         if overrun:
             self.overruns += 1
         self.revolutions += 1
-        events.append(Scan(t_s, a, r[order].astype(np.float64), q[order], v[order]))
+        events.append(Scan(t_s, a, r[order], q[order], v[order]))
 
 
 def _capsules_ok(caps: np.ndarray) -> np.ndarray:
