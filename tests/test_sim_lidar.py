@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from test_sim_support import Room, box_room, make_world
+from sim_rooms import Room, box_room, make_world
 
 from mikes.geometry import Pose
 from mikes.records import Laziness, Velocity

@@ -9,4 +9,5 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "mcl": ("mikes.bench.mcl", "MCL update time and particle·beam evaluations per second"),
     "plan": ("mikes.bench.plan", "A* planning times on the pavilion grid"),
     "daemon": ("mikes.bench.daemon", "scan-to-command latency and CPU use of the daemon"),
+    "sim": ("mikes.sim.lockstep", "lockstep simulator speed, with and without the codecs"),
 }
