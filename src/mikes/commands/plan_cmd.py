@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
            "driving_length_mm": round(sum(leg.driving_length_mm for leg in route.legs), 1),
            "legs": legs}
     if args.output:
-        _draw(bmap, route, start_xy, names, args, config)
+        draw_route(bmap, route, start_xy, names, args.output, config, args.scale)
         out["png"] = args.output
     if args.json:
         print(json.dumps(out))
@@ -74,12 +74,14 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _draw(bmap, route, start_xy, names, args, config) -> None:
+def draw_route(bmap, route, start_xy, names, output, config, scale: float | None = None,
+               title: str | None = None) -> None:
+    """The route on the map (grid shown): A* cells, driving path, start and stops (PNG)."""
     from mikes.render import COLOURS, MapView
 
     planner = planner_for_map(bmap, config.planner)
-    view = MapView.for_map(bmap, args.scale or config.render.scale_px_per_m)
-    view.draw_title(f"A* route {' → '.join(names)}",
+    view = MapView.for_map(bmap, scale or config.render.scale_px_per_m)
+    view.draw_title(title or f"A* route {' → '.join(names)}",
                     f"cost {route.cost / 1000:.1f} m · {planner.cols}×{planner.rows} cells of "
                     f"{planner.cell_mm:g} mm · wall cost weight "
                     f"{config.planner.wall_cost_weight:g}")
@@ -95,4 +97,4 @@ def _draw(bmap, route, start_xy, names, args, config) -> None:
     view.draw_points([leg.goal_mm for leg in route.legs], colour=(0.8, 0.1, 0.1), size_px=9,
                      label="stops")
     view.finish()
-    view.save_png(args.output)
+    view.save_png(output)

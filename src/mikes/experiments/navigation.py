@@ -287,7 +287,9 @@ def run(args: argparse.Namespace, config) -> int:
     out.mkdir(parents=True, exist_ok=True)
     locs = ["odometry", "mcl"] if args.localization == "both" else [args.localization]
     obsts = [False, True] if args.obstacles == "both" else [args.obstacles == "with"]
-    jobs = [(config, map_path, args.seed + i, loc, obst, args, out)
+    keep = ("boxes", "people", "max_time_s", "min_distance_mm", "through_codecs", "pictures")
+    plain = argparse.Namespace(**{k: getattr(args, k) for k in keep})  # picklable for workers
+    jobs = [(config, map_path, args.seed + i, loc, obst, plain, out)
             for loc in locs for obst in obsts for i in range(args.runs)]
     t0 = time.monotonic()
     results: list[Delivery] = []
