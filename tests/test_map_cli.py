@@ -98,3 +98,26 @@ def test_missing_map_file(tmp_path):
     res = mikes("map", "info", str(tmp_path / "nope.svg"))
     assert res.returncode == 2 and "no such map file" in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
+
+
+def test_config_map_path_resolves_next_to_the_config(tmp_path):
+    # /etc/mikes/mikes.yaml with map.path maps/lab.svg, run from an unrelated directory.
+    etc = tmp_path / "etc" / "mikes"
+    (tmp_path / "etc" / "maps").mkdir(parents=True)
+    etc.mkdir(parents=True)
+    (tmp_path / "etc" / "maps" / "lab.svg").write_text(FIXTURE.read_text(encoding="utf-8"),
+                                                       encoding="utf-8")
+    cfg = etc / "mikes.yaml"
+    cfg.write_text("map:\n  path: maps/lab.svg\n", encoding="utf-8")
+    run = tmp_path / "run"
+    run.mkdir()
+    res = subprocess.run([sys.executable, "-m", "mikes", "--config", str(cfg), "map", "info"],
+                         cwd=run, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert str(tmp_path / "etc" / "maps" / "lab.svg") in res.stdout
+    cfg.write_text("map:\n  path: maps/gone.svg\n", encoding="utf-8")
+    res = subprocess.run([sys.executable, "-m", "mikes", "--config", str(cfg), "map", "info"],
+                         cwd=run, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    line = res.stderr.strip()
+    assert "\n" not in line and "tried" in line and str(etc / "maps" / "gone.svg") in line

@@ -17,6 +17,7 @@ from mikes.mapmodel import (
     UnknownDoor,
     goals_connected,
     load_map,
+    resolve_map_path,
     segment_distance,
 )
 from mikes.params import MapParams, RobotParams
@@ -498,3 +499,49 @@ def test_raycast_broadcasts_and_matches_reference(pavilion, monkeypatch):
     # From inside the corridor every ray hits a wall within the building's diagonal.
     far = raycast.cast(pavilion.walls_mm, pts[:, :1], pts[:, 1:], ang, 1e6)
     assert (far < 63000).all()
+
+
+# -------------------------------------------------------------------------- map.path lookup
+
+
+def test_resolve_map_path_given_then_config_dir_then_parent(tmp_path, monkeypatch):
+    etc = tmp_path / "etc" / "mikes"
+    etc.mkdir(parents=True)
+    cfg = etc / "mikes.yaml"
+    cfg.write_text("map: {path: maps/lab.svg}\n", encoding="utf-8")
+    elsewhere = tmp_path / "work"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    # Next to the config's directory (/etc/maps/lab.svg for /etc/mikes/mikes.yaml).
+    (tmp_path / "etc" / "maps").mkdir()
+    parent_map = tmp_path / "etc" / "maps" / "lab.svg"
+    parent_map.write_text(FIXTURE.read_text(encoding="utf-8"), encoding="utf-8")
+    assert resolve_map_path("maps/lab.svg", cfg) == parent_map
+    # In the config's directory wins over its parent.
+    (etc / "maps").mkdir()
+    own_map = etc / "maps" / "lab.svg"
+    own_map.write_text(FIXTURE.read_text(encoding="utf-8"), encoding="utf-8")
+    assert resolve_map_path("maps/lab.svg", cfg) == own_map
+    # Relative to the current directory wins over both; kept as given.
+    (elsewhere / "maps").mkdir()
+    (elsewhere / "maps" / "lab.svg").write_text("x", encoding="utf-8")
+    assert resolve_map_path("maps/lab.svg", cfg) == Path("maps/lab.svg")
+    # Absolute paths are used as they are; the found path loads.
+    assert resolve_map_path(own_map, cfg) == own_map
+    assert len(load_map(resolve_map_path(own_map, cfg), MP, RP).doors) == 4
+
+
+def test_resolve_map_path_lists_the_places_tried(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    cfg = tmp_path / "etc" / "mikes" / "mikes.yaml"
+    with pytest.raises(MapError) as info:
+        resolve_map_path("maps/nope.svg", cfg)
+    msg = str(info.value)
+    assert "\n" not in msg and "no such map file" in msg
+    for place in ("maps/nope.svg", str(tmp_path / "etc" / "mikes" / "maps" / "nope.svg"),
+                  str(tmp_path / "etc" / "maps" / "nope.svg")):
+        assert place in msg, msg
+    with pytest.raises(MapError, match=r"tried maps/nope.svg\)"):
+        resolve_map_path("maps/nope.svg", None)  # no config file: only as given
+    with pytest.raises(MapError, match="no such map file"):
+        resolve_map_path(tmp_path / "abs.svg", cfg)

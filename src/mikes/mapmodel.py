@@ -72,8 +72,10 @@ class Door:
     ``name`` is the unique key (``wc``, ``wc#2`` for the second doorway labelled ``wc``);
     ``label`` is the name as written in the file; ``segment_mm`` is ``x1, y1, x2, y2``;
     ``mid_mm`` its middle; ``normal`` the unit vector from the doorway into the corridor;
-    ``goal_mm`` the point in the corridor in front of the middle where the robot stops, clear of
-    walls by the robot's radius and on a free grid cell; ``wall_index`` its row in
+    ``goal_mm`` the point in the corridor in front of the middle where the robot stops: the
+    first point along ``normal`` clear of walls by the robot's radius (plus margin) and on a
+    free grid cell, so for a doorway at the back of a door niche narrower than the robot it
+    lies out in the corridor in front of the niche; ``wall_index`` its row in
     ``BuildingMap.walls_mm``; ``glass`` whether lidar beams pass through it.
     """
 
@@ -310,6 +312,33 @@ def load_map(path: str | os.PathLike[str], map_params: MapParams,
     if ext == ".svg":
         return _load_svg(p, map_params, robot_params)
     raise MapError(f"{p}: unknown map format {ext or '(no extension)'!r}; expected .svg or .yaml")
+
+
+def resolve_map_path(path: str | os.PathLike[str],
+                     config_path: str | os.PathLike[str] | None = None) -> Path:
+    """Find the map file named by ``map.path`` of a config.
+
+    Tried in order: ``path`` as given (absolute, or relative to the current directory; ``~``
+    expanded), then, for a relative ``path``, relative to the directory of ``config_path`` and
+    to that directory's parent (so ``/etc/mikes/mikes.yaml`` with ``maps/pavilion_i.svg``
+    finds ``/etc/mikes/maps/…`` or ``/etc/maps/…``, and the repo's ``config/mikes.yaml`` finds
+    the repo's ``maps/``). Returns the first existing file; raises :class:`MapError` listing
+    every place tried.
+    """
+    given = Path(path).expanduser()
+    tried = [given]
+    if not given.is_absolute() and config_path is not None:
+        cdir = Path(config_path).expanduser().absolute().parent
+        tried += [cdir / given, cdir.parent / given]
+    seen: list[Path] = []
+    for cand in tried:
+        if cand in seen:
+            continue
+        seen.append(cand)
+        if cand.is_file():
+            return cand
+    places = ", ".join(str(c) for c in seen)
+    raise MapError(f"{given}: no such map file (tried {places})")
 
 
 _NUMBER = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(px|cm)?\s*$")

@@ -39,12 +39,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     s = p.add_subparsers(dest="map_command", required=True, metavar="ACTION")
     i = s.add_parser("info", help="size, walls, polygons, doors with goal points, grid, "
                      "reachability")
-    i.add_argument("map", nargs="?", help="map file (default: map.path of the config)")
+    i.add_argument("map", nargs="?", help="map file (default: map.path of the config, "
+                   "also looked for next to the config file)")
     i.add_argument("--json", action="store_true", help="print one JSON object (keys: see "
                    "`mikes map --help`)")
     i.set_defaults(func=run_info)
     r = s.add_parser("render", help="draw the map to a PNG")
-    r.add_argument("map", nargs="?", help="map file (default: map.path of the config)")
+    r.add_argument("map", nargs="?", help="map file (default: map.path of the config, "
+                   "also looked for next to the config file)")
     r.add_argument("-o", "--output", default="out/map.png", help="PNG to write (default "
                    "out/map.png; replaced atomically)")
     r.add_argument("--grid", action="store_true", help="show the planner grid's blocked cells")
@@ -56,10 +58,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _load(args: argparse.Namespace):
     from mikes.cli import load_args_config
-    from mikes.mapmodel import load_map
+    from mikes.config import find_config
+    from mikes.mapmodel import load_map, resolve_map_path
 
     config = load_args_config(args)
-    path = args.map or config.map.path
+    # A map on the command line is used as typed; the config's map.path is also looked for
+    # next to the config file.
+    path = args.map or resolve_map_path(config.map.path,
+                                        find_config(getattr(args, "config", None)))
     return config, load_map(path, config.map, config.robot)
 
 
