@@ -99,3 +99,95 @@ def test_motors_gate_sends_stop_then_nothing():
     m.shutdown()
     assert not m.send(Velocity(100, 100))
     assert link.sent == [Velocity(100, 100), Stop()]
+
+
+# --------------------------------------------------------------------------------------------
+# The control thread's decisions, with a fake navigator and a fake motor link
+
+
+class FakeNav:
+    """Always drives forward (a stand-in for the Navigator)."""
+
+    def __init__(self):
+        from mikes.driver import Driver
+
+        self.driver = Driver()
+        self.leg = 0
+        self.goal_names = ["I2"]
+        self.route = None
+        self.current_path = np.array([[0.0, 0.0], [0.0, 5000.0]])
+
+    def step(self, pose, scan, t_s, new_scan=True):
+        from mikes.follower import FollowerOutput, FollowState, NavStatus
+
+        out = FollowerOutput(FollowState.FOLLOWING, 0.0, 1.0, remaining_mm=4000.0,
+                             goal_distance_mm=4000.0)
+        return Velocity(200, 200), NavStatus(FollowState.FOLLOWING, "", False, out)
+
+
+def make_control():
+    import types
+
+    from mikes.config import Config
+    from mikes.daemon import ControlThread
+    from mikes.records import Scan
+    from mikes.state import LatestScan, Localization
+
+    cfg = Config()
+    st = SharedState(Pose(0, 0, 0))
+    link = FakeLink()
+    d = types.SimpleNamespace(config=cfg, state=st, motors=Motors(link), nav=FakeNav(),
+                              nav_lock=threading.Lock(), ever_localized=True,
+                              trust_start_pose=True, stopping=threading.Event(),
+                              goal_failed=lambda *a: None)
+    ctl = ControlThread(d)
+    now = [100.0]
+
+    def feed(scan_age_s=0.0, base_age_s=0.0, localized=True):
+        t = now[0]
+        scan = Scan(t - scan_age_s, np.arange(0, 360, 1.0), np.full(360, 3000.0),
+                    np.full(360, 47, np.uint8), np.ones(360, bool))
+        old = st.scan.get()
+        st.scan.set(LatestScan(scan, old.count + 1))
+        st.links.update(base_connected=True, lidar_connected=True, base_last_s=t - base_age_s,
+                        lidar_last_s=t - scan_age_s)
+        st.localization.set(Localization(pose=Pose(0, 0, 0), localized=localized))
+        ctl.clock = lambda: t
+        ctl.step()
+        now[0] += 0.1
+
+    plan = st.set_goals(["I2"], 0.0)
+    st.plan.update(planned_version=plan.version, path_xy=d.nav.current_path)
+    return ctl, st, link, feed, now
+
+
+def test_control_drives_on_fresh_data():
+    ctl, st, link, feed, _ = make_control()
+    feed()
+    assert link.sent[-1] == Velocity(200, 200)
+    assert st.driver.get().mode == "driving"
+
+
+@pytest.mark.parametrize("kw, words", [
+    ({"scan_age_s": 0.35}, "lidar scan too old"),
+    ({"base_age_s": 0.3}, "base link stale"),
+])
+def test_control_stops_on_stale_data(kw, words):
+    ctl, st, link, feed, _ = make_control()
+    feed()
+    feed(**kw)
+    assert link.sent[-1] == Stop()
+    drv = st.driver.get()
+    assert drv.mode == "stopped" and words in drv.reason
+
+
+def test_control_stops_when_localization_is_lost_while_driving():
+    ctl, st, link, feed, _ = make_control()
+    feed()
+    feed(localized=False)  # a short loss: carry on by odometry
+    assert link.sent[-1] == Velocity(200, 200)
+    for _ in range(6):  # 0.6 s > safety.lost_max_s
+        feed(localized=False)
+    assert link.sent[-1] == Stop()
+    drv = st.driver.get()
+    assert drv.mode == "stopped" and drv.reason == "localization lost"

@@ -423,6 +423,7 @@ class ControlThread(ModuleThread):
         self._last_stop_t = -1e9
         self._moving = False
         self.latencies_ms: deque[float] = deque(maxlen=20000)
+        self.clock = time.monotonic  # what "now" is (tests step it by hand)
         self._speed_samples: deque[tuple[float, float, float]] = deque(maxlen=100)
 
     def wait_trigger(self) -> None:
@@ -431,7 +432,7 @@ class ControlThread(ModuleThread):
     # -- the decision ---------------------------------------------------------------------------
     def step(self) -> None:
         d = self.d
-        now = time.monotonic()
+        now = self.clock()
         latest = d.state.scan.get()
         scan = latest.scan
         new_scan = scan is not None and latest.count != self._scan_count
