@@ -445,6 +445,11 @@ class ExpressEncoder:
                 u += a[0] - u[0]
             self._last_a = float(a[-1])
             self._last_u = float(u[-1])
+            if self._last_u > 1e6:  # keep the unwrapped angles small (hours of streaming)
+                shift = 360.0 * np.floor(self._last_u / 360.0)
+                self._last_u -= shift
+                u = u - shift
+                self._u = self._u - shift
             self._u = np.concatenate([self._u, u])
             self._r = np.concatenate([self._r, np.rint(r).astype(np.int64)])
         m = (self._u.shape[0] - 1) // SAMPLES_PER_CAPSULE
