@@ -683,7 +683,13 @@ class Daemon:
             self.web = WebServerThread(cfg.web, self, port=self.web_port)
             self.web.start()
             log.info("web page at %s", self.web.url)
-            print(f"mikes: web page at {self.web.url}", flush=True)
+            local = cfg.web.host in ("127.0.0.1", "localhost", "::1")
+            # on this machine only, the link carries the token so the page can send goals
+            link = f"{self.web.url}#token={cfg.web.token}" if local else self.web.url
+            print(f"mikes: web page at {link}", flush=True)
+        if cfg.show_gui:
+            print(f"mikes: pictures in {Path(cfg.render.output_dir).resolve()}/ "
+                  "(map.png, lidar.png, compass.png)", flush=True)
             if cfg.web.host not in ("127.0.0.1", "localhost", "::1") and \
                     cfg.web.token == "change-me":
                 log.warning("web: serving %s with the default token; set web.token",

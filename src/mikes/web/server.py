@@ -17,12 +17,21 @@ Commands carry the token of ``web.token`` in the header ``X-Mikes-Token``; a mis
     The robot's state::
 
         {"mode": "driving", "reason": "", "autopilot": true,
-         "pose": {"x_mm": 5230, "y_mm": 8120, "heading_deg": 91.5, "source": "mcl"},
+         "pose": {"x_mm": 5230.0, "y_mm": 8120.0, "heading_deg": 91.5, "source": "mcl"},
          "localized": true, "spread_mm": 21.0, "spread_deg": 0.8,
          "goal": "I17", "queue": ["I17", "wc"], "arrived": ["H3"],
-         "distance_to_goal_mm": 4210, "remaining_mm": 5020, "eta_s": 17.5,
-         "plan_error": "", "links": {"base": "ok", "lidar": "ok"},
-         "true_pose": {...} (simulation only), "errors": ["..."], "uptime_s": 81.2}
+         "distance_to_goal_mm": 4210.0, "remaining_mm": 5020.0, "eta_s": 17.5,
+         "plan_error": "", "last_command": "Velocity 210 180",
+         "links": {"base": "ok", "lidar": "ok"},
+         "mcl": {"updates": 812, "update_ms": 4.6, "particles": 2000},
+         "errors": [], "uptime_s": 81.2,
+         "true_pose": {"x_mm": ..., "y_mm": ..., "heading_deg": ...}}
+
+    ``mode``: ``idle``, ``planning``, ``localizing``, ``driving``, ``arrived``, ``stopped`` (a
+    safety stop or the STOP button; ``reason`` says which), ``failed`` (goal given up),
+    ``teleop`` or ``shutdown``. ``pose.source``: ``start``, ``odometry`` or ``mcl``. Links:
+    ``ok``, ``stale``, ``no data`` or ``down``. ``true_pose`` only in simulation; ``eta_s``,
+    ``remaining_mm`` and ``distance_to_goal_mm`` are null without a goal.
 
 ``GET /api/doors``
     The map's doors in the map's order:
