@@ -886,6 +886,7 @@ class Daemon:
                 "lidar": link_text(links.lidar_connected, links.lidar_last_s,
                                    self.config.safety.scan_max_age_ms),
             },
+            "link_errors": {"base": links.base_detail, "lidar": links.lidar_detail},
             "mcl": {"updates": loc.updates, "update_ms": round(loc.update_ms, 1),
                     "particles": int(loc.n_particles)},
             "errors": [m for _, m in st.errors.items()][-5:],

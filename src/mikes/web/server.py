@@ -22,7 +22,7 @@ Commands carry the token of ``web.token`` in the header ``X-Mikes-Token``; a mis
          "goal": "I17", "queue": ["I17", "wc"], "arrived": ["H3"],
          "distance_to_goal_mm": 4210.0, "remaining_mm": 5020.0, "eta_s": 17.5,
          "plan_error": "", "last_command": "Velocity 210 180",
-         "links": {"base": "ok", "lidar": "ok"},
+         "links": {"base": "ok", "lidar": "ok"}, "link_errors": {"base": "", "lidar": ""},
          "mcl": {"updates": 812, "update_ms": 4.6, "particles": 2000},
          "errors": [], "uptime_s": 81.2,
          "true_pose": {"x_mm": ..., "y_mm": ..., "heading_deg": ...}}
