@@ -971,12 +971,25 @@ def _finite(v: float | None) -> float | None:
 # Entry point
 
 
+def with_resolved_map(config: Config, config_arg: str | None) -> Config:
+    """``config`` with ``map.path`` made absolute: as given, else next to the config file."""
+    import dataclasses
+
+    from mikes.config import find_config
+    from mikes.mapmodel import resolve_map_path
+
+    path = resolve_map_path(config.map.path, find_config(config_arg))
+    return dataclasses.replace(config, map=dataclasses.replace(config.map,
+                                                                path=str(path.absolute())))
+
+
 def run_daemon(args: argparse.Namespace) -> int:
     """``mikes`` / ``mikes autostart``: run until SIGINT/SIGTERM; the exit status."""
     from mikes.cli import load_args_config
     from mikes.logs import setup_logging
 
     config = load_args_config(args)
+    config = with_resolved_map(config, getattr(args, "config", None))
     setup_logging(config.log_dir, debug=config.print_debug_logs,
                   console_all=config.print_all_logs_to_console)
     if getattr(args, "autostart", False) and not config.autostart:

@@ -82,9 +82,10 @@ def _cpu_s() -> float:
 def run(args: argparse.Namespace, config: Config) -> int:
     import logging
 
-    from mikes.daemon import ControlThread, Daemon, MclThread
+    from mikes.daemon import ControlThread, Daemon, MclThread, with_resolved_map
     from mikes.logs import setup_logging
 
+    config = with_resolved_map(config, getattr(args, "config", None))
     tmp = tempfile.TemporaryDirectory(prefix="mikes-bench-")
     out_dir = Path(tmp.name)
     config = dataclasses.replace(
