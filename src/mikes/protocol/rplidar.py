@@ -19,7 +19,6 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 from numbers import Integral
-from typing import Union
 
 import numpy as np
 
@@ -526,7 +525,8 @@ def encode_express_capsules(
 # --------------------------------------------------------------------------------------------
 # Host-side decoder
 
-LidarEvent = Union[Descriptor, LidarInfo, LidarHealth, LidarSampleRate, LidarFlags, Scan]  # noqa: UP007
+#: what :meth:`RplidarDecoder.feed` returns
+LidarEvent = Descriptor | LidarInfo | LidarHealth | LidarSampleRate | LidarFlags | Scan
 
 _WAIT_DESCRIPTOR, _ANSWER = "descriptor", "answer"
 
