@@ -989,12 +989,12 @@ def run_daemon(args: argparse.Namespace) -> int:
     from mikes.logs import setup_logging
 
     config = load_args_config(args)
-    config = with_resolved_map(config, getattr(args, "config", None))
     setup_logging(config.log_dir, debug=config.print_debug_logs,
                   console_all=config.print_all_logs_to_console)
     if getattr(args, "autostart", False) and not config.autostart:
         log.info("autostart: disabled in the config (autostart: false); not starting")
         return 0
+    config = with_resolved_map(config, getattr(args, "config", None))
     sim = bool(getattr(args, "sim", False) or config.sim)
     teleop = bool(getattr(args, "teleop", False) or config.teleop)
     daemon = Daemon(config, sim=sim, teleop=teleop)
