@@ -203,3 +203,18 @@ def test_multi_stop_route_keeps_order():
     assert route.cost == pytest.approx((9 + 9 * math.sqrt(2) + 9) * CELL)
     way = route.waypoints_mm
     assert tuple(way[0]) == centre(0, 0) and tuple(way[-1]) == centre(9, 9)
+
+
+def test_plan_cli_json_route_and_clear_errors(capsys):
+    import json
+    from pathlib import Path
+
+    from mikes.cli import main
+
+    lab = str(Path(__file__).parent / "fixtures" / "maps" / "lab_small.svg")
+    assert main(["plan", lab, "--from", "I1", "--via", "wc", "--to", "I2", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["stops"] == ["wc", "I2"] and len(out["legs"]) == 2
+    assert out["legs"][0]["to"] == "wc" and out["legs"][1]["from"] == "wc"
+    assert main(["plan", lab, "--from", "I1", "--to", "nowhere"]) == 2
+    assert "nowhere" in capsys.readouterr().err
