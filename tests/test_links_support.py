@@ -8,6 +8,7 @@ import os
 import time
 from collections.abc import Callable, Iterator
 
+import pytest
 import serial
 
 from mikes.geometry import Pose
@@ -104,3 +105,23 @@ def test_writes_to_a_full_tty_are_dropped_not_blocking(tmp_path):
         assert ep.dropped_bytes == 200 * 4096 - total
     finally:
         ep.destroy()
+
+
+def test_sim_robot_follows_the_clock_and_skips_a_long_stall():
+    from mikes.sim.emulators import SimRobot
+
+    class FakeWorld:
+        t_s = 0.0
+
+        def step(self, dt: float) -> None:
+            self.t_s += dt
+
+    now = [100.0]
+    robot = SimRobot(FakeWorld(), time_scale=2.0, clock=lambda: now[0])
+    now[0] += 0.25
+    assert robot.advance() == 0.5
+    now[0] += 30.0  # nobody advanced the world for 30 s: it jumps 1 s, then follows the clock
+    assert robot.advance() == 1.5
+    now[0] += 0.1
+    assert robot.advance() == pytest.approx(1.7)
+    assert robot.now() == pytest.approx(1.7)

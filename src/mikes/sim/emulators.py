@@ -75,8 +75,8 @@ class SimRobot:
         with self.lock:
             target = self.now()
             dt = target - self.world.t_s
-            if dt > 1.0:  # far behind (a stalled process): do not replay the gap
-                self._t0 += dt - 1.0
+            if dt > 1.0:  # far behind (a stalled process): do not replay the whole gap
+                self._t0 -= dt - 1.0
                 dt = 1.0
             if dt > 0:
                 self.world.step(dt)
@@ -182,7 +182,8 @@ class _PtyEmulator:
             with self._ack:
                 if self._want_open != self.pty.is_open:
                     self._reconcile()
-            if not self.pty.is_open:
+            if not self.pty.is_open:  # unplugged: the world goes on
+                self.robot.advance()
                 self._wake.wait(0.02)
                 self._wake.clear()
                 continue
