@@ -216,3 +216,17 @@ def test_counters_restarted_after_a_reconnect_are_a_reset_even_if_the_clock_cann
     # a reconnect to a board that kept running (counters where they were) is no event
     out, ev = tr.update(st(1.0, 10, 9, 1_880_000), new_connection=True)
     assert ev is None
+
+
+@pytest.mark.parametrize("firmware", ["2017", "2016"])
+def test_old_firmware_variants_end_to_end(firmware):
+    config = fast_config()
+    config = dataclasses.replace(config, base=dataclasses.replace(config.base,
+                                                                  firmware=firmware))
+    with sim(("base",), config=config) as s:
+        base, _ = s.link_params(config)
+        with BaseLink(base) as link:
+            status = link.wait_status(3.0, after_t_s=0.0)
+            assert status is not None and status.board_us is None
+            assert (status.debug is not None) == (firmware == "2016")
+            assert link.counters["malformed"] == 0

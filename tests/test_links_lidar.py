@@ -131,3 +131,57 @@ def test_silent_device_is_reopened_after_the_read_timeout():
         assert wait_until(lambda: link.counters["disconnects"] >= 1, 3.0) is not None
         assert "no data" in (link.last_error or "")
         assert link.wait_scan(5.0) is not None  # bring-up repeated: scans again
+
+
+def _raw_port(path: str):
+    import serial
+
+    port = serial.Serial()
+    port.port, port.baudrate, port.timeout, port.dtr = path, 115200, 1.0, False
+    port.open()
+    return port
+
+
+def test_emulator_answers_every_request_of_the_document():
+    from mikes.protocol import rplidar as rp
+
+    with sim(("lidar",)) as s:
+        port = _raw_port(s.lidar_path)
+        try:
+            port.write(rp.encode_request(rp.CMD_GET_SAMPLERATE))
+            assert port.read(11) == rp.DESCRIPTOR_SAMPLERATE + bytes([0xF4, 0x01, 0xFA, 0x00])
+            port.write(rp.request_board_flag())
+            assert port.read(11) == rp.DESCRIPTOR_FLAGS + bytes([1, 0, 0, 0])
+            port.write(bytes.fromhex("A5 F0 02 94 02 C1"))  # PWM 660, the document's bytes
+            assert wait_until(lambda: s.lidar.pwm == 660, 1.0) is not None
+            port.write(rp.encode_request(rp.CMD_FORCE_SCAN))  # samples even before spin-up
+            assert port.read(7) == rp.DESCRIPTOR_SCAN
+            nodes = port.read(50)
+            assert len(nodes) == 50
+            port.write(rp.encode_request(rp.CMD_STOP))
+            time.sleep(0.1)
+            port.reset_input_buffer()
+            port.write(rp.encode_request(rp.CMD_RESET))
+            t0 = time.monotonic()
+            banner = port.read(len(rp.RESET_BANNER))
+            assert banner == rp.RESET_BANNER
+            assert time.monotonic() - t0 >= 0.5  # the banner comes ~0.7 s later
+            assert s.lidar.pwm == 0  # the reset stopped the motor
+            port.write(bytes.fromhex("A5 82 05 00 00 00 00 00 22"))  # express, document bytes
+            assert port.read(7) == rp.DESCRIPTOR_EXPRESS
+        finally:
+            port.close()
+        assert s.lidar.request_names() == [
+            "GET_SAMPLERATE", "GET_ACC_BOARD_FLAG", "SET_MOTOR_PWM", "FORCE_SCAN", "STOP",
+            "RESET", "EXPRESS_SCAN"]
+
+
+def test_emulated_byte_rate_fits_115200_baud():
+    for mode in ("express", "standard"):
+        with sim(("lidar",)) as s, LidarLink(lidar_params(s, scan_mode=mode)) as link:
+            assert link.wait_scan(5.0, after_t_s=0.0) is not None
+            b0, t0 = s.lidar.bytes_out, s.robot.now()
+            time.sleep(1.0)
+            rate = (s.lidar.bytes_out - b0) / (s.robot.now() - t0)
+            # 115200 baud 8N1 = 11 520 B/s; express ≈ 10.5 kB/s, standard ≈ 10 kB/s
+            assert 5000 < rate < 11520, (mode, rate)
