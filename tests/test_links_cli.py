@@ -86,23 +86,25 @@ def test_sim_both_prints_both_paths_on_one_line(tmp_path):
         assert stop(proc) == 0
 
 
-def test_bad_pose_is_one_line(tmp_path):
-    r = subprocess.run([*MIKES, "sim", "base", "--pose", "1,2"], cwd=ROOT, capture_output=True,
-                       text=True, timeout=30)
-    assert r.returncode == 2 and "X_MM,Y_MM,HEADING_DEG" in r.stderr
+def test_bad_pose_is_one_line(capsys):
+    import pytest
+
+    from mikes.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["sim", "base", "--pose", "1,2"])
+    assert exc.value.code == 2 and "X_MM,Y_MM,HEADING_DEG" in capsys.readouterr().err
 
 
-def test_record_and_replay_commands(tmp_path):
+def test_record_and_replay_commands(tmp_path, capsys):
+    from mikes.cli import main
+
     out = tmp_path / "r.rec"
-    r = subprocess.run([*MIKES, "record", "-o", str(out), "--seconds", "0.5", "--sim"],
-                       cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 0, r.stderr
-    assert "recorded" in r.stdout and out.stat().st_size > 1000
-    r = subprocess.run([*MIKES, "replay", str(out)], cwd=ROOT, capture_output=True, text=True,
-                       timeout=60)
-    assert r.returncode == 0, r.stderr
-    assert "status lines, 0 malformed" in r.stdout
-    assert "lidar requests: STOP GET_INFO GET_HEALTH" in r.stdout
-    r = subprocess.run([*MIKES, "replay", str(tmp_path / "nope.rec")], cwd=ROOT,
-                       capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "nope.rec: cannot read recording" in r.stderr
+    assert main(["record", "-o", str(out), "--seconds", "0.5", "--sim"]) == 0
+    assert "recorded" in capsys.readouterr().out and out.stat().st_size > 1000
+    assert main(["replay", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "status lines, 0 malformed" in text
+    assert "lidar requests: STOP GET_INFO GET_HEALTH" in text
+    assert main(["replay", str(tmp_path / "nope.rec")]) == 2
+    assert "nope.rec: cannot read recording" in capsys.readouterr().err

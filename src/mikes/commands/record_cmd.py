@@ -133,11 +133,15 @@ def run_record(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     sim = bool(args.record_sim or getattr(args, "sim", False) or config.sim)
     stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
     devices = (args.only,) if args.only else ("base", "lidar")
-    out = capture(config, args.output, args.seconds, sim=sim, devices=devices, stop=stop,
-                  wait_for_data_s=10.0)
+    try:
+        out = capture(config, args.output, args.seconds, sim=sim, devices=devices, stop=stop,
+                      wait_for_data_s=10.0)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     print(f"recorded {out['records']} chunks, {out['bytes']} bytes to {args.output}", flush=True)
     return 0
 
