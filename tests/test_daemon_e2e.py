@@ -48,6 +48,9 @@ def test_goal_through_the_web_arrives_and_sigterm_stops_first(daemon):
     assert after and isinstance(after[0], Stop), after[:3]
     assert rc == 0, d.output()
     assert elapsed < 2.0
+    # the lidar was stopped in order: STOP, motor PWM 0
+    assert "STOP" in [name for _, name in list(d.sim.lidar.requests)[-3:]]
+    assert d.sim.lidar.pwm == 0
 
 
 def test_lidar_killed_mid_drive_stops_the_motors(daemon):
