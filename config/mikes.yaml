@@ -78,6 +78,8 @@ base:
   reconnect_max_s: 2.0
   # fastest plausible wheel (ticks/s); a larger counter change is a discontinuity the link hides with an offset [ticks/s]
   max_ticks_per_s: 600.0
+  # no byte for this long while status lines are on: close and reopen the port (0 = never) [s]
+  reopen_after_silence_s: 2.0
 
 # serial link to the RPLidar A2
 lidar:

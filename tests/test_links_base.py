@@ -230,3 +230,16 @@ def test_old_firmware_variants_end_to_end(firmware):
             assert status is not None and status.board_us is None
             assert (status.debug is not None) == (firmware == "2016")
             assert link.counters["malformed"] == 0
+
+
+def test_a_board_gone_silent_is_reopened():
+    with sim(("base",)) as s, BaseLink(base_params(s, reopen_after_silence_s=0.4)) as link:
+        assert link.wait_status(3.0, after_t_s=0.0) is not None
+        with s.robot.lock:
+            s.robot.world.status_enabled = False  # the board hangs, the port stays open
+        assert wait_until(lambda: link.counters["disconnects"] >= 1, 3.0) is not None
+        assert "no byte for 0.4 s" in (link.last_error or "")
+        with s.robot.lock:
+            s.robot.world.status_enabled = True
+        assert wait_until(lambda: not link.stale, 3.0) is not None
+        assert link.counters["connects"] >= 2

@@ -126,6 +126,10 @@ class BaseLinkParams:
         600.0, "fastest plausible wheel (ticks/s); a larger counter change is a discontinuity "
         "the link hides with an offset", "ticks/s", min=10, max=100000,
     )
+    reopen_after_silence_s: float = param(
+        2.0, "no byte for this long while status lines are on: close and reopen the port "
+        "(0 = never)", "s", min=0, max=600,
+    )
 
 
 @dataclass(frozen=True)

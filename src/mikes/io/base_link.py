@@ -13,8 +13,9 @@ now added to the raw counts, and the odometry never sees the jump. The board's 3
 ``micros()`` wrap (every ~71.6 min) and board resets are removed from ``board_us``, which is
 therefore a monotonic microsecond clock. The raw line is kept as ``last_raw_status``.
 
-Failures (unplug, read/write errors) never leave the thread: the link logs them, reports
-``connected = False`` (and so ``stale``), and reconnects with exponential back-off
+Failures (unplug, read/write errors, no byte for ``reopen_after_silence_s`` while status lines
+are on) never leave the thread: the link logs them, reports ``connected = False`` (and so
+``stale``), and reconnects with exponential back-off
 (:class:`~mikes.io.serial_port.Backoff`; a re-plugged device is retried at once).
 """
 
@@ -30,9 +31,11 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import serial
+
 from mikes.io.serial_port import PORT_ERRORS, Backoff, ByteTee, LinkCounters, open_port
 from mikes.params import BaseLinkParams
-from mikes.records import BaseCommand, BaseStatus, ResetCounters
+from mikes.records import BaseCommand, BaseStatus, PauseStatus, ResetCounters, ResumeStatus
 
 log = logging.getLogger(__name__)
 
@@ -222,6 +225,7 @@ class BaseLink:
             maxlen=100
         )
         self._last_error: str | None = None
+        self._paused = False  # we sent @- (silence is expected)
 
     # -- lifecycle -----------------------------------------------------------------------------
     def start(self) -> BaseLink:
@@ -337,6 +341,8 @@ class BaseLink:
         if isinstance(cmd, ResetCounters):
             with self._lock:
                 self._tracker.note_reset_sent(now)
+        elif isinstance(cmd, PauseStatus | ResumeStatus):
+            self._paused = isinstance(cmd, PauseStatus)
         with self._lock:
             self._commands_sent += 1
             self._io.bytes_tx += len(data)
@@ -408,11 +414,18 @@ class BaseLink:
 
     def _read_loop(self, port, decoder, backoff: Backoff) -> str:
         fresh = True  # the next status is the first of this connection
+        silence_s = self.params.reopen_after_silence_s
+        last_rx = time.monotonic()
         while not self._stop.is_set():
             data = port.read(port.in_waiting or 1)
-            if not data:
-                continue
             now = time.monotonic()
+            if not data:
+                if self._paused:
+                    last_rx = now
+                elif silence_s > 0 and now - last_rx > silence_s:
+                    raise serial.SerialException(f"no byte for {silence_s:.1f} s")
+                continue
+            last_rx = now
             self._tee("rx", data, now)
             statuses = decoder.feed(data, now)
             published = []
