@@ -132,6 +132,10 @@ def run_record(args: argparse.Namespace) -> int:
     config = load_args_config(args)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     sim = bool(args.record_sim or getattr(args, "sim", False) or config.sim)
+    if sim:
+        from mikes.commands.sim_cmd import sim_config
+
+        config = sim_config(args, config)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set())
                 for sig in (signal.SIGINT, signal.SIGTERM)}

@@ -49,6 +49,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def sim_config(args: argparse.Namespace, config, map_path: str | None = None):
+    """``config`` with its map path resolved (``--map``, else next to the config file)."""
+    import dataclasses
+
+    from mikes.config import find_config
+    from mikes.mapmodel import resolve_map_path
+
+    path = map_path or resolve_map_path(config.map.path,
+                                        find_config(getattr(args, "config", None)))
+    return dataclasses.replace(config, map=dataclasses.replace(config.map, path=str(path)))
+
+
 def run(args: argparse.Namespace) -> int:
     """Start the emulator(s), print the path(s), serve until a signal."""
     import dataclasses
@@ -58,9 +70,7 @@ def run(args: argparse.Namespace) -> int:
     from mikes.cli import load_args_config
     from mikes.sim.emulators import start_sim
 
-    config = load_args_config(args)
-    if args.map:
-        config = dataclasses.replace(config, map=dataclasses.replace(config.map, path=args.map))
+    config = sim_config(args, load_args_config(args), args.map)
     if args.seed is not None:
         config = dataclasses.replace(config, seed=args.seed)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
