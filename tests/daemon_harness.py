@@ -35,6 +35,22 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def http_call(url: str, path: str, body: Any = None, token: str | None = None,
+              method: str | None = None, raw: bytes | None = None) -> tuple[int, str, bytes]:
+    """One HTTP request: (status, Content-Type, body bytes); 4xx/5xx are answers, not errors."""
+    data = raw if raw is not None else (json.dumps(body).encode() if body is not None else None)
+    req = urllib.request.Request(url + path, data=data, method=method)
+    if token is not None:
+        req.add_header("X-Mikes-Token", token)
+    if data is not None:
+        req.add_header("Content-Type", "application/json")
+    try:
+        with urllib.request.urlopen(req, timeout=5) as r:
+            return r.status, r.headers.get("Content-Type"), r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, e.headers.get("Content-Type"), e.read()
+
+
 def base_config(tmp_path: Path, time_scale: float, show_gui: bool) -> dict[str, Any]:
     """Config shared by the emulators (in this process) and the daemon (subprocess)."""
     return {
@@ -142,17 +158,8 @@ class SimDaemon:
     # -- web ----------------------------------------------------------------------------------
     def request(self, method: str, path: str, body: Any = None, token: str | None = TOKEN
                 ) -> tuple[int, Any]:
-        data = json.dumps(body).encode() if body is not None else None
-        req = urllib.request.Request(self.url + path, data=data, method=method)
-        if token is not None:
-            req.add_header("X-Mikes-Token", token)
-        if data is not None:
-            req.add_header("Content-Type", "application/json")
-        try:
-            with urllib.request.urlopen(req, timeout=5) as r:
-                return r.status, json.loads(r.read() or b"null")
-        except urllib.error.HTTPError as e:
-            return e.code, json.loads(e.read() or b"null")
+        code, _, raw = http_call(self.url, path, body, token=token, method=method)
+        return code, json.loads(raw or b"null")
 
     def status(self) -> dict[str, Any] | None:
         try:

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import urllib.error
-import urllib.request
 
 import pytest
+from daemon_harness import http_call
 
 from mikes.errors import MikesError
 from mikes.params import WebParams
@@ -61,17 +60,7 @@ def server():
 
 
 def call(url, path, body=None, token=None, method=None, raw=None):
-    data = raw if raw is not None else (json.dumps(body).encode() if body is not None else None)
-    req = urllib.request.Request(url + path, data=data, method=method)
-    if token is not None:
-        req.add_header("X-Mikes-Token", token)
-    if data is not None:
-        req.add_header("Content-Type", "application/json")
-    try:
-        with urllib.request.urlopen(req, timeout=5) as r:
-            return r.status, r.headers.get("Content-Type"), r.read()
-    except urllib.error.HTTPError as e:
-        return e.code, e.headers.get("Content-Type"), e.read()
+    return http_call(url, path, body, token=token, method=method, raw=raw)
 
 
 def test_binds_localhost_by_default():

@@ -85,20 +85,20 @@ def safety_reason(
     ``scan_t_s`` / ``base_t_s``: host receive times of the newest scan and status line (None:
     none yet); ``lidar_up`` / ``base_up``: the links' ports are open.
     """
-    if not base_up:
-        return "base link down"
-    if base_t_s is None:
-        return "no status from the base board yet"
-    base_age_ms = (now_s - base_t_s) * 1000.0
-    if base_age_ms > params.base_max_age_ms:
-        return f"base link stale ({base_age_ms:.0f} ms without a status line)"
-    if not lidar_up:
-        return "lidar link down"
-    if scan_t_s is None:
-        return "no lidar scan yet"
-    scan_age_ms = (now_s - scan_t_s) * 1000.0
-    if scan_age_ms > params.scan_max_age_ms:
-        return f"lidar scan too old ({scan_age_ms:.0f} ms)"
+    checks = (
+        (base_up, base_t_s, params.base_max_age_ms, "base link down",
+         "no status from the base board yet", "base link stale ({:.0f} ms without a status line)"),
+        (lidar_up, scan_t_s, params.scan_max_age_ms, "lidar link down", "no lidar scan yet",
+         "lidar scan too old ({:.0f} ms)"),
+    )
+    for up, t_s, max_ms, down, never, stale in checks:
+        if not up:
+            return down
+        if t_s is None:
+            return never
+        age_ms = (now_s - t_s) * 1000.0
+        if age_ms > max_ms:
+            return stale.format(age_ms)
     return None
 
 

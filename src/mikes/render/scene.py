@@ -125,10 +125,7 @@ class SceneRenderer:
     def lidar_surface(self, snap: dict[str, Any]) -> cairo.ImageSurface:
         """The newest scan seen from the robot: front up, clockwise angles, rings every metre."""
         size = LIDAR_PX
-        surf = cairo.ImageSurface(cairo.FORMAT_ARGB32, size, size)
-        ctx = cairo.Context(surf)
-        ctx.set_source_rgb(1, 1, 1)
-        ctx.paint()
+        surf, ctx = _blank(size)
         c = size / 2.0
         max_m = 6.0
         k = (size / 2.0 - 30) / (max_m * 1000.0)  # px per mm
@@ -181,10 +178,7 @@ class SceneRenderer:
     def compass_surface(self, snap: dict[str, Any]) -> cairo.ImageSurface:
         """A dial: the board's magnetic heading (needle) and the estimated map heading."""
         size = COMPASS_PX
-        surf = cairo.ImageSurface(cairo.FORMAT_ARGB32, size, size)
-        ctx = cairo.Context(surf)
-        ctx.set_source_rgb(1, 1, 1)
-        ctx.paint()
+        surf, ctx = _blank(size)
         c = size / 2.0
         R = size / 2.0 - 28
         ctx.set_source_rgb(0, 0, 0)
@@ -234,23 +228,26 @@ class SceneRenderer:
         ctx.stroke()
 
 
-def _save(surface: cairo.ImageSurface, path: Path) -> Path:
-    """Write a surface to ``path`` atomically (temp file + replace)."""
-    import os
-    import tempfile
+def _blank(size: int) -> tuple[cairo.ImageSurface, cairo.Context]:
+    """A white square surface and its context."""
+    surf = cairo.ImageSurface(cairo.FORMAT_ARGB32, size, size)
+    ctx = cairo.Context(surf)
+    ctx.set_source_rgb(1, 1, 1)
+    ctx.paint()
+    ctx.select_font_face("DejaVu Sans")
+    return surf, ctx
 
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            surface.flush()
-            surface.write_to_png(f)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+
+class _Surface:
+    """A bare surface in the shape :meth:`MapView.save_png` writes (its atomic replace)."""
+
+    def __init__(self, surface: cairo.ImageSurface) -> None:
+        self.surface = surface
+
+
+def _save(surface: cairo.ImageSurface, path: Path) -> Path:
+    """Write a non-map picture atomically with the one atomic writer, MapView.save_png."""
+    return _readable(MapView.save_png(_Surface(surface), path))  # type: ignore[arg-type]
 
 
 def _readable(path: Path) -> Path:
