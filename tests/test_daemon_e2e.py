@@ -111,3 +111,17 @@ def test_autostart_disabled_in_config_exits_at_once(tmp_path):
     r = subprocess.run([sys.executable, "-m", "mikes", "autostart", "--config", str(cfg)],
                        capture_output=True, timeout=30, cwd=tmp_path)
     assert r.returncode == 0
+
+
+def test_global_localization_turns_in_place_then_delivers(tmp_path):
+    d = SimDaemon(tmp_path, extra={"daemon": {"localize_from": "global"}})
+    try:
+        d.wait_ready()
+        assert d.request("POST", "/api/goal", {"doors": ["I2"]})[0] == 200
+        s = d.wait_status(lambda s: s["mode"] == "localizing", 10, "localizing")
+        assert "turning" in s["reason"]
+        d.wait_status(lambda s: s["mode"] == "arrived", 45, "arrival at I2")
+        assert d.true_distance_to("I2") < 300.0
+        assert d.terminate()[0] == 0
+    finally:
+        d.close()

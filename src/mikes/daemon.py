@@ -9,7 +9,8 @@ Threads, and what each owns:
 - ``mcl``: on every new scan, feeds the odometry increment and the scan (with the compass) to
   :class:`~mikes.mcl.Mcl`; the robot's pose is set from the estimate only when it is
   ``localized``. With ``daemon.localize_from: start_pose`` the robot may drive by odometry from
-  the configured start pose until the first fix; with ``global`` it waits for one.
+  the configured start pose until the first fix; with ``global`` it turns in place until the
+  first fix.
 - ``planner``: plans the current leg of the goal queue when it changes, when the follower asks,
   or when a temporary obstacle blocks the path.
 - ``control`` (follower + driver + safety): on every new scan, and every
@@ -476,7 +477,12 @@ class ControlThread(ModuleThread):
                 return
             # a loss shorter than lost_max_s while driving: carry on by odometry
         elif not d.trust_start_pose:
-            self._halt(now, "localizing", "waiting for localization")
+            # no pose to start from (global localization): turn in place, which is safe
+            # anywhere for a round robot and shows the localizer new views, until it is sure
+            if new_scan:
+                w = max(10, d.config.daemon.teleop_turn_dps // 2)
+                self._drive(now, Velocity(w, -w), scan, "localizing",
+                            "turning in place to localize")
             return
         # else: not localized yet, driving by odometry from the configured start pose
         if plan.planned_version != plan.version:
