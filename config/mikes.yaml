@@ -196,6 +196,8 @@ mcl:
   particles_max: 20000
   # fewest particles (KLD sampling lower bound)
   particles_min: 2000
+  # fewest particles while not localized (several hypotheses must survive)
+  particles_min_unlocalized: 10000
   # lidar beams used per update, spread evenly over valid beams
   beams: 60
   # compass heading of map-up (what the compass reads when the robot faces +y) [deg]
@@ -232,6 +234,10 @@ mcl:
   z_short: 0.1
   # an endpoint beyond a solid wall (outside the corridor, farther than 2 hit sigmas from any wall) is this times as likely as a random reading; 1 switches it off
   behind_wall_factor: 0.1
+  # time from a scan's last sample to its time stamp (de-skewing moving scans; 0 in the simulator, a few ms of USB latency on the robot) [s]
+  scan_latency_s: 0.0
+  # de-skew each scan with the odometry's motion during it
+  deskew: true
   # beams without a return (none, or beyond range_max) used per update as negative information, spread evenly; 0 switches it off
   no_return_beams: 20
   # points along a beam without a return that are checked: one beyond a solid wall means the beam should have hit that wall [mm]
@@ -257,9 +263,9 @@ mcl:
   # resample when the effective sample size falls below this fraction of N
   resample_ess_ratio: 0.5
   # after resampling each particle is jittered by this (standard deviation in x and y; × global_sigma_scale while not localized): copies spread even without motion [mm]
-  roughening_mm: 0.0
+  roughening_mm: 20.0
   # …and by this in heading (same scaling) [deg]
-  roughening_deg: 0.0
+  roughening_deg: 0.3
   # augmented MCL: inject random particles when the measurement likelihood drops (kidnapping)
   augmented: true
   # augmented MCL: smoothing of the long-term likelihood average
@@ -290,8 +296,10 @@ mcl:
   cluster_radius_deg: 30.0
   # localized when the strongest cluster holds at least this fraction of the weight
   localized_min_weight: 0.9
+  # the sharp (not global) sensor model is used once the strongest cluster holds localized_min_weight and its position spread is below this [mm]
+  fine_max_spread_mm: 300.0
   # …and its position spread (standard deviation) is below this [mm]
-  localized_max_spread_mm: 200.0
+  localized_max_spread_mm: 80.0
   # …and its heading spread is below this [deg]
   localized_max_spread_deg: 5.0
 
@@ -351,6 +359,8 @@ obstacles:
   check_ahead_mm: 4000.0
   # replans for a blocked path come at most this often [s]
   replan_interval_s: 1.0
+  # a way around temporary obstacles longer than the way through them by more than this is not taken: the robot waits for them to go (until no progress) [mm]
+  max_detour_mm: 10000.0
 
 # obstacle-avoiding driver
 driver:

@@ -87,3 +87,19 @@ def test_compass_mixture_is_robust():
                                     / math.sqrt(2 * math.pi))
     hs = c.sample(10000, 30.0, np.random.default_rng(1))
     assert abs(np.median(hs)) < math.radians(1)
+
+
+def test_deskew_moves_early_samples_back():
+    angles = np.array([0.0, 90.0, 359.0])
+    ranges = np.array([1000.0, 1000.0, 1000.0])
+    scan = Scan(1.0, angles, ranges, np.zeros(3, np.uint8), np.ones(3, bool))
+    p = MclParams(no_return_beams=0, scan_latency_s=0.0)
+    still = select_beams(scan, p, RobotParams())
+    moving = select_beams(scan, p, RobotParams(), motion=(100.0, 0.0, 0.0, 0.1))
+    # the 0° sample was taken a whole period (100 mm of travel) before the stamp
+    assert moving.forward_mm[0] == pytest.approx(still.forward_mm[0] - 100.0, abs=1e-3)
+    assert moving.forward_mm[1] == pytest.approx(still.forward_mm[1] - 75.0, abs=1e-3)
+    assert moving.forward_mm[2] == pytest.approx(still.forward_mm[2], abs=1.0)
+    # a turn: the early sample's direction is turned back by the turn made since
+    turning = select_beams(scan, p, RobotParams(), motion=(0.0, 0.0, 0.1, 0.1))
+    assert turning.angle_rad[0] == pytest.approx(-0.1, abs=1e-6)

@@ -311,6 +311,10 @@ class MclParams:
                                max=1000000)
     particles_min: int = param(2000, "fewest particles (KLD sampling lower bound)", min=10,
                                max=1000000)
+    particles_min_unlocalized: int = param(
+        10000, "fewest particles while not localized (several hypotheses must survive)",
+        min=10, max=1000000,
+    )
     beams: int = param(60, "lidar beams used per update, spread evenly over valid beams",
                        min=1, max=720)
     compass_map_azimuth_deg: float = param(
@@ -378,6 +382,12 @@ class MclParams:
         "from any wall) is this times as likely as a random reading; 1 switches it off", min=0,
         max=1,
     )
+    scan_latency_s: float = param(
+        0.0, "time from a scan's last sample to its time stamp (de-skewing moving scans; 0 in "
+        "the simulator, a few ms of USB latency on the robot)",
+        "s", min=0, max=1,
+    )
+    deskew: bool = param(True, "de-skew each scan with the odometry's motion during it")
     no_return_beams: int = param(
         20, "beams without a return (none, or beyond range_max) used per update as negative "
         "information, spread evenly; 0 switches it off", min=0, max=720,
@@ -421,11 +431,11 @@ class MclParams:
         max=1,
     )
     roughening_mm: float = param(
-        0.0, "after resampling each particle is jittered by this (standard deviation in x "
+        20.0, "after resampling each particle is jittered by this (standard deviation in x "
         "and y; × global_sigma_scale while not localized): copies spread even without motion",
         "mm", min=0, max=10000,
     )
-    roughening_deg: float = param(0.0, "…and by this in heading (same scaling)", "deg", min=0,
+    roughening_deg: float = param(0.3, "…and by this in heading (same scaling)", "deg", min=0,
                                   max=180)
     augmented: bool = param(True, "augmented MCL: inject random particles when the "
                             "measurement likelihood drops (kidnapping)")
@@ -464,8 +474,13 @@ class MclParams:
         0.9, "localized when the strongest cluster holds at least this fraction of the weight",
         min=0, max=1,
     )
+    fine_max_spread_mm: float = param(
+        300.0, "the sharp (not global) sensor model is used once the strongest cluster holds "
+        "localized_min_weight and its position spread is below this", "mm", min=1,
+        max=100000,
+    )
     localized_max_spread_mm: float = param(
-        200.0, "…and its position spread (standard deviation) is below this", "mm", min=1,
+        80.0, "…and its position spread (standard deviation) is below this", "mm", min=1,
         max=100000,
     )
     localized_max_spread_deg: float = param(5.0, "…and its heading spread is below this",
@@ -583,6 +598,11 @@ class ObstacleParams:
     )
     replan_interval_s: float = param(
         1.0, "replans for a blocked path come at most this often", "s", min=0, max=60
+    )
+    max_detour_mm: float = param(
+        10000.0, "a way around temporary obstacles longer than the way through them by more "
+        "than this is not taken: the robot waits for them to go (until no progress)", "mm",
+        min=0, max=1000000,
     )
 
 

@@ -28,7 +28,9 @@ import numpy as np
 from mikes.geometry import Pose, wrap_angle
 from mikes.odometry import Odometry, OdometryDelta
 
-STEP_S = 0.1
+#: One board loop: each step yields at most one status line and one scan, in time order, so
+#: the odometry is exactly at the scan's time when the scan is used.
+STEP_S = 0.02
 RIGHT_MM = 500.0
 RIGHT_DEG = 10.0
 

@@ -24,12 +24,12 @@ import numpy as np
 
 from mikes.geometry import Pose
 
-#: Default places (x mm, y mm, heading deg) on the bundled map.
-PLACES = ["10000,3000,90", "23000,40000,270", "3000,20000,0"]
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--places", nargs="*", default=PLACES, help="x,y,heading_deg places")
+    parser.add_argument("--places", nargs="*", default=None,
+                        help="x,y,heading_deg places (default: --random seeded corridor poses)")
+    parser.add_argument("--random", type=int, default=4,
+                        help="number of seeded random places when --places is not given")
     parser.add_argument("--pair", default="auto",
                         help='"x,y,h x,y,h": a place and its look-alike, or "auto" (search)')
     parser.add_argument("--iterations", type=int, default=30, help="updates per place")
@@ -43,32 +43,48 @@ def parse_place(text: str) -> Pose:
 
 
 def find_lookalike(bmap, config, rng: np.random.Generator, mcl_field,
-                   candidates: int = 300) -> tuple[Pose, Pose]:
-    """Two poses far apart whose simulated scans score nearly the same at each other."""
+                   candidates: int = 150) -> tuple[Pose, Pose]:
+    """A place and its look-alike: two poses more than 3 m apart whose simulated scans score
+    nearly the same at each other's pose under the likelihood field, while every other
+    candidate place scores clearly worse (a pair, not a whole family of look-alikes).
+
+    Candidates are seeded corridor poses at least 700 mm from walls, headings along the map
+    axes; each is scored against all candidates with its own scan.
+    """
+    from mikes.experiments.mcl_driving import start_pose
     from mikes.mcl import Mcl
     from mikes.sim.lockstep import LockstepSim
 
     mcl = Mcl(bmap, config.mcl, config.robot, rng, mcl_field)
-    headings = [0.0, math.pi / 2, math.pi, -math.pi / 2]
-    pts = bmap.sample_free(candidates, rng)
-    keep = bmap.distance.lookup(pts[:, 0], pts[:, 1]) > 700
-    pts = pts[keep][:60]
+    poses = []
+    for i in range(candidates):
+        p = start_pose(bmap, rng, 700.0)
+        poses.append(Pose(p.x_mm, p.y_mm, (i % 4) * math.pi / 2))
+    # Every corridor point on a 250 mm lattice is a possible look-alike.
+    gx, gy = np.meshgrid(np.arange(125.0, bmap.width_mm, 250.0),
+                         np.arange(125.0, bmap.height_mm, 250.0))
+    grid = np.column_stack([gx.ravel(), gy.ravel()])
+    grid = grid[bmap.contains(grid[:, 0], grid[:, 1])]
     best = None
-    for i, (x, y) in enumerate(pts):
-        h = headings[i % 4]
-        sim = LockstepSim(bmap, config, 1000 + i, Pose(x, y, h), through_codecs=False)
+    for i, pose in enumerate(poses):
+        sim = LockstepSim(bmap, config, 1000 + i, pose, through_codecs=False)
         _, scans = sim.advance(0.3)
         beams = mcl.beams(scans[-1])
-        cand = np.column_stack([pts[:, 0], pts[:, 1], np.full(len(pts), h)])
+        own = float(mcl.sensor.log_likelihood(pose.as_array()[None], beams, coarse=False)[0])
+        cand = np.column_stack([grid, np.full(len(grid), pose.heading_rad)])
         ll = mcl.sensor.log_likelihood(cand, beams, coarse=False)
-        own = ll[i]
-        far = np.hypot(pts[:, 0] - x, pts[:, 1] - y) > 3000
+        far = np.hypot(grid[:, 0] - pose.x_mm, grid[:, 1] - pose.y_mm) > 3000
         if not far.any():
             continue
         j = int(np.flatnonzero(far)[np.argmax(ll[far])])
-        gap = own - ll[j]
-        if best is None or gap < best[0]:
-            best = (gap, Pose(x, y, h), Pose(pts[j, 0], pts[j, 1], h))
+        rest = far & (np.hypot(grid[:, 0] - grid[j, 0], grid[:, 1] - grid[j, 1]) > 3000)
+        if not rest.any():
+            continue
+        twin_gap = own - ll[j]  # small: j looks like i
+        third_gap = ll[j] - float(ll[rest].max())  # large: nothing else does
+        score = third_gap - abs(twin_gap)
+        if best is None or score > best[0]:
+            best = (score, pose, Pose(float(grid[j, 0]), float(grid[j, 1]), pose.heading_rad))
     assert best is not None
     return best[1], best[2]
 
@@ -114,7 +130,11 @@ def run(args: argparse.Namespace, config) -> int:
         a, b = find_lookalike(bmap, config, rng, mcl_field)
     else:
         a, b = (parse_place(t) for t in args.pair.split())
-    jobs = [(parse_place(t), None) for t in args.places] + [(a, b), (b, a)]
+    from mikes.experiments.mcl_driving import start_pose
+
+    places = ([parse_place(t) for t in args.places] if args.places is not None
+              else [start_pose(bmap, rng, 700.0) for _ in range(args.random)])
+    jobs = [(p, None) for p in places] + [(a, b), (b, a)]
     results = []
     for k, (pose, other) in enumerate(jobs):
         print(f"\r6.1.3: place {k + 1}/{len(jobs)}", file=sys.stderr, end="", flush=True)

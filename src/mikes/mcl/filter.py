@@ -130,7 +130,10 @@ class Mcl:
         self._needs_update = True
         self._last_compass: float | None = None
         self._localized = False
+        self._fine = False
         self._estimate: Estimate | None = None
+        self._last_scan_t: float | None = None
+        self._since_scan = OdometryDelta()
 
     # ---------------------------------------------------------------- initialisation
     def _random_particles(self, n: int, compass_deg: float | None) -> np.ndarray:
@@ -146,6 +149,7 @@ class Mcl:
         self.w_slow = self.w_fast = 0.0
         self._needs_update = True
         self._localized = False
+        self._fine = False
         self._estimate = None
 
     def init_global(self, compass_deg: float | None = None, n: int | None = None) -> None:
@@ -174,6 +178,7 @@ class Mcl:
     # ---------------------------------------------------------------- filter steps
     def predict(self, delta: OdometryDelta) -> None:
         """Move the particles by an odometry increment (robot frame) with motion noise."""
+        self._since_scan = self._since_scan.then(delta)
         if self.particles.shape[0] == 0:
             return
         self.motion.sample(self.particles, delta, self.rng)
@@ -182,9 +187,20 @@ class Mcl:
         self._since_update_rad += abs(delta.turn_rad)
 
     def beams(self, scan: Scan) -> Beams:
-        """The beams of ``scan`` an update would use."""
+        """The beams of ``scan`` an update would use (de-skewed with the odometry's motion
+        since the previous scan, when ``deskew`` and a previous scan exist)."""
+        motion = None
+        if self.params.deskew and self._last_scan_t is not None:
+            period = scan.t_s - self._last_scan_t
+            if 0.0 < period < 1.0:
+                d = self._since_scan
+                motion = (d.forward_mm, d.right_mm, d.turn_rad, period)
         return select_beams(scan, self.params, self.robot,
-                            include_max=self.params.sensor_model == "beam")
+                            include_max=self.params.sensor_model == "beam", motion=motion)
+
+    def _scan_seen(self, scan: Scan) -> None:
+        self._last_scan_t = scan.t_s
+        self._since_scan = OdometryDelta()
 
     def update(self, scan: Scan, compass_deg: float | None = None, force: bool = False) -> bool:
         """Weigh the particles by ``scan`` (and the compass), resample when the ESS drops.
@@ -199,14 +215,16 @@ class Mcl:
         moved = (self._since_update_mm >= p.update_min_travel_mm
                  or math.degrees(self._since_update_rad) >= p.update_min_turn_deg)
         if not (force or moved or self._needs_update):
+            self._scan_seen(scan)
             return False
         self._needs_update = False
         self._since_update_mm = self._since_update_rad = 0.0
         self.t_s = scan.t_s
         self._last_compass = compass_deg
         beams = self.beams(scan)
+        self._scan_seen(scan)
         if isinstance(self.sensor, LikelihoodFieldModel):
-            self.sensor.coarse = not self._localized
+            self.sensor.coarse = not self._fine
         ll_scan = self.sensor.log_likelihood(self.particles, beams)
         inside = self.corridor.contains(self.particles[:, 0], self.particles[:, 1])
         ll = p.likelihood_exponent * ll_scan
@@ -237,7 +255,10 @@ class Mcl:
         if should_resample(self.weights, p.resample_ess_ratio):
             self.resample()
         self._estimate = None
-        self._localized = self.estimate().localized
+        est = self.estimate()
+        self._localized = est.localized
+        self._fine = (est.weight >= p.localized_min_weight
+                      and est.spread_mm <= p.fine_max_spread_mm)
         return True
 
     def injection_probability(self) -> float:
@@ -251,11 +272,12 @@ class Mcl:
         p = self.params
         stream_idx = systematic(self.weights, p.particles_max, self.rng)
         stream = self.particles[self.rng.permutation(stream_idx)]
-        n = kld_count(stream, p)
+        n = kld_count(stream, p, p.particles_min if self._localized
+                      else max(p.particles_min, p.particles_min_unlocalized))
         new = self.particles[systematic(self.weights, n, self.rng)]
         # Roughening (the thesis's "noise every new hypothesis"): copies of one particle spread
         # out, so the filter can refine even while the robot stands still.
-        scale = 1.0 if self._localized else p.global_sigma_scale
+        scale = 1.0 if self._fine else p.global_sigma_scale
         if p.roughening_mm > 0 or p.roughening_deg > 0:
             jitter = self.rng.standard_normal((n, 3))
             new[:, 0] += scale * p.roughening_mm * jitter[:, 0]

@@ -35,13 +35,13 @@ def bin_ids(particles: np.ndarray, params: MclParams) -> np.ndarray:
     return (bx * 1_000_003 + by) * nb + bh
 
 
-def kld_count(stream: np.ndarray, params: MclParams) -> int:
+def kld_count(stream: np.ndarray, params: MclParams, minimum: int | None = None) -> int:
     """How many of the candidate draws ``stream`` (M, 3) (in draw order) the KLD test keeps.
 
-    The result lies in [particles_min, min(particles_max, M)].
+    The result lies in [minimum (default particles_min), min(particles_max, M)].
     """
     m = stream.shape[0]
-    lo = min(params.particles_min, m)
+    lo = min(params.particles_min if minimum is None else minimum, m)
     ids = bin_ids(stream, params)
     _, first = np.unique(ids, return_index=True)
     new_bin = np.zeros(m, dtype=np.int64)

@@ -77,50 +77,70 @@ def in_sector(angles_deg: np.ndarray, sector_deg: list[float] | tuple[float, flo
 
 
 def select_beams(scan: Scan, params: MclParams, robot: RobotParams,
-                 include_max: bool = False) -> Beams:
+                 include_max: bool = False,
+                 motion: tuple[float, float, float, float] | None = None) -> Beams:
     """Drop invalid, too short, rear-sector (and, unless asked, max-range) readings, then keep
-    ``params.beams`` of the rest spread evenly over them."""
+    ``params.beams`` of the rest spread evenly over them.
+
+    ``motion`` = ``(forward_mm, right_mm, turn_rad, period_s)``: the robot's motion over the
+    last scan period (odometry). With it every beam is de-skewed into the robot's frame at the
+    scan's time stamp: a sample at angle ``a`` was taken ``scan_latency_s + (1 − a/360)·period``
+    before the stamp (the lidar turns clockwise from 0°), when the robot was that fraction of
+    the motion behind (constant-velocity, small-motion approximation).
+    """
     angles = np.asarray(scan.angles_deg, dtype=np.float64)
     ranges = np.asarray(scan.ranges_mm, dtype=np.float64)
-    ok = np.isfinite(ranges) & (ranges > 0) & (ranges >= params.range_min_mm)
+    valid = np.isfinite(ranges) & (ranges > 0)
     if len(scan.valid) == len(ranges):
-        ok &= np.asarray(scan.valid, dtype=bool)
+        valid &= np.asarray(scan.valid, dtype=bool)
+    front = np.ones(len(ranges), dtype=bool)
     sector = robot.lidar_rear_sector_deg
     if sector and len(sector) == 2 and sector[0] != sector[1]:
-        ok &= ~in_sector(angles, sector)
-    is_max = ranges >= params.range_max_mm
+        front = ~in_sector(angles, sector)
+    is_max = valid & (ranges >= params.range_max_mm)
+    ok = valid & front & (ranges >= params.range_min_mm)
     if not include_max:
         ok &= ~is_max
     idx = np.flatnonzero(ok)
     if idx.size > params.beams:
         idx = idx[(np.arange(params.beams) * idx.size) // params.beams]
     # Beams with no return (or beyond the range): the world is open along them.
-    open_ = ~ok & ~(ranges > 0) | (is_max & ~include_max)
-    if len(scan.valid) == len(ranges):
-        open_ |= ~np.asarray(scan.valid, dtype=bool)
-    if sector and len(sector) == 2 and sector[0] != sector[1]:
-        open_ &= ~in_sector(angles, sector)
+    open_ = front & (~valid | (is_max & (not include_max)))
     open_idx = np.flatnonzero(open_)
     nr = params.no_return_beams
     if open_idx.size > nr:
         open_idx = open_idx[(np.arange(nr) * open_idx.size) // nr]
-    probes = np.asarray(params.no_return_probes_mm, dtype=np.float64)
-    ob = np.radians(angles[open_idx])[:, None]
-    pf = (robot.lidar_offset_mm + probes[None, :] * np.cos(ob)).ravel().astype(np.float32)
-    pr = (probes[None, :] * np.sin(ob)).ravel().astype(np.float32)
-    b = np.radians(angles[idx])
-    r = np.minimum(ranges[idx], params.range_max_mm)
     off = robot.lidar_offset_mm
+
+    def skew(sel: np.ndarray):
+        """Per selected sample: robot-frame (forward, right, turn) at its time vs the stamp."""
+        if motion is None:
+            z = np.zeros(len(sel))
+            return z, z, z
+        fwd, right, turn, period = motion
+        period = max(period, 1e-3)
+        frac = np.mod(angles[sel], 360.0) / 360.0
+        k = -(params.scan_latency_s + (1.0 - frac) * period) / period
+        return k * fwd, k * right, k * turn
+
+    probes = np.asarray(params.no_return_probes_mm, dtype=np.float64)
+    sf, sr, st = skew(open_idx)
+    ob = (np.radians(angles[open_idx]) + st)[:, None]
+    pf = (sf[:, None] + off * np.cos(st)[:, None] + probes[None, :] * np.cos(ob))
+    pr = (sr[:, None] + off * np.sin(st)[:, None] + probes[None, :] * np.sin(ob))
+    sf, sr, st = skew(idx)
+    b = np.radians(angles[idx]) + st
+    r = np.minimum(ranges[idx], params.range_max_mm)
     return Beams(
-        forward_mm=(off + r * np.cos(b)).astype(np.float32),
-        right_mm=(r * np.sin(b)).astype(np.float32),
+        forward_mm=(sf + off * np.cos(st) + r * np.cos(b)).astype(np.float32),
+        right_mm=(sr + off * np.sin(st) + r * np.sin(b)).astype(np.float32),
         angle_rad=b.astype(np.float32),
         range_mm=r.astype(np.float32),
         is_max=is_max[idx],
         lidar_offset_mm=off,
         t_s=float(scan.t_s),
-        probe_forward_mm=pf,
-        probe_right_mm=pr,
+        probe_forward_mm=pf.ravel().astype(np.float32),
+        probe_right_mm=pr.ravel().astype(np.float32),
     )
 
 
