@@ -253,16 +253,26 @@ class Navigator:
         return self.follower.path
 
     def _replan(self, pose: Pose, t_s: float, why: str, count: bool) -> bool:
+        """A new path from ``pose`` to the current stop. Around the temporary obstacles when
+        that is at most ``ObstacleParams.max_detour_mm`` longer than the way through them (or
+        after no progress: waiting did not help); otherwise through them — the driver stops
+        before the obstacle and the robot waits for it to go (a person walking by)."""
         goal = self.goals[self.leg]
-        blocked = self.obstacles.blocked(t_s)
+        here = (pose.x_mm, pose.y_mm)
         try:
-            path = self.planner.plan((pose.x_mm, pose.y_mm), goal, blocked)
+            path = self.planner.plan(here, goal)  # mapped walls only
         except PlanError as exc:
-            try:  # the temporary obstacles may close the way for now: plan through them
-                path = self.planner.plan((pose.x_mm, pose.y_mm), goal)
+            self.state, self.reason = FollowState.FAILED, str(exc)
+            return False
+        blocked = self.obstacles.blocked(t_s)
+        if blocked.any():
+            try:
+                around = self.planner.plan(here, goal, blocked)
             except PlanError:
-                self.state, self.reason = FollowState.FAILED, str(exc)
-                return False
+                around = None
+            if around is not None and (why == "no progress" or around.cost <= path.cost
+                                       + self.obstacles.p.max_detour_mm):
+                path = around
         self.replans += 1
         key = why.split(" ", 1)[0] if why[:1].isdigit() else why
         key = "off the path" if why.endswith("off the path") else key

@@ -9,7 +9,9 @@ obstacles, on the pose the robot believes:
 
 - ``odometry``: the start pose integrated with wheel odometry only;
 - ``mcl``: the same, but whenever the localizer (started around the known start pose) reports
-  ``localized`` after an update, the pose is set from its estimate.
+  ``localized`` after an update, the pose is set from its estimate — an estimate more than
+  ``--jump-mm`` from the believed pose only after ``--jump-confirm`` consistent updates
+  (:class:`JumpGate`; ``--jump-mm 0`` takes every localized estimate).
 
 Recorded per run: success (the navigator reports arrival and the true pose is within 30 cm of the
 goal point), wall contacts (and contacts with boxes / people), simulated time, driven length
@@ -52,6 +54,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--min-distance-mm", type=float, default=5000.0,
                         help="the goal door is at least this far (straight line) from the start")
     parser.add_argument("--jobs", type=int, default=1, help="parallel worker processes")
+    parser.add_argument("--jump-mm", type=float, default=1000.0,
+                        help="an MCL pose this far from the believed one is taken only after "
+                        "--jump-confirm consistent updates (0: always taken)")
+    parser.add_argument("--jump-confirm", type=int, default=10,
+                        help="consistent localized updates needed to accept a jump")
     parser.add_argument("--map", help="map file (default: the config's map.path)")
     parser.add_argument("--through-codecs", action="store_true",
                         help="send every record through the wire codecs (slower)")
@@ -81,6 +88,33 @@ class Delivery:
     belief_error_mm_final: float = math.nan
     png: str | None = None
     extra: dict = field(default_factory=dict)
+
+
+class JumpGate:
+    """Takes an MCL pose more than ``jump_mm`` from the believed one only once the filter has
+    stayed there (each estimate within ``jump_mm`` of the previous) for ``confirm`` updates in a
+    row: a single wrong "localized" report does not throw the robot across the building."""
+
+    def __init__(self, jump_mm: float, confirm: int) -> None:
+        self.jump_mm, self.confirm = jump_mm, confirm
+        self._run = 0
+        self._last: Pose | None = None
+
+    def accept(self, est: Pose, belief: Pose) -> bool:
+        if self.jump_mm <= 0 or math.hypot(est.x_mm - belief.x_mm,
+                                           est.y_mm - belief.y_mm) <= self.jump_mm:
+            self._run, self._last = 0, None
+            return True
+        if self._last is not None and math.hypot(est.x_mm - self._last.x_mm,
+                                                 est.y_mm - self._last.y_mm) <= self.jump_mm:
+            self._run += 1
+        else:
+            self._run = 1
+        self._last = est
+        if self._run >= self.confirm:
+            self._run, self._last = 0, None
+            return True
+        return False
 
 
 def _setup(bmap, seed: int, with_obstacles: bool, args):
@@ -144,6 +178,7 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
     scan = None
     mcl_delta = OdometryDelta()
     updates = localized = 0
+    gate = JumpGate(args.jump_mm, args.jump_confirm)
     status = None
     while sim.t_s < args.max_time_s:
         statuses, scans = sim.advance(STEP_S)
@@ -162,7 +197,10 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
                     est = mcl.estimate()
                     if est.localized:
                         localized += 1
-                        belief = est.pose
+                        if gate.accept(est.pose, belief):
+                            belief = est.pose
+                        else:
+                            res.extra["jumps_rejected"] = res.extra.get("jumps_rejected", 0) + 1
         true = sim.true_pose
         res.driven_mm += math.hypot(true.x_mm - last_true.x_mm, true.y_mm - last_true.y_mm)
         last_true = true
@@ -287,7 +325,8 @@ def run(args: argparse.Namespace, config) -> int:
     out.mkdir(parents=True, exist_ok=True)
     locs = ["odometry", "mcl"] if args.localization == "both" else [args.localization]
     obsts = [False, True] if args.obstacles == "both" else [args.obstacles == "with"]
-    keep = ("boxes", "people", "max_time_s", "min_distance_mm", "through_codecs", "pictures")
+    keep = ("boxes", "people", "max_time_s", "min_distance_mm", "through_codecs", "pictures",
+            "jump_mm", "jump_confirm")
     plain = argparse.Namespace(**{k: getattr(args, k) for k in keep})  # picklable for workers
     jobs = [(config, map_path, args.seed + i, loc, obst, plain, out)
             for loc in locs for obst in obsts for i in range(args.runs)]
