@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import serial
 
-from mikes.io.serial_port import PORT_ERRORS, Backoff, ByteTee, LinkCounters, open_port
+from mikes.io.serial_port import PORT_ERRORS, Backoff, ByteTee, LinkThread, open_port
 from mikes.params import BaseLinkParams
 from mikes.records import BaseCommand, BaseStatus, PauseStatus, ResetCounters, ResumeStatus
 
@@ -175,7 +175,7 @@ class CounterTracker:
         return out, event
 
 
-class BaseLink:
+class BaseLink(LinkThread):
     """Thread owning the base board's port: status lines in, commands out.
 
     Parameters
@@ -188,9 +188,12 @@ class BaseLink:
         Called with every :class:`CounterDiscontinuity`.
     tee:
         Gets a copy of every byte read and written (``mikes record``).
+
+    ``close()`` stops the thread and closes the port (the board keeps its last command).
     """
 
     device_name = "base"
+    close_timeout_s = 2.0
 
     def __init__(
         self,
@@ -200,66 +203,32 @@ class BaseLink:
         on_discontinuity: Callable[[CounterDiscontinuity], None] | None = None,
         tee: ByteTee | None = None,
     ) -> None:
-        self.params = params
+        super().__init__(params, tee)
+        self.params: BaseLinkParams = params
         self.on_status = on_status
         self.on_discontinuity = on_discontinuity
-        self.tee = tee
-        self._lock = threading.Lock()
         self._write_lock = threading.Lock()
-        self._changed = threading.Condition(self._lock)
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._port = None
-        self._connected = False
         self._last_status: BaseStatus | None = None
         self._last_raw: BaseStatus | None = None
         self._last_rx_t: float | None = None
         self._status_count = 0
         self._malformed_total = 0
         self._decoder = None
-        self._io = LinkCounters()
         self._commands_sent = 0
         self._commands_dropped = 0
         self._tracker = CounterTracker(params.max_ticks_per_s)
         self._discontinuities: collections.deque[CounterDiscontinuity] = collections.deque(
             maxlen=100
         )
-        self._last_error: str | None = None
         self._paused = False  # we sent @- (silence is expected)
 
-    # -- lifecycle -----------------------------------------------------------------------------
-    def start(self) -> BaseLink:
-        """Start the link thread (idempotent); returns self."""
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name="base-link", daemon=True)
-            self._thread.start()
-        return self
-
-    def close(self, timeout_s: float = 2.0) -> None:
-        """Stop the thread and close the port (the board keeps its last command)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout_s)
-
-    def __enter__(self) -> BaseLink:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     # -- state -----------------------------------------------------------------------------------
-    @property
-    def connected(self) -> bool:
-        """True while the port is open."""
-        return self._connected
-
     @property
     def stale(self) -> bool:
         """No status line for ``stale_after_ms`` (or not connected)."""
         with self._lock:
-            if not self._connected or self._last_rx_t is None:
-                return True
-            return time.monotonic() - self._last_rx_t > self.params.stale_after_ms / 1000.0
+            return not self._connected or self._is_stale(self._last_rx_t)
 
     @property
     def last_status(self) -> BaseStatus | None:
@@ -272,11 +241,6 @@ class BaseLink:
         """The newest status exactly as the board sent it."""
         with self._lock:
             return self._last_raw
-
-    @property
-    def last_error(self) -> str | None:
-        """Text of the latest port error (None if none yet)."""
-        return self._last_error
 
     @property
     def discontinuities(self) -> list[CounterDiscontinuity]:
@@ -304,14 +268,12 @@ class BaseLink:
     def wait_status(self, timeout_s: float, after_t_s: float | None = None) -> BaseStatus | None:
         """Block until a status received after ``after_t_s`` (default: now) arrives, or None."""
         after = time.monotonic() if after_t_s is None else after_t_s
-        deadline = time.monotonic() + timeout_s
-        with self._changed:
-            while self._last_status is None or self._last_status.t_s <= after:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                self._changed.wait(left)
-            return self._last_status
+
+        def newer() -> BaseStatus | None:
+            status = self._last_status
+            return status if status is not None and status.t_s > after else None
+
+        return self._wait_for(newer, timeout_s)
 
     # -- commands --------------------------------------------------------------------------------
     def send(self, cmd: BaseCommand) -> bool:
@@ -349,68 +311,33 @@ class BaseLink:
         self._tee("tx", data, now)
         return True
 
-    # -- thread ----------------------------------------------------------------------------------
-    def _tee(self, direction: str, data: bytes, t_s: float) -> None:
-        if self.tee is not None:
-            try:
-                self.tee.record(self.device_name, direction, data, t_s)
-            except Exception:  # noqa: BLE001 - a recorder problem must not stop the link
-                log.exception("base: recorder failed; recording stopped")
-                self.tee = None
+    # -- connection (the loop around it is LinkThread's) ---------------------------------------
+    def _open(self, device: str):
+        port = open_port(device, self.params.baud, timeout_s=0.02)
+        port.reset_input_buffer()
+        return port
 
-    def _run(self) -> None:
+    @contextlib.contextmanager
+    def _locked(self):
+        # the write lock too: send() never writes to a port being attached or detached
+        with self._write_lock, self._lock:
+            yield
+
+    def _attach(self, port) -> None:
         from mikes.protocol.base import BaseDecoder
 
-        backoff = Backoff(self.params.reconnect_min_s, self.params.reconnect_max_s)
-        device = self.params.device
-        while not self._stop.is_set():
-            try:
-                port = open_port(device, self.params.baud, timeout_s=0.02)
-            except PORT_ERRORS as exc:
-                self._note_error(f"open {device}: {exc}", first_only=True)
-                if backoff.wait(self._stop, device):
-                    break
-                continue
-            port.reset_input_buffer()
-            decoder = BaseDecoder(self.params.firmware)
-            with self._write_lock, self._lock:
-                self._port = port
-                self._connected = True
-                self._decoder = decoder
-                self._io.connects += 1
-            self._tee("event", f"open {device} {self.params.baud}".encode(), time.monotonic())
-            log.info("base: connected to %s (%s, fd %s)", device, os.path.realpath(device), port.fd)
-            reason = "closed"
-            try:
-                reason = self._read_loop(port, decoder, backoff)
-            except PORT_ERRORS as exc:
-                reason = f"error: {exc}"
-                self._note_error(f"{device}: {exc}")
-            except Exception as exc:  # noqa: BLE001 - never raise out of the thread
-                reason = f"bug: {exc!r}"
-                log.exception("base: unexpected error in the link thread")
-            with self._write_lock, self._lock:
-                self._port = None
-                self._connected = False
-                self._malformed_total += decoder.malformed
-                self._decoder = None
-                self._io.disconnects += 1
-                self._changed.notify_all()
-            with contextlib.suppress(*PORT_ERRORS):
-                port.close()
-            self._tee("event", f"close {reason}".encode(), time.monotonic())
-            if self._stop.is_set():
-                break
-            log.warning("base: disconnected (%s); reconnecting", reason)
-            if backoff.wait(self._stop, device):
-                break
+        self._port = port
+        self._decoder = BaseDecoder(self.params.firmware)
 
-    def _note_error(self, text: str, first_only: bool = False) -> None:
-        with self._lock:
-            self._io.errors += 1
-        if not first_only or self._last_error != text:
-            log.warning("base: %s", text)
-        self._last_error = text
+    def _detach(self, port) -> None:
+        self._port = None
+        self._malformed_total += self._decoder.malformed
+        self._decoder = None
+
+    def _serve(self, port, backoff: Backoff) -> str:
+        device = self.params.device
+        log.info("base: connected to %s (%s, fd %s)", device, os.path.realpath(device), port.fd)
+        return self._read_loop(port, self._decoder, backoff)
 
     def _read_loop(self, port, decoder, backoff: Backoff) -> str:
         fresh = True  # the next status is the first of this connection
@@ -453,11 +380,3 @@ class BaseLink:
             for status in published:
                 self._call(self.on_status, status)
         return "closed"
-
-    def _call(self, fn, arg) -> None:
-        if fn is None:
-            return
-        try:
-            fn(arg)
-        except Exception:  # noqa: BLE001 - a consumer's bug must not kill the link
-            log.exception("base: callback failed")

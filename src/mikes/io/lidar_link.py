@@ -23,13 +23,11 @@ going on, ``stale`` is true when no scan came for ``stale_after_ms``.
 from __future__ import annotations
 
 import collections
-import contextlib
 import logging
-import threading
 import time
 from collections.abc import Callable
 
-from mikes.io.serial_port import PORT_ERRORS, Backoff, ByteTee, LinkCounters, open_port
+from mikes.io.serial_port import PORT_ERRORS, Backoff, ByteTee, LinkThread, open_port
 from mikes.params import LidarLinkParams
 from mikes.records import LidarHealth, LidarInfo, Scan
 
@@ -40,7 +38,7 @@ class BringupError(Exception):
     """A bring-up step failed (no answer, bad health): reconnect with back-off."""
 
 
-class LidarLink:
+class LidarLink(LinkThread):
     """Thread owning the lidar's port: bring-up, scans in, orderly shutdown.
 
     Parameters
@@ -51,9 +49,13 @@ class LidarLink:
         Called from the link thread with every complete :class:`Scan`; keep it short.
     tee:
         Gets a copy of every byte read and written (``mikes record``).
+
+    ``close()`` is an orderly shutdown: STOP, ~200 ms, PWM 0, close the port; then the thread
+    ends.
     """
 
     device_name = "lidar"
+    close_timeout_s = 3.0
 
     def __init__(
         self,
@@ -62,15 +64,10 @@ class LidarLink:
         *,
         tee: ByteTee | None = None,
     ) -> None:
-        self.params = params
+        super().__init__(params, tee)
+        self.params: LidarLinkParams = params
         self.on_scan = on_scan
-        self.tee = tee
-        self._lock = threading.Lock()
-        self._changed = threading.Condition(self._lock)
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._state = "stopped"
-        self._connected = False
         self._last_scan: Scan | None = None
         self._last_scan_t: float | None = None
         self._info: LidarInfo | None = None
@@ -78,32 +75,9 @@ class LidarLink:
         self._baud: int | None = None
         self._scan_mode: str | None = None
         self._pwm_supported: bool | None = None
-        self._last_error: str | None = None
-        self._io = LinkCounters()
         self._scans = 0
         self._decoder_totals: collections.Counter[str] = collections.Counter()
         self._decoder = None
-
-    # -- lifecycle -----------------------------------------------------------------------------
-    def start(self) -> LidarLink:
-        """Start the link thread (idempotent); returns self."""
-        if self._thread is None:
-            self._stop.clear()
-            self._thread = threading.Thread(target=self._run, name="lidar-link", daemon=True)
-            self._thread.start()
-        return self
-
-    def close(self, timeout_s: float = 3.0) -> None:
-        """Orderly shutdown: STOP, ~200 ms, PWM 0, close the port; then the thread ends."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout_s)
-
-    def __enter__(self) -> LidarLink:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # -- state -----------------------------------------------------------------------------------
     @property
@@ -112,17 +86,10 @@ class LidarLink:
         return self._state
 
     @property
-    def connected(self) -> bool:
-        """True while the port is open."""
-        return self._connected
-
-    @property
     def stale(self) -> bool:
         """No complete scan for ``stale_after_ms`` (or not scanning)."""
         with self._lock:
-            if self._state != "scanning" or self._last_scan_t is None:
-                return True
-            return time.monotonic() - self._last_scan_t > self.params.stale_after_ms / 1000.0
+            return self._state != "scanning" or self._is_stale(self._last_scan_t)
 
     @property
     def last_scan(self) -> Scan | None:
@@ -151,11 +118,6 @@ class LidarLink:
         return self._scan_mode
 
     @property
-    def last_error(self) -> str | None:
-        """Text of the latest failure (None if none yet)."""
-        return self._last_error
-
-    @property
     def counters(self) -> dict[str, int]:
         """scans, bytes, (dis)connects, errors, and the decoder's counters (summed)."""
         with self._lock:
@@ -170,84 +132,38 @@ class LidarLink:
     def wait_scan(self, timeout_s: float, after_t_s: float | None = None) -> Scan | None:
         """Block until a scan received after ``after_t_s`` (default: now) arrives, or None."""
         after = time.monotonic() if after_t_s is None else after_t_s
-        deadline = time.monotonic() + timeout_s
-        with self._changed:
-            while self._last_scan is None or self._last_scan_t <= after:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                self._changed.wait(left)
-            return self._last_scan
 
-    # -- thread ----------------------------------------------------------------------------------
-    def _tee(self, direction: str, data: bytes) -> None:
-        if self.tee is not None:
-            try:
-                self.tee.record(self.device_name, direction, data, time.monotonic())
-            except Exception:  # noqa: BLE001 - a recorder problem must not stop the link
-                log.exception("lidar: recorder failed; recording stopped")
-                self.tee = None
+        def newer() -> Scan | None:
+            t = self._last_scan_t
+            return self._last_scan if t is not None and t > after else None
 
+        return self._wait_for(newer, timeout_s)
+
+    # -- connection (the loop around it is LinkThread's) ---------------------------------------
     def _set_state(self, state: str) -> None:
         with self._lock:
             self._state = state
             self._changed.notify_all()
 
-    def _run(self) -> None:
-        backoff = Backoff(self.params.reconnect_min_s, self.params.reconnect_max_s)
-        device = self.params.device
-        while not self._stop.is_set():
-            self._set_state("connecting")
-            try:
-                port = open_port(device, self.params.bauds[0], timeout_s=0.02, dtr=False)
-            except PORT_ERRORS as exc:
-                self._note_error(f"open {device}: {exc}", repeat=False)
-                self._set_state("backoff")
-                if backoff.wait(self._stop, device):
-                    break
-                continue
-            with self._lock:
-                self._connected = True
-                self._io.connects += 1
-            self._tee("event", f"open {device} {self.params.bauds[0]}".encode())
-            reason = "closed"
-            session = _Session(self, port)
-            try:
-                session.run(backoff)
-            except BringupError as exc:
-                reason = f"bring-up: {exc}"
-                self._note_error(str(exc))
-            except PORT_ERRORS as exc:
-                reason = f"error: {exc}"
-                self._note_error(f"{device}: {exc}")
-            except Exception as exc:  # noqa: BLE001 - never raise out of the thread
-                reason = f"bug: {exc!r}"
-                log.exception("lidar: unexpected error in the link thread")
+    def _open(self, device: str):
+        return open_port(device, self.params.bauds[0], timeout_s=0.02, dtr=False)
+
+    def _serve(self, port, backoff: Backoff) -> str:
+        session = _Session(self, port)
+        try:
+            session.run(backoff)
+        except BringupError as exc:
+            self._note_error(str(exc))
+            return f"bring-up: {exc}"
+        finally:
             if self._stop.is_set():
                 session.shutdown()
-            with contextlib.suppress(*PORT_ERRORS):
-                port.close()
-            with self._lock:
-                self._connected = False
-                self._io.disconnects += 1
-                if self._decoder is not None:
-                    self._decoder_totals.update(_decoder_counters(self._decoder))
-                    self._decoder = None
-            self._tee("event", f"close {reason}".encode())
-            if self._stop.is_set():
-                break
-            log.warning("lidar: disconnected (%s); reconnecting", reason)
-            self._set_state("backoff")
-            if backoff.wait(self._stop, device):
-                break
-        self._set_state("stopped")
+        return "closed"
 
-    def _note_error(self, text: str, repeat: bool = True) -> None:
-        with self._lock:
-            self._io.errors += 1
-        if repeat or self._last_error != text:
-            log.warning("lidar: %s", text)
-        self._last_error = text
+    def _detach(self, port) -> None:
+        if self._decoder is not None:
+            self._decoder_totals.update(_decoder_counters(self._decoder))
+            self._decoder = None
 
     def _publish(self, scan: Scan) -> None:
         with self._lock:
@@ -255,11 +171,7 @@ class LidarLink:
             self._last_scan_t = time.monotonic()
             self._scans += 1
             self._changed.notify_all()
-        if self.on_scan is not None:
-            try:
-                self.on_scan(scan)
-            except Exception:  # noqa: BLE001 - a consumer's bug must not kill the link
-                log.exception("lidar: on_scan callback failed")
+        self._call(self.on_scan, scan, "on_scan callback")
 
 
 def _decoder_counters(decoder) -> dict[str, int]:

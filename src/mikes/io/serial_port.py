@@ -9,6 +9,7 @@ at once when the device node reappears (a re-plug), so recovery is not held up b
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import threading
@@ -119,3 +120,175 @@ class LinkCounters:
     def as_dict(self) -> dict[str, int]:
         """A copy of every counter."""
         return dict(vars(self))
+
+
+class LinkThread:
+    """The thread lifecycle both links share: start/close, connect, back off, reconnect.
+
+    A subclass names its device (``device_name``, also the log prefix and the tee's device) and
+    fills in the connection: :meth:`_open` (open the port), :meth:`_attach` / :meth:`_detach`
+    (its own state when a connection begins and ends; called holding :meth:`_locked`) and
+    :meth:`_serve` (talk to the device until close() or a failure; returns why it ended).
+    Everything else lives here: the thread, the open/serve/close/back-off loop (a failure never
+    leaves the thread), ``connected``, ``last_error``, the byte counters, and the tee.
+
+    ``params`` needs ``device``, ``stale_after_ms``, ``reconnect_min_s`` and ``reconnect_max_s``.
+    """
+
+    device_name = "link"
+    #: how long ``close()`` waits for the thread by default
+    close_timeout_s = 2.0
+
+    def __init__(self, params, tee: ByteTee | None = None) -> None:
+        self.params = params
+        self.tee = tee
+        self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._connected = False
+        self._last_error: str | None = None
+        self._io = LinkCounters()
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    def start(self):
+        """Start the link thread (idempotent); returns self."""
+        if self._thread is None:
+            self._stop.clear()
+            self._thread = threading.Thread(
+                target=self._run, name=f"{self.device_name}-link", daemon=True
+            )
+            self._thread.start()
+        return self
+
+    def close(self, timeout_s: float | None = None) -> None:
+        """Stop the thread (it ends the connection in order) and wait for it."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(self.close_timeout_s if timeout_s is None else timeout_s)
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- state -----------------------------------------------------------------------------------
+    @property
+    def connected(self) -> bool:
+        """True while the port is open."""
+        return self._connected
+
+    @property
+    def last_error(self) -> str | None:
+        """Text of the latest failure (None if none yet)."""
+        return self._last_error
+
+    def _is_stale(self, t_s: float | None) -> bool:
+        """``t_s`` (a ``time.monotonic()`` stamp) is None or more than ``stale_after_ms`` ago."""
+        return t_s is None or time.monotonic() - t_s > self.params.stale_after_ms / 1000.0
+
+    def _wait_for(self, ready, timeout_s: float):
+        """Block until ``ready()`` (called holding the lock) returns non-None; None on timeout."""
+        deadline = time.monotonic() + timeout_s
+        with self._changed:
+            while (value := ready()) is None:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._changed.wait(left)
+            return value
+
+    # -- subclass hooks ------------------------------------------------------------------------
+    def _open(self, device: str) -> serial.Serial:
+        """Open and prepare the port (raise one of ``PORT_ERRORS`` when it cannot be)."""
+        raise NotImplementedError
+
+    def _locked(self):
+        """The lock(s) held around :meth:`_attach` / :meth:`_detach`."""
+        return self._lock
+
+    def _attach(self, port: serial.Serial) -> None:
+        """A connection begins on ``port`` (holding :meth:`_locked`)."""
+
+    def _serve(self, port: serial.Serial, backoff: Backoff) -> str:
+        """Talk to the device until close() or a failure; returns why it ended."""
+        raise NotImplementedError
+
+    def _detach(self, port: serial.Serial) -> None:
+        """The connection ended (holding :meth:`_locked`); the port is closed next."""
+
+    def _set_state(self, state: str) -> None:
+        """``connecting``, ``backoff`` or ``stopped`` (a subclass may publish it)."""
+
+    # -- thread ----------------------------------------------------------------------------------
+    def _tee(self, direction: str, data: bytes, t_s: float | None = None) -> None:
+        if self.tee is not None:
+            try:
+                self.tee.record(
+                    self.device_name, direction, data, time.monotonic() if t_s is None else t_s
+                )
+            except Exception:  # noqa: BLE001 - a recorder problem must not stop the link
+                log.exception("%s: recorder failed; recording stopped", self.device_name)
+                self.tee = None
+
+    def _note_error(self, text: str, repeat: bool = True) -> None:
+        """Count and remember a failure; log it (unless ``repeat`` is False and it is the last)."""
+        with self._lock:
+            self._io.errors += 1
+        if repeat or self._last_error != text:
+            log.warning("%s: %s", self.device_name, text)
+        self._last_error = text
+
+    def _call(self, fn, arg, what: str = "callback") -> None:
+        """Call a consumer's callback; its bug is logged, never kills the link."""
+        if fn is None:
+            return
+        try:
+            fn(arg)
+        except Exception:  # noqa: BLE001 - a consumer's bug must not kill the link
+            log.exception("%s: %s failed", self.device_name, what)
+
+    def _run(self) -> None:
+        backoff = Backoff(self.params.reconnect_min_s, self.params.reconnect_max_s)
+        device = self.params.device
+        name = self.device_name
+        while not self._stop.is_set():
+            self._set_state("connecting")
+            try:
+                port = self._open(device)
+            except PORT_ERRORS as exc:
+                self._note_error(f"open {device}: {exc}", repeat=False)
+                self._set_state("backoff")
+                if backoff.wait(self._stop, device):
+                    break
+                continue
+            with self._locked():
+                self._connected = True
+                self._io.connects += 1
+                self._attach(port)
+            self._tee("event", f"open {device} {port.baudrate}".encode())
+            reason = "closed"
+            try:
+                reason = self._serve(port, backoff)
+            except PORT_ERRORS as exc:
+                reason = f"error: {exc}"
+                self._note_error(f"{device}: {exc}")
+            except Exception as exc:  # noqa: BLE001 - never raise out of the thread
+                reason = f"bug: {exc!r}"
+                log.exception("%s: unexpected error in the link thread", name)
+            with self._locked():
+                self._connected = False
+                self._io.disconnects += 1
+                self._detach(port)
+                self._changed.notify_all()
+            with contextlib.suppress(*PORT_ERRORS):
+                port.close()
+            self._tee("event", f"close {reason}".encode())
+            if self._stop.is_set():
+                break
+            log.warning("%s: disconnected (%s); reconnecting", name, reason)
+            self._set_state("backoff")
+            if backoff.wait(self._stop, device):
+                break
+        self._set_state("stopped")
