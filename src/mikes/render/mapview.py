@@ -15,10 +15,11 @@ reading the previous picture). Pure drawing: no clock, no threads.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import tempfile
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -146,6 +147,56 @@ class MapView:
         else:
             self.ctx.set_source_rgb(*colour)
 
+    @contextlib.contextmanager
+    def _bold(self) -> Iterator[None]:
+        """Draw text in bold inside the block, the normal face again after it."""
+        self.ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_BOLD)
+        try:
+            yield
+        finally:
+            self.ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_NORMAL)
+
+    @property
+    def _door_px(self) -> float:
+        """Line width of a doorway (px)."""
+        return float(np.clip(self.scale * 200, 3.0, 6.0))
+
+    def _trace(self, x_mm, y_mm) -> None:
+        """Add the polyline through map points to the current path (not closed, not drawn)."""
+        px, py = self.to_px(x_mm, y_mm)
+        self.ctx.move_to(px[0], py[0])
+        for a, b in zip(px[1:], py[1:], strict=True):
+            self.ctx.line_to(a, b)
+
+    def _grid_lines(self, xs_mm, ys_mm, x_lo: float, x_hi: float, y_lo: float,
+                    y_hi: float) -> None:
+        """Add vertical lines at ``xs_mm`` (from y_lo to y_hi) and horizontal ones at ``ys_mm``
+        (from x_lo to x_hi) to the current path (not drawn)."""
+        ctx = self.ctx
+        for x in xs_mm:
+            px, top = self.to_px(x, y_hi)
+            _, bottom = self.to_px(x, y_lo)
+            ctx.move_to(px, top)
+            ctx.line_to(px, bottom)
+        for y in ys_mm:
+            left, py = self.to_px(x_lo, y)
+            right, _ = self.to_px(x_hi, y)
+            ctx.move_to(left, py)
+            ctx.line_to(right, py)
+
+    def _paint_image(self, colour: Colour, alpha: np.ndarray) -> cairo.ImageSurface:
+        """An image surface of ``colour`` with per-pixel ``alpha`` (rows, cols) in 0..1.
+
+        Cairo ARGB32 is premultiplied, native-endian: bytes B, G, R, A on little-endian.
+        """
+        rows, cols = alpha.shape
+        img = np.empty((rows, cols, 4), dtype=np.uint8)
+        for channel, value in enumerate((colour[2], colour[1], colour[0], 1.0)):
+            img[..., channel] = np.round(value * alpha * 255)
+        return cairo.ImageSurface.create_for_data(
+            memoryview(img).cast("B"), cairo.FORMAT_ARGB32, cols, rows, cols * 4
+        )
+
     # ---------------------------------------------------------------- the map
     def draw_map(self, bmap: Any, grid: bool = False, labels: bool = True,
                  goals: bool = True) -> None:
@@ -169,7 +220,7 @@ class MapView:
         doors = np.asarray(bmap.door_mask, dtype=bool)
         self._segments(walls[~doors], COLOURS["wall"], float(np.clip(self.scale * 100, 1.5, 3.0)))
         ctx.set_line_cap(cairo.LINE_CAP_BUTT)
-        door_px = float(np.clip(self.scale * 200, 3.0, 6.0))
+        door_px = self._door_px
         for d in bmap.doors:
             colour = COLOURS["glass_door"] if d.glass else COLOURS["door"]
             self._segments(d.segment_mm[None, :], colour, door_px)
@@ -205,23 +256,14 @@ class MapView:
         self._rgb(COLOURS["grid_line"])
         ctx.set_line_width(0.5)
         rows, cols = grid.shape
-        for ix in range(0, cols + 1, step):
-            px, top = self.to_px(ix * grid.cell_mm, rows * grid.cell_mm)
-            _, bottom = self.to_px(ix * grid.cell_mm, 0.0)
-            ctx.move_to(px, top)
-            ctx.line_to(px, bottom)
-        for iy in range(0, rows + 1, step):
-            left, py = self.to_px(0.0, iy * grid.cell_mm)
-            right, _ = self.to_px(cols * grid.cell_mm, iy * grid.cell_mm)
-            ctx.move_to(left, py)
-            ctx.line_to(right, py)
+        cell = grid.cell_mm
+        self._grid_lines([ix * cell for ix in range(0, cols + 1, step)],
+                         [iy * cell for iy in range(0, rows + 1, step)],
+                         0.0, cols * cell, 0.0, rows * cell)
         ctx.stroke()
 
     def _fill_ring(self, verts_mm: np.ndarray, colour: Colour) -> None:
-        px, py = self.to_px(verts_mm[:, 0], verts_mm[:, 1])
-        self.ctx.move_to(px[0], py[0])
-        for a, b in zip(px[1:], py[1:], strict=True):
-            self.ctx.line_to(a, b)
+        self._trace(verts_mm[:, 0], verts_mm[:, 1])
         self.ctx.close_path()
         self._rgb(colour)
         self.ctx.fill()
@@ -234,10 +276,7 @@ class MapView:
         for poly in polys:
             for ring in [poly.exterior, *poly.interiors]:
                 xy = np.asarray(ring.coords)
-                px, py = self.to_px(xy[:, 0], xy[:, 1])
-                ctx.move_to(px[0], py[0])
-                for a, b in zip(px[1:], py[1:], strict=True):
-                    ctx.line_to(a, b)
+                self._trace(xy[:, 0], xy[:, 1])
                 ctx.close_path()
         self._rgb(colour)
         ctx.fill()
@@ -248,16 +287,8 @@ class MapView:
         rows, cols = mask.shape
         if rows == 0 or cols == 0 or not mask.any():
             return
-        r, g, b = colour[:3]
         a = colour[3] if len(colour) == 4 else 1.0
-        img = np.zeros((rows, cols, 4), dtype=np.uint8)
-        on = mask[::-1]  # picture rows go down
-        # Cairo ARGB32 is premultiplied, native-endian: bytes B, G, R, A on little-endian.
-        img[on] = [round(b * a * 255), round(g * a * 255), round(r * a * 255), round(a * 255)]
-        surf = cairo.ImageSurface.create_for_data(
-            memoryview(np.ascontiguousarray(img)).cast("B"), cairo.FORMAT_ARGB32, cols, rows,
-            cols * 4,
-        )
+        surf = self._paint_image(colour, mask[::-1] * a)  # picture rows go down
         ctx = self.ctx
         ctx.save()
         x0, y0 = self.to_px(0.0, rows * cell_mm)
@@ -285,27 +316,26 @@ class MapView:
 
     def _door_label(self, door: Any) -> None:
         """The door's name on the room side of the doorway (away from the corridor)."""
-        ctx = self.ctx
-        ctx.set_font_size(self.font_px)
-        ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_BOLD)
-        ext = ctx.text_extents(door.name)
-        mx, my = self.to_px(door.mid_mm[0], door.mid_mm[1])
-        # Room side: opposite the corridor normal; picture y is flipped.
-        nx, ny = -float(door.normal[0]), float(door.normal[1])
-        gap = 3.0 + float(np.clip(self.scale * 200, 3.0, 6.0)) / 2
-        # Place the label's box so its nearest edge is ``gap`` away from the doorway.
-        cx = mx + nx * (gap + ext.width / 2)
-        cy = my + ny * (gap + self.font_px / 2)
-        tx = cx - ext.width / 2 - ext.x_bearing
-        ty = cy + self.font_px * 0.35
-        ctx.set_source_rgba(1, 1, 1, 0.75)
-        ctx.rectangle(tx + ext.x_bearing - 1, ty + ext.y_bearing - 1, ext.width + 2,
-                      ext.height + 2)
-        ctx.fill()
-        self._rgb(COLOURS["door_label"])
-        ctx.move_to(tx, ty)
-        ctx.show_text(door.name)
-        ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_NORMAL)
+        with self._bold():
+            ctx = self.ctx
+            ctx.set_font_size(self.font_px)
+            ext = ctx.text_extents(door.name)
+            mx, my = self.to_px(door.mid_mm[0], door.mid_mm[1])
+            # Room side: opposite the corridor normal; picture y is flipped.
+            nx, ny = -float(door.normal[0]), float(door.normal[1])
+            gap = 3.0 + self._door_px / 2
+            # Place the label's box so its nearest edge is ``gap`` away from the doorway.
+            cx = mx + nx * (gap + ext.width / 2)
+            cy = my + ny * (gap + self.font_px / 2)
+            tx = cx - ext.width / 2 - ext.x_bearing
+            ty = cy + self.font_px * 0.35
+            ctx.set_source_rgba(1, 1, 1, 0.75)
+            ctx.rectangle(tx + ext.x_bearing - 1, ty + ext.y_bearing - 1, ext.width + 2,
+                          ext.height + 2)
+            ctx.fill()
+            self._rgb(COLOURS["door_label"])
+            ctx.move_to(tx, ty)
+            ctx.show_text(door.name)
 
     # ---------------------------------------------------------------- what the robot thinks
     def draw_points(self, xy, weights=None, colour: Colour | None = None,
@@ -331,16 +361,7 @@ class MapView:
         alpha = (acc > 0) * 0.35 + 0.65 * np.sqrt(acc / acc.max())
         if size_px > 1:
             alpha = ndimage.maximum_filter(alpha, size=size_px)
-        alpha = np.clip(alpha, 0, 1)
-        r, g, b = colour[:3]
-        img = np.empty((self.height_px, self.width_px, 4), dtype=np.uint8)
-        img[..., 0] = np.round(b * alpha * 255)
-        img[..., 1] = np.round(g * alpha * 255)
-        img[..., 2] = np.round(r * alpha * 255)
-        img[..., 3] = np.round(alpha * 255)
-        surf = cairo.ImageSurface.create_for_data(memoryview(img).cast("B"),
-                                                  cairo.FORMAT_ARGB32, self.width_px,
-                                                  self.height_px, self.width_px * 4)
+        surf = self._paint_image(colour, np.clip(alpha, 0, 1))
         self.ctx.set_source_surface(surf, 0, 0)
         self.ctx.paint()
         if label:
@@ -353,11 +374,8 @@ class MapView:
         if pts.shape[0] < 2:
             return
         colour = colour or COLOURS["path"]
-        px, py = self.to_px(pts[:, 0], pts[:, 1])
         ctx = self.ctx
-        ctx.move_to(px[0], py[0])
-        for a, b in zip(px[1:], py[1:], strict=True):
-            ctx.line_to(a, b)
+        self._trace(pts[:, 0], pts[:, 1])
         self._rgb(colour)
         ctx.set_line_width(width)
         ctx.set_line_join(cairo.LINE_JOIN_ROUND)
@@ -435,12 +453,11 @@ class MapView:
         ctx.set_source_rgb(1, 1, 1)
         ctx.rectangle(0, 0, self.width_px, self.header_px)
         ctx.fill()
-        ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_BOLD)
-        ctx.set_font_size(min(18.0, self.header_px * 0.45))
-        self._rgb(COLOURS["text"])
-        ctx.move_to(10, self.header_px * 0.48)
-        ctx.show_text(text)
-        ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_NORMAL)
+        with self._bold():
+            ctx.set_font_size(min(18.0, self.header_px * 0.45))
+            self._rgb(COLOURS["text"])
+            ctx.move_to(10, self.header_px * 0.48)
+            ctx.show_text(text)
         if subtitle:
             ctx.set_font_size(min(12.0, self.header_px * 0.3))
             ctx.move_to(10, self.header_px * 0.88)
@@ -552,13 +569,12 @@ class MapView:
         ctx.line_to(cx + 7, tip + 14)
         ctx.close_path()
         ctx.fill()
-        ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_BOLD)
-        ctx.set_font_size(12.0)
-        label = "N / map up"
-        ext = ctx.text_extents(label)
-        ctx.move_to(min(cx - ext.width / 2, self.width_px - ext.width - 4), tip - 5)
-        ctx.show_text(label)
-        ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_NORMAL)
+        with self._bold():
+            ctx.set_font_size(12.0)
+            label = "N / map up"
+            ext = ctx.text_extents(label)
+            ctx.move_to(min(cx - ext.width / 2, self.width_px - ext.width - 4), tip - 5)
+            ctx.show_text(label)
 
     def finish(self) -> None:
         """Footer furniture: scale bar, legend and up arrow."""
@@ -639,16 +655,10 @@ def draw_trajectory_png(xy_mm, path: str | os.PathLike[str], title: str | None =
         step_mm = 1000.0 if span.max() > 1500 else 100.0
         ctx.set_source_rgb(0.85, 0.85, 0.9)
         ctx.set_line_width(1.0)
-        for gx in np.arange(math.ceil(lo[0] / step_mm) * step_mm, lo[0] + span[0], step_mm):
-            a, top = view.to_px(gx, lo[1] + span[1])
-            _, bottom = view.to_px(gx, lo[1])
-            ctx.move_to(a, top)
-            ctx.line_to(a, bottom)
-        for gy in np.arange(math.ceil(lo[1] / step_mm) * step_mm, lo[1] + span[1], step_mm):
-            left, b = view.to_px(lo[0], gy)
-            right, _ = view.to_px(lo[0] + span[0], gy)
-            ctx.move_to(left, b)
-            ctx.line_to(right, b)
+        view._grid_lines(
+            np.arange(math.ceil(lo[0] / step_mm) * step_mm, lo[0] + span[0], step_mm),
+            np.arange(math.ceil(lo[1] / step_mm) * step_mm, lo[1] + span[1], step_mm),
+            lo[0], lo[0] + span[0], lo[1], lo[1] + span[1])
         ctx.stroke()
         view._add_legend(f"grid {step_mm / 1000:g} m", (0.85, 0.85, 0.9), "line")
     view.draw_title(title or "trajectory", f"{len(pts)} points, map frame mm, y up")
