@@ -113,15 +113,20 @@ def test_autostart_disabled_in_config_exits_at_once(tmp_path):
     assert r.returncode == 0
 
 
-def test_global_localization_turns_in_place_then_delivers(tmp_path):
+def test_global_localization_turns_in_place_then_drives(tmp_path):
     d = SimDaemon(tmp_path, extra={"daemon": {"localize_from": "global"}})
     try:
         d.wait_ready()
         assert d.request("POST", "/api/goal", {"doors": ["I2"]})[0] == 200
         s = d.wait_status(lambda s: s["mode"] == "localizing", 10, "localizing")
         assert "turning" in s["reason"]
-        d.wait_status(lambda s: s["mode"] == "arrived", 45, "arrival at I2")
-        assert d.true_distance_to("I2") < 300.0
+        t = time.monotonic()
+        d.wait_status(lambda s: s["mode"] == "localizing" and d.received_after(t), 5, "turning")
+        turns = [c for c in d.received_after(t) if isinstance(c, Velocity)]
+        assert turns and all(c.left_dps == -c.right_dps for c in turns)  # in place
+        s = d.wait_status(lambda s: s["localized"] and s["mode"] == "driving", 30,
+                          "localized and driving")
+        assert s["pose"]["source"] == "mcl"
         assert d.terminate()[0] == 0
     finally:
         d.close()

@@ -191,3 +191,16 @@ def test_control_stops_when_localization_is_lost_while_driving():
     assert link.sent[-1] == Stop()
     drv = st.driver.get()
     assert drv.mode == "stopped" and drv.reason == "localization lost"
+
+
+def test_control_turns_in_place_to_relocalize_after_the_pause():
+    ctl, st, link, feed, _ = make_control()
+    feed()
+    for _ in range(20):  # 2 s lost > lost_max_s + the pause
+        feed(localized=False)
+    left, right = link.sent[-1].left_dps, link.sent[-1].right_dps
+    assert left == -right and left > 0  # in place, no travel
+    drv = st.driver.get()
+    assert drv.mode == "localizing" and "relocalize" in drv.reason
+    feed()  # localized again: back to driving
+    assert link.sent[-1] == Velocity(200, 200)

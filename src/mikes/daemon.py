@@ -65,6 +65,7 @@ log = logging.getLogger(__name__)
 FAULT_ENV = "MIKES_FAULT"
 NOMINAL_SPEED_MM_S = 300.0  # ETA before any speed has been measured
 STOP_PRESSED = "STOP pressed"
+RELOCALIZE_PAUSE_S = 1.0  # after "localization lost", stand still this long, then turn
 STOP_REPEAT_S = 1.0  # while stopped, @S is repeated this often (a lost byte costs nothing)
 
 
@@ -421,6 +422,7 @@ class ControlThread(ModuleThread):
         self._scan_count = 0
         self._scan_version = 0
         self._lost_since: float | None = None
+        self._turning_to_localize = False
         self._last_stop_t = -1e9
         self._moving = False
         self.latencies_ms: deque[float] = deque(maxlen=20000)
@@ -472,18 +474,21 @@ class ControlThread(ModuleThread):
         elif d.ever_localized:
             if self._lost_since is None:
                 self._lost_since = now
-            if not self._moving or now - self._lost_since > d.config.safety.lost_max_s:
-                self._halt(now, "stopped", "localization lost")
+            lost_for = now - self._lost_since
+            lost_max = d.config.safety.lost_max_s
+            if lost_for > lost_max or not self._moving or self._turning_to_localize:
+                if lost_for <= lost_max + RELOCALIZE_PAUSE_S and not self._turning_to_localize:
+                    self._halt(now, "stopped", "localization lost")
+                else:
+                    self._turn_to_localize(now, scan, new_scan,
+                                           "localization lost: turning in place to relocalize")
                 return
             # a loss shorter than lost_max_s while driving: carry on by odometry
         elif not d.trust_start_pose:
-            # no pose to start from (global localization): turn in place, which is safe
-            # anywhere for a round robot and shows the localizer new views, until it is sure
-            if new_scan:
-                w = max(10, d.config.daemon.teleop_turn_dps // 2)
-                self._drive(now, Velocity(w, -w), scan, "localizing",
-                            "turning in place to localize")
+            # no pose to start from (global localization)
+            self._turn_to_localize(now, scan, new_scan, "turning in place to localize")
             return
+        self._turning_to_localize = False
         # else: not localized yet, driving by odometry from the configured start pose
         if plan.planned_version != plan.version:
             self._halt(now, "planning", "planning the route")
@@ -494,6 +499,13 @@ class ControlThread(ModuleThread):
         if not new_scan:
             return
         self._navigate(now, plan, scan)
+
+    def _turn_to_localize(self, now: float, scan: Scan, new_scan: bool, reason: str) -> None:
+        """Turn in place (safe anywhere for a round robot): new views for the localizer."""
+        self._turning_to_localize = True
+        if new_scan:
+            w = max(10, self.d.config.daemon.teleop_turn_dps // 2)
+            self._drive(now, Velocity(w, -w), scan, "localizing", reason)
 
     def _navigate(self, now: float, plan, scan: Scan) -> None:
         from mikes.follower import FollowState
