@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from codec_support import random_status
 
 from mikes.protocol.base import (
     BaseDecoder,
@@ -323,25 +324,7 @@ def test_format_status_refuses_out_of_range():
 @pytest.mark.parametrize("firmware", ["current", "2017", "2016"])
 def test_format_decode_round_trip_random(firmware):
     rng = np.random.default_rng(7)
-    statuses = []
-    for _ in range(200):
-        i16 = rng.integers(-(2**15), 2**15, 11).tolist()
-        statuses.append(
-            BaseStatus(
-                t_s=0.25,
-                board_us=int(rng.integers(0, 2**32)) if firmware == "current" else None,
-                ticks_left=int(rng.integers(-(2**31), 2**31)),
-                ticks_right=int(rng.integers(-(2**31), 2**31)),
-                speed_left_dps=i16[0],
-                speed_right_dps=i16[1],
-                ir_raw=(i16[2], i16[3], i16[4]),
-                cube_raw=i16[5],
-                compass_deg=int(rng.integers(0, 360)),
-                accel=(i16[6], i16[7], i16[8]),
-                gyro=(i16[9], i16[10], 0),
-                debug=int(rng.integers(0, 2**16)) if firmware == "2016" else None,
-            )
-        )
+    statuses = [random_status(rng, firmware, t_s=0.25, debug_max=2**16) for _ in range(200)]
     data = b"".join(format_status(s, firmware) for s in statuses)
     dec = BaseDecoder(firmware)
     out = []

@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 
 import numpy as np
+from codec_support import random_status
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -14,7 +15,6 @@ from mikes.protocol import rplidar as rp
 from mikes.protocol.base import BaseDecoder, CommandParser, encode_command, format_status
 from mikes.protocol.rplidar import ExpressEncoder, RequestParser, RplidarDecoder
 from mikes.records import (
-    BaseStatus,
     FollowAzimuth,
     Laziness,
     MotorPower,
@@ -82,24 +82,6 @@ chunk_sizes = st.lists(st.integers(1, 700), min_size=1, max_size=5)
 
 # ---------------------------------------------------------------------------------------------
 # Base board
-
-
-def random_status(rng: np.random.Generator, firmware: str) -> BaseStatus:
-    i16 = [int(v) for v in rng.integers(-(2**15), 2**15, 11)]
-    return BaseStatus(
-        t_s=0.0,
-        board_us=int(rng.integers(0, 2**32)) if firmware == "current" else None,
-        ticks_left=int(rng.integers(-(2**31), 2**31)),
-        ticks_right=int(rng.integers(-(2**31), 2**31)),
-        speed_left_dps=i16[0],
-        speed_right_dps=i16[1],
-        ir_raw=(i16[2], i16[3], i16[4]),
-        cube_raw=i16[5],
-        compass_deg=int(rng.integers(0, 360)),
-        accel=(i16[6], i16[7], i16[8]),
-        gyro=(i16[9], i16[10], 0),
-        debug=int(rng.integers(0, 256)) if firmware == "2016" else None,
-    )
 
 
 firmwares = st.sampled_from(["current", "2017", "2016"])
