@@ -6,7 +6,7 @@ import dataclasses
 import time
 
 import pytest
-from test_links_support import fast_config, sim, wait_until
+from links_support import fast_config, sim, wait_until
 
 from mikes.io.base_link import BaseLink, CounterTracker
 from mikes.records import BaseStatus, MotorPower, PauseStatus, ResumeStatus, Stop, Velocity

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 import pytest
-from test_links_support import fast_config, sim, wait_until
+from links_support import fast_config, raw_port, sim, wait_until
 
 from mikes.io.lidar_link import LidarLink
 from mikes.raycast import cast
@@ -133,20 +133,11 @@ def test_silent_device_is_reopened_after_the_read_timeout():
         assert link.wait_scan(5.0) is not None  # bring-up repeated: scans again
 
 
-def _raw_port(path: str):
-    import serial
-
-    port = serial.Serial()
-    port.port, port.baudrate, port.timeout, port.dtr = path, 115200, 1.0, False
-    port.open()
-    return port
-
-
 def test_emulator_answers_every_request_of_the_document():
     from mikes.protocol import rplidar as rp
 
     with sim(("lidar",)) as s:
-        port = _raw_port(s.lidar_path)
+        port = raw_port(s.lidar_path, timeout_s=1.0, dtr=False)
         try:
             port.write(rp.encode_request(rp.CMD_GET_SAMPLERATE))
             assert port.read(11) == rp.DESCRIPTOR_SAMPLERATE + bytes([0xF4, 0x01, 0xFA, 0x00])
