@@ -103,3 +103,25 @@ def test_deskew_moves_early_samples_back():
     # a turn: the early sample's direction is turned back by the turn made since
     turning = select_beams(scan, p, RobotParams(), motion=(0.0, 0.0, 0.1, 0.1))
     assert turning.angle_rad[0] == pytest.approx(-0.1, abs=1e-6)
+
+
+def test_no_return_beam_through_a_solid_wall_is_penalised_not_through_glass():
+    # 30 × 5 cells of 100 mm; corridor x < 1000, wall at x = 1000 (a glass door in one model)
+    corridor = np.zeros((5, 30), bool)
+    corridor[:, :10] = True
+    d = np.abs(np.arange(30) - 10)[None, :].repeat(5, axis=0) * 100.0
+    p = MclParams(no_return_beams=5, no_return_probes_mm=[400.0, 1200.0], no_return_weight=0.1,
+                  behind_wall_factor=1.0, range_max_mm=8000)
+    robot = RobotParams(lidar_offset_mm=0.0)
+    angles = np.array([90.0, 270.0])  # right: toward the wall; left: toward x < 0 (off map)
+    scan = Scan(0.0, angles, np.zeros(2), np.zeros(2, np.uint8), np.zeros(2, bool))
+    b = select_beams(scan, p, robot)
+    assert len(b) == 0 and len(b.probe_forward_mm) == 4
+    solid = LikelihoodFieldModel(d, 100.0, p, corridor=corridor)
+    glass = LikelihoodFieldModel(d, 100.0, p, corridor=corridor,
+                                 glass_segments_mm=np.array([[1000.0, 0, 1000.0, 500.0]]))
+    near_wall = np.array([[800.0, 250.0, 0.0]])  # facing +y, the wall 200 mm to the right
+    # right beam: the probe at x = 2000 is beyond the solid wall → penalised; left beam: x = -400
+    # is off the map → penalised too (behind the outer wall)
+    assert solid.log_likelihood(near_wall, b)[0] == pytest.approx(2 * math.log(0.1))
+    assert glass.log_likelihood(near_wall, b)[0] == pytest.approx(math.log(0.1))

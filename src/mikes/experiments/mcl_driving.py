@@ -85,6 +85,7 @@ class RunResult:
     heading_errors_deg: list[float] = field(default_factory=list)
     kidnapped: bool = False
     recovered_travel_m: float | None = None
+    wrong_after_kidnap_m: float = 0.0  # travel while it claimed localized at the old place
     travel_m: float = 0.0
     contacts: int = 0
 
@@ -146,6 +147,8 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
                     kidnap_at = travel
                     res.kidnapped = True
             else:
+                if est.localized and not right and res.recovered_travel_m is None:
+                    res.wrong_after_kidnap_m += delta.translation_mm / 1000.0
                 if est.localized and right and res.recovered_travel_m is None:
                     res.recovered_travel_m = (travel - kidnap_at) / 1000.0
                 if res.recovered_travel_m is not None or travel - kidnap_at > 1000.0 * \
@@ -231,6 +234,11 @@ def run(args: argparse.Namespace, config) -> int:
         "kidnapped_runs": len(kid),
         "kidnap_recovered_within_m_fraction": round(len(rec) / len(kid), 3) if kid else None,
         "kidnap_recovery_travel_m_median": _pct([r.recovered_travel_m for r in rec], 50),
+        "kidnap_recovery_travel_m_p95": _pct([r.recovered_travel_m for r in rec], 95),
+        "after_kidnap_localized_wrong_travel_m_median": _pct(
+            [r.wrong_after_kidnap_m for r in kid], 50),
+        "after_kidnap_localized_wrong_travel_m_p95": _pct(
+            [r.wrong_after_kidnap_m for r in kid], 95),
         "contacts_total": sum(r.contacts for r in results),
         "seconds": round(time.monotonic() - t0, 1),
         "per_run": [{"seed": r.seed, "localized_m": r.localized_travel_m,

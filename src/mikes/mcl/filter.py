@@ -15,11 +15,16 @@ count is kept in :attr:`Mcl.zero_weight_updates`.
 Typical use (the daemon, the experiments)::
 
     mcl = Mcl(bmap, config.mcl, config.robot, np.random.default_rng(config.seed))
-    mcl.init_global(compass_deg=status.compass_deg)
-    ...
-    mcl.predict(OdometryDelta.between(odom_pose_at_last_scan, odometry.pose))
-    mcl.update(scan, compass_deg=status.compass_deg)
-    est = mcl.estimate()  # est.localized → est.pose is trustworthy
+    mcl.init_global(compass_deg=status.compass_deg)      # or mcl.init_pose(pose)
+    # for every scan, in time order: first every status line up to the scan's time ...
+    odometry.update(status)
+    # ... then the odometry increment since the previous scan, and the scan itself
+    mcl.predict(OdometryDelta.between(odom_pose_at_previous_scan, odometry.pose))
+    mcl.update(scan, compass_deg=status.compass_deg)     # False: skipped (robot did not move)
+    est = mcl.estimate()  # est.localized → est.pose (at scan.t_s) is trustworthy
+
+The scan is de-skewed with the increment given to ``predict`` since the previous scan
+(``deskew``), so feed ``predict`` with the odometry *at the scan's time stamp*.
 """
 
 from __future__ import annotations

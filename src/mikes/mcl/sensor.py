@@ -125,9 +125,10 @@ def select_beams(scan: Scan, params: MclParams, robot: RobotParams,
 
     probes = np.asarray(params.no_return_probes_mm, dtype=np.float64)
     sf, sr, st = skew(open_idx)
-    ob = (np.radians(angles[open_idx]) + st)[:, None]
-    pf = (sf[:, None] + off * np.cos(st)[:, None] + probes[None, :] * np.cos(ob))
-    pr = (sr[:, None] + off * np.sin(st)[:, None] + probes[None, :] * np.sin(ob))
+    # probe-major layout (P, open beams): the model ORs whole probe rows
+    ob = (np.radians(angles[open_idx]) + st)[None, :]
+    pf = (sf[None, :] + off * np.cos(st)[None, :] + probes[:, None] * np.cos(ob))
+    pr = (sr[None, :] + off * np.sin(st)[None, :] + probes[:, None] * np.sin(ob))
     sf, sr, st = skew(idx)
     b = np.radians(angles[idx]) + st
     r = np.minimum(ranges[idx], params.range_max_mm)
@@ -297,9 +298,12 @@ class LikelihoodFieldModel:
             for a in range(0, n, chunk):
                 idx = self.endpoint_cells(particles[a:a + chunk], beams, pts)
                 # a beam is penalised once, whichever of its probes lie beyond a wall
-                hit = np.take(self.probe_table, idx).reshape(idx.shape[0], -1,
-                                                            len(self.params.no_return_probes_mm))
-                out[a:a + chunk] += self.no_return_log * hit.max(axis=2).sum(axis=1)
+                n_probes = len(self.params.no_return_probes_mm)
+                hit = np.take(self.probe_table, idx).reshape(idx.shape[0], n_probes, -1)
+                any_hit = hit[:, 0].copy()
+                for q in range(1, n_probes):
+                    any_hit |= hit[:, q]
+                out[a:a + chunk] += self.no_return_log * any_hit.sum(axis=1, dtype=np.int32)
         return out
 
 
