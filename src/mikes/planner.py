@@ -199,6 +199,14 @@ class Planner:
                     cells.append(c)
         free_idx = np.flatnonzero(self._free_flat)
         self._free_idx = free_idx
+        if free_idx.size and self.params.landmarks > 0:
+            # the free cells nearest the grid's four corners: extreme points bound the long
+            # (whole-building) queries well
+            fy, fx = np.divmod(free_idx, self.cols)
+            for key in (fx + fy, fx - fy, -fx + fy, -fx - fy):
+                c = int(free_idx[int(np.argmin(key))])
+                if c not in cells:
+                    cells.append(c)
         sub = self.csgraph[free_idx][:, free_idx]  # the graph on the free cells only
         rows_d: list[np.ndarray] = []
         if cells:

@@ -8,11 +8,13 @@ Queries (all on the map's own 25 cm grid, same cost model — octile steps and t
 
 For each query the planner (:class:`mikes.planner.Planner`) and the plain baseline
 (:func:`mikes.planner.baseline_astar`: textbook heapq A*, octile heuristic, neighbours and costs
-computed per expansion) are timed in the same run, interleaved, with ``time.perf_counter`` on one
-core; the planner's per-goal heuristic cache is emptied before every timed query, so each query
-pays for its own heuristic. "search" is the A* alone (what the baseline does); "plan" adds
-snapping, the cell path and the line-of-sight driving path. Costs must be equal (|Δ| < 1e-6).
-The per-grid precomputation (neighbour table, landmark distances) is timed once and printed.
+computed per expansion) are timed in the same run, interleaved, on one core — as CPU time of
+this process (``time.process_time``, so other load on the machine does not inflate it) and as
+wall time (``time.perf_counter``). The planner's per-goal heuristic cache is emptied before
+every timed query, so each query pays for its own heuristic. "search" is the A* alone (what the
+baseline does); "plan" adds snapping, the cell path and the line-of-sight driving path. Costs
+must be equal (|Δ| < 1e-6). The per-grid precomputation (neighbour table, landmark distances)
+is timed once and printed.
 Then the same at a finer grid (5 cm by default) to show how the cost grows. Prints figures,
 asserts nothing.
 """
@@ -85,25 +87,30 @@ def _time_queries(planner: Planner, pairs, repeat: int) -> dict:
     cols = planner.cols
     w = planner.params.wall_cost_weight
     search_t, plan_t, base_t, ratios, dcost = [], [], [], [], []
+    search_w, base_w = [], []
     expanded, base_expanded, lengths = [], [], []
     for s, g in pairs:
-        st, pt, bt = [], [], []
+        st, pt, bt, sw, bw = [], [], [], [], []
         s_xy, g_xy = planner.centre_of(s), planner.centre_of(g)
         for _ in range(repeat):
             planner._h_cache.clear()
-            t0 = time.perf_counter()
+            t0, w0 = time.process_time(), time.perf_counter()
             cells, cost, exp = planner.search(s, g)
-            st.append(time.perf_counter() - t0)
+            st.append(time.process_time() - t0)
+            sw.append(time.perf_counter() - w0)
             planner._h_cache.clear()
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             planner.plan(s_xy, g_xy)
-            pt.append(time.perf_counter() - t0)
+            pt.append(time.process_time() - t0)
             if len(bt) < max(1, repeat // 3):
-                t0 = time.perf_counter()
+                t0, w0 = time.process_time(), time.perf_counter()
                 _, bcost, bexp = baseline_astar(planner.blocked, planner.penalty, w,
                                                 (s % cols, s // cols), (g % cols, g // cols))
-                bt.append(time.perf_counter() - t0)
+                bt.append(time.process_time() - t0)
+                bw.append(time.perf_counter() - w0)
         search_t.append(statistics.median(st))
+        search_w.append(statistics.median(sw))
+        base_w.append(statistics.median(bw))
         plan_t.append(statistics.median(pt))
         base_t.append(statistics.median(bt))
         ratios.append(base_t[-1] / search_t[-1])
@@ -116,6 +123,8 @@ def _time_queries(planner: Planner, pairs, repeat: int) -> dict:
         "search_ms_median": 1e3 * statistics.median(search_t),
         "search_ms_max": 1e3 * max(search_t),
         "plan_ms_median": 1e3 * statistics.median(plan_t),
+        "search_wall_ms_median": 1e3 * statistics.median(search_w),
+        "baseline_wall_ms_median": 1e3 * statistics.median(base_w),
         "baseline_ms_median": 1e3 * statistics.median(base_t),
         "speedup_median": statistics.median(ratios),
         "speedup_min": min(ratios),
@@ -133,14 +142,16 @@ def _line(name: str, r: dict) -> str:
             f"baseline {r['baseline_ms_median']:8.2f} ms  speed-up {r['speedup_median']:6.1f}× "
             f"(min {r['speedup_min']:.1f}×)  equal cost {'yes' if r['equal_cost'] else 'NO'} "
             f"(|Δ| {r['max_cost_difference']:.1e})  cells {r['path_cells_median']:.0f}  "
-            f"expanded {r['expanded_median']:.0f} vs {r['baseline_expanded_median']:.0f}")
+            f"expanded {r['expanded_median']:.0f} vs {r['baseline_expanded_median']:.0f}  "
+            f"[wall: search {r['search_wall_ms_median']:.3f} ms, baseline "
+            f"{r['baseline_wall_ms_median']:.2f} ms]")
 
 
 def _bench_grid(bmap, config: Config, args, repeat: int, label: str, out: dict,
                 random_only: bool = False) -> None:
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     planner = planner_for_map(bmap, config.planner)
-    build = time.perf_counter() - t0
+    build = time.process_time() - t0
     g = bmap.grid
     print(f"{label}: grid {g.cols}×{g.rows} cells of {g.cell_mm:g} mm, "
           f"{g.free_cells} free; per-grid precompute {build * 1e3:.0f} ms "
@@ -166,7 +177,8 @@ def run(args: argparse.Namespace, config: Config) -> int:
     bmap = load_map(path, config.map, config.robot)
     out: dict = {"map": str(path), "python": sys.version.split()[0]}
     print(f"mikes bench plan — {path}, wall cost weight {config.planner.wall_cost_weight:g}, "
-          f"{args.repeat} repetitions per query, one core", flush=True)
+          f"{args.repeat} repetitions per query, one core; times are CPU time of this process "
+          f"(medians), wall-clock in brackets", flush=True)
     _bench_grid(bmap, config, args, args.repeat, "pavilion grid", out)
     if args.fine_cell_mm > 0:
         scale = config.map.grid_cell_mm / args.fine_cell_mm
