@@ -76,3 +76,31 @@ def test_sim_robot_follows_the_clock_and_skips_a_long_stall():
     now[0] += 0.1
     assert robot.advance() == pytest.approx(1.7)
     assert robot.now() == pytest.approx(1.7)
+
+
+def test_read_chunk_takes_the_rest_of_a_burst_with_its_first_byte():
+    from mikes.io.serial_port import read_chunk
+
+    class FakePort:
+        """Nothing waiting when asked first; then the burst's first byte, the rest buffered."""
+
+        def __init__(self, burst: bytes) -> None:
+            self.buffered = b""
+            self.burst = burst
+            self.reads: list[int] = []
+
+        @property
+        def in_waiting(self) -> int:
+            return len(self.buffered)
+
+        def read(self, n: int) -> bytes:
+            self.reads.append(n)
+            if not self.buffered and self.burst:  # the wait ends with the burst's arrival
+                self.buffered, self.burst = self.burst, b""
+            out, self.buffered = self.buffered[:n], self.buffered[n:]
+            return out
+
+    port = FakePort(b"$1 2 3\n")
+    assert read_chunk(port) == b"$1 2 3\n"
+    assert port.reads == [1, 6]
+    assert read_chunk(FakePort(b"")) == b""  # timeout: nothing

@@ -1,7 +1,7 @@
 """The base board's serial link: a thread that owns ``/dev/base`` (base-protocol.md).
 
-:class:`BaseLink` opens the port (115200 8N1), reads whatever arrived (``in_waiting or 1`` with
-a short timeout, pyserial's ReaderThread habit), decodes status lines with the codec's
+:class:`BaseLink` opens the port (115200 8N1), reads whatever arrived
+(:func:`~mikes.io.serial_port.read_chunk`, a short timeout), decodes status lines with the codec's
 :class:`~mikes.protocol.base.BaseDecoder`, stamps them with the host's receive time
 (``time.monotonic()``) and publishes them: the newest one under a lock (``last_status``) and to
 an optional callback. ``send(cmd)`` encodes a command record and writes it (thread-safe).
@@ -33,7 +33,14 @@ from dataclasses import dataclass
 
 import serial
 
-from mikes.io.serial_port import PORT_ERRORS, Backoff, ByteTee, LinkThread, open_port
+from mikes.io.serial_port import (
+    PORT_ERRORS,
+    Backoff,
+    ByteTee,
+    LinkThread,
+    open_port,
+    read_chunk,
+)
 from mikes.params import BaseLinkParams
 from mikes.records import BaseCommand, BaseStatus, PauseStatus, ResetCounters, ResumeStatus
 
@@ -344,7 +351,7 @@ class BaseLink(LinkThread):
         silence_s = self.params.reopen_after_silence_s
         last_rx = time.monotonic()
         while not self._stop.is_set():
-            data = port.read(port.in_waiting or 1)
+            data = read_chunk(port)
             now = time.monotonic()
             if not data:
                 if self._paused:

@@ -27,7 +27,14 @@ import logging
 import time
 from collections.abc import Callable
 
-from mikes.io.serial_port import PORT_ERRORS, Backoff, ByteTee, LinkThread, open_port
+from mikes.io.serial_port import (
+    PORT_ERRORS,
+    Backoff,
+    ByteTee,
+    LinkThread,
+    open_port,
+    read_chunk,
+)
 from mikes.params import LidarLinkParams
 from mikes.records import LidarHealth, LidarInfo, Scan
 
@@ -214,7 +221,7 @@ class _Session:
         self.link._tee("tx", data)
 
     def read(self) -> bytes:
-        data = self.port.read(self.port.in_waiting or 1)
+        data = read_chunk(self.port)
         if data:
             with self.link._lock:
                 self.link._io.bytes_rx += len(data)

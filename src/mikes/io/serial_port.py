@@ -1,4 +1,5 @@
-"""Serial-port helpers shared by the two links: opening, back-off, device watching, the tee.
+"""Serial-port helpers shared by the two links: opening, reading, back-off, device watching, the
+tee, and :class:`LinkThread`, the thread lifecycle both links are built on.
 
 Nothing here knows a protocol. :func:`open_port` creates the pyserial port unopened, sets it
 up (8N1, no flow control, DTR as asked) and only then opens it, so DTR never rises on the way
@@ -61,6 +62,21 @@ def open_port(
         port.rts = dtr
     port.open()
     return port
+
+
+def read_chunk(port: serial.Serial) -> bytes:
+    """Whatever has arrived on ``port``, waiting up to its timeout for the first byte.
+
+    ``read(in_waiting or 1)`` (pyserial's ReaderThread habit) returns a burst's first byte on
+    its own when the read had to wait for it; the rest of the burst, already in the tty buffer,
+    is taken in the same chunk here, so the decoders are not run once for a single byte.
+    """
+    data = port.read(port.in_waiting or 1)
+    if len(data) == 1:
+        more = port.in_waiting
+        if more:
+            data += port.read(more)
+    return data
 
 
 def device_identity(device: str) -> tuple[str, int] | None:
