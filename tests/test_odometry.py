@@ -132,3 +132,19 @@ def test_printout_via_cli():
     bad = subprocess.run([sys.executable, "-m", "mikes", "odometry", "--ticks", "1,x"],
                          capture_output=True, text=True, cwd=ROOT)
     assert bad.returncode == 2 and "1,x" in bad.stderr
+
+
+def test_pose_at_interpolates_between_status_lines():
+    from mikes.records import BaseStatus
+
+    def status(t, left, right):
+        return BaseStatus(t, None, left, right, 0, 0, (0, 0, 0), 0, 0, (0, 0, 0), (0, 0, 0))
+
+    odo = Odometry(RobotParams())
+    odo.update(status(0.00, 0, 0))
+    odo.update(status(0.02, 10, 10))
+    odo.update(status(0.04, 20, 20))
+    k = mm_per_tick(RobotParams())
+    assert odo.pose_at(0.03).y_mm == pytest.approx(15 * k)
+    assert odo.pose_at(1.0).y_mm == pytest.approx(20 * k)
+    assert odo.pose_at(-1.0).y_mm == pytest.approx(0.0)

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from dataclasses import dataclass
 
 from mikes.geometry import Pose, wrap_angle
@@ -145,6 +146,8 @@ class Odometry:
         self.discontinuities = 0
         self._ref: tuple[int, int] | None = None
         self.t_s: float | None = None
+        #: (t_s, pose) of the last status lines (about 2 s at 50 Hz), for :meth:`pose_at`.
+        self.history: deque[tuple[float, Pose]] = deque(maxlen=100)
 
     def reset_reference(self) -> None:
         """The counters will jump (``@R`` sent, reconnect): the next status is a new reference."""
@@ -157,7 +160,30 @@ class Odometry:
     def update(self, status: BaseStatus, discontinuity: bool = False) -> OdometryDelta:
         """Integrate one status line; returns the motion since the previous one."""
         self.t_s = status.t_s
-        return self.update_ticks(status.ticks_left, status.ticks_right, discontinuity)
+        delta = self.update_ticks(status.ticks_left, status.ticks_right, discontinuity)
+        self.history.append((status.t_s, self.pose))
+        return delta
+
+    def pose_at(self, t_s: float) -> Pose:
+        """The odometry pose at time ``t_s`` (linear between the status lines around it; the
+        oldest/newest kept pose outside them): what the localizer should get for a scan
+        stamped ``t_s`` when status lines newer than the scan were integrated already."""
+        if not self.history:
+            return self.pose
+        if t_s >= self.history[-1][0]:
+            return self.history[-1][1]
+        prev_t, prev = self.history[0]
+        if t_s <= prev_t:
+            return prev
+        for t, pose in self.history:
+            if t >= t_s:
+                f = (t_s - prev_t) / (t - prev_t) if t > prev_t else 1.0
+                dh = float(wrap_angle(pose.heading_rad - prev.heading_rad))
+                return Pose(prev.x_mm + f * (pose.x_mm - prev.x_mm),
+                            prev.y_mm + f * (pose.y_mm - prev.y_mm),
+                            float(wrap_angle(prev.heading_rad + f * dh)))
+            prev_t, prev = t, pose
+        return self.history[-1][1]
 
     def update_ticks(self, ticks_left: int, ticks_right: int,
                      discontinuity: bool = False) -> OdometryDelta:
