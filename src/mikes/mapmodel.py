@@ -660,14 +660,21 @@ def _mark_cells(pts: np.ndarray, cell: float, rows: int, cols: int, eps: float) 
     return mask
 
 
+def _wall_raster(walls_mm: np.ndarray, width_mm: float, height_mm: float, cell: float,
+                 step_mm: float, eps: float) -> np.ndarray:
+    """Cells of ``cell`` mm over the map that a wall passes through (walls sampled every
+    ``step_mm``; see :func:`_mark_cells` for ``eps``), shape (rows, cols)."""
+    cols = int(math.ceil(width_mm / cell - 1e-9))
+    rows = int(math.ceil(height_mm / cell - 1e-9))
+    return _mark_cells(sample_segments(walls_mm, step_mm), cell, rows, cols, eps=eps)
+
+
 def build_grid(walls_mm: np.ndarray, width_mm: float, height_mm: float, contains,
                mp: MapParams) -> OccupancyGrid:
     """The planner grid (thesis 5.1.1): wall cells + cells outside the corridor, inflated."""
     cell = float(mp.grid_cell_mm)
-    cols = int(math.ceil(width_mm / cell - 1e-9))
-    rows = int(math.ceil(height_mm / cell - 1e-9))
-    pts = sample_segments(walls_mm, cell / 8.0)
-    wall_cells = _mark_cells(pts, cell, rows, cols, eps=1.0)
+    wall_cells = _wall_raster(walls_mm, width_mm, height_mm, cell, cell / 8.0, eps=1.0)
+    rows, cols = wall_cells.shape
     cx = (np.arange(cols) + 0.5) * cell
     cy = (np.arange(rows) + 0.5) * cell
     gx, gy = np.meshgrid(cx, cy)
@@ -685,10 +692,8 @@ def build_distance_field(walls_mm: np.ndarray, width_mm: float, height_mm: float
                          mp: MapParams) -> DistanceField:
     """Distance from each fine cell's centre to the nearest wall cell's centre, capped."""
     cell = float(mp.distance_field_cell_mm)
-    cols = int(math.ceil(width_mm / cell - 1e-9))
-    rows = int(math.ceil(height_mm / cell - 1e-9))
-    pts = sample_segments(walls_mm, cell / 3.0)
-    wall = _mark_cells(pts, cell, rows, cols, eps=1e-6)
+    wall = _wall_raster(walls_mm, width_mm, height_mm, cell, cell / 3.0, eps=1e-6)
+    rows, cols = wall.shape
     if wall.any():
         values = ndimage.distance_transform_edt(~wall) * cell
         np.minimum(values, mp.distance_field_max_mm, out=values)
@@ -825,7 +830,7 @@ def _runs(mask: np.ndarray, cell: float, horizontal: bool) -> np.ndarray:
 
 
 def _load_ros(src: Path, mp: MapParams, rp: RobotParams) -> BuildingMap:
-    import yaml
+    from mikes.yamltext import parse_yaml
 
     try:
         text = src.read_text(encoding="utf-8")
@@ -833,12 +838,7 @@ def _load_ros(src: Path, mp: MapParams, rp: RobotParams) -> BuildingMap:
         raise MapError(f"{src}: no such map file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise MapError(f"{src}: cannot read the map file: {exc}") from None
-    try:
-        meta = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise MapError(f"{src}: not valid YAML{where}") from None
+    meta = parse_yaml(text, src, MapError)
     if not isinstance(meta, dict):
         raise MapError(f"{src}: expected a mapping of map_server keys")
 
