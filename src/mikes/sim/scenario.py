@@ -30,9 +30,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from mikes.errors import MikesError
+from mikes.yamltext import parse_yaml
 
 
 class ScenarioError(MikesError):
@@ -159,12 +159,7 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read scenario: {exc.strerror}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise ScenarioError(f"{path}: not valid YAML{where}") from None
+    data = parse_yaml(text, path, ScenarioError)
     return scenario_from_dict({} if data is None else data, source=str(path))
 
 
