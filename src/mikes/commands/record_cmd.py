@@ -10,7 +10,6 @@ codecs and prints what they hold.
 from __future__ import annotations
 
 import argparse
-import signal
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -128,6 +127,7 @@ def run_record(args: argparse.Namespace) -> int:
     import logging
 
     from mikes.cli import load_args_config
+    from mikes.commands.sim_cmd import stop_on_signals
 
     config = load_args_config(args)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -136,16 +136,10 @@ def run_record(args: argparse.Namespace) -> int:
         from mikes.commands.sim_cmd import sim_config
 
         config = sim_config(args, config)
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
     devices = (args.only,) if args.only else ("base", "lidar")
-    try:
+    with stop_on_signals() as stop:
         out = capture(config, args.output, args.seconds, sim=sim, devices=devices, stop=stop,
                       wait_for_data_s=10.0)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     print(f"recorded {out['records']} chunks, {out['bytes']} bytes to {args.output}", flush=True)
     return 0
 

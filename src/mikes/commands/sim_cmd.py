@@ -13,11 +13,27 @@ a few lines of pyserial, minicom.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import signal
 import sys
 import threading
+from collections.abc import Iterator
 
 from mikes.errors import MikesError
+
+
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[threading.Event]:
+    """An event that SIGINT or SIGTERM sets while the block runs; the previous handlers are
+    restored after it (``mikes sim`` and ``mikes record`` also run in-process in tests)."""
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def _pose(text: str):
@@ -93,29 +109,23 @@ def run(args: argparse.Namespace) -> int:
     elif args.device == "both":
         kwargs["stable_links"] = True
 
-    stop = threading.Event()
-
-    def on_signal(signum, frame):  # noqa: ARG001
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    session = start_sim(config, devices=devices, pose=args.pose, scenario=scenario,
-                        lidar_options={"baud": args.lidar_baud}, **kwargs)
-    try:
-        world = session.robot.world
-        pose = world.true_pose
-        if hasattr(world.bmap, "contains") and not world.bmap.contains(pose.x_mm, pose.y_mm):
-            print(f"mikes sim: warning: start pose {pose} is outside the corridor (the lidar "
-                  "sees no walls); give --pose X,Y,HEADING_DEG", file=sys.stderr, flush=True)
-        if args.device == "both":
-            print(f"base={session.base_path} lidar={session.lidar_path}", flush=True)
-        elif args.device == "base":
-            print(session.base_path, flush=True)
-        else:
-            print(session.lidar_path, flush=True)
-        while not stop.wait(0.5):
-            pass
-    finally:
-        session.close()
+    with stop_on_signals() as stop:
+        session = start_sim(config, devices=devices, pose=args.pose, scenario=scenario,
+                            lidar_options={"baud": args.lidar_baud}, **kwargs)
+        try:
+            world = session.robot.world
+            pose = world.true_pose
+            if hasattr(world.bmap, "contains") and not world.bmap.contains(pose.x_mm, pose.y_mm):
+                print(f"mikes sim: warning: start pose {pose} is outside the corridor (the lidar "
+                      "sees no walls); give --pose X,Y,HEADING_DEG", file=sys.stderr, flush=True)
+            if args.device == "both":
+                print(f"base={session.base_path} lidar={session.lidar_path}", flush=True)
+            elif args.device == "base":
+                print(session.base_path, flush=True)
+            else:
+                print(session.lidar_path, flush=True)
+            while not stop.wait(0.5):
+                pass
+        finally:
+            session.close()
     return 0
