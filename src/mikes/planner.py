@@ -498,15 +498,24 @@ class Planner:
         off = 0 if lead == 0 else 1
         pc = cc[np.clip(np.arange(n) - off, 0, len(cells) - 1)]
 
+        # Only the corners of the chain (where its direction changes) can end a shortcut.
+        d = np.diff(pts, axis=0)
+        turn = np.abs(d[1:, 0] * d[:-1, 1] - d[1:, 1] * d[:-1, 0]) > 1e-6
+        turn |= np.einsum("ij,ij->i", d[1:], d[:-1]) <= 0
+        cand = sorted({0, lead, n - 1, *(np.flatnonzero(turn) + 1).tolist()})
+        cand = [c for c in cand if c >= lead or c == 0]
+        m = len(cand)
+
         def ok(i: int, k: int) -> bool:
-            return self._visible(pts[i], pts[k], float(pc[i:k + 1].min()), clear)
+            a, b = cand[i], cand[k]
+            return self._visible(pts[a], pts[b], float(pc[a:b + 1].min()), clear)
 
         out = [pts[0]] if lead == 0 else [pts[0], pts[1]]
-        i = lead
-        while i < n - 1:
-            good, bad, step = i + 1, None, 4
-            while good < n - 1:
-                k = min(i + step, n - 1)
+        i = cand.index(lead)
+        while i < m - 1:
+            good, bad, step = i + 1, None, 2
+            while good < m - 1:
+                k = min(i + step, m - 1)
                 if ok(i, k):
                     good = k
                     step *= 2
@@ -522,7 +531,11 @@ class Planner:
                     else:
                         hi = mid
                 good = lo
-            out.append(pts[good])
+            if good == i + 1 and not ok(i, good):
+                # a corner-to-corner hop that is not clear: follow the chain itself
+                out.extend(pts[cand[i] + 1:cand[good] + 1])
+            else:
+                out.append(pts[cand[good]])
             i = good
         return np.array(out, dtype=float)
 
