@@ -44,6 +44,7 @@ import numpy as np
 from mikes.geometry import Pose
 from mikes.io.pty import PtyEndpoint
 from mikes.records import BaseCommand, ResetCounters, Stop
+from mikes.sim.lidar_model import WireEncoder
 
 log = logging.getLogger(__name__)
 
@@ -353,7 +354,7 @@ class LidarEmulator(_PtyEmulator):
     def _power_up(self) -> None:
         """State after power-up (construction, re-plug): idle, motor off, first health."""
         self._parser = self.rp.RequestParser()
-        self._express = self.rp.ExpressEncoder()
+        self._wire = WireEncoder()
         self.health = self.initial_health
         self.mode = "idle"  # idle, standard, express, booting
         self.force = False
@@ -361,9 +362,11 @@ class LidarEmulator(_PtyEmulator):
         self._motor_since: float | None = None if self.pwm_supported else -1e9
         self._boot_until = 0.0
         self._sampled_to = self.robot.now()
-        self._odd = False
-        self._started = False
-        self.samples_sent = 0
+
+    @property
+    def samples_sent(self) -> int:
+        """Samples sent since power-up."""
+        return self._wire.samples
 
     def on_plug(self, reset: bool) -> None:
         self._power_up()  # a USB lidar is powered by its cable: re-plugging power-cycles it
@@ -450,7 +453,6 @@ class LidarEmulator(_PtyEmulator):
                 self.ignored_requests += 1
                 return
             self.write(rp.DESCRIPTOR_EXPRESS)
-            self._express.restart()
             self._begin_scan("express", t, force=False)
         elif cmd == rp.CMD_GET_INFO:
             self.write(rp.encode_info(self.info))
@@ -469,7 +471,7 @@ class LidarEmulator(_PtyEmulator):
         self.mode = mode
         self.force = force
         self._sampled_to = t
-        self._started = False  # wait for a revolution start before the first sample
+        self._wire.begin(mode)  # waits for a revolution start before the first sample
 
     def _stream(self, t: float) -> None:
         """Send the samples the world measured since the last call (at the device's rate)."""
@@ -483,27 +485,9 @@ class LidarEmulator(_PtyEmulator):
             s = self.robot.world.scan_samples(t0, t)
         if len(s) == 0:
             return
-        angles, ranges, quality, new = s.angles_deg, s.ranges_mm, s.quality, s.new_scan
-        if not self._started:  # the device's first sample of a scan opens a revolution
-            first = np.flatnonzero(new)
-            if first.size == 0:
-                return
-            k = int(first[0])
-            angles, ranges, quality, new = angles[k:], ranges[k:], quality[k:], new[k:]
-            self._started = True
-        if self.mode == "standard":
-            # 2 k samples/s: every other sample of the model's 4 k/s, always keeping S samples
-            idx = np.arange(len(angles))
-            keep = ((idx + (1 if self._odd else 0)) % 2 == 0) | new
-            self._odd = (len(angles) % 2 == 1) != self._odd
-            angles, ranges, quality, new = angles[keep], ranges[keep], quality[keep], new[keep]
-            data = self.rp.encode_standard_nodes(
-                angles, np.minimum(ranges, self.rp.MAX_RANGE_MM_STANDARD),
-                quality.astype(np.int64), new)
-        else:
-            data = self._express.encode(angles,
-                                        np.minimum(ranges, self.rp.MAX_RANGE_MM_EXPRESS))
-        self.samples_sent += len(angles)
+        data = self._wire.encode(s)
+        if data is None:
+            return
         self.write(data)
 
 

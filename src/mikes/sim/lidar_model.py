@@ -159,3 +159,54 @@ class LidarModel:
         vals = np.clip(np.round(adc), 0, 1023).astype(int)
         padded = list(vals[:3]) + [0] * (3 - min(3, len(vals)))
         return int(padded[0]), int(padded[1]), int(padded[2])
+
+
+class WireEncoder:
+    """The device side of the lidar's wire: samples → the bytes an A2 sends in a scan.
+
+    Shared by the pty emulator and the lockstep simulator so both send what the device does:
+    a scan's first sample is a revolution start (samples before the first S flag are not
+    sent); a standard scan carries every other sample (2 k samples/s at 115200 baud; S samples
+    always kept), an express scan every sample in capsules. Ranges are capped at each format's
+    maximum. ``samples`` counts the samples encoded.
+    """
+
+    def __init__(self, mode: str = "standard") -> None:
+        from mikes.protocol import rplidar as rp
+
+        self.rp = rp
+        self.express = rp.ExpressEncoder()
+        self.mode = mode
+        self.samples = 0
+        self._started = False
+        self._odd = False  # standard: the next kept sample is at an odd index
+
+    def begin(self, mode: str) -> None:
+        """A new scan (``standard`` or ``express``): wait for a revolution start again."""
+        self.mode = mode
+        self._started = False
+        if mode == "express":
+            self.express.restart()
+
+    def encode(self, s: LidarSamples) -> bytes | None:
+        """The bytes of ``s``; None while no revolution start has come yet."""
+        rp = self.rp
+        angles, ranges, quality, new = s.angles_deg, s.ranges_mm, s.quality, s.new_scan
+        if not self._started:  # the device's first sample of a scan opens a revolution
+            first = np.flatnonzero(new)
+            if first.size == 0:
+                return None
+            k = int(first[0])
+            angles, ranges, quality, new = angles[k:], ranges[k:], quality[k:], new[k:]
+            self._started = True
+        if self.mode == "express":
+            self.samples += len(angles)
+            return self.express.encode(angles, np.minimum(ranges, rp.MAX_RANGE_MM_EXPRESS))
+        # 2 k samples/s: every other sample of the model's 4 k/s, always keeping S samples
+        idx = np.arange(len(angles))
+        keep = ((idx + (1 if self._odd else 0)) % 2 == 0) | new
+        self._odd = (len(angles) % 2 == 1) != self._odd
+        self.samples += int(np.count_nonzero(keep))
+        return rp.encode_standard_nodes(
+            angles[keep], np.minimum(ranges[keep], rp.MAX_RANGE_MM_STANDARD),
+            quality[keep].astype(np.int64), new[keep])

@@ -37,7 +37,7 @@ import numpy as np
 from mikes.geometry import Pose
 from mikes.params import Config
 from mikes.records import BaseStatus, Scan, Velocity
-from mikes.sim.lidar_model import LidarSamples
+from mikes.sim.lidar_model import LidarSamples, WireEncoder
 from mikes.sim.scenario import Scenario
 from mikes.sim.world import BOARD_PERIOD_S, World
 
@@ -216,9 +216,7 @@ class _WireScans:
         self.rp = rp
         self.mode = scan_mode
         self.decoder = rp.RplidarDecoder()
-        self._express = rp.ExpressEncoder()
-        self._started = False
-        self._odd = False
+        self._wire = WireEncoder(scan_mode)
         self._opened = False
 
     def feed(self, s: LidarSamples, t_s: float) -> list[Scan]:
@@ -227,24 +225,7 @@ class _WireScans:
         if not self._opened:
             head = rp.DESCRIPTOR_EXPRESS if self.mode == "express" else rp.DESCRIPTOR_SCAN
             self._opened = True
-        angles, ranges, quality, new = s.angles_deg, s.ranges_mm, s.quality, s.new_scan
-        if not self._started:  # the device's first sample opens a revolution
-            first = np.flatnonzero(new)
-            if first.size == 0:
-                return self._decode(head, t_s)
-            k = int(first[0])
-            angles, ranges, quality, new = angles[k:], ranges[k:], quality[k:], new[k:]
-            self._started = True
-        if self.mode == "express":
-            data = self._express.encode(angles, np.minimum(ranges, rp.MAX_RANGE_MM_EXPRESS))
-        else:
-            idx = np.arange(len(angles))
-            keep = ((idx + (1 if self._odd else 0)) % 2 == 0) | new
-            self._odd = (len(angles) % 2 == 1) != self._odd
-            data = rp.encode_standard_nodes(
-                angles[keep], np.minimum(ranges[keep], rp.MAX_RANGE_MM_STANDARD),
-                quality[keep].astype(np.int64), new[keep])
-        return self._decode(head + data, t_s)
+        return self._decode(head + (self._wire.encode(s) or b""), t_s)
 
     def _decode(self, data: bytes, t_s: float) -> list[Scan]:
         if not data:
