@@ -10,6 +10,12 @@ Everyone draws with these primitives; nobody writes their own map drawing::
     view.save_png("out/mcl.png")   # atomic replace
 """
 
-from mikes.render.mapview import COLOURS, MapView, draw_trajectory_png, render_map
+from mikes.render.mapview import (
+    COLOURS,
+    MapView,
+    draw_trajectory_png,
+    render_map,
+    save_surface_png,
+)
 
-__all__ = ["COLOURS", "MapView", "draw_trajectory_png", "render_map"]
+__all__ = ["COLOURS", "MapView", "draw_trajectory_png", "render_map", "save_surface_png"]

@@ -594,19 +594,25 @@ class MapView:
 
     def save_png(self, path: str | os.PathLike[str]) -> Path:
         """Write the picture, replacing ``path`` atomically (temp file + ``os.replace``)."""
-        dest = Path(path)
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                self.surface.flush()
-                self.surface.write_to_png(f)
-            os.replace(tmp, dest)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        return dest
+        return save_surface_png(self.surface, path)
+
+
+def save_surface_png(surface: cairo.ImageSurface, path: str | os.PathLike[str]) -> Path:
+    """Write any Cairo image surface as a PNG, replacing ``path`` atomically (a temp file in
+    the same directory, then ``os.replace``: a reader never sees half a picture)."""
+    dest = Path(path)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            surface.flush()
+            surface.write_to_png(f)
+        os.replace(tmp, dest)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return dest
 
 
 def _pose_xyh(pose: Any) -> tuple[float, float, float]:
