@@ -46,7 +46,7 @@ def test_goal_through_the_web_arrives_and_sigterm_stops_first(daemon):
     rc, elapsed = d.terminate()
     after = d.wait_received_after(t_signal)
     assert after and isinstance(after[0], Stop), after[:3]
-    assert rc == 0, d.output()
+    assert rc == 0, f"exit status {rc}\n{d.output()}"
     assert elapsed < 2.0
     # the lidar was stopped in order: STOP, motor PWM 0
     assert "STOP" in [name for _, name in list(d.sim.lidar.requests)[-3:]]
@@ -70,7 +70,7 @@ def test_lidar_killed_mid_drive_stops_the_motors(daemon):
     moving = [c for c in d.received_after(t_stop) if not isinstance(c, Stop)]
     assert moving == []
     rc, _ = d.terminate()
-    assert rc == 0
+    assert rc == 0, f"exit status {rc}\n{d.output()}"
 
 
 def test_exception_in_a_module_thread_stops_motors_and_exits_nonzero(tmp_path):
@@ -97,7 +97,8 @@ def test_sim_mode_runs_its_own_emulators(tmp_path):
         s = d.wait_ready()
         assert s["true_pose"] is not None  # the built-in simulator reports the truth
         rc, elapsed = d.terminate()
-        assert rc == 0 and elapsed < 2.0
+        assert rc == 0, f"exit status {rc}\n{d.output()}"
+        assert elapsed < 2.0
     finally:
         d.close()
 
@@ -127,6 +128,7 @@ def test_global_localization_turns_in_place_then_drives(tmp_path):
         s = d.wait_status(lambda s: s["localized"] and s["mode"] == "driving", 30,
                           "localized and driving")
         assert s["pose"]["source"] == "mcl"
-        assert d.terminate()[0] == 0
+        rc, _ = d.terminate()
+        assert rc == 0, f"exit status {rc}\n{d.output()}"
     finally:
         d.close()

@@ -132,7 +132,7 @@ def test_daemon_teleop_keys_reach_the_base_board_and_the_terminal_is_restored(tm
         t_quit = time.monotonic()
         os.write(master, b"q")
         rc = d.proc.wait(5)
-        assert rc == 0, d.output()
+        assert rc == 0, f"exit status {rc}\n{d.output()}"
         after = d.wait_received_after(t_quit)
         assert after and isinstance(after[-1], Stop), after
         assert termios.tcgetattr(slave) == before

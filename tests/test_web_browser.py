@@ -61,6 +61,6 @@ def test_pick_a_room_send_it_see_the_state_change_and_stop(tmp_path):
                 browser.close()
         assert d.status()["queue"] == []
         rc, _ = d.terminate()
-        assert rc == 0
+        assert rc == 0, f"exit status {rc}\n{d.output()}"
     finally:
         d.close()

@@ -46,6 +46,7 @@ import logging
 import math
 import os
 import signal
+import sys
 import threading
 import time
 import traceback
@@ -829,13 +830,19 @@ class Daemon:
             with contextlib.suppress(Exception):
                 self.web.stop()
         for t in self.threads:
-            t.join(max(0.0, min(0.3, deadline - time.monotonic())))
+            t.join(max(0.0, deadline - 0.3 - time.monotonic()))
         if self.base_link is not None:
             self.base_link.close(timeout_s=max(0.05, min(0.3, deadline - time.monotonic())))
         if self.sim is not None:
             with contextlib.suppress(Exception):
                 self.sim.close()
         log.info("daemon stopped (%s)", self.state.exit_reason or "shutdown")
+
+    @staticmethod
+    def lingering_threads() -> list[str]:
+        """Names of the threads still running besides the main one."""
+        main = threading.main_thread()
+        return [t.name for t in threading.enumerate() if t is not main and t.is_alive()]
 
     def on_signal(self, signum: int, _frame: Any) -> None:
         """SIGINT/SIGTERM: motors stop at once (in the handler), then an orderly exit."""
@@ -1018,6 +1025,7 @@ def run_daemon(args: argparse.Namespace) -> int:
     daemon = Daemon(config, sim=sim, teleop=teleop)
     import faulthandler
 
+    faulthandler.enable()  # a crash in a C extension still leaves its stacks in the journal
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1`: every stack
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     for s in previous:
@@ -1029,5 +1037,16 @@ def run_daemon(args: argparse.Namespace) -> int:
         daemon.shutdown()
         for s, handler in previous.items():
             signal.signal(s, handler)
-    log.info("exit status %d", daemon.state.exit_code)
-    return daemon.state.exit_code
+    code = daemon.state.exit_code
+    log.info("exit status %d", code)
+    lingering = daemon.lingering_threads()
+    if lingering:
+        # A thread still inside a C extension (cairo, numpy, a serial read) while the
+        # interpreter tears itself down can crash the exit; the motors are stopped and the
+        # lidar is off by now, so leave without the teardown.
+        log.info("leaving %d threads behind: %s", len(lingering), ", ".join(lingering))
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
