@@ -49,8 +49,11 @@ Commands carry the token of ``web.token`` in the header ``X-Mikes-Token``; a mis
 
 ``POST /api/teleop`` with ``{"command": "forward"|"backward"|"left"|"right"|"stop"}`` or
 ``{"autopilot": true|false}``
-    Drive by hand (switches the autopilot off) or switch the autopilot; the safety stop still
-    applies. 200 ``{"ok": true, "autopilot": false}``; anything else → 400.
+    Drive by hand (switches the autopilot off; a motion lasts until the next command or
+    ``stop``) or switch the autopilot; the safety stop still applies. 200
+    ``{"ok": true, "autopilot": false}``; anything else → 400.
+
+Any other path → 404, a known path with another method → 405, a body over 64 KiB → 413.
 
 The page itself is ``GET /`` (``static/index.html``) with ``/static/app.js`` and
 ``/static/style.css``: no framework, no CDN.
