@@ -33,14 +33,7 @@ from dataclasses import dataclass
 
 import serial
 
-from mikes.io.serial_port import (
-    PORT_ERRORS,
-    Backoff,
-    ByteTee,
-    LinkThread,
-    open_port,
-    read_chunk,
-)
+from mikes.io.serial_port import PORT_ERRORS, Backoff, ByteTee, LinkThread, open_port, read_chunk
 from mikes.params import BaseLinkParams
 from mikes.records import BaseCommand, BaseStatus, PauseStatus, ResetCounters, ResumeStatus
 

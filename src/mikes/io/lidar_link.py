@@ -27,14 +27,7 @@ import logging
 import time
 from collections.abc import Callable
 
-from mikes.io.serial_port import (
-    PORT_ERRORS,
-    Backoff,
-    ByteTee,
-    LinkThread,
-    open_port,
-    read_chunk,
-)
+from mikes.io.serial_port import PORT_ERRORS, Backoff, ByteTee, LinkThread, open_port, read_chunk
 from mikes.params import LidarLinkParams
 from mikes.records import LidarHealth, LidarInfo, Scan
 
