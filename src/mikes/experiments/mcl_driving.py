@@ -110,6 +110,7 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
     last = odo.pose
     travel = 0.0
     kidnap_at = None
+    kidnap_marked = False
     true_xy, est_xy = [], []
     max_travel = 1000.0 * (args.travel_m + args.recover_m + 10.0)
     while travel < max_travel and sim.t_s < 600:
@@ -125,6 +126,9 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
             mcl.update(scan, compass_deg=compass)
             est = mcl.estimate()
             true = sim.true_pose
+            if kidnap_at is not None and not kidnap_marked:
+                true_xy.append((np.nan, np.nan))  # the teleport: no line across it
+                kidnap_marked = True
             true_xy.append((true.x_mm, true.y_mm))
             est_xy.append((est.pose.x_mm, est.pose.y_mm) if est.localized else (np.nan, np.nan))
             pe, he = errors(est.pose, true)
@@ -151,9 +155,10 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
                     res.wrong_after_kidnap_m += delta.translation_mm / 1000.0
                 if est.localized and right and res.recovered_travel_m is None:
                     res.recovered_travel_m = (travel - kidnap_at) / 1000.0
-                if res.recovered_travel_m is not None or travel - kidnap_at > 1000.0 * \
-                        args.recover_m:
-                    max_travel = travel  # done
+                if travel - kidnap_at > 1000.0 * args.recover_m or (
+                        res.recovered_travel_m is not None
+                        and travel - kidnap_at > 1000.0 * (res.recovered_travel_m + 3.0)):
+                    max_travel = travel  # done (3 m after recovering, for the picture)
             sim.send(driver.step(open_heading(scan, odo.pose), odo.pose, scan, t_s=sim.t_s))
     res.travel_m = travel / 1000.0
     res.contacts = sim.contacts
@@ -163,21 +168,30 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
 
 
 def _picture(bmap, mcl, true_xy: np.ndarray, est_xy: np.ndarray, path: Path, seed: int) -> None:
-    from mikes.render import COLOURS, MapView
+    from mikes.render import MapView
 
     view = MapView.for_map(bmap, 20.0)
     view.draw_title(f"6.1.4 driving with MCL — run seed {seed}",
                     "particles shaded by weight · true path · estimate while localized")
     view.draw_map(bmap, labels=False)
     view.draw_points(mcl.particles[:, :2], mcl.weights, label="particles")
-    if len(true_xy):
-        view.draw_path(true_xy, COLOURS.get("true", (0.1, 0.6, 0.1)), label="true path")
-    if len(est_xy):
-        view.draw_path(est_xy, COLOURS.get("estimate", (0.8, 0.1, 0.1)), width=1.5,
-                       label="estimate (localized)")
+    for i, part in enumerate(_pieces(true_xy)):
+        view.draw_path(part, (0.1, 0.6, 0.1), label="true path" if i == 0 else None)
+    for i, part in enumerate(_pieces(est_xy)):
+        view.draw_path(part, (0.8, 0.1, 0.1), width=1.5,
+                       label="estimate (while localized)" if i == 0 else None)
     view.draw_pose(mcl.estimate().pose, label="estimate")
     view.finish()
     view.save_png(path)
+
+
+def _pieces(xy: np.ndarray) -> list[np.ndarray]:
+    """The runs of finite points of a polyline with NaN gaps (each drawn on its own)."""
+    if len(xy) == 0:
+        return []
+    ok = np.isfinite(xy).all(axis=1)
+    edges = np.flatnonzero(np.diff(np.r_[0, ok.astype(np.int8), 0]))
+    return [xy[a:b] for a, b in zip(edges[::2], edges[1::2], strict=True) if b - a >= 2]
 
 
 def _pct(values: list[float], q: float) -> float | None:
