@@ -15,7 +15,7 @@ import logging
 import os
 import threading
 import time
-from typing import Protocol
+from typing import Protocol, Self
 
 import serial
 
@@ -167,7 +167,7 @@ class LinkThread:
         self._io = LinkCounters()
 
     # -- lifecycle -----------------------------------------------------------------------------
-    def start(self):
+    def start(self) -> Self:
         """Start the link thread (idempotent); returns self."""
         if self._thread is None:
             self._stop.clear()
@@ -183,7 +183,7 @@ class LinkThread:
         if self._thread is not None:
             self._thread.join(self.close_timeout_s if timeout_s is None else timeout_s)
 
-    def __enter__(self):
+    def __enter__(self) -> Self:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
