@@ -463,9 +463,13 @@ class ControlThread(ModuleThread):
             self._halt(now, "idle", "autopilot off")
             return
         plan = d.state.plan.get()
-        if not plan.queue:
-            if drv.mode in ("arrived", "failed") or drv.reason == STOP_PRESSED:
-                self._halt(now, drv.mode, drv.reason)  # keep saying how the last goal ended
+        if not plan.queue:  # say how the last goal list ended (set with the queue, atomically)
+            if plan.ended == STOP_PRESSED:
+                self._halt(now, "stopped", STOP_PRESSED)
+            elif plan.ended.startswith("arrived"):
+                self._halt(now, "arrived", plan.ended)
+            elif plan.ended:
+                self._halt(now, "failed", plan.ended)
             else:
                 self._halt(now, "idle", "no goal")
             return
@@ -509,28 +513,37 @@ class ControlThread(ModuleThread):
             self._drive(now, Velocity(w, -w), scan, "localizing", reason)
 
     def _navigate(self, now: float, plan, scan: Scan) -> None:
+        # Under the navigator's lock, which STOP and new goals also take: a command computed
+        # for a goal list that has just been replaced (or stopped) is never sent.
+        with self.d.nav_lock:
+            if self.d.state.plan.get().version != plan.version:
+                return
+            self._navigate_locked(now, plan, scan)
+
+    def _navigate_locked(self, now: float, plan, scan: Scan) -> None:
         from mikes.follower import FollowState
 
         d = self.d
         pose = d.state.pose.get().pose
-        with d.nav_lock:
-            cmd, st = d.nav.step(pose, scan, now, new_scan=True)
-            leg = d.nav.leg
-            names = list(d.nav.goal_names)
-            path = d.nav.current_path
-            later = sum(x.driving_length_mm for x in d.nav.route.legs[leg + 1:]) \
-                if d.nav.route is not None else 0.0
-        arrived_now = names[:leg] if st.state is not FollowState.ARRIVED else names
+        cmd, st = d.nav.step(pose, scan, now, new_scan=True)
+        leg = d.nav.leg
+        names = list(d.nav.goal_names)
+        path = d.nav.current_path
+        later = sum(x.driving_length_mm for x in d.nav.route.legs[leg + 1:]) \
+            if d.nav.route is not None else 0.0
+        done = st.state is FollowState.ARRIVED
+        arrived_now = names if done else names[:leg]
         if tuple(arrived_now) != plan.arrived or st.replanned:
             queue = tuple(names[len(arrived_now):])
             xy = np.array(path, dtype=float, copy=True) if path is not None else np.zeros((0, 2))
             for name in arrived_now[len(plan.arrived):]:
                 log.info("arrived at %s", name)
+            ended = f"arrived at {names[-1]}" if done and names else ""
             version = plan.version
             d.state.plan.modify(lambda p: p if p.version != version else _replace(
-                p, queue=queue, arrived=tuple(arrived_now), path_xy=xy,
+                p, queue=queue, arrived=tuple(arrived_now), path_xy=xy, ended=ended,
                 goal_xy=tuple(float(v) for v in xy[-1]) if len(xy) else None))
-        if st.state is FollowState.ARRIVED:
+        if done:
             self._halt(now, "arrived", f"arrived at {names[-1]}" if names else "arrived",
                        force=True)
             return
@@ -791,7 +804,7 @@ class Daemon:
     def goal_failed(self, door: str, why: str) -> None:
         log.warning("gave up on %s: %s", door, why)
         self.state.errors.add(time.monotonic(), f"gave up on {door}: {why}")
-        self.state.set_goals([], time.monotonic())
+        self.state.set_goals([], time.monotonic(), ended=f"gave up: {why}")
 
     # -- module failure and exit -----------------------------------------------------------------
     def module_failed(self, name: str, exc: BaseException) -> None:
@@ -945,11 +958,12 @@ class Daemon:
         return names
 
     def stop(self) -> None:
-        if self.motors is not None:
-            self.motors.stop()
-        self.state.teleop.set(TeleopWish(0, 0, False, time.monotonic()))
-        self.state.set_goals([], time.monotonic())
-        self.state.driver.update(mode="stopped", reason=STOP_PRESSED)
+        with self.nav_lock:  # no command of the old goals is sent after this @S
+            self.state.teleop.set(TeleopWish(0, 0, False, time.monotonic()))
+            self.state.set_goals([], time.monotonic(), ended=STOP_PRESSED)
+            if self.motors is not None:
+                self.motors.stop()
+            self.state.driver.update(mode="stopped", reason=STOP_PRESSED)
         log.warning("STOP from the web page")
 
     def teleop(self, command: str | None, autopilot: bool | None) -> bool:

@@ -156,6 +156,7 @@ class Plan:
     replan: bool = False
     error: str = ""
     arrived: tuple[str, ...] = ()
+    ended: str = ""  # with an empty queue: how the last list ended (arrived, STOP, gave up)
     t_s: float = 0.0
 
 
@@ -268,8 +269,8 @@ class SharedState:
                 self.exit_reason = reason
         self.exit_requested.set()
 
-    def set_goals(self, doors: list[str], t_s: float) -> Plan:
-        """Replace the goal queue (an empty list clears it)."""
+    def set_goals(self, doors: list[str], t_s: float, ended: str = "") -> Plan:
+        """Replace the goal queue (an empty list clears it, ``ended`` saying why)."""
         return self.plan.modify(
-            lambda old: Plan(queue=tuple(doors), version=old.version + 1, t_s=t_s)
+            lambda old: Plan(queue=tuple(doors), version=old.version + 1, ended=ended, t_s=t_s)
         )
