@@ -20,7 +20,8 @@ from mikes.planner import plan_to, resolve_goal
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--from", dest="start", default=None, metavar="X,Y|DOOR",
                         help="start (default: the config's start pose)")
-    parser.add_argument("--to", default="I1", metavar="DOOR", help="goal door")
+    parser.add_argument("--to", default="I14", metavar="DOOR",
+                        help="goal door (default: across the building)")
     parser.add_argument("--via", action="append", default=[], metavar="DOOR",
                         help="stops on the way, in order")
     parser.add_argument("--map", help="map file (default: the config's map.path)")
