@@ -29,13 +29,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _best(fn, repeats: int) -> float:
+    """Fastest of ``repeats`` timed calls (the least disturbed by other processes; the median
+    is printed too by the callers that care)."""
+    return min(_times(fn, repeats))
+
+
+def _times(fn, repeats: int) -> list[float]:
     fn()
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+    return times
 
 
 def naive_log_likelihood(model, particles: np.ndarray, beams) -> np.ndarray:
@@ -85,12 +91,15 @@ def run(args: argparse.Namespace, config) -> int:
     b = len(beams)
     model = mcl_plain.sensor
     results = []
-    print(f"bench mcl: {b} beams, likelihood field {model.rows}×{model.cols} cells of "
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"bench mcl (load average {load:.1f} on {os.cpu_count()} CPUs; times are the fastest "
+          f"of {args.repeats}): {b} beams, likelihood field {model.rows}×{model.cols} cells of "
           f"{model.cell_mm:g} mm, threads OPENBLAS={os.environ.get('OPENBLAS_NUM_THREADS')}")
     for n in [int(v) for v in args.particles.split(",")]:
         parts = np.column_stack([bmap.sample_free(n, rng), rng.uniform(-math.pi, math.pi, n)])
-        t = _best(lambda parts=parts: model.log_likelihood(parts, beams, coarse=False),
-                  args.repeats)
+        times = _times(lambda parts=parts: model.log_likelihood(parts, beams, coarse=False),
+                       args.repeats)
+        t, t_med = min(times), float(np.median(times))
         evals = n * b / t
         t_all = _best(lambda parts=parts: mcl.sensor.log_likelihood(parts, beams_all,
                                                                      coarse=False),
@@ -98,10 +107,11 @@ def run(args: argparse.Namespace, config) -> int:
         k = len(beams_all.probe_forward_mm)
         results.append({"particles": n, "beams": b, "update_ms": round(t * 1e3, 3),
                         "evaluations_per_s_M": round(evals / 1e6, 1),
+                        "update_ms_median": round(t_med * 1e3, 3),
                         "with_no_return_probes_ms": round(t_all * 1e3, 3), "probes": k})
-        print(f"  {n:6d} particles × {b} beams: {t * 1e3:8.2f} ms per update, "
-              f"{evals / 1e6:7.1f} M evaluations/s; with the {k} no-return probe lookups: "
-              f"{t_all * 1e3:.2f} ms")
+        print(f"  {n:6d} particles × {b} beams: {t * 1e3:8.2f} ms per update (median "
+              f"{t_med * 1e3:.2f}), {evals / 1e6:7.1f} M evaluations/s; with the {k} "
+              f"no-return probe lookups: {t_all * 1e3:.2f} ms")
     nn = args.naive_particles
     parts = np.column_stack([bmap.sample_free(nn, rng), rng.uniform(-math.pi, math.pi, nn)])
     t0 = time.perf_counter()
@@ -123,7 +133,7 @@ def run(args: argparse.Namespace, config) -> int:
         t0 = time.perf_counter()
         mcl.update(scan, compass_deg=0.0, force=True)
         ups.append(time.perf_counter() - t0)
-    t_up = float(np.median(ups))
+    t_up = float(min(ups))
     print(f"  whole Mcl.update (20000 particles, incl. corridor check, compass, resampling, "
           f"KLD resampling, estimate, probes): {t_up * 1e3:.1f} ms")
     print(json.dumps({"bench": "mcl", "beams": b, "results": results,
