@@ -125,3 +125,21 @@ def test_no_return_beam_through_a_solid_wall_is_penalised_not_through_glass():
     # is off the map → penalised too (behind the outer wall)
     assert solid.log_likelihood(near_wall, b)[0] == pytest.approx(2 * math.log(0.1))
     assert glass.log_likelihood(near_wall, b)[0] == pytest.approx(math.log(0.1))
+
+
+def test_beam_model_glass_door_reading_past_it_is_not_penalised():
+    from mikes.mcl.sensor import BeamModel
+
+    walls = np.array([[1000.0, -500, 1000.0, 500.0],  # a glass door 1 m to the right
+                      [3000.0, -500, 3000.0, 500.0]])  # a wall behind it
+    glass = np.array([True, False])
+    p = MclParams(hit_sigma_mm=30)
+    robot_beam = Beams(np.array([0.0], np.float32), np.array([3000.0], np.float32),
+                       np.array([math.pi / 2], np.float32), np.array([3000.0], np.float32),
+                       np.zeros(1, bool), 0.0)
+    parts = np.array([[0.0, 0.0, 0.0]])
+    with_glass = BeamModel(walls, p, glass).log_likelihood(parts, robot_beam)[0]
+    opaque = BeamModel(walls, p, None).log_likelihood(parts, robot_beam)[0]
+    seen_far = BeamModel(walls[1:], p, None).log_likelihood(parts, robot_beam)[0]
+    assert with_glass == pytest.approx(seen_far)  # explained by "passed the glass"
+    assert opaque < with_glass - 3  # an opaque door would make that reading unlikely
