@@ -65,6 +65,7 @@ log = logging.getLogger(__name__)
 
 FAULT_ENV = "MIKES_FAULT"
 NOMINAL_SPEED_MM_S = 300.0  # ETA before any speed has been measured
+GIL_SWITCH_S = 0.001
 STOP_PRESSED = "STOP pressed"
 RELOCALIZE_PAUSE_S = 1.0  # after "localization lost", stand still this long, then turn
 STOP_REPEAT_S = 1.0  # while stopped, @S is repeated this often (a lost byte costs nothing)
@@ -688,6 +689,10 @@ class Daemon:
         """Links (and the simulator), module threads, views."""
         from mikes.io.base_link import BaseLink
         from mikes.io.lidar_link import LidarLink
+
+        # Hand the interpreter lock over every 1 ms instead of 5 ms: the control thread, woken
+        # by a scan, then waits less behind the localizer and the renderer.
+        sys.setswitchinterval(GIL_SWITCH_S)
 
         cfg = self.config
         base_params, lidar_params = cfg.base, cfg.lidar
