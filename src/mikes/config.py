@@ -19,6 +19,7 @@ import yaml
 
 from mikes.errors import MikesError
 from mikes.params import Config
+from mikes.yamltext import parse_yaml
 
 #: Where ``mikes`` looks for its config when ``--config`` is not given, first match wins.
 SEARCH_PATHS: tuple[Path, ...] = (
@@ -56,13 +57,7 @@ def load_config(path: str | os.PathLike[str] | None = None) -> Config:
         raise ConfigError(f"{path}: cannot read config: {exc.strerror}") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: config is not UTF-8 text") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or "invalid YAML"
-        raise ConfigError(f"{path}: not valid YAML{where}: {problem}") from None
+    data = parse_yaml(text, path, ConfigError)
     if data is None:
         data = {}
     return config_from_dict(data, source=str(path))

@@ -15,10 +15,12 @@ import yaml
 
 def parse_yaml(text: str, source: object, error: Callable[[str], Exception]) -> Any:
     """``yaml.safe_load(text)``; a syntax error raises ``error("<source>: not valid YAML at
-    line N")`` (without its traceback: the line says it all)."""
+    line N: problem")`` (without its traceback: the line says it all)."""
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise error(f"{source}: not valid YAML{where}") from None
+        problem = getattr(exc, "problem", None)
+        detail = f": {problem}" if problem else ""
+        raise error(f"{source}: not valid YAML{where}{detail}") from None
