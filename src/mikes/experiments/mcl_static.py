@@ -32,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="number of seeded random places when --places is not given")
     parser.add_argument("--pair", default="auto",
                         help='"x,y,h x,y,h": a place and its look-alike, or "auto" (search)')
-    parser.add_argument("--iterations", type=int, default=30, help="updates per place")
+    parser.add_argument("--iterations", type=int, default=60, help="updates per place")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--top", type=int, default=5, help="hypotheses reported per place")
 
