@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# Set everything up and run the main job on the simulator (the README's main command).
+# Set everything up and run the main job on the simulator (the README's main command): the
+# daemon against the built-in emulators, with the web page and the PNG pictures, sent to room I4
+# at once. It prints the page's URL; pick more rooms there. Ctrl-C stops it (motors first).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-.venv/bin/mikes map info maps/pavilion_i.svg
-.venv/bin/mikes map render maps/pavilion_i.svg -o out/pavilion_i.png
-echo "map picture: out/pavilion_i.png"
+exec .venv/bin/mikes --sim --goal "${1:-I4}"

@@ -37,6 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "./config/mikes.yaml, ~/.config/mikes/mikes.yaml, /etc/mikes/mikes.yaml)")
     parser.add_argument("--sim", action="store_true", help="run against the built-in simulator")
     parser.add_argument("--teleop", action="store_true", help="drive with the keyboard")
+    parser.add_argument("--goal", action="append", metavar="DOOR",
+                        help="daemon: deliver to DOOR right away (repeat for stops in order)")
     parser.add_argument("--version", action="version", version="mikes 0.1.0")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:

@@ -1042,6 +1042,9 @@ def run_daemon(args: argparse.Namespace) -> int:
     sim = bool(getattr(args, "sim", False) or config.sim)
     teleop = bool(getattr(args, "teleop", False) or config.teleop)
     daemon = Daemon(config, sim=sim, teleop=teleop)
+    goals = getattr(args, "goal", None)
+    if goals:
+        daemon.set_goals(goals)  # an unknown door stops here, before anything starts
     import faulthandler
 
     faulthandler.enable()  # a crash in a C extension still leaves its stacks in the journal
