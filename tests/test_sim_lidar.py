@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from sim_rooms import Room, box_room, make_world
 
-from mikes.geometry import Pose
+from mikes.geometry import Pose, in_sector
 from mikes.records import Laziness, Velocity
-from mikes.sim.lidar_model import in_sector, sharp_adc
+from mikes.sim.lidar_model import sharp_adc
 from mikes.sim.scenario import Person, Scenario, rect_box
 
 W, H = 4000.0, 3000.0

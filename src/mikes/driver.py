@@ -96,15 +96,7 @@ class Driver:
         """Usable returns as (n, 2) points ``[forward, right]`` mm from the axle centre."""
         a = np.asarray(scan.angles_deg, dtype=np.float64)
         r = np.asarray(scan.ranges_mm, dtype=np.float64)
-        ok = np.isfinite(r) & (r > self.p.min_range_mm)
-        if len(scan.valid) == len(r):
-            ok &= np.asarray(scan.valid, dtype=bool)
-        lo, hi = self.robot.lidar_rear_sector_deg
-        am = np.mod(a, 360.0)
-        if lo <= hi:
-            ok &= ~((am >= lo) & (am <= hi))
-        else:
-            ok &= ~((am >= lo) | (am <= hi))
+        ok = scan.usable(self.robot.lidar_rear_sector_deg, self.p.min_range_mm)
         rad = np.radians(a[ok])
         return np.column_stack([self.robot.lidar_offset_mm + r[ok] * np.cos(rad),
                                 r[ok] * np.sin(rad)])

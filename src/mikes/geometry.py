@@ -69,3 +69,12 @@ def direction(a_rad):
 def angle_of(dx, dy):
     """Map direction (radians clockwise from +y) of the vector ``(dx, dy)``."""
     return np.arctan2(dx, dy)
+
+
+def in_sector(angles_deg, sector_deg) -> np.ndarray:
+    """Which angles (degrees clockwise from the front) lie in ``[from, to]`` (wraps past 360)."""
+    a = np.mod(angles_deg, 360.0)
+    lo, hi = float(sector_deg[0]) % 360.0, float(sector_deg[1]) % 360.0
+    if lo <= hi:
+        return (a >= lo) & (a <= hi)
+    return (a >= lo) | (a <= hi)

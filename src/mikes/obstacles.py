@@ -52,12 +52,7 @@ class ObstacleLayer:
             return np.zeros((0, 2))
         a = np.asarray(scan.angles_deg, dtype=np.float64)
         r = np.asarray(scan.ranges_mm, dtype=np.float64)
-        ok = np.isfinite(r) & (r > self.p.min_range_mm)
-        if len(scan.valid) == len(r):
-            ok &= np.asarray(scan.valid, dtype=bool)
-        lo, hi = self.robot.lidar_rear_sector_deg
-        am = np.mod(a, 360.0)
-        ok &= ~((am >= lo) & (am <= hi)) if lo <= hi else ~((am >= lo) | (am <= hi))
+        ok = scan.usable(self.robot.lidar_rear_sector_deg, self.p.min_range_mm)
         a, r = a[ok], r[ok]
         ox, oy = pose.forward(self.robot.lidar_offset_mm)
         th = pose.heading_rad + np.radians(a)

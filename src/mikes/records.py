@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mikes.geometry import in_sector
+
 # --------------------------------------------------------------------------------------------
 # Base board → host
 
@@ -166,3 +168,12 @@ class Scan:
 
     def __len__(self) -> int:
         return int(self.angles_deg.shape[0])
+
+    def usable(self, rear_sector_deg, min_range_mm: float = 0.0) -> np.ndarray:
+        """Bool mask of the returns worth using: finite, longer than ``min_range_mm``, marked
+        valid (when the scan carries validity) and outside the occluded rear sector."""
+        r = np.asarray(self.ranges_mm, dtype=np.float64)
+        ok = np.isfinite(r) & (r > min_range_mm)
+        if len(self.valid) == len(r):
+            ok &= np.asarray(self.valid, dtype=bool)
+        return ok & ~in_sector(np.asarray(self.angles_deg, dtype=np.float64), rear_sector_deg)

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mikes.geometry import in_sector
 from mikes.params import MclParams, RobotParams
 from mikes.records import Scan
 
@@ -65,15 +66,6 @@ class Beams:
 
     def __len__(self) -> int:
         return int(self.range_mm.shape[0])
-
-
-def in_sector(angles_deg: np.ndarray, sector_deg: list[float] | tuple[float, float]) -> np.ndarray:
-    """Which angles (degrees clockwise from the front) lie in ``[from, to]`` (wraps past 360)."""
-    a = np.mod(angles_deg, 360.0)
-    lo, hi = float(sector_deg[0]) % 360.0, float(sector_deg[1]) % 360.0
-    if lo <= hi:
-        return (a >= lo) & (a <= hi)
-    return (a >= lo) | (a <= hi)
 
 
 def select_beams(scan: Scan, params: MclParams, robot: RobotParams,

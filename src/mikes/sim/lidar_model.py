@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mikes.geometry import in_sector
 from mikes.params import RobotParams, SimParams
 
 
@@ -54,15 +55,6 @@ def empty_samples() -> LidarSamples:
     """No samples."""
     return LidarSamples(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.uint8),
                         np.zeros(0, dtype=bool))
-
-
-def in_sector(angles_deg: np.ndarray, sector_deg: list[float] | tuple[float, float]) -> np.ndarray:
-    """Mask of angles (deg, any range) inside the clockwise sector [from, to] (may wrap 0)."""
-    lo, hi = float(sector_deg[0]) % 360.0, float(sector_deg[1]) % 360.0
-    a = np.asarray(angles_deg) % 360.0
-    if lo <= hi:
-        return (a >= lo) & (a <= hi)
-    return (a >= lo) | (a <= hi)
 
 
 def sharp_adc(distance_mm: np.ndarray) -> np.ndarray:
