@@ -5,7 +5,9 @@ weight summed with its 26 neighbours, heading wrapping around); its members are 
 within ``cluster_radius_mm`` and ``cluster_radius_deg`` of that peak's weighted mean. Its pose is
 the members' weighted mean with a circular mean heading (atan2 of the weighted sine and cosine
 sums, as nav2's ``pf_cluster_stats``), its spread the RMS distance to that mean and the circular
-standard deviation ``sqrt(−2 ln R)``. Removing the members and repeating gives the next one.
+standard deviation ``sqrt(−2 ln R)``, and its position covariance (mm², ``xx, xy, yy``) so that
+"well placed across a corridor, unsure along it" can be seen (:func:`sigma_along_mm`).
+Removing the members and repeating gives the next one.
 
 The robot is ``localized`` (the thesis: "one hypothesis far above the others") only when the
 strongest hypothesis holds ``localized_min_weight`` of the weight and is compact (spreads below
@@ -33,6 +35,7 @@ class Hypothesis:
     spread_mm: float
     spread_deg: float
     count: int
+    cov_mm2: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -47,6 +50,27 @@ class Estimate:
     n_particles: int
     t_s: float | None = None
     hypotheses: list[Hypothesis] = field(default_factory=list)
+    cov_mm2: tuple[float, float, float] = (math.inf, 0.0, math.inf)
+
+    def sigma_along_mm(self, direction_rad: float) -> float:
+        """Standard deviation (mm) of the position along ``direction_rad`` (map frame)."""
+        return sigma_along_mm(self.cov_mm2, direction_rad)
+
+
+def position_covariance(particles: np.ndarray, weights: np.ndarray) -> tuple[float, float, float]:
+    """Weighted x/y covariance (mm²) as ``(xx, xy, yy)``."""
+    w = weights / weights.sum()
+    dx = particles[:, 0] - float(np.dot(w, particles[:, 0]))
+    dy = particles[:, 1] - float(np.dot(w, particles[:, 1]))
+    return (float(np.dot(w, dx * dx)), float(np.dot(w, dx * dy)), float(np.dot(w, dy * dy)))
+
+
+def sigma_along_mm(cov_mm2: tuple[float, float, float], direction_rad: float) -> float:
+    """Standard deviation (mm) of a position with covariance ``cov_mm2`` along a direction."""
+    xx, xy, yy = cov_mm2
+    c, s = math.cos(direction_rad), math.sin(direction_rad)
+    var = c * c * xx + 2.0 * c * s * xy + s * s * yy
+    return math.sqrt(var) if var > 0 else 0.0
 
 
 def weighted_pose(particles: np.ndarray, weights: np.ndarray) -> tuple[Pose, float, float]:
@@ -110,7 +134,8 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
             centre, spread_mm, spread_deg = weighted_pose(particles[members], w[members])
         pose, spread_mm, spread_deg = weighted_pose(particles[members], w[members])
         out.append(Hypothesis(pose, float(w[members].sum()), spread_mm, spread_deg,
-                              int(members.sum())))
+                              int(members.sum()),
+                              position_covariance(particles[members], w[members])))
         remaining &= ~members
     return out
 
@@ -126,4 +151,5 @@ def estimate(particles: np.ndarray, weights: np.ndarray, params: MclParams,
     localized = (top.weight >= params.localized_min_weight
                  and top.spread_mm <= params.localized_max_spread_mm
                  and top.spread_deg <= params.localized_max_spread_deg)
-    return Estimate(top.pose, top.spread_mm, top.spread_deg, top.weight, localized, n, t_s, hyps)
+    return Estimate(top.pose, top.spread_mm, top.spread_deg, top.weight, localized, n, t_s, hyps,
+                    top.cov_mm2)
