@@ -156,7 +156,9 @@ class Scan:
     Arrays of equal length (at most 720): ``angles_deg`` clockwise from the robot's front in
     [0, 360), ``ranges_mm`` (0 where there was no return), ``quality`` (0..63; express scans
     carry none: like SLAMTEC's SDK the codec reports 47 for a return, 0 for none) and ``valid``
-    (a usable return).
+    (a usable return). ``duration_s`` is how long the sweep took from its first sample to its
+    last (0.1 s for the A2 at 10 Hz; a few ms for a scanner that sweeps fast and reports
+    seldom); ``None`` when unknown, and then de-skewing assumes the time since the previous scan.
     The geometry is any: the localizer accepts scans of any count and field of view.
     """
 
@@ -165,6 +167,7 @@ class Scan:
     ranges_mm: np.ndarray
     quality: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.uint8))
     valid: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    duration_s: float | None = None
 
     def __len__(self) -> int:
         return int(self.angles_deg.shape[0])
