@@ -109,7 +109,7 @@ class FakeNav:
     """Always drives forward (a stand-in for the Navigator)."""
 
     def __init__(self):
-        from mikes.driver import Driver
+        from mikes.navigation.driver import Driver
 
         self.driver = Driver()
         self.leg = 0
@@ -118,7 +118,8 @@ class FakeNav:
         self.current_path = np.array([[0.0, 0.0], [0.0, 5000.0]])
 
     def step(self, pose, scan, t_s, new_scan=True):
-        from mikes.follower import FollowerOutput, FollowState, NavStatus
+        from mikes.navigation.follower import FollowerOutput, FollowState
+        from mikes.navigation.navigator import NavStatus
 
         out = FollowerOutput(FollowState.FOLLOWING, 0.0, 1.0, remaining_mm=4000.0,
                              goal_distance_mm=4000.0)
@@ -137,7 +138,8 @@ def make_control():
     st = SharedState(Pose(0, 0, 0))
     link = FakeLink()
     d = types.SimpleNamespace(config=cfg, state=st, motors=Motors(link), nav=FakeNav(),
-                              nav_lock=threading.Lock(), ever_localized=True,
+                              nav_lock=threading.Lock(),
+                              fusion=types.SimpleNamespace(ever_localized=True),
                               trust_start_pose=True, stopping=threading.Event(),
                               goal_failed=lambda *a: None)
     ctl = ControlThread(d)

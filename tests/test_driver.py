@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from mikes.driver import DriveMode, Driver
 from mikes.geometry import Pose
+from mikes.navigation.driver import DriveMode, Driver
 from mikes.params import DriverParams, RobotParams
 from mikes.raycast import cast
 from mikes.records import MotorPower, Scan, Velocity

@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 from mikes.config import load_config
-from mikes.follower import Follower as Ride
-from mikes.follower import FollowerOutput, FollowState, Navigator
 from mikes.geometry import Pose
 from mikes.mapmodel import load_map
+from mikes.navigation.follower import Follower as Ride
+from mikes.navigation.follower import FollowerOutput, FollowState
+from mikes.navigation.navigator import Navigator
 from mikes.params import FollowerParams, PlannerParams
 
 LAB = Path(__file__).parent / "fixtures" / "maps" / "lab_small.svg"

@@ -8,9 +8,9 @@ import pytest
 from mikes.config import load_config
 from mikes.geometry import Pose
 from mikes.mapmodel import load_map
-from mikes.obstacles import ObstacleLayer
+from mikes.navigation.obstacles import ObstacleLayer
+from mikes.navigation.planner import Planner
 from mikes.params import ObstacleParams
-from mikes.planner import Planner
 from mikes.raycast import cast
 from mikes.records import Scan
 

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from mikes.errors import MikesError
+from mikes.navigation.baseline import baseline_astar
+from mikes.navigation.planner import NoPath, PlanError, Planner, plan
 from mikes.params import PlannerParams
-from mikes.planner import NoPath, PlanError, Planner, baseline_astar, plan
 
 CELL = 100.0
 

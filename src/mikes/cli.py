@@ -12,7 +12,10 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from mikes.config import load_args_config
 from mikes.errors import MikesError
+
+__all__ = ["COMMAND_MODULES", "build_parser", "load_args_config", "main"]
 
 #: Subcommand modules, in the order ``mikes --help`` lists them.
 COMMAND_MODULES = (
@@ -58,7 +61,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.autostart = autostart
     try:
         if args.command is None:
-            from mikes.daemon import run_daemon
+            from mikes.daemon.lifecycle import run_daemon  # the daemon's imports: only when run
 
             return run_daemon(args)
         return int(args.func(args) or 0)
@@ -70,9 +73,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:
         return 0
 
-
-def load_args_config(args: argparse.Namespace):
-    """The config named by ``--config`` (or found by the search order), validated."""
-    from mikes.config import find_config, load_config
-
-    return load_config(find_config(getattr(args, "config", None)))

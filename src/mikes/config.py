@@ -63,6 +63,11 @@ def load_config(path: str | os.PathLike[str] | None = None) -> Config:
     return config_from_dict(data, source=str(path))
 
 
+def load_args_config(args: Any) -> Config:
+    """The config named by a command line's ``--config`` (or found by the search order)."""
+    return load_config(find_config(getattr(args, "config", None)))
+
+
 def config_from_dict(data: Any, source: str = "<config>") -> Config:
     """Build a :class:`Config` from plain data (as parsed YAML), validating every key."""
     return _build(Config, data, source, "")

@@ -45,6 +45,10 @@ from mikes.records import BaseStatus
 
 log = logging.getLogger(__name__)
 
+#: The tick steps that reproduce the thesis's printout (ch. 7.1.1): forward 30 ticks twice, a
+#: right turn in place, forward, turn, forward, turn, forward.
+THESIS_TICKS = "30,30 30,30 74,-74 30,30 75,-75 30,30 74,-74 30,30"
+
 #: Below this |dL − dR| (mm) a step is integrated as straight (the arc formula divides by it).
 STRAIGHT_EPS_MM = 1e-9
 

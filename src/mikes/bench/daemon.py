@@ -114,13 +114,13 @@ def run(args: argparse.Namespace, config: Config) -> int:
 
         def loop() -> None:
             i = 0
-            daemon.set_goals([doors[i % len(doors)]])
+            daemon.backend.set_goals([doors[i % len(doors)]])
             while not stop.wait(0.2):
                 drv = daemon.state.driver.get()
                 if drv.mode in ("arrived", "failed"):
                     deliveries[0] += drv.mode == "arrived"
                     i += 1
-                    daemon.set_goals([doors[i % len(doors)]])
+                    daemon.backend.set_goals([doors[i % len(doors)]])
 
         feeder = threading.Thread(target=loop, name="bench-goals", daemon=True)
         feeder.start()

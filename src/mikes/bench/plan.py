@@ -6,17 +6,16 @@ Queries (all on the map's own 25 cm grid, same cost model — octile steps and t
 - door to door: the door pairs farthest apart (whole-building deliveries);
 - random: random free points to random free points (goals that are not landmarks).
 
-For each query the planner (:class:`mikes.planner.Planner`) and the plain baseline
-(:func:`mikes.planner.baseline_astar`: textbook heapq A*, octile heuristic, neighbours and costs
-computed per expansion) are timed in the same run, interleaved, on one core — as CPU time of
-this process (``time.process_time``, so other load on the machine does not inflate it) and as
-wall time (``time.perf_counter``). The planner's per-goal heuristic cache is emptied before
+For each query the planner (:class:`mikes.navigation.planner.Planner`) and the plain baseline
+(:func:`mikes.navigation.baseline.baseline_astar`: textbook heapq A*, octile heuristic, neighbours
+and costs computed per expansion) are timed in the same run, interleaved, on one core — as CPU
+time of this process (``time.process_time``, so other load on the machine does not inflate it) and
+as wall time (``time.perf_counter``). The planner's per-goal heuristic cache is emptied before
 every timed query, so each query pays for its own heuristic. "search" is the A* alone (what the
-baseline does); "plan" adds snapping, the cell path and the line-of-sight driving path. Costs
-must be equal (|Δ| < 1e-6). The per-grid precomputation (neighbour table, landmark distances)
-is timed once and printed.
-Then the same at a finer grid (5 cm by default) to show how the cost grows. Prints figures,
-asserts nothing.
+baseline does); "plan" adds snapping, the cell path and the line-of-sight driving path. Costs must
+be equal (|Δ| < 1e-6). The per-grid precomputation (neighbour table, landmark distances) is timed
+once and printed. Then the same at a finer grid (5 cm by default) to show how the cost grows.
+Prints figures, asserts nothing.
 """
 
 from __future__ import annotations
@@ -31,8 +30,9 @@ import time
 import numpy as np
 
 from mikes.mapmodel import load_map
+from mikes.navigation.baseline import baseline_astar
+from mikes.navigation.planner import Planner, planner_for_map
 from mikes.params import Config
-from mikes.planner import Planner, baseline_astar, planner_for_map
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

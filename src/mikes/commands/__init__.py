@@ -38,7 +38,7 @@ def register_registry(
 
 def _runner(module):
     def run(args: argparse.Namespace) -> int:
-        from mikes.cli import load_args_config
+        from mikes.config import load_args_config
 
         return int(module.run(args, load_args_config(args)) or 0)
 

@@ -57,8 +57,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _load(args: argparse.Namespace):
-    from mikes.cli import load_args_config
-    from mikes.config import find_config
+    from mikes.config import find_config, load_args_config
     from mikes.mapmodel import load_map, resolve_map_path
 
     config = load_args_config(args)

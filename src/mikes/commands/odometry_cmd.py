@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-#: The tick steps that reproduce the thesis's printout (ch. 7.1.1): forward 30 ticks twice, a
-#: right turn in place, forward, turn, forward, turn, forward.
-THESIS_TICKS = "30,30 30,30 74,-74 30,30 75,-75 30,30 74,-74 30,30"
+from mikes.odometry import THESIS_TICKS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,7 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mikes.cli import load_args_config
+    from mikes.config import load_args_config
     from mikes.errors import MikesError
     from mikes.odometry import odometry_printout
 

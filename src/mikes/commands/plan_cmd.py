@@ -1,8 +1,8 @@
 """``mikes plan MAP --from X,Y|DOOR --to DOOR [--via DOOR …] [--json] [-o out.png]``.
 
-Plans with :mod:`mikes.planner` on the map's grid: from a point (mm, map frame) or a door, via the
-given doors in order, to the last door (or point). Prints each leg (cost, lengths, waypoints in
-mm), or one JSON object with ``--json``; ``-o`` draws the route on the map (PNG).
+Plans with :mod:`mikes.navigation.planner` on the map's grid: from a point (mm, map frame) or a
+door, via the given doors in order, to the last door (or point). Prints each leg (cost, lengths,
+waypoints in mm), or one JSON object with ``--json``; ``-o`` draws the route on the map (PNG).
 """
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ import argparse
 import json
 import sys
 
-from mikes.cli import load_args_config
+from mikes.config import load_args_config
 from mikes.mapmodel import load_map
-from mikes.planner import plan_to, planner_for_map, resolve_goal
+from mikes.navigation.planner import plan_to, resolve_goal
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -56,6 +56,8 @@ def run(args: argparse.Namespace) -> int:
            "driving_length_mm": round(sum(leg.driving_length_mm for leg in route.legs), 1),
            "legs": legs}
     if args.output:
+        from mikes.render.route import draw_route  # cairo: only when drawing
+
         draw_route(bmap, route, start_xy, names, args.output, config, args.scale)
         out["png"] = args.output
     if args.json:
@@ -73,28 +75,3 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {args.output}", file=sys.stderr)
     return 0
 
-
-def draw_route(bmap, route, start_xy, names, output, config, scale: float | None = None,
-               title: str | None = None) -> None:
-    """The route on the map (grid shown): A* cells, driving path, start and stops (PNG)."""
-    from mikes.render import COLOURS, MapView
-
-    planner = planner_for_map(bmap, config.planner)
-    view = MapView.for_map(bmap, scale or config.render.scale_px_per_m)
-    view.draw_title(title or f"A* route {' → '.join(names)}",
-                    f"cost {route.cost / 1000:.1f} m · {planner.cols}×{planner.rows} cells of "
-                    f"{planner.cell_mm:g} mm · wall cost weight "
-                    f"{config.planner.wall_cost_weight:g}")
-    view.draw_map(bmap, grid=True, labels=True)
-    for i, leg in enumerate(route.legs):
-        cx, cy = bmap.grid.to_world(leg.cells[:, 0], leg.cells[:, 1])
-        view.draw_points(list(zip(cx, cy, strict=True)), colour=(0.55, 0.7, 1.0), size_px=3,
-                         label="A* cells" if i == 0 else None)
-        view.draw_path(leg.waypoints_mm, colour=COLOURS.get("path"), width=2.5,
-                       label="driving path" if i == 0 else None)
-        view.draw_text(leg.goal_mm[0], leg.goal_mm[1], f" {i + 1}")
-    view.draw_points([start_xy], colour=(0.1, 0.6, 0.1), size_px=9, label="start")
-    view.draw_points([leg.goal_mm for leg in route.legs], colour=(0.8, 0.1, 0.1), size_px=9,
-                     label="stops")
-    view.finish()
-    view.save_png(output)

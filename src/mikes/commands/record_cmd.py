@@ -126,8 +126,8 @@ def run_record(args: argparse.Namespace) -> int:
     """``mikes record``."""
     import logging
 
-    from mikes.cli import load_args_config
     from mikes.commands.sim_cmd import stop_on_signals
+    from mikes.config import load_args_config
 
     config = load_args_config(args)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")

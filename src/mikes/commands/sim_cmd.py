@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     import logging
     from pathlib import Path
 
-    from mikes.cli import load_args_config
+    from mikes.config import load_args_config
     from mikes.sim.emulators import start_sim
 
     config = sim_config(args, load_args_config(args), args.map)

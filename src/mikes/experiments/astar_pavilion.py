@@ -12,9 +12,8 @@ import json
 import time
 from pathlib import Path
 
-from mikes.commands.plan_cmd import draw_route
 from mikes.mapmodel import load_map
-from mikes.planner import plan_to, resolve_goal
+from mikes.navigation.planner import plan_to, resolve_goal
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -28,6 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace, config) -> int:
+    from mikes.render.route import draw_route  # cairo: only when run
+
     path = args.map or config.map.path
     bmap = load_map(path, config.map, config.robot)
     start = args.start or f"{config.start_pose.x_mm:g},{config.start_pose.y_mm:g}"

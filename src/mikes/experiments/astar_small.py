@@ -17,8 +17,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from mikes.navigation.planner import Planner
 from mikes.params import PlannerParams
-from mikes.planner import Planner
 
 #: A 16 × 16 grid like fig. 7.5: s top-left, c bottom-right, walls to go around.
 GRID = """

@@ -2,7 +2,8 @@
 
 Each run: the simulated robot starts at a random corridor pose, the filter starts global
 (uniform over the corridor, headings from the compass), and the robot wanders (the NAVIGATION
-helper's :class:`~mikes.driver.Driver` steering toward the most open direction of each scan).
+helper's :class:`~mikes.navigation.driver.Driver` steering toward the most open direction of
+each scan).
 Odometry feeds ``predict`` once per scan, the scan and compass feed ``update``. Recorded per
 run: travel until the filter first reports ``localized`` (and whether it was right then: within
 500 mm and 10°), position and heading errors of the estimate at every localized update before
@@ -17,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -25,12 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mikes.geometry import Pose, wrap_angle
+from mikes.experiments.shared import STEP_S, errors, open_heading, start_pose
 from mikes.odometry import Odometry, OdometryDelta
 
-#: One board loop: each step yields at most one status line and one scan, in time order, so
-#: the odometry is exactly at the scan's time when the scan is used.
-STEP_S = 0.02
 RIGHT_MM = 500.0
 RIGHT_DEG = 10.0
 
@@ -45,34 +42,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pictures", type=int, default=3, help="PNGs for the first N runs")
     parser.add_argument("--through-codecs", action="store_true",
                         help="send every record through the wire codecs (slower)")
-
-
-def open_heading(scan, pose: Pose) -> float:
-    """Map heading of the most open direction within ±100° of the front (wandering)."""
-    a = np.radians(np.asarray(scan.angles_deg))
-    r = np.where(np.asarray(scan.valid, dtype=bool) & (scan.ranges_mm > 0),
-                 np.asarray(scan.ranges_mm), 8000.0)
-    cand = np.radians(np.arange(-100, 101, 10))
-    rel = wrap_angle(a[None, :] - cand[:, None])
-    near = np.abs(rel) < math.radians(12)
-    score = np.where(near, np.minimum(r[None, :], 5000.0), np.nan)
-    with np.errstate(all="ignore"):
-        mean = np.nanmean(score, axis=1)
-    mean = np.nan_to_num(mean, nan=0.0) - 8.0 * np.degrees(np.abs(cand))  # prefer straight on
-    return float(wrap_angle(pose.heading_rad + cand[int(np.argmax(mean))]))
-
-
-def start_pose(bmap, rng: np.random.Generator, clearance_mm: float = 500.0) -> Pose:
-    """A random corridor pose at least ``clearance_mm`` from every wall."""
-    while True:
-        xy = bmap.sample_free(1, rng)[0]
-        if bmap.distance.lookup(xy[0], xy[1]) >= clearance_mm:
-            return Pose(float(xy[0]), float(xy[1]), float(rng.uniform(-math.pi, math.pi)))
-
-
-def errors(est_pose: Pose, true: Pose) -> tuple[float, float]:
-    return (math.hypot(est_pose.x_mm - true.x_mm, est_pose.y_mm - true.y_mm),
-            abs(math.degrees(wrap_angle(est_pose.heading_rad - true.heading_rad))))
 
 
 @dataclass
@@ -91,8 +60,8 @@ class RunResult:
 
 
 def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> RunResult:
-    from mikes.driver import Driver
     from mikes.mcl import Mcl
+    from mikes.navigation.driver import Driver
     from mikes.sim.lockstep import LockstepSim
 
     rng = np.random.default_rng(seed)

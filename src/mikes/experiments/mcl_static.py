@@ -51,7 +51,7 @@ def find_lookalike(bmap, config, rng: np.random.Generator, mcl_field,
     Candidates are seeded corridor poses at least 700 mm from walls, headings along the map
     axes; each is scored against all candidates with its own scan.
     """
-    from mikes.experiments.mcl_driving import start_pose
+    from mikes.experiments.shared import start_pose
     from mikes.mcl import Mcl
     from mikes.sim.lockstep import LockstepSim
 
@@ -130,7 +130,7 @@ def run(args: argparse.Namespace, config) -> int:
         a, b = find_lookalike(bmap, config, rng, mcl_field)
     else:
         a, b = (parse_place(t) for t in args.pair.split())
-    from mikes.experiments.mcl_driving import start_pose
+    from mikes.experiments.shared import start_pose
 
     places = ([parse_place(t) for t in args.places] if args.places is not None
               else [start_pose(bmap, rng, 700.0) for _ in range(args.random)])

@@ -4,8 +4,8 @@ Each run (seed ``s``): a random corridor start pose (≥ 0.5 m from walls, rando
 random door as the goal, and — in the "with obstacles" condition — random unmapped boxes and
 walking people from the SIM helper's :func:`~mikes.sim.scenario.random_obstacles` (kept clear of
 the start and of door goals). As in the thesis, the robot is told its start pose. Then
-:class:`~mikes.follower.Navigator` plans (A*), follows, drives and replans around temporary
-obstacles, on the pose the robot believes:
+:class:`~mikes.navigation.navigator.Navigator` plans (A*), follows, drives and replans around
+temporary obstacles, on the pose the robot believes:
 
 - ``odometry``: the start pose integrated with wheel odometry only;
 - ``mcl``: the same, but whenever the localizer (started around the known start pose) reports
@@ -141,9 +141,10 @@ def _setup(bmap, seed: int, with_obstacles: bool, args):
 
 def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, args,
             mcl_field, out_dir: Path) -> Delivery:
-    from mikes.follower import FollowState, Navigator
+    from mikes.navigation.follower import FollowState
+    from mikes.navigation.navigator import Navigator
+    from mikes.navigation.planner import PlanError
     from mikes.odometry import Odometry, OdometryDelta
-    from mikes.planner import PlanError
     from mikes.sim.lockstep import LockstepSim
 
     start, door, scenario = _setup(bmap, seed, with_obstacles, args)

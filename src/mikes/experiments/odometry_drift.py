@@ -1,10 +1,10 @@
 """Experiment 6.1.2, driving on odometry only: how far the odometry drifts from the truth.
 
 The simulated robot starts at a known pose (the odometry is set to it) and wanders with the
-NAVIGATION helper's :class:`~mikes.driver.Driver` toward the most open direction (the thesis:
-drive forward, avoid obstacles and walls). The true and the odometry trajectories are drawn on
-the map; the drift (position and heading error of the odometry) is reported per run at every
-``--report-m`` metres of travel, as JSON.
+NAVIGATION helper's :class:`~mikes.navigation.driver.Driver` toward the most open direction (the
+thesis: drive forward, avoid obstacles and walls). The true and the odometry trajectories are
+drawn on the map; the drift (position and heading error of the odometry) is reported per run at
+every ``--report-m`` metres of travel, as JSON.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mikes.experiments.mcl_driving import STEP_S, errors, open_heading, start_pose
+from mikes.experiments.shared import STEP_S, errors, open_heading, start_pose
 from mikes.odometry import Odometry
 
 
@@ -28,8 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace, config) -> int:
-    from mikes.driver import Driver
     from mikes.mapmodel import load_map
+    from mikes.navigation.driver import Driver
     from mikes.render import MapView
     from mikes.sim.lockstep import LockstepSim
 

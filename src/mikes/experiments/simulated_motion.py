@@ -14,8 +14,7 @@ import math
 import re
 from pathlib import Path
 
-from mikes.commands.odometry_cmd import THESIS_TICKS
-from mikes.odometry import Odometry, format_pose_line, parse_tick_steps
+from mikes.odometry import THESIS_TICKS, Odometry, format_pose_line, parse_tick_steps
 
 #: The printout of ch. 7.1.1 (x mm, y mm, heading deg), step by step.
 THESIS_POSES = [

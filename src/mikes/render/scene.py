@@ -13,7 +13,7 @@ half-written file:
 
 The map is drawn with the :mod:`mikes.render` primitives; the static part (walls, doors, labels)
 is drawn once and reused. Pure drawing from a snapshot dict (see
-:meth:`mikes.daemon.Daemon.snapshot_for_render`): no threads, no clock.
+:meth:`mikes.daemon.backend.Backend.snapshot_for_render`): no threads, no clock.
 """
 
 from __future__ import annotations

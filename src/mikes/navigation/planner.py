@@ -19,6 +19,10 @@ Speed without giving up optimality (what a per-grid precompute buys):
 
 Cells are ``(ix, iy)`` with ``iy`` from the bottom; the flat index is ``iy * cols + ix``.
 World ↔ cell conversion is the grid's own (``grid.to_cell``, ``grid.to_world``).
+
+The planner's results and errors are in :mod:`mikes.navigation.route`, the driving path of a
+cell chain in :mod:`mikes.navigation.smoothing`, the benchmark's plain A* in
+:mod:`mikes.navigation.baseline`.
 """
 
 from __future__ import annotations
@@ -28,14 +32,14 @@ import math
 import weakref
 from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from mikes.errors import MikesError
+from mikes.navigation.route import NoPath, Path, PlanError, Route
+from mikes.navigation.smoothing import driving_path
 from mikes.params import PlannerParams
 
 SQRT2 = math.sqrt(2.0)
@@ -48,68 +52,6 @@ MOVES: tuple[tuple[int, int, float], ...] = (
     (1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
     (1, 1, SQRT2), (1, -1, SQRT2), (-1, 1, SQRT2), (-1, -1, SQRT2),
 )
-
-
-class PlanError(MikesError):
-    """A planning request that cannot be served (bad goal, nothing free nearby)."""
-
-
-class NoPath(PlanError):  # noqa: N818 - the interface's name
-    """No free path joins the start and the goal."""
-
-
-@dataclass(frozen=True, eq=False)
-class Path:
-    """One planned leg.
-
-    ``cells`` (n, 2) int ``(ix, iy)`` from the start cell to the goal cell, both included;
-    ``cost`` the A* cost in mm (length weighted by the wall term); ``length_mm`` the geometric
-    length of the cell path; ``waypoints_mm`` (m, 2) the driving path: the start point, the
-    line-of-sight corners of the cell path, and the goal point; ``expanded`` nodes popped.
-    """
-
-    cells: np.ndarray
-    cost: float
-    length_mm: float
-    waypoints_mm: np.ndarray
-    start_mm: tuple[float, float]
-    goal_mm: tuple[float, float]
-    expanded: int = 0
-
-    @property
-    def driving_length_mm(self) -> float:
-        """Length of the driving path (``waypoints_mm``)."""
-        return polyline_length(self.waypoints_mm)
-
-
-@dataclass(frozen=True, eq=False)
-class Route:
-    """A multi-stop route: one :class:`Path` per leg, in the order the stops were given."""
-
-    legs: tuple[Path, ...]
-    stops: tuple[str, ...] = field(default_factory=tuple)
-
-    @property
-    def waypoints_mm(self) -> np.ndarray:
-        """The driving paths of all legs joined (shared stop points once)."""
-        parts = [self.legs[0].waypoints_mm] + [leg.waypoints_mm[1:] for leg in self.legs[1:]]
-        return np.vstack(parts)
-
-    @property
-    def cost(self) -> float:
-        return float(sum(leg.cost for leg in self.legs))
-
-    @property
-    def length_mm(self) -> float:
-        return float(sum(leg.length_mm for leg in self.legs))
-
-
-def polyline_length(xy: np.ndarray) -> float:
-    """Length of a polyline (n, 2) in its own unit."""
-    xy = np.asarray(xy, dtype=float)
-    if len(xy) < 2:
-        return 0.0
-    return float(np.hypot(*np.diff(xy, axis=0).T).sum())
 
 
 def wall_penalty(blocked: np.ndarray, cell_mm: float, distance_mm: float) -> np.ndarray:
@@ -440,127 +382,7 @@ class Planner:
             except PlanError:
                 g = self._snap(gx, gy)  # free cells near it, none reachable: NoPath below
         cells, cost, expanded = self.search(s, g, extra)
-        return self._make_path(cells, cost, expanded, (sx, sy), (gx, gy), extra)
-
-    def _make_path(self, cells, cost, expanded, start_xy, goal_xy, extra) -> Path:
-        arr = np.array(cells, dtype=np.int64)
-        iy, ix = np.divmod(arr, self.cols)
-        cell_xy = np.column_stack(self.grid.to_world(ix, iy)).astype(float)
-        length = polyline_length(cell_xy) * 1.0
-        # The driving path: start point, shortcut corners, goal point.
-        pts = [np.asarray(start_xy)]
-        lead = 0
-        if self.cell_of(*start_xy) != cells[0]:
-            pts.append(cell_xy[0])  # snapped start: first drive into the free cell
-            lead = 1
-        pts.extend(cell_xy[1:-1])
-        goal_cell = self.cell_of(*goal_xy)
-        goal_near = math.hypot(goal_xy[0] - cell_xy[-1, 0], goal_xy[1] - cell_xy[-1, 1])
-        tail_pts = []
-        if goal_cell == cells[-1] or len(cells) == 1:
-            tail_pts = [np.asarray(goal_xy)]
-        else:
-            tail_pts = [cell_xy[-1]]
-            if goal_near <= 1.5 * self.cell_mm:
-                tail_pts.append(np.asarray(goal_xy))  # short last hop onto the point itself
-        pts.extend(tail_pts[:1])
-        pts = np.array(pts, dtype=float)
-        way = self._shortcut(pts, lead, cells, extra)
-        if len(tail_pts) > 1:
-            way = np.vstack([way, tail_pts[1][None, :]])
-        length = polyline_length(cell_xy)
-        return Path(
-            cells=np.column_stack([ix, iy]),
-            cost=float(cost) * self.cell_mm,
-            length_mm=length,
-            waypoints_mm=way,
-            start_mm=(float(start_xy[0]), float(start_xy[1])),
-            goal_mm=(float(goal_xy[0]), float(goal_xy[1])),
-            expanded=expanded,
-        )
-
-    def _shortcut(self, pts: np.ndarray, lead: int, cells: list[int], extra) -> np.ndarray:
-        """Line-of-sight simplification of a point chain (greedy, galloping search).
-
-        A shortcut from point i to j is taken when every cell the segment passes is free (and
-        not temporarily blocked) and no closer to a wall than the cells of the path it
-        replaces; from each kept point the search gallops ahead (2, 4, 8 … points) and then
-        bisects, so a path of n cells costs O(corners · log n) segment checks.
-        """
-        n = len(pts)
-        if n <= 2:
-            return pts
-        clear = self.clearance
-        if extra is not None:
-            clear = clear.copy()
-            clear.ravel()[extra] = 0.0
-        cc = self.clearance.ravel()[np.asarray(cells)]
-        off = 0 if lead == 0 else 1
-        pc = cc[np.clip(np.arange(n) - off, 0, len(cells) - 1)]
-
-        # Only the corners of the chain (where its direction changes) can end a shortcut.
-        d = np.diff(pts, axis=0)
-        turn = np.abs(d[1:, 0] * d[:-1, 1] - d[1:, 1] * d[:-1, 0]) > 1e-6
-        turn |= np.einsum("ij,ij->i", d[1:], d[:-1]) <= 0
-        cand = sorted({0, lead, n - 1, *(np.flatnonzero(turn) + 1).tolist()})
-        cand = [c for c in cand if c >= lead or c == 0]
-        m = len(cand)
-
-        def ok(i: int, k: int) -> bool:
-            a, b = cand[i], cand[k]
-            return self._visible(pts[a], pts[b], float(pc[a:b + 1].min()), clear)
-
-        out = [pts[0]] if lead == 0 else [pts[0], pts[1]]
-        i = cand.index(lead)
-        while i < m - 1:
-            good, bad, step = i + 1, None, 2
-            while good < m - 1:
-                k = min(i + step, m - 1)
-                if ok(i, k):
-                    good = k
-                    step *= 2
-                else:
-                    bad = k
-                    break
-            if bad is not None:
-                lo, hi = good, bad
-                while hi - lo > 1:
-                    mid = (lo + hi) // 2
-                    if ok(i, mid):
-                        lo = mid
-                    else:
-                        hi = mid
-                good = lo
-            if good == i + 1 and not ok(i, good):
-                # a corner-to-corner hop that is not clear: follow the chain itself
-                out.extend(pts[cand[i] + 1:cand[good] + 1])
-            else:
-                out.append(pts[cand[good]])
-            i = good
-        return np.array(out, dtype=float)
-
-    def _visible(self, a: np.ndarray, b: np.ndarray, min_clear: float,
-                 clear: np.ndarray) -> bool:
-        """Whether the segment a→b (mm) passes only cells with clearance ≥ ``min_clear``
-        (blocked cells have clearance 0, free ones ≥ 1 cell)."""
-        # Every cell the segment enters (a supercover): split it where it crosses the grid
-        # lines (cell (ix, iy) covers [ix·c, (ix+1)·c) × [iy·c, (iy+1)·c)) and take the cell
-        # of each piece's midpoint.
-        c = self.cell_mm
-        ts = [np.array([0.0, 1.0])]
-        for k in (0, 1):
-            lo, hi = sorted((a[k], b[k]))
-            if hi - lo > 1e-9:
-                lines = np.arange(math.floor(lo / c) + 1, math.ceil(hi / c)) * c
-                ts.append((lines - a[k]) / (b[k] - a[k]))
-        t = np.sort(np.concatenate(ts))
-        t = 0.5 * (t[:-1] + t[1:])
-        x = (a[0] + t * (b[0] - a[0])) // c
-        y = (a[1] + t * (b[1] - a[1])) // c
-        if x.min() < 0 or y.min() < 0 or x.max() >= self.cols or y.max() >= self.rows:
-            return False
-        ix, iy = x.astype(np.intp), y.astype(np.intp)
-        return bool(clear[iy, ix].min() >= max(min_clear, 1.0) - 1e-9)
+        return driving_path(self, cells, cost, expanded, (sx, sy), (gx, gy), extra)
 
     # -- routes --------------------------------------------------------------------------------
 
@@ -652,55 +474,3 @@ def plan_to(bmap, start, goals: Sequence, params: PlannerParams | None = None,
         pts.append(xy)
         names.append(name)
     return planner_for_map(bmap, params).plan_route(start_xy, pts, names, extra_blocked)
-
-
-# ---------------------------------------------------------------------------------------------
-# The plain baseline the benchmark measures against (same costs, textbook heapq A*).
-
-
-def baseline_astar(blocked: np.ndarray, penalty: np.ndarray, weight: float,
-                   start: tuple[int, int], goal: tuple[int, int]) -> tuple[list, float, int]:
-    """Plain heapq A* with the octile heuristic on ``blocked[iy, ix]``: (cells, cost, expanded).
-
-    Neighbours, corner checks and step costs are computed per expansion, as a textbook A* does.
-    Costs in cells; the same cost model as :class:`Planner`.
-    """
-    rows, cols = blocked.shape
-    blk = blocked.tolist()
-    pen = penalty.tolist()
-    gx, gy = goal
-
-    def h(x: int, y: int) -> float:
-        dx, dy = abs(x - gx), abs(y - gy)
-        return max(dx, dy) + (SQRT2 - 1.0) * min(dx, dy)
-
-    g = {start: 0.0}
-    parent = {start: None}
-    closed = set()
-    heap = [(h(*start), start)]
-    expanded = 0
-    while heap:
-        _, node = heapq.heappop(heap)
-        if node == goal:
-            path = [node]
-            while parent[node] is not None:
-                node = parent[node]
-                path.append(node)
-            return path[::-1], g[goal], expanded
-        if node in closed:
-            continue
-        closed.add(node)
-        expanded += 1
-        x, y = node
-        for dx, dy, length in MOVES:
-            nx, ny = x + dx, y + dy
-            if not (0 <= nx < cols and 0 <= ny < rows) or blk[ny][nx]:
-                continue
-            if dx and dy and (blk[y][nx] or blk[ny][x]):
-                continue
-            ng = g[node] + length * (1.0 + weight * 0.5 * (pen[y][x] + pen[ny][nx]))
-            if ng < g.get((nx, ny), math.inf):
-                g[(nx, ny)] = ng
-                parent[(nx, ny)] = node
-                heapq.heappush(heap, (ng + h(nx, ny), (nx, ny)))
-    raise NoPath(f"no free path from cell {start} to cell {goal}")

@@ -93,7 +93,7 @@ class ObstacleLayer:
 
     def blocked(self, t_s: float) -> np.ndarray:
         """Temporarily blocked cells at ``t_s`` grown by the robot's radius (rows, cols) bool,
-        for :meth:`mikes.planner.Planner.plan`'s ``extra_blocked``."""
+        for :meth:`mikes.navigation.planner.Planner.plan`'s ``extra_blocked``."""
         if self._cache is not None and self._cache[0] == t_s:
             return self._cache[1]
         raw = self.raw(t_s)

@@ -1,0 +1,42 @@
+"""Helpers the simulated experiments share: the lockstep step, random start poses, pose errors
+and a wandering heading."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mikes.geometry import Pose, wrap_angle
+
+#: One board loop: each step yields at most one status line and one scan, in time order, so
+#: the odometry is exactly at the scan's time when the scan is used.
+STEP_S = 0.02
+
+
+def open_heading(scan, pose: Pose) -> float:
+    """Map heading of the most open direction within ±100° of the front (wandering)."""
+    a = np.radians(np.asarray(scan.angles_deg))
+    r = np.where(np.asarray(scan.valid, dtype=bool) & (scan.ranges_mm > 0),
+                 np.asarray(scan.ranges_mm), 8000.0)
+    cand = np.radians(np.arange(-100, 101, 10))
+    rel = wrap_angle(a[None, :] - cand[:, None])
+    near = np.abs(rel) < math.radians(12)
+    score = np.where(near, np.minimum(r[None, :], 5000.0), np.nan)
+    with np.errstate(all="ignore"):
+        mean = np.nanmean(score, axis=1)
+    mean = np.nan_to_num(mean, nan=0.0) - 8.0 * np.degrees(np.abs(cand))  # prefer straight on
+    return float(wrap_angle(pose.heading_rad + cand[int(np.argmax(mean))]))
+
+
+def start_pose(bmap, rng: np.random.Generator, clearance_mm: float = 500.0) -> Pose:
+    """A random corridor pose at least ``clearance_mm`` from every wall."""
+    while True:
+        xy = bmap.sample_free(1, rng)[0]
+        if bmap.distance.lookup(xy[0], xy[1]) >= clearance_mm:
+            return Pose(float(xy[0]), float(xy[1]), float(rng.uniform(-math.pi, math.pi)))
+
+
+def errors(est_pose: Pose, true: Pose) -> tuple[float, float]:
+    return (math.hypot(est_pose.x_mm - true.x_mm, est_pose.y_mm - true.y_mm),
+            abs(math.degrees(wrap_angle(est_pose.heading_rad - true.heading_rad))))
