@@ -4,4 +4,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh --browser
 .venv/bin/ruff check -q .
+.venv/bin/lint-imports --no-logo --no-cache  # the layer order in pyproject.toml, no cycles
 exec .venv/bin/python -m pytest "$@"
