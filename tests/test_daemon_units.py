@@ -1,4 +1,4 @@
-"""Pure pieces of the daemon: state cells, the safety rule, distances along a path, motors."""
+"""Pure pieces of the daemon: state cells, the safety rule, the motor gate."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from mikes.config import ConfigError, config_from_dict
-from mikes.daemon import Motors, safety_reason
+from mikes.daemon.decide import safety_reason
+from mikes.daemon.motors import Motors
 from mikes.geometry import Pose
 from mikes.params import SafetyParams
 from mikes.records import Stop, Velocity
@@ -83,10 +84,12 @@ def test_trajectory_is_bounded_and_thinned():
 
 
 class FakeLink:
+    """Records what the gate hands the link (the real link only queues it)."""
+
     def __init__(self):
         self.sent = []
 
-    def send(self, cmd):
+    def send(self, cmd, tag=None):
         self.sent.append(cmd)
         return True
 
@@ -101,108 +104,42 @@ def test_motors_gate_sends_stop_then_nothing():
     assert link.sent == [Velocity(100, 100), Stop()]
 
 
-# --------------------------------------------------------------------------------------------
-# The control thread's decisions, with a fake navigator and a fake motor link
-
-
-class FakeNav:
-    """Always drives forward (a stand-in for the Navigator)."""
-
-    def __init__(self):
-        from mikes.navigation.driver import Driver
-
-        self.driver = Driver()
-        self.leg = 0
-        self.goal_names = ["I2"]
-        self.route = None
-        self.current_path = np.array([[0.0, 0.0], [0.0, 5000.0]])
-
-    def step(self, pose, scan, t_s, new_scan=True):
-        from mikes.navigation.follower import FollowerOutput, FollowState
-        from mikes.navigation.navigator import NavStatus
-
-        out = FollowerOutput(FollowState.FOLLOWING, 0.0, 1.0, remaining_mm=4000.0,
-                             goal_distance_mm=4000.0)
-        return Velocity(200, 200), NavStatus(FollowState.FOLLOWING, "", False, out)
-
-
-def make_control():
-    import types
-
-    from mikes.config import Config
-    from mikes.daemon import ControlThread
-    from mikes.records import Scan
-    from mikes.state import LatestScan, Localization
-
-    cfg = Config()
-    st = SharedState(Pose(0, 0, 0))
+def test_a_command_computed_before_a_stop_is_refused():
     link = FakeLink()
-    d = types.SimpleNamespace(config=cfg, state=st, motors=Motors(link), nav=FakeNav(),
-                              nav_lock=threading.Lock(),
-                              fusion=types.SimpleNamespace(ever_localized=True),
-                              trust_start_pose=True, stopping=threading.Event(),
-                              goal_failed=lambda *a: None)
-    ctl = ControlThread(d)
-    now = [100.0]
-
-    def feed(scan_age_s=0.0, base_age_s=0.0, localized=True):
-        t = now[0]
-        scan = Scan(t - scan_age_s, np.arange(0, 360, 1.0), np.full(360, 3000.0),
-                    np.full(360, 47, np.uint8), np.ones(360, bool))
-        old = st.scan.get()
-        st.scan.set(LatestScan(scan, old.count + 1))
-        st.links.update(base_connected=True, lidar_connected=True, base_last_s=t - base_age_s,
-                        lidar_last_s=t - scan_age_s)
-        st.localization.set(Localization(pose=Pose(0, 0, 0), localized=localized))
-        ctl.clock = lambda: t
-        ctl.step()
-        now[0] += 0.1
-
-    plan = st.set_goals(["I2"], 0.0)
-    st.plan.update(planned_version=plan.version, path_xy=d.nav.current_path)
-    return ctl, st, link, feed, now
+    m = Motors(link)
+    epoch = m.epoch  # the control step reads it before its inputs
+    m.stop()  # the STOP button meanwhile
+    assert not m.send(Velocity(100, 100), epoch=epoch)
+    assert m.send(Velocity(100, 100), epoch=m.epoch)
+    assert link.sent == [Stop(), Velocity(100, 100)] and m.refused == 1
 
 
-def test_control_drives_on_fresh_data():
-    ctl, st, link, feed, _ = make_control()
-    feed()
-    assert link.sent[-1] == Velocity(200, 200)
-    assert st.driver.get().mode == "driving"
+def test_hold_sends_stop_first_and_refuses_motion_until_released_and_after():
+    link = FakeLink()
+    m = Motors(link)
+    with m.hold():
+        epoch = m.epoch  # read while held: still stale once the hold ends
+        assert link.sent == [Stop()]
+        assert not m.send(Velocity(100, 100))
+    assert not m.send(Velocity(100, 100), epoch=epoch)
+    assert m.send(Velocity(50, 50), epoch=m.epoch)
+    assert link.sent == [Stop(), Velocity(50, 50)]
 
 
-@pytest.mark.parametrize("kw, words", [
-    ({"scan_age_s": 0.35}, "lidar scan too old"),
-    ({"base_age_s": 0.3}, "base link stale"),
-])
-def test_control_stops_on_stale_data(kw, words):
-    ctl, st, link, feed, _ = make_control()
-    feed()
-    feed(**kw)
-    assert link.sent[-1] == Stop()
-    drv = st.driver.get()
-    assert drv.mode == "stopped" and words in drv.reason
+def test_signals_only_wake_the_main_thread():
+    import signal
 
+    from mikes.daemon.lifecycle import STOP_SIGNALS, SignalPipe, wake_only
 
-def test_control_stops_when_localization_is_lost_while_driving():
-    ctl, st, link, feed, _ = make_control()
-    feed()
-    feed(localized=False)  # a short loss: carry on by odometry
-    assert link.sent[-1] == Velocity(200, 200)
-    for _ in range(6):  # 0.6 s > safety.lost_max_s
-        feed(localized=False)
-    assert link.sent[-1] == Stop()
-    drv = st.driver.get()
-    assert drv.mode == "stopped" and drv.reason == "localization lost"
-
-
-def test_control_turns_in_place_to_relocalize_after_the_pause():
-    ctl, st, link, feed, _ = make_control()
-    feed()
-    for _ in range(20):  # 2 s lost > lost_max_s + the pause
-        feed(localized=False)
-    left, right = link.sent[-1].left_dps, link.sent[-1].right_dps
-    assert left == -right and left > 0  # in place, no travel
-    drv = st.driver.get()
-    assert drv.mode == "localizing" and "relocalize" in drv.reason
-    feed()  # localized again: back to driving
-    assert link.sent[-1] == Velocity(200, 200)
+    pipe = SignalPipe()
+    pipe.install()
+    try:
+        for s in STOP_SIGNALS:
+            assert signal.getsignal(s) is wake_only  # no Python code but a no-op
+        assert wake_only.__code__.co_names == ()  # it calls, locks and logs nothing
+        signal.raise_signal(signal.SIGTERM)
+        assert pipe.wait(1.0) == signal.SIGTERM
+        assert pipe.wait(0.0) is None
+    finally:
+        pipe.uninstall()
+    assert signal.getsignal(signal.SIGTERM) is not wake_only

@@ -130,6 +130,10 @@ class BaseLinkParams:
         2.0, "no byte for this long while status lines are on: close and reopen the port "
         "(0 = never)", "s", min=0, max=600,
     )
+    write_timeout_ms: float = param(
+        50.0, "longest one command write may block (a stuck port: the command is dropped, a "
+        "failed @S is tried again); the stop path's budget counts on it", "ms", min=5, max=500,
+    )
 
 
 @dataclass(frozen=True)
@@ -157,6 +161,10 @@ class LidarLinkParams:
                                    max=60)
     reconnect_max_s: float = param(3.0, "longest reconnect delay (doubles up to it)", "s",
                                    min=0.01, max=600)
+    write_timeout_ms: float = param(
+        50.0, "longest one write may block at shutdown (STOP, PWM 0); a write that does not "
+        "finish is skipped and the daemon exits non-zero, naming it", "ms", min=5, max=500,
+    )
 
 
 # --------------------------------------------------------------------------------------------

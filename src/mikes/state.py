@@ -17,6 +17,7 @@ import threading
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any, Generic, TypeVar
 
 import numpy as np
@@ -79,6 +80,29 @@ class Cell(Generic[T]):
 
 # --------------------------------------------------------------------------------------------
 # The structs
+
+
+class Mode(StrEnum):
+    """What the robot is doing (``DriverState.mode``, the status JSON's ``mode``)."""
+
+    IDLE = "idle"
+    PLANNING = "planning"
+    LOCALIZING = "localizing"
+    DRIVING = "driving"
+    ARRIVED = "arrived"
+    STOPPED = "stopped"  # a safety stop or the STOP button; the reason says which
+    FAILED = "failed"  # the goal was given up
+    TELEOP = "teleop"
+    SHUTDOWN = "shutdown"
+
+
+class RouteEnd(StrEnum):
+    """How the last goal list ended (``Plan.ended``, with an empty queue)."""
+
+    NONE = ""  # not ended (or never given)
+    ARRIVED = "arrived"
+    STOPPED = "stopped"  # the STOP button
+    FAILED = "failed"  # given up; ``Plan.ended_reason`` says why
 
 
 @dataclass(frozen=True)
@@ -156,7 +180,8 @@ class Plan:
     replan: bool = False
     error: str = ""
     arrived: tuple[str, ...] = ()
-    ended: str = ""  # with an empty queue: how the last list ended (arrived, STOP, gave up)
+    ended: RouteEnd = RouteEnd.NONE  # with an empty queue: how the last list ended
+    ended_reason: str = ""  # "arrived at I17", "STOP pressed", "gave up: …"
     t_s: float = 0.0
 
 
@@ -164,12 +189,10 @@ class Plan:
 class DriverState:
     """What the driving thread is doing and, when stopped, why.
 
-    ``mode``: ``"idle"``, ``"localizing"``, ``"driving"``, ``"arrived"``, ``"stopped"`` (a safety
-    stop: ``reason`` says which), ``"teleop"``, ``"failed"`` (the goal was given up) or
-    ``"shutdown"``.
+    ``mode``: a :class:`Mode`; when stopped, ``reason`` says why.
     """
 
-    mode: str = "idle"
+    mode: Mode = Mode.IDLE
     reason: str = ""
     autopilot: bool = True
     last_command: str = ""
@@ -269,8 +292,11 @@ class SharedState:
                 self.exit_reason = reason
         self.exit_requested.set()
 
-    def set_goals(self, doors: list[str], t_s: float, ended: str = "") -> Plan:
-        """Replace the goal queue (an empty list clears it, ``ended`` saying why)."""
+    def set_goals(self, doors: list[str], t_s: float, ended: RouteEnd = RouteEnd.NONE,
+                  reason: str = "") -> Plan:
+        """Replace the goal queue (an empty list clears it, ``ended`` and ``reason`` saying
+        why)."""
         return self.plan.modify(
-            lambda old: Plan(queue=tuple(doors), version=old.version + 1, ended=ended, t_s=t_s)
+            lambda old: Plan(queue=tuple(doors), version=old.version + 1, ended=ended,
+                             ended_reason=reason, t_s=t_s)
         )

@@ -23,7 +23,7 @@ Threads, and what each owns:
   ``safety.check_period_ms`` without one, decides the one motor command. It acts only on fresh
   data: a scan older than ``safety.scan_max_age_ms``, a base status older than
   ``safety.base_max_age_ms``, a link down, or localization lost for ``safety.lost_max_s`` while
-  driving → ``@S`` and the state says why (:func:`~mikes.daemon.control.safety_reason`). The
+  driving → ``@S`` and the state says why (:func:`~mikes.daemon.decide.safety_reason`). The
   keyboard and the web's teleop go through the same gate.
 - ``render``: the PNGs every ``render.period_s`` (:mod:`mikes.render.scene`) when ``show_gui``.
 - ``web``: the page and JSON API (:mod:`mikes.web.server`).
@@ -40,8 +40,9 @@ makes the daemon exit with status 1 (systemd's ``Restart=on-failure`` restarts i
 injection: :mod:`mikes.daemon.threads`.
 """
 
-from mikes.daemon.control import ControlThread, safety_reason
+from mikes.daemon.control import ControlThread
 from mikes.daemon.core import Daemon
+from mikes.daemon.decide import safety_reason
 from mikes.daemon.lifecycle import run_daemon, with_resolved_map
 from mikes.daemon.motors import Motors
 from mikes.daemon.threads import MclThread

@@ -3,21 +3,24 @@ keyboard's actions, and the snapshot the pictures are drawn from."""
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import logging
 import math
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from mikes.daemon.control import STOP_PRESSED
 from mikes.geometry import Pose
-from mikes.state import TeleopWish
+from mikes.state import Mode, RouteEnd, TeleopWish
 from mikes.teleop import TeleopAction
 
 if TYPE_CHECKING:
     from mikes.daemon.core import Daemon
 
 log = logging.getLogger(__name__)
+
+STOP_PRESSED = "STOP pressed"
 
 
 class Backend:
@@ -30,30 +33,30 @@ class Backend:
         self.config = daemon.config
         self.bmap = daemon.bmap
 
-    @property
-    def motors(self):
-        return self.d.motors
+    def _hold_motors(self):
+        """``@S`` first, and no motion command until the block ends (before start: nothing)."""
+        motors = self.d.motors
+        return motors.hold() if motors is not None else contextlib.nullcontext()
 
     # -- keyboard ---------------------------------------------------------------------------------
-    def on_teleop(self, action) -> None:
-        now = time.monotonic()
-        if action.kind == "drive":
-            self.state.driver.update(autopilot=False)
-            self.state.teleop.set(TeleopWish(action.left_dps, action.right_dps, True, now))
-        elif action.kind == "stop":
-            self.state.teleop.set(TeleopWish(0, 0, False, now))
-            if self.motors is not None:
-                self.motors.stop()
+    def on_teleop(self, action: TeleopAction) -> None:
+        """A keyboard action (or the web's teleop); a stop sends ``@S`` before anything else."""
+        if action.kind == "stop":
+            with self._hold_motors():
+                self.state.teleop.set(TeleopWish(0, 0, False, time.monotonic()))
         elif action.kind == "autopilot":
-            drv = self.state.driver.get()
-            self.state.teleop.set(TeleopWish(0, 0, False, now))
-            if self.motors is not None:
-                self.motors.stop()
-            self.state.driver.update(autopilot=not drv.autopilot)
-            log.info("autopilot %s", "on" if not drv.autopilot else "off")
+            with self._hold_motors():
+                self.state.teleop.set(TeleopWish(0, 0, False, time.monotonic()))
+                drv = self.state.driver.modify(
+                    lambda old: dataclasses.replace(old, autopilot=not old.autopilot))
+            log.info("autopilot %s", "on" if drv.autopilot else "off")
+        elif action.kind == "drive":
+            self.state.driver.update(autopilot=False)
+            self.state.teleop.set(TeleopWish(action.left_dps, action.right_dps, True,
+                                             time.monotonic()))
         elif action.kind == "quit":
-            if self.motors is not None:
-                self.motors.shutdown()
+            if self.d.motors is not None:
+                self.d.motors.shutdown()
             self.state.request_exit(0, "quit key")
 
     # -- web backend ------------------------------------------------------------------------------
@@ -122,17 +125,19 @@ class Backend:
         names = [self.bmap.door(name).name for name in doors]  # raises UnknownDoor
         self.state.set_goals(names, time.monotonic())
         self.state.teleop.set(TeleopWish(0, 0, False, time.monotonic()))
-        self.state.driver.update(autopilot=True, mode="planning", reason="new goal")
+        self.state.driver.update(autopilot=True, mode=Mode.PLANNING, reason="new goal")
         log.info("goals: %s", " → ".join(names))
         return names
 
     def stop(self) -> None:
-        with self.d.nav_lock:  # no command of the old goals is sent after this @S
-            self.state.teleop.set(TeleopWish(0, 0, False, time.monotonic()))
-            self.state.set_goals([], time.monotonic(), ended=STOP_PRESSED)
-            if self.motors is not None:
-                self.motors.stop()
-            self.state.driver.update(mode="stopped", reason=STOP_PRESSED)
+        """The STOP button: ``@S`` before any other lock (the navigator's may be held by a
+        replan), then the goals cleared; no command computed for them is sent after the ``@S``
+        (the gate is held until they are gone)."""
+        with self._hold_motors():
+            now = time.monotonic()
+            self.state.teleop.set(TeleopWish(0, 0, False, now))
+            self.state.set_goals([], now, ended=RouteEnd.STOPPED, reason=STOP_PRESSED)
+            self.state.driver.update(mode=Mode.STOPPED, reason=STOP_PRESSED)
         log.warning("STOP from the web page")
 
     def teleop(self, command: str | None, autopilot: bool | None) -> bool:

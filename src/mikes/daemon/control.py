@@ -1,10 +1,12 @@
-"""The control thread: safety + navigator (follower, temporary obstacles, driver) → the one
-motor command.
+"""The control thread: a thin loop around the pure decision (:mod:`mikes.daemon.decide`).
 
-It acts only on fresh data: a scan older than ``safety.scan_max_age_ms``, a base status older
-than ``safety.base_max_age_ms``, a link down, or localization lost for ``safety.lost_max_s``
-while driving → ``@S`` and the state says why (:func:`safety_reason`). The keyboard and the
-web's teleop go through the same gate.
+On every new scan, and every ``safety.check_period_ms`` without one (so stale data stops the
+motors within that period), it copies its inputs out of the shared state, asks
+:func:`~mikes.daemon.decide.decide`, steps the navigator when told to, sends the one motor
+command through the gate and publishes the mode and reason.
+
+A motion command carries the gate's epoch read before the inputs: a stop that came in while
+the step ran (the STOP button, a new goal) makes the gate refuse the command.
 """
 
 from __future__ import annotations
@@ -17,13 +19,21 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mikes.daemon.motors import command_text, moves
+from mikes.daemon.decide import (
+    Action,
+    ControlInputs,
+    ControlMemory,
+    ControlParams,
+    Decision,
+    after_navigation,
+    decide,
+)
+from mikes.daemon.motors import command_text
 from mikes.daemon.threads import ModuleThread
 from mikes.geometry import Pose
 from mikes.navigation.follower import FollowState
-from mikes.params import SafetyParams
-from mikes.records import BaseCommand, Scan, Velocity
-from mikes.state import TeleopWish
+from mikes.records import Scan
+from mikes.state import Mode, Plan, RouteEnd
 
 if TYPE_CHECKING:
     from mikes.daemon.core import Daemon
@@ -31,57 +41,20 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 NOMINAL_SPEED_MM_S = 300.0  # ETA before any speed has been measured
-STOP_PRESSED = "STOP pressed"
-RELOCALIZE_PAUSE_S = 1.0  # after "localization lost", stand still this long, then turn
-STOP_REPEAT_S = 1.0  # while stopped, @S is repeated this often (a lost byte costs nothing)
-
-
-def safety_reason(
-    now_s: float,
-    params: SafetyParams,
-    *,
-    scan_t_s: float | None,
-    base_t_s: float | None,
-    lidar_up: bool,
-    base_up: bool,
-) -> str | None:
-    """Why the motors must not move now (None: the data is fresh enough to act on).
-
-    ``scan_t_s`` / ``base_t_s``: host receive times of the newest scan and status line (None:
-    none yet); ``lidar_up`` / ``base_up``: the links' ports are open.
-    """
-    checks = (
-        (base_up, base_t_s, params.base_max_age_ms, "base link down",
-         "no status from the base board yet", "base link stale ({:.0f} ms without a status line)"),
-        (lidar_up, scan_t_s, params.scan_max_age_ms, "lidar link down", "no lidar scan yet",
-         "lidar scan too old ({:.0f} ms)"),
-    )
-    for up, t_s, max_ms, down, never, stale in checks:
-        if not up:
-            return down
-        if t_s is None:
-            return never
-        age_ms = (now_s - t_s) * 1000.0
-        if age_ms > max_ms:
-            return stale.format(age_ms)
-    return None
 
 
 class ControlThread(ModuleThread):
-    """Safety + navigator (follower, temporary obstacles, driver): the one motor command.
-
-    Runs on every new scan and every ``safety.check_period_ms`` without one (so stale data stops
-    the motors within that period)."""
+    """Safety + navigator (follower, temporary obstacles, driver): the one motor command."""
 
     def __init__(self, daemon: Daemon) -> None:
-        period = daemon.config.safety.check_period_ms / 1000.0
-        super().__init__(daemon, "control", period)
+        cfg = daemon.config
+        super().__init__(daemon, "control", cfg.safety.check_period_ms / 1000.0)
+        self.params = ControlParams.from_teleop_turn(cfg.safety, cfg.daemon.teleop_turn_dps)
+        self.memory = ControlMemory()
         self._scan_count = 0
         self._scan_version = 0
-        self._lost_since: float | None = None
-        self._turning_to_localize = False
-        self._last_stop_t = -1e9
-        self._moving = False
+        #: scan-to-command latency (ms) of every driving command, measured when the base link's
+        #: writer has written it (see :meth:`note_written`)
         self.latencies_ms: deque[float] = deque(maxlen=20000)
         self.clock = time.monotonic  # what "now" is (tests step it by hand)
         self._speed_samples: deque[tuple[float, float, float]] = deque(maxlen=100)
@@ -89,169 +62,96 @@ class ControlThread(ModuleThread):
     def wait_trigger(self) -> None:
         _, self._scan_version = self.d.state.scan.wait_newer(self._scan_version, self.period_s)
 
-    # -- the decision ---------------------------------------------------------------------------
+    def note_written(self, _cmd, tag: object, t_s: float) -> None:
+        """From the base writer: a command tagged with its scan's receive time went out."""
+        if isinstance(tag, float):
+            self.latencies_ms.append((t_s - tag) * 1000.0)
+
+    # -- the loop step --------------------------------------------------------------------------
     def step(self) -> None:
         d = self.d
+        epoch = d.motors.epoch  # before the inputs: a later stop voids this step's command
         now = self.clock()
         latest = d.state.scan.get()
         scan = latest.scan
         new_scan = scan is not None and latest.count != self._scan_count
         self._scan_count = latest.count
-        links = d.state.links.get()
-        reason = safety_reason(
-            now, d.config.safety,
-            scan_t_s=scan.t_s if scan is not None else None,
-            base_t_s=links.base_last_s or None,
-            lidar_up=links.lidar_connected, base_up=links.base_connected,
+        inp = self._inputs(now, scan, new_scan)
+        decision, self.memory = decide(inp, self.memory, self.params)
+        if decision.action is Action.NAVIGATE:
+            decision = self._navigate(now, inp.plan, scan)
+        self._apply(now, decision, epoch, scan)
+
+    def _inputs(self, now: float, scan: Scan | None, new_scan: bool) -> ControlInputs:
+        st = self.d.state
+        links = st.links.get()
+        teleop = st.teleop.get()
+        forward_clear = True
+        if teleop.active and new_scan and teleop.left_dps + teleop.right_dps > 0:
+            forward_clear = self.d.nav.driver.forward_clear(scan)
+        return ControlInputs(
+            now_s=now, scan_t_s=scan.t_s if scan is not None else None, new_scan=new_scan,
+            base_t_s=links.base_last_s or None, lidar_up=links.lidar_connected,
+            base_up=links.base_connected, plan=st.plan.get(), teleop=teleop,
+            forward_clear=forward_clear, autopilot=st.driver.get().autopilot,
+            localized=st.localization.get().localized,
+            ever_localized=self.d.fusion.ever_localized,
+            trust_start_pose=self.d.trust_start_pose,
         )
-        if reason is not None:
-            self._halt(now, "stopped", reason)
-            return
-        teleop = d.state.teleop.get()
-        if teleop.active:
-            if new_scan:
-                cmd = self._teleop_command(teleop, scan)
-                self._drive(now, cmd, scan, "teleop",
-                            "" if cmd is not None else "obstacle ahead: forward refused")
-            return
-        drv = d.state.driver.get()
-        if not drv.autopilot:
-            self._halt(now, "idle", "autopilot off")
-            return
-        plan = d.state.plan.get()
-        if not plan.queue:  # say how the last goal list ended (set with the queue, atomically)
-            if plan.ended == STOP_PRESSED:
-                self._halt(now, "stopped", STOP_PRESSED)
-            elif plan.ended.startswith("arrived"):
-                self._halt(now, "arrived", plan.ended)
-            elif plan.ended:
-                self._halt(now, "failed", plan.ended)
-            else:
-                self._halt(now, "idle", "no goal")
-            return
-        loc = d.state.localization.get()
-        if loc.localized:
-            self._lost_since = None
-        elif d.fusion.ever_localized:
-            if self._lost_since is None:
-                self._lost_since = now
-            lost_for = now - self._lost_since
-            lost_max = d.config.safety.lost_max_s
-            if lost_for > lost_max or not self._moving or self._turning_to_localize:
-                if lost_for <= lost_max + RELOCALIZE_PAUSE_S and not self._turning_to_localize:
-                    self._halt(now, "stopped", "localization lost")
-                else:
-                    self._turn_to_localize(now, scan, new_scan,
-                                           "localization lost: turning in place to relocalize")
-                return
-            # a loss shorter than lost_max_s while driving: carry on by odometry
-        elif not d.trust_start_pose:
-            # no pose to start from (global localization)
-            self._turn_to_localize(now, scan, new_scan, "turning in place to localize")
-            return
-        self._turning_to_localize = False
-        # else: not localized yet, driving by odometry from the configured start pose
-        if plan.planned_version != plan.version:
-            self._halt(now, "planning", "planning the route")
-            return
-        if plan.error:
-            self._halt(now, "failed", f"no path: {plan.error}")
-            return
-        if not new_scan:
-            return
-        self._navigate(now, plan, scan)
 
-    def _turn_to_localize(self, now: float, scan: Scan, new_scan: bool, reason: str) -> None:
-        """Turn in place (safe anywhere for a round robot): new views for the localizer."""
-        self._turning_to_localize = True
-        if new_scan:
-            w = max(10, self.d.config.daemon.teleop_turn_dps // 2)
-            self._drive(now, Velocity(w, -w), scan, "localizing", reason)
-
-    def _navigate(self, now: float, plan, scan: Scan) -> None:
-        # Under the navigator's lock, which STOP and new goals also take: a command computed
-        # for a goal list that has just been replaced (or stopped) is never sent.
-        with self.d.nav_lock:
-            if self.d.state.plan.get().version != plan.version:
-                return
-            self._navigate_locked(now, plan, scan)
-
-    def _navigate_locked(self, now: float, plan, scan: Scan) -> None:
+    def _navigate(self, now: float, plan: Plan, scan: Scan) -> Decision:
+        """Step the navigator (under its lock, shared with the planner) and publish progress."""
         d = self.d
-        pose = d.state.pose.get().pose
-        cmd, st = d.nav.step(pose, scan, now, new_scan=True)
-        leg = d.nav.leg
-        names = list(d.nav.goal_names)
-        path = d.nav.current_path
-        later = sum(x.driving_length_mm for x in d.nav.route.legs[leg + 1:]) \
-            if d.nav.route is not None else 0.0
-        done = st.state is FollowState.ARRIVED
-        arrived_now = names if done else names[:leg]
-        if tuple(arrived_now) != plan.arrived or st.replanned:
-            queue = tuple(names[len(arrived_now):])
-            xy = np.array(path, dtype=float, copy=True) if path is not None else np.zeros((0, 2))
-            for name in arrived_now[len(plan.arrived):]:
+        with d.nav_lock:
+            if d.state.plan.get().version != plan.version:  # replaced meanwhile: not this one
+                return Decision(Action.WAIT, Mode.DRIVING)
+            pose = d.state.pose.get().pose
+            cmd, st = d.nav.step(pose, scan, now, new_scan=True)
+            prog = d.nav.progress()
+        if prog.arrived != plan.arrived or st.replanned:
+            for name in prog.arrived[len(plan.arrived):]:
                 log.info("arrived at %s", name)
-            ended = f"arrived at {names[-1]}" if done and names else ""
-            version = plan.version
+            done = st.state is FollowState.ARRIVED and prog.goal_names
+            ended = RouteEnd.ARRIVED if done else RouteEnd.NONE
+            why = f"arrived at {prog.goal_names[-1]}" if done else ""
+            xy, version = prog.path_xy, plan.version
             d.state.plan.modify(lambda p: p if p.version != version else dataclasses.replace(
-                p, queue=queue, arrived=tuple(arrived_now), path_xy=xy, ended=ended,
-                goal_xy=tuple(float(v) for v in xy[-1]) if len(xy) else None))
-        if done:
-            self._halt(now, "arrived", f"arrived at {names[-1]}" if names else "arrived",
-                       force=True)
-            return
+                p, queue=prog.queue, arrived=prog.arrived, path_xy=xy, ended=ended,
+                ended_reason=why, goal_xy=tuple(float(v) for v in xy[-1]) if len(xy) else None))
         if st.state is FollowState.FAILED:
-            d.goal_failed(", ".join(names[leg:]), st.reason)
-            self._halt(now, "failed", f"gave up: {st.reason}", force=True)
-            return
-        fo = st.follower
-        if fo is not None:
-            remaining = fo.remaining_mm + later
-            d.state.driver.update(distance_to_goal_mm=fo.goal_distance_mm,
-                                  remaining_mm=remaining,
-                                  eta_s=remaining / self._speed_mm_s(now, pose),
+            d.goal_failed(", ".join(prog.queue), st.reason)
+        elif prog.remaining_mm is not None and st.state is not FollowState.ARRIVED:
+            d.state.driver.update(distance_to_goal_mm=prog.goal_distance_mm,
+                                  remaining_mm=prog.remaining_mm,
+                                  eta_s=prog.remaining_mm / self._speed_mm_s(now, pose),
                                   follower_state=str(st.state.value))
-        self._drive(now, cmd, scan, "driving", st.reason)
+        last = prog.goal_names[-1] if prog.goal_names else ""
+        decision, self.memory = after_navigation(now, self.memory, st.state, st.reason, cmd, last)
+        return decision
 
-    # -- pieces -------------------------------------------------------------------------------
-    def _teleop_command(self, wish: TeleopWish, scan: Scan) -> BaseCommand | None:
-        """The keyboard's wish, unless it drives forward into something inside stop distance."""
-        if wish.left_dps + wish.right_dps > 0:
-            driver = self.d.nav.driver
-            stop_mm = self.d.config.driver.stop_distance_mm
-            if driver.free_travel(driver.scan_points(scan), 1.0, 0.0, stop_mm) < stop_mm:
-                return None
-        return Velocity(int(wish.left_dps), int(wish.right_dps))
-
-    def _drive(self, now: float, cmd: BaseCommand | None, scan: Scan, mode: str,
-               reason: str) -> None:
-        if cmd is None or not moves(cmd):
-            self._halt(now, mode, reason or "holding still")
+    def _apply(self, now: float, decision: Decision, epoch: int, scan: Scan | None) -> None:
+        """Send the decision's command (or ``@S``) and publish the mode and reason."""
+        if decision.action is Action.WAIT:
             return
-        if self.d.motors.send(cmd):
-            self.latencies_ms.append((time.monotonic() - scan.t_s) * 1000.0)
-        self._moving = True
+        motors = self.d.motors
+        if decision.action is Action.DRIVE:
+            motors.send(decision.command, epoch=epoch, tag=scan.t_s if scan else None)
+            last = command_text(decision.command)
+        else:
+            if decision.send_stop:
+                motors.stop()
+            last = "Stop"
         drv = self.d.state.driver.get()
-        if drv.mode != mode or drv.reason != reason:
-            log.info("driver: %s %s", mode, f"({reason})" if reason else "")
-        self.d.state.driver.update(mode=mode, reason=reason, last_command=command_text(cmd),
-                                   commands_sent=self.d.motors.sent, t_s=now)
-
-    def _halt(self, now: float, mode: str, reason: str, force: bool = False) -> None:
-        """Motors stopped: ``@S`` on the transition, repeated every STOP_REPEAT_S."""
-        if self._moving or force or now - self._last_stop_t >= STOP_REPEAT_S:
-            self.d.motors.stop()
-            self._last_stop_t = now
-            self._moving = False
-        drv = self.d.state.driver.get()
-        if drv.mode != mode or drv.reason != reason:
-            if mode == "stopped":
-                log.warning("safety stop: %s", reason)
+        changed = drv.mode != decision.mode or drv.reason != decision.reason
+        if changed:
+            if decision.mode is Mode.STOPPED and decision.action is Action.HALT:
+                log.warning("safety stop: %s", decision.reason)
             else:
-                log.info("driver: %s (%s)", mode, reason)
-            self.d.state.driver.update(mode=mode, reason=reason, last_command="Stop",
-                                       commands_sent=self.d.motors.sent, t_s=now)
+                log.info("driver: %s%s", decision.mode,
+                         f" ({decision.reason})" if decision.reason else "")
+        if changed or decision.action is Action.DRIVE:
+            self.d.state.driver.update(mode=decision.mode, reason=decision.reason,
+                                       last_command=last, commands_sent=motors.sent, t_s=now)
 
     def _speed_mm_s(self, now: float, pose: Pose) -> float:
         self._speed_samples.append((now, pose.x_mm, pose.y_mm))
@@ -261,4 +161,3 @@ class ControlThread(ModuleThread):
         xy = np.array([(p[1], p[2]) for p in s])
         dist = float(np.hypot(*np.diff(xy, axis=0).T).sum())
         return max(dist / (s[-1][0] - s[0][0]), 50.0)
-

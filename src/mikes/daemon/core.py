@@ -1,14 +1,20 @@
-"""The daemon's wiring: links (and the simulator), module threads and views; start, wait and
-an orderly, bounded shutdown."""
+"""The daemon's wiring: links (and the simulator), module threads and views; start, and an
+orderly shutdown whose every step is bounded.
+
+Shutdown order: the motors (``@S``, queued first: the base writer sends it within one write
+timeout), the lidar told to stop (in its own thread, at once), then each step waits at most its
+bound in :data:`SHUTDOWN_STEPS_S`; they add up to :data:`SHUTDOWN_BUDGET_S`, inside the 2 s the
+process promises (the lifecycle's watchdog ends it otherwise, :mod:`mikes.daemon.lifecycle`).
+"""
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import sys
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from pathlib import Path
 
 from mikes.daemon.backend import Backend
@@ -16,6 +22,7 @@ from mikes.daemon.control import ControlThread
 from mikes.daemon.motors import Motors
 from mikes.daemon.pose import PoseFusion
 from mikes.daemon.threads import (
+    LinkHealthThread,
     MclThread,
     ModuleThread,
     OdometryThread,
@@ -30,13 +37,28 @@ from mikes.navigation.navigator import Navigator
 from mikes.params import Config
 from mikes.records import Scan
 from mikes.sim.emulators import start_sim
-from mikes.state import DriverState, SharedState
+from mikes.state import BaseState, DriverState, LatestScan, Mode, RouteEnd, SharedState
 from mikes.teleop import TeleopThread
 from mikes.web.server import WebServerThread
 
 log = logging.getLogger(__name__)
 
 GIL_SWITCH_S = 0.001
+
+#: How long each shutdown step may wait (s), in order. ``lidar``: STOP, 200 ms, PWM 0 and a
+#: drain, each write bounded by ``lidar.write_timeout_ms``; ``base``: what is queued (``@S``
+#: first), then the reader; ``threads``: the module threads together.
+SHUTDOWN_STEPS_S: dict[str, float] = {
+    "teleop": 0.1,
+    "lidar": 0.5,
+    "web": 0.25,
+    "threads": 0.3,
+    "base": 0.15,
+    "sim": 0.2,
+}
+SHUTDOWN_BUDGET_S = sum(SHUTDOWN_STEPS_S.values())  # 1.5 s
+#: steps a second signal does not cut short: they tell the devices to stop
+DEVICE_STEPS = ("lidar", "base")
 
 
 class Daemon:
@@ -88,17 +110,16 @@ class Daemon:
         if self.sim_enabled:
             base_params, lidar_params = self._start_sim()
         self.odometry_thread = OdometryThread(self)
+        self.control_thread = ControlThread(self)
         self.base_link = BaseLink(base_params, on_status=self._on_status,
-                                  on_discontinuity=self.odometry_thread.note_discontinuity)
+                                  on_discontinuity=self.odometry_thread.note_discontinuity,
+                                  on_written=self.control_thread.note_written)
         self.motors = Motors(self.base_link)
         self.lidar_link = LidarLink(lidar_params, on_scan=self._on_scan)
         self.base_link.start()
         self.lidar_link.start()
-        self._health_thread = threading.Thread(target=self._watch_links, name="link-health",
-                                               daemon=True)
-        self._health_thread.start()
-        self.threads = [self.odometry_thread, MclThread(self), PlannerThread(self),
-                        ControlThread(self)]
+        self.threads = [LinkHealthThread(self), self.odometry_thread, MclThread(self),
+                        PlannerThread(self), self.control_thread]
         if cfg.show_gui:
             self.threads.append(RenderThread(self))
         for t in self.threads:
@@ -132,85 +153,114 @@ class Daemon:
 
     # -- link callbacks (called from the link threads: keep short) ------------------------------
     def _on_status(self, status) -> None:
-        base = self.state.base.get()
-        self.state.base.set(type(base)(status=status, count=base.count + 1))
+        self.state.base.modify(lambda b: BaseState(status=status, count=b.count + 1))
         self.state.links.update(base_connected=True, base_last_s=status.t_s)
         self.odometry_thread.push(status)
 
     def _on_scan(self, scan: Scan) -> None:
-        latest = self.state.scan.get()
-        self.state.scan.set(type(latest)(scan=scan, count=latest.count + 1))
+        self.state.scan.modify(lambda s: LatestScan(scan=scan, count=s.count + 1))
         self.state.links.update(lidar_connected=True, lidar_last_s=scan.t_s)
-
-    def _watch_links(self) -> None:
-        """Keeps the links' connected flags current (a closed port shows at once)."""
-        while not self.stopping.wait(0.01):
-            b, li = self.base_link, self.lidar_link
-            base_up = bool(b.connected)
-            lidar_up = bool(li.connected) and li.state == "scanning"
-            links = self.state.links.get()
-            if links.base_connected != base_up or links.lidar_connected != lidar_up:
-                self.state.links.update(base_connected=base_up, lidar_connected=lidar_up,
-                                        base_detail=b.last_error or "",
-                                        lidar_detail=li.last_error or "")
-            if self.sim is not None:
-                with contextlib.suppress(Exception):
-                    self.state.true_pose.set(self.sim.robot.true_pose)
 
     # -- goals ------------------------------------------------------------------------------------
     def goal_failed(self, door: str, why: str) -> None:
         log.warning("gave up on %s: %s", door, why)
         self.state.errors.add(time.monotonic(), f"gave up on {door}: {why}")
-        self.state.set_goals([], time.monotonic(), ended=f"gave up: {why}")
+        self.state.set_goals([], time.monotonic(), ended=RouteEnd.FAILED,
+                             reason=f"gave up: {why}")
 
     # -- module failure and exit -----------------------------------------------------------------
     def module_failed(self, name: str, exc: BaseException) -> None:
-        text = "".join(traceback.format_exception(exc))
-        log.error("thread %s died:\n%s", name, text)
+        """A module thread died: motors stopped, the reason shown, exit status 1."""
         if self.motors is not None:
             self.motors.shutdown()
-        self.state.driver.update(mode="stopped", reason=f"thread {name} died: {exc}")
+        text = "".join(traceback.format_exception(exc))
+        log.error("thread %s died:\n%s", name, text)
+        self.state.driver.update(mode=Mode.STOPPED, reason=f"thread {name} died: {exc}")
         self.state.errors.add(time.monotonic(), f"thread {name} died: {exc}")
         self.state.request_exit(1, f"thread {name} died: {exc}")
 
-    def wait(self) -> int:
-        """Block until a signal, a quit key or a dead thread asks to exit; return the code."""
-        while not self.state.exit_requested.wait(0.2):
-            for t in self.threads:
-                if not t.is_alive() and not self.stopping.is_set():
-                    self.module_failed(t.name, RuntimeError("thread ended unexpectedly"))
-        return self.state.exit_code
+    def check_threads(self) -> None:
+        """A module thread that ended without being asked to is a dead module."""
+        if self.stopping.is_set():
+            return
+        for t in self.threads:
+            if not t.is_alive():
+                self.module_failed(t.name, RuntimeError("thread ended unexpectedly"))
+                return
 
-    def shutdown(self) -> None:
-        """Motors first, then the lidar, then the rest; bounded to well under 2 s."""
+    def shutdown(self, hurry: threading.Event | None = None) -> list[str]:
+        """Motors first, the lidar told to stop at once, then the rest, each step bounded by
+        :data:`SHUTDOWN_STEPS_S` (``hurry`` set: the steps that do not talk to a device wait
+        no more). Returns the steps that did not finish in their bound (idempotent)."""
         with self._shutdown_lock:
             if self._shutdown_done:
-                return
+                return []
             self._shutdown_done = True
-        deadline = time.monotonic() + 1.6
         if self.motors is not None:
             self.motors.shutdown()
-        self.state.driver.update(mode="shutdown", reason=self.state.exit_reason or "shutdown")
         self.stopping.set()
-        if self.teleop_thread is not None:
-            self.teleop_thread.stop()
         if self.lidar_link is not None:
-            self.lidar_link.close(timeout_s=max(0.1, min(0.8, deadline - time.monotonic())))
+            self.lidar_link.request_close()  # STOP, 200 ms, PWM 0 start now, in its thread
+        self.state.driver.update(mode=Mode.SHUTDOWN, reason=self.state.exit_reason or "shutdown")
+        late: list[str] = []
+
+        def step(name: str, run: Callable[[float], bool]) -> None:
+            bound = SHUTDOWN_STEPS_S[name]
+            if hurry is not None and hurry.is_set() and name not in DEVICE_STEPS:
+                bound = 0.0
+            t0 = time.monotonic()
+            if not run(bound):
+                late.append(name)
+                log.warning("shutdown: %s did not finish within %.2f s", name, bound)
+            log.debug("shutdown: %s %.3f s", name, time.monotonic() - t0)
+
+        if self.teleop_thread is not None:
+            step("teleop", self._stop_teleop)
+        if self.lidar_link is not None:
+            step("lidar", self._close_lidar)
         if self.web is not None:
-            with contextlib.suppress(Exception):
-                self.web.stop()
-        for t in self.threads:
-            t.join(max(0.0, deadline - 0.3 - time.monotonic()))
+            step("web", self.web.stop)
+        step("threads", self._join_threads)
         if self.base_link is not None:
-            self.base_link.close(timeout_s=max(0.05, min(0.3, deadline - time.monotonic())))
+            step("base", self.base_link.close)
         if self.sim is not None:
-            with contextlib.suppress(Exception):
-                self.sim.close()
+            step("sim", self.sim.close)
         log.info("daemon stopped (%s)", self.state.exit_reason or "shutdown")
+        return late
+
+    def _stop_teleop(self, timeout_s: float) -> bool:
+        self.teleop_thread.stop()  # also puts the terminal back
+        self.teleop_thread.join(timeout_s)
+        return not self.teleop_thread.is_alive()
+
+    def _close_lidar(self, timeout_s: float) -> bool:
+        """Wait for the lidar's orderly stop; a lidar that could not be told to stop is named
+        in a WARNING and makes the exit status 1."""
+        link = self.lidar_link
+        ended = link.close(timeout_s)
+        report = link.stop_report
+        skipped = ""
+        if not ended and link.connected:
+            skipped = (f"STOP and PWM 0 not confirmed: the lidar thread did not finish within "
+                       f"{timeout_s:.2f} s")
+        elif report is not None and not report.stopped:
+            skipped = "skipped " + ", ".join(report.skipped)
+        elif report is not None and report.skipped:
+            log.warning("lidar: stopped, but skipped %s", ", ".join(report.skipped))
+        if skipped:
+            log.warning("lidar: could not be told to stop (%s); its motor may still spin",
+                        skipped)
+            self.state.request_exit(1, "lidar not told to stop")
+        return ended
+
+    def _join_threads(self, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        for t in self.threads:
+            t.join(max(0.0, deadline - time.monotonic()))
+        return not any(t.is_alive() for t in self.threads)
 
     @staticmethod
     def lingering_threads() -> list[str]:
         """Names of the threads still running besides the main one."""
         main = threading.main_thread()
         return [t.name for t in threading.enumerate() if t is not main and t.is_alive()]
-

@@ -1,47 +1,89 @@
 """The motor gate: the one way to the base board's motors.
 
-Every motor command of the daemon goes through :class:`Motors`; shutdown sends ``@S`` and closes
-the gate, so from then on nothing moves the motors.
+Every motor command of the daemon goes through :class:`Motors`. The gate never waits for the
+port: the base link's writer thread does the writing (``@S`` first, each write bounded), and the
+gate's own lock only guards two counters for a few instructions, never any I/O, so ``@S`` goes
+out before any other lock is taken.
+
+A motion command carries the gate's *epoch* read before its inputs were read; every stop moves
+the epoch on, so a command computed from data older than a stop is refused. :meth:`Motors.hold`
+(the STOP button, the teleop stop) sends ``@S`` and refuses every motion command until the
+stop's own bookkeeping (clearing the goals) is done; :meth:`Motors.shutdown` sends ``@S`` and
+closes the gate for good.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
-import time
+from collections.abc import Iterator
 from dataclasses import fields
-from typing import Any
+from typing import Protocol
 
 from mikes.records import BaseCommand, MotorPower, Stop, Velocity
 
 log = logging.getLogger(__name__)
 
 
-class Motors:
-    """The one way to the base board's motors; :meth:`shutdown` sends ``@S`` and closes it."""
+class CommandLink(Protocol):
+    """What the gate needs of the base link: a send that queues and never blocks on the port."""
 
-    def __init__(self, link: Any) -> None:
+    def send(self, cmd: BaseCommand, tag: object = None) -> bool: ...
+
+
+class Motors:
+    """The one way to the base board's motors (see the module docstring)."""
+
+    def __init__(self, link: CommandLink) -> None:
         self.link = link
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the epoch and the hold count; never held during I/O
         self._closed = False
+        self._held = 0
+        self._epoch = 0
         self.last: BaseCommand | None = None
-        self.last_t_s = 0.0
-        self.sent = 0
+        self.sent = 0  # commands accepted by the link
+        self.refused = 0  # motion commands refused (gate closed or held, or a stale epoch)
 
     @property
     def closed(self) -> bool:
         return self._closed
 
-    def send(self, cmd: BaseCommand) -> bool:
-        """Send one command unless the gate is closed; True when it was written."""
+    @property
+    def epoch(self) -> int:
+        """Read this before reading the inputs a motion command is computed from."""
+        return self._epoch
+
+    def send(self, cmd: BaseCommand, epoch: int | None = None, tag: object = None) -> bool:
+        """Queue one command unless the gate is closed or held, or ``epoch`` is not the current
+        one (a stop came in since); True when the link took it."""
+        if isinstance(cmd, Stop):
+            return self.stop()
         with self._lock:
-            if self._closed:
+            if self._closed or self._held or (epoch is not None and epoch != self._epoch):
+                self.refused += 1
                 return False
-            return self._send_locked(cmd)
+            return self._queue(cmd, tag)
 
     def stop(self) -> bool:
-        """``@S`` now (the gate stays open)."""
-        return self.send(Stop())
+        """``@S`` now (the gate stays open); moves the epoch on."""
+        with self._lock:
+            self._epoch += 1
+            return self._queue(Stop(), None)
+
+    @contextlib.contextmanager
+    def hold(self) -> Iterator[None]:
+        """``@S`` now, and no motion command until the block ends (its epoch moves on too)."""
+        with self._lock:
+            self._held += 1
+            self._epoch += 1
+            self._queue(Stop(), None)
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._held -= 1
+                self._epoch += 1
 
     def shutdown(self) -> None:
         """``@S`` and close the gate: nothing moves the motors afterwards (idempotent)."""
@@ -49,16 +91,17 @@ class Motors:
             if self._closed:
                 return
             self._closed = True
-            self._send_locked(Stop())
+            self._epoch += 1
+            self._queue(Stop(), None)
 
-    def _send_locked(self, cmd: BaseCommand) -> bool:
+    def _queue(self, cmd: BaseCommand, tag: object) -> bool:
+        """(Holding the gate's lock.) Hand ``cmd`` to the link, which only queues it."""
         try:
-            ok = bool(self.link.send(cmd))
-        except ValueError:  # out of range: the codec refused it before writing
+            ok = bool(self.link.send(cmd, tag))
+        except ValueError:  # out of range: the codec refused it before queueing
             log.exception("motors: refused command %r", cmd)
             return False
         self.last = cmd
-        self.last_t_s = time.monotonic()
         if ok:
             self.sent += 1
         return ok

@@ -267,6 +267,26 @@ def _replace(obj: Any, **changes: Any) -> Any:
     return dataclasses.replace(obj, **changes)
 
 
+class LinkHealthThread(ModuleThread):
+    """Keeps the links' connected flags current (a closed port shows at once) and, in
+    simulation, the true pose. A failure here is a dead module like any other."""
+
+    def __init__(self, daemon: Daemon) -> None:
+        super().__init__(daemon, "link-health", 0.01)
+
+    def step(self) -> None:
+        d = self.d
+        b, li = d.base_link, d.lidar_link
+        base_up = bool(b.connected)
+        lidar_up = bool(li.connected) and li.state == "scanning"
+        links = d.state.links.get()
+        if links.base_connected != base_up or links.lidar_connected != lidar_up:
+            d.state.links.update(base_connected=base_up, lidar_connected=lidar_up,
+                                 base_detail=b.last_error or "", lidar_detail=li.last_error or "")
+        if d.sim is not None and d.sim.robot is not None:
+            d.state.true_pose.set(d.sim.robot.true_pose)
+
+
 class RenderThread(ModuleThread):
     """The live pictures every ``render.period_s``."""
 

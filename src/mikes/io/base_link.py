@@ -4,7 +4,14 @@
 (:func:`~mikes.io.serial_port.read_chunk`, a short timeout), decodes status lines with the codec's
 :class:`~mikes.protocol.base.BaseDecoder`, stamps them with the host's receive time
 (``time.monotonic()``) and publishes them: the newest one under a lock (``last_status``) and to
-an optional callback. ``send(cmd)`` encodes a command record and writes it (thread-safe).
+an optional callback.
+
+Commands go out through one writer thread that owns the port's write side: ``send(cmd)`` encodes
+the record and queues it, and never blocks on the port. ``@S`` has a slot of its own that the
+writer always serves first (and a queued motion command issued before it is dropped); of the
+motion commands (``@V``, ``@M``) only the newest queued one is kept. Each write is bounded by
+``write_timeout_ms`` (a stuck port costs that long, the command is dropped and counted, and a
+failed ``@S`` is tried again), so nobody waits for the board.
 
 Counters the odometry can trust: :class:`CounterTracker` (pure, no I/O) makes the published tick
 counters and board clock continuous. A board reset or ``@R`` (counters back to ~0), or a change
@@ -35,11 +42,32 @@ import serial
 
 from mikes.io.serial_port import PORT_ERRORS, Backoff, ByteTee, LinkThread, open_port, read_chunk
 from mikes.params import BaseLinkParams
-from mikes.records import BaseCommand, BaseStatus, PauseStatus, ResetCounters, ResumeStatus
+from mikes.protocol.base import BaseDecoder, encode_command
+from mikes.records import (
+    BaseCommand,
+    BaseStatus,
+    MotorPower,
+    PauseStatus,
+    ResetCounters,
+    ResumeStatus,
+    Stop,
+    Velocity,
+)
 
 log = logging.getLogger(__name__)
 
 _WRAP_US = 1 << 32
+_QUEUE_MAX = 64  # queued commands beyond this: the oldest is dropped (and counted)
+_STOP_BYTES = encode_command(Stop())
+
+
+@dataclass(frozen=True)
+class _Out:
+    """One queued command: the record, its bytes, and the caller's tag (for ``on_written``)."""
+
+    cmd: BaseCommand
+    data: bytes
+    tag: object = None
 
 
 @dataclass(frozen=True)
@@ -188,8 +216,12 @@ class BaseLink(LinkThread):
         Called with every :class:`CounterDiscontinuity`.
     tee:
         Gets a copy of every byte read and written (``mikes record``).
+    on_written:
+        Called from the writer thread after each command was written, with the command, the
+        tag given to :meth:`send` and the time the write returned (``time.monotonic()``).
 
-    ``close()`` stops the thread and closes the port (the board keeps its last command).
+    ``close()`` writes what is queued (``@S`` first), stops the threads and closes the port (the
+    board keeps its last command); every step is bounded.
     """
 
     device_name = "base"
@@ -202,12 +234,20 @@ class BaseLink(LinkThread):
         *,
         on_discontinuity: Callable[[CounterDiscontinuity], None] | None = None,
         tee: ByteTee | None = None,
+        on_written: Callable[[BaseCommand, object, float], None] | None = None,
     ) -> None:
         super().__init__(params, tee)
         self.params: BaseLinkParams = params
         self.on_status = on_status
         self.on_discontinuity = on_discontinuity
-        self._write_lock = threading.Lock()
+        self.on_written = on_written
+        self._write_lock = threading.Lock()  # held by the writer during a write (bounded)
+        self._out = threading.Condition(threading.Lock())  # the queue; never held during I/O
+        self._queue: collections.deque[_Out] = collections.deque()
+        self._stop_pending = False
+        self._stop_tag: object = None
+        self._writer: threading.Thread | None = None
+        self._writer_quit = False
         self._port = None
         self._last_status: BaseStatus | None = None
         self._last_raw: BaseStatus | None = None
@@ -276,30 +316,106 @@ class BaseLink(LinkThread):
         return self._wait_for(newer, timeout_s)
 
     # -- commands --------------------------------------------------------------------------------
-    def send(self, cmd: BaseCommand) -> bool:
-        """Encode and write one command; False when not connected (the command is dropped).
+    def send(self, cmd: BaseCommand, tag: object = None) -> bool:
+        """Queue one command for the writer thread (never blocks on the port); False when not
+        connected (the command is dropped).
 
-        Raises ``ValueError`` (from the codec) for a command out of range, before anything is
-        written.
+        ``@S`` takes the priority slot and drops the motion commands queued before it; a motion
+        command (``@V``, ``@M``) replaces a queued one. Raises ``ValueError`` (from the codec)
+        for a command out of range, before anything is queued.
         """
-        from mikes.protocol.base import encode_command
-
         data = encode_command(cmd)
+        with self._out:
+            if not self._connected:
+                dropped = True
+            else:
+                dropped = False
+                if isinstance(cmd, Stop):
+                    self._stop_pending, self._stop_tag = True, tag
+                    self._drop_queued_motion()
+                else:
+                    if isinstance(cmd, Velocity | MotorPower):
+                        self._drop_queued_motion()
+                    if len(self._queue) >= _QUEUE_MAX:
+                        self._queue.popleft()
+                        self._count_dropped()
+                    self._queue.append(_Out(cmd, data, tag))
+                self._out.notify()
+        if dropped:
+            self._count_dropped()
+        return not dropped
+
+    def _drop_queued_motion(self) -> None:
+        """(Holding the queue.) Forget queued motion commands: a newer command replaces them."""
+        kept = [o for o in self._queue if not isinstance(o.cmd, Velocity | MotorPower)]
+        if len(kept) != len(self._queue):
+            for _ in range(len(self._queue) - len(kept)):
+                self._count_dropped()
+            self._queue = collections.deque(kept)
+
+    def _count_dropped(self) -> None:
+        with self._lock:
+            self._commands_dropped += 1
+
+    @property
+    def queued(self) -> int:
+        """Commands waiting for the writer (``@S`` included)."""
+        with self._out:
+            return len(self._queue) + self._stop_pending
+
+    def _next_out(self, timeout_s: float) -> _Out | None:
+        """The next command to write (``@S`` first), waiting up to ``timeout_s``."""
+        with self._out:
+            if not self._stop_pending and not self._queue:
+                self._out.wait(timeout_s)
+            if self._stop_pending:
+                self._stop_pending = False
+                return _Out(Stop(), _STOP_BYTES, self._stop_tag)
+            if self._queue:
+                return self._queue.popleft()
+            return None
+
+    def _write_loop(self) -> None:
+        """The writer thread: one command at a time, ``@S`` first; a failed ``@S`` is retried
+        while connected. Closing: what is queued is written, then the thread ends."""
+        while True:
+            with self._out:
+                quitting = self._writer_quit
+            item = self._next_out(0.0 if quitting else 0.1)
+            if item is None:
+                if quitting:
+                    return
+                continue
+            if self._write(item) or not isinstance(item.cmd, Stop):
+                continue
+            with self._out:  # @S did not go out
+                if self._writer_quit:
+                    return  # closing: it had its one try
+                if self._connected:
+                    self._stop_pending = True  # first in line again
+                    self._out.wait(0.02)  # a failing port is not hammered
+
+    def _write(self, item: _Out) -> bool:
+        """Write one command (bounded by ``write_timeout_ms``); True when it was written."""
+        cmd, data = item.cmd, item.data
         with self._write_lock:
             port = self._port
             if port is None or not self._connected:
-                with self._lock:
-                    self._commands_dropped += 1
+                self._count_dropped()
                 return False
-            now = time.monotonic()
             try:
                 port.write(data)
+            except serial.SerialTimeoutException:
+                self._note_error(f"write timed out after {self.params.write_timeout_ms:g} ms "
+                                 f"({data!r} dropped)", repeat=False)
+                self._count_dropped()
+                return False
             except PORT_ERRORS as exc:
                 self._last_error = f"write: {exc}"
                 log.warning("base: write failed: %s", exc)
-                with self._lock:
-                    self._commands_dropped += 1
+                self._count_dropped()
                 return False
+            now = time.monotonic()
         if isinstance(cmd, ResetCounters):
             with self._lock:
                 self._tracker.note_reset_sent(now)
@@ -309,11 +425,41 @@ class BaseLink(LinkThread):
             self._commands_sent += 1
             self._io.bytes_tx += len(data)
         self._tee("tx", data, now)
+        if self.on_written is not None:
+            try:
+                self.on_written(cmd, item.tag, now)
+            except Exception:  # noqa: BLE001 - a consumer's bug must not kill the writer
+                log.exception("base: on_written failed")
         return True
+
+    # -- lifecycle (the reader is LinkThread's; the writer is ours) ----------------------------
+    def start(self):
+        """Start the reader and the writer thread (idempotent); returns self."""
+        if self._writer is None:
+            with self._out:
+                self._writer_quit = False
+            self._writer = threading.Thread(target=self._write_loop, name="base-writer",
+                                            daemon=True)
+            self._writer.start()
+        return super().start()
+
+    def close(self, timeout_s: float | None = None) -> bool:
+        """Write what is queued (``@S`` first), then stop both threads; bounded by
+        ``timeout_s`` (default ``close_timeout_s``) in all. True when both have ended."""
+        deadline = time.monotonic() + (self.close_timeout_s if timeout_s is None else timeout_s)
+        with self._out:
+            self._writer_quit = True
+            self._out.notify_all()
+        writer_done = True
+        if self._writer is not None:
+            self._writer.join(max(0.0, deadline - time.monotonic()))
+            writer_done = not self._writer.is_alive()
+        return super().close(max(0.0, deadline - time.monotonic())) and writer_done
 
     # -- connection (the loop around it is LinkThread's) ---------------------------------------
     def _open(self, device: str):
-        port = open_port(device, self.params.baud, timeout_s=0.02)
+        port = open_port(device, self.params.baud, timeout_s=0.02,
+                         write_timeout_s=self.params.write_timeout_ms / 1000.0)
         port.reset_input_buffer()
         return port
 
@@ -324,8 +470,6 @@ class BaseLink(LinkThread):
             yield
 
     def _attach(self, port) -> None:
-        from mikes.protocol.base import BaseDecoder
-
         self._port = port
         self._decoder = BaseDecoder(self.params.firmware)
 

@@ -14,7 +14,9 @@
    :class:`~mikes.records.Scan` (host receive time ``time.monotonic()``) under a lock
    (``last_scan``) and to an optional callback.
 
-On ``close()``: STOP, wait ~200 ms, PWM 0, close. No bytes for ``read_timeout_s`` while scanning,
+On ``close()``: STOP, wait ~200 ms, PWM 0, close; each write bounded by ``write_timeout_ms`` and
+no unbounded flush, and :attr:`LidarLink.stop_report` says what was sent and what had to be
+skipped. No bytes for ``read_timeout_s`` while scanning,
 a bring-up step unanswered, an unplug or a port error: close, back off exponentially, reopen and
 repeat the bring-up. Nothing raises out of the thread; ``state`` and ``last_error`` say what is
 going on, ``stale`` is true when no scan came for ``stale_after_ms``.
@@ -26,6 +28,7 @@ import collections
 import logging
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 from mikes.io.serial_port import PORT_ERRORS, Backoff, ByteTee, LinkThread, open_port, read_chunk
 from mikes.params import LidarLinkParams
@@ -36,6 +39,26 @@ log = logging.getLogger(__name__)
 
 class BringupError(Exception):
     """A bring-up step failed (no answer, bad health): reconnect with back-off."""
+
+
+#: how long close() waits, after STOP and PWM 0, for the port's output to drain
+DRAIN_S = 0.1
+#: the wait between STOP and PWM 0 at close (the SDK's habit)
+STOP_TO_PWM_S = 0.2
+
+
+@dataclass(frozen=True)
+class LidarStopReport:
+    """What the orderly shutdown told the lidar: ``sent`` and ``skipped`` step names
+    (``"STOP"``, ``"PWM 0"``, ``"drain"``), and why each skipped one was."""
+
+    sent: tuple[str, ...] = ()
+    skipped: tuple[str, ...] = ()
+
+    @property
+    def stopped(self) -> bool:
+        """STOP went out (and PWM 0 where the motor has PWM control)."""
+        return "STOP" in self.sent and not any(s.startswith(("STOP", "PWM")) for s in self.skipped)
 
 
 class LidarLink(LinkThread):
@@ -75,6 +98,7 @@ class LidarLink(LinkThread):
         self._baud: int | None = None
         self._scan_mode: str | None = None
         self._pwm_supported: bool | None = None
+        self._stop_report: LidarStopReport | None = None
         self._scans = 0
         self._decoder_totals: collections.Counter[str] = collections.Counter()
         self._decoder = None
@@ -116,6 +140,12 @@ class LidarLink(LinkThread):
     def scan_mode(self) -> str | None:
         """``express`` or ``standard`` once scanning."""
         return self._scan_mode
+
+    @property
+    def stop_report(self) -> LidarStopReport | None:
+        """What the last orderly shutdown sent and skipped (None: none ran, e.g. not connected)."""
+        with self._lock:
+            return self._stop_report
 
     @property
     def counters(self) -> dict[str, int]:
@@ -395,14 +425,48 @@ class _Session:
                 raise BringupError(f"bytes but no complete scan for {scan_timeout:.1f} s")
 
     def shutdown(self) -> None:
-        """close(): STOP, ~200 ms, PWM 0 (each step best-effort on a dying port)."""
+        """close(): STOP, ~200 ms, PWM 0, a short drain; every write bounded by
+        ``write_timeout_ms`` (a port that takes no byte cannot hold the close), each step
+        best-effort on a dying port; the outcome goes to ``link.stop_report``."""
         from mikes.protocol import rplidar as rp
 
+        link = self.link
+        sent: list[str] = []
+        skipped: list[str] = []
         try:
-            self.write(rp.encode_request(rp.CMD_STOP))
-            time.sleep(0.2)
-            if self.pwm_supported:
-                self.write(rp.request_set_motor_pwm(0))
-            self.port.flush()
+            self.port.write_timeout = link.params.write_timeout_ms / 1000.0
         except PORT_ERRORS as exc:
-            log.info("lidar: shutdown on a failing port: %s", exc)
+            log.info("lidar: cannot bound the shutdown writes: %s", exc)
+        steps = [("STOP", rp.encode_request(rp.CMD_STOP))]
+        if self.pwm_supported:
+            steps.append(("PWM 0", rp.request_set_motor_pwm(0)))
+        for i, (name, data) in enumerate(steps):
+            if i:
+                time.sleep(STOP_TO_PWM_S)
+            try:
+                self.write(data)
+                sent.append(name)
+            except PORT_ERRORS as exc:
+                skipped.append(f"{name} ({exc})")
+        if sent:
+            if self._drained(DRAIN_S):
+                sent.append("drain")
+            else:
+                skipped.append(f"drain (output not gone after {DRAIN_S * 1000:.0f} ms)")
+        with link._lock:
+            link._stop_report = LidarStopReport(tuple(sent), tuple(skipped))
+        if skipped:
+            log.info("lidar: shutdown skipped %s", ", ".join(skipped))
+
+    def _drained(self, timeout_s: float) -> bool:
+        """Wait (bounded) until the port's output queue is empty; never ``tcdrain``."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                if not self.port.out_waiting:
+                    return True
+            except PORT_ERRORS:
+                return False
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.005)

@@ -36,9 +36,12 @@ class ByteTee(Protocol):
 
 
 def open_port(
-    device: str, baud: int, *, timeout_s: float = 0.02, dtr: bool | None = None
+    device: str, baud: int, *, timeout_s: float = 0.02, dtr: bool | None = None,
+    write_timeout_s: float = 1.0,
 ) -> serial.Serial:
     """Open ``device`` at ``baud`` 8N1, no flow control; DTR/RTS forced low when ``dtr`` is False.
+
+    A write blocks at most ``write_timeout_s`` (then ``serial.SerialTimeoutException``).
 
     The port is opened exclusively (``flock``): two readers of one serial device would each get
     part of the bytes, so a second daemon (or a link left behind) is refused instead.
@@ -55,7 +58,7 @@ def open_port(
     port.rtscts = False
     port.dsrdtr = False
     port.timeout = timeout_s
-    port.write_timeout = 1.0
+    port.write_timeout = write_timeout_s
     port.exclusive = True  # flock: a second mikes process cannot read the same device
     if dtr is not None:
         port.dtr = dtr
@@ -177,11 +180,18 @@ class LinkThread:
             self._thread.start()
         return self
 
-    def close(self, timeout_s: float | None = None) -> None:
-        """Stop the thread (it ends the connection in order) and wait for it."""
+    def request_close(self) -> None:
+        """Ask the thread to end the connection in order, without waiting (see :meth:`close`)."""
+        self._stop.set()
+
+    def close(self, timeout_s: float | None = None) -> bool:
+        """Stop the thread (it ends the connection in order) and wait for it, at most
+        ``timeout_s`` (default ``close_timeout_s``); True when it has ended."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(self.close_timeout_s if timeout_s is None else timeout_s)
+            return not self._thread.is_alive()
+        return True
 
     def __enter__(self) -> Self:
         return self.start()

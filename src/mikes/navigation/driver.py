@@ -101,6 +101,12 @@ class Driver:
         return np.column_stack([self.robot.lidar_offset_mm + r[ok] * np.cos(rad),
                                 r[ok] * np.sin(rad)])
 
+    def forward_clear(self, scan: Scan, distance_mm: float | None = None) -> bool:
+        """Whether the robot can drive straight ahead ``distance_mm`` (default: the stop
+        distance) without anything of ``scan`` coming within its clearance."""
+        d = self.p.stop_distance_mm if distance_mm is None else distance_mm
+        return self.free_travel(self.scan_points(scan), 1.0, 0.0, d) >= d
+
     def free_travel(self, pts: np.ndarray, v_sign: float, curvature_per_mm: float,
                     horizon_mm: float) -> float:
         """How far (mm, ≤ horizon) the robot's circle can travel along an arc before a point

@@ -33,6 +33,15 @@ class FollowState(StrEnum):
     FAILED = "failed"  # gave up; ``reason`` says why
 
 
+class ReplanReason(StrEnum):
+    """Why a new path was planned (the key of ``Navigator.replan_reasons``)."""
+
+    NO_PROGRESS = "no progress"
+    OFF_PATH = "off the path"
+    PATH_BLOCKED = "path blocked"  # by a temporary obstacle
+    NEXT_STOP = "next stop"
+
+
 @dataclass(frozen=True)
 class FollowerOutput:
     """One follower step: the state, the desired heading (None unless following), where the
@@ -47,6 +56,7 @@ class FollowerOutput:
     remaining_mm: float = 0.0
     goal_distance_mm: float = 0.0
     reason: str = ""
+    replan: ReplanReason | None = None  # with state REPLAN: why
 
 
 class Follower:
@@ -83,6 +93,10 @@ class Follower:
         seg = np.hypot(*np.diff(way, axis=0).T)
         self._cum = np.concatenate([[0.0], np.cumsum(seg)])
         self._t_progress = t_progress  # a replan does not restart the no-progress clock
+
+    def reset_replans(self) -> None:
+        """Start counting no-progress replans from zero (a new stop of the same route)."""
+        self._replans = 0
 
     @property
     def progress_mm(self) -> float:
@@ -154,10 +168,11 @@ class Follower:
                 return self._done
             self._replans += 1
             self._t_progress = t_s
-            return FollowerOutput(FollowState.REPLAN, None, 0.0, reason="no progress", **base)
+            return FollowerOutput(FollowState.REPLAN, None, 0.0, reason="no progress",
+                                  replan=ReplanReason.NO_PROGRESS, **base)
         if off > self.pp.replan_distance_mm:
             return FollowerOutput(FollowState.REPLAN, None, 0.0, reason=(
-                f"{off:.0f} mm off the path"), **base)
+                f"{off:.0f} mm off the path"), replan=ReplanReason.OFF_PATH, **base)
         look = self._point_at(s + self.p.lookahead_mm)
         if goal_d < self.p.lookahead_mm or s + self.p.lookahead_mm >= total:
             look = self.path[-1]

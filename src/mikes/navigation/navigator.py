@@ -11,13 +11,13 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from mikes.geometry import Pose
 from mikes.navigation.driver import Driver
-from mikes.navigation.follower import Follower, FollowerOutput, FollowState
+from mikes.navigation.follower import Follower, FollowerOutput, FollowState, ReplanReason
 from mikes.navigation.obstacles import ObstacleLayer
 from mikes.navigation.planner import PlanError, Route, planner_for_map, resolve_goal
 from mikes.params import (
@@ -44,6 +44,28 @@ class NavStatus:
     follower: FollowerOutput | None = None
 
 
+@dataclass(frozen=True)
+class NavProgress:
+    """Where the navigator is on its route (:meth:`Navigator.progress`).
+
+    ``arrived``: the stops reached, in order; ``path_xy``: a copy of the current leg's driving
+    path ((0, 2) without one); ``remaining_mm``: along the path to the last stop (None before
+    the first step of a leg); ``goal_distance_mm``: straight to the current stop.
+    """
+
+    goal_names: tuple[str, ...] = ()
+    leg: int = 0
+    arrived: tuple[str, ...] = ()
+    path_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    remaining_mm: float | None = None
+    goal_distance_mm: float | None = None
+
+    @property
+    def queue(self) -> tuple[str, ...]:
+        """The stops still to visit, the current one first."""
+        return self.goal_names[len(self.arrived):]
+
+
 class Navigator:
     """Plan → follow → drive, replanning around temporary obstacles (pure, steppable)."""
 
@@ -67,7 +89,8 @@ class Navigator:
         self.state = FollowState.IDLE
         self.reason = ""
         self._last_block_replan_s = -math.inf
-        self.replan_reasons: dict[str, int] = {}
+        self._last_out: FollowerOutput | None = None
+        self.replan_reasons: dict[str, int] = {}  # ReplanReason value → count
 
     # -- goals ---------------------------------------------------------------------------------
 
@@ -81,6 +104,7 @@ class Navigator:
         if not pts:
             raise PlanError("no goal given")
         self.goals, self.goal_names, self.leg, self.replans = pts, names, 0, 0
+        self._last_out = None
         route = self.planner.plan_route((pose.x_mm, pose.y_mm), pts, names)
         self.route = route
         self.planned_length_mm = route.legs[0].driving_length_mm
@@ -92,13 +116,30 @@ class Navigator:
         self.follower.clear()
         self.route = None
         self.goals = []
+        self._last_out = None
         self.state, self.reason = FollowState.IDLE, ""
 
     @property
     def current_path(self) -> np.ndarray | None:
         return self.follower.path
 
-    def _replan(self, pose: Pose, t_s: float, why: str, count: bool) -> bool:
+    def progress(self) -> NavProgress:
+        """The stops reached, the current leg's path and the distances left (copies)."""
+        names = tuple(self.goal_names)
+        done = self.state is FollowState.ARRIVED
+        arrived = names if done else names[:self.leg]
+        path = self.follower.path
+        xy = np.array(path, dtype=float, copy=True) if path is not None else np.zeros((0, 2))
+        out = self._last_out
+        remaining = goal_distance = None
+        if out is not None and self.goals:
+            later = (sum(leg.driving_length_mm for leg in self.route.legs[self.leg + 1:])
+                     if self.route is not None else 0.0)
+            remaining, goal_distance = out.remaining_mm + later, out.goal_distance_mm
+        return NavProgress(names, self.leg, arrived, xy, remaining, goal_distance)
+
+    def _replan(self, pose: Pose, t_s: float, why: ReplanReason, count: bool,
+                detail: str = "") -> bool:
         """A new path from ``pose`` to the current stop. Around the temporary obstacles when
         that is at most ``ObstacleParams.max_detour_mm`` longer than the way through them (or
         after no progress: waiting did not help); otherwise through them — the driver stops
@@ -116,15 +157,14 @@ class Navigator:
                 around = self.planner.plan(here, goal, blocked)
             except PlanError:
                 around = None
-            if around is not None and (why == "no progress" or around.cost <= path.cost
-                                       + self.obstacles.p.max_detour_mm):
+            if around is not None and (why is ReplanReason.NO_PROGRESS or around.cost
+                                       <= path.cost + self.obstacles.p.max_detour_mm):
                 path = around
         self.replans += 1
-        key = why.split(" ", 1)[0] if why[:1].isdigit() else why
-        key = "off the path" if why.endswith("off the path") else key
-        self.replan_reasons[key] = self.replan_reasons.get(key, 0) + 1
-        log.debug("replan (%s): %d waypoints", why, len(path.waypoints_mm))
-        self.follower.set_path(path.waypoints_mm, t_s, replan=count or why != "next stop")
+        self.replan_reasons[why.value] = self.replan_reasons.get(why.value, 0) + 1
+        log.debug("replan (%s): %d waypoints", detail or why, len(path.waypoints_mm))
+        self.follower.set_path(path.waypoints_mm, t_s,
+                               replan=count or why is not ReplanReason.NEXT_STOP)
         return True
 
     # -- the loop step -------------------------------------------------------------------------
@@ -145,19 +185,21 @@ class Navigator:
                 and self.obstacles.path_blocked(path, t_s, (pose.x_mm, pose.y_mm),
                                                 self.follower.progress_mm)):
             self._last_block_replan_s = t_s
-            replanned = self._replan(pose, t_s, "path blocked", count=False)
+            replanned = self._replan(pose, t_s, ReplanReason.PATH_BLOCKED, count=False)
         out = self.follower.step(pose, t_s)
+        self._last_out = out
         if out.state is FollowState.REPLAN:
-            replanned = self._replan(pose, t_s, out.reason, count=True)
+            why = out.replan if out.replan is not None else ReplanReason.OFF_PATH
+            replanned = self._replan(pose, t_s, why, count=True, detail=out.reason)
             if self.state is FollowState.FAILED:
                 return self.driver.stop(), NavStatus(self.state, self.reason, replanned, out)
-            out = self.follower.step(pose, t_s)
+            out = self._last_out = self.follower.step(pose, t_s)
         if out.state is FollowState.ARRIVED:
             if self.leg + 1 < len(self.goals):
                 self.leg += 1
-                self._replan(pose, t_s, "next stop", count=False)
-                self.follower._replans = 0
-                out = self.follower.step(pose, t_s)
+                self._replan(pose, t_s, ReplanReason.NEXT_STOP, count=False)
+                self.follower.reset_replans()
+                out = self._last_out = self.follower.step(pose, t_s)
             else:
                 self.state, self.reason = FollowState.ARRIVED, ""
                 return self.driver.stop(), NavStatus(self.state, "", replanned, out)

@@ -133,13 +133,20 @@ class _PtyEmulator:
             self._thread.start()
         return self
 
-    def close(self) -> None:
-        """Stop the thread, close the pty and remove the symlink."""
+    def request_stop(self) -> None:
+        """Ask the thread to stop without waiting for it (:meth:`close` waits)."""
+        self._stop.set()
+        self._wake.set()
+
+    def close(self, timeout_s: float = 3.0) -> bool:
+        """Stop the thread (waiting at most ``timeout_s``), close the pty and remove the
+        symlink; True when the thread has ended."""
         self._stop.set()
         self._wake.set()
         if self._thread is not None:
-            self._thread.join(3.0)
+            self._thread.join(timeout_s)
         self.pty.destroy()
+        return self._thread is None or not self._thread.is_alive()
 
     def __enter__(self) -> _PtyEmulator:
         return self.start()
@@ -540,14 +547,22 @@ class SimSession:
                                                                   if b != self.lidar.baud]])
         return base, lidar
 
-    def close(self) -> None:
-        """Stop both emulators and remove their device links."""
+    def close(self, timeout_s: float | None = None) -> bool:
+        """Stop both emulators and remove their device links; with ``timeout_s``, waiting at
+        most that long for both threads in all. True when both have ended."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        ended = True
         for emu in (self.base, self.lidar):
             if emu is not None:
-                emu.close()
+                emu.request_stop()  # both stop at once; then each is waited for
+        for emu in (self.base, self.lidar):
+            if emu is not None:
+                left = 3.0 if deadline is None else max(0.0, deadline - time.monotonic())
+                ended = emu.close(left) and ended
         if self._tmpdir is not None:
             self._tmpdir.cleanup()
             self._tmpdir = None
+        return ended
 
     def __enter__(self) -> SimSession:
         return self

@@ -135,11 +135,22 @@ class WebServerThread(threading.Thread):
         self.url = f"http://{host}:{bound_port}/"
 
     def run(self) -> None:
-        self.server.serve_forever(poll_interval=0.2)
+        self.server.serve_forever(poll_interval=0.05)  # stop() waits for one poll at most
 
-    def stop(self) -> None:
-        self.server.shutdown()
+    def stop(self, timeout_s: float = 1.0) -> bool:
+        """Stop serving, waiting at most ``timeout_s``; True when the server stopped.
+
+        ``server.shutdown()`` waits without limit for the serve loop, so it runs in a helper
+        thread. Request threads are daemon threads: a client that keeps its connection open
+        holds only its own thread, never the exit.
+        """
+        helper = threading.Thread(target=self.server.shutdown, name="web-shutdown", daemon=True)
+        helper.start()
+        helper.join(timeout_s)
+        if helper.is_alive():
+            return False
         self.server.server_close()
+        return True
 
 
 def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPRequestHandler]:
