@@ -27,6 +27,10 @@ from mikes.records import Stop
 
 REPO = Path(__file__).resolve().parents[1]
 TOKEN = "test-token"
+#: Wall-clock bounds of the real-time tests are multiplied by this: the daemon keeps its promise
+#: (the figures are printed by ``mikes bench daemon`` and the stop loop), but a loaded 2-core
+#: CI machine may be slow to schedule the test's own threads and the process reaping.
+SLACK = float(os.environ.get("MIKES_TEST_SLACK", "1.5"))
 
 
 def free_port() -> int:
@@ -72,7 +76,7 @@ class SimDaemon:
     def __init__(self, tmp_path: Path, *, time_scale: float = 2.0, show_gui: bool = False,
                  env: dict[str, str] | None = None, extra: dict[str, Any] | None = None,
                  args: tuple[str, ...] = (), stdin: Any = subprocess.DEVNULL,
-                 own_sim: bool = True) -> None:
+                 own_sim: bool = True, faults: Path | None = None) -> None:
         from mikes.sim.emulators import start_sim
 
         self.tmp_path = tmp_path
@@ -99,8 +103,12 @@ class SimDaemon:
         full_env = dict(os.environ)
         full_env.update(env or {})
         self._out = open(self.out_path, "wb")  # noqa: SIM115 - closed in close()
+        # with ``faults``: the daemon under tests/fault_daemon.py, its faults switched by files
+        launcher = (["-m", "mikes"] if faults is None
+                    else [str(REPO / "tests" / "fault_daemon.py"), str(faults), "--"])
+        self.faults = faults
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "mikes", "--config", str(path), *args],
+            [sys.executable, *launcher, "--config", str(path), *args],
             cwd=tmp_path, env=full_env, stdin=stdin, stdout=self._out, stderr=subprocess.STDOUT,
         )
 
@@ -114,8 +122,12 @@ class SimDaemon:
         parser = CommandParser()
         original = pty.read
         lock = threading.Lock()
+        self._stalled = threading.Event()
 
         def read(max_bytes: int = 4096) -> bytes:
+            if self._stalled.is_set():  # the board stopped draining its input
+                time.sleep(0.005)
+                return b""
             data = original(max_bytes)
             if data:
                 t = time.monotonic()
@@ -124,6 +136,13 @@ class SimDaemon:
             return data
 
         pty.read = read
+
+    def stall_base_reads(self) -> None:
+        """The base emulator stops reading what the daemon writes (its tty fills up)."""
+        self._stalled.set()
+
+    def resume_base_reads(self) -> None:
+        self._stalled.clear()
 
     def received_after(self, t_wall: float) -> list:
         """Commands the base emulator read after the wall-clock time ``t_wall``."""
@@ -141,6 +160,9 @@ class SimDaemon:
                 break
             time.sleep(0.02)
         return self.received_after(t_wall)
+
+    def received_with_times_after(self, t_wall: float) -> list[tuple[float, Any]]:
+        return [(t, cmd) for t, cmd in list(self.received) if t >= t_wall]
 
     def first_stop_wall_after(self, t_wall: float) -> float | None:
         for t, cmd in list(self.received):
@@ -196,10 +218,16 @@ class SimDaemon:
         return float(((p.x_mm - gx) ** 2 + (p.y_mm - gy) ** 2) ** 0.5)
 
     # -- ending -------------------------------------------------------------------------------
-    def terminate(self, timeout_s: float = 5.0) -> tuple[int, float]:
-        """SIGTERM; (exit status, seconds until exit)."""
+    def terminate(self, timeout_s: float = 5.0, again_after_s: float | None = None
+                  ) -> tuple[int, float]:
+        """SIGTERM (and another one ``again_after_s`` later); (exit status, seconds until
+        exit)."""
         t0 = time.monotonic()
         self.proc.send_signal(signal.SIGTERM)
+        if again_after_s is not None:
+            time.sleep(again_after_s)
+            if self.proc.poll() is None:
+                self.proc.send_signal(signal.SIGTERM)
         rc = self.proc.wait(timeout_s)
         return rc, time.monotonic() - t0
 

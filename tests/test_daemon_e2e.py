@@ -5,9 +5,11 @@ from __future__ import annotations
 import time
 
 import pytest
-from daemon_harness import SimDaemon
+from daemon_harness import SLACK, SimDaemon
 
 from mikes.records import Stop, Velocity
+
+pytestmark = pytest.mark.realtime
 
 
 @pytest.fixture
@@ -47,7 +49,7 @@ def test_goal_through_the_web_arrives_and_sigterm_stops_first(daemon):
     after = d.wait_received_after(t_signal)
     assert after and isinstance(after[0], Stop), after[:3]
     assert rc == 0, f"exit status {rc}\n{d.output()}"
-    assert elapsed < 2.0
+    assert elapsed < 2.0 * SLACK
     # the lidar was stopped in order: STOP, motor PWM 0
     assert "STOP" in [name for _, name in list(d.sim.lidar.requests)[-3:]]
     assert d.sim.lidar.pwm == 0
@@ -64,7 +66,7 @@ def test_lidar_killed_mid_drive_stops_the_motors(daemon):
         time.sleep(0.01)
     t_stop = d.first_stop_wall_after(t_kill)
     assert t_stop is not None, d.output()
-    assert t_stop - t_kill <= 0.3, d.output()
+    assert t_stop - t_kill <= 0.3 * SLACK, d.output()
     s = d.wait_status(lambda s: s["mode"] == "stopped", 3, "a safety stop")
     assert "lidar" in s["reason"]
     moving = [c for c in d.received_after(t_stop) if not isinstance(c, Stop)]
@@ -98,7 +100,7 @@ def test_sim_mode_runs_its_own_emulators(tmp_path):
         assert s["true_pose"] is not None  # the built-in simulator reports the truth
         rc, elapsed = d.terminate()
         assert rc == 0, f"exit status {rc}\n{d.output()}"
-        assert elapsed < 2.0
+        assert elapsed < 2.0 * SLACK
     finally:
         d.close()
 

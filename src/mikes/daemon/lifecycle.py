@@ -177,6 +177,15 @@ def wait_for_exit(daemon: Daemon, signals: SignalPipe) -> None:
 
 def run_daemon(args: argparse.Namespace) -> int:
     """``mikes`` / ``mikes autostart``: run until SIGINT/SIGTERM; the exit status."""
+    signals = SignalPipe()
+    signals.install()  # first: a signal during the start is an orderly stop too
+    try:
+        return _run(args, signals)
+    finally:
+        signals.uninstall()
+
+
+def _run(args: argparse.Namespace, signals: SignalPipe) -> int:
     config = load_args_config(args)
     setup_logging(config.log_dir, debug=config.print_debug_logs,
                   console_all=config.print_all_logs_to_console)
@@ -192,8 +201,6 @@ def run_daemon(args: argparse.Namespace) -> int:
         daemon.backend.set_goals(goals)  # an unknown door stops here, before anything starts
     faulthandler.enable()  # a crash in a C extension still leaves its stacks in the journal
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1`: every stack
-    signals = SignalPipe()
-    signals.install()
     watchdog = None
     try:
         daemon.start()
@@ -211,7 +218,6 @@ def run_daemon(args: argparse.Namespace) -> int:
             daemon.shutdown(watchdog.hurry)
         watchdog.done.set()
         watchdog.join(POLL_S * 2)
-        signals.uninstall()
     code = daemon.state.exit_code
     lingering = daemon.lingering_threads()
     if lingering:  # daemon threads in a bounded wait or a blocking read: they end with us
