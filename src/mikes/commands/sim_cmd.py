@@ -13,6 +13,7 @@ a few lines of pyserial, minicom.
 from __future__ import annotations
 
 import argparse
+import collections
 import contextlib
 import signal
 import sys
@@ -62,6 +63,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, help="seed of the simulated world (default: config)")
     p.add_argument("--lidar-baud", type=int, default=115200, choices=(115200, 256000),
                    help="the emulated lidar's baud rate (A2M8 115200, A2M12 256000)")
+    p.add_argument("--commands-log", metavar="PATH",
+                   help="append every command the base emulator reads to PATH, one line each: "
+                        "the read's time.monotonic() and the command (benchmarks time it)")
     p.set_defaults(func=run)
 
 
@@ -124,8 +128,23 @@ def run(args: argparse.Namespace) -> int:
                 print(session.base_path, flush=True)
             else:
                 print(session.lidar_path, flush=True)
-            while not stop.wait(0.5):
-                pass
+            log_file = None
+            if args.commands_log and session.base is not None:
+                log_file = open(args.commands_log, "a", encoding="utf-8")  # noqa: SIM115
+                session.base.received = collections.deque()
+            while not stop.wait(0.005 if log_file else 0.5):
+                if log_file is not None:
+                    _log_commands(session.base.received, log_file)
         finally:
             session.close()
+            if log_file is not None:
+                log_file.close()
     return 0
+
+
+def _log_commands(received: collections.deque, f) -> None:
+    """Append (and take) the commands the base emulator has read since the last call."""
+    while received:
+        t, cmd = received.popleft()
+        f.write(f"{t:.6f} {type(cmd).__name__}\n")
+    f.flush()

@@ -243,6 +243,9 @@ class BaseEmulator(_PtyEmulator):
         self._clock_offset_us = 0  # subtracted from the world's board clock after a reboot
         self.commands: collections.deque[tuple[float, BaseCommand]] = collections.deque(
             maxlen=1000)
+        #: when set, gets (``time.monotonic()`` of the read, command) for every command: when
+        #: it reached the "board" (a consumer pops them; ``mikes sim --commands-log``)
+        self.received: collections.deque[tuple[float, BaseCommand]] | None = None
         self.status_lines = 0
 
     @property
@@ -268,9 +271,12 @@ class BaseEmulator(_PtyEmulator):
         if self.pty.wait_readable(min(wait_s, 0.02)):
             data = self.pty.read()
             if data:
+                t_read = time.monotonic()
                 self.bytes_in += len(data)
                 for cmd in self._parser.feed(data):
                     self.commands.append((t, cmd))
+                    if self.received is not None:
+                        self.received.append((t_read, cmd))
                     try:
                         self.robot.apply(cmd)
                     except (TypeError, ValueError) as exc:
