@@ -46,6 +46,7 @@ from scipy.spatial import cKDTree
 
 from mikes.errors import MikesError
 from mikes.params import MapParams, RobotParams
+from mikes.yamltext import parse_yaml
 
 #: Step (mm) used when searching a door's goal point along the doorway's normal.
 GOAL_STEP_MM = 10.0
@@ -830,8 +831,6 @@ def _runs(mask: np.ndarray, cell: float, horizontal: bool) -> np.ndarray:
 
 
 def _load_ros(src: Path, mp: MapParams, rp: RobotParams) -> BuildingMap:
-    from mikes.yamltext import parse_yaml
-
     try:
         text = src.read_text(encoding="utf-8")
     except FileNotFoundError:

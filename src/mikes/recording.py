@@ -41,6 +41,9 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from mikes.errors import MikesError
+from mikes.protocol.base import BaseDecoder, CommandParser
+from mikes.protocol.rplidar import Descriptor, RequestParser, RplidarDecoder
+from mikes.records import Scan
 
 MAGIC = b"MIKESREC"
 VERSION = 1
@@ -295,10 +298,6 @@ def replay(recording: Recording | str | os.PathLike[str],
     and its requests through the device-side ``RequestParser``. An ``open`` event starts
     fresh decoders (a new connection).
     """
-    from mikes.protocol.base import BaseDecoder, CommandParser
-    from mikes.protocol.rplidar import Descriptor, RequestParser, RplidarDecoder
-    from mikes.records import Scan
-
     rec = recording if isinstance(recording, Recording) else read_recording(recording)
     fw = firmware or rec.header.get("devices", {}).get("base", {}).get("firmware", "current")
     out = ReplaySummary(duration_s=rec.duration_s, truncated=rec.truncated)

@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 import importlib
 
+from mikes.config import load_args_config
+from mikes.errors import MikesError
+
 
 def register_registry(
     sub: argparse._SubParsersAction,
@@ -38,8 +41,6 @@ def register_registry(
 
 def _runner(module):
     def run(args: argparse.Namespace) -> int:
-        from mikes.config import load_args_config
-
         return int(module.run(args, load_args_config(args)) or 0)
 
     return run
@@ -47,8 +48,6 @@ def _runner(module):
 
 def _missing(message: str):
     def run(args: argparse.Namespace) -> int:
-        from mikes.errors import MikesError
-
         raise MikesError(message)
 
     return run

@@ -43,8 +43,11 @@ import numpy as np
 
 from mikes.geometry import Pose
 from mikes.io.pty import PtyEndpoint
-from mikes.records import BaseCommand, ResetCounters, Stop
+from mikes.protocol import rplidar as rp
+from mikes.protocol.base import CommandParser, format_status
+from mikes.records import BaseCommand, LidarHealth, LidarInfo, LidarSampleRate, ResetCounters, Stop
 from mikes.sim.lidar_model import WireEncoder
+from mikes.sim.world import World
 
 log = logging.getLogger(__name__)
 
@@ -233,8 +236,6 @@ class BaseEmulator(_PtyEmulator):
 
     def __init__(self, robot: SimRobot, link_path: str | os.PathLike[str] | None = None, *,
                  firmware: str = "current") -> None:
-        from mikes.protocol.base import CommandParser
-
         super().__init__(robot, link_path)
         self.firmware = firmware
         self._parser = CommandParser()
@@ -294,7 +295,6 @@ class BaseEmulator(_PtyEmulator):
             if status.board_us is not None and self._clock_offset_us:
                 status = dataclasses.replace(
                     status, board_us=(status.board_us - self._clock_offset_us) % (1 << 32))
-            from mikes.protocol.base import format_status
 
             self.write(format_status(status, self.firmware))
             self.status_lines += 1
@@ -342,9 +342,6 @@ class LidarEmulator(_PtyEmulator):
         spinup_s: float = 1.0,
         reset_delay_s: float = 0.7,
     ) -> None:
-        from mikes.protocol import rplidar as rp
-        from mikes.records import LidarHealth, LidarInfo
-
         super().__init__(robot, link_path)
         self.rp = rp
         self.baud = int(baud)
@@ -472,8 +469,6 @@ class LidarEmulator(_PtyEmulator):
         elif cmd == rp.CMD_GET_HEALTH:
             self.write(rp.encode_health(self.health))
         elif cmd == rp.CMD_GET_SAMPLERATE:
-            from mikes.records import LidarSampleRate
-
             self.write(rp.encode_samplerate(LidarSampleRate(500, 250)))
         elif cmd == rp.CMD_GET_ACC_BOARD_FLAG:
             self.write(rp.encode_flags(1 if self.pwm_supported else 0))
@@ -580,8 +575,6 @@ class SimSession:
 def make_world(config: Any, *, pose: Pose | None = None, bmap: Any = None,
                scenario: Any = None, seed: int | None = None) -> Any:
     """The World of ``config``: its map (or ``bmap``), start pose, scenario and seed."""
-    from mikes.sim.world import World
-
     if bmap is None:
         from mikes.mapmodel import load_map
 

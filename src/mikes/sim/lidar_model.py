@@ -22,6 +22,8 @@ import numpy as np
 
 from mikes.geometry import in_sector
 from mikes.params import RobotParams, SimParams
+from mikes.protocol import rplidar as rp
+from mikes.raycast import cast
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,8 +105,6 @@ class LidarModel:
                 glass_mm: np.ndarray) -> LidarSamples:
         """Noisy samples g taken at ``poses`` (len(g), 3) [x_mm, y_mm, heading_rad] among
         ``solid_mm`` (K, 4) and glass ``glass_mm`` (G, 4) wall segments."""
-        from mikes.raycast import cast  # the MAP helper's caster (one ray caster in mikes)
-
         p, rng = self.p, self.rng
         m = len(g)
         times = g * self.sample_dt_s
@@ -141,8 +141,6 @@ class LidarModel:
 
     def ir_raw(self, pose: np.ndarray, solid_mm: np.ndarray) -> tuple[int, int, int]:
         """D1, D2, D3 raw ADC readings of the infrared sensors at ``pose``."""
-        from mikes.raycast import cast
-
         a = pose[2] + np.radians(np.asarray(self.p.ir_angles_deg, dtype=np.float64))
         ox = pose[0] + self.p.ir_mount_mm * np.sin(a)
         oy = pose[1] + self.p.ir_mount_mm * np.cos(a)
@@ -164,8 +162,6 @@ class WireEncoder:
     """
 
     def __init__(self, mode: str = "standard") -> None:
-        from mikes.protocol import rplidar as rp
-
         self.rp = rp
         self.express = rp.ExpressEncoder()
         self.mode = mode

@@ -36,9 +36,11 @@ import numpy as np
 
 from mikes.geometry import Pose
 from mikes.params import Config
+from mikes.protocol import rplidar as rp
+from mikes.protocol.base import BaseDecoder, CommandParser, encode_command, format_status
 from mikes.records import BaseStatus, Scan, Velocity
 from mikes.sim.lidar_model import LidarSamples, WireEncoder
-from mikes.sim.scenario import Scenario
+from mikes.sim.scenario import Scenario, random_obstacles
 from mikes.sim.world import BOARD_PERIOD_S, World
 
 log = logging.getLogger(__name__)
@@ -107,12 +109,6 @@ class LockstepSim:
         self.scan_count = 0
         self.firmware = config.base.firmware
         if through_codecs:
-            try:
-                from mikes.protocol.base import BaseDecoder, CommandParser
-            except ImportError:  # pragma: no cover - only while the codecs are being written
-                log.warning("mikes.protocol.base not available: lockstep bypasses the codecs")
-                through_codecs = self.through_codecs = False
-        if through_codecs:
             self.base_decoder = BaseDecoder(self.firmware)
             self.command_parser = CommandParser()
             self._lidar = _make_lidar_pipe(config.lidar.scan_mode)
@@ -155,8 +151,6 @@ class LockstepSim:
     def send(self, cmd: Any) -> None:
         """Give the base board a command record (through the wire codec when enabled)."""
         if self.through_codecs:
-            from mikes.protocol.base import encode_command
-
             for c in self.command_parser.feed(encode_command(cmd)):
                 self.world.apply(c)
         else:
@@ -190,7 +184,6 @@ class LockstepSim:
             return [st]
         from dataclasses import replace
 
-        from mikes.protocol.base import format_status
 
         if self.firmware != "current":
             st = replace(st, board_us=None)
@@ -211,8 +204,6 @@ class _WireScans:
     """
 
     def __init__(self, scan_mode: str) -> None:
-        from mikes.protocol import rplidar as rp
-
         self.rp = rp
         self.mode = scan_mode
         self.decoder = rp.RplidarDecoder()
@@ -261,7 +252,6 @@ def measure_speed(bmap: Any, config: Config, seconds: float = 20.0, seed: int = 
     2 walking people."""
     import time
 
-    from mikes.sim.scenario import random_obstacles
 
     free = bmap.sample_free(200, np.random.default_rng(seed))
     x, y = (float(v) for v in free[int(np.argmax(bmap.distance.lookup(free[:, 0],

@@ -45,6 +45,7 @@ from mikes.records import (
     PauseStatus,
     ResetCounters,
     ResumeStatus,
+    Scan,
     Stop,
     StopAfterTicks,
     Velocity,
@@ -538,8 +539,6 @@ class World:
 
     def scan(self, t_s: float | None = None) -> Any:
         """The last complete revolution before ``t_s`` (default now) as a sorted Scan."""
-        from mikes.records import Scan
-
         t = self.t_s if t_s is None else t_s
         k = max(0, math.floor(t * self.p.lidar_rate_hz + 1e-9) - 1)
         g = np.arange(k * self.lidar.n, (k + 1) * self.lidar.n, dtype=np.int64)
