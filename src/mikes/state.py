@@ -4,8 +4,9 @@ Every piece of state that crosses threads is a frozen dataclass held in a :class
 writer builds a new value (or ``update(**changes)``) and swaps it in under the cell's lock; a
 reader takes the current value under the lock and works on it outside (it is immutable, so the
 copy is the reference). Arrays stored in these structs are private copies and are never written
-after they are published. One lock per cell: no thread ever holds two, so there is no lock order
-to get wrong.
+after they are published. One lock per cell: no thread ever holds two cells' locks, so there is no
+lock order to get wrong (the pose fusion's anchor lock is taken before the pose cell's, never
+after: :mod:`mikes.daemon.pose`).
 
 Times are ``time.monotonic()`` seconds (the links stamp records with it).
 """
