@@ -143,3 +143,24 @@ def test_signals_only_wake_the_main_thread():
     finally:
         pipe.uninstall()
     assert signal.getsignal(signal.SIGTERM) is not wake_only
+
+
+def test_after_start_the_stop_signals_still_only_wake(tmp_path):
+    """The daemon's start (links, threads, web server, emulators) installs no handler of its
+    own over the lifecycle's."""
+    import signal
+
+    from daemon_harness import base_config
+
+    from mikes.daemon.core import Daemon
+    from mikes.daemon.lifecycle import STOP_SIGNALS, SignalPipe, wake_only
+
+    pipe = SignalPipe()
+    pipe.install()
+    daemon = Daemon(config_from_dict(base_config(tmp_path, 1.0, False)), sim=True, web_port=0)
+    try:
+        daemon.start()
+        assert all(signal.getsignal(s) is wake_only for s in STOP_SIGNALS)
+    finally:
+        daemon.shutdown()
+        pipe.uninstall()

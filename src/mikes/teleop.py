@@ -125,7 +125,9 @@ class RawTerminal:
         return True
 
     def restore(self) -> None:
-        """Put the saved terminal settings back (no-op when already done)."""
+        """Put the saved terminal settings back (no-op when already done). Never waits for the
+        terminal's output to drain (``TCSANOW``; unread keys are dropped): the shutdown that
+        calls it is bounded."""
         import termios
 
         with self._lock:
@@ -133,7 +135,8 @@ class RawTerminal:
             if saved is None:
                 return
             try:
-                termios.tcsetattr(self.fd, termios.TCSAFLUSH, saved)
+                termios.tcflush(self.fd, termios.TCIFLUSH)
+                termios.tcsetattr(self.fd, termios.TCSANOW, saved)
             except termios.error as exc:  # the terminal went away
                 log.debug("cannot restore terminal: %s", exc)
 
