@@ -1,5 +1,7 @@
 """The real daemon on the emulators, started and stopped (SIGTERM) over and over: every run
-exits 0 within 2 s with ``@S`` the first command after the signal. Prints the exit times.
+exits 0 within 2 s with ``@S`` the first command the daemon writes after the signal (its own
+write log, tests/fault_daemon.py with no fault on) and the last one the board reads. Prints
+the exit times.
 
 ``MIKES_STOP_LOOP_RUNS`` sets the number of runs (default 50)."""
 
@@ -11,12 +13,15 @@ import time
 
 import pytest
 from daemon_harness import SLACK, SimDaemon
+from fault_daemon import read_base_writes
 
-from mikes.records import Stop, Velocity
+from mikes.protocol.base import encode_command
+from mikes.records import Stop
 
 pytestmark = pytest.mark.realtime
 
 RUNS = int(os.environ.get("MIKES_STOP_LOOP_RUNS", "50"))
+STOP = encode_command(Stop())
 
 
 @pytest.mark.timeout(60 + 15 * RUNS)
@@ -25,21 +30,21 @@ def test_start_stop_loop(tmp_path, capsys):
     times, moved = [], 0
     for i in range(RUNS):
         run_dir = tmp_path / f"run{i}"
-        run_dir.mkdir()
-        d = SimDaemon(run_dir, args=("--goal", "I3"))
+        (run_dir / "faults").mkdir(parents=True)  # no fault switched on: the write log only
+        d = SimDaemon(run_dir, args=("--goal", "I3"), faults=run_dir / "faults")
         try:
             d.wait_ready()
             time.sleep(rng.uniform(0.0, 1.5))  # standing, planning, localizing or driving
             d.wait_next_command(0.5)
             t_signal = time.monotonic()
             rc, elapsed = d.terminate()
-            after = d.wait_received_after(t_signal, settle_s=0.1)
-            before = [c for t, c in list(d.received) if t < t_signal]
-            if any(isinstance(c, Velocity) for c in before):
+            writes = read_base_writes(run_dir / "faults")
+            begun_after = [w[3] for w in writes if w[0] >= t_signal]  # what the daemon wrote
+            if any(w[3] != STOP for w in writes if w[0] < t_signal):
                 moved += 1
-                assert after and isinstance(after[0], Stop), (i, after[:3])
-            assert not any(isinstance(c, Velocity) and (c.left_dps or c.right_dps)
-                           for c in after), (i, after)
+                assert begun_after[:1] == [STOP], (i, begun_after[:3])
+            assert all(b == STOP for b in begun_after), (i, begun_after)
+            assert d.wait_received_after(t_signal, settle_s=0.1)[-1:] == [Stop()], i
             assert rc == 0, (i, d.output())
             times.append(elapsed)
         finally:
