@@ -8,8 +8,9 @@ backend, the keyboard, the pictures' snapshot).
 
 Threads, and what each owns:
 
-- ``base-link`` / ``lidar-link`` (:mod:`mikes.io`): the serial ports. Their callbacks only
-  publish into :class:`~mikes.state.SharedState` (newest status, newest scan, link health).
+- ``base-link`` / ``base-writer`` / ``lidar-link`` (:mod:`mikes.io`): the serial ports. Their
+  callbacks only publish into :class:`~mikes.state.SharedState` (newest status, newest scan).
+- ``link-health``: keeps the links' connected flags current (and the simulator's true pose).
 - ``odometry``: integrates every status line (:class:`~mikes.odometry.Odometry`) and keeps the
   robot's map pose moving between localizer fixes.
 - ``mcl``: on every new scan, feeds the odometry increment and the scan (with the compass) to
@@ -24,7 +25,8 @@ Threads, and what each owns:
   data: a scan older than ``safety.scan_max_age_ms``, a base status older than
   ``safety.base_max_age_ms``, a link down, or localization lost for ``safety.lost_max_s`` while
   driving → ``@S`` and the state says why (:func:`~mikes.daemon.decide.safety_reason`). The
-  keyboard and the web's teleop go through the same gate.
+  keyboard and the web's teleop go through the same gate. The decision is a pure function
+  (:mod:`mikes.daemon.decide`); the thread is a thin loop around it.
 - ``render``: the PNGs every ``render.period_s`` (:mod:`mikes.render.scene`) when ``show_gui``.
 - ``web``: the page and JSON API (:mod:`mikes.web.server`).
 - ``teleop``: the keyboard when ``teleop`` / ``--teleop`` (:mod:`mikes.teleop`).
@@ -32,11 +34,13 @@ Threads, and what each owns:
   (:mod:`mikes.sim.emulators`), and the links pointed at them — the code under test is the code
   that runs on the robot.
 
-Every motor command goes through :class:`~mikes.daemon.motors.Motors`, a gate that shutdown closes
-after sending ``@S``: from the moment SIGINT/SIGTERM arrives, the first byte the board gets is
-``@S``. Shutdown order: motors (``@S``), lidar (STOP, PWM 0, close), then everything else; the
-process exits 0 within 2 s. A module thread that raises logs its traceback, stops the motors and
-makes the daemon exit with status 1 (systemd's ``Restart=on-failure`` restarts it). Fault
+Every motor command goes through :class:`~mikes.daemon.motors.Motors`, a gate that never waits
+for the port: the base link's writer thread owns it and sends ``@S`` before anything queued.
+From the moment SIGINT/SIGTERM arrives the main thread closes the gate, so the first command
+written after it is ``@S``; then the lidar (STOP, PWM 0) and everything else stop, each step
+bounded, and the process exits 0 within 2 s (a watchdog guarantees it:
+:mod:`mikes.daemon.lifecycle`). A module thread that raises logs its traceback, stops the motors
+and makes the daemon exit with status 1 (systemd's ``Restart=on-failure`` restarts it). Fault
 injection: :mod:`mikes.daemon.threads`.
 """
 
