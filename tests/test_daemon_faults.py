@@ -14,7 +14,7 @@ from daemon_harness import SLACK, SimDaemon
 from fault_daemon import read_base_writes
 
 from mikes.protocol.base import encode_command
-from mikes.records import Stop, Velocity
+from mikes.records import Stop
 
 pytestmark = pytest.mark.realtime
 
@@ -35,9 +35,13 @@ def drive(d: SimDaemon, door: str = "I3") -> None:
     d.wait_status(lambda s: s["mode"] == "driving", 20, f"driving toward {door}")
 
 
-def moving_after(d: SimDaemon, t: float) -> list:
-    return [c for c in d.received_after(t) if isinstance(c, Velocity)
-            and (c.left_dps or c.right_dps)]
+def assert_stop_first(d: SimDaemon, faults: Path, t_signal: float) -> None:
+    """The first write the daemon began after the signal is @S, nothing but @S follows, and
+    the board's last command is @S (the daemon's own write log: an emulator thread starved
+    on a loaded machine may read late what was written before the signal)."""
+    writes = [w[3] for w in read_base_writes(faults) if w[0] >= t_signal]
+    assert writes[:1] == [STOP] and set(writes) == {STOP}, writes[:3]
+    assert d.wait_received_after(t_signal)[-1:] == [Stop()]
 
 
 def fill_tty(path: str) -> None:
@@ -109,9 +113,8 @@ def test_sigterm_and_stop_while_a_replan_holds_the_navigator_lock(tmp_path, faul
         d.wait_next_command()
         t_signal = time.monotonic()
         rc, elapsed = d.terminate()  # the plan is never released: its thread stays stuck
-        after = d.wait_received_after(t_signal)
-        assert after and isinstance(after[0], Stop), after[:3]
-        assert moving_after(d, t_stop) == []
+        assert_stop_first(d, faults, t_signal)
+        assert {w[3] for w in read_base_writes(faults) if w[0] >= t_stop} <= {STOP}
         assert rc == 0, d.output()
         assert elapsed < 2.0 * SLACK
         assert "threads did not finish" in d.output()
@@ -144,8 +147,8 @@ def test_base_pty_whose_reader_stops_draining(tmp_path, faults):
         d.close()
 
 
-def test_web_client_that_keeps_its_connection_open(tmp_path):
-    d = SimDaemon(tmp_path)
+def test_web_client_that_keeps_its_connection_open(tmp_path, faults):
+    d = SimDaemon(tmp_path, faults=faults)  # no fault switched on: the write log only
     try:
         drive(d)
         host, port = d.url.removeprefix("http://").split(":")
@@ -154,8 +157,7 @@ def test_web_client_that_keeps_its_connection_open(tmp_path):
         d.wait_next_command()
         t_signal = time.monotonic()
         rc, elapsed = d.terminate()
-        after = d.wait_received_after(t_signal)
-        assert after and isinstance(after[0], Stop), after[:3]
+        assert_stop_first(d, faults, t_signal)
         assert rc == 0, d.output()
         assert elapsed < 2.0 * SLACK
         idle.close()
@@ -171,8 +173,7 @@ def test_lidar_port_flush_that_never_returns(tmp_path, faults):
         d.wait_next_command()
         t_signal = time.monotonic()
         rc, elapsed = d.terminate()
-        after = d.wait_received_after(t_signal)
-        assert after and isinstance(after[0], Stop), after[:3]
+        assert_stop_first(d, faults, t_signal)
         assert rc == 0, d.output()
         assert elapsed < 2.0 * SLACK
         assert "STOP" in [name for _, name in list(d.sim.lidar.requests)[-3:]]
@@ -189,8 +190,7 @@ def test_lidar_that_cannot_be_told_to_stop_exits_nonzero_naming_it(tmp_path, fau
         d.wait_next_command()
         t_signal = time.monotonic()
         rc, elapsed = d.terminate()
-        after = d.wait_received_after(t_signal)
-        assert after and isinstance(after[0], Stop), after[:3]  # the motors first, still
+        assert_stop_first(d, faults, t_signal)  # the motors first, still
         assert rc == 1, d.output()
         assert elapsed < 2.0 * SLACK
         out = d.output()

@@ -50,11 +50,11 @@ GIL_SWITCH_S = 0.001
 #: first), then the reader; ``threads``: the module threads together.
 SHUTDOWN_STEPS_S: dict[str, float] = {
     "teleop": 0.1,
-    "lidar": 0.5,
-    "web": 0.25,
-    "threads": 0.3,
+    "lidar": 0.7,  # 0.35 s of it by design (STOP, the protocol's 200 ms, PWM 0, drain)
+    "web": 0.15,  # the serve loop polls every 50 ms
+    "threads": 0.25,
     "base": 0.15,
-    "sim": 0.2,
+    "sim": 0.15,
 }
 SHUTDOWN_BUDGET_S = sum(SHUTDOWN_STEPS_S.values())  # 1.5 s
 #: steps a second signal does not cut short: they tell the devices to stop
