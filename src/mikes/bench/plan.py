@@ -57,13 +57,11 @@ def _corner_cells(planner: Planner) -> list[tuple[int, int]]:
 def _door_pairs(bmap, planner: Planner, k: int) -> list[tuple[int, int]]:
     cells = []
     for d in bmap.doors:
-        c = planner._snap(float(d.goal_mm[0]), float(d.goal_mm[1]))
+        c = planner.snap(float(d.goal_mm[0]), float(d.goal_mm[1]))
         cells.append(c)
     cells = np.array(cells)
     # farthest by path cost: the landmark rows hold exact distances from each door's cell
-    rows = np.array([planner._landmark_row[int(c)] for c in cells])
-    pos = np.searchsorted(planner._free_idx, cells)
-    dist = planner.landmark_dist[rows][:, pos]
+    dist = planner.landmarks.distances(cells, cells)
     iu = np.triu_indices(len(cells), 1)
     order = np.argsort(dist[iu])[::-1][:k]
     return [(int(cells[iu[0][i]]), int(cells[iu[1][i]])) for i in order]
@@ -93,12 +91,12 @@ def _time_queries(planner: Planner, pairs, repeat: int) -> dict:
         st, pt, bt, sw, bw = [], [], [], [], []
         s_xy, g_xy = planner.centre_of(s), planner.centre_of(g)
         for _ in range(repeat):
-            planner._h_cache.clear()
+            planner.landmarks.clear_cache()
             t0, w0 = time.process_time(), time.perf_counter()
             cells, cost, exp = planner.search(s, g)
             st.append(time.process_time() - t0)
             sw.append(time.perf_counter() - w0)
-            planner._h_cache.clear()
+            planner.landmarks.clear_cache()
             t0 = time.process_time()
             planner.plan(s_xy, g_xy)
             pt.append(time.process_time() - t0)
@@ -157,7 +155,7 @@ def _bench_grid(bmap, config: Config, args, repeat: int, label: str, out: dict,
           f"{g.free_cells} free; per-grid precompute {build * 1e3:.0f} ms "
           f"({len(planner.landmark_cells)} landmarks: {len(bmap.doors)} door goals + "
           f"{len(planner.landmark_cells) - len(bmap.doors)} sampled; "
-          f"{planner.landmark_dist.nbytes / 1e6:.1f} MB)", flush=True)
+          f"{planner.landmarks.dist.nbytes / 1e6:.1f} MB)", flush=True)
     res = {"cell_mm": g.cell_mm, "cols": g.cols, "rows": g.rows, "free_cells": g.free_cells,
            "precompute_ms": build * 1e3, "landmarks": int(len(planner.landmark_cells))}
     rng = np.random.default_rng(args.seed)

@@ -20,9 +20,9 @@ Speed without giving up optimality (what a per-grid precompute buys):
 Cells are ``(ix, iy)`` with ``iy`` from the bottom; the flat index is ``iy * cols + ix``.
 World ↔ cell conversion is the grid's own (``grid.to_cell``, ``grid.to_world``).
 
-The planner's results and errors are in :mod:`mikes.navigation.route`, the driving path of a
-cell chain in :mod:`mikes.navigation.smoothing`, the benchmark's plain A* in
-:mod:`mikes.navigation.baseline`.
+The planner's results and errors are in :mod:`mikes.navigation.route`, the landmarks and the
+heuristic in :mod:`mikes.navigation.landmarks`, the driving path of a cell chain in
+:mod:`mikes.navigation.smoothing`, the benchmark's plain A* in :mod:`mikes.navigation.baseline`.
 """
 
 from __future__ import annotations
@@ -30,22 +30,18 @@ from __future__ import annotations
 import heapq
 import math
 import weakref
-from collections import OrderedDict
 from collections.abc import Sequence
 
 import numpy as np
 from scipy import ndimage
 from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 
+from mikes.navigation.landmarks import Landmarks
 from mikes.navigation.route import NoPath, Path, PlanError, Route
 from mikes.navigation.smoothing import driving_path
 from mikes.params import PlannerParams
 
 SQRT2 = math.sqrt(2.0)
-
-#: Landmarks used for a goal that is not one: those that bound the start best.
-ACTIVE_LANDMARKS = 6
 
 #: (dx, dy, length in cells): the 8 moves, orthogonal first.
 MOVES: tuple[tuple[int, int, float], ...] = (
@@ -91,7 +87,6 @@ class Planner:
         self.clearance = ndimage.distance_transform_edt(self.free)  # cells to nearest blocked
         self._build_graph()
         self._build_landmarks(landmarks_xy)
-        self._h_cache: OrderedDict[int, memoryview] = OrderedDict()
 
     # -- precomputation ------------------------------------------------------------------------
 
@@ -130,95 +125,30 @@ class Planner:
         ]
 
     def _build_landmarks(self, landmarks_xy) -> None:
-        cells: list[int] = []
+        seeds: list[int] = []
         if landmarks_xy is not None and len(landmarks_xy):
             for x, y in np.asarray(landmarks_xy, dtype=float).reshape(-1, 2):
                 try:
-                    c = self._snap(float(x), float(y))
+                    c = self.snap(float(x), float(y))
                 except PlanError:
                     continue
-                if c not in cells:
-                    cells.append(c)
-        free_idx = np.flatnonzero(self._free_flat)
-        self._free_idx = free_idx
-        if free_idx.size and self.params.landmarks > 0:
-            # the free cells nearest the grid's four corners: extreme points bound the long
-            # (whole-building) queries well
-            fy, fx = np.divmod(free_idx, self.cols)
-            for key in (fx + fy, fx - fy, -fx + fy, -fx - fy):
-                c = int(free_idx[int(np.argmin(key))])
-                if c not in cells:
-                    cells.append(c)
-        sub = self.csgraph[free_idx][:, free_idx]  # the graph on the free cells only
-        rows_d: list[np.ndarray] = []
-        if cells:
-            pos = np.searchsorted(free_idx, np.array(cells))
-            rows_d = list(dijkstra(sub, directed=True, indices=pos))
-        # Farthest-point sampling by path distance: each extra landmark is the free cell
-        # farthest from all landmarks so far (unreachable cells first: one per component).
-        for _ in range(int(self.params.landmarks) if free_idx.size else 0):
-            if rows_d:
-                mind = np.min(np.where(np.isfinite(rows_d), rows_d, np.inf), axis=0)
-                i = int(np.argmax(mind))
-                if mind[i] <= 0:
-                    break
-            else:
-                i = 0
-            cells.append(int(free_idx[i]))
-            rows_d.append(dijkstra(sub, directed=True, indices=i))
-        self.landmark_cells = np.array(cells, dtype=np.int64)
-        if cells:
-            d = np.array(rows_d)  # exact distances from each landmark on the free cells (L, F)
-            d[~np.isfinite(d)] = 0.0  # other components: never used (see heuristic)
-            self.landmark_dist = np.ascontiguousarray(d)
-        else:
-            self.landmark_dist = np.zeros((0, free_idx.size))
-        self._landmark_row = {int(c): i for i, c in enumerate(cells)}
-        lx = self.landmark_cells % self.cols
-        ly = self.landmark_cells // self.cols
-        self.landmarks_xy = np.column_stack(self.grid.to_world(lx, ly)) if cells else np.zeros(
-            (0, 2))
+                if c not in seeds:
+                    seeds.append(c)
+        self.landmarks = Landmarks(self.csgraph, self._free_flat, self._component_flat,
+                                   self.cols, seeds, int(self.params.landmarks))
+        lx = self.landmarks.cells % self.cols
+        ly = self.landmarks.cells // self.cols
+        self.landmarks_xy = (np.column_stack(self.grid.to_world(lx, ly)) if len(lx)
+                             else np.zeros((0, 2)))
+
+    @property
+    def landmark_cells(self) -> np.ndarray:
+        return self.landmarks.cells
 
     def heuristic(self, goal: int, start: int | None = None) -> memoryview:
-        """Admissible, consistent cost-to-go bound to ``goal`` for every cell (cached).
-
-        To a landmark it is the exact distance. Otherwise the octile distance and the ALT
-        bounds of the ``ACTIVE_LANDMARKS`` landmarks that bound ``start`` best (all of them
-        when no start is given).
-        """
-        row = self._landmark_row.get(goal)
-        key = goal if row is not None or start is None else (goal, start)
-        h = self._h_cache.get(key)
-        if h is not None:
-            self._h_cache.move_to_end(key)
-            return h
-        fi = self._free_idx
-        if row is not None:
-            hf = self.landmark_dist[row]
-        else:
-            gy, gx = divmod(goal, self.cols)
-            hf = _octile(fi % self.cols, fi // self.cols, gx, gy)
-            if len(self.landmark_cells):
-                comp = self._component_flat
-                use = np.flatnonzero(comp[self.landmark_cells] == comp[goal])
-                if use.size:
-                    gpos = int(np.searchsorted(fi, goal))
-                    if start is not None and use.size > ACTIVE_LANDMARKS:
-                        spos = int(np.searchsorted(fi, start))
-                        gain = np.abs(self.landmark_dist[use, gpos] - self.landmark_dist[use, spos])
-                        use = use[np.argsort(gain)[-ACTIVE_LANDMARKS:]]
-                    dg = self.landmark_dist[use, gpos]
-                    alt = np.abs(self.landmark_dist[use] - dg[:, None]).max(axis=0)
-                    hf = np.maximum(hf, alt)
-        arr = np.zeros(self.rows * self.cols)
-        arr[fi] = hf
-        # Rounding: a hair below the exact bound keeps it admissible in floating point.
-        arr = np.ascontiguousarray(arr * (1.0 - 1e-12), dtype=np.float64)
-        h = memoryview(arr)
-        self._h_cache[key] = h
-        if len(self._h_cache) > 16:
-            self._h_cache.popitem(last=False)
-        return h
+        """Admissible, consistent cost-to-go bound to ``goal`` for every cell (cached; see
+        :meth:`Landmarks.heuristic`)."""
+        return self.landmarks.heuristic(goal, start)
 
     # -- cells and snapping --------------------------------------------------------------------
 
@@ -235,7 +165,7 @@ class Planner:
         x, y = self.grid.to_world(ix, iy)
         return float(x), float(y)
 
-    def _snap(
+    def snap(
         self, x_mm: float, y_mm: float, component: int | None = None,
         extra: np.ndarray | None = None,
     ) -> int:
@@ -284,7 +214,7 @@ class Planner:
         if self._component_flat[start] != self._component_flat[goal]:
             raise NoPath(self._no_path_text(start, goal))
         h = self.heuristic(goal, start)
-        exact = goal in self._landmark_row  # h is the true distance (no temporary blocks)
+        exact = self.landmarks.is_landmark(goal)  # h is the true distance (no temp. blocks)
         adj = self.adjacency
         cols = self.cols
         # Open list keys: f quantised to 1e-6 cells (floating-point ties become real ties),
@@ -369,7 +299,7 @@ class Planner:
             extra = np.asarray(extra_blocked, dtype=bool).ravel()
             if not extra.any():
                 extra = None
-        s = self._snap(sx, sy)
+        s = self.snap(sx, sy)
         if extra is not None:
             extra = extra.copy()
             extra[s] = False
@@ -378,9 +308,9 @@ class Planner:
             g = gc  # a free goal cell is the goal, reachable or not
         else:
             try:  # a blocked goal moves to the nearest free cell the robot can reach
-                g = self._snap(gx, gy, component=int(self._component_flat[s]), extra=extra)
+                g = self.snap(gx, gy, component=int(self._component_flat[s]), extra=extra)
             except PlanError:
-                g = self._snap(gx, gy)  # free cells near it, none reachable: NoPath below
+                g = self.snap(gx, gy)  # free cells near it, none reachable: NoPath below
         cells, cost, expanded = self.search(s, g, extra)
         return driving_path(self, cells, cost, expanded, (sx, sy), (gx, gy), extra)
 
@@ -403,12 +333,6 @@ class Planner:
             legs.append(leg)
             here = (float(stop[0]), float(stop[1]))
         return Route(legs=tuple(legs), stops=tuple(names))
-
-
-def _octile(x0, y0, x1, y1):
-    dx = np.abs(np.asarray(x0) - x1)
-    dy = np.abs(np.asarray(y0) - y1)
-    return np.maximum(dx, dy) + (SQRT2 - 1.0) * np.minimum(dx, dy)
 
 
 # ---------------------------------------------------------------------------------------------
