@@ -97,6 +97,8 @@ class Daemon:
         self._shutdown_done = False
         self._shutdown_lock = threading.Lock()
         self.backend = Backend(self)
+        #: asked before every motion write (the lifecycle: "a stop signal has arrived")
+        self.motion_veto: Callable[[], bool] | None = None
 
     # -- start ----------------------------------------------------------------------------------
     def start(self) -> None:
@@ -113,7 +115,8 @@ class Daemon:
         self.control_thread = ControlThread(self)
         self.base_link = BaseLink(base_params, on_status=self._on_status,
                                   on_discontinuity=self.odometry_thread.note_discontinuity,
-                                  on_written=self.control_thread.note_written)
+                                  on_written=self.control_thread.note_written,
+                                  motion_veto=self.motion_veto)
         self.motors = Motors(self.base_link)
         self.lidar_link = LidarLink(lidar_params, on_scan=self._on_scan)
         self.base_link.start()

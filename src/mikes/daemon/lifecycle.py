@@ -5,14 +5,16 @@ Signals only wake the main thread. SIGINT and SIGTERM get a Python handler that 
 handler writes the signal's number to a pipe, from whichever thread the kernel chose, and the
 main thread waits on that pipe with a selector. No lock, no I/O, no log line runs in a handler.
 
-On the first signal (or a quit key, or a dead module thread) the main thread closes the motor
-gate (``@S`` goes out first), starts the :class:`Watchdog` and shuts the daemon down in order,
-each step bounded (:data:`mikes.daemon.core.SHUTDOWN_STEPS_S`). The watchdog guarantees the
-promise: if the orderly path has not finished :data:`WATCHDOG_S` after the request, it writes
-every thread's stack to the log and ends the process with :data:`EXIT_WATCHDOG`. A second
-signal only hurries the exit (the steps that do not talk to a device stop waiting). SIGUSR1
-dumps every stack (faulthandler, C level). The normal path returns the exit status; nothing
-calls ``os._exit`` on it.
+The base link's writer asks :meth:`SignalPipe.pending` before each motion write, so no motion
+command goes out between the signal and the moment the main thread (which a loaded machine may
+schedule late) closes the gate. On the first signal (or a quit key, or a dead module thread) the
+main thread closes the motor gate (``@S`` goes out first), starts the :class:`Watchdog` and
+shuts the daemon down in order, each step bounded (:data:`mikes.daemon.core.SHUTDOWN_STEPS_S`).
+The watchdog guarantees the promise: if the orderly path has not finished :data:`WATCHDOG_S`
+after the request, it writes every thread's stack to the log and ends the process with
+:data:`EXIT_WATCHDOG`. A second signal only hurries the exit (the steps that do not talk to a
+device stop waiting). SIGUSR1 dumps every stack (faulthandler, C level). The normal path returns
+the exit status; nothing calls ``os._exit`` on it.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import faulthandler
 import gc
 import logging
 import os
+import select
 import selectors
 import signal
 import sys
@@ -72,6 +75,7 @@ class SignalPipe:
         self._old_fd = -1
         self._old_handlers: dict[int, Any] = {}
         self._selector: selectors.BaseSelector | None = None
+        self._seen = False
 
     def install(self) -> None:
         self._r, self._w = os.pipe()
@@ -94,8 +98,18 @@ class SignalPipe:
             return None
         for b in data:
             if b in STOP_SIGNALS:
+                self._seen = True
                 return int(b)
         return None
+
+    def pending(self) -> bool:
+        """A stop signal has arrived (read or still in the pipe); any thread, no waiting."""
+        if self._seen:
+            return True
+        try:
+            return bool(select.select([self._r], [], [], 0)[0])
+        except (OSError, ValueError):  # uninstalled
+            return False
 
     def uninstall(self) -> None:
         """Put the previous handlers and wakeup fd back (signals pending in the pipe are
@@ -201,6 +215,7 @@ def _run(args: argparse.Namespace, signals: SignalPipe) -> int:
         daemon.backend.set_goals(goals)  # an unknown door stops here, before anything starts
     faulthandler.enable()  # a crash in a C extension still leaves its stacks in the journal
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1`: every stack
+    daemon.motion_veto = signals.pending  # the writer drops motion once a signal is in
     watchdog = None
     try:
         daemon.start()

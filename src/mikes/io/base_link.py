@@ -219,6 +219,10 @@ class BaseLink(LinkThread):
     on_written:
         Called from the writer thread after each command was written, with the command, the
         tag given to :meth:`send` and the time the write returned (``time.monotonic()``).
+    motion_veto:
+        Asked by the writer right before it writes a motion command (``@V``, ``@M``); True
+        drops it. The daemon passes "a stop signal has arrived", so nothing moves the motors
+        between the signal and the main thread closing the gate.
 
     ``close()`` writes what is queued (``@S`` first), stops the threads and closes the port (the
     board keeps its last command); every step is bounded.
@@ -235,12 +239,14 @@ class BaseLink(LinkThread):
         on_discontinuity: Callable[[CounterDiscontinuity], None] | None = None,
         tee: ByteTee | None = None,
         on_written: Callable[[BaseCommand, object, float], None] | None = None,
+        motion_veto: Callable[[], bool] | None = None,
     ) -> None:
         super().__init__(params, tee)
         self.params: BaseLinkParams = params
         self.on_status = on_status
         self.on_discontinuity = on_discontinuity
         self.on_written = on_written
+        self.motion_veto = motion_veto
         self._write_lock = threading.Lock()  # held by the writer during a write (bounded)
         self._out = threading.Condition(threading.Lock())  # the queue; never held during I/O
         self._queue: collections.deque[_Out] = collections.deque()
@@ -398,6 +404,10 @@ class BaseLink(LinkThread):
     def _write(self, item: _Out) -> bool:
         """Write one command (bounded by ``write_timeout_ms``); True when it was written."""
         cmd, data = item.cmd, item.data
+        veto = self.motion_veto
+        if veto is not None and isinstance(cmd, Velocity | MotorPower) and veto():
+            self._count_dropped()
+            return False
         with self._write_lock:
             port = self._port
             if port is None or not self._connected:
