@@ -438,9 +438,15 @@ web:
   host: 127.0.0.1
   # TCP port
   port: 8080
-  # token commands must carry (header X-Mikes-Token)
+  # token commands must carry (header X-Mikes-Token); off the loopback interface at least 16 characters and not this default (`mikes config token` makes one)
   token: change-me
   # status and map picture readable without the token
   public_status: true
   # POST /api/stop works without the token (anyone may stop the robot)
   open_stop: true
+  # a motion command from the page lasts this long unless repeated (the page repeats it while a button or key is held) [ms]
+  teleop_hold_ms: 500.0
+  # commands (goals, teleop) each client may send per second on average; more get 429 (STOP is never limited) [1/s]
+  commands_per_s: 10.0
+  # commands a client may send at once before the rate applies
+  command_burst: 20

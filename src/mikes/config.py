@@ -122,6 +122,8 @@ def _similar(a: str, b: str) -> bool:
 def _convert(tp: Any, value: Any, f: dataclasses.Field | None, source: str, key: str) -> Any:
     def bad(expected: str) -> ConfigError:
         shown = repr(value) if not isinstance(value, dict | list) else type(value).__name__
+        if f is not None and f.metadata.get("secret"):
+            shown = f"{type(value).__name__} (not shown: a secret)"
         return ConfigError(f"{source}: {key}: expected {expected}, got {shown}")
 
     origin = get_origin(tp)

@@ -14,6 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from mikes.webtoken import DEFAULT_TOKEN, serving_problem
+
 
 def param(
     default: Any,
@@ -23,9 +25,13 @@ def param(
     min: float | None = None,  # noqa: A002 - reads naturally at the call sites
     max: float | None = None,  # noqa: A002
     nonempty: bool = False,
+    secret: bool = False,
 ) -> Any:
-    """A config field: its default, a one-line meaning, its unit and its allowed range."""
-    meta = {"doc": doc, "unit": unit, "min": min, "max": max, "nonempty": nonempty}
+    """A config field: its default, a one-line meaning, its unit and its allowed range.
+
+    A ``secret`` value is never shown in an error message."""
+    meta = {"doc": doc, "unit": unit, "min": min, "max": max, "nonempty": nonempty,
+            "secret": secret}
     if isinstance(default, list | dict):
         return field(default_factory=lambda: type(default)(default), metadata=meta)
     return field(default=default, metadata=meta)
@@ -722,12 +728,27 @@ class WebParams:
     host: str = param("127.0.0.1", "address to bind; 0.0.0.0 serves the whole network",
                       nonempty=True)
     port: int = param(8080, "TCP port", min=1, max=65535)
-    token: str = param("change-me", "token commands must carry (header X-Mikes-Token)",
-                       nonempty=True)
+    token: str = param(DEFAULT_TOKEN, "token commands must carry (header X-Mikes-Token); off "
+                       "the loopback interface at least 16 characters and not this default "
+                       "(`mikes config token` makes one)", nonempty=True, secret=True)
     public_status: bool = param(True, "status and map picture readable without the token")
     open_stop: bool = param(
         True, "POST /api/stop works without the token (anyone may stop the robot)"
     )
+    teleop_hold_ms: float = param(500.0, "a motion command from the page lasts this long "
+                                  "unless repeated (the page repeats it while a button or key "
+                                  "is held)", "ms", min=100, max=5000)
+    commands_per_s: float = param(10.0, "commands (goals, teleop) each client may send per "
+                                  "second on average; more get 429 (STOP is never limited)",
+                                  "1/s", min=1, max=1000)
+    command_burst: int = param(20, "commands a client may send at once before the rate "
+                               "applies", min=1, max=10000)
+
+    def __post_init__(self) -> None:
+        if self.enabled:
+            problem = serving_problem(self.host, self.token)
+            if problem is not None:
+                raise ValueError(problem)
 
 
 @dataclass(frozen=True)

@@ -45,7 +45,7 @@ Commands carry the token of ``web.token`` in the header ``X-Mikes-Token``; a mis
     an unknown door → 404 naming it; bad JSON or not a non-empty list of names → 400.
 
 ``POST /api/stop``
-    Stop the motors now and clear the goal queue. 200 ``{"ok": true}``.
+    Stop the motors now and clear the goal queue. 200 ``{"ok": true}``. Never rate-limited.
 
 ``POST /api/teleop`` with ``{"command": "forward"|"backward"|"left"|"right"|"stop"}`` or
 ``{"autopilot": true|false}``
@@ -54,6 +54,10 @@ Commands carry the token of ``web.token`` in the header ``X-Mikes-Token``; a mis
     ``{"ok": true, "autopilot": false}``; anything else → 400.
 
 Any other path → 404, a known path with another method → 405, a body over 64 KiB → 413.
+
+Commands (goal, teleop) are rate-limited per client address: ``web.command_burst`` at once,
+``web.commands_per_s`` on average; beyond that 429 with ``Retry-After`` (whole seconds) and the
+wait in the message. A refused command is not applied. STOP is never limited or counted.
 
 The page itself is ``GET /`` (``static/index.html``) with ``/static/app.js`` and
 ``/static/style.css``: no framework, no CDN.
@@ -64,7 +68,9 @@ from __future__ import annotations
 import hmac
 import json
 import logging
+import math
 import threading
+import time
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
@@ -72,6 +78,7 @@ from typing import Any, Protocol
 
 from mikes.errors import MikesError
 from mikes.params import WebParams
+from mikes.web.ratelimit import RateLimiter
 
 log = logging.getLogger(__name__)
 
@@ -111,9 +118,11 @@ class WebBackend(Protocol):
 class RequestError(Exception):
     """A bad request: HTTP status and a one-line message."""
 
-    def __init__(self, status: HTTPStatus, message: str) -> None:
+    def __init__(self, status: HTTPStatus, message: str,
+                 headers: dict[str, str] | None = None) -> None:
         super().__init__(message)
         self.status = status
+        self.headers = headers or {}
 
 
 def make_server(params: WebParams, backend: WebBackend, port: int | None = None
@@ -143,6 +152,8 @@ class WebServerThread(threading.Thread):
 
 
 def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPRequestHandler]:
+    limiter = RateLimiter(params.commands_per_s, params.command_burst)
+
     class Handler(BaseHTTPRequestHandler):
         server_version = "mikes/0.1"
         protocol_version = "HTTP/1.1"
@@ -188,7 +199,7 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
                 route()
             except RequestError as exc:
                 self._drain_body()
-                self._json(exc.status, {"error": str(exc)})
+                self._json(exc.status, {"error": str(exc)}, exc.headers)
             except MikesError as exc:
                 self._json(HTTPStatus.BAD_REQUEST, {"error": str(exc)})
             except Exception:  # a bug in a backend call: answer, log, keep serving
@@ -197,9 +208,11 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
 
         # -- helpers -------------------------------------------------------------------------
         def _send(self, status: HTTPStatus, body: bytes, content_type: str,
-                  cache: bool = False) -> None:
+                  cache: bool = False, headers: dict[str, str] | None = None) -> None:
             self.send_response(status)
             self.send_header("Content-Type", content_type)
+            for name, value in (headers or {}).items():
+                self.send_header(name, value)
             self.send_header("Content-Length", str(len(body)))
             if not cache:
                 self.send_header("Cache-Control", "no-store")
@@ -207,9 +220,10 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
             if self.command != "HEAD":
                 self.wfile.write(body)
 
-        def _json(self, status: HTTPStatus, payload: Any) -> None:
+        def _json(self, status: HTTPStatus, payload: Any,
+                  headers: dict[str, str] | None = None) -> None:
             body = json.dumps(payload, ensure_ascii=False, allow_nan=False).encode("utf-8")
-            self._send(status, body, "application/json; charset=utf-8")
+            self._send(status, body, "application/json; charset=utf-8", headers=headers)
 
         def _check_token(self) -> None:
             given = self.headers.get(TOKEN_HEADER)
@@ -218,6 +232,18 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
                                    f"this needs the token in the header {TOKEN_HEADER}")
             if not hmac.compare_digest(given.encode("utf-8"), params.token.encode("utf-8")):
                 raise RequestError(HTTPStatus.FORBIDDEN, "wrong token")
+
+        def _check_rate(self) -> None:
+            """A command over this client's rate → 429 (before the token: a flood of wrong
+            tokens costs as little as one of right ones)."""
+            client = self.client_address[0]
+            wait_s = limiter.allow(client, time.monotonic())
+            if wait_s > 0.0:
+                raise RequestError(
+                    HTTPStatus.TOO_MANY_REQUESTS,
+                    f"too many commands from {client}: at most {params.command_burst} at once "
+                    f"and {params.commands_per_s:g} a second; retry in {wait_s:.2f} s",
+                    {"Retry-After": str(max(1, math.ceil(wait_s)))})
 
         def _check_read(self) -> None:
             if not params.public_status:
@@ -281,6 +307,7 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
             self._send(HTTPStatus.OK, png, "image/png")
 
         def _goal(self) -> None:
+            self._check_rate()
             self._check_token()
             body = self._body_json()
             doors = body.get("doors") if isinstance(body, dict) else None
@@ -302,6 +329,7 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
             self._json(HTTPStatus.OK, {"ok": True})
 
         def _teleop(self) -> None:
+            self._check_rate()
             self._check_token()
             body = self._body_json()
             if not isinstance(body, dict):
