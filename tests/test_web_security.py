@@ -257,9 +257,12 @@ def test_goal_flood_gets_429_after_the_burst_and_stop_still_passes():
                  for _ in range(40)]
         assert codes[:10] == [200] * 10
         assert codes.count(429) >= 25 and set(codes) == {200, 429}
-        status, _, body = http_call(url, "/api/goal", {"doors": ["I17"]}, token="wrong")
+        status, _, body = http_call(url, "/api/goal", {"doors": ["I17"]}, token=GOOD)
         assert status == 429 and "too many commands" in json.loads(body)["error"]
+        assert http_call(url, "/api/goal", {"doors": ["I17"]}, token="wrong")[0] == 403
         assert http_call(url, "/api/teleop", {"command": "forward"}, token=GOOD)[0] == 429
+        assert http_call(url, "/api/teleop", {"autopilot": True}, token=GOOD)[0] == 429
+        assert http_call(url, "/api/teleop", {"command": "stop"}, token=GOOD)[0] == 200
         for _ in range(30):  # STOP is never limited, with or without the token
             assert http_call(url, "/api/stop", {}, token=GOOD)[0] == 200
             assert http_call(url, "/api/stop", {})[0] == 200

@@ -55,9 +55,10 @@ Commands carry the token of ``web.token`` in the header ``X-Mikes-Token``; a mis
 
 Any other path → 404, a known path with another method → 405, a body over 64 KiB → 413.
 
-Commands (goal, teleop) are rate-limited per client address: ``web.command_burst`` at once,
-``web.commands_per_s`` on average; beyond that 429 with ``Retry-After`` (whole seconds) and the
-wait in the message. A refused command is not applied. STOP is never limited or counted.
+Commands (goal, teleop motions and the autopilot switch) are rate-limited per client address:
+``web.command_burst`` at once, ``web.commands_per_s`` on average; beyond that 429 with
+``Retry-After`` (whole seconds) and the wait in the message. A refused command is not applied.
+``POST /api/stop`` and the teleop ``stop`` are never limited or counted.
 
 The page itself is ``GET /`` (``static/index.html``) with ``/static/app.js`` and
 ``/static/style.css``: no framework, no CDN.
@@ -234,8 +235,8 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
                 raise RequestError(HTTPStatus.FORBIDDEN, "wrong token")
 
         def _check_rate(self) -> None:
-            """A command over this client's rate → 429 (before the token: a flood of wrong
-            tokens costs as little as one of right ones)."""
+            """A command over this client's rate → 429 (checked after the token: requests
+            with a wrong one never reach the robot and do not use up the owner's budget)."""
             client = self.client_address[0]
             wait_s = limiter.allow(client, time.monotonic())
             if wait_s > 0.0:
@@ -307,8 +308,8 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
             self._send(HTTPStatus.OK, png, "image/png")
 
         def _goal(self) -> None:
-            self._check_rate()
             self._check_token()
+            self._check_rate()
             body = self._body_json()
             doors = body.get("doors") if isinstance(body, dict) else None
             if (not isinstance(doors, list) or not doors
@@ -329,7 +330,6 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
             self._json(HTTPStatus.OK, {"ok": True})
 
         def _teleop(self) -> None:
-            self._check_rate()
             self._check_token()
             body = self._body_json()
             if not isinstance(body, dict):
@@ -348,7 +348,10 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
                                    + ", ".join(TELEOP_COMMANDS))
             if autopilot is not None and not isinstance(autopilot, bool):
                 raise RequestError(HTTPStatus.BAD_REQUEST, '"autopilot" must be true or false')
+            if command != "stop" or autopilot is not None:  # a stop is never limited
+                self._check_rate()
             state = backend.teleop(command, autopilot)
-            self._json(HTTPStatus.OK, {"ok": True, "autopilot": state})
+            self._json(HTTPStatus.OK, {"ok": True, "autopilot": state,
+                                       "hold_ms": params.teleop_hold_ms})
 
     return Handler

@@ -1,0 +1,102 @@
+// Driving by hand from the page: a motion lasts only while its button or arrow key is held.
+// The page repeats the command while it is held (the robot drops a command that is not
+// repeated within web.teleop_hold_ms) and sends "stop" when it is let go. Uses post() of app.js.
+"use strict";
+
+const TELEOP_KEYS = {
+  ArrowUp: "forward", ArrowDown: "backward", ArrowLeft: "left", ArrowRight: "right",
+};
+const teleop = {
+  held: null,        // the command held now, or null
+  timer: null,
+  inFlight: null,    // the motion request not answered yet
+  repeatMs: 150,     // a third of the robot's hold time; each answer says the hold (hold_ms)
+};
+
+function teleopSay(text, isError) {
+  const m = $("drive-message");
+  m.textContent = text;
+  m.className = isError ? "error" : "";
+}
+
+function teleopMark() {
+  for (const b of document.querySelectorAll("#pad button")) {
+    b.classList.toggle("held", b.dataset.command === teleop.held);
+  }
+}
+
+async function teleopRepeat(command) {
+  if (teleop.held !== command) return;
+  teleop.inFlight = post("/api/teleop", { command: command });
+  try {
+    const data = await teleop.inFlight;
+    if (data.hold_ms) teleop.repeatMs = Math.max(50, data.hold_ms / 3);
+    if (teleop.held === command) teleopSay("Driving " + command + " (autopilot off)");
+  } catch (e) {
+    if (teleop.held === command) {
+      teleopRelease();
+      teleopSay(e.message, true);
+    }
+    return;
+  } finally {
+    teleop.inFlight = null;
+  }
+  if (teleop.held === command) {
+    teleop.timer = setTimeout(() => teleopRepeat(command), teleop.repeatMs);
+  }
+}
+
+function teleopPress(command) {
+  if (teleop.held === command) return;
+  if (teleop.held !== null) teleopRelease();
+  teleop.held = command;
+  teleopMark();
+  teleopRepeat(command);
+}
+
+function teleopStop() {
+  post("/api/teleop", { command: "stop" })
+    .then(() => teleopSay("Stopped (autopilot off)."))
+    .catch((e) => teleopSay(e.message, true));
+}
+
+function teleopRelease() {
+  if (teleop.held === null) return;
+  teleop.held = null;
+  clearTimeout(teleop.timer);
+  teleopMark();
+  teleopStop();
+  // a motion still on its way may arrive after that stop: stop once more when it is answered
+  if (teleop.inFlight) teleop.inFlight.finally(() => { if (teleop.held === null) teleopStop(); });
+}
+
+function teleopStart() {
+  for (const b of document.querySelectorAll("#pad button")) {
+    b.addEventListener("pointerdown", (e) => {
+      e.preventDefault();
+      b.setPointerCapture(e.pointerId);
+      teleopPress(b.dataset.command);
+    });
+    for (const end of ["pointerup", "pointercancel", "lostpointercapture"]) {
+      b.addEventListener(end, teleopRelease);
+    }
+    b.addEventListener("contextmenu", (e) => e.preventDefault());  // a long touch
+    b.addEventListener("keydown", (e) => {
+      if ((e.key === " " || e.key === "Enter") && !e.repeat) teleopPress(b.dataset.command);
+    });
+    b.addEventListener("keyup", (e) => { if (e.key === " " || e.key === "Enter") teleopRelease(); });
+  }
+  document.addEventListener("keydown", (e) => {
+    const command = TELEOP_KEYS[e.key];
+    if (!command || e.target.tagName === "INPUT" || e.altKey || e.ctrlKey || e.metaKey) return;
+    e.preventDefault();
+    if (!e.repeat) teleopPress(command);
+  });
+  document.addEventListener("keyup", (e) => {
+    if (TELEOP_KEYS[e.key] === teleop.held) teleopRelease();
+  });
+  window.addEventListener("blur", teleopRelease);
+  document.addEventListener("visibilitychange", () => { if (document.hidden) teleopRelease(); });
+}
+
+teleopStart();
