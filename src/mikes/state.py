@@ -183,12 +183,27 @@ class DriverState:
 
 @dataclass(frozen=True)
 class TeleopWish:
-    """The keyboard's wished wheel speeds (deg/s of wheel rotation); ``None`` = no wish."""
+    """Wheel speeds wished by hand (deg/s of wheel rotation), from ``t_s``; inactive: no wish.
+
+    The console keyboard's wish latches (``until_s`` None: until the next key; it is on the
+    robot itself). The web page's is held: it lasts until ``until_s`` unless the page repeats it,
+    so a page that lost its connection cannot leave the robot driving."""
 
     left_dps: int = 0
     right_dps: int = 0
     active: bool = False
     t_s: float = 0.0
+    until_s: float | None = None
+
+    @classmethod
+    def held(cls, left_dps: int, right_dps: int, now_s: float, hold_s: float | None
+             ) -> TeleopWish:
+        """A wish lasting ``hold_s`` from ``now_s`` (None: latched until the next one)."""
+        return cls(left_dps, right_dps, True, now_s, None if hold_s is None else now_s + hold_s)
+
+    def expired(self, now_s: float) -> bool:
+        """True for a held wish whose time has run out: the motors must stop."""
+        return self.active and self.until_s is not None and now_s >= self.until_s
 
 
 class Trajectory:

@@ -160,7 +160,9 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
         protocol_version = "HTTP/1.1"
 
         def log_message(self, fmt: str, *args: Any) -> None:  # route to logging, not stderr
-            log.debug("%s %s", self.address_string(), fmt % args)
+            # a request line may carry the token (someone typed ?token=…): never log it
+            log.debug("%s %s", self.address_string(),
+                      (fmt % args).replace(params.token, "<token>"))
 
         # -- dispatch ------------------------------------------------------------------------
         def do_GET(self) -> None:  # noqa: N802 - the standard library's name
