@@ -126,6 +126,11 @@ def test_daemon_teleop_keys_reach_the_base_board_and_the_terminal_is_restored(tm
         key_then_command(b"w", Velocity(200, 200))
         s = d.wait_status(lambda s: s["mode"] == "teleop", 3, "teleop mode")
         assert s["autopilot"] is False
+        # the console keyboard latches: still driving well past the web's hold (0.5 s)
+        t_latched = time.monotonic()
+        time.sleep(1.2)
+        assert not any(isinstance(c, Stop) for c in d.received_after(t_latched))
+        assert Velocity(200, 200) in d.received_after(t_latched + 1.0)
         key_then_command(b" ", Stop())
         key_then_command(b"\x1b[C", Velocity(100, -100))
         key_then_command(b"\x1b[A", Velocity(200, 200))

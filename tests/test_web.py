@@ -42,8 +42,9 @@ class FakeBackend:
     def stop(self):
         self.stops += 1
 
-    def teleop(self, command, autopilot):
+    def teleop(self, command, autopilot, hold_s):
         self.teleops.append((command, autopilot))
+        self.hold_s = hold_s
         if autopilot is not None:
             self.autopilot = autopilot
         return self.autopilot
@@ -163,6 +164,7 @@ def test_teleop(server):
         assert call(url, "/api/teleop", bad, token=TOKEN)[0] == 400, bad
     assert call(url, "/api/teleop", {"command": "stop"})[0] == 401
     assert backend.teleops == [("forward", None), (None, False)]
+    assert backend.hold_s == 0.5  # web.teleop_hold_ms: a motion from the web is held
 
 
 def test_keep_alive_survives_an_error_with_a_body(server):

@@ -242,7 +242,7 @@ class Backend:
         with self.lock:
             self.stops += 1
 
-    def teleop(self, command, autopilot, hold_s=None):
+    def teleop(self, command, autopilot, hold_s):
         return False
 
 

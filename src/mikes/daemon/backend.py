@@ -35,11 +35,14 @@ class Backend:
         return self.d.motors
 
     # -- keyboard ---------------------------------------------------------------------------------
-    def on_teleop(self, action) -> None:
+    def on_teleop(self, action, hold_s: float | None = None) -> None:
+        """A keyboard-like action; a drive lasts ``hold_s`` unless repeated (None: latched,
+        the console keyboard's way)."""
         now = time.monotonic()
         if action.kind == "drive":
             self.state.driver.update(autopilot=False)
-            self.state.teleop.set(TeleopWish(action.left_dps, action.right_dps, True, now))
+            self.state.teleop.set(TeleopWish.held(action.left_dps, action.right_dps, now,
+                                                  hold_s))
         elif action.kind == "stop":
             self.state.teleop.set(TeleopWish(0, 0, False, now))
             if self.motors is not None:
@@ -135,7 +138,8 @@ class Backend:
             self.state.driver.update(mode="stopped", reason=STOP_PRESSED)
         log.warning("STOP from the web page")
 
-    def teleop(self, command: str | None, autopilot: bool | None) -> bool:
+    def teleop(self, command: str | None, autopilot: bool | None, hold_s: float) -> bool:
+        """The web's teleop: a motion lasts ``hold_s`` unless repeated."""
         v, w = self.config.daemon.teleop_speed_dps, self.config.daemon.teleop_turn_dps
         wheel = {"forward": (v, v), "backward": (-v, -v), "right": (w, -w), "left": (-w, w)}
         if autopilot is not None:
@@ -144,7 +148,7 @@ class Backend:
             self.on_teleop(TeleopAction("stop"))
         elif command is not None:
             left, right = wheel[command]
-            self.on_teleop(TeleopAction("drive", left, right))
+            self.on_teleop(TeleopAction("drive", left, right), hold_s)
         return self.state.driver.get().autopilot
 
     # -- pictures ---------------------------------------------------------------------------------

@@ -4,7 +4,8 @@ motor command.
 It acts only on fresh data: a scan older than ``safety.scan_max_age_ms``, a base status older
 than ``safety.base_max_age_ms``, a link down, or localization lost for ``safety.lost_max_s``
 while driving → ``@S`` and the state says why (:func:`safety_reason`). The keyboard and the
-web's teleop go through the same gate.
+web's teleop go through the same gate; a web teleop wish that was not repeated in time
+(:meth:`~mikes.state.TeleopWish.expired`) → ``@S`` on the next step, within one control period.
 """
 
 from __future__ import annotations
@@ -109,6 +110,10 @@ class ControlThread(ModuleThread):
             return
         teleop = d.state.teleop.get()
         if teleop.active:
+            if teleop.expired(now):  # the page stopped repeating it (let go, or lost)
+                self._halt(now, "teleop", "teleop released: the page stopped repeating "
+                           "the command")
+                return
             if new_scan:
                 cmd = self._teleop_command(teleop, scan)
                 self._drive(now, cmd, scan, "teleop",

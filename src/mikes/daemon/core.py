@@ -33,6 +33,7 @@ from mikes.sim.emulators import start_sim
 from mikes.state import DriverState, SharedState
 from mikes.teleop import TeleopThread
 from mikes.web.server import WebServerThread
+from mikes.webtoken import is_loopback
 
 log = logging.getLogger(__name__)
 
@@ -107,17 +108,14 @@ class Daemon:
             self.web = WebServerThread(cfg.web, self.backend, port=self.web_port)
             self.web.start()
             log.info("web page at %s", self.web.url)
-            local = cfg.web.host in ("127.0.0.1", "localhost", "::1")
-            # on this machine only, the link carries the token so the page can send goals
-            link = f"{self.web.url}#token={cfg.web.token}" if local else self.web.url
+            # the link carries the token so the page can send goals, only on this machine and
+            # only to a terminal: under systemd the output is the journal, a log
+            with_token = is_loopback(cfg.web.host) and sys.stdout.isatty()
+            link = f"{self.web.url}#token={cfg.web.token}" if with_token else self.web.url
             print(f"mikes: web page at {link}", flush=True)
         if cfg.show_gui:
             print(f"mikes: pictures in {Path(cfg.render.output_dir).resolve()}/ "
                   "(map.png, lidar.png, compass.png)", flush=True)
-            if cfg.web.host not in ("127.0.0.1", "localhost", "::1") and \
-                    cfg.web.token == "change-me":
-                log.warning("web: serving %s with the default token; set web.token",
-                            cfg.web.host)
         if self.teleop_enabled:
             self.teleop_thread = TeleopThread(self.teleop_fd, cfg.daemon,
                                               self.backend.on_teleop)

@@ -49,9 +49,11 @@ Commands carry the token of ``web.token`` in the header ``X-Mikes-Token``; a mis
 
 ``POST /api/teleop`` with ``{"command": "forward"|"backward"|"left"|"right"|"stop"}`` or
 ``{"autopilot": true|false}``
-    Drive by hand (switches the autopilot off; a motion lasts until the next command or
-    ``stop``) or switch the autopilot; the safety stop still applies. 200
-    ``{"ok": true, "autopilot": false}``; anything else → 400.
+    Drive by hand (switches the autopilot off) or switch the autopilot; the safety stop still
+    applies. A motion is held, not latched: it lasts ``web.teleop_hold_ms`` unless the same
+    command comes again (the page repeats it while its button or key is held), then ``@S``;
+    ``stop`` ends it at once. 200 ``{"ok": true, "autopilot": false, "hold_ms": 500.0}``;
+    anything else → 400.
 
 Any other path → 404, a known path with another method → 405, a body over 64 KiB → 413.
 
@@ -111,8 +113,9 @@ class WebBackend(Protocol):
 
     def stop(self) -> None: ...
 
-    def teleop(self, command: str | None, autopilot: bool | None) -> bool:
-        """Apply a keyboard-like command or an autopilot switch; return the autopilot flag."""
+    def teleop(self, command: str | None, autopilot: bool | None, hold_s: float) -> bool:
+        """Apply a keyboard-like command or an autopilot switch; return the autopilot flag.
+        A motion lasts ``hold_s`` unless it is repeated."""
         ...
 
 
@@ -158,6 +161,9 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
     class Handler(BaseHTTPRequestHandler):
         server_version = "mikes/0.1"
         protocol_version = "HTTP/1.1"
+        # headers and body go out in two writes: without TCP_NODELAY the body of every answer
+        # on a kept-alive connection waits for the client's delayed ACK (~40 ms)
+        disable_nagle_algorithm = True
 
         def log_message(self, fmt: str, *args: Any) -> None:  # route to logging, not stderr
             # a request line may carry the token (someone typed ?token=…): never log it
@@ -178,6 +184,7 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
             self._dispatch("DELETE")
 
         def _dispatch(self, method: str) -> None:
+            self._body_read = False  # one handler serves every request of a kept-alive connection
             path = self.path.split("?", 1)[0].split("#", 1)[0]
             routes = {
                 ("GET", "/"): self._page,
@@ -352,7 +359,7 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
                 raise RequestError(HTTPStatus.BAD_REQUEST, '"autopilot" must be true or false')
             if command != "stop" or autopilot is not None:  # a stop is never limited
                 self._check_rate()
-            state = backend.teleop(command, autopilot)
+            state = backend.teleop(command, autopilot, params.teleop_hold_ms / 1000.0)
             self._json(HTTPStatus.OK, {"ok": True, "autopilot": state,
                                        "hold_ms": params.teleop_hold_ms})
 
