@@ -290,3 +290,34 @@ def test_429_says_when_to_retry():
         assert "retry in" in json.loads(info.value.read())["error"]
     finally:
         thread.stop()
+
+
+def test_refused_commands_on_a_kept_alive_connection_leave_the_next_request_intact():
+    """Every refusal (401, 429) drains its body, also after an earlier request on the same
+    connection read one: the next request is parsed as a request, not as a leftover body."""
+    import http.client
+
+    backend = Backend()
+    thread = WebServerThread(WebParams(token=GOOD, commands_per_s=1.0, command_burst=1),
+                             backend, port=0)
+    thread.start()
+    try:
+        conn = http.client.HTTPConnection("127.0.0.1", int(thread.url.rsplit(":", 1)[1][:-1]),
+                                          timeout=5)
+        body = json.dumps({"doors": ["I17"]})
+        statuses = []
+        for token in (GOOD, None, GOOD, GOOD):
+            headers = {"Content-Type": "application/json"} | (
+                {"X-Mikes-Token": token} if token else {})
+            conn.request("POST", "/api/goal", body=body, headers=headers)
+            r = conn.getresponse()
+            r.read()
+            statuses.append(r.status)
+        conn.request("POST", "/api/stop", body="{}")
+        r = conn.getresponse()
+        r.read()
+        statuses.append(r.status)
+        assert statuses == [200, 401, 429, 429, 200]
+        conn.close()
+    finally:
+        thread.stop()
