@@ -159,7 +159,8 @@ def test_teleop(server):
     status, _, body = call(url, "/api/teleop", {"command": "forward"}, token=TOKEN)
     assert status == 200
     status, _, body = call(url, "/api/teleop", {"autopilot": False}, token=TOKEN)
-    assert json.loads(body) == {"ok": True, "autopilot": False, "hold_ms": 500.0}
+    assert json.loads(body) == {"ok": True, "autopilot": False, "hold_ms": 500.0,
+                                "repeat_ms": 500.0 / 3}
     for bad in ({"command": "jump"}, {}, {"autopilot": "yes"}, {"command": "stop", "x": 1}):
         assert call(url, "/api/teleop", bad, token=TOKEN)[0] == 400, bad
     assert call(url, "/api/teleop", {"command": "stop"})[0] == 401

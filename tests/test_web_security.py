@@ -32,6 +32,8 @@ from mikes.webtoken import (
 
 ROOT = Path(__file__).resolve().parents[1]
 GOOD = "Zq3-8kP_w2LrT5vYx9mN"  # 20 characters
+#: one command a second (room for the page's repetition of a 5 s hold)
+SLOW = WebParams(token=GOOD, commands_per_s=1.0, command_burst=1, teleop_hold_ms=5000.0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -195,6 +197,13 @@ def test_install_sh_keeps_a_token_set_by_hand(tmp_path):
 # Rate limits
 
 
+def test_the_rate_limit_leaves_room_for_driving_by_hand():
+    assert WebParams().commands_per_s >= 1000.0 / WebParams().teleop_repeat_ms
+    with pytest.raises(ValueError, match="while driving by hand"):
+        WebParams(teleop_hold_ms=200.0, commands_per_s=10.0)  # the page sends 15 a second
+    assert WebParams(teleop_hold_ms=200.0, commands_per_s=15.0).teleop_repeat_ms == 200.0 / 3
+
+
 def test_rate_limiter_bucket_per_client():
     lim = RateLimiter(rate_per_s=10.0, burst=3)
     assert [lim.allow("a", 0.0) for _ in range(3)] == [0.0, 0.0, 0.0]
@@ -248,7 +257,7 @@ class Backend:
 
 def test_goal_flood_gets_429_after_the_burst_and_stop_still_passes():
     backend = Backend()
-    params = WebParams(token=GOOD, commands_per_s=5.0, command_burst=10)
+    params = WebParams(token=GOOD, commands_per_s=5.0, command_burst=10, teleop_hold_ms=1000.0)
     thread = WebServerThread(params, backend, port=0)
     thread.start()
     url = thread.url.rstrip("/")
@@ -276,8 +285,7 @@ def test_429_says_when_to_retry():
     import urllib.error
     import urllib.request
 
-    thread = WebServerThread(WebParams(token=GOOD, commands_per_s=1.0, command_burst=1),
-                             Backend(), port=0)
+    thread = WebServerThread(SLOW, Backend(), port=0)
     thread.start()
     try:
         url = thread.url.rstrip("/")
@@ -298,8 +306,7 @@ def test_refused_commands_on_a_kept_alive_connection_leave_the_next_request_inta
     import http.client
 
     backend = Backend()
-    thread = WebServerThread(WebParams(token=GOOD, commands_per_s=1.0, command_burst=1),
-                             backend, port=0)
+    thread = WebServerThread(SLOW, backend, port=0)
     thread.start()
     try:
         conn = http.client.HTTPConnection("127.0.0.1", int(thread.url.rsplit(":", 1)[1][:-1]),

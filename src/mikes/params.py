@@ -744,11 +744,21 @@ class WebParams:
     command_burst: int = param(20, "commands a client may send at once before the rate "
                                "applies", min=1, max=10000)
 
+    @property
+    def teleop_repeat_ms(self) -> float:
+        """How often the page repeats a held motion: three times per hold (a lost answer or
+        two does not stop the robot, a lost connection does)."""
+        return self.teleop_hold_ms / 3.0
+
     def __post_init__(self) -> None:
         if self.enabled:
             problem = serving_problem(self.host, self.token)
             if problem is not None:
                 raise ValueError(problem)
+        if self.commands_per_s < 1000.0 / self.teleop_repeat_ms:
+            raise ValueError(f"web.commands_per_s ({self.commands_per_s:g}) is below the "
+                             f"{1000.0 / self.teleop_repeat_ms:g} a second the page sends "
+                             f"while driving by hand (3 per web.teleop_hold_ms)")
 
 
 @dataclass(frozen=True)

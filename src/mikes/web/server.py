@@ -52,8 +52,8 @@ Commands carry the token of ``web.token`` in the header ``X-Mikes-Token``; a mis
     Drive by hand (switches the autopilot off) or switch the autopilot; the safety stop still
     applies. A motion is held, not latched: it lasts ``web.teleop_hold_ms`` unless the same
     command comes again (the page repeats it while its button or key is held), then ``@S``;
-    ``stop`` ends it at once. 200 ``{"ok": true, "autopilot": false, "hold_ms": 500.0}``;
-    anything else → 400.
+    ``stop`` ends it at once. 200 ``{"ok": true, "autopilot": false, "hold_ms": 500.0,
+    "repeat_ms": 166.7}`` (how often to repeat a held motion); anything else → 400.
 
 Any other path → 404, a known path with another method → 405, a body over 64 KiB → 413.
 
@@ -361,6 +361,7 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
                 self._check_rate()
             state = backend.teleop(command, autopilot, params.teleop_hold_ms / 1000.0)
             self._json(HTTPStatus.OK, {"ok": True, "autopilot": state,
-                                       "hold_ms": params.teleop_hold_ms})
+                                       "hold_ms": params.teleop_hold_ms,
+                                       "repeat_ms": params.teleop_repeat_ms})
 
     return Handler

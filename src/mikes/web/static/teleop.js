@@ -10,7 +10,7 @@ const teleop = {
   held: null,        // the command held now, or null
   timer: null,
   inFlight: null,    // the motion request not answered yet
-  repeatMs: 150,     // a third of the robot's hold time; each answer says the hold (hold_ms)
+  repeatMs: 150,     // until the first answer says how often to repeat (repeat_ms)
 };
 
 function teleopSay(text, isError) {
@@ -30,7 +30,7 @@ async function teleopRepeat(command) {
   teleop.inFlight = post("/api/teleop", { command: command });
   try {
     const data = await teleop.inFlight;
-    if (data.hold_ms) teleop.repeatMs = Math.max(50, data.hold_ms / 3);
+    if (data.repeat_ms > 0) teleop.repeatMs = data.repeat_ms;
     if (teleop.held === command) teleopSay("Driving " + command + " (autopilot off)");
   } catch (e) {
     if (teleop.held === command) {
