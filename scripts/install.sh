@@ -32,7 +32,8 @@ tar --exclude=./.venv --exclude=./.git --exclude=./out --exclude=./logs -cf - . 
 staged || bash "$prefix/scripts/setup.sh"
 
 if ! staged; then
-  id mikes >/dev/null 2>&1 || useradd --system --user-group --home-dir /var/lib/mikes \
+  getent group mikes >/dev/null || groupadd --system mikes
+  id mikes >/dev/null 2>&1 || useradd --system --gid mikes --home-dir /var/lib/mikes \
     --create-home --shell /usr/sbin/nologin mikes
   usermod -a -G dialout mikes
 fi

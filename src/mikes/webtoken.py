@@ -132,10 +132,8 @@ def ensure_token(path: str) -> bool:
 
 
 def main(argv: list[str]) -> int:
-    """``webtoken.py new`` prints a token; ``webtoken.py ensure PATH`` gives PATH one."""
-    if argv == ["new"]:
-        print(new_token())
-        return 0
+    """``webtoken.py ensure PATH``: give the config file PATH a token unless it has its own;
+    prints ``generated`` or ``kept`` (never the token)."""
     if len(argv) == 2 and argv[0] == "ensure":
         try:
             written = ensure_token(argv[1])
@@ -144,7 +142,7 @@ def main(argv: list[str]) -> int:
             return 2
         print("generated" if written else "kept")
         return 0
-    print("usage: webtoken.py new | ensure CONFIG", file=sys.stderr)
+    print("usage: webtoken.py ensure CONFIG", file=sys.stderr)
     return 2
 
 
