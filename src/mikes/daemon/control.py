@@ -3,7 +3,8 @@
 On every new scan, and every ``safety.check_period_ms`` without one (so stale data stops the
 motors within that period), it copies its inputs out of the shared state, asks
 :func:`~mikes.daemon.decide.decide`, steps the navigator when told to, sends the one motor
-command through the gate and publishes the mode and reason.
+command through the gate and publishes the mode and reason. A web teleop wish that was not
+repeated in time (:meth:`~mikes.state.TeleopWish.expired`) → ``@S`` on the next step.
 
 A motion command carries the gate's epoch read before the inputs: a stop that came in while
 the step ran (the STOP button, a new goal) makes the gate refuse the command.

@@ -45,15 +45,22 @@ Commands carry the token of ``web.token`` in the header ``X-Mikes-Token``; a mis
     an unknown door → 404 naming it; bad JSON or not a non-empty list of names → 400.
 
 ``POST /api/stop``
-    Stop the motors now and clear the goal queue. 200 ``{"ok": true}``.
+    Stop the motors now and clear the goal queue. 200 ``{"ok": true}``. Never rate-limited.
 
 ``POST /api/teleop`` with ``{"command": "forward"|"backward"|"left"|"right"|"stop"}`` or
 ``{"autopilot": true|false}``
-    Drive by hand (switches the autopilot off; a motion lasts until the next command or
-    ``stop``) or switch the autopilot; the safety stop still applies. 200
-    ``{"ok": true, "autopilot": false}``; anything else → 400.
+    Drive by hand (switches the autopilot off) or switch the autopilot; the safety stop still
+    applies. A motion is held, not latched: it lasts ``web.teleop_hold_ms`` unless the same
+    command comes again (the page repeats it while its button or key is held), then ``@S``;
+    ``stop`` ends it at once. 200 ``{"ok": true, "autopilot": false, "hold_ms": 500.0,
+    "repeat_ms": 166.7}`` (how often to repeat a held motion); anything else → 400.
 
 Any other path → 404, a known path with another method → 405, a body over 64 KiB → 413.
+
+Commands (goal, teleop motions and the autopilot switch) are rate-limited per client address:
+``web.command_burst`` at once, ``web.commands_per_s`` on average; beyond that 429 with
+``Retry-After`` (whole seconds) and the wait in the message. A refused command is not applied.
+``POST /api/stop`` and the teleop ``stop`` are never limited or counted.
 
 The page itself is ``GET /`` (``static/index.html``) with ``/static/app.js`` and
 ``/static/style.css``: no framework, no CDN.
@@ -64,7 +71,9 @@ from __future__ import annotations
 import hmac
 import json
 import logging
+import math
 import threading
+import time
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
@@ -72,6 +81,7 @@ from typing import Any, Protocol
 
 from mikes.errors import MikesError
 from mikes.params import WebParams
+from mikes.web.ratelimit import RateLimiter
 
 log = logging.getLogger(__name__)
 
@@ -103,17 +113,20 @@ class WebBackend(Protocol):
 
     def stop(self) -> None: ...
 
-    def teleop(self, command: str | None, autopilot: bool | None) -> bool:
-        """Apply a keyboard-like command or an autopilot switch; return the autopilot flag."""
+    def teleop(self, command: str | None, autopilot: bool | None, hold_s: float) -> bool:
+        """Apply a keyboard-like command or an autopilot switch; return the autopilot flag.
+        A motion lasts ``hold_s`` unless it is repeated."""
         ...
 
 
 class RequestError(Exception):
     """A bad request: HTTP status and a one-line message."""
 
-    def __init__(self, status: HTTPStatus, message: str) -> None:
+    def __init__(self, status: HTTPStatus, message: str,
+                 headers: dict[str, str] | None = None) -> None:
         super().__init__(message)
         self.status = status
+        self.headers = headers or {}
 
 
 def make_server(params: WebParams, backend: WebBackend, port: int | None = None
@@ -154,12 +167,19 @@ class WebServerThread(threading.Thread):
 
 
 def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPRequestHandler]:
+    limiter = RateLimiter(params.commands_per_s, params.command_burst)
+
     class Handler(BaseHTTPRequestHandler):
         server_version = "mikes/0.1"
         protocol_version = "HTTP/1.1"
+        # headers and body go out in two writes: without TCP_NODELAY the body of every answer
+        # on a kept-alive connection waits for the client's delayed ACK (~40 ms)
+        disable_nagle_algorithm = True
 
         def log_message(self, fmt: str, *args: Any) -> None:  # route to logging, not stderr
-            log.debug("%s %s", self.address_string(), fmt % args)
+            # a request line may carry the token (someone typed ?token=…): never log it
+            log.debug("%s %s", self.address_string(),
+                      (fmt % args).replace(params.token, "<token>"))
 
         # -- dispatch ------------------------------------------------------------------------
         def do_GET(self) -> None:  # noqa: N802 - the standard library's name
@@ -175,6 +195,7 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
             self._dispatch("DELETE")
 
         def _dispatch(self, method: str) -> None:
+            self._body_read = False  # one handler serves every request of a kept-alive connection
             path = self.path.split("?", 1)[0].split("#", 1)[0]
             routes = {
                 ("GET", "/"): self._page,
@@ -199,7 +220,7 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
                 route()
             except RequestError as exc:
                 self._drain_body()
-                self._json(exc.status, {"error": str(exc)})
+                self._json(exc.status, {"error": str(exc)}, exc.headers)
             except MikesError as exc:
                 self._json(HTTPStatus.BAD_REQUEST, {"error": str(exc)})
             except Exception:  # a bug in a backend call: answer, log, keep serving
@@ -208,9 +229,11 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
 
         # -- helpers -------------------------------------------------------------------------
         def _send(self, status: HTTPStatus, body: bytes, content_type: str,
-                  cache: bool = False) -> None:
+                  cache: bool = False, headers: dict[str, str] | None = None) -> None:
             self.send_response(status)
             self.send_header("Content-Type", content_type)
+            for name, value in (headers or {}).items():
+                self.send_header(name, value)
             self.send_header("Content-Length", str(len(body)))
             if not cache:
                 self.send_header("Cache-Control", "no-store")
@@ -218,9 +241,10 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
             if self.command != "HEAD":
                 self.wfile.write(body)
 
-        def _json(self, status: HTTPStatus, payload: Any) -> None:
+        def _json(self, status: HTTPStatus, payload: Any,
+                  headers: dict[str, str] | None = None) -> None:
             body = json.dumps(payload, ensure_ascii=False, allow_nan=False).encode("utf-8")
-            self._send(status, body, "application/json; charset=utf-8")
+            self._send(status, body, "application/json; charset=utf-8", headers=headers)
 
         def _check_token(self) -> None:
             given = self.headers.get(TOKEN_HEADER)
@@ -229,6 +253,18 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
                                    f"this needs the token in the header {TOKEN_HEADER}")
             if not hmac.compare_digest(given.encode("utf-8"), params.token.encode("utf-8")):
                 raise RequestError(HTTPStatus.FORBIDDEN, "wrong token")
+
+        def _check_rate(self) -> None:
+            """A command over this client's rate → 429 (checked after the token: requests
+            with a wrong one never reach the robot and do not use up the owner's budget)."""
+            client = self.client_address[0]
+            wait_s = limiter.allow(client, time.monotonic())
+            if wait_s > 0.0:
+                raise RequestError(
+                    HTTPStatus.TOO_MANY_REQUESTS,
+                    f"too many commands from {client}: at most {params.command_burst} at once "
+                    f"and {params.commands_per_s:g} a second; retry in {wait_s:.2f} s",
+                    {"Retry-After": str(max(1, math.ceil(wait_s)))})
 
         def _check_read(self) -> None:
             if not params.public_status:
@@ -293,6 +329,7 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
 
         def _goal(self) -> None:
             self._check_token()
+            self._check_rate()
             body = self._body_json()
             doors = body.get("doors") if isinstance(body, dict) else None
             if (not isinstance(doors, list) or not doors
@@ -331,7 +368,11 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
                                    + ", ".join(TELEOP_COMMANDS))
             if autopilot is not None and not isinstance(autopilot, bool):
                 raise RequestError(HTTPStatus.BAD_REQUEST, '"autopilot" must be true or false')
-            state = backend.teleop(command, autopilot)
-            self._json(HTTPStatus.OK, {"ok": True, "autopilot": state})
+            if command != "stop" or autopilot is not None:  # a stop is never limited
+                self._check_rate()
+            state = backend.teleop(command, autopilot, params.teleop_hold_ms / 1000.0)
+            self._json(HTTPStatus.OK, {"ok": True, "autopilot": state,
+                                       "hold_ms": params.teleop_hold_ms,
+                                       "repeat_ms": params.teleop_repeat_ms})
 
     return Handler
