@@ -5,6 +5,9 @@ each fault is switched by a file in ``DIR`` (the test creates it when the fault 
 
 - every write to the base port is logged to ``DIR/base-writes.log`` (``start end ok bytes``,
   ``time.monotonic()`` seconds, comparable across processes);
+- the moment the main thread takes a stop signal from its wakeup pipe goes to
+  ``DIR/signal-taken`` (the kernel may run the process's handler late on a loaded machine:
+  the signal counts from then);
 - ``block-base``: the next base write blocks (``base-blocked`` appears) until ``release-base``
   exists, then goes out; the port's own write timeout does not apply to it;
 - ``block-plan``: the next plan (``Navigator.set_goals``, called under the navigator's lock)
@@ -31,7 +34,19 @@ def _wait_for(path: Path) -> None:
 def install(control: Path) -> None:
     import mikes.io.base_link as base_link
     import mikes.io.lidar_link as lidar_link
+    from mikes.daemon.lifecycle import SignalPipe
     from mikes.navigation.navigator import Navigator
+
+    original_wait = SignalPipe.wait
+
+    def wait(self, timeout_s: float):
+        signum = original_wait(self, timeout_s)
+        taken = control / "signal-taken"
+        if signum is not None and not taken.exists():
+            taken.write_text(f"{time.monotonic():.6f}\n")
+        return signum
+
+    SignalPipe.wait = wait
 
     log_lock = threading.Lock()
     writes = control / "base-writes.log"
@@ -91,6 +106,12 @@ def install(control: Path) -> None:
         return original_set_goals(self, *args, **kwargs)
 
     Navigator.set_goals = set_goals
+
+
+def signal_taken(control: Path) -> float | None:
+    """When the daemon's main thread took the first stop signal (``time.monotonic()``)."""
+    path = control / "signal-taken"
+    return float(path.read_text()) if path.exists() else None
 
 
 def read_base_writes(control: Path) -> list[tuple[float, float, str, bytes]]:

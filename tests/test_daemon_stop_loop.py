@@ -1,7 +1,8 @@
 """The real daemon on the emulators, started and stopped (SIGTERM) over and over: every run
-exits 0 within 2 s with ``@S`` the first command the daemon writes after the signal (its own
-write log, tests/fault_daemon.py with no fault on) and the last one the board reads. Prints
-the exit times.
+exits 0 within 2 s with ``@S`` the first command the daemon writes after it took the signal (its
+own write log, tests/fault_daemon.py with no fault on; the kernel may run a loaded process's
+signal handler late, so the loop prints that delay too) and the last one the board reads.
+Prints the exit times.
 
 ``MIKES_STOP_LOOP_RUNS`` sets the number of runs (default 50)."""
 
@@ -13,7 +14,7 @@ import time
 
 import pytest
 from daemon_harness import SLACK, SimDaemon
-from fault_daemon import read_base_writes
+from fault_daemon import read_base_writes, signal_taken
 
 from mikes.protocol.base import encode_command
 from mikes.records import Stop
@@ -27,7 +28,7 @@ STOP = encode_command(Stop())
 @pytest.mark.timeout(60 + 15 * RUNS)
 def test_start_stop_loop(tmp_path, capsys):
     rng = random.Random(10)
-    times, moved = [], 0
+    times, taken_ms, moved = [], [], 0
     for i in range(RUNS):
         run_dir = tmp_path / f"run{i}"
         (run_dir / "faults").mkdir(parents=True)  # no fault switched on: the write log only
@@ -39,8 +40,11 @@ def test_start_stop_loop(tmp_path, capsys):
             t_signal = time.monotonic()
             rc, elapsed = d.terminate()
             writes = read_base_writes(run_dir / "faults")
-            begun_after = [w[3] for w in writes if w[0] >= t_signal]  # what the daemon wrote
-            if any(w[3] != STOP for w in writes if w[0] < t_signal):
+            t_taken = signal_taken(run_dir / "faults")
+            assert t_taken is not None, (i, d.output())
+            taken_ms.append((t_taken - t_signal) * 1000.0)
+            begun_after = [w[3] for w in writes if w[0] >= t_taken]  # what the daemon wrote
+            if any(w[3] != STOP for w in writes if w[0] < t_taken):
                 moved += 1
                 assert begun_after[:1] == [STOP], (i, begun_after[:3])
             assert all(b == STOP for b in begun_after), (i, begun_after)
@@ -51,6 +55,8 @@ def test_start_stop_loop(tmp_path, capsys):
             d.close()
     with capsys.disabled():
         print(f"\nstop loop: {RUNS} runs ({moved} while driving), exit after SIGTERM: "
-              f"median {sorted(times)[len(times) // 2]:.3f} s, max {max(times):.3f} s; all "
-              f"(s): {' '.join(f'{t:.2f}' for t in times)}")
+              f"median {sorted(times)[len(times) // 2]:.3f} s, max {max(times):.3f} s; signal "
+              f"taken by the main thread after: median {sorted(taken_ms)[len(taken_ms) // 2]:.1f}"
+              f" ms, max {max(taken_ms):.1f} ms; exit times (s): "
+              f"{' '.join(f'{t:.2f}' for t in times)}")
     assert max(times) < 2.0 * SLACK

@@ -58,6 +58,9 @@ SHUTDOWN_STEPS_S: dict[str, float] = {
     "sim": 0.15,
 }
 SHUTDOWN_BUDGET_S = sum(SHUTDOWN_STEPS_S.values())  # 1.5 s
+#: a module thread that overran its step is waited for until this long after the shutdown
+#: began (inside the watchdog's 1.75 s): the interpreter's exit is safe only without them
+STRAGGLERS_UNTIL_S = 1.6
 #: steps a second signal does not cut short: they tell the devices to stop
 DEVICE_STEPS = ("lidar", "base")
 
@@ -197,6 +200,7 @@ class Daemon:
             if self._shutdown_done:
                 return []
             self._shutdown_done = True
+        began = time.monotonic()
         if self.motors is not None:
             self.motors.shutdown()
         self.stopping.set()
@@ -226,6 +230,11 @@ class Daemon:
             step("base", self.base_link.close)
         if self.sim is not None:
             step("sim", self.sim.close)
+        if "threads" in late:  # the stragglers get what is left of the budget
+            left = STRAGGLERS_UNTIL_S - (time.monotonic() - began)
+            if not self._join_threads(max(0.0, left)):
+                log.warning("shutdown: threads still running: %s", ", ".join(
+                    t.name for t in self.threads if t.is_alive()))
         log.info("daemon stopped (%s)", self.state.exit_reason or "shutdown")
         return late
 
