@@ -216,7 +216,9 @@ class Daemon:
             t0 = time.monotonic()
             if not run(bound):
                 late.append(name)
-                log.warning("shutdown: %s did not finish within %.2f s", name, bound)
+                busy = [t.name for t in self.threads if t.is_alive()] if name == "threads" else []
+                log.warning("shutdown: %s did not finish within %.2f s%s", name, bound,
+                            f" ({', '.join(busy)})" if busy else "")
             log.debug("shutdown: %s %.3f s", name, time.monotonic() - t0)
 
         if self.teleop_thread is not None:
