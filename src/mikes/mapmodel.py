@@ -13,8 +13,11 @@ Two file formats load into the same :class:`BuildingMap` (:func:`load_map` picks
 * **A ROS map_server map**: a YAML file (``image``, ``resolution``, ``origin``, ``negate``,
   ``occupied_thresh``, ``free_thresh``, ``mode``) and its PGM image. Free cells are the corridor;
   the edges of occupied cells are the walls. The map frame's origin is the image's lower-left
-  corner (``BuildingMap.origin_mm`` keeps the ROS origin). Doors are empty unless the YAML has a
-  ``doors`` list of ``{name: I1, segment: [x1, y1, x2, y2]}`` in ROS world metres.
+  corner; ``BuildingMap.origin_mm`` is the ROS ``origin``, the world-frame position of that corner
+  (REP 105), and ``to_map_xy``/``pose_to_map`` and ``to_world_xy``/``pose_to_world`` convert
+  between the frames, so poses, goals and logs of a ROS user stay in the world frame. Doors are
+  empty unless the YAML has a ``doors`` list of ``{name: I1, segment: [x1, y1, x2, y2]}`` in
+  ROS world metres.
 
 Frame: millimetres, origin at the lower-left corner, x right, y up (robot.md). SVG ``(x, y)`` cm
 becomes ``(10·x, 10·(height − y))`` mm.
@@ -45,6 +48,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from mikes.errors import MikesError
+from mikes.geometry import Pose
 from mikes.params import MapParams, RobotParams
 
 #: Step (mm) used when searching a door's goal point along the doorway's normal.
@@ -260,6 +264,28 @@ class BuildingMap:
         close = difflib.get_close_matches(name, self.door_names, n=5, cutoff=0.5)
         hint = f"; closest: {', '.join(close)}" if close else ""
         raise UnknownDoor(f"unknown door {name!r} in {self.source}{hint}")
+
+    # The ROS world frame (REP 105) and the map frame differ by ``origin_mm`` (a pure shift:
+    # rotated maps are refused). A ROS user's poses, goals and logs are in the world frame.
+    def to_map_xy(self, x_mm, y_mm):
+        """World-frame points (mm) → map frame (the image's lower-left corner at 0, 0)."""
+        return (np.asarray(x_mm, dtype=np.float64) - self.origin_mm[0],
+                np.asarray(y_mm, dtype=np.float64) - self.origin_mm[1])
+
+    def to_world_xy(self, x_mm, y_mm):
+        """Map-frame points (mm) → the map file's world frame (ROS: ``origin`` added)."""
+        return (np.asarray(x_mm, dtype=np.float64) + self.origin_mm[0],
+                np.asarray(y_mm, dtype=np.float64) + self.origin_mm[1])
+
+    def pose_to_map(self, pose: Pose) -> Pose:
+        """A world-frame pose in the map frame (heading unchanged)."""
+        return Pose(pose.x_mm - self.origin_mm[0], pose.y_mm - self.origin_mm[1],
+                    pose.heading_rad)
+
+    def pose_to_world(self, pose: Pose) -> Pose:
+        """A map-frame pose (what the localizer reports) in the map file's world frame."""
+        return Pose(pose.x_mm + self.origin_mm[0], pose.y_mm + self.origin_mm[1],
+                    pose.heading_rad)
 
     def contains(self, x_mm, y_mm):
         """Whether points are in the corridor (vectorised; scalars give a bool)."""

@@ -9,5 +9,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "mcl": ("mikes.bench.mcl", "MCL update time and particle·beam evaluations per second"),
     "plan": ("mikes.bench.plan", "A* planning times on the pavilion grid"),
     "daemon": ("mikes.bench.daemon", "scan-to-command latency and CPU use of the daemon"),
+    "realdata": ("mikes.bench.realdata", "MCL on a real CARMEN laser log against its corrected "
+                 "poses (optionally beside nav2's AMCL)"),
     "sim": ("mikes.sim.lockstep", "lockstep simulator speed, with and without the codecs"),
 }

@@ -1,0 +1,128 @@
+"""Map building from a log, ROS frames with a non-zero origin, and ``mikes bench realdata`` as a
+user runs it (a synthetic CARMEN log of a room whose world frame is far from the origin)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from carmen_support import path_poses, room_walls_mm, write_log
+
+from mikes.carmen import read_log
+from mikes.geometry import Pose
+from mikes.mapmodel import load_map, segment_distance
+from mikes.occupancy import build_occupancy, write_ros_map
+from mikes.params import MapParams, RobotParams
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def mikes(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mikes", "--config",
+                           str(ROOT / "config" / "mikes.yaml"), *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory):
+    d = tmp_path_factory.mktemp("room")
+    log_path = write_log(d / "room.log.gz")
+    log = read_log(log_path)
+    omap = build_occupancy([s.pose for s in log.scans], [s.scan for s in log.scans])
+    yaml_path = write_ros_map(omap, d / "room.yaml")
+    return log_path, log, omap, yaml_path
+
+
+def test_map_from_a_synthetic_log_has_the_walls_where_they_are(room):
+    _, _, omap, yaml_path = room
+    rows, cols = omap.cells.shape
+    iy, ix = np.nonzero(omap.cells == 1)
+    centres = np.column_stack([omap.origin_mm[0] + (ix + 0.5) * omap.cell_mm,
+                               omap.origin_mm[1] + (iy + 0.5) * omap.cell_mm])
+    d = segment_distance(centres, room_walls_mm())
+    assert len(d) > 500 and np.quantile(d, 0.99) <= 1.0 * omap.cell_mm  # occupied = on a wall
+    # the room's inside (away from walls and the block) is free
+    fx, fy = np.meshgrid(np.arange(-12.5e3, -3.5e3, 250.0), np.arange(20.5e3, 25.5e3, 250.0))
+    pts = np.column_stack([fx.ravel(), fy.ravel()])
+    pts = pts[segment_distance(pts, room_walls_mm()) > 300.0]
+    cx = np.floor((pts[:, 0] - omap.origin_mm[0]) / omap.cell_mm).astype(int)
+    cy = np.floor((pts[:, 1] - omap.origin_mm[1]) / omap.cell_mm).astype(int)
+    assert np.mean(omap.cells[cy, cx] == 0) > 0.97
+    text = yaml_path.read_text()
+    assert "resolution: 0.05" in text and "image: room.pgm" in text
+    assert (yaml_path.parent / "room.pgm").read_bytes().startswith(b"P5")
+
+
+def test_ros_map_with_a_non_zero_origin_keeps_poses_in_its_world_frame(room):
+    _, log, omap, yaml_path = room
+    bmap = load_map(yaml_path, MapParams(), RobotParams())
+    assert bmap.origin_mm == pytest.approx(omap.origin_mm)
+    assert omap.origin_mm[0] < -13000 and omap.origin_mm[1] > 18000
+    world = Pose(-5000.0, 24000.0, 0.3)  # in the room, world frame (REP 105)
+    inside = bmap.pose_to_map(world)
+    assert bmap.contains(inside.x_mm, inside.y_mm)
+    assert not bmap.contains(world.x_mm, world.y_mm)  # the raw world point is off the raster
+    back = bmap.pose_to_world(inside)
+    assert (back.x_mm, back.y_mm, back.heading_rad) == pytest.approx((-5000.0, 24000.0, 0.3))
+    # a wall in the world frame is a wall in the map: the block's corner (−9, 22) m
+    bx, by = bmap.to_map_xy(-9000.0, 22000.0)
+    assert bmap.distance.lookup(bx, by) <= 75.0
+    wx, wy = bmap.to_world_xy(*bmap.to_map_xy(1.0, 2.0))
+    assert (float(wx), float(wy)) == pytest.approx((1.0, 2.0))
+
+
+def test_map_info_and_render_load_the_built_map(room, tmp_path):
+    _, _, _, yaml_path = room
+    res = mikes("map", "info", str(yaml_path), "--json")
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout)["format"] == "ros"
+    res = mikes("map", "render", str(yaml_path), "-o", str(tmp_path / "m.png"))
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "m.png").stat().st_size > 1000
+
+
+def test_bench_realdata_runs_and_reports_in_the_world_frame(room, tmp_path):
+    log_path, _, _, _ = room
+    out = tmp_path / "out"
+    res = mikes("bench", "realdata", str(log_path), "--out", str(out), "--json", "--settle",
+                "5", "--seed", "4")
+    assert res.returncode == 0, res.stderr
+    summary = json.loads(res.stdout.strip().splitlines()[-1])
+    m = summary["mikes"]
+    assert m["runs"] == 1 and m["per_run"][0]["scans"] == 60
+    assert m["error_mm"]["median"] < 300.0  # tracking in a room it was given the map of
+    for key in ("error_mm", "heading_error_deg", "localized_fraction", "localized_while_off",
+                "update_ms"):
+        assert key in m
+    assert (out / "room-map.yaml").is_file() and (out / "room-track-seed4.png").is_file()
+    again = mikes("bench", "realdata", str(log_path), "--out", str(out), "--json", "--settle",
+                  "5", "--seed", "4", "--map", str(out / "room-map.yaml"))
+    assert again.returncode == 0, again.stderr
+    same = json.loads(again.stdout.strip().splitlines()[-1])["mikes"]
+    assert same["error_mm"] == m["error_mm"]  # the seed repeats the run
+
+
+def test_a_log_whose_poses_leave_the_given_map_is_refused(room, tmp_path):
+    _, _, _, yaml_path = room
+    poses = path_poses()
+    poses[40:, 0] += 30.0  # 30 m east of the room
+    far = write_log(tmp_path / "far.log", poses, compress=False)
+    res = mikes("bench", "realdata", str(far), "--map", str(yaml_path), "--out",
+                str(tmp_path / "o"))
+    assert res.returncode == 2
+    assert res.stderr.count("\n") == 1 and "lies outside the map" in res.stderr
+    assert "line " in res.stderr and "Traceback" not in res.stderr
+
+
+@pytest.mark.parametrize("text", ["FLASER 181 0.1 0.2\n", "PARAM x y\n"])
+def test_bad_logs_exit_2_with_one_line_and_write_nothing(tmp_path, text):
+    bad = tmp_path / "bad.log"
+    bad.write_text(text)
+    out = tmp_path / "o"
+    res = mikes("bench", "realdata", str(bad), "--out", str(out))
+    assert res.returncode == 2 and res.stderr.count("\n") == 1 and str(bad) in res.stderr
+    assert not out.exists()
