@@ -9,6 +9,9 @@
 - ``unplug.rec``: driving forward, both devices unplugged for 0.6 s and plugged back in (the
   base board rebooted: counters and clock restart), the links reconnecting.
 
+Beside each, ``NAME.truth.json``: the simulator's true pose every 20 ms on the recording's clock
+(what ``mikes replay --localize`` is checked against).
+
 Each file stays well under 300 kB. The world is seeded (config seed), but the recordings depend
 on real-time scheduling, so regenerating gives similar, not identical, bytes.
 """
@@ -17,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import logging
 import sys
 from pathlib import Path
@@ -58,6 +62,7 @@ def replug(ctx) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=str(ROOT / "tests/fixtures/recordings"))
+    ap.add_argument("names", nargs="*", help="only these files (default: all)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)
     out = Path(args.out)
@@ -71,9 +76,16 @@ def main() -> int:
             (0.1, send(Velocity(150, 150))), (0.8, unplug), (1.4, replug)]),
     }
     for name, (cfg, seconds, actions) in jobs.items():
+        if args.names and name not in args.names:
+            continue
         path = out / name
         stats = capture(cfg, path, seconds, sim=True, actions=actions, sim_options=SIM,
-                        wait_for_data_s=5.0)
+                        wait_for_data_s=5.0, truth_every_s=0.02)
+        truth = path.with_suffix(".truth.json")
+        truth.write_text(json.dumps({
+            "about": "the simulator's true pose while recording " + name + ", map frame",
+            "columns": ["t_s", "x_mm", "y_mm", "heading_rad"],
+            "poses": [[round(v, 6) for v in row] for row in stats["truth"]]}) + "\n")
         print(f"{path}: {path.stat().st_size} bytes, {stats['records']} chunks; "
               f"base {stats['base']['statuses']} statuses, lidar {stats['lidar']['scans']} scans")
     return 0

@@ -166,6 +166,7 @@ def figures(trace: Trace, ref: np.ndarray, travel_mm: np.ndarray, start: str, se
         "localized_fraction": round(float(trace.localized[after].mean()), 3) if len(e) else None,
         "localized_fraction_all": round(float(trace.localized[idx].mean()), 3) if len(idx) else 0,
         "localized_while_off": int(np.count_nonzero(u & trace.localized & (err > off_mm))),
+        "has_localized_flag": bool(trace.extra.get("has_localized_flag", True)),
         "off_updates_after_convergence": int(np.count_nonzero(e > off_mm)),
         "travel_to_first_localized_m": (round(float(travel_mm[first_loc[0]]) / 1000, 2)
                                         if len(first_loc) else None),
@@ -194,6 +195,7 @@ def pooled(runs: list[dict[str, Any]], traces: list[Trace], max_travel_m: float)
         "heading_error_deg": {
             "median": _q(np.concatenate([r["_herr"] for r in runs]), 0.5),
             "p95": _q(np.concatenate([r["_herr"] for r in runs]), 0.95)},
+        "has_localized_flag": all(r["has_localized_flag"] for r in runs),
         "localized_fraction": _mean([r["localized_fraction"] for r in runs]),
         "localized_while_off": int(sum(r["localized_while_off"] for r in runs)),
         "right_place_within_m": max_travel_m,
@@ -283,10 +285,12 @@ def _line(name: str, f: dict) -> str:
     def v(x, fmt="{:.0f}"):
         return "–" if x is None else fmt.format(x)
 
+    flag = f.get("has_localized_flag", True)
+    loc = (f"localized {v(f['localized_fraction'], '{:.0%}')}, localized while off "
+           f"{f['localized_while_off']}" if flag else "no localized flag")
     s = (f"{name:6s} error median {v(e['median'])} / p95 {v(e['p95'])} / max {v(e['max'])} mm, "
          f"RMSE {v(e['rmse'])} mm; heading median {v(h['median'], '{:.1f}')} / p95 "
-         f"{v(h['p95'], '{:.1f}')}°; localized {v(f['localized_fraction'], '{:.0%}')}"
-         f", localized while off {f['localized_while_off']}; update median "
+         f"{v(h['p95'], '{:.1f}')}°; {loc}; update median "
          f"{v(t['median'], '{:.1f}')} / p95 {v(t['p95'], '{:.1f}')} ms")
     return s
 
@@ -330,7 +334,12 @@ def run(args: argparse.Namespace, config) -> int:
     alphas = NoiseAlphas().scaled(args.noise)
     results: dict[str, list] = {"mikes": [], "amcl": []}
     traces: dict[str, list] = {"mikes": [], "amcl": []}
-    peer_model = peer(bmap, log.max_range_m) if peer else None
+    peer_model = None
+    if peer is not None and args.start != "track":
+        print("  (--peer amcl skipped: the amcl package has no global initialisation; it runs "
+              "with --start track)")
+    elif peer is not None:
+        peer_model = peer(bmap, log.max_range_m, params.init_spread_mm, params.init_spread_deg)
     for k in range(args.runs):
         seed = args.seed + k
         odo = noisy_odometry(ref, alphas, np.random.default_rng([seed, 0]))

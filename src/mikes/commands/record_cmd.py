@@ -33,6 +33,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("file", metavar="FILE", help="a recording made by mikes record")
     r.add_argument("--firmware", choices=("current", "2017", "2016"),
                    help="base status-line variant (default: the recording's)")
+    r.add_argument("--localize", action="store_true",
+                   help="also run odometry and MCL over it as the daemon would: trajectory "
+                   "PNG, per-update JSON lines and a summary in --out")
+    r.add_argument("--config", metavar="FILE", default=argparse.SUPPRESS,
+                   help="config (map, robot, mcl, start pose) for --localize")
+    r.add_argument("--out", default="out/replay", metavar="DIR",
+                   help="directory for the --localize outputs (default out/replay)")
     r.set_defaults(func=run_replay)
 
 
@@ -60,12 +67,15 @@ def capture(
     stop: threading.Event | None = None,
     sim_options: dict[str, Any] | None = None,
     wait_for_data_s: float = 0.0,
+    truth_every_s: float | None = None,
 ) -> dict[str, Any]:
     """Record both links into ``output`` for ``seconds`` (or until ``stop`` is set).
 
     ``actions`` are ``(t_s, fn)`` run at ``t_s`` seconds after the links start (drive the
     robot, unplug an emulator); with ``wait_for_data_s`` the clock starts only once the links
-    deliver (the lidar's bring-up done), at most that long. Returns counts for a printout.
+    deliver (the lidar's bring-up done), at most that long. Returns counts for a printout;
+    with ``sim`` and ``truth_every_s`` also ``truth``: the simulated robot's true pose every
+    that many seconds, ``[t_s, x_mm, y_mm, heading_rad]`` on the recording's clock.
     """
     from mikes.io.base_link import BaseLink
     from mikes.io.lidar_link import LidarLink
@@ -102,10 +112,17 @@ def capture(
                 time.sleep(0.01)
             ctx = CaptureContext(base, lidar, session, time.monotonic())
             pending = sorted(actions, key=lambda a: a[0])
+            truth: list[list[float]] = []
+            next_truth = 0.0
             while not stop.is_set():
                 elapsed = time.monotonic() - ctx.t0_s
                 while pending and pending[0][0] <= elapsed:
                     pending.pop(0)[1](ctx)
+                if session is not None and truth_every_s and elapsed >= next_truth:
+                    session.robot.advance()
+                    p = session.robot.true_pose
+                    truth.append([time.monotonic() - rec.t0_s, p.x_mm, p.y_mm, p.heading_rad])
+                    next_truth = elapsed + truth_every_s
                 if seconds is not None and elapsed >= seconds:
                     break
                 stop.wait(0.005)
@@ -114,7 +131,7 @@ def capture(
             links = []
             return {"records": rec.records, "bytes": rec.bytes,
                     "base": base.counters if base else None,
-                    "lidar": lidar.counters if lidar else None}
+                    "lidar": lidar.counters if lidar else None, "truth": truth}
     finally:
         for link in links:
             link.close()
@@ -155,4 +172,35 @@ def run_replay(args: argparse.Namespace) -> int:
           f"{rec.header.get('created_utc', '?')} from {src}, {len(rec.records)} chunks")
     for line in summary.lines():
         print(line)
+    if args.localize:
+        _localize(args, rec, summary)
     return 0
+
+
+def _localize(args: argparse.Namespace, rec: Any, summary: Any) -> None:
+    """``mikes replay --localize``: odometry + MCL offline (:mod:`mikes.offline`)."""
+    import json
+
+    from mikes.cli import load_args_config
+    from mikes.errors import MikesError
+    from mikes.mapmodel import load_map, resolve_map_path
+    from mikes.offline import localize, summarise, write_outputs
+
+    if not summary.statuses or not summary.scans:
+        raise MikesError(f"{args.file}: --localize needs base status lines and lidar scans "
+                         f"(it has {len(summary.statuses)} and {len(summary.scans)})")
+    from mikes.config import find_config
+
+    config = load_args_config(args)
+    cfg_path = find_config(getattr(args, "config", None))
+    bmap = load_map(resolve_map_path(config.map.path, cfg_path), config.map, config.robot)
+    updates = localize(summary.statuses, summary.scans, bmap, config, summary.events,
+                       summary.commands)
+    result = {"recording": str(args.file), "map": bmap.source, **summarise(updates)}
+    paths = write_outputs(updates, result, bmap, Path(args.out), Path(args.file).stem)
+    f = result
+    print(f"localize: {f['scans']} scans, {f['updates']} filter updates, localized on "
+          f"{f['localized_fraction']:.0%}; final pose {f['final_pose']}; update median "
+          f"{f['update_ms']['median']} ms")
+    print(f"localize: wrote {paths['png']}, {paths['updates']}, {paths['summary']}")
+    print(json.dumps(result))
