@@ -126,3 +126,16 @@ def test_bad_logs_exit_2_with_one_line_and_write_nothing(tmp_path, text):
     res = mikes("bench", "realdata", str(bad), "--out", str(out))
     assert res.returncode == 2 and res.stderr.count("\n") == 1 and str(bad) in res.stderr
     assert not out.exists()
+
+
+def test_peer_amcl_without_the_package_is_one_line_and_exit_2(room, tmp_path):
+    log_path, _, _, _ = room
+    code = ("import sys; sys.modules['amcl'] = None; from mikes.cli import main; "
+            f"sys.exit(main(['--config', {str(ROOT / 'config' / 'mikes.yaml')!r}, 'bench', "
+            f"'realdata', {str(log_path)!r}, '--peer', 'amcl', '--out', "
+            f"{str(tmp_path / 'o')!r}]))")
+    res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 2
+    assert res.stderr.count("\n") == 1 and "needs the Python package 'amcl'" in res.stderr
+    assert not (tmp_path / "o").exists()
