@@ -79,7 +79,8 @@ def test_map_info_and_render_load_the_built_map(room, tmp_path):
     _, _, _, yaml_path = room
     res = mikes("map", "info", str(yaml_path), "--json")
     assert res.returncode == 0, res.stderr
-    assert json.loads(res.stdout)["format"] == "ros"
+    info = json.loads(res.stdout)
+    assert info["format"] == "ros" and info["origin_mm"][0] < -13000.0
     res = mikes("map", "render", str(yaml_path), "-o", str(tmp_path / "m.png"))
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "m.png").stat().st_size > 1000

@@ -13,7 +13,8 @@ ROOT = Path(__file__).resolve().parents[1]
 FIXTURE = ROOT / "tests" / "fixtures" / "maps" / "lab_small.svg"
 
 JSON_KEYS = {
-    "map", "format", "width_mm", "height_mm", "wall_segments", "door_segments", "polygons",
+    "map", "format", "width_mm", "height_mm", "origin_mm", "wall_segments", "door_segments",
+    "polygons",
     "corridor_area_m2", "door_count", "doors", "grid", "distance_field",
     "all_door_goals_reachable", "unreachable_doors",
 }

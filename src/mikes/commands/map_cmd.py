@@ -6,6 +6,8 @@ origin lower-left, y up):
 
 - ``map``: the file as given; ``format``: ``"svg"`` or ``"ros"``
 - ``width_mm``, ``height_mm``: size of the map area
+- ``origin_mm``: world-frame position of the map area's lower-left corner (a ROS map's
+  ``origin``; 0, 0 for the lab's SVG); points below are in the map frame, world = map + origin
 - ``wall_segments``: every wall segment, doorways included; ``door_segments``: doorways only
 - ``polygons``: list of ``{role, vertices, corners, area_m2, first_line_id, last_line_id}``;
   ``role`` is ``"outer"`` (corridor boundary) or ``"inner"`` (a block); ``vertices`` counts chain
@@ -83,6 +85,7 @@ def map_summary(bmap: Any, map_params: Any = None) -> dict[str, Any]:
         "format": bmap.kind,
         "width_mm": round(bmap.width_mm, 1),
         "height_mm": round(bmap.height_mm, 1),
+        "origin_mm": [round(v, 1) for v in bmap.origin_mm],
         "wall_segments": int(bmap.walls_mm.shape[0]),
         "door_segments": int(bmap.door_mask.sum()),
         "polygons": [
@@ -140,6 +143,8 @@ def run_info(args: argparse.Namespace) -> int:
         f"map        {s['map']} ({s['format']})",
         f"size       {s['width_mm'] / 1000:.2f} m × {s['height_mm'] / 1000:.2f} m "
         f"({s['width_mm']:g} × {s['height_mm']:g} mm)",
+        f"origin     lower-left corner at ({s['origin_mm'][0] / 1000:g}, "
+        f"{s['origin_mm'][1] / 1000:g}) m in the file's world frame",
         f"segments   {s['wall_segments']} walls, of them {s['door_segments']} doorways",
     ]
     for j, p in enumerate(s["polygons"]):
