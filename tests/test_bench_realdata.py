@@ -140,3 +140,20 @@ def test_peer_amcl_without_the_package_is_one_line_and_exit_2(room, tmp_path):
     assert res.returncode == 2
     assert res.stderr.count("\n") == 1 and "needs the Python package 'amcl'" in res.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_peer_amcl_gets_the_same_frames_as_mikes(room):
+    """Only with the optional 'bench' extra: nav2's AMCL tracks the synthetic room when given
+    our map, scans and odometry, so the conversions to ROS conventions are right."""
+    pytest.importorskip("amcl")
+    from mikes.bench.amcl_peer import AmclPeer
+
+    _, log, _, yaml_path = room
+    bmap = load_map(yaml_path, MapParams(), RobotParams())
+    w = log.poses
+    x, y = bmap.to_map_xy(w[:, 0], w[:, 1])
+    ref = np.column_stack([x, y, w[:, 2]])
+    trace = AmclPeer(bmap, log.max_range_m).run([s.scan for s in log.scans], ref, ref,
+                                                "track", 1)
+    err = np.hypot(*(trace.est[:, :2] - ref[:, :2]).T)
+    assert np.median(err) < 200.0 and trace.updated.sum() >= 30

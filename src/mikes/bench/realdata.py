@@ -329,7 +329,8 @@ def run(args: argparse.Namespace, config) -> int:
           f"({bmap.width_mm / 1000:.1f} × {bmap.height_mm / 1000:.1f} m, origin "
           f"{bmap.origin_mm[0] / 1000:.2f}, {bmap.origin_mm[1] / 1000:.2f} m); start "
           f"{args.start}, noise ×{args.noise:g}, {params.beams} beams; "
-          f"OPENBLAS_NUM_THREADS={threads}")
+          f"OPENBLAS_NUM_THREADS={threads}, load average {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} CPUs")
     field_ = refined_distance_field(bmap)
     alphas = NoiseAlphas().scaled(args.noise)
     results: dict[str, list] = {"mikes": [], "amcl": []}
