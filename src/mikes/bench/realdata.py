@@ -376,7 +376,7 @@ def run(args: argparse.Namespace, config) -> int:
     if "amcl" in summary:
         m, a = summary["mikes"], summary["amcl"]
         if m["error_mm"]["rmse"] is not None and a["error_mm"]["rmse"]:
-            print(f"  RMSE mikes / amcl = {m['error_mm']['rmse'] / a['error_mm']['rmse']:.2f}; "
+            print(f"  RMSE mikes / amcl = {m['error_mm']['rmse'] / a['error_mm']['rmse']:.3g}; "
                   f"update time (median) mikes / amcl = "
                   f"{m['update_ms']['median'] / a['update_ms']['median']:.2f}")
     if args.json:
