@@ -135,8 +135,8 @@ class AmclPeer:
                 cur = OdometryDelta.between(last_odo, now).apply(last_est)
             times[i] = time.perf_counter() - t0
             est[i] = (cur.x_mm, cur.y_mm, math.remainder(cur.heading_rad, 2 * math.pi))
-        return Trace("amcl", est, np.zeros(n, dtype=bool), upd, times,
-                     np.full(n, p["max_particles"]), extra={"has_localized_flag": False})
+        return Trace("amcl", est, np.zeros(n, dtype=bool), upd, times, np.zeros(n, np.int64),
+                     extra={"has_localized_flag": False, "particle_count_known": False})
 
 
 def _to_ros(pose) -> tuple[float, float, float]:

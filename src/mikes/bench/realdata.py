@@ -172,7 +172,9 @@ def figures(trace: Trace, ref: np.ndarray, travel_mm: np.ndarray, start: str, se
                                         if len(first_loc) else None),
         "travel_to_right_place_m": (round(float(travel_mm[first_right[0]]) / 1000, 2)
                                     if len(first_right) else None),
-        "particles_median": int(np.median(trace.particles[idx])) if len(idx) else 0,
+        "particles_median": (int(np.median(trace.particles[idx]))
+                             if len(idx) and trace.extra.get("particle_count_known", True)
+                             else None),
     }
     out["update_ms"] = {k: (round(float(np.quantile(t_ms, q)), 2) if len(t_ms) else None)
                         for k, q in (("median", 0.5), ("p95", 0.95))}
