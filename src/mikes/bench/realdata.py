@@ -265,12 +265,20 @@ def draw_run(bmap, ref: np.ndarray, traces: list[Trace], runs: list[dict], off_m
     view.draw_map(bmap, labels=False, goals=False)
     view.draw_path(ref[:, :2], (0.0, 0.65, 0.2), width=2.0, label="reference (corrected poses)")
     colours = [(0.0, 0.45, 0.85), (0.9, 0.5, 0.0)]
-    for trace, fig, colour in zip(traces, runs, colours, strict=False):
-        sel = trace.updated
-        view.draw_path(trace.est[sel, :2], colour, width=1.2, label=f"{trace.name} estimate")
-        bad = sel & (fig["_err"] > off_mm)
+    off_colours = [(0.85, 0.0, 0.0), (0.6, 0.0, 0.6)]
+    for trace, fig, colour, off_colour in zip(traces, runs, colours, off_colours, strict=False):
+        sel = np.flatnonzero(trace.updated)
+        est, rxy = trace.est[sel, :2], ref[sel, :2]
+        # a jump (the estimate moved a metre more than the robot did) breaks the line
+        jump = (np.hypot(*np.diff(est, axis=0).T)
+                > np.hypot(*np.diff(rxy, axis=0).T) + 1000.0)
+        cuts = np.flatnonzero(jump) + 1
+        for k, part in enumerate(np.split(est, cuts)):
+            view.draw_path(part, colour, width=1.2,
+                           label=f"{trace.name} estimate (broken at jumps)" if k == 0 else None)
+        bad = trace.updated & (fig["_err"] > off_mm)
         if bad.any():
-            view.draw_points(trace.est[bad, :2], colour=(0.85, 0.0, 0.0), size_px=4,
+            view.draw_points(trace.est[bad, :2], colour=off_colour, size_px=4,
                              label=f"{trace.name} > {off_mm / 1000:g} m off")
     view.draw_title(title, "map frame of the map file, y up")
     view.finish()
