@@ -99,8 +99,8 @@ class AmclPeer:
         return self.amcl.create_laser_scan_from_list(pairs, self.max_range_m)
 
     def run(self, scans, ref: np.ndarray, odo: np.ndarray, start: str, seed: int):
-        """One run on the bench's inputs; returns a :class:`~mikes.bench.realdata.Trace`."""
-        from mikes.bench.realdata import Trace
+        """One run on the bench's inputs; returns a :class:`~mikes.bench.trace.Trace`."""
+        from mikes.bench.trace import Trace
         from mikes.geometry import Pose
         from mikes.odometry import OdometryDelta
 

@@ -36,12 +36,13 @@ import argparse
 import json
 import os
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mikes.bench.trace import Trace
 from mikes.errors import MikesError
 
 
@@ -78,19 +79,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 # --------------------------------------------------------------------------------------------
 # One run
-
-
-@dataclass
-class Trace:
-    """What one localizer did on one run: per scan, map frame."""
-
-    name: str
-    est: np.ndarray  # (N, 3) estimate after each scan [x_mm, y_mm, heading_rad]
-    localized: np.ndarray  # (N,) bool
-    updated: np.ndarray  # (N,) bool: the scan was used (not skipped)
-    time_s: np.ndarray  # (N,) seconds per scan (predict + update + estimate)
-    particles: np.ndarray  # (N,) particle count after the scan
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 def run_mcl(bmap, mcl_params, robot, scans, ref, odo, start: str, seed: int,

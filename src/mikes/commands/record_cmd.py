@@ -181,7 +181,7 @@ def _localize(args: argparse.Namespace, rec: Any, summary: Any) -> None:
     """``mikes replay --localize``: odometry + MCL offline (:mod:`mikes.offline`)."""
     import json
 
-    from mikes.cli import load_args_config
+    from mikes.config import find_config, load_config
     from mikes.errors import MikesError
     from mikes.mapmodel import load_map, resolve_map_path
     from mikes.offline import localize, summarise, write_outputs
@@ -189,10 +189,8 @@ def _localize(args: argparse.Namespace, rec: Any, summary: Any) -> None:
     if not summary.statuses or not summary.scans:
         raise MikesError(f"{args.file}: --localize needs base status lines and lidar scans "
                          f"(it has {len(summary.statuses)} and {len(summary.scans)})")
-    from mikes.config import find_config
-
-    config = load_args_config(args)
     cfg_path = find_config(getattr(args, "config", None))
+    config = load_config(cfg_path)
     bmap = load_map(resolve_map_path(config.map.path, cfg_path), config.map, config.robot)
     updates = localize(summary.statuses, summary.scans, bmap, config, summary.events,
                        summary.commands)
