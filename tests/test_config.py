@@ -80,3 +80,47 @@ def test_missing_config_file_is_named(tmp_path):
 
     with pytest.raises(ConfigError, match="nope.yaml: config file not found"):
         find_config(tmp_path / "nope.yaml")
+
+
+def test_check_lists_every_problem_and_the_map(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("autostrat: true\nmap:\n  grid_cell_mm: wide\n  path: nowhere/x.svg\n"
+                    "web:\n  port: 70000\n", encoding="utf-8")
+    proc = subprocess.run([sys.executable, "-m", "mikes", "config", "check", str(path)],
+                          capture_output=True, text=True, timeout=60, check=False, cwd=tmp_path)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 4 and all(line.startswith(f"mikes: {path}: ") for line in lines)
+    assert "autostrat: unknown key" in lines[0]
+    assert "map.grid_cell_mm: expected a number" in lines[1]
+    assert "web.port: 70000 is above" in lines[2]
+    assert "map.path:" in lines[3] and "no such map file" in lines[3]
+
+
+def test_check_loads_the_map(tmp_path):
+    missing = tmp_path / "missing.yaml"
+    missing.write_text(f"map:\n  path: {tmp_path / 'none.svg'}\n", encoding="utf-8")
+    broken = tmp_path / "broken.svg"
+    broken.write_text("<svg><line x1=", encoding="utf-8")
+    bad_map = tmp_path / "badmap.yaml"
+    bad_map.write_text(f"map:\n  path: {broken}\n", encoding="utf-8")
+    for cfg, needle in ((missing, "no such map file"), (bad_map, "broken.svg")):
+        proc = subprocess.run([sys.executable, "-m", "mikes", "config", "check", str(cfg)],
+                              capture_output=True, text=True, timeout=60, check=False)
+        assert proc.returncode == 2
+        assert len(proc.stderr.strip().splitlines()) == 1 and needle in proc.stderr
+    good = tmp_path / "good.yaml"
+    good.write_text(f"map:\n  path: {ROOT / 'maps/pavilion_i.svg'}\n", encoding="utf-8")
+    proc = subprocess.run([sys.executable, "-m", "mikes", "config", "check", str(good)],
+                          capture_output=True, text=True, timeout=60, check=True)
+    assert proc.stdout.startswith(f"{good}: ok") and "51 doors" in proc.stdout
+
+
+def test_several_problems_one_line_naming_the_first(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("autostrat: true\nsim: 1\n", encoding="utf-8")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert len(info.value.problems) == 2
+    assert "autostrat" in str(info.value) and "1 more problem" in str(info.value)
+    assert "\n" not in str(info.value)

@@ -8,6 +8,7 @@ that names the file, the key and the problem.
 
 from __future__ import annotations
 
+import contextvars
 import dataclasses
 import os
 import types
@@ -30,7 +31,23 @@ SEARCH_PATHS: tuple[Path, ...] = (
 
 
 class ConfigError(MikesError):
-    """A config file that cannot be used; the message is one line naming file and key."""
+    """A config file that cannot be used; the message is one line naming file and key.
+
+    ``problems`` holds every problem found (the message names the first and counts the rest).
+    """
+
+    def __init__(self, message: str, problems: list[str] | None = None) -> None:
+        self.problems = problems or [message]
+        more = len(self.problems) - 1
+        if more:
+            message += (f" (and {more} more problem{'s' if more > 1 else ''}: "
+                        "mikes config check lists them)")
+        super().__init__(message)
+
+
+#: While a config is checked, where the problems go (None: raise the first at once).
+_PROBLEMS: contextvars.ContextVar[list[str] | None] = contextvars.ContextVar(
+    "config_problems", default=None)
 
 
 def find_config(explicit: str | os.PathLike[str] | None = None) -> Path | None:
@@ -64,8 +81,52 @@ def load_config(path: str | os.PathLike[str] | None = None) -> Config:
 
 
 def config_from_dict(data: Any, source: str = "<config>") -> Config:
-    """Build a :class:`Config` from plain data (as parsed YAML), validating every key."""
-    return _build(Config, data, source, "")
+    """Build a :class:`Config` from plain data (as parsed YAML), validating every key.
+
+    Every key is checked; a ConfigError names the first problem and carries all of them.
+    """
+    config, problems = _checked(data, source)
+    if problems:
+        raise ConfigError(problems[0], problems)
+    return config
+
+
+def check_config(path: str | os.PathLike[str]) -> tuple[Config, list[str]]:
+    """Every problem of the config file ``path``, and the config with defaults standing in for
+    the bad keys (to check the rest, e.g. the map, as far as it goes)."""
+    path = Path(path)
+    try:
+        return load_config(path), []
+    except ConfigError as exc:
+        problems = exc.problems
+    try:
+        data = parse_yaml(path.read_text(encoding="utf-8"), path, ConfigError)
+    except (ConfigError, OSError, UnicodeDecodeError):
+        return Config(), problems
+    config, _ = _checked(data if data is not None else {}, str(path))
+    return config, problems
+
+
+def _checked(data: Any, source: str) -> tuple[Config, list[str]]:
+    problems: list[str] = []
+    token = _PROBLEMS.set(problems)
+    try:
+        try:
+            config = _build(Config, data, source, "")
+        except ConfigError as exc:  # the top level is not a mapping
+            problems.extend(exc.problems)
+            config = Config()
+    finally:
+        _PROBLEMS.reset(token)
+    return config, problems
+
+
+def _problem(exc: ConfigError) -> None:
+    """Note a problem and go on (while checking a whole file), or raise it."""
+    problems = _PROBLEMS.get()
+    if problems is None:
+        raise exc
+    problems.extend(exc.problems)
 
 
 def _type_name(tp: Any) -> str:
@@ -95,15 +156,19 @@ def _build(cls: type, data: Any, source: str, prefix: str) -> Any:
         if key not in fields:
             close = [name for name in fields if _similar(str(key), name)]
             hint = f" (did you mean '{close[0]}'?)" if close else ""
-            raise ConfigError(f"{source}: {prefix}{key}: unknown key{hint}")
+            _problem(ConfigError(f"{source}: {prefix}{key}: unknown key{hint}"))
     values = {}
     for name, f in fields.items():
         if name in data:
-            values[name] = _convert(hints[name], data[name], f, source, f"{prefix}{name}")
+            try:
+                values[name] = _convert(hints[name], data[name], f, source, f"{prefix}{name}")
+            except ConfigError as exc:
+                _problem(exc)  # checking on: the default stands in, the next key is checked
     try:
         return cls(**values)
     except ValueError as exc:  # a section's own cross-field check (__post_init__)
-        raise ConfigError(f"{source}: {where}: {exc}") from None
+        _problem(ConfigError(f"{source}: {where}: {exc}"))
+        return cls()
 
 
 def _similar(a: str, b: str) -> bool:

@@ -1,9 +1,64 @@
-"""Subcommands of ``mikes``: one module each, with ``register(subparsers)``."""
+"""Subcommands of ``mikes``: one module each, with ``register(subparsers)``.
+
+The modules import only the standard library at the top (``mikes --help`` must not pay for
+numpy and scipy); what a command needs it imports when it runs.
+"""
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import re
+from collections.abc import Callable
+
+CONFIG_HELP = ("config file (default: the first of ./config/mikes.yaml, "
+               "~/.config/mikes/mikes.yaml, /etc/mikes/mikes.yaml; else the built-in defaults)")
+
+
+class LazyParser(argparse.ArgumentParser):
+    """An argument parser whose arguments may be added on first use (``populate``).
+
+    Every parser of the command line is one: each takes ``--config`` (so it may come before or
+    after the command; a value after the command wins), and a registry entry's arguments come
+    from its module, imported only when that entry is parsed or its help is shown.
+    """
+
+    def __init__(self, *args, populate: Callable[[argparse.ArgumentParser], None] | None = None,
+                 top_level: bool = False, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._populate = populate
+        self.add_argument("--config", metavar="PATH", help=CONFIG_HELP,
+                          **({} if top_level else {"default": argparse.SUPPRESS}))
+
+    def _ensure(self) -> None:
+        populate, self._populate = self._populate, None
+        if populate is not None:
+            populate(self)
+
+    def parse_known_args(self, args=None, namespace=None):
+        self._ensure()
+        return super().parse_known_args(args, namespace)
+
+    def format_help(self) -> str:
+        self._ensure()
+        return super().format_help()
+
+    def format_usage(self) -> str:
+        self._ensure()
+        return super().format_usage()
+
+
+_ROLE = re.compile(r":[a-z]+:`(~?)([^`]+)`")
+_LITERAL = re.compile(r"``([^`]+)``")
+
+
+def plain(text: str) -> str:
+    """Help text without reStructuredText markup: ``:mod:`a.b``` → ``a.b``, ````x```` → ``x``
+    (a ``~`` role keeps only the last name), ``::`` at a line end → ``:``."""
+    text = _ROLE.sub(lambda m: m.group(2).rsplit(".", 1)[-1] if m.group(1) else m.group(2),
+                     text)
+    text = _LITERAL.sub(r"\1", text)
+    return re.sub(r"::$", ":", text, flags=re.MULTILINE)
 
 
 def register_registry(
@@ -16,13 +71,19 @@ def register_registry(
 ) -> None:
     """Add ``mikes COMMAND NAME`` with one sub-parser per registry entry.
 
-    Each entry names a module with ``add_arguments(parser)`` and ``run(args, config)``; a module
-    not yet written makes its entry fail with a clear message rather than hide the others.
+    Each entry names a module with ``add_arguments(parser)`` and ``run(args, config)``; the
+    module is imported when its entry is used. A module not yet written makes its entry fail
+    with a clear message rather than hide the others.
     """
-    p = sub.add_parser(command, help=help_text)
+    p = sub.add_parser(command, help=help_text, description=help_text)
     s = p.add_subparsers(dest="entry", required=True, metavar="NAME")
     for name, (module_name, description) in registry.items():
-        e = s.add_parser(name, help=description, description=description)
+        s.add_parser(name, help=description, description=description,
+                     populate=_populate(name, module_name, kind, out_default))
+
+
+def _populate(name: str, module_name: str, kind: str, out_default: str | None):
+    def populate(e: argparse.ArgumentParser) -> None:
         if out_default is not None:
             e.add_argument("--out", default=out_default, help="directory for the PNGs")
         try:
@@ -31,16 +92,23 @@ def register_registry(
             if exc.name != module_name:
                 raise
             e.set_defaults(func=_missing(f"{kind} {name} is not built yet ({module_name})"))
-            continue
+            return
         module.add_arguments(e)
         e.set_defaults(func=_runner(module))
+
+    return populate
 
 
 def _runner(module):
     def run(args: argparse.Namespace) -> int:
         from mikes.cli import load_args_config
 
-        return int(module.run(args, load_args_config(args)) or 0)
+        config = load_args_config(args)
+        if getattr(args, "out", None) is not None:
+            from mikes.paths import output_dir
+
+            output_dir(args.out, "--out")
+        return int(module.run(args, config) or 0)
 
     return run
 

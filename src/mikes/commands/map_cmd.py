@@ -32,10 +32,13 @@ import json
 from collections import Counter
 from typing import Any
 
+from mikes.commands import plain
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("map", help="inspect or draw a building map (SVG or ROS YAML)",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=plain(__doc__),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     s = p.add_subparsers(dest="map_command", required=True, metavar="ACTION")
     i = s.add_parser("info", help="size, walls, polygons, doors with goal points, grid, "
                      "reachability")
@@ -169,8 +172,10 @@ def run_info(args: argparse.Namespace) -> int:
 
 
 def run_render(args: argparse.Namespace) -> int:
+    from mikes.paths import output_file
     from mikes.render import render_map
 
+    output_file(args.output, "-o")
     config, bmap = _load(args)
     scale = args.scale if args.scale is not None else config.render.scale_px_per_m
     if not 1 <= scale <= 500:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 
+from mikes.commands import plain
+
 #: The tick steps that reproduce the thesis's printout (ch. 7.1.1): forward 30 ticks twice, a
 #: right turn in place, forward, turn, forward, turn, forward.
 THESIS_TICKS = "30,30 30,30 74,-74 30,30 75,-75 30,30 74,-74 30,30"
@@ -16,7 +18,8 @@ THESIS_TICKS = "30,30 30,30 74,-74 30,30 75,-75 30,30 74,-74 30,30"
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("odometry", help="integrate tick steps and print the pose after each",
-                       description=__doc__.splitlines()[0])
+                       description=plain(__doc__),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--ticks", default=THESIS_TICKS,
                    help=f'tick increments "L,R L,R ..." (default: the thesis\'s "{THESIS_TICKS}")')
     p.set_defaults(func=run)

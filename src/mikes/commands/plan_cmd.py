@@ -1,6 +1,6 @@
-"""``mikes plan MAP --from X,Y|DOOR --to DOOR [--via DOOR …] [--json] [-o out.png]``.
+"""mikes plan MAP --from X,Y|DOOR --to DOOR [--via DOOR …] [--json] [-o out.png].
 
-Plans with :mod:`mikes.planner` on the map's grid: from a point (mm, map frame) or a door, via the
+Plans with mikes.planner on the map's grid: from a point (mm, map frame) or a door, via the
 given doors in order, to the last door (or point). Prints each leg (cost, lengths, waypoints in
 mm), or one JSON object with ``--json``; ``-o`` draws the route on the map (PNG).
 """
@@ -10,10 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-
-from mikes.cli import load_args_config
-from mikes.mapmodel import load_map
-from mikes.planner import plan_to, planner_for_map, resolve_goal
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -33,7 +29,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from mikes.cli import load_args_config
+    from mikes.mapmodel import load_map
+    from mikes.paths import output_file
+    from mikes.planner import plan_to, resolve_goal
+
     config = load_args_config(args)
+    if args.output:
+        output_file(args.output, "-o")
     bmap = load_map(args.map, config.map, config.robot)
     stops = [*args.via, args.to]
     route = plan_to(bmap, args.start, stops, config.planner)
@@ -77,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
 def draw_route(bmap, route, start_xy, names, output, config, scale: float | None = None,
                title: str | None = None) -> None:
     """The route on the map (grid shown): A* cells, driving path, start and stops (PNG)."""
+    from mikes.planner import planner_for_map
     from mikes.render import COLOURS, MapView
 
     planner = planner_for_map(bmap, config.planner)

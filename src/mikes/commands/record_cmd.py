@@ -17,11 +17,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mikes.commands import plain
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``mikes record`` and ``mikes replay``."""
     p = sub.add_parser("record", help="record the raw bytes of both serial links to a file",
-                       description=__doc__.split("\n\n")[1])
+                       description=plain(__doc__.split("\n\n")[1]))
     p.add_argument("-o", "--output", required=True, metavar="FILE", help="recording to write")
     p.add_argument("--seconds", type=float, default=None, metavar="N",
                    help="stop after N seconds (default: at Ctrl-C)")
@@ -128,8 +130,10 @@ def run_record(args: argparse.Namespace) -> int:
 
     from mikes.cli import load_args_config
     from mikes.commands.sim_cmd import stop_on_signals
+    from mikes.paths import output_file
 
     config = load_args_config(args)
+    output_file(args.output, "-o")
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     sim = bool(args.record_sim or getattr(args, "sim", False) or config.sim)
     if sim:

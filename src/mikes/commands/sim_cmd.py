@@ -19,6 +19,7 @@ import sys
 import threading
 from collections.abc import Iterator
 
+from mikes.commands import plain
 from mikes.errors import MikesError
 
 
@@ -50,7 +51,8 @@ def _pose(text: str):
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``mikes sim``."""
     p = sub.add_parser("sim", help="serve the base-board and lidar emulators on ptys",
-                       description=__doc__.split("\n\n")[0])
+                       description=plain(__doc__),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("device", choices=("base", "lidar", "both"), help="which emulator(s)")
     p.add_argument("--link", metavar="PATH",
                    help="stable symlink to the device (re-pointed after a re-plug); for 'both' "

@@ -600,17 +600,25 @@ class MapView:
 def save_surface_png(surface: cairo.ImageSurface, path: str | os.PathLike[str]) -> Path:
     """Write any Cairo image surface as a PNG, replacing ``path`` atomically (a temp file in
     the same directory, then ``os.replace``: a reader never sees half a picture)."""
+    from mikes.errors import MikesError
+
     dest = Path(path)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    except OSError as exc:
+        raise MikesError(f"{dest}: cannot write the picture: {exc.strerror or exc}") from None
     try:
         with os.fdopen(fd, "wb") as f:
             surface.flush()
             surface.write_to_png(f)
         os.replace(tmp, dest)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError):
+            raise MikesError(f"{dest}: cannot write the picture: {exc.strerror or exc}") \
+                from None
         raise
     return dest
 
