@@ -21,12 +21,12 @@ log_dir: logs
 
 # where the robot believes it starts before localization
 start_pose:
-  # x in the map frame (default: the north corridor, between I1 and I2) [mm]
-  x_mm: 23500.0
+  # x in the map frame (default: the north corridor, between I34 and I33ab, facing west) [mm]
+  x_mm: 21500.0
   # y in the map frame [mm]
-  y_mm: 41780.0
+  y_mm: 36630.0
   # heading, clockwise from map up [deg]
-  heading_deg: 90.0
+  heading_deg: 270.0
 
 # the robot's body
 robot:

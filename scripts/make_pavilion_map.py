@@ -1,8 +1,10 @@
 #!/usr/bin/env python3
-"""Write maps/pavilion_i.svg: our own model of pavilion I in the lab's SVG line format.
+"""Write maps/pavilion_i_model.svg: our own model of pavilion I in the lab's SVG line format.
 
-Usage: ``python scripts/make_pavilion_map.py [-o maps/pavilion_i.svg]`` (deterministic: running
-it again gives the same file byte for byte).
+Usage: ``python scripts/make_pavilion_map.py [-o maps/pavilion_i_model.svg]`` (deterministic:
+running it again gives the same file byte for byte). The robot's map is the lab's own
+(``maps/pavilion_i.svg``); this tidy model (door niches, wide corridors, look-alike stretches
+made on purpose) is kept for the tests and experiments that need its regularity.
 
 The format is the lab's (thesis 5.1.1): one ``<line>`` per wall segment in centimetres, SVG y
 growing downward, ``style="stroke:rgb(0,0,0);stroke-width:2"`` and a running ``lineId``;
@@ -210,7 +212,7 @@ def build() -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     root = Path(__file__).resolve().parents[1]
-    parser.add_argument("-o", "--output", default=str(root / "maps" / "pavilion_i.svg"))
+    parser.add_argument("-o", "--output", default=str(root / "maps" / "pavilion_i_model.svg"))
     args = parser.parse_args()
     Path(args.output).parent.mkdir(parents=True, exist_ok=True)
     Path(args.output).write_text(build(), encoding="utf-8")

@@ -24,7 +24,10 @@ from mikes.params import MapParams, RobotParams
 
 ROOT = Path(__file__).resolve().parents[1]
 FIXTURE = ROOT / "tests" / "fixtures" / "maps" / "lab_small.svg"
-PAVILION = ROOT / "maps" / "pavilion_i.svg"
+PAVILION = ROOT / "maps" / "pavilion_i.svg"  # the lab's own map: the robot's default
+# Our tidy model of the building (scripts/make_pavilion_map.py): its door niches, wide corridors
+# and look-alike stretches made on purpose are what the generator tests check.
+MODEL = ROOT / "maps" / "pavilion_i_model.svg"
 MP = MapParams()
 RP = RobotParams()
 
@@ -37,6 +40,11 @@ def small():
 @pytest.fixture(scope="module")
 def pavilion():
     return load_map(PAVILION, MP, RP)
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_map(MODEL, MP, RP)
 
 
 # -------------------------------------------------------------------------- the lab's format
@@ -125,36 +133,63 @@ def test_namespaces_and_prefixed_attributes(tmp_path):
 
 
 def test_pavilion_acceptance(pavilion):
+    # The lab's map: 54 doorways under 51 names (wc, I14 and I32 twice, the second of each
+    # addressable as NAME#2; the shared README's "52 distinct names" miscounts), 3 polygons, a
+    # 184 × 173 grid.
     assert pavilion.grid.shape == (173, 184)  # rows × cols: 184×173 cells
     assert (pavilion.grid.cols, pavilion.grid.rows) == (184, 173)
     assert len(pavilion.polygons) == 3
-    assert len(pavilion.doors) >= 50
+    assert len(pavilion.doors) == 54
     labels = [d.label for d in pavilion.doors]
-    for name in [f"I{i}" for i in range(1, 46)] + ["H3", "H6", "vytah", "kopirka"]:
+    assert len(set(labels)) == 51
+    for name in ("I1", "I13", "I24A", "I24B", "I33ab", "I33b", "I45", "H3", "H6", "vytah",
+                 "kopirka", "m"):
         assert name in labels
-    assert labels.count("wc") == 2 and "wc#2" in pavilion.door_names
+    for name in ("wc", "I14", "I32"):
+        assert labels.count(name) == 2 and f"{name}#2" in pavilion.door_names
+    assert len(set(pavilion.door_names)) == 54
     ok, comp = goals_connected(pavilion)
     assert ok and len(set(comp.values())) == 1
 
 
-def test_pavilion_corridors_are_wide(pavilion):
+def test_pavilion_corridors_are_narrow(pavilion):
+    # The lab's corridors are 1.4-1.8 m wide and the middle corridor is entered through necks
+    # 1.14 m and 1.19 m wide: eroding by 0.6 m cuts it off, by 0.55 m the corridor stays one
+    # piece; the 25 cm grid still keeps a lane through every neck (all goals reachable above).
+    assert pavilion.corridor.buffer(-600).geom_type == "MultiPolygon"
+    assert pavilion.corridor.buffer(-550).geom_type == "Polygon"
+
+
+def test_model_acceptance(model):
+    assert (model.grid.cols, model.grid.rows) == (184, 173)
+    assert len(model.polygons) == 3
+    assert len(model.doors) >= 50
+    labels = [d.label for d in model.doors]
+    for name in [f"I{i}" for i in range(1, 46)] + ["H3", "H6", "vytah", "kopirka"]:
+        assert name in labels
+    assert labels.count("wc") == 2 and "wc#2" in model.door_names
+    ok, comp = goals_connected(model)
+    assert ok and len(set(comp.values())) == 1
+
+
+def test_model_corridors_are_wide(model):
     # Eroding the corridor by 1.245 m leaves it in one piece with both blocks still as holes:
     # no corridor is narrower than 2.49 m (door niches and jogs only widen it).
-    core = pavilion.corridor.buffer(-1245)
+    core = model.corridor.buffer(-1245)
     assert core.geom_type == "Polygon"
     assert len(core.interiors) == 2
     # The 25 cm grid with one cell of inflation keeps a lane in every corridor.
-    assert pavilion.grid.free_cells * 0.0625 > 0.6 * pavilion.corridor_area_m2
+    assert model.grid.free_cells * 0.0625 > 0.6 * model.corridor_area_m2
 
 
 NICHE_DEPTH_MM = 250.0
 NICHE_SIDE_MM = 150.0
 
 
-def test_pavilion_doorways_sit_in_niches(pavilion):
+def test_model_doorways_sit_in_niches(model):
     # Half-way into each niche the corridor reaches past the doorway's ends by the niche's side
     # width and no farther; beyond the niche's mouth the corridor runs along the wall.
-    for d in pavilion.doors:
+    for d in model.doors:
         t = np.array([-d.normal[1], d.normal[0]])
         half = d.width_mm / 2
         inside, beyond, past = [], [], []
@@ -167,39 +202,39 @@ def test_pavilion_doorways_sit_in_niches(pavilion):
                         + side * t * (half + NICHE_SIDE_MM + 200))
         for pts, want in ((inside, True), (beyond, False), (past, True)):
             pts = np.array(pts)
-            assert (pavilion.contains(pts[:, 0], pts[:, 1]) == want).all(), (d.name, want)
+            assert (model.contains(pts[:, 0], pts[:, 1]) == want).all(), (d.name, want)
 
 
-def test_pavilion_goals_in_front_of_the_niches(pavilion):
+def test_model_goals_in_front_of_the_niches(model):
     # The goal is out of the niche, in the corridor on the door's side, and the straight line
     # from it to the doorway's middle meets no wall before the doorway.
-    for d in pavilion.doors:
+    for d in model.doors:
         off = d.goal_mm - d.mid_mm
         assert off @ d.normal > NICHE_DEPTH_MM, d.name
         dist = float(np.hypot(*off))
         heading = math.atan2(-off[0], -off[1])  # clockwise from +y, towards the doorway
-        r = raycast.cast(pavilion.walls_mm, d.goal_mm[0], d.goal_mm[1], heading, 10000.0)
+        r = raycast.cast(model.walls_mm, d.goal_mm[0], d.goal_mm[1], heading, 10000.0)
         assert r == pytest.approx(dist, abs=1.0), d.name
         assert off @ d.normal < NICHE_DEPTH_MM + 1250, d.name  # on the door's half of it
 
 
-def test_pavilion_east_corridor_looks_alike(pavilion):
+def test_model_east_corridor_looks_alike(model):
     # The east façade's doors are 5 m apart with nothing else on the stretch: the view from its
     # corridor repeats every 5 m (look-alike places for the localizer, on purpose) ...
-    i7, i8 = pavilion.door("I7"), pavilion.door("I8")
+    i7, i8 = model.door("I7"), model.door("I8")
     assert i7.mid_mm[1] - i8.mid_mm[1] == pytest.approx(5000)
     x = i7.goal_mm[0]
     ys = np.arange(i8.mid_mm[1] - 2500, i8.mid_mm[1] + 2500, 100.0)
     ang = np.linspace(-math.pi, math.pi, 90, endpoint=False)
-    a = raycast.cast(pavilion.walls_mm, x, ys[:, None], ang[None, :], 2000.0)
-    b = raycast.cast(pavilion.walls_mm, x, ys[:, None] + 5000.0, ang[None, :], 2000.0)
+    a = raycast.cast(model.walls_mm, x, ys[:, None], ang[None, :], 2000.0)
+    b = raycast.cast(model.walls_mm, x, ys[:, None] + 5000.0, ang[None, :], 2000.0)
     assert np.allclose(a, b)
     # ... while the north façade's jogs make its stretches differ.
-    i2, i3 = pavilion.door("I2"), pavilion.door("I3")
+    i2, i3 = model.door("I2"), model.door("I3")
     y = i2.goal_mm[1]
     xs = np.arange(i2.mid_mm[0], i3.mid_mm[0], 100.0)
-    a = raycast.cast(pavilion.walls_mm, xs[:, None], y, ang[None, :], 2000.0)
-    b = raycast.cast(pavilion.walls_mm, xs[:, None] - 5000.0, y, ang[None, :], 2000.0)
+    a = raycast.cast(model.walls_mm, xs[:, None], y, ang[None, :], 2000.0)
+    b = raycast.cast(model.walls_mm, xs[:, None] - 5000.0, y, ang[None, :], 2000.0)
     assert not np.allclose(a, b)
 
 
@@ -208,7 +243,7 @@ def test_generator_reproduces_the_bundled_map():
                                                   "make_pavilion_map.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    assert module.build() == PAVILION.read_text(encoding="utf-8")
+    assert module.build() == MODEL.read_text(encoding="utf-8")
 
 
 # -------------------------------------------------------------------------- queries

@@ -734,10 +734,10 @@ class WebParams:
 class StartPose:
     """A pose in the map frame, as a person reads it."""
 
-    x_mm: float = param(23500.0, "x in the map frame (default: the north corridor, between "
-                        "I1 and I2)", "mm")
-    y_mm: float = param(41780.0, "y in the map frame", "mm")
-    heading_deg: float = param(90.0, "heading, clockwise from map up", "deg", min=-360, max=360)
+    x_mm: float = param(21500.0, "x in the map frame (default: the north corridor, between "
+                        "I34 and I33ab, facing west)", "mm")
+    y_mm: float = param(36630.0, "y in the map frame", "mm")
+    heading_deg: float = param(270.0, "heading, clockwise from map up", "deg", min=-360, max=360)
 
 
 @dataclass(frozen=True)
