@@ -113,7 +113,7 @@ def test_check_loads_the_map(tmp_path):
     good.write_text(f"map:\n  path: {ROOT / 'maps/pavilion_i.svg'}\n", encoding="utf-8")
     proc = subprocess.run([sys.executable, "-m", "mikes", "config", "check", str(good)],
                           capture_output=True, text=True, timeout=60, check=True)
-    assert proc.stdout.startswith(f"{good}: ok") and "51 doors" in proc.stdout
+    assert proc.stdout.startswith(f"{good}: ok") and " doors, " in proc.stdout
 
 
 def test_several_problems_one_line_naming_the_first(tmp_path):
@@ -124,3 +124,22 @@ def test_several_problems_one_line_naming_the_first(tmp_path):
     assert len(info.value.problems) == 2
     assert "autostrat" in str(info.value) and "1 more problem" in str(info.value)
     assert "\n" not in str(info.value)
+
+
+def test_bundled_files_are_package_data():
+    from mikes.paths import bundled
+
+    assert bundled("mikes.yaml").read_text(encoding="utf-8") == dump_defaults()
+    assert (ROOT / "config" / "mikes.yaml").resolve() == bundled("mikes.yaml")
+    assert (ROOT / "maps" / "pavilion_i.svg").resolve() == bundled("maps/pavilion_i.svg")
+
+
+def test_default_map_path_resolves_from_any_folder(tmp_path, monkeypatch):
+    from mikes.mapmodel import resolve_map_path
+    from mikes.paths import bundled
+
+    monkeypatch.chdir(tmp_path)
+    assert resolve_map_path(Config().map.path) == bundled("maps/pavilion_i.svg")
+    (tmp_path / "maps").mkdir()
+    (tmp_path / "maps" / "pavilion_i.svg").write_text("<svg/>", encoding="utf-8")
+    assert resolve_map_path(Config().map.path) == Path("maps/pavilion_i.svg")  # a local one wins

@@ -322,14 +322,19 @@ def resolve_map_path(path: str | os.PathLike[str],
     expanded), then, for a relative ``path``, relative to the directory of ``config_path`` and
     to that directory's parent (so ``/etc/mikes/mikes.yaml`` with ``maps/pavilion_i.svg``
     finds ``/etc/mikes/maps/…`` or ``/etc/maps/…``, and the repo's ``config/mikes.yaml`` finds
-    the repo's ``maps/``). Returns the first existing file; raises :class:`MapError` listing
-    every place tried.
+    the repo's ``maps/``), and last among the package's bundled files (so the default
+    ``maps/pavilion_i.svg`` is found from any folder, by an installed wheel too). Returns the
+    first existing file; raises :class:`MapError` listing every place tried.
     """
+    from mikes.paths import bundled
+
     given = Path(path).expanduser()
     tried = [given]
     if not given.is_absolute() and config_path is not None:
         cdir = Path(config_path).expanduser().absolute().parent
         tried += [cdir / given, cdir.parent / given]
+    if not given.is_absolute():
+        tried.append(bundled(given))
     seen: list[Path] = []
     for cand in tried:
         if cand in seen:
