@@ -576,7 +576,7 @@ def test_resolve_map_path_lists_the_places_tried(tmp_path, monkeypatch):
     for place in ("maps/nope.svg", str(tmp_path / "etc" / "mikes" / "maps" / "nope.svg"),
                   str(tmp_path / "etc" / "maps" / "nope.svg")):
         assert place in msg, msg
-    with pytest.raises(MapError, match=r"tried maps/nope.svg\)"):
-        resolve_map_path("maps/nope.svg", None)  # no config file: only as given
+    with pytest.raises(MapError, match=r"tried maps/nope.svg, \S*mikes/data/maps/nope.svg\)"):
+        resolve_map_path("maps/nope.svg", None)  # no config file: as given, then bundled
     with pytest.raises(MapError, match="no such map file"):
         resolve_map_path(tmp_path / "abs.svg", cfg)
