@@ -51,3 +51,148 @@ def test_scene_writes_map_lidar_and_compass(tmp_path):
     # an empty snapshot (nothing known yet) draws too
     empty = {k: None for k in snap} | {"trajectory": np.zeros((0, 2))}
     renderer.render(empty)
+
+
+def _scene(tmp_path, localized: bool, **changes):
+    from mikes.planner import plan_to
+
+    cfg = dataclasses.replace(Config(), render=dataclasses.replace(Config().render,
+                                                                   output_dir=str(tmp_path)))
+    bmap = _map(cfg)
+    door = bmap.door("I3")
+    pose = Pose(float(door.goal_mm[0]), float(door.goal_mm[1]), 3.1)
+    route = plan_to(bmap, f"{pose.x_mm},{pose.y_mm}", ["I28", "wc"], cfg.planner)
+    legs = [np.asarray(leg.waypoints_mm, dtype=float) for leg in route.legs]
+    rng = np.random.default_rng(2)
+    spread = 40.0 if localized else 1500.0
+    particles = np.column_stack([rng.normal(pose.x_mm, spread, 400),
+                                 rng.normal(pose.y_mm, spread, 400), np.full(400, 3.1)])
+    angles = np.linspace(0, 359, 360)
+    scan = Scan(1.0, angles, np.where(angles < 30, 9500.0, 2000.0),
+                np.full(360, 47, np.uint8), np.ones(360, bool))
+    snap = {
+        "pose": RobotPose(pose, "mcl"),
+        "localization": Localization(pose, spread, 3.0, localized, particles,
+                                     rng.random(400)),
+        "scan": scan,
+        "base": BaseStatus(1.0, 0, 0, 0, 0, 0, (0, 0, 0), 0, 178, (0, 0, 0), (0, 0, 0)),
+        "plan": Plan(queue=("I28", "wc"), path_xy=legs[0]),
+        "later_legs": legs[1:],
+        "driver": DriverState(mode="driving", eta_s=60.0),
+        "trajectory": legs[0][:2],
+        "true_pose": pose,
+    } | changes
+    return SceneRenderer(bmap, cfg), snap, legs
+
+
+_MAPS: dict = {}
+
+
+def _map(cfg):
+    if "m" not in _MAPS:
+        _MAPS["m"] = load_map(cfg.map.path, cfg.map, cfg.robot)
+    return _MAPS["m"]
+
+
+def _rgb(view, x_mm, y_mm):
+    view.surface.flush()
+    data = np.frombuffer(view.surface.get_data(), dtype=np.uint8).reshape(
+        view.height_px, view.surface.get_stride())
+    px, py = view.to_px(x_mm, y_mm)
+    b, g, r = data[int(py), int(px) * 4: int(px) * 4 + 3]
+    return int(r), int(g), int(b)
+
+
+def test_legend_lists_only_what_is_drawn_and_keeps_its_layout(tmp_path):
+    from mikes.render.scene import PARTICLES, PLAN, POSE, SPREAD, TRUE_POSE
+
+    lost, snap_lost, _ = _scene(tmp_path, localized=False)
+    frame_lost = lost.map_view(snap_lost)
+    found, snap_found, _ = _scene(tmp_path, localized=True)
+    frame_found = found.map_view(snap_found)
+    assert {PARTICLES, SPREAD, POSE, TRUE_POSE} <= frame_lost.drawn
+    assert PARTICLES not in frame_found.drawn and SPREAD not in frame_found.drawn
+    assert TRUE_POSE in frame_found.drawn  # a ring around the estimate: still visible
+    assert frame_lost.legend_positions == frame_found.legend_positions  # no reflow
+    assert PLAN in frame_found.legend_positions and "door goal point" in \
+        frame_found.legend_positions and "outside the building" in frame_found.legend_positions
+
+
+def test_whole_route_is_drawn_and_the_trajectory_over_the_plan(tmp_path):
+    from mikes.render.scene import LATER, LATER_LEGS_COLOUR, TRAJECTORY_COLOUR
+
+    renderer, snap, legs = _scene(tmp_path, localized=True, scan=None)
+    view = renderer.map_view(snap)
+    assert LATER in view.drawn
+    # the middle of the last leg's longest straight piece is drawn in the later-legs colour
+    last = legs[-1]
+    i = int(np.argmax(np.hypot(*np.diff(last, axis=0).T)))
+    mid = (last[i] + last[i + 1]) / 2
+    colour = np.array(_rgb(view, *mid)) / 255.0
+    assert np.abs(colour - np.array(LATER_LEGS_COLOUR)).max() < 0.12, colour
+    # the trajectory lies on the current leg, and it is what shows there
+    a, b = legs[0][0], legs[0][1]
+    on = a + (b - a) * 0.6
+    colour = np.array(_rgb(view, *on)) / 255.0
+    assert np.abs(colour - np.array(TRAJECTORY_COLOUR)).max() < 0.12, colour
+
+
+def test_title_does_not_repeat_the_mode():
+    from mikes.render.scene import live_title
+
+    assert live_title(DriverState(mode="arrived", reason="arrived at I4")).endswith(
+        "· arrived at I4")
+    assert live_title(DriverState(mode="stopped", reason="lidar link down")).endswith(
+        "· stopped (lidar link down)")
+
+
+def test_static_layer_is_drawn_once_per_map(tmp_path):
+    from mikes.render.scene import static_layer
+
+    renderer, snap, _ = _scene(tmp_path, localized=True)
+    first = static_layer(renderer.bmap, renderer.scale)
+    renderer.map_view(snap)
+    other = SceneRenderer(renderer.bmap, renderer.config, tmp_path / "other")
+    other.map_view(snap)
+    assert static_layer(renderer.bmap, renderer.scale) is first
+
+
+def _surface_rgb(surf, x, y):
+    surf.flush()
+    data = np.frombuffer(surf.get_data(), dtype=np.uint8).reshape(surf.get_height(),
+                                                                 surf.get_stride())
+    b, g, r = data[int(y), int(x) * 4: int(x) * 4 + 3]
+    return int(r), int(g), int(b)
+
+
+def test_lidar_shows_returns_beyond_its_rings_and_marks_the_sides(tmp_path):
+    import math
+
+    from mikes.render.scene import LIDAR_PX
+
+    renderer, snap, _ = _scene(tmp_path, localized=True)
+    surf = renderer.lidar_surface(snap)
+    # returns at 9.5 m (beyond the 8 m ring) are drawn on the rim, straight ahead at 15°
+    c = LIDAR_PX / 2.0 + 4
+    rim = LIDAR_PX / 2.0 - 52
+    x, y = c + math.sin(math.radians(15)) * rim, c - math.cos(math.radians(15)) * rim
+    found = [_surface_rgb(surf, x + dx, y + dy) for dx in range(-3, 4) for dy in range(-3, 4)]
+    assert any(r > 180 and g < 80 for r, g, _ in found)
+
+
+def test_compass_needle_and_estimate_both_show_when_they_agree(tmp_path):
+    from mikes.render.scene import COMPASS_COLOUR, ESTIMATE_COLOUR
+
+    renderer, snap, _ = _scene(tmp_path, localized=True)
+    heading = snap["pose"].pose.heading_deg
+    snap["base"] = dataclasses.replace(snap["base"], compass_deg=int(round(heading)))
+    surf = renderer.compass_surface(snap)
+    surf.flush()
+    img = np.frombuffer(surf.get_data(), dtype=np.uint8).reshape(surf.get_height(),
+                                                                surf.get_stride())
+    rgb = img[:, : surf.get_width() * 4].reshape(surf.get_height(), surf.get_width(), 4)[
+        ..., 2::-1] / 255.0
+    rgb = rgb[60:]  # the dial, below the text lines (drawn in the same colours)
+    for colour in (COMPASS_COLOUR, ESTIMATE_COLOUR):
+        close = np.abs(rgb - np.array(colour)).max(axis=2) < 0.1
+        assert close.sum() > 40, colour

@@ -95,6 +95,8 @@ class MapView:
         self.ctx.paint()
         self.ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_NORMAL)
         self._legend: list[tuple[str, Colour, str]] = []
+        #: where :meth:`draw_legend` put each entry (label → symbol's x, y in px)
+        self.legend_positions: dict[str, tuple[float, float]] = {}
         if title:
             self.draw_title(title)
 
@@ -235,6 +237,9 @@ class MapView:
             for d in bmap.doors:
                 self._door_label(d)
         self._add_legend("wall", COLOURS["wall"], "line")
+        if bmap.corridor is not None and len(bmap.polygons) > 1:
+            self._add_legend("inside a block (rooms)", COLOURS["block"], "box")
+        self._add_legend("outside the building", COLOURS["outside"], "box")
         if bmap.doors:
             self._add_legend("doorway (label = room)", COLOURS["door"], "thick")
         if any(d.glass for d in bmap.doors):
@@ -368,8 +373,8 @@ class MapView:
             self._add_legend(label, colour, "dot")
 
     def draw_path(self, xy, colour: Colour | None = None, width: float = 2.5,
-                  label: str | None = None) -> None:
-        """A polyline through (N, 2) map points (mm)."""
+                  label: str | None = None, dash_px: float | None = None) -> None:
+        """A polyline through (N, 2) map points (mm); dashed with ``dash_px``."""
         pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         if pts.shape[0] < 2:
             return
@@ -379,10 +384,13 @@ class MapView:
         self._rgb(colour)
         ctx.set_line_width(width)
         ctx.set_line_join(cairo.LINE_JOIN_ROUND)
-        ctx.set_line_cap(cairo.LINE_CAP_ROUND)
+        ctx.set_line_cap(cairo.LINE_CAP_BUTT if dash_px else cairo.LINE_CAP_ROUND)
+        if dash_px:
+            ctx.set_dash([dash_px, dash_px * 0.7])
         ctx.stroke()
+        ctx.set_dash([])
         if label:
-            self._add_legend(label, colour, "line")
+            self._add_legend(label, colour, "dash" if dash_px else "line")
 
     def draw_pose(self, pose: Any, colour: Colour | None = None, radius_mm: float = 250.0,
                   label: str | None = None) -> None:
@@ -468,9 +476,15 @@ class MapView:
             self._legend.append((label, colour, kind))
 
     def draw_legend(self, items: Iterable[tuple[str, Colour] | tuple[str, Colour, str]]
-                    | None = None) -> None:
-        """A legend in the footer: ``(label, colour[, kind])`` items, kind line/thick/dot/box/
-        pose; without items, what the draw calls so far registered."""
+                    | None = None, hidden: Iterable[str] = ()) -> None:
+        """A legend in the footer: ``(label, colour[, kind])`` items, kind line/thick/dash/dot/
+        ring/box/pose; without items, what the draw calls so far registered.
+
+        Entries named in ``hidden`` keep their place but are left blank: a live picture lays
+        out every entry it may ever show, so the legend does not reflow between frames, and
+        shows only what this frame drew.
+        """
+        hidden = set(hidden)
         entries: list[tuple[str, Colour, str]] = list(self._legend)
         for item in items or []:
             kind = item[2] if len(item) > 2 else "line"  # type: ignore[misc]
@@ -495,6 +509,9 @@ class MapView:
         for col, width in zip(cols, widths, strict=True):
             for j, (label, colour, kind) in enumerate(col):
                 y = top + j * row_h + row_h / 2
+                self.legend_positions[label] = (x, y)
+                if label in hidden:
+                    continue
                 self._legend_symbol(x, y, colour, kind)
                 self._rgb(COLOURS["text"])
                 ctx.move_to(x + 26, y + fs * 0.35)
@@ -505,15 +522,28 @@ class MapView:
         ctx = self.ctx
         ctx.new_path()  # no stray line from the previous text's current point
         self._rgb(colour)
-        if kind in ("line", "thick"):
-            ctx.set_line_width(4.0 if kind == "thick" else 2.0)
+        if kind in ("line", "thick", "dash"):
+            ctx.set_line_width(4.0 if kind == "thick" else 2.5)
             ctx.set_line_cap(cairo.LINE_CAP_BUTT)
+            if kind == "dash":
+                ctx.set_dash([5.0, 3.5])
             ctx.move_to(x, y)
             ctx.line_to(x + 20, y)
             ctx.stroke()
+            ctx.set_dash([])
+        elif kind == "ring":
+            ctx.set_line_width(2.0)
+            ctx.set_dash([3.0, 2.0])
+            ctx.new_sub_path()
+            ctx.arc(x + 10, y, 6, 0, 2 * math.pi)
+            ctx.stroke()
+            ctx.set_dash([])
         elif kind == "box":
             ctx.rectangle(x + 4, y - 6, 12, 12)
-            ctx.fill()
+            ctx.fill_preserve()
+            ctx.set_source_rgba(0.4, 0.4, 0.4, 0.8)
+            ctx.set_line_width(0.8)
+            ctx.stroke()
         elif kind == "pose":
             ctx.set_line_width(2.0)
             ctx.new_sub_path()
