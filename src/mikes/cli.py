@@ -63,6 +63,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def __getattr__(name: str):
+    """``mikes.cli.load_args_config`` is :func:`mikes.config.load_args_config` (imported on
+    use: the config module loads yaml, which ``mikes --help`` does not need)."""
+    if name == "load_args_config":
+        from mikes.config import load_args_config
+
+        return load_args_config
+    raise AttributeError(name)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -70,7 +80,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.autostart = args.command == "autostart"
     try:
         if args.command in (None, "autostart"):
-            from mikes.daemon import run_daemon
+            from mikes.daemon.lifecycle import run_daemon  # the daemon's imports: only when run
 
             return run_daemon(args)
         return int(args.func(args) or 0)
@@ -82,9 +92,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:
         return 0
 
-
-def load_args_config(args: argparse.Namespace):
-    """The config named by ``--config`` (or found by the search order), validated."""
-    from mikes.config import find_config, load_config
-
-    return load_config(find_config(getattr(args, "config", None)))

@@ -101,7 +101,7 @@ def _populate(name: str, module_name: str, kind: str, out_default: str | None):
 
 def _runner(module):
     def run(args: argparse.Namespace) -> int:
-        from mikes.cli import load_args_config
+        from mikes.config import load_args_config
 
         config = load_args_config(args)
         if getattr(args, "out", None) is not None:

@@ -11,28 +11,24 @@ import argparse
 
 from mikes.commands import plain
 
-#: The tick steps that reproduce the thesis's printout (ch. 7.1.1): forward 30 ticks twice, a
-#: right turn in place, forward, turn, forward, turn, forward.
-THESIS_TICKS = "30,30 30,30 74,-74 30,30 75,-75 30,30 74,-74 30,30"
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("odometry", help="integrate tick steps and print the pose after each",
                        description=plain(__doc__),
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--ticks", default=THESIS_TICKS,
-                   help=f'tick increments "L,R L,R ..." (default: the thesis\'s "{THESIS_TICKS}")')
+    p.add_argument("--ticks", help='tick increments "L,R L,R ..." (default: the thesis\'s '
+                   "steps, forward, three right turns in place, forward between them)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from mikes.cli import load_args_config
+    from mikes.config import load_args_config
     from mikes.errors import MikesError
-    from mikes.odometry import odometry_printout
+    from mikes.odometry import THESIS_TICKS, odometry_printout
 
     config = load_args_config(args)
     try:
-        lines = odometry_printout(args.ticks, config.robot)
+        lines = odometry_printout(args.ticks or THESIS_TICKS, config.robot)
     except ValueError as exc:
         raise MikesError(f"--ticks: {exc}") from None
     for line in lines:

@@ -128,8 +128,8 @@ def run_record(args: argparse.Namespace) -> int:
     """``mikes record``."""
     import logging
 
-    from mikes.cli import load_args_config
     from mikes.commands.sim_cmd import stop_on_signals
+    from mikes.config import load_args_config
     from mikes.paths import output_file
 
     config = load_args_config(args)

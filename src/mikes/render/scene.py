@@ -16,7 +16,7 @@ half-written file:
 
 The static part of the map (walls, doors, labels) is drawn once per map and scale
 (:func:`static_layer`) and every frame starts from a copy of it. Pure drawing from a snapshot
-dict (see the daemon's ``snapshot_for_render``): no threads, no clock.
+dict (see mikes.daemon.backend.Backend.snapshot_for_render): no threads, no clock.
 """
 
 from __future__ import annotations
