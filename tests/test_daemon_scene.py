@@ -54,7 +54,7 @@ def test_scene_writes_map_lidar_and_compass(tmp_path):
 
 
 def _scene(tmp_path, localized: bool, **changes):
-    from mikes.planner import plan_to
+    from mikes.navigation.planner import plan_to
 
     cfg = dataclasses.replace(Config(), render=dataclasses.replace(Config().render,
                                                                    output_dir=str(tmp_path)))
