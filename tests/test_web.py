@@ -18,6 +18,7 @@ TOKEN = "s3cret"
 class FakeBackend:
     def __init__(self) -> None:
         self.goals: list[list[str]] = []
+        self.appends: list[bool] = []
         self.stops = 0
         self.teleops: list[tuple] = []
         self.autopilot = True
@@ -32,11 +33,12 @@ class FakeBackend:
     def map_png(self):
         return b"\x89PNG fake"
 
-    def set_goals(self, doors):
+    def set_goals(self, doors, append=False):
         for d in doors:
             if d not in ("I17", "wc"):
                 raise MikesError(f"unknown door {d!r}; close names: I17")
         self.goals.append(doors)
+        self.appends.append(append)
         return doors
 
     def stop(self):

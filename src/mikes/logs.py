@@ -1,6 +1,7 @@
 """Per-run log files with the standard logging module.
 
-One file per run in the configured directory (``mikes-YYYYmmdd-HHMMSS.log``), a ``last`` link
+One file per run in the log directory (``mikes-YYYYmmdd-HHMMSS-PID.log``; ``log_dir``, by
+default the per-user state folder's ``logs/``, see :mod:`mikes.paths`), a ``last`` link
 to the newest, each line with the seconds since start, the level and the module. The console
 shows warnings and errors, or everything when ``print_all_logs_to_console`` is set.
 """
@@ -11,6 +12,12 @@ import logging
 import os
 import time
 from pathlib import Path
+
+
+def _not_file_only(record: logging.LogRecord) -> bool:
+    """Keep a record off the console when it says so (``extra={"file_only": True}``): the
+    console already shows that message as the command's one-line error."""
+    return not getattr(record, "file_only", False)
 
 
 class _SinceStart(logging.Formatter):
@@ -40,11 +47,13 @@ def setup_logging(
     console = logging.StreamHandler()
     console.setFormatter(formatter)
     console.setLevel(level if console_all else logging.WARNING)
+    console.addFilter(_not_file_only)
     root.addHandler(console)
     if log_dir is None:
         return None
-    directory = Path(log_dir)
-    directory.mkdir(parents=True, exist_ok=True)
+    from mikes.paths import output_dir
+
+    directory = output_dir(log_dir, "log_dir")
     stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(_WALL_START))
     path = directory / f"mikes-{stamp}-{os.getpid()}.log"
     file_handler = logging.FileHandler(path, encoding="utf-8")

@@ -58,7 +58,12 @@ class MapError(MikesError):
 
 
 class UnknownDoor(MikesError):  # noqa: N818 - the name is the interface
-    """A door name that is not in the map; the message lists the closest names."""
+    """A door name that is not in the map; the message names the map file and lists the
+    closest names, ``public`` says the same without the file (for web clients)."""
+
+    def __init__(self, message: str, public: str | None = None) -> None:
+        super().__init__(message)
+        self.public = public or message
 
 
 # --------------------------------------------------------------------------------------------
@@ -259,7 +264,8 @@ class BuildingMap:
             return folded[0]
         close = difflib.get_close_matches(name, self.door_names, n=5, cutoff=0.5)
         hint = f"; closest: {', '.join(close)}" if close else ""
-        raise UnknownDoor(f"unknown door {name!r} in {self.source}{hint}")
+        raise UnknownDoor(f"unknown door {name!r} in {self.source}{hint}",
+                          public=f"unknown door {name!r}{hint}")
 
     def contains(self, x_mm, y_mm):
         """Whether points are in the corridor (vectorised; scalars give a bool)."""

@@ -700,6 +700,9 @@ class DaemonParams:
                                   "deg/s of wheel rotation", min=10, max=999)
     teleop_turn_dps: int = param(120, "keyboard turn-in-place wheel speed",
                                  "deg/s of wheel rotation", min=10, max=999)
+    wait_for_devices: bool = param(
+        False, "a serial device that is missing or cannot be opened at start: wait for it "
+        "(the service, started at boot before the USB devices) instead of exiting with status 2")
     trajectory_points: int = param(5000, "driven trajectory kept for the pictures (points)",
                                    min=10, max=1000000)
 
@@ -708,7 +711,10 @@ class DaemonParams:
 class RenderParams:
     """PNG pictures of what the robot thinks."""
 
-    output_dir: str = param("out", "directory the PNGs are written to", nonempty=True)
+    output_dir: str | None = param(
+        None, "directory the PNGs are written to (null: the per-user state folder's out/, "
+        "~/.local/state/mikes/out, or /var/lib/mikes/out under systemd's StateDirectory)",
+        nonempty=True)
     period_s: float = param(1.0, "write the pictures every this many seconds", "s", min=0.05,
                             max=3600)
     scale_px_per_m: float = param(20.0, "map picture scale", "px/m", min=1, max=500)
@@ -721,7 +727,7 @@ class WebParams:
     enabled: bool = param(True, "serve the web page")
     host: str = param("127.0.0.1", "address to bind; 0.0.0.0 serves the whole network",
                       nonempty=True)
-    port: int = param(8080, "TCP port", min=1, max=65535)
+    port: int = param(8080, "TCP port (0: any free port, printed at start)", min=0, max=65535)
     token: str = param("change-me", "token commands must carry (header X-Mikes-Token)",
                        nonempty=True)
     public_status: bool = param(True, "status and map picture readable without the token")
@@ -753,7 +759,10 @@ class Config:
     teleop: bool = param(False, "drive with the keyboard instead of the autopilot at start")
     sim: bool = param(False, "run against the built-in simulator instead of /dev/base, /dev/lidar")
     seed: int = param(1, "seed of every random generator (simulator, localizer)", min=0)
-    log_dir: str = param("logs", "directory of the per-run log files", nonempty=True)
+    log_dir: str | None = param(
+        None, "directory of the per-run log files (null: the per-user state folder's logs/, "
+        "~/.local/state/mikes/logs, or /var/lib/mikes/logs under systemd's StateDirectory)",
+        nonempty=True)
     start_pose: StartPose = section(
         StartPose, "where the robot believes it starts before localization"
     )

@@ -150,6 +150,7 @@ class Plan:
     queue: tuple[str, ...] = ()
     goal_xy: tuple[float, float] | None = None
     path_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    later_xy: tuple[np.ndarray, ...] = ()  # driving paths of the legs after the current one
     path_length_mm: float = 0.0
     version: int = 0
     planned_version: int = -1
@@ -164,7 +165,7 @@ class Plan:
 class DriverState:
     """What the driving thread is doing and, when stopped, why.
 
-    ``mode``: ``"idle"``, ``"localizing"``, ``"driving"``, ``"arrived"``, ``"stopped"`` (a safety
+    ``mode``: ``"starting"`` (the links coming up), ``"idle"``, ``"localizing"``, ``"driving"``, ``"arrived"``, ``"stopped"`` (a safety
     stop: ``reason`` says which), ``"teleop"``, ``"failed"`` (the goal was given up) or
     ``"shutdown"``.
     """
@@ -270,7 +271,9 @@ class SharedState:
         self.exit_requested.set()
 
     def set_goals(self, doors: list[str], t_s: float, ended: str = "") -> Plan:
-        """Replace the goal queue (an empty list clears it, ``ended`` saying why)."""
+        """Replace the goal queue (an empty list clears it, ``ended`` saying why, and keeps the
+        list of doors already reached; a new list starts a new one)."""
         return self.plan.modify(
-            lambda old: Plan(queue=tuple(doors), version=old.version + 1, ended=ended, t_s=t_s)
+            lambda old: Plan(queue=tuple(doors), version=old.version + 1, ended=ended, t_s=t_s,
+                             arrived=() if doors else old.arrived)
         )

@@ -6,11 +6,11 @@ from __future__ import annotations
 import logging
 import math
 import time
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from mikes.daemon.control import STOP_PRESSED
 from mikes.geometry import Pose
+from mikes.paths import pictures_dir
 from mikes.state import TeleopWish
 from mikes.teleop import TeleopAction
 
@@ -64,9 +64,13 @@ class Backend:
         links = st.links.get()
         now = time.monotonic()
 
+        starting = drv.mode == "starting"
+        # figures of the route being driven only: none while the new one is being planned
+        planned = bool(plan.queue) and plan.planned_version == plan.version and not plan.error
+
         def link_text(up: bool, last: float, max_ms: float) -> str:
             if not up:
-                return "down"
+                return "starting" if starting and not last else "down"
             if not last:
                 return "no data"
             return "ok" if (now - last) * 1000.0 <= max_ms else "stale"
@@ -82,9 +86,9 @@ class Backend:
             "goal": plan.queue[0] if plan.queue else None,
             "queue": list(plan.queue),
             "arrived": list(plan.arrived),
-            "distance_to_goal_mm": _finite(drv.distance_to_goal_mm) if plan.queue else None,
-            "remaining_mm": _finite(drv.remaining_mm) if plan.queue else None,
-            "eta_s": _finite(drv.eta_s) if plan.queue else None,
+            "distance_to_goal_mm": _finite(drv.distance_to_goal_mm) if planned else None,
+            "remaining_mm": _finite(drv.remaining_mm) if planned else None,
+            "eta_s": _finite(drv.eta_s) if planned else None,
             "plan_error": plan.error,
             "last_command": drv.last_command,
             "links": {
@@ -112,19 +116,27 @@ class Backend:
         ]
 
     def map_png(self) -> bytes | None:
-        path = Path(self.config.render.output_dir) / "map.png"
+        path = pictures_dir(self.config.render.output_dir) / "map.png"
         try:
             return path.read_bytes()
         except OSError:
             return None
 
-    def set_goals(self, doors: list[str]) -> list[str]:
+    def set_goals(self, doors: list[str], append: bool = False) -> list[str]:
+        """Replace the goal queue with ``doors`` (or append them to it); a stop equal to the
+        one before it is dropped. Returns the new queue."""
         names = [self.bmap.door(name).name for name in doors]  # raises UnknownDoor
-        self.state.set_goals(names, time.monotonic())
-        self.state.teleop.set(TeleopWish(0, 0, False, time.monotonic()))
-        self.state.driver.update(autopilot=True, mode="planning", reason="new goal")
-        log.info("goals: %s", " → ".join(names))
-        return names
+        with self.d.nav_lock:
+            queue = list(self.state.plan.get().queue) if append else []
+            for name in names:
+                if not queue or queue[-1] != name:
+                    queue.append(name)
+            self.state.set_goals(queue, time.monotonic())
+            self.state.teleop.set(TeleopWish(0, 0, False, time.monotonic()))
+            self.state.driver.update(autopilot=True, mode="planning", reason="new goal",
+                                     distance_to_goal_mm=None, remaining_mm=None, eta_s=None)
+        log.info("goals%s: %s", " (appended)" if append else "", " → ".join(queue))
+        return queue
 
     def stop(self) -> None:
         with self.d.nav_lock:  # no command of the old goals is sent after this @S
@@ -132,7 +144,7 @@ class Backend:
             self.state.set_goals([], time.monotonic(), ended=STOP_PRESSED)
             if self.motors is not None:
                 self.motors.stop()
-            self.state.driver.update(mode="stopped", reason=STOP_PRESSED)
+            self.state.driver.update(mode="stopped", reason=STOP_PRESSED, last_command="Stop")
         log.warning("STOP from the web page")
 
     def teleop(self, command: str | None, autopilot: bool | None) -> bool:
@@ -155,7 +167,8 @@ class Backend:
             "localization": st.localization.get(),
             "scan": st.scan.get().scan,
             "base": st.base.get().status,
-            "plan": st.plan.get(),
+            "plan": (plan := st.plan.get()),
+            "later_legs": plan.later_xy,
             "driver": st.driver.get(),
             "trajectory": st.trajectory.array(),
             "true_pose": st.true_pose.get(),

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from mikes.daemon.motors import command_text, moves
-from mikes.daemon.threads import ModuleThread
+from mikes.daemon.threads import ModuleThread, later_legs_xy
 from mikes.geometry import Pose
 from mikes.navigation.follower import FollowState
 from mikes.params import SafetyParams
@@ -30,7 +30,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-NOMINAL_SPEED_MM_S = 300.0  # ETA before any speed has been measured
+MEASURED_AFTER_S = 3.0  # the ETA uses the measured speed after this much driving on a goal list
+STARTUP_GRACE_S = 10.0  # links not up this long after the start: a fault, no longer "starting"
+LOCALIZE_STILL_S = 5.0  # not localized this long after a goal (start pose known): turn in place
 STOP_PRESSED = "STOP pressed"
 RELOCALIZE_PAUSE_S = 1.0  # after "localization lost", stand still this long, then turn
 STOP_REPEAT_S = 1.0  # while stopped, @S is repeated this often (a lost byte costs nothing)
@@ -84,7 +86,13 @@ class ControlThread(ModuleThread):
         self._moving = False
         self.latencies_ms: deque[float] = deque(maxlen=20000)
         self.clock = time.monotonic  # what "now" is (tests step it by hand)
-        self._speed_samples: deque[tuple[float, float, float]] = deque(maxlen=100)
+        self._started_s = self.clock()
+        self._links_ready = False
+        # the ETA's measured speed: distance and time driven for the current goal list
+        self._eta_version = -1
+        self._driven_mm = 0.0
+        self._driven_s = 0.0
+        self._last_sample: tuple[float, float, float] | None = None
 
     def wait_trigger(self) -> None:
         _, self._scan_version = self.d.state.scan.wait_newer(self._scan_version, self.period_s)
@@ -105,8 +113,15 @@ class ControlThread(ModuleThread):
             lidar_up=links.lidar_connected, base_up=links.base_connected,
         )
         if reason is not None:
-            self._halt(now, "stopped", reason)
+            if not self._links_ready and now - self._started_s < STARTUP_GRACE_S:
+                # the normal seconds of the links' bring-up (the lidar spins up): not a fault
+                self._halt(now, "starting", f"bringing up the links: {reason}")
+            else:
+                self._halt(now, "stopped", reason)
             return
+        if not self._links_ready:
+            self._links_ready = True
+            log.info("links up after %.1f s", now - self._started_s)
         teleop = d.state.teleop.get()
         if teleop.active:
             if new_scan:
@@ -145,12 +160,16 @@ class ControlThread(ModuleThread):
                                            "localization lost: turning in place to relocalize")
                 return
             # a loss shorter than lost_max_s while driving: carry on by odometry
-        elif not d.trust_start_pose:
-            # no pose to start from (global localization)
-            self._turn_to_localize(now, scan, new_scan, "turning in place to localize")
+        else:
+            # Never localized: no driving on a guess. From a known start pose the localizer
+            # converges standing still (forced updates); without one, or when that takes too
+            # long, turning in place gives it new views.
+            if d.trust_start_pose and now - plan.t_s < LOCALIZE_STILL_S:
+                self._halt(now, "localizing", "waiting for a sure position")
+            else:
+                self._turn_to_localize(now, scan, new_scan, "turning in place to localize")
             return
         self._turning_to_localize = False
-        # else: not localized yet, driving by odometry from the configured start pose
         if plan.planned_version != plan.version:
             self._halt(now, "planning", "planning the route")
             return
@@ -194,9 +213,10 @@ class ControlThread(ModuleThread):
                 log.info("arrived at %s", name)
             ended = f"arrived at {names[-1]}" if done and names else ""
             version = plan.version
+            later_xy = later_legs_xy(d.nav)
             d.state.plan.modify(lambda p: p if p.version != version else dataclasses.replace(
                 p, queue=queue, arrived=tuple(arrived_now), path_xy=xy, ended=ended,
-                goal_xy=tuple(float(v) for v in xy[-1]) if len(xy) else None))
+                later_xy=later_xy, goal_xy=tuple(float(v) for v in xy[-1]) if len(xy) else None))
         if done:
             self._halt(now, "arrived", f"arrived at {names[-1]}" if names else "arrived",
                        force=True)
@@ -210,7 +230,7 @@ class ControlThread(ModuleThread):
             remaining = fo.remaining_mm + later
             d.state.driver.update(distance_to_goal_mm=fo.goal_distance_mm,
                                   remaining_mm=remaining,
-                                  eta_s=remaining / self._speed_mm_s(now, pose),
+                                  eta_s=remaining / self._speed_mm_s(now, pose, plan.version),
                                   follower_state=str(st.state.value))
         self._drive(now, cmd, scan, "driving", st.reason)
 
@@ -253,12 +273,20 @@ class ControlThread(ModuleThread):
             self.d.state.driver.update(mode=mode, reason=reason, last_command="Stop",
                                        commands_sent=self.d.motors.sent, t_s=now)
 
-    def _speed_mm_s(self, now: float, pose: Pose) -> float:
-        self._speed_samples.append((now, pose.x_mm, pose.y_mm))
-        s = self._speed_samples
-        if len(s) < 10 or s[-1][0] - s[0][0] < 1.0:
-            return NOMINAL_SPEED_MM_S
-        xy = np.array([(p[1], p[2]) for p in s])
-        dist = float(np.hypot(*np.diff(xy, axis=0).T).sum())
-        return max(dist / (s[-1][0] - s[0][0]), 50.0)
+    def _speed_mm_s(self, now: float, pose: Pose, version: int) -> float:
+        """The speed the ETA divides by: the driver's cruising speed until the robot has driven
+        MEASURED_AFTER_S on this goal list, then its average speed so far (turns and slowing
+        down included; pauses between navigation steps are not)."""
+        if version != self._eta_version:
+            self._eta_version = version
+            self._driven_mm = self._driven_s = 0.0
+            self._last_sample = None
+        last = self._last_sample
+        if last is not None and 0.0 < now - last[0] < 0.5:
+            self._driven_s += now - last[0]
+            self._driven_mm += float(np.hypot(pose.x_mm - last[1], pose.y_mm - last[2]))
+        self._last_sample = (now, pose.x_mm, pose.y_mm)
+        if self._driven_s >= MEASURED_AFTER_S and self._driven_mm > 0.0:
+            return max(self._driven_mm / self._driven_s, 50.0)
+        return self.d.config.driver.max_speed_mm_s
 

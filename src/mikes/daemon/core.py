@@ -22,9 +22,11 @@ from mikes.daemon.threads import (
     PlannerThread,
     RenderThread,
 )
+from mikes.errors import MikesError
 from mikes.geometry import Pose
 from mikes.io.base_link import BaseLink
 from mikes.io.lidar_link import LidarLink
+from mikes.io.serial_port import device_problem
 from mikes.mapmodel import load_map
 from mikes.navigation.navigator import Navigator
 from mikes.params import Config
@@ -54,7 +56,8 @@ class Daemon:
         sp = config.start_pose
         self.start_pose = Pose.from_deg(sp.x_mm, sp.y_mm, sp.heading_deg)
         self.state = SharedState(self.start_pose, config.daemon.trajectory_points)
-        self.state.driver.set(DriverState(autopilot=not teleop))
+        self.state.driver.set(DriverState(mode="starting", reason="bringing up the links",
+                                          autopilot=not teleop))
         self.stopping = threading.Event()
         self.bmap = load_map(config.map.path, config.map, config.robot)
         self.fusion = PoseFusion(self.state, self.start_pose)
@@ -84,9 +87,13 @@ class Daemon:
         sys.setswitchinterval(GIL_SWITCH_S)
 
         cfg = self.config
+        if cfg.web.enabled:  # bind first: a port in use stops the start before anything runs
+            self.web = WebServerThread(cfg.web, self.backend, port=self.web_port)
         base_params, lidar_params = cfg.base, cfg.lidar
         if self.sim_enabled:
             base_params, lidar_params = self._start_sim()
+        else:
+            self._check_devices()
         self.odometry_thread = OdometryThread(self)
         self.base_link = BaseLink(base_params, on_status=self._on_status,
                                   on_discontinuity=self.odometry_thread.note_discontinuity)
@@ -103,8 +110,7 @@ class Daemon:
             self.threads.append(RenderThread(self))
         for t in self.threads:
             t.start()
-        if cfg.web.enabled:
-            self.web = WebServerThread(cfg.web, self.backend, port=self.web_port)
+        if self.web is not None:
             self.web.start()
             log.info("web page at %s", self.web.url)
             local = cfg.web.host in ("127.0.0.1", "localhost", "::1")
@@ -112,7 +118,7 @@ class Daemon:
             link = f"{self.web.url}#token={cfg.web.token}" if local else self.web.url
             print(f"mikes: web page at {link}", flush=True)
         if cfg.show_gui:
-            print(f"mikes: pictures in {Path(cfg.render.output_dir).resolve()}/ "
+            print(f"mikes: pictures in {Path(cfg.render.output_dir).absolute()}/ "
                   "(map.png, lidar.png, compass.png)", flush=True)
             if cfg.web.host not in ("127.0.0.1", "localhost", "::1") and \
                     cfg.web.token == "change-me":
@@ -122,6 +128,21 @@ class Daemon:
             self.teleop_thread = TeleopThread(self.teleop_fd, cfg.daemon,
                                               self.backend.on_teleop)
             self.teleop_thread.start()
+
+    def _check_devices(self) -> None:
+        """A serial device that is missing or may not be opened: one line that names it and
+        suggests --sim (exit 2), unless ``daemon.wait_for_devices`` (the service) says wait."""
+        for key, device in (("base.device", self.config.base.device),
+                            ("lidar.device", self.config.lidar.device)):
+            problem = device_problem(device)
+            if problem is None:
+                continue
+            if self.config.daemon.wait_for_devices:
+                log.info("%s %s: %s; waiting for it (daemon.wait_for_devices)", key, device,
+                         problem)
+                continue
+            raise MikesError(f"{key} {device}: {problem}; to run without the robot: "
+                             "mikes --sim")
 
     def _start_sim(self):
         """The simulated world behind emulators on ptys; link params pointed at them."""

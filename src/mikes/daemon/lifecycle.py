@@ -17,11 +17,25 @@ from typing import Any
 
 from mikes.config import find_config, load_args_config
 from mikes.daemon.core import Daemon
+from mikes.errors import MikesError
 from mikes.logs import setup_logging
 from mikes.mapmodel import resolve_map_path
 from mikes.params import Config
+from mikes.paths import output_dir
 
 log = logging.getLogger(__name__)
+
+
+def with_resolved_outputs(config: Config) -> Config:
+    """``config`` with ``log_dir`` and ``render.output_dir`` as absolute folders: as configured,
+    else in the per-user state folder (:mod:`mikes.paths`), never the current folder by
+    default."""
+    from mikes.paths import log_dir, pictures_dir
+
+    render = dataclasses.replace(config.render,
+                                 output_dir=str(pictures_dir(config.render.output_dir).absolute()))
+    return dataclasses.replace(config, log_dir=str(log_dir(config.log_dir).absolute()),
+                               render=render)
 
 
 def with_resolved_map(config: Config, config_arg: str | None) -> Config:
@@ -45,13 +59,23 @@ def _signal_handler(daemon: Daemon):
 
 def run_daemon(args: argparse.Namespace) -> int:
     """``mikes`` / ``mikes autostart``: run until SIGINT/SIGTERM; the exit status."""
-    config = load_args_config(args)
+    config = with_resolved_outputs(load_args_config(args))
     setup_logging(config.log_dir, debug=config.print_debug_logs,
                   console_all=config.print_all_logs_to_console)
     if getattr(args, "autostart", False) and not config.autostart:
         log.info("autostart: disabled in the config (autostart: false); not starting")
         return 0
+    try:
+        return _run(args, config)
+    except MikesError as exc:  # the log holds why the start failed; the console gets one line
+        log.error("cannot run: %s", exc, extra={"file_only": True})
+        raise
+
+
+def _run(args: argparse.Namespace, config: Config) -> int:
     config = with_resolved_map(config, getattr(args, "config", None))
+    if config.show_gui:
+        output_dir(config.render.output_dir, "render.output_dir")
     sim = bool(getattr(args, "sim", False) or config.sim)
     teleop = bool(getattr(args, "teleop", False) or config.teleop)
     daemon = Daemon(config, sim=sim, teleop=teleop)

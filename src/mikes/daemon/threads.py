@@ -217,6 +217,15 @@ def _spread_of(est: Any) -> tuple[float, float]:
     return float(est.spread_mm), float(est.spread_deg)
 
 
+def later_legs_xy(nav) -> tuple[np.ndarray, ...]:
+    """The driving paths of the route's legs after the current one (copies, for the state)."""
+    route = nav.route
+    if route is None:
+        return ()
+    return tuple(np.array(leg.waypoints_mm, dtype=float, copy=True).reshape(-1, 2)
+                 for leg in route.legs[nav.leg + 1:])
+
+
 class PlannerThread(ModuleThread):
     """Plans the route of a new goal list (from a localized pose) into the navigator."""
 
@@ -239,8 +248,7 @@ class PlannerThread(ModuleThread):
             d.state.plan.modify(lambda p: p if p.version != version else _replace(
                 p, planned_version=version, path_xy=np.zeros((0, 2)), goal_xy=None))
             return
-        if not d.state.localization.get().localized and (d.fusion.ever_localized
-                                                          or not d.trust_start_pose):
+        if not d.state.localization.get().localized:
             return  # plan from a pose we believe in; the control thread says why it waits
         pose = d.state.pose.get().pose
         now = time.monotonic()
@@ -248,6 +256,7 @@ class PlannerThread(ModuleThread):
             with d.nav_lock:
                 route = d.nav.set_goals(list(plan.queue), pose, now)
                 path = np.array(d.nav.current_path, dtype=float, copy=True)
+                later = later_legs_xy(d.nav)
         except PlanError as exc:
             text = str(exc)
             log.warning("planner: %s → %s: %s", pose, " → ".join(plan.queue), text)
@@ -256,8 +265,13 @@ class PlannerThread(ModuleThread):
                 goal_xy=None))
             return
         goal = tuple(float(v) for v in path[-1])
+        total_mm = float(sum(leg.driving_length_mm for leg in route.legs))
+        # the first figures, before the follower has any: the planned distance at cruising speed
+        d.state.driver.update(distance_to_goal_mm=float(route.legs[0].driving_length_mm),
+                              remaining_mm=total_mm,
+                              eta_s=total_mm / d.config.driver.max_speed_mm_s)
         d.state.plan.modify(lambda p: p if p.version != version else _replace(
-            p, planned_version=version, error="", path_xy=path, goal_xy=goal,
+            p, planned_version=version, error="", path_xy=path, goal_xy=goal, later_xy=later,
             path_length_mm=float(route.legs[0].driving_length_mm), t_s=now))
         log.info("planner: from %s via %s: %.1f m", pose, " → ".join(plan.queue),
                  sum(leg.driving_length_mm for leg in route.legs) / 1000.0)

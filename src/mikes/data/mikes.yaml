@@ -16,8 +16,8 @@ teleop: false
 sim: false
 # seed of every random generator (simulator, localizer)
 seed: 1
-# directory of the per-run log files
-log_dir: logs
+# directory of the per-run log files (null: the per-user state folder's logs/, ~/.local/state/mikes/logs, or /var/lib/mikes/logs under systemd's StateDirectory)
+log_dir: null
 
 # where the robot believes it starts before localization
 start_pose:
@@ -418,13 +418,15 @@ daemon:
   teleop_speed_dps: 240
   # keyboard turn-in-place wheel speed [deg/s of wheel rotation]
   teleop_turn_dps: 120
+  # a serial device that is missing or cannot be opened at start: wait for it (the service, started at boot before the USB devices) instead of exiting with status 2
+  wait_for_devices: false
   # driven trajectory kept for the pictures (points)
   trajectory_points: 5000
 
 # PNG pictures
 render:
-  # directory the PNGs are written to
-  output_dir: out
+  # directory the PNGs are written to (null: the per-user state folder's out/, ~/.local/state/mikes/out, or /var/lib/mikes/out under systemd's StateDirectory)
+  output_dir: null
   # write the pictures every this many seconds [s]
   period_s: 1.0
   # map picture scale [px/m]
@@ -436,7 +438,7 @@ web:
   enabled: true
   # address to bind; 0.0.0.0 serves the whole network
   host: 127.0.0.1
-  # TCP port
+  # TCP port (0: any free port, printed at start)
   port: 8080
   # token commands must carry (header X-Mikes-Token)
   token: change-me

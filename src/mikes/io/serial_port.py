@@ -64,6 +64,18 @@ def open_port(
     return port
 
 
+def device_problem(device: str) -> str | None:
+    """Why ``device`` cannot be opened at all (None: it is there and this user may open it).
+
+    Checked without opening it (an open would toggle the lines a lidar's motor hangs on).
+    """
+    if not os.path.exists(device):
+        return "no such device" + (" (a dangling link)" if os.path.islink(device) else "")
+    if not os.access(device, os.R_OK | os.W_OK):
+        return "permission denied (is this user in the group dialout?)"
+    return None
+
+
 def read_chunk(port: serial.Serial) -> bytes:
     """Whatever has arrived on ``port``, waiting up to its timeout for the first byte.
 

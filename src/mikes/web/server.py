@@ -40,9 +40,11 @@ Commands carry the token of ``web.token`` in the header ``X-Mikes-Token``; a mis
 ``GET /map.png``
     The newest live picture (PNG); 503 while none has been drawn yet (or ``show_gui`` is false).
 
-``POST /api/goal`` with ``{"doors": ["I17", "wc"]}``
-    Replace the goal queue: visit the doors in this order. 200 ``{"ok": true, "queue": [...]}``;
-    an unknown door → 404 naming it; bad JSON or not a non-empty list of names → 400.
+``POST /api/goal`` with ``{"doors": ["I17", "wc"], "mode": "replace"}``
+    Visit the doors in this order: ``"mode": "replace"`` (the default) replaces the goal queue,
+    ``"append"`` adds them after it; a stop equal to the one before it is dropped. 200
+    ``{"ok": true, "queue": [...]}`` (the whole new queue); an unknown door → 404 naming it (no
+    file paths); bad JSON, not a non-empty list of names, another mode or field → 400.
 
 ``POST /api/stop``
     Stop the motors now and clear the goal queue. 200 ``{"ok": true}``.
@@ -97,8 +99,9 @@ class WebBackend(Protocol):
 
     def map_png(self) -> bytes | None: ...
 
-    def set_goals(self, doors: list[str]) -> list[str]:
-        """Queue the doors (raises a MikesError whose message names an unknown door)."""
+    def set_goals(self, doors: list[str], append: bool = False) -> list[str]:
+        """Queue the doors, replacing the queue or appended to it; the new queue (raises a
+        MikesError whose message names an unknown door)."""
         ...
 
     def stop(self) -> None: ...
@@ -116,11 +119,47 @@ class RequestError(Exception):
         self.status = status
 
 
+GOAL_MODES = ("replace", "append")
+
+
+def _goal_request(body: Any) -> tuple[list[str], bool]:
+    """``{"doors": [...], "mode": "replace"|"append"}`` → (names, append); 400 otherwise."""
+    usage = 'expected {"doors": ["NAME", ...], "mode": "replace" or "append"}'
+    if not isinstance(body, dict):
+        raise RequestError(HTTPStatus.BAD_REQUEST, usage)
+    unknown = set(body) - {"doors", "mode"}
+    if unknown:
+        raise RequestError(HTTPStatus.BAD_REQUEST,
+                           f"unknown field(s): {', '.join(sorted(map(str, unknown)))}; {usage}")
+    doors = body.get("doors")
+    if (not isinstance(doors, list) or not doors
+            or not all(isinstance(d, str) and d.strip() for d in doors)):
+        raise RequestError(HTTPStatus.BAD_REQUEST, f"{usage} with at least one name")
+    mode = body.get("mode", "replace")
+    if mode not in GOAL_MODES:
+        raise RequestError(HTTPStatus.BAD_REQUEST, f"mode {mode!r}: {usage}")
+    return [d.strip() for d in doors], mode == "append"
+
+
 def make_server(params: WebParams, backend: WebBackend, port: int | None = None
                 ) -> ThreadingHTTPServer:
     """Bind the server (``port`` overrides the config, 0 picks a free port)."""
+    import errno
+
     handler = _make_handler(params, backend)
-    server = ThreadingHTTPServer((params.host, params.port if port is None else port), handler)
+    port = params.port if port is None else port
+    try:
+        server = ThreadingHTTPServer((params.host, port), handler)
+    except OSError as exc:
+        where = f"{params.host}:{port}"
+        if exc.errno == errno.EADDRINUSE:
+            raise MikesError(f"web.port {port}: {where} is already in use (another mikes?); "
+                             "set web.port to a free port, or 0 to pick one") from None
+        if exc.errno == errno.EACCES:
+            raise MikesError(f"web.port {port}: not allowed to listen on {where} (ports below "
+                             "1024 need privileges); set web.port") from None
+        raise MikesError(f"web.host {params.host}: cannot listen on {where}: "
+                         f"{exc.strerror or exc}") from None
     server.daemon_threads = True
     return server
 
@@ -138,7 +177,8 @@ class WebServerThread(threading.Thread):
         self.server.serve_forever(poll_interval=0.2)
 
     def stop(self) -> None:
-        self.server.shutdown()
+        if self.is_alive():  # shutdown() waits for serve_forever: never when it did not run
+            self.server.shutdown()
         self.server.server_close()
 
 
@@ -283,15 +323,12 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
         def _goal(self) -> None:
             self._check_token()
             body = self._body_json()
-            doors = body.get("doors") if isinstance(body, dict) else None
-            if (not isinstance(doors, list) or not doors
-                    or not all(isinstance(d, str) and d.strip() for d in doors)):
-                raise RequestError(HTTPStatus.BAD_REQUEST,
-                                   'expected {"doors": ["NAME", ...]} with at least one name')
+            doors, append = _goal_request(body)
             try:
-                queue = backend.set_goals([d.strip() for d in doors])
-            except MikesError as exc:
-                raise RequestError(HTTPStatus.NOT_FOUND, str(exc)) from None
+                queue = backend.set_goals(doors, append=append)
+            except MikesError as exc:  # no server paths in an answer: the public message
+                raise RequestError(HTTPStatus.NOT_FOUND, getattr(exc, "public", str(exc))) \
+                    from None
             self._json(HTTPStatus.OK, {"ok": True, "queue": queue})
 
         def _stop(self) -> None:
