@@ -11,7 +11,6 @@ from pathlib import Path
 
 import pytest
 import yaml
-
 from daemon_harness import REPO, SimDaemon, free_port, http_call
 
 

@@ -165,9 +165,9 @@ class Plan:
 class DriverState:
     """What the driving thread is doing and, when stopped, why.
 
-    ``mode``: ``"starting"`` (the links coming up), ``"idle"``, ``"localizing"``, ``"driving"``, ``"arrived"``, ``"stopped"`` (a safety
-    stop: ``reason`` says which), ``"teleop"``, ``"failed"`` (the goal was given up) or
-    ``"shutdown"``.
+    ``mode``: ``"starting"`` (the links coming up), ``"idle"``, ``"localizing"``, ``"driving"``,
+    ``"arrived"``, ``"stopped"`` (a safety stop: ``reason`` says which), ``"teleop"``,
+    ``"failed"`` (the goal was given up) or ``"shutdown"``.
     """
 
     mode: str = "idle"
