@@ -25,28 +25,66 @@ function say(text, isError) {
   m.className = isError ? "error" : "";
 }
 
+// The token header only when there is a token: none is "missing" (401), a wrong one 403.
+function authHeaders(extra) {
+  const headers = Object.assign({}, extra || {});
+  if (token()) headers["X-Mikes-Token"] = token();
+  return headers;
+}
+
 async function post(path, body) {
   const response = await fetch(path, {
     method: "POST",
-    headers: { "Content-Type": "application/json", "X-Mikes-Token": token() },
+    headers: authHeaders({ "Content-Type": "application/json" }),
     body: JSON.stringify(body || {}),
   });
   let data = {};
   try { data = await response.json(); } catch (e) { data = {}; }
   if (!response.ok) {
     if (response.status === 401 || response.status === 403) $("token-box").open = true;
-    throw new Error(data.error || ("error " + response.status));
+    throw new Error(authMessage(response.status) || data.error || ("error " + response.status));
   }
   return data;
 }
 
-function renderDoors() {
+function authMessage(status) {
+  if (status === 401) return "This needs the robot's access token: enter it below.";
+  if (status === 403) return "Wrong access token: check it below.";
+  return null;
+}
+
+function matchingDoors() {
   const q = $("search").value.trim().toLowerCase();
+  return doors.filter((d) => !q || (d.name + " " + d.label).toLowerCase().includes(q));
+}
+
+// Enter in the search box adds the room typed (its exact name) or else the first match.
+function searchEnter(e) {
+  if (e.key !== "Enter") return;
+  e.preventDefault();
+  const q = $("search").value.trim().toLowerCase();
+  const found = matchingDoors();
+  const exact = found.find((d) => d.name.toLowerCase() === q || d.label.toLowerCase() === q);
+  const pick = exact || found[0];
+  if (pick) {
+    addStop(pick.name);
+    $("search").select();
+  } else {
+    say("No room matches \u201c" + $("search").value.trim() + "\u201d.", true);
+  }
+}
+
+function renderDoors() {
   const list = $("doors");
   list.replaceChildren();
-  for (const d of doors) {
-    const text = (d.name + " " + d.label).toLowerCase();
-    if (q && !text.includes(q)) continue;
+  const found = matchingDoors();
+  if (found.length === 0 && doors.length > 0) {
+    const li = document.createElement("li");
+    li.className = "none";
+    li.textContent = "No room matches \u201c" + $("search").value.trim() + "\u201d.";
+    list.appendChild(li);
+  }
+  for (const d of found) {
     const li = document.createElement("li");
     li.textContent = d.label === d.name ? d.name : d.name + " (" + d.label + ")";
     li.dataset.name = d.name;
@@ -78,18 +116,24 @@ function renderStops() {
     list.appendChild(li);
   });
   $("send-button").disabled = stops.length === 0;
+  $("append-button").disabled = stops.length === 0;
 }
 
+// A room right after itself is no new stop.
 function addStop(name) {
+  if (stops.length > 0 && stops[stops.length - 1] === name) {
+    say(name + " is already the last stop.", true);
+    return;
+  }
   stops.push(name);
   renderStops();
   say("");
 }
 
-async function send() {
+async function send(mode) {
   try {
-    const data = await post("/api/goal", { doors: stops });
-    say("Sent: " + data.queue.join(" → "));
+    const data = await post("/api/goal", { doors: stops, mode: mode });
+    say((mode === "append" ? "Added; the route is now: " : "Sent: ") + data.queue.join(" → "));
     stops = [];
     renderStops();
   } catch (e) {
@@ -121,7 +165,7 @@ function fmtEta(s) {
 
 async function refresh() {
   try {
-    const r = await fetch("/api/status", { headers: { "X-Mikes-Token": token() } });
+    const r = await fetch("/api/status", { headers: authHeaders() });
     const s = await r.json();
     if (!r.ok) throw new Error(s.error || ("error " + r.status));
     $("mode").textContent = s.mode;
@@ -135,10 +179,29 @@ async function refresh() {
     $("s-queue").textContent = s.queue.length > 1 ? s.queue.slice(1).join(" → ") : "–";
     $("s-eta").textContent = fmtEta(s.eta_s);
     $("s-links").textContent = "base " + s.links.base + ", lidar " + s.links.lidar;
+    renderProblems(s);
   } catch (e) {
     $("mode").textContent = "no connection";
     $("mode").dataset.mode = "unknown";
   }
+}
+
+// What went wrong, newest last: the planner's error, the links' errors, the daemon's errors.
+function renderProblems(s) {
+  const lines = [];
+  if (s.plan_error) lines.push("plan: " + s.plan_error);
+  for (const [link, text] of Object.entries(s.link_errors || {})) {
+    if (text) lines.push(link + ": " + text);
+  }
+  for (const text of s.errors || []) lines.push(text);
+  const dd = $("s-problems");
+  dd.replaceChildren();
+  dd.className = lines.length ? "bad" : "";
+  if (lines.length === 0) dd.textContent = "none";
+  lines.forEach((text, i) => {
+    if (i > 0) dd.appendChild(document.createElement("br"));
+    dd.appendChild(document.createTextNode(text));
+  });
 }
 
 function refreshMap() {
@@ -150,11 +213,13 @@ function refreshMap() {
 async function start() {
   loadToken();
   $("search").addEventListener("input", renderDoors);
-  $("send-button").addEventListener("click", send);
+  $("search").addEventListener("keydown", searchEnter);
+  $("send-button").addEventListener("click", () => send("replace"));
+  $("append-button").addEventListener("click", () => send("append"));
   $("clear-button").addEventListener("click", () => { stops = []; renderStops(); say(""); });
   $("stop").addEventListener("click", stopRobot);
   try {
-    const r = await fetch("/api/doors", { headers: { "X-Mikes-Token": token() } });
+    const r = await fetch("/api/doors", { headers: authHeaders() });
     doors = (await r.json()).doors || [];
   } catch (e) {
     say("Cannot load the rooms: " + e.message, true);
