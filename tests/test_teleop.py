@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import pty
+import select
 import termios
 import threading
 import time
@@ -32,11 +33,26 @@ def test_key_mapping():
     assert key_action("right", P) == TeleopAction("drive", 100, -100)
     assert key_action("d", P) == TeleopAction("drive", 100, -100)
     assert key_action("left", P) == TeleopAction("drive", -100, 100)
+    assert key_action("a", P) == TeleopAction("drive", -100, 100)  # WASD: a turns left
+    assert key_action("A", P) == TeleopAction("drive", -100, 100)
     assert key_action("space", P) == TeleopAction("stop")
-    assert key_action("a", P) == TeleopAction("autopilot")
+    assert key_action("p", P) == TeleopAction("autopilot")  # not a direction key
     assert key_action("q", P) == TeleopAction("quit")
     assert key_action("esc", P) == TeleopAction("quit")
     assert key_action("x", P) is None
+
+
+def test_status_line_says_mode_command_pose_localized_and_refusals():
+    from mikes.teleop import status_line
+
+    line = status_line({"mode": "teleop", "autopilot": False, "last_command": "Stop",
+                        "pose": {"x_mm": 860.0, "y_mm": 35450.0, "heading_deg": 3.0},
+                        "localized": True, "spread_mm": 42.0,
+                        "reason": "obstacle ahead: forward refused"})
+    assert line == ("teleop (autopilot off) · cmd Stop · x 0.86 m y 35.45 m heading 3° · "
+                    "localized ±42 mm · obstacle ahead: forward refused")
+    assert "\n" not in line
+    assert len(status_line({"mode": "idle", "reason": "x" * 300}, 60)) == 60
 
 
 def test_raw_terminal_is_restored():
@@ -126,6 +142,15 @@ def test_daemon_teleop_keys_reach_the_base_board_and_the_terminal_is_restored(tm
         key_then_command(b"w", Velocity(200, 200))
         s = d.wait_status(lambda s: s["mode"] == "teleop", 3, "teleop mode")
         assert s["autopilot"] is False
+        # the terminal shows the live status line, rewritten in place
+        shown = b""
+        end = time.monotonic() + 5
+        while b"cmd Velocity 200 200" not in shown and time.monotonic() < end:
+            if select.select([master], [], [], 0.1)[0]:
+                shown += os.read(master, 4096)
+        want = "\r\x1b[Kteleop (autopilot off) · cmd Velocity 200 200".encode()
+        assert want in shown, shown[-300:]
+        key_then_command(b"a", Velocity(-100, 100))
         key_then_command(b" ", Stop())
         key_then_command(b"\x1b[C", Velocity(100, -100))
         key_then_command(b"\x1b[A", Velocity(200, 200))

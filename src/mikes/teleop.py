@@ -1,19 +1,22 @@
 """Keyboard driving (config ``teleop`` or ``mikes --teleop``), like the old program's console.
 
-Keys:
+Keys (WASD or the arrows; either case):
 
 ==========================  ===============================================================
 Up arrow / ``w``            drive forward
 Down arrow / ``s``          drive backward
+Left arrow / ``a``          turn left in place
 Right arrow / ``d``         turn right in place
-Left arrow / ``A``          turn left in place (``a`` is taken by the autopilot switch)
 space                       stop
-``a``                       switch the autopilot on or off
+``p``                       switch the autopilot on or off (not a direction key)
 ESC / ``q``                 quit the daemon
 ==========================  ===============================================================
 
 A drive key switches the autopilot off and keeps the wheels turning until another key; the
 daemon's safety stop (stale data, an obstacle ahead) still applies to every keyboard command.
+One line on the terminal, rewritten in place a few times a second, shows what the robot does
+(:func:`status_line`): the mode, the last command to the wheels, the pose, whether it is
+localized, and why a key was refused ("obstacle ahead: forward refused").
 
 The terminal is put in cbreak mode (keys arrive one by one, unechoed; Ctrl-C still signals) and
 restored on every exit path: ``finally``, an ``atexit`` hook and the daemon's signal handlers all
@@ -30,6 +33,7 @@ import select
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from mikes.params import DaemonParams
 
@@ -92,15 +96,38 @@ def key_action(key: str, params: DaemonParams) -> TeleopAction | None:
     if key in ("right", "d", "D"):
         # heading grows clockwise: the left wheel forward turns right
         return TeleopAction("drive", w, -w)
-    if key in ("left", "A"):
+    if key in ("left", "a", "A"):
         return TeleopAction("drive", -w, w)
     if key == "space":
         return TeleopAction("stop")
-    if key == "a":
+    if key in ("p", "P"):
         return TeleopAction("autopilot")
     if key in ("esc", "q", "Q"):
         return TeleopAction("quit")
     return None
+
+
+HELP = ("mikes teleop: w/a/s/d or arrows drive, space stops, p switches the autopilot, "
+        "q/ESC quits")
+#: How often the status line is rewritten (s).
+STATUS_PERIOD_S = 0.25
+
+
+def status_line(status: dict[str, Any], width: int = 200) -> str:
+    """The one-line live status of the daemon's ``/api/status`` dict, at most ``width`` wide."""
+    pose = status.get("pose") or {}
+    parts = [status.get("mode", "?") + ("" if status.get("autopilot") else " (autopilot off)"),
+             f"cmd {status.get('last_command') or '-'}"]
+    if pose:
+        parts.append(f"x {pose['x_mm'] / 1000:.2f} m y {pose['y_mm'] / 1000:.2f} m "
+                     f"heading {pose['heading_deg']:.0f}°")
+    spread = status.get("spread_mm")
+    parts.append(f"localized ±{spread:.0f} mm" if status.get("localized") and spread is not None
+                 else ("localized" if status.get("localized") else "not localized"))
+    if status.get("reason"):
+        parts.append(status["reason"])
+    line = " · ".join(parts)
+    return line if len(line) <= width else line[: max(0, width - 1)] + "…"
 
 
 class RawTerminal:
@@ -149,11 +176,15 @@ class TeleopThread(threading.Thread):
     """Reads keys from ``fd`` and hands each action to ``on_action`` until :meth:`stop`."""
 
     def __init__(self, fd: int, params: DaemonParams,
-                 on_action: Callable[[TeleopAction], None]) -> None:
+                 on_action: Callable[[TeleopAction], None],
+                 status: Callable[[], dict[str, Any]] | None = None) -> None:
         super().__init__(name="teleop", daemon=True)
         self.fd = fd
         self.params = params
         self.on_action = on_action
+        self.status = status
+        self._shown = ""
+        self._shown_t = 0.0
         self.terminal = RawTerminal(fd)
         self._quit = threading.Event()
         self.error: BaseException | None = None
@@ -167,9 +198,9 @@ class TeleopThread(threading.Thread):
             if not self.terminal.enter():
                 log.warning("teleop: stdin is not a terminal; keyboard driving is off")
                 return
-            print("mikes teleop: arrows/w s d A drive, space stops, a autopilot, q/ESC quits",
-                  flush=True)
+            self._write(HELP + "\n")
             while not self._quit.is_set():
+                self._show_status()
                 ready, _, _ = select.select([self.fd], [], [], 0.1)
                 if not ready:
                     continue
@@ -185,4 +216,33 @@ class TeleopThread(threading.Thread):
             log.warning("teleop: keyboard input failed: %s", exc)
             self.on_action(TeleopAction("stop"))
         finally:
+            if self._shown:
+                self._write("\n")
             self.terminal.restore()
+
+    def _show_status(self) -> None:
+        """Rewrite the status line in place (on the keyboard's terminal) when it changed."""
+        import time
+
+        if self.status is None:
+            return
+        now = time.monotonic()
+        if now - self._shown_t < STATUS_PERIOD_S:
+            return
+        self._shown_t = now
+        try:
+            width = os.get_terminal_size(self.fd).columns - 1
+        except OSError:
+            width = 0
+        if width < 20:  # a terminal that does not say its size
+            width = 119
+        line = status_line(self.status(), width)
+        if line != self._shown:
+            self._shown = line
+            self._write("\r\x1b[K" + line)
+
+    def _write(self, text: str) -> None:
+        try:
+            os.write(self.fd, text.encode("utf-8", "replace"))
+        except OSError as exc:  # a terminal that went away: keys will fail next
+            log.debug("teleop: cannot write the status line: %s", exc)

@@ -126,7 +126,7 @@ class Daemon:
                             cfg.web.host)
         if self.teleop_enabled:
             self.teleop_thread = TeleopThread(self.teleop_fd, cfg.daemon,
-                                              self.backend.on_teleop)
+                                              self.backend.on_teleop, self.backend.status)
             self.teleop_thread.start()
 
     def _check_devices(self) -> None:
