@@ -26,10 +26,12 @@ install -d -o mikes -g mikes /var/lib/mikes /var/lib/mikes/out /var/lib/mikes/lo
 install -d /etc/mikes /etc/mikes/maps
 cp -n maps/* /etc/mikes/maps/ 2>/dev/null || true
 if [ ! -f /etc/mikes/mikes.yaml ]; then
-  # the shipped defaults, with the map, logs and pictures in their installed places
+  # the shipped defaults, with the map, logs and pictures in their installed places; at boot
+  # the service waits for the USB serial devices instead of exiting
   sed -e 's|^\(  path: \)"\{0,1\}maps/|\1/etc/mikes/maps/|' \
       -e 's|^log_dir: .*|log_dir: /var/lib/mikes/logs|' \
       -e 's|^\(  output_dir: \).*|\1/var/lib/mikes/out|' \
+      -e 's|^\(  wait_for_devices: \).*|\1true|' \
       config/mikes.yaml > /etc/mikes/mikes.yaml
   echo "install.sh: wrote /etc/mikes/mikes.yaml (set web.token before serving the network)"
 else
