@@ -126,3 +126,17 @@ def test_experiment_out_under_a_file(tmp_path):
 
 def test_record_output_is_a_folder(tmp_path):
     _one_line_exit_2(_mikes("record", "-o", str(tmp_path), "--seconds", "1", "--sim"), "-o")
+
+
+def test_bundled_map_is_found_from_another_folder(tmp_path):
+    env_home = tmp_path / "home"
+    env_home.mkdir()
+    import os
+
+    env = dict(os.environ, HOME=str(env_home))
+    proc = subprocess.run([sys.executable, "-m", "mikes", "map", "info", "--json"],
+                          capture_output=True, text=True, timeout=60, check=False, cwd=tmp_path,
+                          env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert "mikes/data/maps/pavilion_i.svg" in proc.stdout
+    assert list(tmp_path.iterdir()) == [env_home]
