@@ -12,8 +12,8 @@ import serial
 from mikes.geometry import Pose
 from mikes.params import Config
 
-#: the config's start pose: the north corridor, facing east with 20 m free ahead
-START = Pose.from_deg(23500.0, 41780.0, 90.0)
+#: the config's start place in the bundled map's north corridor, facing east along it
+START = Pose.from_deg(Config().start_pose.x_mm, Config().start_pose.y_mm, 90.0)
 
 
 def fast_config(**lidar: object) -> Config:

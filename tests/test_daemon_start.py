@@ -3,6 +3,7 @@ logs no warning, not driving before it is localized, the first ETA, STOP and the
 
 from __future__ import annotations
 
+import dataclasses
 import socket
 import subprocess
 import sys
@@ -103,12 +104,9 @@ def test_healthy_start_is_quiet_and_waits_to_be_localized(tmp_path):
         log = (tmp_path / "logs" / "last").read_text(encoding="utf-8")
         warnings = [line for line in log.splitlines() if " WARNING " in line or " ERROR " in line]
         assert warnings == [], warnings
-        # a goal now: planned from the localized pose; figures only for the planned route
+        # a goal now: planned from the localized pose
         code, body = d.request("POST", "/api/goal", {"doors": ["I4"]})
         assert code == 200, body
-        st = d.status()
-        if st["mode"] == "planning":
-            assert st["eta_s"] is None and st["remaining_mm"] is None
         st = d.wait_status(lambda s: s["eta_s"] is not None, 20, "a first ETA")
         # from standstill: the planned distance at the cruising speed, not a crawl
         assert st["eta_s"] <= 1.5 * st["remaining_mm"] / d.config.driver.max_speed_mm_s + 1, st
@@ -140,9 +138,19 @@ def test_goal_api_replaces_or_appends_without_repeating_a_stop(backend):
     assert backend.set_goals(["wc", "I2"], append=True) == ["I4", "wc", "I2"]
     assert backend.set_goals(["I3"]) == ["I3"]
 
-def test_stop_keeps_the_arrived_list_and_shows_the_stop(backend):
-    import dataclasses
+def test_no_figures_of_the_old_route_while_the_new_one_is_planned(backend):
+    backend.set_goals(["I3"])
+    backend.state.plan.modify(lambda p: dataclasses.replace(p, planned_version=p.version))
+    backend.state.driver.update(distance_to_goal_mm=900.0, remaining_mm=900.0, eta_s=3.0)
+    assert backend.status()["eta_s"] == 3.0
+    backend.state.driver.update(remaining_mm=900.0, eta_s=3.0)  # as the control thread would
+    backend.set_goals(["wc"])  # not planned yet: no planner thread runs here
+    st = backend.status()
+    assert st["mode"] == "planning"
+    assert st["eta_s"] is None and st["remaining_mm"] is None and st["distance_to_goal_mm"] is None
 
+
+def test_stop_keeps_the_arrived_list_and_shows_the_stop(backend):
     backend.set_goals(["I3", "I4"])
     backend.state.plan.modify(lambda p: dataclasses.replace(p, queue=("I4",),
                                                             arrived=("I3",)))

@@ -128,6 +128,13 @@ def test_phone_shows_the_map_first_and_legible_and_asks_for_the_token(tmp_path):
                 page.fill("#token", "not-the-token")
                 page.click("#send-button")
                 expect(page.locator("#message")).to_contain_text("Wrong access token")
+                # the status's problems are shown, newest last
+                shown = page.evaluate(
+                    "(() => { renderProblems({plan_error: 'no path to I4', link_errors: "
+                    "{base: '', lidar: 'read timeout'}, errors: ['gave up on I4']}); "
+                    "return document.getElementById('s-problems').innerText; })()")
+                assert shown.split("\n") == ["plan: no path to I4", "lidar: read timeout",
+                                              "gave up on I4"], shown
             finally:
                 browser.close()
     finally:
