@@ -175,3 +175,25 @@ def test_unknown_door_answer_names_no_file(backend):
     text = body.decode()
     assert "unknown door 'NOPE'" in text and "/" not in text.replace("\\/", "")
     assert str(REPO) not in text
+
+
+def test_eta_speed_starts_at_cruising_and_moves_to_the_measured_average(backend):
+    from mikes.daemon.control import ControlThread
+    from mikes.geometry import Pose
+
+    control = ControlThread(backend.d)
+    nominal = backend.config.driver.max_speed_mm_s
+
+    def drive(version: int, seconds: float, mm_s: float, t0: float, x0: float) -> float:
+        speed = nominal
+        for i in range(int(seconds * 10) + 1):
+            speed = control._speed_mm_s(t0 + i * 0.1, Pose(x0 + mm_s * i * 0.1, 0.0, 0.0),
+                                        version)
+        return speed
+
+    assert control._speed_mm_s(0.0, Pose(0.0, 0.0, 0.0), 1) == nominal  # from standstill
+    slow_start = drive(1, 8.0, 100.0, 0.0, 0.0)  # the first metres, slowly
+    assert 0.5 * nominal < slow_start < nominal  # no jump to a crawl's ETA
+    long_run = drive(1, 300.0, 250.0, 10.0, 800.0)
+    assert long_run == pytest.approx(250.0, rel=0.06)  # the measured average wins
+    assert control._speed_mm_s(400.0, Pose(0.0, 0.0, 0.0), 2) == nominal  # a new route

@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-MEASURED_AFTER_S = 3.0  # the ETA uses the measured speed after this much driving on a goal list
+ETA_PRIOR_S = 10.0  # the ETA's speed: the cruising speed counts as this much driving already
 STARTUP_GRACE_S = 10.0  # links not up this long after the start: a fault, no longer "starting"
 LOCALIZE_STILL_S = 5.0  # not localized this long after a goal (start pose known): turn in place
 STOP_PRESSED = "STOP pressed"
@@ -274,9 +274,10 @@ class ControlThread(ModuleThread):
                                        commands_sent=self.d.motors.sent, t_s=now)
 
     def _speed_mm_s(self, now: float, pose: Pose, version: int) -> float:
-        """The speed the ETA divides by: the driver's cruising speed until the robot has driven
-        MEASURED_AFTER_S on this goal list, then its average speed so far (turns and slowing
-        down included; pauses between navigation steps are not)."""
+        """The speed the ETA divides by: the driver's cruising speed at first, moving to the
+        robot's measured average speed on this goal list as it drives (the cruising speed
+        weighs as ETA_PRIOR_S seconds of driving, so the slow first metres and a turn at a stop
+        do not make the ETA jump; pauses between navigation steps are not counted)."""
         if version != self._eta_version:
             self._eta_version = version
             self._driven_mm = self._driven_s = 0.0
@@ -286,7 +287,7 @@ class ControlThread(ModuleThread):
             self._driven_s += now - last[0]
             self._driven_mm += float(np.hypot(pose.x_mm - last[1], pose.y_mm - last[2]))
         self._last_sample = (now, pose.x_mm, pose.y_mm)
-        if self._driven_s >= MEASURED_AFTER_S and self._driven_mm > 0.0:
-            return max(self._driven_mm / self._driven_s, 50.0)
-        return self.d.config.driver.max_speed_mm_s
+        nominal = self.d.config.driver.max_speed_mm_s
+        speed = (nominal * ETA_PRIOR_S + self._driven_mm) / (ETA_PRIOR_S + self._driven_s)
+        return max(speed, 50.0)
 
