@@ -140,3 +140,19 @@ def test_bundled_map_is_found_from_another_folder(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "mikes/data/maps/pavilion_i.svg" in proc.stdout
     assert list(tmp_path.iterdir()) == [env_home]
+
+
+def test_sim_runs_from_another_folder(tmp_path):
+    import os
+    import signal
+
+    env = dict(os.environ, HOME=str(tmp_path))
+    proc = subprocess.Popen([sys.executable, "-m", "mikes", "sim", "base"], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline().strip()  # the device, as soon as it is served
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=20)
+    assert line.startswith("/dev/pts/"), (line, err)
+    assert proc.returncode == 0, err
