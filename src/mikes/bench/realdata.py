@@ -59,8 +59,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="track: start at the first reference pose; global: uniform prior")
     parser.add_argument("--beams", type=int, default=None, metavar="N",
                         help="beams per update (default: mcl.beams of the config)")
-    parser.add_argument("--config", metavar="FILE", default=argparse.SUPPRESS,
-                        help="config whose mcl section is used (default: the search order)")
     parser.add_argument("--peer", choices=("amcl",), default=None,
                         help="also run nav2's AMCL core (PyPI amcl, the 'bench' extra)")
     parser.add_argument("--out", default="out/bench-realdata", metavar="DIR",

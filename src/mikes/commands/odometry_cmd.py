@@ -9,25 +9,26 @@ from __future__ import annotations
 
 import argparse
 
-from mikes.odometry import THESIS_TICKS
+from mikes.commands import plain
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("odometry", help="integrate tick steps and print the pose after each",
-                       description=__doc__.splitlines()[0])
-    p.add_argument("--ticks", default=THESIS_TICKS,
-                   help=f'tick increments "L,R L,R ..." (default: the thesis\'s "{THESIS_TICKS}")')
+                       description=plain(__doc__),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--ticks", help='tick increments "L,R L,R ..." (default: the thesis\'s '
+                   "steps, forward, three right turns in place, forward between them)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from mikes.config import load_args_config
     from mikes.errors import MikesError
-    from mikes.odometry import odometry_printout
+    from mikes.odometry import THESIS_TICKS, odometry_printout
 
     config = load_args_config(args)
     try:
-        lines = odometry_printout(args.ticks, config.robot)
+        lines = odometry_printout(args.ticks or THESIS_TICKS, config.robot)
     except ValueError as exc:
         raise MikesError(f"--ticks: {exc}") from None
     for line in lines:

@@ -17,11 +17,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mikes.commands import plain
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``mikes record`` and ``mikes replay``."""
     p = sub.add_parser("record", help="record the raw bytes of both serial links to a file",
-                       description=__doc__.split("\n\n")[1])
+                       description=plain(__doc__.split("\n\n")[1]))
     p.add_argument("-o", "--output", required=True, metavar="FILE", help="recording to write")
     p.add_argument("--seconds", type=float, default=None, metavar="N",
                    help="stop after N seconds (default: at Ctrl-C)")
@@ -36,8 +38,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--localize", action="store_true",
                    help="also run odometry and MCL over it as the daemon would: trajectory "
                    "PNG, per-update JSON lines and a summary in --out")
-    r.add_argument("--config", metavar="FILE", default=argparse.SUPPRESS,
-                   help="config (map, robot, mcl, start pose) for --localize")
     r.add_argument("--out", default="out/replay", metavar="DIR",
                    help="directory for the --localize outputs (default out/replay)")
     r.set_defaults(func=run_replay)
@@ -145,8 +145,10 @@ def run_record(args: argparse.Namespace) -> int:
 
     from mikes.commands.sim_cmd import stop_on_signals
     from mikes.config import load_args_config
+    from mikes.paths import output_file
 
     config = load_args_config(args)
+    output_file(args.output, "-o")
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     sim = bool(args.record_sim or getattr(args, "sim", False) or config.sim)
     if sim:
