@@ -72,6 +72,20 @@ def output_dir(path: str | os.PathLike[str], what: str, shown: str | None = None
     return p
 
 
+def check_output_dir(path: str | os.PathLike[str], what: str) -> Path:
+    """Check, without creating anything, that the directory ``path`` could be made and written:
+    its nearest existing ancestor is a writable directory. One line naming ``what`` otherwise.
+    For commands that must leave nothing behind when they fail on their input."""
+    p = Path(path).expanduser()
+    shown = os.fspath(path)
+    existing = _first_existing(p)
+    if not existing.is_dir():
+        raise MikesError(f"{what} {shown}: {existing} is a file, not a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise MikesError(f"{what} {shown}: {existing} is not writable")
+    return p
+
+
 def output_file(path: str | os.PathLike[str], what: str) -> Path:
     """Check that the file ``path`` can be written (its folder is made); one line otherwise.
 

@@ -105,9 +105,10 @@ def _runner(module):
 
         config = load_args_config(args)
         if getattr(args, "out", None) is not None:
-            from mikes.paths import output_dir
+            from mikes.paths import check_output_dir
 
-            output_dir(args.out, "--out")
+            # checked, not made: a command that fails on its input leaves nothing behind
+            check_output_dir(args.out, "--out")
         return int(module.run(args, config) or 0)
 
     return run
