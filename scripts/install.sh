@@ -52,6 +52,7 @@ if [ ! -f "$conf" ]; then
    sed -e 's|^\(  path: \)"\{0,1\}maps/|\1/etc/mikes/maps/|' \
        -e 's|^log_dir: .*|log_dir: /var/lib/mikes/logs|' \
        -e 's|^\(  output_dir: \).*|\1/var/lib/mikes/out|' \
+       -e 's|^\(  wait_for_devices: \).*|\1true|' \
        config/mikes.yaml > "$conf")
   echo "install.sh: wrote /etc/mikes/mikes.yaml"
 else

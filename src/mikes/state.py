@@ -86,6 +86,7 @@ class Cell(Generic[T]):
 class Mode(StrEnum):
     """What the robot is doing (``DriverState.mode``, the status JSON's ``mode``)."""
 
+    STARTING = "starting"  # the links coming up
     IDLE = "idle"
     PLANNING = "planning"
     LOCALIZING = "localizing"
@@ -175,6 +176,7 @@ class Plan:
     queue: tuple[str, ...] = ()
     goal_xy: tuple[float, float] | None = None
     path_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    later_xy: tuple[np.ndarray, ...] = ()  # driving paths of the legs after the current one
     path_length_mm: float = 0.0
     version: int = 0
     planned_version: int = -1
@@ -190,7 +192,8 @@ class Plan:
 class DriverState:
     """What the driving thread is doing and, when stopped, why.
 
-    ``mode``: a :class:`Mode`; when stopped, ``reason`` says why.
+    ``mode``: a :class:`Mode` (``starting`` while the links come up); when stopped, ``reason``
+    says why.
     """
 
     mode: Mode = Mode.IDLE
@@ -311,8 +314,8 @@ class SharedState:
     def set_goals(self, doors: list[str], t_s: float, ended: RouteEnd = RouteEnd.NONE,
                   reason: str = "") -> Plan:
         """Replace the goal queue (an empty list clears it, ``ended`` and ``reason`` saying
-        why)."""
+        why, and keeps the list of doors already reached; a new list starts a new one)."""
         return self.plan.modify(
             lambda old: Plan(queue=tuple(doors), version=old.version + 1, ended=ended,
-                             ended_reason=reason, t_s=t_s)
+                             ended_reason=reason, t_s=t_s, arrived=() if doors else old.arrived)
         )

@@ -30,7 +30,7 @@ from mikes.daemon.decide import (
     decide,
 )
 from mikes.daemon.motors import command_text
-from mikes.daemon.threads import ModuleThread
+from mikes.daemon.threads import ModuleThread, later_legs_xy
 from mikes.geometry import Pose
 from mikes.navigation.follower import FollowState
 from mikes.records import Scan
@@ -41,7 +41,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-NOMINAL_SPEED_MM_S = 300.0  # ETA before any speed has been measured
+ETA_PRIOR_S = 10.0  # the ETA's speed: the cruising speed counts as this much driving already
 
 
 class ControlThread(ModuleThread):
@@ -58,7 +58,12 @@ class ControlThread(ModuleThread):
         #: writer has written it (see :meth:`note_written`)
         self.latencies_ms: deque[float] = deque(maxlen=20000)
         self.clock = time.monotonic  # what "now" is (tests step it by hand)
-        self._speed_samples: deque[tuple[float, float, float]] = deque(maxlen=100)
+        self._started_s = self.clock()
+        # the ETA's measured speed: distance and time driven for the current goal list
+        self._eta_version = -1
+        self._driven_mm = 0.0
+        self._driven_s = 0.0
+        self._last_sample: tuple[float, float, float] | None = None
 
     def wait_trigger(self) -> None:
         _, self._scan_version = self.d.state.scan.wait_newer(self._scan_version, self.period_s)
@@ -78,7 +83,10 @@ class ControlThread(ModuleThread):
         new_scan = scan is not None and latest.count != self._scan_count
         self._scan_count = latest.count
         inp = self._inputs(now, scan, new_scan)
+        was_ready = self.memory.links_ready
         decision, self.memory = decide(inp, self.memory, self.params)
+        if self.memory.links_ready and not was_ready:
+            log.info("links up after %.1f s", now - self._started_s)
         if decision.action is Action.NAVIGATE:
             decision = self._navigate(now, inp.plan, scan)
         self._apply(now, decision, epoch, scan)
@@ -97,7 +105,7 @@ class ControlThread(ModuleThread):
             forward_clear=forward_clear, autopilot=st.driver.get().autopilot,
             localized=st.localization.get().localized,
             ever_localized=self.d.fusion.ever_localized,
-            trust_start_pose=self.d.trust_start_pose,
+            trust_start_pose=self.d.trust_start_pose, since_start_s=now - self._started_s,
         )
 
     def _navigate(self, now: float, plan: Plan, scan: Scan) -> Decision:
@@ -109,6 +117,7 @@ class ControlThread(ModuleThread):
             pose = d.state.pose.get().pose
             cmd, st = d.nav.step(pose, scan, now, new_scan=True)
             prog = d.nav.progress()
+            later_xy = later_legs_xy(d.nav) if prog.arrived != plan.arrived or st.replanned else ()
         if prog.arrived != plan.arrived or st.replanned:
             for name in prog.arrived[len(plan.arrived):]:
                 log.info("arrived at %s", name)
@@ -118,13 +127,15 @@ class ControlThread(ModuleThread):
             xy, version = prog.path_xy, plan.version
             d.state.plan.modify(lambda p: p if p.version != version else dataclasses.replace(
                 p, queue=prog.queue, arrived=prog.arrived, path_xy=xy, ended=ended,
-                ended_reason=why, goal_xy=tuple(float(v) for v in xy[-1]) if len(xy) else None))
+                ended_reason=why, later_xy=later_xy,
+                goal_xy=tuple(float(v) for v in xy[-1]) if len(xy) else None))
         if st.state is FollowState.FAILED:
             d.goal_failed(", ".join(prog.queue), st.reason)
         elif prog.remaining_mm is not None and st.state is not FollowState.ARRIVED:
             d.state.driver.update(distance_to_goal_mm=prog.goal_distance_mm,
                                   remaining_mm=prog.remaining_mm,
-                                  eta_s=prog.remaining_mm / self._speed_mm_s(now, pose),
+                                  eta_s=prog.remaining_mm / self._speed_mm_s(now, pose,
+                                                                             plan.version),
                                   follower_state=str(st.state.value))
         last = prog.goal_names[-1] if prog.goal_names else ""
         decision, self.memory = after_navigation(now, self.memory, st.state, st.reason, cmd, last)
@@ -154,11 +165,20 @@ class ControlThread(ModuleThread):
             self.d.state.driver.update(mode=decision.mode, reason=decision.reason,
                                        last_command=last, commands_sent=motors.sent, t_s=now)
 
-    def _speed_mm_s(self, now: float, pose: Pose) -> float:
-        self._speed_samples.append((now, pose.x_mm, pose.y_mm))
-        s = self._speed_samples
-        if len(s) < 10 or s[-1][0] - s[0][0] < 1.0:
-            return NOMINAL_SPEED_MM_S
-        xy = np.array([(p[1], p[2]) for p in s])
-        dist = float(np.hypot(*np.diff(xy, axis=0).T).sum())
-        return max(dist / (s[-1][0] - s[0][0]), 50.0)
+    def _speed_mm_s(self, now: float, pose: Pose, version: int) -> float:
+        """The speed the ETA divides by: the driver's cruising speed at first, moving to the
+        robot's measured average speed on this goal list as it drives (the cruising speed
+        weighs as ETA_PRIOR_S seconds of driving, so the slow first metres and a turn at a stop
+        do not make the ETA jump; pauses between navigation steps are not counted)."""
+        if version != self._eta_version:
+            self._eta_version = version
+            self._driven_mm = self._driven_s = 0.0
+            self._last_sample = None
+        last = self._last_sample
+        if last is not None and 0.0 < now - last[0] < 0.5:
+            self._driven_s += now - last[0]
+            self._driven_mm += float(np.hypot(pose.x_mm - last[1], pose.y_mm - last[2]))
+        self._last_sample = (now, pose.x_mm, pose.y_mm)
+        nominal = self.d.config.driver.max_speed_mm_s
+        speed = (nominal * ETA_PRIOR_S + self._driven_mm) / (ETA_PRIOR_S + self._driven_s)
+        return max(speed, 50.0)

@@ -29,9 +29,11 @@ from mikes.daemon.threads import (
     PlannerThread,
     RenderThread,
 )
+from mikes.errors import MikesError
 from mikes.geometry import Pose
 from mikes.io.base_link import BaseLink
 from mikes.io.lidar_link import LidarLink
+from mikes.io.serial_port import device_problem
 from mikes.mapmodel import load_map
 from mikes.navigation.navigator import Navigator
 from mikes.params import Config
@@ -80,7 +82,8 @@ class Daemon:
         sp = config.start_pose
         self.start_pose = Pose.from_deg(sp.x_mm, sp.y_mm, sp.heading_deg)
         self.state = SharedState(self.start_pose, config.daemon.trajectory_points)
-        self.state.driver.set(DriverState(autopilot=not teleop))
+        self.state.driver.set(DriverState(mode=Mode.STARTING, reason="bringing up the links",
+                                          autopilot=not teleop))
         self.stopping = threading.Event()
         self.bmap = load_map(config.map.path, config.map, config.robot)
         self.fusion = PoseFusion(self.state, self.start_pose)
@@ -112,9 +115,13 @@ class Daemon:
         sys.setswitchinterval(GIL_SWITCH_S)
 
         cfg = self.config
+        if cfg.web.enabled:  # bind first: a port in use stops the start before anything runs
+            self.web = WebServerThread(cfg.web, self.backend, port=self.web_port)
         base_params, lidar_params = cfg.base, cfg.lidar
         if self.sim_enabled:
             base_params, lidar_params = self._start_sim()
+        else:
+            self._check_devices()
         self.odometry_thread = OdometryThread(self)
         self.control_thread = ControlThread(self)
         self.base_link = BaseLink(base_params, on_status=self._on_status,
@@ -131,8 +138,7 @@ class Daemon:
             self.threads.append(RenderThread(self))
         for t in self.threads:
             t.start()
-        if cfg.web.enabled:
-            self.web = WebServerThread(cfg.web, self.backend, port=self.web_port)
+        if self.web is not None:
             self.web.start()
             log.info("web page at %s", self.web.url)
             # the link carries the token so the page can send goals, only on this machine and
@@ -141,12 +147,27 @@ class Daemon:
             link = f"{self.web.url}#token={cfg.web.token}" if with_token else self.web.url
             print(f"mikes: web page at {link}", flush=True)
         if cfg.show_gui:
-            print(f"mikes: pictures in {Path(cfg.render.output_dir).resolve()}/ "
+            print(f"mikes: pictures in {Path(cfg.render.output_dir).absolute()}/ "
                   "(map.png, lidar.png, compass.png)", flush=True)
         if self.teleop_enabled:
             self.teleop_thread = TeleopThread(self.teleop_fd, cfg.daemon,
-                                              self.backend.on_teleop)
+                                              self.backend.on_teleop, self.backend.status)
             self.teleop_thread.start()
+
+    def _check_devices(self) -> None:
+        """A serial device that is missing or may not be opened: one line that names it and
+        suggests --sim (exit 2), unless ``daemon.wait_for_devices`` (the service) says wait."""
+        for key, device in (("base.device", self.config.base.device),
+                            ("lidar.device", self.config.lidar.device)):
+            problem = device_problem(device)
+            if problem is None:
+                continue
+            if self.config.daemon.wait_for_devices:
+                log.info("%s %s: %s; waiting for it (daemon.wait_for_devices)", key, device,
+                         problem)
+                continue
+            raise MikesError(f"{key} {device}: {problem}; to run without the robot: "
+                             "mikes --sim")
 
     def _start_sim(self):
         """The simulated world behind emulators on ptys; link params pointed at them."""

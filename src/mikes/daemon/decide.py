@@ -7,14 +7,16 @@ navigator's lock) and :func:`after_navigation` turns the navigator's answer into
 
 The rules, in order:
 
-1. stale or missing data (:func:`safety_reason`) → halt, ``stopped``, the reason;
+1. stale or missing data (:func:`safety_reason`) → halt, ``stopped``, the reason (``starting``
+   while the links have never been up, for ``STARTUP_GRACE_S`` after the start);
 2. a keyboard wish → drive it on every new scan (forward only when nothing is inside the stop
    distance ahead); a held wish the page stopped repeating (:meth:`TeleopWish.expired`) → halt;
 3. autopilot off → halt, ``idle``;
 4. no goal → halt, with how the last goal list ended (arrived, STOP pressed, given up) or idle;
 5. localization lost while driving: carry on by odometry for ``safety.lost_max_s``, then stand
-   still for ``RELOCALIZE_PAUSE_S``, then turn in place until localized again; not localized
-   yet with a global start (no start pose to trust) → turn in place;
+   still for ``RELOCALIZE_PAUSE_S``, then turn in place until localized again; never localized
+   → no driving on a guess: from a known start pose stand still for ``LOCALIZE_STILL_S`` after
+   the goal (the localizer converges at rest), else (or after that) turn in place;
 6. the route not planned yet → halt, ``planning``; no path → halt, ``failed``;
 7. otherwise, on a new scan, navigate.
 
@@ -37,6 +39,8 @@ from mikes.state import Mode, Plan, RouteEnd, TeleopWish
 
 RELOCALIZE_PAUSE_S = 1.0  # after "localization lost", stand still this long, then turn
 STOP_REPEAT_S = 1.0  # while stopped, @S is repeated this often
+STARTUP_GRACE_S = 10.0  # links not up this long after the start: a fault, no longer "starting"
+LOCALIZE_STILL_S = 5.0  # not localized this long after a goal (start pose known): turn in place
 FORWARD_REFUSED = "obstacle ahead: forward refused"
 TELEOP_RELEASED = "teleop released: the page stopped repeating the command"
 
@@ -106,7 +110,8 @@ class ControlInputs:
     autopilot: bool = True
     localized: bool = True
     ever_localized: bool = True
-    trust_start_pose: bool = True  # before the first fix, drive by odometry from the start
+    trust_start_pose: bool = True  # the configured start pose is where the robot stands
+    since_start_s: float = math.inf  # since the control loop started
 
 
 @dataclass(frozen=True)
@@ -117,6 +122,7 @@ class ControlMemory:
     turning: bool = False  # turning in place to (re)localize
     moving: bool = False  # the last command turned a wheel
     last_stop_s: float = -math.inf  # when @S went out last
+    links_ready: bool = False  # both links have been up (the start is over)
 
 
 @dataclass(frozen=True)
@@ -170,7 +176,12 @@ def decide(inp: ControlInputs, mem: ControlMemory,
     reason = safety_reason(now, params.safety, scan_t_s=inp.scan_t_s, base_t_s=inp.base_t_s,
                            lidar_up=inp.lidar_up, base_up=inp.base_up)
     if reason is not None:
+        if not mem.links_ready and inp.since_start_s < STARTUP_GRACE_S:
+            # the normal seconds of the links' bring-up (the lidar spins up): not a fault
+            return halt(now, mem, Mode.STARTING, f"bringing up the links: {reason}")
         return halt(now, mem, Mode.STOPPED, reason)
+    if not mem.links_ready:
+        mem = dataclasses.replace(mem, links_ready=True)
     wish = inp.teleop
     if wish.active:
         if wish.expired(now):  # the page stopped repeating it (let go, or lost)
@@ -200,9 +211,13 @@ def decide(inp: ControlInputs, mem: ControlMemory,
                 return halt(now, mem, Mode.STOPPED, "localization lost")
             return _turn(inp, mem, params, "localization lost: turning in place to relocalize")
         # a loss shorter than lost_max_s while driving: carry on by odometry
-    elif not inp.trust_start_pose:
+    else:
+        # Never localized: no driving on a guess. From a known start pose the localizer
+        # converges standing still (forced updates); without one, or when that takes too
+        # long, turning in place gives it new views.
+        if inp.trust_start_pose and now - plan.t_s < LOCALIZE_STILL_S:
+            return halt(now, mem, Mode.LOCALIZING, "waiting for a sure position")
         return _turn(inp, mem, params, "turning in place to localize")
-    # localized, or not yet and driving by odometry from the configured start pose
     mem = dataclasses.replace(mem, turning=False)
     if plan.planned_version != plan.version:
         return halt(now, mem, Mode.PLANNING, "planning the route")

@@ -85,6 +85,17 @@ class Motors:
                 self._held -= 1
                 self._epoch += 1
 
+    @property
+    def stops_written(self) -> int:
+        """How many ``@S`` the link has written (0 for a link that does not count them)."""
+        return int(getattr(self.link, "stops_written", 0))
+
+    def wait_stop_written(self, mark: int, timeout_s: float) -> bool:
+        """Wait, holding no lock, until an ``@S`` after ``mark`` (:attr:`stops_written` read
+        before the stop) is on the wire, at most ``timeout_s``; True when it is."""
+        wait = getattr(self.link, "wait_stops_written", None)
+        return True if wait is None else bool(wait(mark + 1, timeout_s))
+
     def shutdown(self) -> None:
         """``@S`` and close the gate: nothing moves the motors afterwards (idempotent)."""
         with self._lock:

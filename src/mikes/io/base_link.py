@@ -254,6 +254,7 @@ class BaseLink(LinkThread):
         self._stop_tag: object = None
         self._writer: threading.Thread | None = None
         self._writer_quit = False
+        self._stops_written = 0
         self._port = None
         self._last_status: BaseStatus | None = None
         self._last_raw: BaseStatus | None = None
@@ -364,6 +365,23 @@ class BaseLink(LinkThread):
             self._commands_dropped += 1
 
     @property
+    def stops_written(self) -> int:
+        """How many ``@S`` the writer has written so far."""
+        with self._out:
+            return self._stops_written
+
+    def wait_stops_written(self, count: int, timeout_s: float) -> bool:
+        """Wait (at most ``timeout_s``, holding nothing) until ``count`` ``@S`` are written."""
+        deadline = time.monotonic() + timeout_s
+        with self._out:
+            while self._stops_written < count:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._out.wait(left)
+            return True
+
+    @property
     def queued(self) -> int:
         """Commands waiting for the writer (``@S`` included)."""
         with self._out:
@@ -426,7 +444,11 @@ class BaseLink(LinkThread):
                 self._count_dropped()
                 return False
             now = time.monotonic()
-        if isinstance(cmd, ResetCounters):
+        if isinstance(cmd, Stop):
+            with self._out:
+                self._stops_written += 1
+                self._out.notify_all()
+        elif isinstance(cmd, ResetCounters):
             with self._lock:
                 self._tracker.note_reset_sent(now)
         elif isinstance(cmd, PauseStatus | ResumeStatus):
