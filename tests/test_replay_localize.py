@@ -17,10 +17,13 @@ TRUTH = REC.with_suffix(".truth.json")
 
 
 def test_replay_localize_follows_the_true_poses(tmp_path):
-    res = subprocess.run([sys.executable, "-m", "mikes", "--config",
-                          str(ROOT / "config" / "mikes.yaml"), "replay", str(REC), "--localize",
-                          "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True,
-                         timeout=300)
+    # the fixture was recorded on our model of the building, from its old start place
+    config = tmp_path / "model.yaml"
+    config.write_text(f"map:\n  path: {ROOT / 'maps' / 'pavilion_i_model.svg'}\n"
+                      "start_pose:\n  x_mm: 23500.0\n  y_mm: 41780.0\n  heading_deg: 90.0\n")
+    res = subprocess.run([sys.executable, "-m", "mikes", "--config", str(config), "replay",
+                          str(REC), "--localize", "--out", str(tmp_path)], cwd=ROOT,
+                         capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     summary = json.loads(res.stdout.strip().splitlines()[-1])
     ups = [json.loads(line) for line in (tmp_path / "driving-updates.jsonl").read_text()

@@ -240,7 +240,7 @@ class Backend:
     def map_png(self):
         return None
 
-    def set_goals(self, doors):
+    def set_goals(self, doors, append=False):
         with self.lock:
             self.goals += 1
         if doors != ["I17"]:
