@@ -105,6 +105,23 @@ def test_deskew_moves_early_samples_back():
     assert turning.angle_rad[0] == pytest.approx(-0.1, abs=1e-6)
 
 
+def test_deskew_uses_the_scans_own_sweep_duration():
+    # a scanner that sweeps in 10 ms and reports every 0.5 s: the 0° sample was taken 10 ms
+    # before the stamp, when the robot was 10/500 of the period's 500 mm behind (10 mm)
+    angles = np.array([0.0, 90.0])
+    ranges = np.array([1000.0, 1000.0])
+    p = MclParams(no_return_beams=0, scan_latency_s=0.0)
+    fast = Scan(1.0, angles, ranges, np.zeros(2, np.uint8), np.ones(2, bool), duration_s=0.01)
+    still = select_beams(fast, p, RobotParams())
+    moving = select_beams(fast, p, RobotParams(), motion=(500.0, 0.0, 0.0, 0.5))
+    assert moving.forward_mm[0] == pytest.approx(still.forward_mm[0] - 10.0, abs=1e-3)
+    assert moving.forward_mm[1] == pytest.approx(still.forward_mm[1] - 7.5, abs=1e-3)
+    # unknown duration: the sweep is taken to fill the whole period (a spinning lidar)
+    spin = Scan(1.0, angles, ranges, np.zeros(2, np.uint8), np.ones(2, bool))
+    moving = select_beams(spin, p, RobotParams(), motion=(500.0, 0.0, 0.0, 0.5))
+    assert moving.forward_mm[0] == pytest.approx(still.forward_mm[0] - 500.0, abs=1e-3)
+
+
 def test_no_return_beam_through_a_solid_wall_is_penalised_not_through_glass():
     # 30 × 5 cells of 100 mm; corridor x < 1000, wall at x = 1000 (a glass door in one model)
     corridor = np.zeros((5, 30), bool)

@@ -197,7 +197,9 @@ class Mcl:
         motion = None
         if self.params.deskew and self._last_scan_t is not None:
             period = scan.t_s - self._last_scan_t
-            if 0.0 < period < 1.0:
+            # Without the sweep's own duration the sweep is taken to fill the period, which
+            # only holds for a lidar that spins at the scan rate (not over long gaps).
+            if period > 0.0 and (scan.duration_s is not None or period < 1.0):
                 d = self._since_scan
                 motion = (d.forward_mm, d.right_mm, d.turn_rad, period)
         return select_beams(scan, self.params, self.robot,

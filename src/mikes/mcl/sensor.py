@@ -75,10 +75,13 @@ def select_beams(scan: Scan, params: MclParams, robot: RobotParams,
     ``params.beams`` of the rest spread evenly over them.
 
     ``motion`` = ``(forward_mm, right_mm, turn_rad, period_s)``: the robot's motion over the
-    last scan period (odometry). With it every beam is de-skewed into the robot's frame at the
-    scan's time stamp: a sample at angle ``a`` was taken ``scan_latency_s + (1 − a/360)·period``
-    before the stamp (the lidar turns clockwise from 0°), when the robot was that fraction of
-    the motion behind (constant-velocity, small-motion approximation).
+    last ``period_s`` (odometry, since the previous scan). With it every beam is de-skewed into
+    the robot's frame at the scan's time stamp: a sample at angle ``a`` was taken
+    ``scan_latency_s + (1 − a/360)·sweep`` before the stamp (the lidar turns clockwise from
+    0°), where ``sweep`` is the scan's own ``duration_s`` (the time since the previous scan
+    when that is unknown: a spinning lidar sweeps all the time), and the robot was then that
+    share of the motion behind (constant velocity over the period, small-motion approximation).
+    A fast sweep that reports seldom (a few ms every 0.6 s) is thus barely shifted.
     """
     angles = np.asarray(scan.angles_deg, dtype=np.float64)
     ranges = np.asarray(scan.ranges_mm, dtype=np.float64)
@@ -111,8 +114,9 @@ def select_beams(scan: Scan, params: MclParams, robot: RobotParams,
             return z, z, z
         fwd, right, turn, period = motion
         period = max(period, 1e-3)
+        sweep = period if scan.duration_s is None else max(float(scan.duration_s), 0.0)
         frac = np.mod(angles[sel], 360.0) / 360.0
-        k = -(params.scan_latency_s + (1.0 - frac) * period) / period
+        k = -(params.scan_latency_s + (1.0 - frac) * sweep) / period
         return k * fwd, k * right, k * turn
 
     probes = np.asarray(params.no_return_probes_mm, dtype=np.float64)
