@@ -207,9 +207,9 @@ mcl:
   # alpha2: variance of each rotation per squared translation [rad²/m²]
   rotation_noise_from_translation: 0.002
   # alpha3: variance of the translation per squared translation [m²/m²]
-  translation_noise_from_translation: 0.005
+  translation_noise_from_translation: 0.01
   # alpha4: variance of the translation per squared rotation [m²/rad²]
-  translation_noise_from_rotation: 0.0005
+  translation_noise_from_rotation: 0.002
   # likelihood_field (distance-field lookups, fast) or beam (ray cast per particle and beam, slow: small particle counts only)
   sensor_model: likelihood_field
   # shorter readings are ignored (the robot's own body) [mm]
@@ -219,15 +219,15 @@ mcl:
   # standard deviation of a beam endpoint around the nearest wall at zero range (hit component) [mm]
   hit_sigma_mm: 40.0
   # the hit sigma grows with the range: sqrt(hit_sigma² + (frac·range)²)
-  hit_sigma_range_frac: 0.02
+  hit_sigma_range_frac: 0.01
   # beams are grouped by range at these edges; each group uses the hit sigma of its longest range [mm]
   sigma_class_edges_mm: [1500.0, 3000.0, 5000.0]
   # while not localized the hit sigmas are this many times larger (sparse particles are never exactly at the robot)
   global_sigma_scale: 6.0
   # mixture weight of the hit component (endpoint near a wall)
-  z_hit: 0.8
+  z_hit: 0.5
   # mixture weight of the random component (people, clutter, unmapped things)
-  z_random: 0.2
+  z_random: 0.5
   # mixture weight of max-range readings (beam model only; the likelihood field drops them)
   z_max: 0.05
   # mixture weight of unexpectedly short readings (beam model)
@@ -247,7 +247,9 @@ mcl:
   # behind a glass doorway, endpoints this far from its segment count as seen through the glass (not beyond a solid wall) [mm]
   glass_room_depth_mm: 8000.0
   # each scan's log-likelihood is multiplied by this (beams are not independent)
-  likelihood_exponent: 0.1
+  likelihood_exponent: 0.5
+  # a scan's likelihood is tempered (raised to a power below 1) when it would leave fewer than this fraction of the particles effectively weighted (0: never)
+  min_ess_fraction: 0.01
   # use the compass at initialisation and in every update
   compass_enabled: true
   # compass noise (standard deviation) [deg]
@@ -298,10 +300,14 @@ mcl:
   localized_min_weight: 0.9
   # the sharp (not global) sensor model is used once the strongest cluster holds localized_min_weight and its position spread is below this [mm]
   fine_max_spread_mm: 300.0
-  # …and its position spread (standard deviation) is below this [mm]
+  # …and its position's standard deviation along its least certain direction (the covariance's major axis) is below this [mm]
   localized_max_spread_mm: 80.0
   # …and its heading spread is below this [deg]
   localized_max_spread_deg: 5.0
+  # a strongest hypothesis farther than this from the chosen one is taken only after jump_gate_confirm consistent updates (0: the gate is off) [mm]
+  jump_gate_mm: 1000.0
+  # updates in a row a far hypothesis must stay the strongest before it is taken
+  jump_gate_confirm: 5
 
 # A* planner
 planner:

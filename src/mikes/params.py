@@ -331,11 +331,11 @@ class MclParams:
         max=10,
     )
     translation_noise_from_translation: float = param(
-        0.005, "alpha3: variance of the translation per squared translation", "m²/m²", min=0,
+        0.01, "alpha3: variance of the translation per squared translation", "m²/m²", min=0,
         max=10,
     )
     translation_noise_from_rotation: float = param(
-        0.0005, "alpha4: variance of the translation per squared rotation", "m²/rad²", min=0,
+        0.002, "alpha4: variance of the translation per squared rotation", "m²/rad²", min=0,
         max=10,
     )
     # --- sensor model
@@ -354,7 +354,7 @@ class MclParams:
         "(hit component)", "mm", min=1, max=5000,
     )
     hit_sigma_range_frac: float = param(
-        0.02, "the hit sigma grows with the range: sqrt(hit_sigma² + (frac·range)²)", min=0,
+        0.01, "the hit sigma grows with the range: sqrt(hit_sigma² + (frac·range)²)", min=0,
         max=1,
     )
     sigma_class_edges_mm: list[float] = param(
@@ -365,10 +365,10 @@ class MclParams:
         6.0, "while not localized the hit sigmas are this many times larger (sparse particles "
         "are never exactly at the robot)", min=1, max=100,
     )
-    z_hit: float = param(0.8, "mixture weight of the hit component (endpoint near a wall)",
+    z_hit: float = param(0.5, "mixture weight of the hit component (endpoint near a wall)",
                          min=0, max=1)
     z_random: float = param(
-        0.2, "mixture weight of the random component (people, clutter, unmapped things)",
+        0.5, "mixture weight of the random component (people, clutter, unmapped things)",
         min=0, max=1,
     )
     z_max: float = param(
@@ -405,8 +405,13 @@ class MclParams:
         "through the glass (not beyond a solid wall)", "mm", min=0, max=100000,
     )
     likelihood_exponent: float = param(
-        0.1, "each scan's log-likelihood is multiplied by this (beams are not independent)",
+        0.5, "each scan's log-likelihood is multiplied by this (beams are not independent)",
         min=0.001, max=1,
+    )
+    min_ess_fraction: float = param(
+        0.01, "a scan's likelihood is tempered (raised to a power below 1) when it would leave "
+        "fewer than this fraction of the particles effectively weighted (0: never)", min=0,
+        max=1,
     )
     # --- compass
     compass_enabled: bool = param(True, "use the compass at initialisation and in every update")
@@ -480,11 +485,21 @@ class MclParams:
         max=100000,
     )
     localized_max_spread_mm: float = param(
-        80.0, "…and its position spread (standard deviation) is below this", "mm", min=1,
+        80.0, "…and its position's standard deviation along its least certain direction (the "
+        "covariance's major axis) is below this", "mm", min=1,
         max=100000,
     )
     localized_max_spread_deg: float = param(5.0, "…and its heading spread is below this",
                                             "deg", min=0.1, max=180)
+    jump_gate_mm: float = param(
+        1000.0, "a strongest hypothesis farther than this from the chosen one is taken only "
+        "after jump_gate_confirm consistent updates (0: the gate is off)", "mm", min=0,
+        max=1000000,
+    )
+    jump_gate_confirm: int = param(
+        5, "updates in a row a far hypothesis must stay the strongest before it is taken",
+        min=1, max=1000,
+    )
 
     def __post_init__(self) -> None:
         if self.particles_min > self.particles_max:

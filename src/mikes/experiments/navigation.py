@@ -11,7 +11,8 @@ obstacles, on the pose the robot believes:
 - ``mcl``: the same, but whenever the localizer (started around the known start pose) reports
   ``localized`` after an update, the pose is set from its estimate — an estimate more than
   ``--jump-mm`` from the believed pose only after ``--jump-confirm`` consistent updates
-  (:class:`JumpGate`; ``--jump-mm 0`` takes every localized estimate).
+  (:class:`~mikes.mcl.gate.JumpGate`, the localizer's own; ``--jump-mm 0`` takes every
+  localized estimate).
 
 Recorded per run: success (the navigator reports arrival and the true pose is within 30 cm of the
 goal point), wall contacts (and contacts with boxes / people), simulated time, driven length
@@ -35,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from mikes.geometry import Pose
+from mikes.mcl.gate import JumpGate
 
 STEP_S = 0.1
 SUCCESS_MM = 300.0
@@ -88,33 +90,6 @@ class Delivery:
     belief_error_mm_final: float = math.nan
     png: str | None = None
     extra: dict = field(default_factory=dict)
-
-
-class JumpGate:
-    """Takes an MCL pose more than ``jump_mm`` from the believed one only once the filter has
-    stayed there (each estimate within ``jump_mm`` of the previous) for ``confirm`` updates in a
-    row: a single wrong "localized" report does not throw the robot across the building."""
-
-    def __init__(self, jump_mm: float, confirm: int) -> None:
-        self.jump_mm, self.confirm = jump_mm, confirm
-        self._run = 0
-        self._last: Pose | None = None
-
-    def accept(self, est: Pose, belief: Pose) -> bool:
-        if self.jump_mm <= 0 or math.hypot(est.x_mm - belief.x_mm,
-                                           est.y_mm - belief.y_mm) <= self.jump_mm:
-            self._run, self._last = 0, None
-            return True
-        if self._last is not None and math.hypot(est.x_mm - self._last.x_mm,
-                                                 est.y_mm - self._last.y_mm) <= self.jump_mm:
-            self._run += 1
-        else:
-            self._run = 1
-        self._last = est
-        if self._run >= self.confirm:
-            self._run, self._last = 0, None
-            return True
-        return False
 
 
 def _setup(bmap, seed: int, with_obstacles: bool, args):

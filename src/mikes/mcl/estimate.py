@@ -10,8 +10,10 @@ standard deviation ``sqrt(−2 ln R)``, and its position covariance (mm², ``xx,
 Removing the members and repeating gives the next one.
 
 The robot is ``localized`` (the thesis: "one hypothesis far above the others") only when the
-strongest hypothesis holds ``localized_min_weight`` of the weight and is compact (spreads below
-``localized_max_spread_mm`` / ``_deg``).
+strongest hypothesis holds ``localized_min_weight`` of the weight and is compact: the standard
+deviation along its least certain direction (the major axis of the position covariance, so a
+pose sure across a corridor but unsure along it is not localized) below
+``localized_max_spread_mm``, and the heading spread below ``localized_max_spread_deg``.
 """
 
 from __future__ import annotations
@@ -37,6 +39,11 @@ class Hypothesis:
     count: int
     cov_mm2: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
+    @property
+    def sigma_major_mm(self) -> float:
+        """Standard deviation (mm) along the least certain direction."""
+        return sigma_major_mm(self.cov_mm2)
+
 
 @dataclass(frozen=True)
 class Estimate:
@@ -56,6 +63,11 @@ class Estimate:
         """Standard deviation (mm) of the position along ``direction_rad`` (map frame)."""
         return sigma_along_mm(self.cov_mm2, direction_rad)
 
+    @property
+    def sigma_major_mm(self) -> float:
+        """Standard deviation (mm) along the least certain direction (covariance major axis)."""
+        return sigma_major_mm(self.cov_mm2)
+
 
 def position_covariance(particles: np.ndarray, weights: np.ndarray) -> tuple[float, float, float]:
     """Weighted x/y covariance (mm²) as ``(xx, xy, yy)``."""
@@ -70,6 +82,17 @@ def sigma_along_mm(cov_mm2: tuple[float, float, float], direction_rad: float) ->
     xx, xy, yy = cov_mm2
     c, s = math.cos(direction_rad), math.sin(direction_rad)
     var = c * c * xx + 2.0 * c * s * xy + s * s * yy
+    return math.sqrt(var) if var > 0 else 0.0
+
+
+def sigma_major_mm(cov_mm2: tuple[float, float, float]) -> float:
+    """Standard deviation (mm) along the major axis of a position covariance ``(xx, xy, yy)``
+    (square root of its larger eigenvalue)."""
+    xx, xy, yy = cov_mm2
+    if not (math.isfinite(xx) and math.isfinite(yy)):
+        return math.inf
+    mid = 0.5 * (xx + yy)
+    var = mid + math.sqrt(max(0.25 * (xx - yy) ** 2 + xy * xy, 0.0))
     return math.sqrt(var) if var > 0 else 0.0
 
 
@@ -149,7 +172,7 @@ def estimate(particles: np.ndarray, weights: np.ndarray, params: MclParams,
         return Estimate(Pose(0.0, 0.0, 0.0), math.inf, 180.0, 0.0, False, n, t_s, [])
     top = hyps[0]
     localized = (top.weight >= params.localized_min_weight
-                 and top.spread_mm <= params.localized_max_spread_mm
+                 and top.sigma_major_mm <= params.localized_max_spread_mm
                  and top.spread_deg <= params.localized_max_spread_deg)
     return Estimate(top.pose, top.spread_mm, top.spread_deg, top.weight, localized, n, t_s, hyps,
                     top.cov_mm2)

@@ -37,6 +37,7 @@ import numpy as np
 from mikes.geometry import Pose, wrap_angle
 from mikes.mcl.compass import CompassModel
 from mikes.mcl.estimate import Estimate, Hypothesis, estimate, hypotheses
+from mikes.mcl.gate import JumpGate
 from mikes.mcl.kld import kld_count
 from mikes.mcl.motion import DifferentialMotionModel
 from mikes.mcl.resample import should_resample, systematic
@@ -130,6 +131,7 @@ class Mcl:
         self.resamples = 0
         self.injected_total = 0
         self.zero_weight_updates = 0
+        self.tempered_updates = 0
         self._since_update_mm = 0.0
         self._since_update_rad = 0.0
         self._needs_update = True
@@ -137,6 +139,8 @@ class Mcl:
         self._localized = False
         self._fine = False
         self._estimate: Estimate | None = None
+        #: Keeps the chosen hypothesis against hops to look-alike places (mcl/gate.py).
+        self.gate = JumpGate(params.jump_gate_mm, params.jump_gate_confirm)
         self._last_scan_t: float | None = None
         self._since_scan = OdometryDelta()
 
@@ -164,6 +168,7 @@ class Mcl:
         self._last_compass = compass_deg
         self.particles = self._random_particles(n, compass_deg)
         self._reset_state()
+        self.gate.reset()
 
     def init_pose(self, pose: Pose, spread_mm: float | None = None,
                   spread_deg: float | None = None, n: int | None = None) -> None:
@@ -179,6 +184,7 @@ class Mcl:
             wrap_angle(pose.heading_rad + s_rad * noise[:, 2]),
         ])
         self._reset_state()
+        self.gate.reset(pose)
 
     # ---------------------------------------------------------------- filter steps
     def predict(self, delta: OdometryDelta) -> None:
@@ -187,6 +193,7 @@ class Mcl:
         if self.particles.shape[0] == 0:
             return
         self.motion.sample(self.particles, delta, self.rng)
+        self.gate.predict(delta)
         self._estimate = None
         self._since_update_mm += delta.translation_mm
         self._since_update_rad += abs(delta.turn_rad)
@@ -249,7 +256,8 @@ class Mcl:
             else:
                 self.w_slow += p.alpha_slow * (w_avg - self.w_slow)
                 self.w_fast += p.alpha_fast * (w_avg - self.w_fast)
-        logw = np.log(np.maximum(self.weights, 1e-300)) + ll
+        logw = np.log(np.maximum(self.weights, 1e-300))
+        logw += self._tempered(logw, ll)
         top = float(np.max(logw))
         if not np.isfinite(top):
             self.zero_weight_updates += 1
@@ -259,14 +267,46 @@ class Mcl:
             w = np.exp(logw - top)
             self.weights = w / w.sum()
         self.updates += 1
+        # The estimate is read from the weighted posterior, before resampling and roughening
+        # blur it (and it is what the next resampling's particle count depends on).
+        raw = estimate(self.particles, self.weights, p, self.t_s)
+        self._localized = raw.localized
+        self._fine = (raw.weight >= p.localized_min_weight
+                      and raw.sigma_major_mm <= p.fine_max_spread_mm)
+        est = self.gate.filter(raw)
         if should_resample(self.weights, p.resample_ess_ratio):
             self.resample()
-        self._estimate = None
-        est = self.estimate()
-        self._localized = est.localized
-        self._fine = (est.weight >= p.localized_min_weight
-                      and est.spread_mm <= p.fine_max_spread_mm)
+        self._estimate = est  # resampling redraws the same posterior
         return True
+
+    def _tempered(self, logw: np.ndarray, ll: np.ndarray) -> np.ndarray:
+        """``ll`` scaled down (tempered) just enough that the weighted set keeps an effective
+        sample size of ``min_ess_fraction``·N: a scan sharper than the particles can represent
+        (a long step, a big turn) must not put all the weight on one particle, which would then
+        look like certainty (a spread of millimetres) at whatever pose it happens to be."""
+        floor = self.params.min_ess_fraction * ll.shape[0]
+        if floor <= 1.0 or not np.isfinite(ll).any():
+            return ll
+
+        def ess_of(beta: float) -> float:
+            z = logw + beta * ll
+            z -= np.max(z)
+            w = np.exp(z)
+            s1 = w.sum()
+            return float(s1 * s1 / np.dot(w, w))
+
+        if ess_of(1.0) >= floor:
+            return ll
+        lo, hi = 0.0, 1.0
+        for _ in range(12):
+            mid = 0.5 * (lo + hi)
+            if ess_of(mid) >= floor:
+                lo = mid
+            else:
+                hi = mid
+        self.tempered_updates += 1
+        with np.errstate(invalid="ignore"):
+            return np.where(np.isfinite(ll), lo * ll, -np.inf)
 
     def injection_probability(self) -> float:
         """Augmented MCL's ``max(0, 1 − w_fast/w_slow)``, capped by injection_max_fraction."""
@@ -303,10 +343,20 @@ class Mcl:
 
     # ---------------------------------------------------------------- reading out
     def estimate(self) -> Estimate:
-        """The strongest hypothesis, its spread and whether the robot is localized."""
+        """The chosen hypothesis, its spread and whether the robot is localized.
+
+        After an update: the weighted posterior's strongest hypothesis, through the jump gate
+        (a far look-alike is reported only once it has stayed the strongest; until then the
+        chosen one is, not localized). After a prediction: the same, from the moved particles.
+        """
         if self._estimate is None:
-            self._estimate = estimate(self.particles, self.weights, self.params, self.t_s)
+            raw = estimate(self.particles, self.weights, self.params, self.t_s)
+            self._estimate = self.gate.filter(raw, step=False)
         return self._estimate
+
+    def raw_estimate(self) -> Estimate:
+        """The filter's strongest hypothesis, without the jump gate."""
+        return estimate(self.particles, self.weights, self.params, self.t_s)
 
     def hypotheses(self, k: int = 5) -> list[Hypothesis]:
         """The ``k`` strongest hypotheses (for pictures and experiment 6.1.3)."""

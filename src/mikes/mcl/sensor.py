@@ -188,7 +188,12 @@ class LikelihoodFieldModel:
                                              params.glass_room_depth_mm)
             rand[behind] *= params.behind_wall_factor
             self.behind_wall = behind
-        self.class_edges_mm = np.asarray(sorted(params.sigma_class_edges_mm), dtype=np.float32)
+        edges = sorted(params.sigma_class_edges_mm)
+        # a laser that reaches farther than the configured classes: more classes, each 1.6×
+        # the last, so no beam gets a sigma far from its own range's
+        while edges and edges[-1] * 1.6 < params.range_max_mm:
+            edges.append(edges[-1] * 1.6)
+        self.class_edges_mm = np.asarray(edges, dtype=np.float32)
         uppers = [*self.class_edges_mm.tolist(), params.range_max_mm]
         self.sigmas_mm = [self.sigma_for(r) for r in uppers]
         tables = []
