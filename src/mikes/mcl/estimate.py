@@ -109,6 +109,10 @@ def weighted_pose(particles: np.ndarray, weights: np.ndarray) -> tuple[Pose, flo
     return Pose(mx, my, math.atan2(s, c)), math.sqrt(max(var, 0.0)), spread_deg
 
 
+#: Weight left outside the hypotheses found so far below which no further one is sought.
+MIN_WEIGHT = 1e-3
+
+
 def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
                k: int = 2) -> list[Hypothesis]:
     """Up to ``k`` hypotheses, strongest first (weights need not be normalised)."""
@@ -129,8 +133,9 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
     rad_h = math.radians(params.cluster_radius_deg)
     r2 = params.cluster_radius_mm ** 2
     out: list[Hypothesis] = []
+    left = 1.0
     for _ in range(k):
-        if not remaining.any():
+        if not remaining.any() or left < MIN_WEIGHT:
             break
         grid = np.bincount(flat[remaining], w[remaining], minlength=nx * ny * nh)
         grid = ndimage.uniform_filter(grid.reshape(nx, ny, nh), size=3,
@@ -160,6 +165,7 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
                               int(members.sum()),
                               position_covariance(particles[members], w[members])))
         remaining &= ~members
+        left -= out[-1].weight
     return out
 
 

@@ -241,7 +241,14 @@ class Mcl:
             self.sensor.coarse = not self._fine
         ll_scan = self.sensor.log_likelihood(self.particles, beams)
         inside = self.corridor.contains(self.particles[:, 0], self.particles[:, 1])
-        ll = p.likelihood_exponent * ll_scan
+        # Beams are not independent: the exponent stands for the share of independent ones.
+        # The coarse model's sigmas are global_sigma_scale times wider, so one pose error moves
+        # that many more neighbouring endpoints alike: its exponent is that much smaller (and
+        # a sparse global cloud does not lock onto the first look-alike that fits).
+        exponent = p.likelihood_exponent
+        if isinstance(self.sensor, LikelihoodFieldModel) and not self._fine:
+            exponent /= p.global_sigma_scale
+        ll = exponent * ll_scan
         if p.compass_enabled and compass_deg is not None:
             ll += p.compass_update_exponent * self.compass.log_likelihood(
                 self.particles[:, 2], compass_deg)
@@ -317,10 +324,17 @@ class Mcl:
     def resample(self) -> None:
         """Low-variance resampling to a KLD-chosen count, with augmented-MCL injection."""
         p = self.params
-        stream_idx = systematic(self.weights, p.particles_max, self.rng)
-        stream = self.particles[self.rng.permutation(stream_idx)]
-        n = kld_count(stream, p, p.particles_min if self._localized
-                      else max(p.particles_min, p.particles_min_unlocalized))
+        lo = p.particles_min if self._localized else max(p.particles_min,
+                                                         p.particles_min_unlocalized)
+        # KLD on a stream of candidate draws: start at twice what is needed now and double
+        # only while the test wants more (a converged filter never draws particles_max).
+        m = min(p.particles_max, 2 * max(lo, self.particles.shape[0]))
+        while True:
+            stream = self.particles[self.rng.permutation(systematic(self.weights, m, self.rng))]
+            n = kld_count(stream, p, lo)
+            if n < m or m >= p.particles_max:
+                break
+            m = min(p.particles_max, 2 * m)
         new = self.particles[systematic(self.weights, n, self.rng)]
         # Roughening (the thesis's "noise every new hypothesis"): copies of one particle spread
         # out, so the filter can refine even while the robot stands still.
