@@ -1,0 +1,163 @@
+"""The control thread: a thin loop around the pure decision (:mod:`mikes.daemon.decide`).
+
+On every new scan, and every ``safety.check_period_ms`` without one (so stale data stops the
+motors within that period), it copies its inputs out of the shared state, asks
+:func:`~mikes.daemon.decide.decide`, steps the navigator when told to, sends the one motor
+command through the gate and publishes the mode and reason.
+
+A motion command carries the gate's epoch read before the inputs: a stop that came in while
+the step ran (the STOP button, a new goal) makes the gate refuse the command.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from collections import deque
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from mikes.daemon.decide import (
+    Action,
+    ControlInputs,
+    ControlMemory,
+    ControlParams,
+    Decision,
+    after_navigation,
+    decide,
+)
+from mikes.daemon.motors import command_text
+from mikes.daemon.threads import ModuleThread
+from mikes.geometry import Pose
+from mikes.navigation.follower import FollowState
+from mikes.records import Scan
+from mikes.state import Mode, Plan, RouteEnd
+
+if TYPE_CHECKING:
+    from mikes.daemon.core import Daemon
+
+log = logging.getLogger(__name__)
+
+NOMINAL_SPEED_MM_S = 300.0  # ETA before any speed has been measured
+
+
+class ControlThread(ModuleThread):
+    """Safety + navigator (follower, temporary obstacles, driver): the one motor command."""
+
+    def __init__(self, daemon: Daemon) -> None:
+        cfg = daemon.config
+        super().__init__(daemon, "control", cfg.safety.check_period_ms / 1000.0)
+        self.params = ControlParams.from_teleop_turn(cfg.safety, cfg.daemon.teleop_turn_dps)
+        self.memory = ControlMemory()
+        self._scan_count = 0
+        self._scan_version = 0
+        #: scan-to-command latency (ms) of every driving command, measured when the base link's
+        #: writer has written it (see :meth:`note_written`)
+        self.latencies_ms: deque[float] = deque(maxlen=20000)
+        self.clock = time.monotonic  # what "now" is (tests step it by hand)
+        self._speed_samples: deque[tuple[float, float, float]] = deque(maxlen=100)
+
+    def wait_trigger(self) -> None:
+        _, self._scan_version = self.d.state.scan.wait_newer(self._scan_version, self.period_s)
+
+    def note_written(self, _cmd, tag: object, t_s: float) -> None:
+        """From the base writer: a command tagged with its scan's receive time went out."""
+        if isinstance(tag, float):
+            self.latencies_ms.append((t_s - tag) * 1000.0)
+
+    # -- the loop step --------------------------------------------------------------------------
+    def step(self) -> None:
+        d = self.d
+        epoch = d.motors.epoch  # before the inputs: a later stop voids this step's command
+        now = self.clock()
+        latest = d.state.scan.get()
+        scan = latest.scan
+        new_scan = scan is not None and latest.count != self._scan_count
+        self._scan_count = latest.count
+        inp = self._inputs(now, scan, new_scan)
+        decision, self.memory = decide(inp, self.memory, self.params)
+        if decision.action is Action.NAVIGATE:
+            decision = self._navigate(now, inp.plan, scan)
+        self._apply(now, decision, epoch, scan)
+
+    def _inputs(self, now: float, scan: Scan | None, new_scan: bool) -> ControlInputs:
+        st = self.d.state
+        links = st.links.get()
+        teleop = st.teleop.get()
+        forward_clear = True
+        if teleop.active and new_scan and teleop.left_dps + teleop.right_dps > 0:
+            forward_clear = self.d.nav.driver.forward_clear(scan)
+        return ControlInputs(
+            now_s=now, scan_t_s=scan.t_s if scan is not None else None, new_scan=new_scan,
+            base_t_s=links.base_last_s or None, lidar_up=links.lidar_connected,
+            base_up=links.base_connected, plan=st.plan.get(), teleop=teleop,
+            forward_clear=forward_clear, autopilot=st.driver.get().autopilot,
+            localized=st.localization.get().localized,
+            ever_localized=self.d.fusion.ever_localized,
+            trust_start_pose=self.d.trust_start_pose,
+        )
+
+    def _navigate(self, now: float, plan: Plan, scan: Scan) -> Decision:
+        """Step the navigator (under its lock, shared with the planner) and publish progress."""
+        d = self.d
+        with d.nav_lock:
+            if d.state.plan.get().version != plan.version:  # replaced meanwhile: not this one
+                return Decision(Action.WAIT, Mode.DRIVING)
+            pose = d.state.pose.get().pose
+            cmd, st = d.nav.step(pose, scan, now, new_scan=True)
+            prog = d.nav.progress()
+        if prog.arrived != plan.arrived or st.replanned:
+            for name in prog.arrived[len(plan.arrived):]:
+                log.info("arrived at %s", name)
+            done = st.state is FollowState.ARRIVED and prog.goal_names
+            ended = RouteEnd.ARRIVED if done else RouteEnd.NONE
+            why = f"arrived at {prog.goal_names[-1]}" if done else ""
+            xy, version = prog.path_xy, plan.version
+            d.state.plan.modify(lambda p: p if p.version != version else dataclasses.replace(
+                p, queue=prog.queue, arrived=prog.arrived, path_xy=xy, ended=ended,
+                ended_reason=why, goal_xy=tuple(float(v) for v in xy[-1]) if len(xy) else None))
+        if st.state is FollowState.FAILED:
+            d.goal_failed(", ".join(prog.queue), st.reason)
+        elif prog.remaining_mm is not None and st.state is not FollowState.ARRIVED:
+            d.state.driver.update(distance_to_goal_mm=prog.goal_distance_mm,
+                                  remaining_mm=prog.remaining_mm,
+                                  eta_s=prog.remaining_mm / self._speed_mm_s(now, pose),
+                                  follower_state=str(st.state.value))
+        last = prog.goal_names[-1] if prog.goal_names else ""
+        decision, self.memory = after_navigation(now, self.memory, st.state, st.reason, cmd, last)
+        return decision
+
+    def _apply(self, now: float, decision: Decision, epoch: int, scan: Scan | None) -> None:
+        """Send the decision's command (or ``@S``) and publish the mode and reason."""
+        if decision.action is Action.WAIT:
+            return
+        motors = self.d.motors
+        if decision.action is Action.DRIVE:
+            motors.send(decision.command, epoch=epoch, tag=scan.t_s if scan else None)
+            last = command_text(decision.command)
+        else:
+            if decision.send_stop:
+                motors.stop()
+            last = "Stop"
+        drv = self.d.state.driver.get()
+        changed = drv.mode != decision.mode or drv.reason != decision.reason
+        if changed:
+            if decision.mode is Mode.STOPPED and decision.action is Action.HALT:
+                log.warning("safety stop: %s", decision.reason)
+            else:
+                log.info("driver: %s%s", decision.mode,
+                         f" ({decision.reason})" if decision.reason else "")
+        if changed or decision.action is Action.DRIVE:
+            self.d.state.driver.update(mode=decision.mode, reason=decision.reason,
+                                       last_command=last, commands_sent=motors.sent, t_s=now)
+
+    def _speed_mm_s(self, now: float, pose: Pose) -> float:
+        self._speed_samples.append((now, pose.x_mm, pose.y_mm))
+        s = self._speed_samples
+        if len(s) < 10 or s[-1][0] - s[0][0] < 1.0:
+            return NOMINAL_SPEED_MM_S
+        xy = np.array([(p[1], p[2]) for p in s])
+        dist = float(np.hypot(*np.diff(xy, axis=0).T).sum())
+        return max(dist / (s[-1][0] - s[0][0]), 50.0)

@@ -1,0 +1,266 @@
+"""The daemon's wiring: links (and the simulator), module threads and views; start, and an
+orderly shutdown whose every step is bounded.
+
+Shutdown order: the motors (``@S``, queued first: the base writer sends it within one write
+timeout), the lidar told to stop (in its own thread, at once), then each step waits at most its
+bound in :data:`SHUTDOWN_STEPS_S`; they add up to :data:`SHUTDOWN_BUDGET_S`, inside the 2 s the
+process promises (the lifecycle's watchdog ends it otherwise, :mod:`mikes.daemon.lifecycle`).
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+
+from mikes.daemon.backend import Backend
+from mikes.daemon.control import ControlThread
+from mikes.daemon.motors import Motors
+from mikes.daemon.pose import PoseFusion
+from mikes.daemon.threads import (
+    LinkHealthThread,
+    MclThread,
+    ModuleThread,
+    OdometryThread,
+    PlannerThread,
+    RenderThread,
+)
+from mikes.geometry import Pose
+from mikes.io.base_link import BaseLink
+from mikes.io.lidar_link import LidarLink
+from mikes.mapmodel import load_map
+from mikes.navigation.navigator import Navigator
+from mikes.params import Config
+from mikes.records import Scan
+from mikes.sim.emulators import start_sim
+from mikes.state import BaseState, DriverState, LatestScan, Mode, RouteEnd, SharedState
+from mikes.teleop import TeleopThread
+from mikes.web.server import WebServerThread
+
+log = logging.getLogger(__name__)
+
+GIL_SWITCH_S = 0.001
+
+#: How long each shutdown step may wait (s), in order. ``lidar``: STOP, 200 ms, PWM 0 and a
+#: drain, each write bounded by ``lidar.write_timeout_ms``; ``base``: what is queued (``@S``
+#: first), then the reader; ``threads``: the module threads together.
+SHUTDOWN_STEPS_S: dict[str, float] = {
+    "teleop": 0.1,
+    "lidar": 0.5,
+    "web": 0.25,
+    "threads": 0.3,
+    "base": 0.15,
+    "sim": 0.2,
+}
+SHUTDOWN_BUDGET_S = sum(SHUTDOWN_STEPS_S.values())  # 1.5 s
+#: steps a second signal does not cut short: they tell the devices to stop
+DEVICE_STEPS = ("lidar", "base")
+
+
+class Daemon:
+    """Everything the daemon runs: links, module threads, views; :meth:`start`, :meth:`wait`,
+    :meth:`shutdown`."""
+
+    def __init__(self, config: Config, *, sim: bool = False, teleop: bool = False,
+                 teleop_fd: int = 0, web_port: int | None = None) -> None:
+        self.config = config
+        self.sim_enabled = sim
+        self.teleop_enabled = teleop
+        self.teleop_fd = teleop_fd
+        self.web_port = web_port
+        self.started_s = time.monotonic()
+        sp = config.start_pose
+        self.start_pose = Pose.from_deg(sp.x_mm, sp.y_mm, sp.heading_deg)
+        self.state = SharedState(self.start_pose, config.daemon.trajectory_points)
+        self.state.driver.set(DriverState(autopilot=not teleop))
+        self.stopping = threading.Event()
+        self.bmap = load_map(config.map.path, config.map, config.robot)
+        self.fusion = PoseFusion(self.state, self.start_pose)
+        #: before the first fix, drive by odometry from the start pose (not with a global start)
+        self.trust_start_pose = (config.daemon.localize_from == "start_pose"
+                                 and bool(self.bmap.contains(self.start_pose.x_mm,
+                                                             self.start_pose.y_mm)))
+        self.sim = None
+        self.base_link = None
+        self.lidar_link = None
+        self.motors: Motors | None = None
+        self.threads: list[ModuleThread] = []
+        self.web = None
+        self.teleop_thread = None
+        self.nav = Navigator(self.bmap, config.planner, config.follower, config.driver,
+                             config.obstacles, config.robot, config.safety)
+        self.nav_lock = threading.Lock()
+        self._shutdown_done = False
+        self._shutdown_lock = threading.Lock()
+        self.backend = Backend(self)
+
+    # -- start ----------------------------------------------------------------------------------
+    def start(self) -> None:
+        """Links (and the simulator), module threads, views."""
+        # Hand the interpreter lock over every 1 ms instead of 5 ms: the control thread, woken
+        # by a scan, then waits less behind the localizer and the renderer.
+        sys.setswitchinterval(GIL_SWITCH_S)
+
+        cfg = self.config
+        base_params, lidar_params = cfg.base, cfg.lidar
+        if self.sim_enabled:
+            base_params, lidar_params = self._start_sim()
+        self.odometry_thread = OdometryThread(self)
+        self.control_thread = ControlThread(self)
+        self.base_link = BaseLink(base_params, on_status=self._on_status,
+                                  on_discontinuity=self.odometry_thread.note_discontinuity,
+                                  on_written=self.control_thread.note_written)
+        self.motors = Motors(self.base_link)
+        self.lidar_link = LidarLink(lidar_params, on_scan=self._on_scan)
+        self.base_link.start()
+        self.lidar_link.start()
+        self.threads = [LinkHealthThread(self), self.odometry_thread, MclThread(self),
+                        PlannerThread(self), self.control_thread]
+        if cfg.show_gui:
+            self.threads.append(RenderThread(self))
+        for t in self.threads:
+            t.start()
+        if cfg.web.enabled:
+            self.web = WebServerThread(cfg.web, self.backend, port=self.web_port)
+            self.web.start()
+            log.info("web page at %s", self.web.url)
+            local = cfg.web.host in ("127.0.0.1", "localhost", "::1")
+            # on this machine only, the link carries the token so the page can send goals
+            link = f"{self.web.url}#token={cfg.web.token}" if local else self.web.url
+            print(f"mikes: web page at {link}", flush=True)
+        if cfg.show_gui:
+            print(f"mikes: pictures in {Path(cfg.render.output_dir).resolve()}/ "
+                  "(map.png, lidar.png, compass.png)", flush=True)
+            if cfg.web.host not in ("127.0.0.1", "localhost", "::1") and \
+                    cfg.web.token == "change-me":
+                log.warning("web: serving %s with the default token; set web.token",
+                            cfg.web.host)
+        if self.teleop_enabled:
+            self.teleop_thread = TeleopThread(self.teleop_fd, cfg.daemon,
+                                              self.backend.on_teleop)
+            self.teleop_thread.start()
+
+    def _start_sim(self):
+        """The simulated world behind emulators on ptys; link params pointed at them."""
+        self.sim = start_sim(self.config, pose=self.start_pose, bmap=self.bmap)
+        base, lidar = self.sim.link_params(self.config)
+        log.info("simulator: base on %s, lidar on %s", self.sim.base_path, self.sim.lidar_path)
+        return base, lidar
+
+    # -- link callbacks (called from the link threads: keep short) ------------------------------
+    def _on_status(self, status) -> None:
+        self.state.base.modify(lambda b: BaseState(status=status, count=b.count + 1))
+        self.state.links.update(base_connected=True, base_last_s=status.t_s)
+        self.odometry_thread.push(status)
+
+    def _on_scan(self, scan: Scan) -> None:
+        self.state.scan.modify(lambda s: LatestScan(scan=scan, count=s.count + 1))
+        self.state.links.update(lidar_connected=True, lidar_last_s=scan.t_s)
+
+    # -- goals ------------------------------------------------------------------------------------
+    def goal_failed(self, door: str, why: str) -> None:
+        log.warning("gave up on %s: %s", door, why)
+        self.state.errors.add(time.monotonic(), f"gave up on {door}: {why}")
+        self.state.set_goals([], time.monotonic(), ended=RouteEnd.FAILED,
+                             reason=f"gave up: {why}")
+
+    # -- module failure and exit -----------------------------------------------------------------
+    def module_failed(self, name: str, exc: BaseException) -> None:
+        """A module thread died: motors stopped, the reason shown, exit status 1."""
+        if self.motors is not None:
+            self.motors.shutdown()
+        text = "".join(traceback.format_exception(exc))
+        log.error("thread %s died:\n%s", name, text)
+        self.state.driver.update(mode=Mode.STOPPED, reason=f"thread {name} died: {exc}")
+        self.state.errors.add(time.monotonic(), f"thread {name} died: {exc}")
+        self.state.request_exit(1, f"thread {name} died: {exc}")
+
+    def check_threads(self) -> None:
+        """A module thread that ended without being asked to is a dead module."""
+        if self.stopping.is_set():
+            return
+        for t in self.threads:
+            if not t.is_alive():
+                self.module_failed(t.name, RuntimeError("thread ended unexpectedly"))
+                return
+
+    def shutdown(self, hurry: threading.Event | None = None) -> list[str]:
+        """Motors first, the lidar told to stop at once, then the rest, each step bounded by
+        :data:`SHUTDOWN_STEPS_S` (``hurry`` set: the steps that do not talk to a device wait
+        no more). Returns the steps that did not finish in their bound (idempotent)."""
+        with self._shutdown_lock:
+            if self._shutdown_done:
+                return []
+            self._shutdown_done = True
+        if self.motors is not None:
+            self.motors.shutdown()
+        self.stopping.set()
+        if self.lidar_link is not None:
+            self.lidar_link.request_close()  # STOP, 200 ms, PWM 0 start now, in its thread
+        self.state.driver.update(mode=Mode.SHUTDOWN, reason=self.state.exit_reason or "shutdown")
+        late: list[str] = []
+
+        def step(name: str, run: Callable[[float], bool]) -> None:
+            bound = SHUTDOWN_STEPS_S[name]
+            if hurry is not None and hurry.is_set() and name not in DEVICE_STEPS:
+                bound = 0.0
+            t0 = time.monotonic()
+            if not run(bound):
+                late.append(name)
+                log.warning("shutdown: %s did not finish within %.2f s", name, bound)
+            log.debug("shutdown: %s %.3f s", name, time.monotonic() - t0)
+
+        if self.teleop_thread is not None:
+            step("teleop", self._stop_teleop)
+        if self.lidar_link is not None:
+            step("lidar", self._close_lidar)
+        if self.web is not None:
+            step("web", self.web.stop)
+        step("threads", self._join_threads)
+        if self.base_link is not None:
+            step("base", self.base_link.close)
+        if self.sim is not None:
+            step("sim", self.sim.close)
+        log.info("daemon stopped (%s)", self.state.exit_reason or "shutdown")
+        return late
+
+    def _stop_teleop(self, timeout_s: float) -> bool:
+        self.teleop_thread.stop()  # also puts the terminal back
+        self.teleop_thread.join(timeout_s)
+        return not self.teleop_thread.is_alive()
+
+    def _close_lidar(self, timeout_s: float) -> bool:
+        """Wait for the lidar's orderly stop; a lidar that could not be told to stop is named
+        in a WARNING and makes the exit status 1."""
+        link = self.lidar_link
+        ended = link.close(timeout_s)
+        report = link.stop_report
+        skipped = ""
+        if not ended and link.connected:
+            skipped = (f"STOP and PWM 0 not confirmed: the lidar thread did not finish within "
+                       f"{timeout_s:.2f} s")
+        elif report is not None and not report.stopped:
+            skipped = "skipped " + ", ".join(report.skipped)
+        elif report is not None and report.skipped:
+            log.warning("lidar: stopped, but skipped %s", ", ".join(report.skipped))
+        if skipped:
+            log.warning("lidar: could not be told to stop (%s); its motor may still spin",
+                        skipped)
+            self.state.request_exit(1, "lidar not told to stop")
+        return ended
+
+    def _join_threads(self, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        for t in self.threads:
+            t.join(max(0.0, deadline - time.monotonic()))
+        return not any(t.is_alive() for t in self.threads)
+
+    @staticmethod
+    def lingering_threads() -> list[str]:
+        """Names of the threads still running besides the main one."""
+        main = threading.main_thread()
+        return [t.name for t in threading.enumerate() if t is not main and t.is_alive()]
