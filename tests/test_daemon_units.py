@@ -143,3 +143,54 @@ def test_signals_only_wake_the_main_thread():
     finally:
         pipe.uninstall()
     assert signal.getsignal(signal.SIGTERM) is not wake_only
+
+
+def test_mcl_thread_pairs_each_scan_with_the_odometry_at_its_time_stamp():
+    """Status lines newer than a scan are integrated already when it is processed: the
+    increment fed to the localizer ends at the scan's own stamp, not at the newest odometry."""
+    import types
+
+    from mikes.config import Config
+    from mikes.daemon.pose import PoseFusion
+    from mikes.daemon.threads import MclThread, OdometryThread
+    from mikes.geometry import Pose
+    from mikes.records import BaseStatus, Scan
+    from mikes.state import LatestScan, SharedState
+
+    cfg = Config()
+    start = Pose(0.0, 0.0, 0.0)
+    state = SharedState(start)
+    d = types.SimpleNamespace(config=cfg, state=state, fusion=PoseFusion(state, start),
+                              stopping=threading.Event(), bmap=None, start_pose=start)
+    odo = OdometryThread(d)
+    d.odometry_thread = odo
+
+    def status(t_s: float, ticks: int) -> BaseStatus:
+        return BaseStatus(t_s, None, ticks, ticks, 0, 0, (0, 0, 0), 0, 0, (0, 0, 0), (0, 0, 0))
+
+    for i in range(11):  # straight ahead, 10 ticks per 0.1 s
+        odo.push(status(0.1 * i, 10 * i))
+    odo.step()
+    fed = []
+
+    class Recorder:
+        def predict(self, delta):
+            fed.append(delta)
+
+        def update(self, scan, compass_deg=None, force=False):
+            return True
+
+        def estimate(self):
+            from mikes.mcl.estimate import Estimate
+            return Estimate(start, 1.0, 1.0, 1.0, False, 1, 0.0, [])
+
+    mcl = MclThread(d)
+    mcl.mcl = Recorder()
+    per_tick = cfg.robot.wheel_perimeter_mm / cfg.robot.ticks_per_revolution
+    for t_s in (0.2, 0.5):
+        state.scan.set(LatestScan(Scan(t_s, np.zeros(1), np.zeros(1)), count=len(fed) + 1))
+        mcl.step()
+    # the second increment is the motion from 0.2 s to 0.5 s (30 ticks), though the odometry
+    # has integrated up to 1.0 s
+    assert fed[1].forward_mm == pytest.approx(30 * per_tick, rel=1e-6)
+    assert odo.odometry.pose.y_mm == pytest.approx(100 * per_tick, rel=1e-6)

@@ -12,11 +12,12 @@ Threads, and what each owns:
   publish into :class:`~mikes.state.SharedState` (newest status, newest scan, link health).
 - ``odometry``: integrates every status line (:class:`~mikes.odometry.Odometry`) and keeps the
   robot's map pose moving between localizer fixes.
-- ``mcl``: on every new scan, feeds the odometry increment and the scan (with the compass) to
-  :class:`~mikes.mcl.Mcl`; the robot's pose is set from the estimate only when it is
-  ``localized``. With ``daemon.localize_from: start_pose`` the robot may drive by odometry from
-  the configured start pose until the first fix; with ``global`` it turns in place until the
-  first fix.
+- ``mcl``: on every new scan, feeds the odometry increment up to the scan's own time stamp
+  (``Odometry.pose_at(scan.t_s)``) and the scan (with the compass) to :class:`~mikes.mcl.Mcl`,
+  whose estimate is jump-gated (:mod:`mikes.mcl.gate`); the robot's pose is set from the
+  estimate only when it is ``localized``. With ``daemon.localize_from: start_pose`` the robot
+  may drive by odometry from the configured start pose until the first fix; with ``global`` it
+  turns in place until the first fix.
 - ``planner``: plans the current leg of the goal queue when it changes, when the follower asks,
   or when a temporary obstacle blocks the path.
 - ``control`` (follower + driver + safety): on every new scan, and every

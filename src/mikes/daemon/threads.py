@@ -105,7 +105,13 @@ class OdometryThread(ModuleThread):
         self.queue: deque = deque(maxlen=2000)
         self.event = threading.Event()
         self._lock = threading.Lock()
+        self._odometry_lock = threading.Lock()  # the odometry's history, read by the MCL thread
         self._discontinuity = False
+
+    def pose_at(self, t_s: float) -> Pose:
+        """The odometry pose at time ``t_s`` (the newest one if no status that late is in)."""
+        with self._odometry_lock:
+            return self.odometry.pose_at(t_s)
 
     def push(self, status) -> None:
         """From the base link thread: one status line (continuous counters)."""
@@ -126,7 +132,8 @@ class OdometryThread(ModuleThread):
             status = self.queue.popleft()
             with self._lock:
                 jump, self._discontinuity = self._discontinuity, False
-            delta = self.odometry.update(status, discontinuity=jump)
+            with self._odometry_lock:
+                delta = self.odometry.update(status, discontinuity=jump)
             moved = moved or delta.translation_mm > 0 or delta.turn_rad != 0
         if moved:
             self.d.fusion.odometry_moved(self.odometry.pose)
@@ -170,7 +177,9 @@ class MclThread(ModuleThread):
         if scan is None or latest.count == getattr(self, "_done_count", -1):
             return
         self._done_count = latest.count
-        odom = self.d.fusion.odometry_pose()
+        # The odometry at the scan's own time stamp, not the newest: status lines keep
+        # arriving while a scan is read out and waits, and the estimate is for scan.t_s.
+        odom = self.d.odometry_thread.pose_at(scan.t_s)
         delta = (OdometryDelta() if self._odom_at_last is None
                  else OdometryDelta.between(self._odom_at_last, odom))
         self._odom_at_last = odom
