@@ -80,6 +80,8 @@ base:
   max_ticks_per_s: 600.0
   # no byte for this long while status lines are on: close and reopen the port (0 = never) [s]
   reopen_after_silence_s: 2.0
+  # longest one command write may block (a stuck port: the command is dropped, a failed @S is tried again); the stop path's budget counts on it [ms]
+  write_timeout_ms: 50.0
 
 # serial link to the RPLidar A2
 lidar:
@@ -101,6 +103,8 @@ lidar:
   reconnect_min_s: 0.2
   # longest reconnect delay (doubles up to it) [s]
   reconnect_max_s: 3.0
+  # longest one write may block at shutdown (STOP, PWM 0); a write that does not finish is skipped and the daemon exits non-zero, naming it [ms]
+  write_timeout_ms: 50.0
 
 # the simulator (used when sim is true)
 simulator:
@@ -300,8 +304,8 @@ mcl:
   localized_min_weight: 0.9
   # the sharp (not global) sensor model is used once the strongest cluster holds localized_min_weight and its position spread is below this [mm]
   fine_max_spread_mm: 300.0
-  # …and its position's standard deviation along its least certain direction (the covariance's major axis) is below this [mm]
-  localized_max_spread_mm: 80.0
+  # …and its position's standard deviation along its least certain direction (the covariance's major axis) is below this (120: four sigmas inside half a metre) [mm]
+  localized_max_spread_mm: 120.0
   # …and its heading spread is below this [deg]
   localized_max_spread_deg: 5.0
   # a strongest hypothesis farther than this from the chosen one is taken only after jump_gate_confirm consistent updates (0: the gate is off) [mm]

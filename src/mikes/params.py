@@ -493,8 +493,9 @@ class MclParams:
         max=100000,
     )
     localized_max_spread_mm: float = param(
-        80.0, "…and its position's standard deviation along its least certain direction (the "
-        "covariance's major axis) is below this", "mm", min=1,
+        120.0, "…and its position's standard deviation along its least certain direction (the "
+        "covariance's major axis) is below this (120: four sigmas inside half a metre)", "mm",
+        min=1,
         max=100000,
     )
     localized_max_spread_deg: float = param(5.0, "…and its heading spread is below this",
