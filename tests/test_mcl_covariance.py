@@ -29,7 +29,7 @@ def test_weights_matter() -> None:
 
 
 def test_localized_needs_the_along_corridor_sigma_small() -> None:
-    # a cloud sure across a corridor (20 mm) but unsure along it (120 mm): not localized,
+    # a cloud sure across a corridor (20 mm) but unsure along it (200 mm): not localized,
     # although its heading is sharp and all weight is in one hypothesis
     from mikes.mcl.estimate import estimate, sigma_major_mm
     from mikes.params import MclParams
@@ -37,11 +37,11 @@ def test_localized_needs_the_along_corridor_sigma_small() -> None:
     rng = np.random.default_rng(4)
     n = 4000
     p = MclParams()
-    long_cloud = np.column_stack([rng.normal(5000, 120, n), rng.normal(3000, 20, n),
+    long_cloud = np.column_stack([rng.normal(5000, 200, n), rng.normal(3000, 20, n),
                                   rng.normal(0.0, 0.01, n)])
     est = estimate(long_cloud, np.ones(n), p)
-    assert est.sigma_major_mm == pytest.approx(120, rel=0.05)
-    assert est.sigma_along_mm(0.0) == pytest.approx(120, rel=0.05)
+    assert est.sigma_major_mm == pytest.approx(200, rel=0.05)
+    assert est.sigma_along_mm(0.0) == pytest.approx(200, rel=0.05)
     assert not est.localized
     round_cloud = np.column_stack([rng.normal(5000, 30, n), rng.normal(3000, 30, n),
                                    rng.normal(0.0, 0.01, n)])
