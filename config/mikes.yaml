@@ -308,6 +308,8 @@ mcl:
   localized_max_spread_mm: 120.0
   # …and its heading spread is below this [deg]
   localized_max_spread_deg: 5.0
+  # …and at least this share of the scan's beams end within two hit sigmas of a wall seen from it (a look-alike place explains fewer)
+  localized_min_inliers: 0.5
   # a strongest hypothesis farther than this from the chosen one is taken only after jump_gate_confirm consistent updates (0: the gate is off) [mm]
   jump_gate_mm: 1000.0
   # updates in a row a far hypothesis must stay the strongest before it is taken

@@ -58,9 +58,14 @@ def test_reading_between_updates_counts_no_evidence_and_zero_switches_off():
     assert off.filter(est_at((9000.0, 0.0, 0.99))).pose.x_mm == 9000.0
 
 
-def test_without_a_chosen_pose_the_first_localized_estimate_is_taken():
-    gate = JumpGate(1000.0, 5)
+def test_without_a_chosen_pose_the_first_place_needs_confirm_consistent_updates():
+    gate = JumpGate(1000.0, 3)
     assert gate.filter(est_at((5000.0, 0.0, 0.5))).pose.x_mm == 5000.0
     assert gate.pose is None  # not localized: nothing chosen yet
-    gate.filter(est_at((5000.0, 0.0, 0.95)))
-    assert gate.pose is not None and gate.pose.x_mm == 5000.0
+    # a global start that claims one place, then another: neither is confirmed
+    assert not gate.filter(est_at((5000.0, 0.0, 0.95))).localized
+    assert not gate.filter(est_at((30000.0, 0.0, 0.95))).localized
+    assert not gate.filter(est_at((30100.0, 0.0, 0.95))).localized
+    assert gate.pose is None
+    out = gate.filter(est_at((30200.0, 0.0, 0.95)))
+    assert out.localized and gate.pose is not None and gate.pose.x_mm == 30200.0

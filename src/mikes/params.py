@@ -500,6 +500,10 @@ class MclParams:
     )
     localized_max_spread_deg: float = param(5.0, "…and its heading spread is below this",
                                             "deg", min=0.1, max=180)
+    localized_min_inliers: float = param(
+        0.5, "…and at least this share of the scan's beams end within two hit sigmas of a wall "
+        "seen from it (a look-alike place explains fewer)", min=0, max=1,
+    )
     jump_gate_mm: float = param(
         1000.0, "a strongest hypothesis farther than this from the chosen one is taken only "
         "after jump_gate_confirm consistent updates (0: the gate is off)", "mm", min=0,

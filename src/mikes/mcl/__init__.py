@@ -19,9 +19,13 @@ Contracts (written once, here)
   ``ess(weights) < ratio·N`` decides when.
 - **KLD sampling** (:mod:`.kld`): how many particles the next set needs, between the configured
   minimum and maximum.
-- **Estimate** (:mod:`.estimate`): hypotheses = clusters of weight on a coarse x/y/heading grid;
-  the strongest gives the pose (weighted mean, circular mean heading) and spread, and
-  ``localized`` is true only when it clearly dominates.
+- **Estimate** (:mod:`.estimate`): hypotheses = clusters of weight on a coarse x/y/heading grid,
+  read from the weighted posterior (before resampling); the strongest gives the pose (weighted
+  mean, circular mean heading), spread and position covariance, and ``localized`` is true only
+  when it clearly dominates and its covariance's major axis (the along-corridor uncertainty) is
+  small.
+- **Jump gate** (:mod:`.gate`): the reported hypothesis moves to a far one only after it has
+  stayed the strongest for a few updates (a look-alike that wins once is not reported).
 
 Nothing here has threads, I/O or a clock; randomness only comes from an injected
 ``numpy.random.Generator``. Times are explicit (``Scan.t_s``).
@@ -29,5 +33,6 @@ Nothing here has threads, I/O or a clock; randomness only comes from an injected
 
 from mikes.mcl.estimate import Estimate, Hypothesis
 from mikes.mcl.filter import Mcl
+from mikes.mcl.gate import JumpGate
 
-__all__ = ["Estimate", "Hypothesis", "Mcl"]
+__all__ = ["Estimate", "Hypothesis", "JumpGate", "Mcl"]

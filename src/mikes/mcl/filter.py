@@ -29,6 +29,7 @@ The scan is de-skewed with the increment given to ``predict`` since the previous
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 
@@ -138,6 +139,10 @@ class Mcl:
         self._last_compass: float | None = None
         self._localized = False
         self._fine = False
+        self._coarse_last = True  # the last update used the coarse model (or none was made)
+        #: Share of the last update's beams that the strongest hypothesis explains (endpoint
+        #: within two hit sigmas of a wall); a look-alike explains fewer than the true place.
+        self.inlier_fraction = 0.0
         self._estimate: Estimate | None = None
         #: Keeps the chosen hypothesis against hops to look-alike places (mcl/gate.py).
         self.gate = JumpGate(params.jump_gate_mm, params.jump_gate_confirm)
@@ -159,6 +164,7 @@ class Mcl:
         self._needs_update = True
         self._localized = False
         self._fine = False
+        self._coarse_last = True
         self._estimate = None
 
     def init_global(self, compass_deg: float | None = None, n: int | None = None) -> None:
@@ -237,8 +243,9 @@ class Mcl:
         self._last_compass = compass_deg
         beams = self.beams(scan)
         self._scan_seen(scan)
+        coarse = isinstance(self.sensor, LikelihoodFieldModel) and not self._fine
         if isinstance(self.sensor, LikelihoodFieldModel):
-            self.sensor.coarse = not self._fine
+            self.sensor.coarse = coarse
         ll_scan = self.sensor.log_likelihood(self.particles, beams)
         inside = self.corridor.contains(self.particles[:, 0], self.particles[:, 1])
         # Beams are not independent: the exponent stands for the share of independent ones.
@@ -277,6 +284,16 @@ class Mcl:
         # The estimate is read from the weighted posterior, before resampling and roughening
         # blur it (and it is what the next resampling's particle count depends on).
         raw = estimate(self.particles, self.weights, p, self.t_s)
+        # Certainty is only claimed from an update weighed with the sharp model: the coarse
+        # one's posterior is smoothed by design, and a sparse global cloud that collapsed onto
+        # one place under it has not yet been checked at the resolution the claim needs.
+        self._coarse_last = coarse
+        if isinstance(self.sensor, LikelihoodFieldModel) and raw.hypotheses:
+            top = raw.pose
+            self.inlier_fraction = self.sensor.inlier_fraction(
+                np.array([top.x_mm, top.y_mm, top.heading_rad]), beams)
+        if raw.localized and (coarse or self.inlier_fraction < p.localized_min_inliers):
+            raw = dataclasses.replace(raw, localized=False)
         self._localized = raw.localized
         self._fine = (raw.weight >= p.localized_min_weight
                       and raw.sigma_major_mm <= p.fine_max_spread_mm)
@@ -316,10 +333,18 @@ class Mcl:
             return np.where(np.isfinite(ll), lo * ll, -np.inf)
 
     def injection_probability(self) -> float:
-        """Augmented MCL's ``max(0, 1 − w_fast/w_slow)``, capped by injection_max_fraction."""
-        if not self.params.augmented or self.w_slow <= 0.0:
+        """Augmented MCL's ``max(0, 1 − w_fast/w_slow)``, or, when larger, how far the strongest
+        hypothesis falls short of explaining ``localized_min_inliers`` of the scan (w_slow only
+        knows the past: a filter that converged to a wrong place from a uniform start never
+        sees its likelihood drop); capped by injection_max_fraction."""
+        p = self.params
+        if not p.augmented:
             return 0.0
-        return min(max(0.0, 1.0 - self.w_fast / self.w_slow), self.params.injection_max_fraction)
+        drop = 1.0 - self.w_fast / self.w_slow if self.w_slow > 0.0 else 0.0
+        miss = 0.0
+        if p.localized_min_inliers > 0 and self.updates:
+            miss = 1.0 - self.inlier_fraction / p.localized_min_inliers
+        return min(max(0.0, drop, miss), p.injection_max_fraction)
 
     def resample(self) -> None:
         """Low-variance resampling to a KLD-chosen count, with augmented-MCL injection."""
@@ -365,6 +390,9 @@ class Mcl:
         """
         if self._estimate is None:
             raw = estimate(self.particles, self.weights, self.params, self.t_s)
+            if raw.localized and (self._coarse_last
+                                  or self.inlier_fraction < self.params.localized_min_inliers):
+                raw = dataclasses.replace(raw, localized=False)
             self._estimate = self.gate.filter(raw, step=False)
         return self._estimate
 

@@ -7,7 +7,8 @@ the odometry between updates. A new strongest hypothesis within ``jump_mm`` of i
 one, taken at once. One farther away is taken only after it has stayed the strongest for
 ``confirm`` updates in a row, each within ``jump_mm`` of the previous (it is a consistent place,
 not noise). Meanwhile the chosen hypothesis is what is reported, never as localized: the filter's
-weight is elsewhere, so the pose is not to be trusted either.
+weight is elsewhere, so the pose is not to be trusted either. With nothing chosen yet (a global
+start) the first place needs the same evidence: ``confirm`` consistent localized updates.
 
 Used by :class:`~mikes.mcl.filter.Mcl` (its :meth:`~mikes.mcl.filter.Mcl.estimate` is gated),
 by the daemon and the experiments through it, and by experiment 6.2.3 (:meth:`JumpGate.accept`
@@ -79,9 +80,21 @@ class JumpGate:
         if self.jump_mm <= 0 or not est.hypotheses:
             return est
         if self.pose is None:
+            # Nothing chosen yet (a global start): the first place is chosen on the same
+            # evidence as a jump, ``confirm`` consistent localized updates; until then the
+            # estimate is reported, not localized.
             if est.localized and step:
-                self.pose = est.pose
-            return est
+                run_on = self._last is not None and (
+                    _distance_mm(est.pose, self._last) <= self.jump_mm)
+                self._run = self._run + 1 if run_on else 1
+                self._last = est.pose
+                if self._run >= self.confirm:
+                    self.pose = est.pose
+                    self._run, self._last = 0, None
+                    return est
+            elif step:
+                self._run, self._last = 0, None
+            return replace(est, localized=False) if est.localized else est
         near = _distance_mm(est.pose, self.pose) <= self.jump_mm
         if near or (step and self.accept(est.pose, self.pose)):
             if near and step:

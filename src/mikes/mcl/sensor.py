@@ -204,6 +204,10 @@ class LikelihoodFieldModel:
                 table = np.full((rows + 2, cols + 2), math.log(p_rand), dtype=np.float32)
                 table[1:-1, 1:-1] = np.log(np.maximum(p + rand, 1e-300))
                 tables.append(table.ravel())
+        #: Distance to the nearest wall per cell (float32, with the ring: off the map is far).
+        dist = np.full((rows + 2, cols + 2), np.inf, dtype=np.float32)
+        dist[1:-1, 1:-1] = d
+        self.distance_flat = dist.ravel()
         #: Flat log-likelihood tables (fine classes, then coarse classes), each with a one-cell
         #: ring (off the map) around the grid.
         self.table = np.concatenate(tables)
@@ -278,6 +282,17 @@ class LikelihoodFieldModel:
         iy *= self.stride
         iy += ix
         return iy
+
+    def inlier_fraction(self, pose: np.ndarray, beams: Beams) -> float:
+        """Share of the beams whose endpoint, from ``pose`` ``[x_mm, y_mm, heading_rad]``, lies
+        within two (fine) hit sigmas of a wall: how well the map explains the scan there."""
+        if len(beams) == 0:
+            return 0.0
+        idx = self.endpoint_cells(np.asarray(pose, dtype=np.float64).reshape(1, 3), beams)[0]
+        d = self.distance_flat[idx]
+        sig = np.hypot(self.params.hit_sigma_mm, self.params.hit_sigma_range_frac
+                       * beams.range_mm.astype(np.float64))
+        return float(np.mean(d <= 2.0 * sig))
 
     def log_likelihood(self, particles: np.ndarray, beams: Beams,
                        coarse: bool | None = None) -> np.ndarray:
