@@ -79,7 +79,8 @@ def test_map_info_and_render_load_the_built_map(room, tmp_path):
     _, _, _, yaml_path = room
     res = mikes("map", "info", str(yaml_path), "--json")
     assert res.returncode == 0, res.stderr
-    assert json.loads(res.stdout)["format"] == "ros"
+    info = json.loads(res.stdout)
+    assert info["format"] == "ros" and info["origin_mm"][0] < -13000.0
     res = mikes("map", "render", str(yaml_path), "-o", str(tmp_path / "m.png"))
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "m.png").stat().st_size > 1000
@@ -126,3 +127,33 @@ def test_bad_logs_exit_2_with_one_line_and_write_nothing(tmp_path, text):
     res = mikes("bench", "realdata", str(bad), "--out", str(out))
     assert res.returncode == 2 and res.stderr.count("\n") == 1 and str(bad) in res.stderr
     assert not out.exists()
+
+
+def test_peer_amcl_without_the_package_is_one_line_and_exit_2(room, tmp_path):
+    log_path, _, _, _ = room
+    code = ("import sys; sys.modules['amcl'] = None; from mikes.cli import main; "
+            f"sys.exit(main(['--config', {str(ROOT / 'config' / 'mikes.yaml')!r}, 'bench', "
+            f"'realdata', {str(log_path)!r}, '--peer', 'amcl', '--out', "
+            f"{str(tmp_path / 'o')!r}]))")
+    res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 2
+    assert res.stderr.count("\n") == 1 and "needs the Python package 'amcl'" in res.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_peer_amcl_gets_the_same_frames_as_mikes(room):
+    """Only with the optional 'bench' extra: nav2's AMCL tracks the synthetic room when given
+    our map, scans and odometry, so the conversions to ROS conventions are right."""
+    pytest.importorskip("amcl")
+    from mikes.bench.amcl_peer import AmclPeer
+
+    _, log, _, yaml_path = room
+    bmap = load_map(yaml_path, MapParams(), RobotParams())
+    w = log.poses
+    x, y = bmap.to_map_xy(w[:, 0], w[:, 1])
+    ref = np.column_stack([x, y, w[:, 2]])
+    trace = AmclPeer(bmap, log.max_range_m).run([s.scan for s in log.scans], ref, ref,
+                                                "track", 1)
+    err = np.hypot(*(trace.est[:, :2] - ref[:, :2]).T)
+    assert np.median(err) < 200.0 and trace.updated.sum() >= 30

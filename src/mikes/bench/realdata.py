@@ -36,12 +36,13 @@ import argparse
 import json
 import os
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mikes.bench.trace import Trace
 from mikes.errors import MikesError
 
 
@@ -78,19 +79,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 # --------------------------------------------------------------------------------------------
 # One run
-
-
-@dataclass
-class Trace:
-    """What one localizer did on one run: per scan, map frame."""
-
-    name: str
-    est: np.ndarray  # (N, 3) estimate after each scan [x_mm, y_mm, heading_rad]
-    localized: np.ndarray  # (N,) bool
-    updated: np.ndarray  # (N,) bool: the scan was used (not skipped)
-    time_s: np.ndarray  # (N,) seconds per scan (predict + update + estimate)
-    particles: np.ndarray  # (N,) particle count after the scan
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 def run_mcl(bmap, mcl_params, robot, scans, ref, odo, start: str, seed: int,
@@ -166,12 +154,15 @@ def figures(trace: Trace, ref: np.ndarray, travel_mm: np.ndarray, start: str, se
         "localized_fraction": round(float(trace.localized[after].mean()), 3) if len(e) else None,
         "localized_fraction_all": round(float(trace.localized[idx].mean()), 3) if len(idx) else 0,
         "localized_while_off": int(np.count_nonzero(u & trace.localized & (err > off_mm))),
+        "has_localized_flag": bool(trace.extra.get("has_localized_flag", True)),
         "off_updates_after_convergence": int(np.count_nonzero(e > off_mm)),
         "travel_to_first_localized_m": (round(float(travel_mm[first_loc[0]]) / 1000, 2)
                                         if len(first_loc) else None),
         "travel_to_right_place_m": (round(float(travel_mm[first_right[0]]) / 1000, 2)
                                     if len(first_right) else None),
-        "particles_median": int(np.median(trace.particles[idx])) if len(idx) else 0,
+        "particles_median": (int(np.median(trace.particles[idx]))
+                             if len(idx) and trace.extra.get("particle_count_known", True)
+                             else None),
     }
     out["update_ms"] = {k: (round(float(np.quantile(t_ms, q)), 2) if len(t_ms) else None)
                         for k, q in (("median", 0.5), ("p95", 0.95))}
@@ -194,6 +185,7 @@ def pooled(runs: list[dict[str, Any]], traces: list[Trace], max_travel_m: float)
         "heading_error_deg": {
             "median": _q(np.concatenate([r["_herr"] for r in runs]), 0.5),
             "p95": _q(np.concatenate([r["_herr"] for r in runs]), 0.95)},
+        "has_localized_flag": all(r["has_localized_flag"] for r in runs),
         "localized_fraction": _mean([r["localized_fraction"] for r in runs]),
         "localized_while_off": int(sum(r["localized_while_off"] for r in runs)),
         "right_place_within_m": max_travel_m,
@@ -261,12 +253,20 @@ def draw_run(bmap, ref: np.ndarray, traces: list[Trace], runs: list[dict], off_m
     view.draw_map(bmap, labels=False, goals=False)
     view.draw_path(ref[:, :2], (0.0, 0.65, 0.2), width=2.0, label="reference (corrected poses)")
     colours = [(0.0, 0.45, 0.85), (0.9, 0.5, 0.0)]
-    for trace, fig, colour in zip(traces, runs, colours, strict=False):
-        sel = trace.updated
-        view.draw_path(trace.est[sel, :2], colour, width=1.2, label=f"{trace.name} estimate")
-        bad = sel & (fig["_err"] > off_mm)
+    off_colours = [(0.85, 0.0, 0.0), (0.6, 0.0, 0.6)]
+    for trace, fig, colour, off_colour in zip(traces, runs, colours, off_colours, strict=False):
+        sel = np.flatnonzero(trace.updated)
+        est, rxy = trace.est[sel, :2], ref[sel, :2]
+        # a jump (the estimate moved a metre more than the robot did) breaks the line
+        jump = (np.hypot(*np.diff(est, axis=0).T)
+                > np.hypot(*np.diff(rxy, axis=0).T) + 1000.0)
+        cuts = np.flatnonzero(jump) + 1
+        for k, part in enumerate(np.split(est, cuts)):
+            view.draw_path(part, colour, width=1.2,
+                           label=f"{trace.name} estimate (broken at jumps)" if k == 0 else None)
+        bad = trace.updated & (fig["_err"] > off_mm)
         if bad.any():
-            view.draw_points(trace.est[bad, :2], colour=(0.85, 0.0, 0.0), size_px=4,
+            view.draw_points(trace.est[bad, :2], colour=off_colour, size_px=4,
                              label=f"{trace.name} > {off_mm / 1000:g} m off")
     view.draw_title(title, "map frame of the map file, y up")
     view.finish()
@@ -283,10 +283,12 @@ def _line(name: str, f: dict) -> str:
     def v(x, fmt="{:.0f}"):
         return "–" if x is None else fmt.format(x)
 
+    flag = f.get("has_localized_flag", True)
+    loc = (f"localized {v(f['localized_fraction'], '{:.0%}')}, localized while off "
+           f"{f['localized_while_off']}" if flag else "no localized flag")
     s = (f"{name:6s} error median {v(e['median'])} / p95 {v(e['p95'])} / max {v(e['max'])} mm, "
          f"RMSE {v(e['rmse'])} mm; heading median {v(h['median'], '{:.1f}')} / p95 "
-         f"{v(h['p95'], '{:.1f}')}°; localized {v(f['localized_fraction'], '{:.0%}')}"
-         f", localized while off {f['localized_while_off']}; update median "
+         f"{v(h['p95'], '{:.1f}')}°; {loc}; update median "
          f"{v(t['median'], '{:.1f}')} / p95 {v(t['p95'], '{:.1f}')} ms")
     return s
 
@@ -325,12 +327,18 @@ def run(args: argparse.Namespace, config) -> int:
           f"({bmap.width_mm / 1000:.1f} × {bmap.height_mm / 1000:.1f} m, origin "
           f"{bmap.origin_mm[0] / 1000:.2f}, {bmap.origin_mm[1] / 1000:.2f} m); start "
           f"{args.start}, noise ×{args.noise:g}, {params.beams} beams; "
-          f"OPENBLAS_NUM_THREADS={threads}")
+          f"OPENBLAS_NUM_THREADS={threads}, load average {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} CPUs")
     field_ = refined_distance_field(bmap)
     alphas = NoiseAlphas().scaled(args.noise)
     results: dict[str, list] = {"mikes": [], "amcl": []}
     traces: dict[str, list] = {"mikes": [], "amcl": []}
-    peer_model = peer(bmap, log.max_range_m) if peer else None
+    peer_model = None
+    if peer is not None and args.start != "track":
+        print("  (--peer amcl skipped: the amcl package has no global initialisation; it runs "
+              "with --start track)")
+    elif peer is not None:
+        peer_model = peer(bmap, log.max_range_m, params.init_spread_mm, params.init_spread_deg)
     for k in range(args.runs):
         seed = args.seed + k
         odo = noisy_odometry(ref, alphas, np.random.default_rng([seed, 0]))
@@ -366,7 +374,7 @@ def run(args: argparse.Namespace, config) -> int:
     if "amcl" in summary:
         m, a = summary["mikes"], summary["amcl"]
         if m["error_mm"]["rmse"] is not None and a["error_mm"]["rmse"]:
-            print(f"  RMSE mikes / amcl = {m['error_mm']['rmse'] / a['error_mm']['rmse']:.2f}; "
+            print(f"  RMSE mikes / amcl = {m['error_mm']['rmse'] / a['error_mm']['rmse']:.3g}; "
                   f"update time (median) mikes / amcl = "
                   f"{m['update_ms']['median'] / a['update_ms']['median']:.2f}")
     if args.json:
