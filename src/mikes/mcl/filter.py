@@ -29,6 +29,7 @@ The scan is de-skewed with the increment given to ``predict`` since the previous
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 
@@ -37,6 +38,7 @@ import numpy as np
 from mikes.geometry import Pose, wrap_angle
 from mikes.mcl.compass import CompassModel
 from mikes.mcl.estimate import Estimate, Hypothesis, estimate, hypotheses
+from mikes.mcl.gate import JumpGate
 from mikes.mcl.kld import kld_count
 from mikes.mcl.motion import DifferentialMotionModel
 from mikes.mcl.resample import should_resample, systematic
@@ -130,13 +132,20 @@ class Mcl:
         self.resamples = 0
         self.injected_total = 0
         self.zero_weight_updates = 0
+        self.tempered_updates = 0
         self._since_update_mm = 0.0
         self._since_update_rad = 0.0
         self._needs_update = True
         self._last_compass: float | None = None
         self._localized = False
         self._fine = False
+        self._coarse_last = True  # the last update used the coarse model (or none was made)
+        #: Share of the last update's beams that the strongest hypothesis explains (endpoint
+        #: within two hit sigmas of a wall); a look-alike explains fewer than the true place.
+        self.inlier_fraction = 0.0
         self._estimate: Estimate | None = None
+        #: Keeps the chosen hypothesis against hops to look-alike places (mcl/gate.py).
+        self.gate = JumpGate(params.jump_gate_mm, params.jump_gate_confirm)
         self._last_scan_t: float | None = None
         self._since_scan = OdometryDelta()
 
@@ -155,6 +164,7 @@ class Mcl:
         self._needs_update = True
         self._localized = False
         self._fine = False
+        self._coarse_last = True
         self._estimate = None
 
     def init_global(self, compass_deg: float | None = None, n: int | None = None) -> None:
@@ -164,6 +174,7 @@ class Mcl:
         self._last_compass = compass_deg
         self.particles = self._random_particles(n, compass_deg)
         self._reset_state()
+        self.gate.reset()
 
     def init_pose(self, pose: Pose, spread_mm: float | None = None,
                   spread_deg: float | None = None, n: int | None = None) -> None:
@@ -179,6 +190,7 @@ class Mcl:
             wrap_angle(pose.heading_rad + s_rad * noise[:, 2]),
         ])
         self._reset_state()
+        self.gate.reset(pose)
 
     # ---------------------------------------------------------------- filter steps
     def predict(self, delta: OdometryDelta) -> None:
@@ -187,6 +199,7 @@ class Mcl:
         if self.particles.shape[0] == 0:
             return
         self.motion.sample(self.particles, delta, self.rng)
+        self.gate.predict(delta)
         self._estimate = None
         self._since_update_mm += delta.translation_mm
         self._since_update_rad += abs(delta.turn_rad)
@@ -197,7 +210,9 @@ class Mcl:
         motion = None
         if self.params.deskew and self._last_scan_t is not None:
             period = scan.t_s - self._last_scan_t
-            if 0.0 < period < 1.0:
+            # Without the sweep's own duration the sweep is taken to fill the period, which
+            # only holds for a lidar that spins at the scan rate (not over long gaps).
+            if period > 0.0 and (scan.duration_s is not None or period < 1.0):
                 d = self._since_scan
                 motion = (d.forward_mm, d.right_mm, d.turn_rad, period)
         return select_beams(scan, self.params, self.robot,
@@ -228,11 +243,19 @@ class Mcl:
         self._last_compass = compass_deg
         beams = self.beams(scan)
         self._scan_seen(scan)
+        coarse = isinstance(self.sensor, LikelihoodFieldModel) and not self._fine
         if isinstance(self.sensor, LikelihoodFieldModel):
-            self.sensor.coarse = not self._fine
+            self.sensor.coarse = coarse
         ll_scan = self.sensor.log_likelihood(self.particles, beams)
         inside = self.corridor.contains(self.particles[:, 0], self.particles[:, 1])
-        ll = p.likelihood_exponent * ll_scan
+        # Beams are not independent: the exponent stands for the share of independent ones.
+        # The coarse model's sigmas are global_sigma_scale times wider, so one pose error moves
+        # that many more neighbouring endpoints alike: its exponent is that much smaller (and
+        # a sparse global cloud does not lock onto the first look-alike that fits).
+        exponent = p.likelihood_exponent
+        if isinstance(self.sensor, LikelihoodFieldModel) and not self._fine:
+            exponent /= p.global_sigma_scale
+        ll = exponent * ll_scan
         if p.compass_enabled and compass_deg is not None:
             ll += p.compass_update_exponent * self.compass.log_likelihood(
                 self.particles[:, 2], compass_deg)
@@ -247,7 +270,8 @@ class Mcl:
             else:
                 self.w_slow += p.alpha_slow * (w_avg - self.w_slow)
                 self.w_fast += p.alpha_fast * (w_avg - self.w_fast)
-        logw = np.log(np.maximum(self.weights, 1e-300)) + ll
+        logw = np.log(np.maximum(self.weights, 1e-300))
+        logw += self._tempered(logw, ll)
         top = float(np.max(logw))
         if not np.isfinite(top):
             self.zero_weight_updates += 1
@@ -257,28 +281,85 @@ class Mcl:
             w = np.exp(logw - top)
             self.weights = w / w.sum()
         self.updates += 1
+        # The estimate is read from the weighted posterior, before resampling and roughening
+        # blur it (and it is what the next resampling's particle count depends on).
+        raw = estimate(self.particles, self.weights, p, self.t_s)
+        # Certainty is only claimed from an update weighed with the sharp model: the coarse
+        # one's posterior is smoothed by design, and a sparse global cloud that collapsed onto
+        # one place under it has not yet been checked at the resolution the claim needs.
+        self._coarse_last = coarse
+        if isinstance(self.sensor, LikelihoodFieldModel) and raw.hypotheses:
+            top = raw.pose
+            self.inlier_fraction = self.sensor.inlier_fraction(
+                np.array([top.x_mm, top.y_mm, top.heading_rad]), beams)
+        if raw.localized and (coarse or self.inlier_fraction < p.localized_min_inliers):
+            raw = dataclasses.replace(raw, localized=False)
+        self._localized = raw.localized
+        self._fine = (raw.weight >= p.localized_min_weight
+                      and raw.sigma_major_mm <= p.fine_max_spread_mm)
+        est = self.gate.filter(raw)
         if should_resample(self.weights, p.resample_ess_ratio):
             self.resample()
-        self._estimate = None
-        est = self.estimate()
-        self._localized = est.localized
-        self._fine = (est.weight >= p.localized_min_weight
-                      and est.spread_mm <= p.fine_max_spread_mm)
+        self._estimate = est  # resampling redraws the same posterior
         return True
 
+    def _tempered(self, logw: np.ndarray, ll: np.ndarray) -> np.ndarray:
+        """``ll`` scaled down (tempered) just enough that the weighted set keeps an effective
+        sample size of ``min_ess_fraction``·N: a scan sharper than the particles can represent
+        (a long step, a big turn) must not put all the weight on one particle, which would then
+        look like certainty (a spread of millimetres) at whatever pose it happens to be."""
+        floor = self.params.min_ess_fraction * ll.shape[0]
+        if floor <= 1.0 or not np.isfinite(ll).any():
+            return ll
+
+        def ess_of(beta: float) -> float:
+            z = logw + beta * ll
+            z -= np.max(z)
+            w = np.exp(z)
+            s1 = w.sum()
+            return float(s1 * s1 / np.dot(w, w))
+
+        if ess_of(1.0) >= floor:
+            return ll
+        lo, hi = 0.0, 1.0
+        for _ in range(12):
+            mid = 0.5 * (lo + hi)
+            if ess_of(mid) >= floor:
+                lo = mid
+            else:
+                hi = mid
+        self.tempered_updates += 1
+        with np.errstate(invalid="ignore"):
+            return np.where(np.isfinite(ll), lo * ll, -np.inf)
+
     def injection_probability(self) -> float:
-        """Augmented MCL's ``max(0, 1 − w_fast/w_slow)``, capped by injection_max_fraction."""
-        if not self.params.augmented or self.w_slow <= 0.0:
+        """Augmented MCL's ``max(0, 1 − w_fast/w_slow)``, or, when larger, how far the strongest
+        hypothesis falls short of explaining ``localized_min_inliers`` of the scan (w_slow only
+        knows the past: a filter that converged to a wrong place from a uniform start never
+        sees its likelihood drop); capped by injection_max_fraction."""
+        p = self.params
+        if not p.augmented:
             return 0.0
-        return min(max(0.0, 1.0 - self.w_fast / self.w_slow), self.params.injection_max_fraction)
+        drop = 1.0 - self.w_fast / self.w_slow if self.w_slow > 0.0 else 0.0
+        miss = 0.0
+        if p.localized_min_inliers > 0 and self.updates:
+            miss = 1.0 - self.inlier_fraction / p.localized_min_inliers
+        return min(max(0.0, drop, miss), p.injection_max_fraction)
 
     def resample(self) -> None:
         """Low-variance resampling to a KLD-chosen count, with augmented-MCL injection."""
         p = self.params
-        stream_idx = systematic(self.weights, p.particles_max, self.rng)
-        stream = self.particles[self.rng.permutation(stream_idx)]
-        n = kld_count(stream, p, p.particles_min if self._localized
-                      else max(p.particles_min, p.particles_min_unlocalized))
+        lo = p.particles_min if self._localized else max(p.particles_min,
+                                                         p.particles_min_unlocalized)
+        # KLD on a stream of candidate draws: start at twice what is needed now and double
+        # only while the test wants more (a converged filter never draws particles_max).
+        m = min(p.particles_max, 2 * max(lo, self.particles.shape[0]))
+        while True:
+            stream = self.particles[self.rng.permutation(systematic(self.weights, m, self.rng))]
+            n = kld_count(stream, p, lo)
+            if n < m or m >= p.particles_max:
+                break
+            m = min(p.particles_max, 2 * m)
         new = self.particles[systematic(self.weights, n, self.rng)]
         # Roughening (the thesis's "noise every new hypothesis"): copies of one particle spread
         # out, so the filter can refine even while the robot stands still.
@@ -301,10 +382,23 @@ class Mcl:
 
     # ---------------------------------------------------------------- reading out
     def estimate(self) -> Estimate:
-        """The strongest hypothesis, its spread and whether the robot is localized."""
+        """The chosen hypothesis, its spread and whether the robot is localized.
+
+        After an update: the weighted posterior's strongest hypothesis, through the jump gate
+        (a far look-alike is reported only once it has stayed the strongest; until then the
+        chosen one is, not localized). After a prediction: the same, from the moved particles.
+        """
         if self._estimate is None:
-            self._estimate = estimate(self.particles, self.weights, self.params, self.t_s)
+            raw = estimate(self.particles, self.weights, self.params, self.t_s)
+            if raw.localized and (self._coarse_last
+                                  or self.inlier_fraction < self.params.localized_min_inliers):
+                raw = dataclasses.replace(raw, localized=False)
+            self._estimate = self.gate.filter(raw, step=False)
         return self._estimate
+
+    def raw_estimate(self) -> Estimate:
+        """The filter's strongest hypothesis, without the jump gate."""
+        return estimate(self.particles, self.weights, self.params, self.t_s)
 
     def hypotheses(self, k: int = 5) -> list[Hypothesis]:
         """The ``k`` strongest hypotheses (for pictures and experiment 6.1.3)."""
