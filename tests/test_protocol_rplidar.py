@@ -508,3 +508,59 @@ def test_express_whole_capsule_lost_is_not_decoded_with_a_wrong_delta():
     assert not {float(x) for x in all_r[14 * 32 : 16 * 32]} & got  # capsules 14 and 15 gone
     assert {float(x) for x in all_r[16 * 32 : 3 * n]} <= got
     assert dec.gap_revolutions == 1
+
+
+def _scan_offsets(data: bytes, read_size) -> tuple[list[int], list[Scan], list[int]]:
+    """Feed ``data`` in reads of ``read_size(decoder)`` bytes: (stream offset at which each
+    scan came out, the scans, the number of reads done when each scan came out)."""
+    dec = RplidarDecoder()
+    offsets, out, reads_at, pos, reads = [], [], [], 0, 0
+    while pos < len(data):
+        n = read_size(dec)
+        got = scans(dec.feed(data[pos : pos + n], 0.0))
+        pos += n
+        reads += 1
+        offsets += [min(pos, len(data))] * len(got)
+        reads_at += [reads] * len(got)
+        out += got
+    return offsets, out, reads_at
+
+
+@pytest.mark.parametrize("mode", ["express", "standard"])
+def test_reading_bytes_before_due_never_delays_a_scan(mode):
+    """A reader that waits for ``bytes_before_due()`` bytes at once gets every scan at the same
+    byte as one that decodes byte by byte, with a fraction of the decoder calls; the speed
+    varies by ±6 % from revolution to revolution."""
+    rng = np.random.default_rng(21)
+    revs = []
+    for n in rng.integers(376, 425, 12):
+        a, r = revolution(rng, n=int(n), start=357.5 if mode == "standard" else 0.0)
+        revs.append((a, np.rint(r)))
+    if mode == "standard":
+        data = standard_stream(revs)
+    else:
+        enc = ExpressEncoder()
+        data = rp.DESCRIPTOR_EXPRESS + b"".join(enc.encode(a, r) for a, r in revs)
+    ref_at, ref, _ = _scan_offsets(data, lambda dec: 1)
+    at, out, reads_at = _scan_offsets(data, lambda dec: dec.bytes_before_due())
+    assert len(out) == len(ref) >= 9
+    assert at == ref_at
+    for s, t in zip(out, ref, strict=True):
+        np.testing.assert_array_equal(s.angles_deg, t.angles_deg)
+        np.testing.assert_array_equal(s.ranges_mm, t.ranges_mm)
+    # once a revolution has been seen, a few reads per revolution (12.5 capsules, 400 nodes)
+    per_revolution = (reads_at[-1] - reads_at[0]) / (len(out) - 1)
+    assert per_revolution <= (5 if mode == "express" else 40)
+
+
+def test_bytes_before_due_is_one_outside_a_steady_stream():
+    dec = RplidarDecoder()
+    assert dec.bytes_before_due() == 1  # waiting for a descriptor
+    rng = np.random.default_rng(22)
+    data = standard_stream([revolution(rng) for _ in range(3)])
+    dec.feed(data[: -200 * 5], 0.0)  # two revolutions and half of the third
+    assert 100 * 5 < dec.bytes_before_due() < 200 * 5
+    dec.feed(b"\xff" * 40, 0.0)  # damage: resynchronising
+    assert dec.bytes_before_due() == 1
+    dec.reset()
+    assert dec.bytes_before_due() == 1

@@ -23,6 +23,7 @@ going on, ``stale`` is true when no scan came for ``stale_after_ms``.
 from __future__ import annotations
 
 import collections
+import contextlib
 import logging
 import time
 from collections.abc import Callable
@@ -78,6 +79,7 @@ class LidarLink(LinkThread):
         self._scans = 0
         self._decoder_totals: collections.Counter[str] = collections.Counter()
         self._decoder = None
+        self._port = None
 
     # -- state -----------------------------------------------------------------------------------
     @property
@@ -160,7 +162,21 @@ class LidarLink(LinkThread):
                 session.shutdown()
         return "closed"
 
+    def close(self, timeout_s: float | None = None) -> None:
+        """Stop the thread (STOP, PWM 0, close the port) and wait for it; a read waiting for
+        the rest of a revolution is cancelled at once."""
+        self._stop.set()
+        port = self._port
+        if port is not None:
+            with contextlib.suppress(*PORT_ERRORS, AttributeError):
+                port.cancel_read()
+        super().close(timeout_s)
+
+    def _attach(self, port) -> None:
+        self._port = port
+
     def _detach(self, port) -> None:
+        self._port = None
         if self._decoder is not None:
             self._decoder_totals.update(_decoder_counters(self._decoder))
             self._decoder = None
@@ -188,6 +204,10 @@ class _Stopping(Exception):  # noqa: N818 - a signal, not an error
     """close() was called during the bring-up: leave, then shut down in order."""
 
 
+#: longest wait of one read while scanning: above a revolution's 0.1 s, so that the decoder
+#: runs once for most of it (close() cancels the wait at once)
+SCAN_READ_TIMEOUT_S = 0.15
+
 #: firmware from which the A2 supports the legacy express scan (the SDK's check, 1.17)
 EXPRESS_MIN_FIRMWARE = (1, 17)
 
@@ -213,8 +233,8 @@ class _Session:
             self.link._io.bytes_tx += len(data)
         self.link._tee("tx", data)
 
-    def read(self) -> bytes:
-        data = read_chunk(self.port)
+    def read(self, min_bytes: int = 1) -> bytes:
+        data = read_chunk(self.port, min_bytes)
         if data:
             with self.link._lock:
                 self.link._io.bytes_rx += len(data)
@@ -367,6 +387,8 @@ class _Session:
         link, p = self.link, self.link.params
         pending = self._start_scan()
         self.started = True
+        # a read may now wait for most of a revolution; close() cancels it (cancel_read)
+        self.port.timeout = SCAN_READ_TIMEOUT_S
         link._set_state("scanning")
         log.info("lidar: scanning (%s)", link._scan_mode)
         now = time.monotonic()
@@ -382,7 +404,9 @@ class _Session:
                     if first:
                         backoff.reset()
                         first = False
-            data = self.read()
+            # wait for as many bytes as the revolution in progress surely still needs: one
+            # decoder run for most of a revolution, not one per capsule
+            data = self.read(self.decoder.bytes_before_due())
             now = time.monotonic()
             if data:
                 last_data = now

@@ -64,15 +64,17 @@ def open_port(
     return port
 
 
-def read_chunk(port: serial.Serial) -> bytes:
-    """Whatever has arrived on ``port``, waiting up to its timeout for the first byte.
+def read_chunk(port: serial.Serial, min_bytes: int = 1) -> bytes:
+    """Whatever has arrived on ``port``, waiting up to its timeout for the first ``min_bytes``.
 
     ``read(in_waiting or 1)`` (pyserial's ReaderThread habit) returns a burst's first byte on
     its own when the read had to wait for it; the rest of the burst, already in the tty buffer,
-    is taken in the same chunk here, so the decoders are not run once for a single byte.
+    is taken in the same chunk here, so the decoders are not run once for a single byte. A
+    decoder that knows it can do nothing with fewer than ``min_bytes`` (the lidar's, between
+    revolutions) asks for them, and is then run once for them rather than once per burst.
     """
-    data = port.read(port.in_waiting or 1)
-    if len(data) == 1:
+    data = port.read(max(port.in_waiting, min_bytes, 1))
+    if len(data) <= min_bytes:
         more = port.in_waiting
         if more:
             data += port.read(more)

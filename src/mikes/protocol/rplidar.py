@@ -649,6 +649,32 @@ class RplidarDecoder:
         )
         return {k: int(getattr(self, k)) for k in names}
 
+    def bytes_before_due(self) -> int:
+        """How many more bytes the decoder can take before the revolution in progress could
+        complete: a reader may wait for that many at once, instead of decoding every small
+        chunk, without delaying a :class:`Scan`.
+
+        In a steady stream: the shortest of the recent revolutions' sample counts minus the
+        samples already in (held-back capsule or nodes included), less a twentieth of a
+        revolution and one record (capsule or node) for the speed to vary; at least the rest
+        of the record in progress, which nothing can be decoded without. 1 when it cannot tell
+        (not in a stream, resynchronising).
+        """
+        if self._state == _EXPRESS and not self._searching:
+            record, per_record = CAPSULE_LEN, SAMPLES_PER_CAPSULE
+        elif self._state == _STANDARD and self._locked:
+            record, per_record = NODE_LEN, 1
+        else:
+            return 1
+        partial = len(self._buf) % record
+        rest = record - partial
+        if not self._counts or not self._rev_started:
+            return rest
+        typical = min(self._counts)
+        samples_in = self._rev_count + (len(self._buf) // record) * per_record
+        left = typical - samples_in - 0.05 * typical - per_record
+        return max(rest, int(left / per_record) * record - partial)
+
     def feed(self, data: bytes, t_s: float) -> list[LidarEvent]:
         """Consume received bytes; return the events they complete, in order."""
         buf = self._buf + bytes(data) if self._buf else bytes(data)
