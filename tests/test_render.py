@@ -114,3 +114,32 @@ def test_trajectory_png_without_a_map(tmp_path):
     path = draw_trajectory_png(xy, tmp_path / "traj.png", title="30 ticks")
     png = cairo.ImageSurface.create_from_png(str(path))
     assert png.get_width() > 300 and png.get_height() > 300
+
+
+def _argb(surface: cairo.ImageSurface) -> np.ndarray:
+    surface.flush()
+    w, h, stride = surface.get_width(), surface.get_height(), surface.get_stride()
+    return np.ndarray((h, stride // 4), dtype=np.dtype("=u4"), buffer=surface.get_data())[:, :w]
+
+
+def test_fast_png_decodes_to_the_same_pixels(small):
+    """The live pictures' encoder: an opaque picture comes back from libpng pixel for pixel."""
+    import io
+
+    from mikes.render.png import encode_png
+
+    view = render_map(small, 20)
+    view.draw_points(small.sample_free(300, np.random.default_rng(5)), label="particles")
+    data = view.png_bytes()
+    back = cairo.ImageSurface.create_from_png(io.BytesIO(data))
+    assert (back.get_width(), back.get_height()) == (view.width_px, view.height_px)
+    np.testing.assert_array_equal(_argb(back) & 0xFFFFFF, _argb(view.surface) & 0xFFFFFF)
+    # a surface with transparency keeps its alpha (Cairo's own writer)
+    clear = cairo.ImageSurface(cairo.FORMAT_ARGB32, 30, 20)
+    ctx = cairo.Context(clear)
+    ctx.set_source_rgba(0.2, 0.4, 0.6, 0.5)
+    ctx.rectangle(5, 5, 10, 10)
+    ctx.fill()
+    back = cairo.ImageSurface.create_from_png(io.BytesIO(encode_png(clear)))
+    np.testing.assert_array_equal(_argb(back) >> 24, _argb(clear) >> 24)
+    assert int((_argb(back) >> 24).max()) > 0 and int((_argb(back) >> 24).min()) == 0

@@ -353,16 +353,24 @@ class MapView:
         iy = np.floor(py).astype(np.int64)
         ok = (ix >= 0) & (ix < self.width_px) & (iy >= 0) & (iy < self.height_px)
         w = np.ones(pts.shape[0]) if weights is None else np.asarray(weights, float).ravel()
-        acc = np.bincount(iy[ok] * self.width_px + ix[ok], weights=w[ok],
-                          minlength=self.width_px * self.height_px)
-        acc = acc.reshape(self.height_px, self.width_px)
+        ix, iy, w = ix[ok], iy[ok], w[ok]
+        if ix.size == 0:
+            return
+        # only the box around the points is binned and painted (a localized cloud covers a
+        # few hundred pixels of a million)
+        pad = size_px
+        x0, y0 = max(int(ix.min()) - pad, 0), max(int(iy.min()) - pad, 0)
+        bw = min(int(ix.max()) + pad + 1, self.width_px) - x0
+        bh = min(int(iy.max()) + pad + 1, self.height_px) - y0
+        acc = np.bincount((iy - y0) * bw + (ix - x0), weights=w, minlength=bw * bh)
+        acc = acc.reshape(bh, bw)
         if acc.max() <= 0:
             return
         alpha = (acc > 0) * 0.35 + 0.65 * np.sqrt(acc / acc.max())
         if size_px > 1:
-            alpha = ndimage.maximum_filter(alpha, size=size_px)
+            alpha = ndimage.maximum_filter(alpha, size=size_px, mode="constant")
         surf = self._paint_image(colour, np.clip(alpha, 0, 1))
-        self.ctx.set_source_surface(surf, 0, 0)
+        self.ctx.set_source_surface(surf, x0, y0)
         self.ctx.paint()
         if label:
             self._add_legend(label, colour, "dot")
@@ -585,12 +593,9 @@ class MapView:
     # ---------------------------------------------------------------- output
     def png_bytes(self) -> bytes:
         """The picture as PNG bytes (for the web page)."""
-        import io
+        from mikes.render.png import encode_png
 
-        buf = io.BytesIO()
-        self.surface.flush()
-        self.surface.write_to_png(buf)
-        return buf.getvalue()
+        return encode_png(self.surface)
 
     def save_png(self, path: str | os.PathLike[str]) -> Path:
         """Write the picture, replacing ``path`` atomically (temp file + ``os.replace``)."""
@@ -600,13 +605,15 @@ class MapView:
 def save_surface_png(surface: cairo.ImageSurface, path: str | os.PathLike[str]) -> Path:
     """Write any Cairo image surface as a PNG, replacing ``path`` atomically (a temp file in
     the same directory, then ``os.replace``: a reader never sees half a picture)."""
+    from mikes.render.png import encode_png
+
     dest = Path(path)
     dest.parent.mkdir(parents=True, exist_ok=True)
+    data = encode_png(surface)
     fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
     try:
         with os.fdopen(fd, "wb") as f:
-            surface.flush()
-            surface.write_to_png(f)
+            f.write(data)
         os.replace(tmp, dest)
     except BaseException:
         if os.path.exists(tmp):
