@@ -401,7 +401,7 @@ safety:
   scan_max_age_ms: 300.0
   # newest base-board status line older than this → stop [ms]
   base_max_age_ms: 250.0
-  # the driver re-checks freshness this often even without a new scan [ms]
+  # the control thread's longest sleep while no data can go stale (it wakes on new data, and when the newest data goes stale) [ms]
   check_period_ms: 20.0
   # localization lost (not localized) for longer than this while driving → stop [s]
   lost_max_s: 0.5
@@ -425,8 +425,10 @@ daemon:
 render:
   # directory the PNGs are written to
   output_dir: out
-  # write the pictures every this many seconds [s]
-  period_s: 1.0
+  # write all three pictures this often for whoever reads the files (the web page has the map drawn when it asks for it; unchanged data is never drawn again) [s]
+  period_s: 5.0
+  # largest share of one core the pictures may take: frames are spaced out to stay below it, so on a slow or busy computer the pictures come less often first
+  max_cpu_share: 0.05
   # map picture scale [px/m]
   scale_px_per_m: 20.0
 

@@ -676,7 +676,8 @@ class SafetyParams:
         250.0, "newest base-board status line older than this → stop", "ms", min=20, max=5000
     )
     check_period_ms: float = param(
-        20.0, "the driver re-checks freshness this often even without a new scan", "ms",
+        20.0, "the control thread's longest sleep while no data can go stale (it wakes on new "
+        "data, and when the newest data goes stale)", "ms",
         min=5, max=100,
     )
     lost_max_s: float = param(
@@ -709,8 +710,14 @@ class RenderParams:
     """PNG pictures of what the robot thinks."""
 
     output_dir: str = param("out", "directory the PNGs are written to", nonempty=True)
-    period_s: float = param(1.0, "write the pictures every this many seconds", "s", min=0.05,
-                            max=3600)
+    period_s: float = param(
+        5.0, "write all three pictures this often for whoever reads the files (the web page "
+        "has the map drawn when it asks for it; unchanged data is never drawn again)", "s",
+        min=0.05, max=3600)
+    max_cpu_share: float = param(
+        0.05, "largest share of one core the pictures may take: frames are spaced out to stay "
+        "below it, so on a slow or busy computer the pictures come less often first", min=0.005,
+        max=1.0)
     scale_px_per_m: float = param(20.0, "map picture scale", "px/m", min=1, max=500)
 
 

@@ -1,19 +1,29 @@
-"""``mikes bench daemon``: scan-to-command latency and CPU use of the daemon, in the simulator.
+"""``mikes bench daemon``: what the daemon costs, per thread, in the simulator, page open.
 
 The emulators run in a child process (``mikes sim both``), so this process is the daemon alone
 (links, odometry, MCL, planner, navigator, renderer, web server) at the given config's settings,
 and ``resource.getrusage`` measures only the daemon. The robot makes deliveries between a few
-doors near its start for ``--seconds`` after a warm-up.
+doors near its start for ``--seconds`` after a warm-up, while a client does what the open web
+page does: ``/api/status`` every 0.5 s and ``/map.png`` every second (``--no-page``: nobody
+looks).
 
 Figures:
 
 - scan-to-command latency: from the host receive time of a lidar scan (stamped by the lidar
   link) to the moment the command computed from it was written to the base board's port, p50,
   p99 and max over every driving command;
-- the daemon's CPU use in % of one core (user + system time / wall time), and per thread;
-- the MCL update time, resident memory and thread count at the start and the end.
+- the control loop: how late its step starts after the scan it acts on (p50, p99) and the
+  period jitter (the change of that lateness from one scan to the next, p99 of its size);
+- the daemon's CPU use in % of one core (user + system time / wall time), per thread, and the
+  Raspberry Pi 3 estimate (its core is about 8× slower for this work);
+- the MCL update time (predict + update) at the particle counts the filter really ran;
+- the pictures: frames drawn, files written, CPU and wall time per frame, map requests answered
+  and how long they took;
+- resident memory before the daemon starts, after the warm-up and at the end, and its slope per
+  minute over the measured time (least squares over one sample a second);
+- the load average of the machine (the figures mean little on a busy one).
 
-Goal on this machine: p99 ≤ 50 ms and CPU ≤ 50 % of one core. Prints figures, asserts nothing.
+Prints figures, asserts nothing.
 """
 
 from __future__ import annotations
@@ -44,6 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--warmup", type=float, default=5.0, help="warm-up seconds (default 5)")
     parser.add_argument("--doors", default=",".join(DOORS),
                         help="doors visited in a loop (default %(default)s)")
+    parser.add_argument("--no-page", dest="page", action="store_false",
+                        help="nobody looks: no status or map requests")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
@@ -79,12 +91,69 @@ def _cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
+def _rss_mb() -> float:
+    return _proc_status()[0]
+
+
+def _pct(values, q: float) -> float | None:
+    a = np.asarray(values, dtype=float)
+    return round(float(np.percentile(a, q)), 2) if a.size else None
+
+
+class _Page:
+    """What the open web page asks for: the status every 0.5 s, the map every second."""
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        self.map_ms: list[float] = []
+        self.map_bytes = 0
+        self.status_requests = 0
+        self.failures = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="bench-page", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+
+    def _get(self, path: str) -> bytes | None:
+        import urllib.request
+
+        try:
+            with urllib.request.urlopen(self.url + path, timeout=5) as r:
+                return r.read()
+        except OSError:
+            self.failures += 1
+            return None
+
+    def _run(self) -> None:
+        tick = 0
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            if self._get("api/status") is not None:
+                self.status_requests += 1
+            if tick % 2 == 0:
+                t0 = time.perf_counter()
+                png = self._get(f"map.png?t={tick}")
+                if png is not None:
+                    self.map_ms.append((time.perf_counter() - t0) * 1000.0)
+                    self.map_bytes += len(png)
+            tick += 1
+            next_t += 0.5
+            self._stop.wait(max(0.0, next_t - time.monotonic()))
+
+
 def run(args: argparse.Namespace, config: Config) -> int:
     import logging
 
-    from mikes.daemon import ControlThread, Daemon, MclThread, with_resolved_map
+    from mikes.daemon import Daemon, with_resolved_map
     from mikes.logs import setup_logging
 
+    load0 = os.getloadavg()
+    rss_start = _rss_mb()
     config = with_resolved_map(config, getattr(args, "config", None))
     tmp = tempfile.TemporaryDirectory(prefix="mikes-bench-")
     out_dir = Path(tmp.name)
@@ -95,6 +164,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
     if getattr(args, "config", None):
         cmd += ["--config", args.config]
     sim = subprocess.Popen([*cmd, "sim", "both"], stdout=subprocess.PIPE, text=True)
+    page = None
     try:
         line = sim.stdout.readline().strip()
         paths = dict(part.split("=", 1) for part in line.split() if "=" in part)
@@ -108,7 +178,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
         daemon = Daemon(config, web_port=0)
         daemon.start()
         doors = [d.strip() for d in args.doors.split(",") if d.strip()]
-        control = next(t for t in daemon.threads if isinstance(t, ControlThread))
+        control, mcl, render = daemon.control, daemon.threads[1], daemon.render
         stop = threading.Event()
         deliveries = [0]
 
@@ -124,62 +194,121 @@ def run(args: argparse.Namespace, config: Config) -> int:
 
         feeder = threading.Thread(target=loop, name="bench-goals", daemon=True)
         feeder.start()
+        if args.page and daemon.web is not None:
+            page = _Page(daemon.web.url)
+            page.start()
         time.sleep(args.warmup)
-        rss0, threads0 = _proc_status()
+        rss_warm, threads0 = _proc_status()
         control.latencies_ms.clear()
-        mcl = next(t for t in daemon.threads if isinstance(t, MclThread))
+        control.scan_steps.clear()
         mcl.update_ms_log.clear()
+        mcl.update_particles_log.clear()
+        frames0 = len(render.frame_log) if render is not None else 0
+        files0 = render.files_written if render is not None else 0
+        map0 = len(page.map_ms) if page is not None else 0
         cpu0, wall0, per0 = _cpu_s(), time.monotonic(), _thread_cpu()
         end = wall0 + args.seconds
+        rss_t, rss_mb = [0.0], [rss_warm]
         while time.monotonic() < end:
-            time.sleep(0.1)
+            time.sleep(min(1.0, max(0.0, end - time.monotonic())))
+            rss_t.append(time.monotonic() - wall0)
+            rss_mb.append(_rss_mb())
         cpu1, wall1, per1 = _cpu_s(), time.monotonic(), _thread_cpu()
-        rss1, threads1 = _proc_status()
+        rss_end, threads1 = _proc_status()
         lat = np.array(control.latencies_ms, dtype=float)
+        steps = np.array(control.scan_steps, dtype=float).reshape(-1, 2)
         mcl_ms = np.array(mcl.update_ms_log, dtype=float)
+        mcl_n = np.array(mcl.update_particles_log, dtype=float)
+        frames = list(render.frame_log)[frames0:] if render is not None else []
+        files = render.files_written - files0 if render is not None else 0
+        map_ms = page.map_ms[map0:] if page is not None else []
         stop.set()
+        if page is not None:
+            page.stop()
         daemon.state.request_exit(0, "bench done")
         daemon.shutdown()
     finally:
         sim.terminate()
         sim.wait(5)
         tmp.cleanup()
+    load1 = os.getloadavg()
     wall = wall1 - wall0
+    by_thread = {name: 100.0 * (per1.get(name, 0.0) - per0.get(name, 0.0)) / wall
+                 for name in per1}
+    # the bench's own threads (goal feeder, page client, this loop) are not the daemon
+    own = sum(v for k, v in by_thread.items() if k.startswith("bench-") or k == "MainThread")
+    cpu_pct = 100.0 * (cpu1 - cpu0) / wall - own
+    late_ms = (steps[:, 0] - steps[:, 1]) * 1000.0 if len(steps) else np.zeros(0)
+    jitter_ms = np.abs(np.diff(late_ms))
+    slope = float(np.polyfit(rss_t, rss_mb, 1)[0]) * 60.0 if len(rss_t) >= 3 else None
+    localized_n = float(np.median(mcl_n)) if mcl_n.size else None
+    at_n = mcl_ms[mcl_n == localized_n] if mcl_n.size else mcl_ms
+    fr = np.array(frames, dtype=float).reshape(-1, 3)
     figures = {
         "seconds": round(wall, 1),
+        "load_average": {"start": [round(v, 2) for v in load0],
+                         "end": [round(v, 2) for v in load1]},
+        "page_open": bool(page is not None),
         "deliveries": deliveries[0],
         "driving_commands": int(lat.size),
-        "latency_ms": {
-            "p50": round(float(np.percentile(lat, 50)), 2) if lat.size else None,
-            "p99": round(float(np.percentile(lat, 99)), 2) if lat.size else None,
-            "max": round(float(lat.max()), 2) if lat.size else None,
-        },
-        "cpu_percent_of_one_core": round(100.0 * (cpu1 - cpu0) / wall, 1),
+        "latency_ms": {"p50": _pct(lat, 50), "p99": _pct(lat, 99),
+                       "max": round(float(lat.max()), 2) if lat.size else None},
+        "control_ms": {"late_p50": _pct(late_ms, 50), "late_p99": _pct(late_ms, 99),
+                       "jitter_p99": _pct(jitter_ms, 99), "steps": int(len(steps))},
+        "cpu_percent_of_one_core": round(cpu_pct, 1),
+        "pi3_estimate_percent_of_one_core": round(8.0 * cpu_pct),
         "cpu_percent_by_thread": {
-            name: round(100.0 * (per1.get(name, 0.0) - per0.get(name, 0.0)) / wall, 1)
-            for name in sorted(per1, key=lambda n: per0.get(n, 0.0) - per1[n])
-            if per1.get(name, 0.0) - per0.get(name, 0.0) > 0.005 * wall
-        },
+            name: round(v, 1) for name, v in sorted(by_thread.items(), key=lambda kv: -kv[1])
+            if v > 0.05 and not name.startswith("bench-") and name != "MainThread"},
         "mcl_update_ms": {
-            "p50": round(float(np.percentile(mcl_ms, 50)), 2) if mcl_ms.size else None,
-            "p99": round(float(np.percentile(mcl_ms, 99)), 2) if mcl_ms.size else None,
-        },
-        "rss_mb": {"start": round(rss0, 1), "end": round(rss1, 1)},
+            "updates": int(mcl_ms.size), "p50": _pct(mcl_ms, 50), "p99": _pct(mcl_ms, 99),
+            "particles_min": int(mcl_n.min()) if mcl_n.size else None,
+            "particles_max": int(mcl_n.max()) if mcl_n.size else None,
+            "particles_median": int(localized_n) if localized_n is not None else None,
+            "at_median_count_p50": _pct(at_n, 50), "at_median_count_p99": _pct(at_n, 99)},
+        "render": {
+            "frames": int(len(fr)), "files_written": int(files),
+            "cpu_ms_per_frame_p50": _pct(fr[:, 0], 50), "cpu_ms_per_frame_max":
+                round(float(fr[:, 0].max()), 1) if len(fr) else None,
+            "wall_ms_per_frame_p50": _pct(fr[:, 1], 50),
+            "map_requests": len(map_ms), "map_request_ms_p50": _pct(map_ms, 50),
+            "map_request_ms_p99": _pct(map_ms, 99)},
+        "rss_mb": {"start": round(rss_start, 1), "after_warmup": round(rss_warm, 1),
+                   "end": round(rss_end, 1),
+                   "slope_mb_per_min": round(slope, 2) if slope is not None else None},
         "threads": {"start": threads0, "end": threads1},
-        "goal": "latency p99 ≤ 50 ms, CPU ≤ 50 % of one core",
+        "goal": "CPU ≤ 8 % of one core, scan-to-command p99 ≤ 20 ms, MCL update p99 ≤ 5 ms, "
+                "control jitter p99 ≤ 10 ms, RSS ≤ 150 MB after warm-up, ≤ 0.5 MB/min",
     }
     if args.json:
         print(json.dumps(figures, indent=2, ensure_ascii=False))
         return 0
-    la = figures["latency_ms"]
+    la, c, m, r, mem = (figures[k] for k in ("latency_ms", "control_ms", "mcl_update_ms",
+                                              "render", "rss_mb"))
+    load = figures["load_average"]
     print(f"mikes bench daemon: {figures['seconds']} s measured, {deliveries[0]} deliveries, "
-          f"{lat.size} driving commands")
+          f"{lat.size} driving commands, page {'open' if page else 'closed'}")
+    print(f"  load average {load['start'][0]} at the start, {load['end'][0]} at the end "
+          f"({os.cpu_count()} cores; figures from a busy machine are high)")
     print(f"  scan-to-command latency: p50 {la['p50']} ms, p99 {la['p99']} ms, "
-          f"max {la['max']} ms   (goal p99 ≤ 50 ms)")
-    print(f"  daemon CPU: {figures['cpu_percent_of_one_core']} % of one core   (goal ≤ 50 %)")
+          f"max {la['max']} ms   (goal p99 ≤ 20 ms)")
+    print(f"  control step after its scan: p50 {c['late_p50']} ms, p99 {c['late_p99']} ms; "
+          f"period jitter p99 {c['jitter_p99']} ms over {c['steps']} scans   (goal ≤ 10 ms)")
+    print(f"  daemon CPU: {figures['cpu_percent_of_one_core']} % of one core   (goal ≤ 8 %)")
     print("  by thread: " + ", ".join(f"{k} {v} %"
                                       for k, v in figures["cpu_percent_by_thread"].items()))
-    m = figures["mcl_update_ms"]
-    print(f"  MCL update: p50 {m['p50']} ms, p99 {m['p99']} ms")
-    print(f"  memory {rss0:.1f} → {rss1:.1f} MB, threads {threads0} → {threads1}")
+    print(f"  Pi 3 estimate (×8 per core): {figures['pi3_estimate_percent_of_one_core']} % "
+          "of one core")
+    print(f"  MCL update: {m['updates']} updates, p50 {m['p50']} ms, p99 {m['p99']} ms; "
+          f"particles {m['particles_min']}..{m['particles_max']}, at the usual "
+          f"{m['particles_median']}: p50 {m['at_median_count_p50']} ms, "
+          f"p99 {m['at_median_count_p99']} ms   (goal p99 ≤ 5 ms)")
+    print(f"  pictures: {r['frames']} frames, {r['files_written']} files written, "
+          f"{r['cpu_ms_per_frame_p50']} ms CPU per frame (max {r['cpu_ms_per_frame_max']}), "
+          f"{r['wall_ms_per_frame_p50']} ms wall; {r['map_requests']} map requests, "
+          f"p50 {r['map_request_ms_p50']} ms, p99 {r['map_request_ms_p99']} ms")
+    print(f"  memory: {mem['start']} MB at the start, {mem['after_warmup']} MB after the "
+          f"warm-up, {mem['end']} MB at the end; slope {mem['slope_mb_per_min']} MB/min   "
+          "(goal ≤ 150 MB, ≤ 0.5 MB/min over --seconds 600)")
+    print(f"  threads {threads0} → {threads1}")
     return 0

@@ -55,6 +55,7 @@ class Backend:
             if self.motors is not None:
                 self.motors.shutdown()
             self.state.request_exit(0, "quit key")
+        self.d.wake_control()
 
     # -- web backend ------------------------------------------------------------------------------
     def status(self) -> dict[str, Any]:
@@ -112,6 +113,8 @@ class Backend:
         ]
 
     def map_png(self) -> bytes | None:
+        if self.d.render is not None:
+            self.d.render.fresh_map()  # the picture is drawn when the page asks for it
         path = Path(self.config.render.output_dir) / "map.png"
         try:
             return path.read_bytes()
@@ -123,6 +126,7 @@ class Backend:
         self.state.set_goals(names, time.monotonic())
         self.state.teleop.set(TeleopWish(0, 0, False, time.monotonic()))
         self.state.driver.update(autopilot=True, mode="planning", reason="new goal")
+        self.d.wake_control()
         log.info("goals: %s", " → ".join(names))
         return names
 
@@ -133,6 +137,7 @@ class Backend:
             if self.motors is not None:
                 self.motors.stop()
             self.state.driver.update(mode="stopped", reason=STOP_PRESSED)
+        self.d.wake_control()
         log.warning("STOP from the web page")
 
     def teleop(self, command: str | None, autopilot: bool | None) -> bool:
@@ -145,6 +150,7 @@ class Backend:
         elif command is not None:
             left, right = wheel[command]
             self.on_teleop(TeleopAction("drive", left, right))
+        self.d.wake_control()
         return self.state.driver.get().autopilot
 
     # -- pictures ---------------------------------------------------------------------------------

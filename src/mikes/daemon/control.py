@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import threading
 import time
 from collections import deque
 from typing import TYPE_CHECKING
@@ -34,6 +35,7 @@ NOMINAL_SPEED_MM_S = 300.0  # ETA before any speed has been measured
 STOP_PRESSED = "STOP pressed"
 RELOCALIZE_PAUSE_S = 1.0  # after "localization lost", stand still this long, then turn
 STOP_REPEAT_S = 1.0  # while stopped, @S is repeated this often (a lost byte costs nothing)
+DUE_SLACK_S = 0.001  # wake this long after a deadline, so that the data is past it
 
 
 def safety_reason(
@@ -70,24 +72,53 @@ def safety_reason(
 class ControlThread(ModuleThread):
     """Safety + navigator (follower, temporary obstacles, driver): the one motor command.
 
-    Runs on every new scan and every ``safety.check_period_ms`` without one (so stale data stops
-    the motors within that period)."""
+    Sleeps until it is woken (:meth:`wake`: a new scan, a link opening or closing, new goals,
+    STOP, the keyboard) or until the decision could change without new data: the newest scan or
+    status line going stale, the lost-localization timers, the ``@S`` repeat. It never polls,
+    and stale data stops the motors the moment it becomes stale."""
 
     def __init__(self, daemon: Daemon) -> None:
         period = daemon.config.safety.check_period_ms / 1000.0
         super().__init__(daemon, "control", period)
         self._scan_count = 0
-        self._scan_version = 0
         self._lost_since: float | None = None
         self._turning_to_localize = False
         self._last_stop_t = -1e9
         self._moving = False
         self.latencies_ms: deque[float] = deque(maxlen=20000)
+        #: (step start, receive time of the new scan it acts on), monotonic s (for the bench)
+        self.scan_steps: deque[tuple[float, float]] = deque(maxlen=20000)
         self.clock = time.monotonic  # what "now" is (tests step it by hand)
         self._speed_samples: deque[tuple[float, float, float]] = deque(maxlen=100)
+        self._wake = threading.Event()
+
+    def wake(self) -> None:
+        """Decide now: new data or a new wish (called from other threads)."""
+        self._wake.set()
 
     def wait_trigger(self) -> None:
-        _, self._scan_version = self.d.state.scan.wait_newer(self._scan_version, self.period_s)
+        self._wake.wait(self.wait_s(self.clock()))
+        self._wake.clear()
+
+    def wait_s(self, now: float) -> float:
+        """How long the decision cannot change without new data (which wakes the thread): until
+        the newest scan or status line goes stale, a lost-localization timer runs out or the
+        ``@S`` repeat is due; ``period_s`` when none of these is pending, at most
+        STOP_REPEAT_S."""
+        p = self.d.config.safety
+        due = [] if self._moving else [self._last_stop_t + STOP_REPEAT_S]
+        scan = self.d.state.scan.get().scan
+        if scan is not None:
+            due.append(scan.t_s + p.scan_max_age_ms / 1000.0)
+        base_t = self.d.state.links.get().base_last_s
+        if base_t:
+            due.append(base_t + p.base_max_age_ms / 1000.0)
+        if self._lost_since is not None:
+            due.append(self._lost_since + p.lost_max_s)
+            due.append(self._lost_since + p.lost_max_s + RELOCALIZE_PAUSE_S)
+        future = [t for t in due if t >= now]
+        wait = min(future) - now + DUE_SLACK_S if future else self.period_s
+        return min(wait, STOP_REPEAT_S)
 
     # -- the decision ---------------------------------------------------------------------------
     def step(self) -> None:
@@ -97,6 +128,8 @@ class ControlThread(ModuleThread):
         scan = latest.scan
         new_scan = scan is not None and latest.count != self._scan_count
         self._scan_count = latest.count
+        if new_scan:
+            self.scan_steps.append((time.monotonic(), scan.t_s))
         links = d.state.links.get()
         reason = safety_reason(
             now, d.config.safety,

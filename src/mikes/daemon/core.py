@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import sys
 import threading
 import time
 import traceback
@@ -36,7 +35,8 @@ from mikes.web.server import WebServerThread
 
 log = logging.getLogger(__name__)
 
-GIL_SWITCH_S = 0.001
+#: the link watcher's period when nothing changes (the simulator's true pose for the pictures)
+LINK_WATCH_S = 0.1
 
 
 class Daemon:
@@ -74,15 +74,14 @@ class Daemon:
         self.nav_lock = threading.Lock()
         self._shutdown_done = False
         self._shutdown_lock = threading.Lock()
+        self._links_changed = threading.Event()
+        self.control: ControlThread | None = None
+        self.render: RenderThread | None = None
         self.backend = Backend(self)
 
     # -- start ----------------------------------------------------------------------------------
     def start(self) -> None:
         """Links (and the simulator), module threads, views."""
-        # Hand the interpreter lock over every 1 ms instead of 5 ms: the control thread, woken
-        # by a scan, then waits less behind the localizer and the renderer.
-        sys.setswitchinterval(GIL_SWITCH_S)
-
         cfg = self.config
         base_params, lidar_params = cfg.base, cfg.lidar
         if self.sim_enabled:
@@ -92,15 +91,19 @@ class Daemon:
                                   on_discontinuity=self.odometry_thread.note_discontinuity)
         self.motors = Motors(self.base_link)
         self.lidar_link = LidarLink(lidar_params, on_scan=self._on_scan)
+        self.base_link.on_change = self._links_changed.set
+        self.lidar_link.on_change = self._links_changed.set
+        self.control = ControlThread(self)
         self.base_link.start()
         self.lidar_link.start()
         self._health_thread = threading.Thread(target=self._watch_links, name="link-health",
                                                daemon=True)
         self._health_thread.start()
         self.threads = [self.odometry_thread, MclThread(self), PlannerThread(self),
-                        ControlThread(self)]
+                        self.control]
         if cfg.show_gui:
-            self.threads.append(RenderThread(self))
+            self.render = RenderThread(self)
+            self.threads.append(self.render)
         for t in self.threads:
             t.start()
         if cfg.web.enabled:
@@ -141,10 +144,21 @@ class Daemon:
         latest = self.state.scan.get()
         self.state.scan.set(type(latest)(scan=scan, count=latest.count + 1))
         self.state.links.update(lidar_connected=True, lidar_last_s=scan.t_s)
+        self.wake_control()
+
+    def wake_control(self) -> None:
+        """New data or a new wish: the control thread decides now (it sleeps otherwise)."""
+        if self.control is not None:
+            self.control.wake()
 
     def _watch_links(self) -> None:
-        """Keeps the links' connected flags current (a closed port shows at once)."""
-        while not self.stopping.wait(0.01):
+        """Keeps the links' connected flags current: woken by a link when its port opens or
+        closes (a closed port shows at once), and wakes the control thread on a change."""
+        while not self.stopping.is_set():
+            self._links_changed.wait(LINK_WATCH_S)
+            self._links_changed.clear()
+            if self.stopping.is_set():
+                break
             b, li = self.base_link, self.lidar_link
             base_up = bool(b.connected)
             lidar_up = bool(li.connected) and li.state == "scanning"
@@ -153,6 +167,7 @@ class Daemon:
                 self.state.links.update(base_connected=base_up, lidar_connected=lidar_up,
                                         base_detail=b.last_error or "",
                                         lidar_detail=li.last_error or "")
+                self.wake_control()
             if self.sim is not None:
                 with contextlib.suppress(Exception):
                     self.state.true_pose.set(self.sim.robot.true_pose)
@@ -192,6 +207,10 @@ class Daemon:
             self.motors.shutdown()
         self.state.driver.update(mode="shutdown", reason=self.state.exit_reason or "shutdown")
         self.stopping.set()
+        self._links_changed.set()
+        self.wake_control()
+        if self.render is not None:
+            self.render.stop_waiting()
         if self.teleop_thread is not None:
             self.teleop_thread.stop()
         if self.lidar_link is not None:

@@ -146,6 +146,7 @@ class LidarLink(LinkThread):
         with self._lock:
             self._state = state
             self._changed.notify_all()
+        self._changed_hook()
 
     def _open(self, device: str):
         return open_port(device, self.params.bauds[0], timeout_s=0.02, dtr=False)

@@ -15,6 +15,7 @@ import logging
 import os
 import threading
 import time
+from collections.abc import Callable
 from typing import Protocol, Self
 
 import serial
@@ -167,6 +168,9 @@ class LinkThread:
         self._connected = False
         self._last_error: str | None = None
         self._io = LinkCounters()
+        #: called (from the link thread, no lock held) when the port opens or closes, or the
+        #: link's state changes: a watcher waits for it instead of polling ``connected``
+        self.on_change: Callable[[], None] | None = None
 
     # -- lifecycle -----------------------------------------------------------------------------
     def start(self) -> Self:
@@ -258,6 +262,13 @@ class LinkThread:
             log.warning("%s: %s", self.device_name, text)
         self._last_error = text
 
+    def _changed_hook(self) -> None:
+        if self.on_change is not None:
+            try:
+                self.on_change()
+            except Exception:  # noqa: BLE001 - a watcher's bug must not kill the link
+                log.exception("%s: on_change failed", self.device_name)
+
     def _call(self, fn, arg, what: str = "callback") -> None:
         """Call a consumer's callback; its bug is logged, never kills the link."""
         if fn is None:
@@ -285,6 +296,7 @@ class LinkThread:
                 self._connected = True
                 self._io.connects += 1
                 self._attach(port)
+            self._changed_hook()
             self._tee("event", f"open {device} {port.baudrate}".encode())
             reason = "closed"
             try:
@@ -300,6 +312,7 @@ class LinkThread:
                 self._io.disconnects += 1
                 self._detach(port)
                 self._changed.notify_all()
+            self._changed_hook()
             with contextlib.suppress(*PORT_ERRORS):
                 port.close()
             self._tee("event", f"close {reason}".encode())

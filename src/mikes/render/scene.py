@@ -59,6 +59,10 @@ class SceneRenderer:
         self.frames += 1
         return paths
 
+    def render_map(self, snap: dict[str, Any]) -> Path:
+        """Write map.png alone (what the web page shows); return its path."""
+        return _readable(self.map_view(snap).save_png(self.out / "map.png"))
+
     def map_view(self, snap: dict[str, Any]) -> MapView:
         """The map picture as a :class:`MapView` (not yet saved)."""
         driver = snap.get("driver")
