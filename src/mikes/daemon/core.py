@@ -25,6 +25,7 @@ from mikes.geometry import Pose
 from mikes.io.base_link import BaseLink
 from mikes.io.lidar_link import LidarLink
 from mikes.mapmodel import load_map
+from mikes.memory import limit_arenas, trim
 from mikes.navigation.navigator import Navigator
 from mikes.params import Config
 from mikes.records import Scan
@@ -37,6 +38,8 @@ log = logging.getLogger(__name__)
 
 #: the link watcher's period when nothing changes (the simulator's true pose for the pictures)
 LINK_WATCH_S = 0.1
+#: the link watcher also hands the allocator's free pages back this often (mikes.memory)
+TRIM_PERIOD_S = 30.0
 
 
 class Daemon:
@@ -82,6 +85,7 @@ class Daemon:
     # -- start ----------------------------------------------------------------------------------
     def start(self) -> None:
         """Links (and the simulator), module threads, views."""
+        limit_arenas()  # before the threads: they would each get a heap arena of their own
         cfg = self.config
         base_params, lidar_params = cfg.base, cfg.lidar
         if self.sim_enabled:
@@ -154,11 +158,15 @@ class Daemon:
     def _watch_links(self) -> None:
         """Keeps the links' connected flags current: woken by a link when its port opens or
         closes (a closed port shows at once), and wakes the control thread on a change."""
+        next_trim = time.monotonic() + TRIM_PERIOD_S
         while not self.stopping.is_set():
             self._links_changed.wait(LINK_WATCH_S)
             self._links_changed.clear()
             if self.stopping.is_set():
                 break
+            if time.monotonic() >= next_trim:  # freed heap pages back to the system
+                trim()
+                next_trim = time.monotonic() + TRIM_PERIOD_S
             b, li = self.base_link, self.lidar_link
             base_up = bool(b.connected)
             lidar_up = bool(li.connected) and li.state == "scanning"

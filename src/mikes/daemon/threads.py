@@ -23,6 +23,7 @@ import numpy as np
 
 from mikes.geometry import Pose
 from mikes.mcl import Mcl
+from mikes.memory import trim
 from mikes.navigation.planner import PlanError
 from mikes.odometry import Odometry, OdometryDelta
 from mikes.state import Localization
@@ -144,6 +145,7 @@ class MclThread(ModuleThread):
         self._scan_version = 0
         self._odom_at_last: Pose | None = None
         self._forced_t = -1e9
+        self._trim_at_n = 0  # most particles since the last trim
         self.update_ms_log: deque[float] = deque(maxlen=20000)  # predict + update, ms
         #: particles the update weighed, beside ``update_ms_log`` (for the bench)
         self.update_particles_log: deque[int] = deque(maxlen=20000)
@@ -203,6 +205,12 @@ class MclThread(ModuleThread):
         if len(particles) > self.MAX_DRAWN_PARTICLES:
             idx = np.linspace(0, len(particles) - 1, self.MAX_DRAWN_PARTICLES).astype(int)
             particles, weights = particles[idx], weights[idx]
+        n = int(est.n_particles)
+        if n < 0.5 * self._trim_at_n:
+            trim()  # the many particles before it left freed heap pages behind (mikes.memory)
+            self._trim_at_n = n
+        else:
+            self._trim_at_n = max(self._trim_at_n, n)
         old = self.d.state.localization.get()
         loc = Localization(
             pose=est.pose, spread_mm=spread_mm, spread_deg=spread_deg,
