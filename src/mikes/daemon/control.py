@@ -91,6 +91,8 @@ class ControlThread(ModuleThread):
         self.clock = time.monotonic  # what "now" is (tests step it by hand)
         self._speed_samples: deque[tuple[float, float, float]] = deque(maxlen=100)
         self._wake = threading.Event()
+        self._handled = 0  # count of the newest scan a step has looked at
+        self._handled_cond = threading.Condition()
 
     def wake(self) -> None:
         """Decide now: new data or a new wish (called from other threads)."""
@@ -122,6 +124,28 @@ class ControlThread(ModuleThread):
 
     # -- the decision ---------------------------------------------------------------------------
     def step(self) -> None:
+        try:
+            self._decide()
+        finally:
+            with self._handled_cond:
+                self._handled = self._scan_count
+                self._handled_cond.notify_all()
+
+    def wait_handled(self, count: int, timeout_s: float) -> None:
+        """Block until the scan numbered ``count`` has been acted on (at most ``timeout_s``).
+
+        The localizer waits for this before its update of the same scan: both wake on every
+        scan, and the motor command, which needs the interpreter lock for a millisecond or
+        two, would otherwise queue behind the update's several milliseconds for it."""
+        deadline = time.monotonic() + timeout_s
+        with self._handled_cond:
+            while self._handled < count:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return
+                self._handled_cond.wait(left)
+
+    def _decide(self) -> None:
         d = self.d
         now = self.clock()
         latest = d.state.scan.get()

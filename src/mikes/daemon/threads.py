@@ -34,6 +34,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 FAULT_ENV = "MIKES_FAULT"
+#: the localizer waits at most this long for the control step of the same scan
+AFTER_CONTROL_MAX_S = 0.05
 
 
 def _parse_fault(env: str | None) -> tuple[str, float | str] | None:
@@ -166,7 +168,12 @@ class MclThread(ModuleThread):
         self._publish(time.monotonic(), 0.0)
 
     def wait_trigger(self) -> None:
-        _, self._scan_version = self.d.state.scan.wait_newer(self._scan_version, self.period_s)
+        latest, self._scan_version = self.d.state.scan.wait_newer(self._scan_version,
+                                                                  self.period_s)
+        control = getattr(self.d, "control", None)
+        if control is not None and latest.scan is not None:
+            # the motor command of this scan first (see ControlThread.wait_handled)
+            control.wait_handled(latest.count, AFTER_CONTROL_MAX_S)
 
     def step(self) -> None:
         latest = self.d.state.scan.get()
