@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -206,3 +207,34 @@ def test_control_turns_in_place_to_relocalize_after_the_pause():
     assert drv.mode == "localizing" and "relocalize" in drv.reason
     feed()  # localized again: back to driving
     assert link.sent[-1] == Velocity(200, 200)
+
+
+def test_control_sleeps_until_the_newest_data_would_go_stale():
+    """No polling: after a step the control thread sleeps until its scan or status line would
+    be too old (the safety limits), or until the @S repeat while stopped."""
+    ctl, st, link, feed, now = make_control()
+    feed()  # driving on a scan and a status line received at t
+    t = now[0] - 0.1
+    cfg = ctl.d.config.safety
+    wait = ctl.wait_s(t)
+    assert wait == pytest.approx(min(cfg.scan_max_age_ms, cfg.base_max_age_ms) / 1000.0, abs=0.002)
+    feed(scan_age_s=0.35)  # scan stale: stopped; the status line's deadline is still ahead
+    t = now[0] - 0.1
+    assert ctl.wait_s(t) == pytest.approx(cfg.base_max_age_ms / 1000.0, abs=0.002)
+    # both past: only the @S repeat is due, STOP_REPEAT_S after the stop
+    assert ctl.wait_s(t + 0.3) == pytest.approx(1.0 - 0.3, abs=0.002)
+    ctl.wake()
+    started = time.monotonic()
+    ctl.wait_trigger()  # a wake (new scan, link change, goals, STOP) returns at once
+    assert time.monotonic() - started < 0.5
+
+
+def test_control_wakes_the_localizer_after_its_step():
+    ctl, st, link, feed, _ = make_control()
+    started = time.monotonic()
+    ctl.wait_handled(1, 0.05)  # nothing acted on yet: gives up after the bound
+    assert time.monotonic() - started >= 0.04
+    feed()  # the step acted on scan 1
+    started = time.monotonic()
+    ctl.wait_handled(st.scan.get().count, 5.0)
+    assert time.monotonic() - started < 1.0
