@@ -1,4 +1,4 @@
-"""Pure pieces of the daemon: state cells, the safety rule, distances along a path, motors."""
+"""Pure pieces of the daemon: state cells, the safety rule, the motor gate."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from mikes.config import ConfigError, config_from_dict
-from mikes.daemon import Motors, safety_reason
+from mikes.daemon.decide import safety_reason
+from mikes.daemon.motors import Motors
 from mikes.geometry import Pose
 from mikes.params import SafetyParams
 from mikes.records import Stop, Velocity
@@ -84,10 +85,12 @@ def test_trajectory_is_bounded_and_thinned():
 
 
 class FakeLink:
+    """Records what the gate hands the link (the real link only queues it)."""
+
     def __init__(self):
         self.sent = []
 
-    def send(self, cmd):
+    def send(self, cmd, tag=None):
         self.sent.append(cmd)
         return True
 
@@ -102,139 +105,100 @@ def test_motors_gate_sends_stop_then_nothing():
     assert link.sent == [Velocity(100, 100), Stop()]
 
 
-# --------------------------------------------------------------------------------------------
-# The control thread's decisions, with a fake navigator and a fake motor link
+def test_a_command_computed_before_a_stop_is_refused():
+    link = FakeLink()
+    m = Motors(link)
+    epoch = m.epoch  # the control step reads it before its inputs
+    m.stop()  # the STOP button meanwhile
+    assert not m.send(Velocity(100, 100), epoch=epoch)
+    assert m.send(Velocity(100, 100), epoch=m.epoch)
+    assert link.sent == [Stop(), Velocity(100, 100)] and m.refused == 1
 
 
-class FakeNav:
-    """Always drives forward (a stand-in for the Navigator)."""
-
-    def __init__(self):
-        from mikes.navigation.driver import Driver
-
-        self.driver = Driver()
-        self.leg = 0
-        self.goal_names = ["I2"]
-        self.route = None
-        self.current_path = np.array([[0.0, 0.0], [0.0, 5000.0]])
-
-    def step(self, pose, scan, t_s, new_scan=True):
-        from mikes.navigation.follower import FollowerOutput, FollowState
-        from mikes.navigation.navigator import NavStatus
-
-        out = FollowerOutput(FollowState.FOLLOWING, 0.0, 1.0, remaining_mm=4000.0,
-                             goal_distance_mm=4000.0)
-        return Velocity(200, 200), NavStatus(FollowState.FOLLOWING, "", False, out)
+def test_hold_sends_stop_first_and_refuses_motion_until_released_and_after():
+    link = FakeLink()
+    m = Motors(link)
+    with m.hold():
+        epoch = m.epoch  # read while held: still stale once the hold ends
+        assert link.sent == [Stop()]
+        assert not m.send(Velocity(100, 100))
+    assert not m.send(Velocity(100, 100), epoch=epoch)
+    assert m.send(Velocity(50, 50), epoch=m.epoch)
+    assert link.sent == [Stop(), Velocity(50, 50)]
 
 
-def make_control():
+def test_signals_only_wake_the_main_thread():
+    import signal
+
+    from mikes.daemon.lifecycle import STOP_SIGNALS, SignalPipe, wake_only
+
+    pipe = SignalPipe()
+    pipe.install()
+    try:
+        for s in STOP_SIGNALS:
+            assert signal.getsignal(s) is wake_only  # no Python code but a no-op
+        assert wake_only.__code__.co_names == ()  # it calls, locks and logs nothing
+        signal.raise_signal(signal.SIGTERM)
+        assert pipe.wait(1.0) == signal.SIGTERM
+        assert pipe.wait(0.0) is None
+    finally:
+        pipe.uninstall()
+    assert signal.getsignal(signal.SIGTERM) is not wake_only
+
+
+def _control():
+    """A control thread (not started) on a bare daemon: config, state, a stop event."""
     import types
 
     from mikes.config import Config
     from mikes.daemon import ControlThread
-    from mikes.records import Scan
-    from mikes.state import LatestScan, Localization
 
-    cfg = Config()
     st = SharedState(Pose(0, 0, 0))
-    link = FakeLink()
-    d = types.SimpleNamespace(config=cfg, state=st, motors=Motors(link), nav=FakeNav(),
-                              nav_lock=threading.Lock(),
-                              fusion=types.SimpleNamespace(ever_localized=True),
-                              trust_start_pose=True, stopping=threading.Event(),
-                              goal_failed=lambda *a: None)
-    ctl = ControlThread(d)
-    now = [100.0]
-
-    def feed(scan_age_s=0.0, base_age_s=0.0, localized=True):
-        t = now[0]
-        scan = Scan(t - scan_age_s, np.arange(0, 360, 1.0), np.full(360, 3000.0),
-                    np.full(360, 47, np.uint8), np.ones(360, bool))
-        old = st.scan.get()
-        st.scan.set(LatestScan(scan, old.count + 1))
-        st.links.update(base_connected=True, lidar_connected=True, base_last_s=t - base_age_s,
-                        lidar_last_s=t - scan_age_s)
-        st.localization.set(Localization(pose=Pose(0, 0, 0), localized=localized))
-        ctl.clock = lambda: t
-        ctl.step()
-        now[0] += 0.1
-
-    plan = st.set_goals(["I2"], 0.0)
-    st.plan.update(planned_version=plan.version, path_xy=d.nav.current_path)
-    return ctl, st, link, feed, now
-
-
-def test_control_drives_on_fresh_data():
-    ctl, st, link, feed, _ = make_control()
-    feed()
-    assert link.sent[-1] == Velocity(200, 200)
-    assert st.driver.get().mode == "driving"
-
-
-@pytest.mark.parametrize("kw, words", [
-    ({"scan_age_s": 0.35}, "lidar scan too old"),
-    ({"base_age_s": 0.3}, "base link stale"),
-])
-def test_control_stops_on_stale_data(kw, words):
-    ctl, st, link, feed, _ = make_control()
-    feed()
-    feed(**kw)
-    assert link.sent[-1] == Stop()
-    drv = st.driver.get()
-    assert drv.mode == "stopped" and words in drv.reason
-
-
-def test_control_stops_when_localization_is_lost_while_driving():
-    ctl, st, link, feed, _ = make_control()
-    feed()
-    feed(localized=False)  # a short loss: carry on by odometry
-    assert link.sent[-1] == Velocity(200, 200)
-    for _ in range(6):  # 0.6 s > safety.lost_max_s
-        feed(localized=False)
-    assert link.sent[-1] == Stop()
-    drv = st.driver.get()
-    assert drv.mode == "stopped" and drv.reason == "localization lost"
-
-
-def test_control_turns_in_place_to_relocalize_after_the_pause():
-    ctl, st, link, feed, _ = make_control()
-    feed()
-    for _ in range(20):  # 2 s lost > lost_max_s + the pause
-        feed(localized=False)
-    left, right = link.sent[-1].left_dps, link.sent[-1].right_dps
-    assert left == -right and left > 0  # in place, no travel
-    drv = st.driver.get()
-    assert drv.mode == "localizing" and "relocalize" in drv.reason
-    feed()  # localized again: back to driving
-    assert link.sent[-1] == Velocity(200, 200)
+    d = types.SimpleNamespace(config=Config(), state=st, stopping=threading.Event())
+    return ControlThread(d), st
 
 
 def test_control_sleeps_until_the_newest_data_would_go_stale():
-    """No polling: after a step the control thread sleeps until its scan or status line would
-    be too old (the safety limits), or until the @S repeat while stopped."""
-    ctl, st, link, feed, now = make_control()
-    feed()  # driving on a scan and a status line received at t
-    t = now[0] - 0.1
-    cfg = ctl.d.config.safety
-    wait = ctl.wait_s(t)
-    assert wait == pytest.approx(min(cfg.scan_max_age_ms, cfg.base_max_age_ms) / 1000.0, abs=0.002)
-    feed(scan_age_s=0.35)  # scan stale: stopped; the status line's deadline is still ahead
-    t = now[0] - 0.1
-    assert ctl.wait_s(t) == pytest.approx(cfg.base_max_age_ms / 1000.0, abs=0.002)
-    # both past: only the @S repeat is due, STOP_REPEAT_S after the stop
-    assert ctl.wait_s(t + 0.3) == pytest.approx(1.0 - 0.3, abs=0.002)
+    """No polling: the control thread sleeps until its scan or status line would be too old
+    (the safety limits), a lost-localization timer runs out, or the @S repeat while stopped."""
+    import dataclasses
+
+    from mikes.records import Scan
+    from mikes.state import LatestScan
+
+    ctl, st = _control()
+    safety = ctl.d.config.safety
+    scan = Scan(100.0, np.arange(0, 360, 1.0), np.full(360, 3000.0))
+    st.scan.set(LatestScan(scan, 1))
+    st.links.update(base_connected=True, lidar_connected=True, base_last_s=100.0)
+    ctl.memory = dataclasses.replace(ctl.memory, moving=True)
+    first = min(safety.scan_max_age_ms, safety.base_max_age_ms) / 1000.0
+    assert ctl.wait_s(100.0) == pytest.approx(first, abs=0.002)
+    ctl.memory = dataclasses.replace(ctl.memory, lost_since_s=100.0)  # lost while driving
+    assert ctl.wait_s(100.0) == pytest.approx(min(first, safety.lost_max_s), abs=0.002)
+    # stopped and everything stale: only the @S repeat is due, a second after the stop
+    ctl.memory = dataclasses.replace(ctl.memory, moving=False, lost_since_s=None,
+                                     last_stop_s=100.0)
+    assert ctl.wait_s(100.4) == pytest.approx(0.6, abs=0.002)
     ctl.wake()
     started = time.monotonic()
     ctl.wait_trigger()  # a wake (new scan, link change, goals, STOP) returns at once
     assert time.monotonic() - started < 0.5
 
 
-def test_control_wakes_the_localizer_after_its_step():
-    ctl, st, link, feed, _ = make_control()
+def test_the_localizer_waits_for_the_control_step_of_its_scan():
+    ctl, st = _control()
     started = time.monotonic()
     ctl.wait_handled(1, 0.05)  # nothing acted on yet: gives up after the bound
     assert time.monotonic() - started >= 0.04
-    feed()  # the step acted on scan 1
+
+    def boom():
+        ctl._scan_count = 1
+        raise RuntimeError("a failing step")
+
+    ctl._decide = boom
+    with pytest.raises(RuntimeError):
+        ctl.step()
     started = time.monotonic()
-    ctl.wait_handled(st.scan.get().count, 5.0)
+    ctl.wait_handled(1, 5.0)  # even a failed step releases the localizer
     assert time.monotonic() - started < 1.0

@@ -149,7 +149,7 @@ class _Page:
 def run(args: argparse.Namespace, config: Config) -> int:
     import logging
 
-    from mikes.daemon import Daemon, with_resolved_map
+    from mikes.daemon import Daemon, MclThread, with_resolved_map
     from mikes.logs import setup_logging
 
     load0 = os.getloadavg()
@@ -178,7 +178,8 @@ def run(args: argparse.Namespace, config: Config) -> int:
         daemon = Daemon(config, web_port=0)
         daemon.start()
         doors = [d.strip() for d in args.doors.split(",") if d.strip()]
-        control, mcl, render = daemon.control, daemon.threads[1], daemon.render
+        control, render = daemon.control_thread, daemon.render
+        mcl = next(t for t in daemon.threads if isinstance(t, MclThread))
         stop = threading.Event()
         deliveries = [0]
 

@@ -36,6 +36,10 @@ log = logging.getLogger(__name__)
 FAULT_ENV = "MIKES_FAULT"
 #: the localizer waits at most this long for the control step of the same scan
 AFTER_CONTROL_MAX_S = 0.05
+#: the link watcher's period when no link wakes it (the simulation's true pose, the trim)
+LINK_WATCH_S = 0.1
+#: the link watcher hands the allocator's free pages back this often (mikes.memory)
+TRIM_PERIOD_S = 30.0
 
 
 def _parse_fault(env: str | None) -> tuple[str, float | str] | None:
@@ -170,7 +174,7 @@ class MclThread(ModuleThread):
     def wait_trigger(self) -> None:
         latest, self._scan_version = self.d.state.scan.wait_newer(self._scan_version,
                                                                   self.period_s)
-        control = getattr(self.d, "control", None)
+        control = getattr(self.d, "control_thread", None)
         if control is not None and latest.scan is not None:
             # the motor command of this scan first (see ControlThread.wait_handled)
             control.wait_handled(latest.count, AFTER_CONTROL_MAX_S)
@@ -284,6 +288,39 @@ class PlannerThread(ModuleThread):
 
 def _replace(obj: Any, **changes: Any) -> Any:
     return dataclasses.replace(obj, **changes)
+
+
+class LinkHealthThread(ModuleThread):
+    """Keeps the links' connected flags current and wakes the control thread when they change:
+    woken by a link when its port opens or closes or its state changes (a closed port shows at
+    once), else every LINK_WATCH_S for the simulation's true pose. Also hands the allocator's
+    free pages back every TRIM_PERIOD_S (:mod:`mikes.memory`). A failure here is a dead module
+    like any other."""
+
+    def __init__(self, daemon: Daemon) -> None:
+        super().__init__(daemon, "link-health", LINK_WATCH_S)
+        self._next_trim = time.monotonic() + TRIM_PERIOD_S
+
+    def wait_trigger(self) -> None:
+        changed = self.d._links_changed
+        changed.wait(self.period_s)
+        changed.clear()
+
+    def step(self) -> None:
+        d = self.d
+        b, li = d.base_link, d.lidar_link
+        base_up = bool(b.connected)
+        lidar_up = bool(li.connected) and li.state == "scanning"
+        links = d.state.links.get()
+        if links.base_connected != base_up or links.lidar_connected != lidar_up:
+            d.state.links.update(base_connected=base_up, lidar_connected=lidar_up,
+                                 base_detail=b.last_error or "", lidar_detail=li.last_error or "")
+            d.wake_control()
+        if d.sim is not None and d.sim.robot is not None:
+            d.state.true_pose.set(d.sim.robot.true_pose)
+        if time.monotonic() >= self._next_trim:
+            trim()
+            self._next_trim = time.monotonic() + TRIM_PERIOD_S
 
 
 class RenderThread(ModuleThread):
