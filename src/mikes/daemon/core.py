@@ -32,7 +32,7 @@ from mikes.geometry import Pose
 from mikes.io.base_link import BaseLink
 from mikes.io.lidar_link import LidarLink
 from mikes.mapmodel import load_map
-from mikes.memory import limit_arenas, trim
+from mikes.memory import limit_arenas
 from mikes.navigation.navigator import Navigator
 from mikes.params import Config
 from mikes.records import Scan

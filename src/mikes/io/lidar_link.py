@@ -193,15 +193,20 @@ class LidarLink(LinkThread):
                 session.shutdown()
         return "closed"
 
-    def close(self, timeout_s: float | None = None) -> None:
-        """Stop the thread (STOP, PWM 0, close the port) and wait for it; a read waiting for
-        the rest of a revolution is cancelled at once."""
+    def request_close(self) -> None:
+        """Ask the thread to stop the lidar and end, without waiting; a read waiting for the
+        rest of a revolution is cancelled at once."""
         self._stop.set()
         port = self._port
         if port is not None:
             with contextlib.suppress(*PORT_ERRORS, AttributeError):
                 port.cancel_read()
-        super().close(timeout_s)
+
+    def close(self, timeout_s: float | None = None) -> bool:
+        """Stop the thread (STOP, PWM 0, close the port) and wait for it, at most ``timeout_s``;
+        True when it has ended."""
+        self.request_close()
+        return super().close(timeout_s)
 
     def _attach(self, port) -> None:
         self._port = port
