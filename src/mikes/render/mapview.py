@@ -430,14 +430,25 @@ class MapView:
         sx, sy = self.to_px(lx, ly)
         px, py = self.to_px(ex, ey)
         ctx = self.ctx
-        if lines:
-            c = colour[:3]
-            ctx.set_source_rgba(c[0], c[1], c[2], 0.25)
+        if lines and px.size:
+            # opaque beams, one stroke each, into a group clipped to their box, painted at 25 %:
+            # the look of one translucent path, without Cairo working out how the 400 segments
+            # of one path overlap (four times cheaper)
+            ctx.save()
+            x0, y0 = min(float(px.min()), sx) - 2.0, min(float(py.min()), sy) - 2.0
+            ctx.rectangle(x0, y0, max(float(px.max()), sx) + 2.0 - x0,
+                          max(float(py.max()), sy) + 2.0 - y0)
+            ctx.clip()
+            ctx.push_group()
+            self._rgb(colour[:3])
             ctx.set_line_width(0.6)
             for a_, b_ in zip(px, py, strict=True):
                 ctx.move_to(sx, sy)
                 ctx.line_to(a_, b_)
-            ctx.stroke()
+                ctx.stroke()
+            ctx.pop_group_to_source()
+            ctx.paint_with_alpha(0.25)
+            ctx.restore()
         self._rgb(colour)
         for a_, b_ in zip(px, py, strict=True):
             ctx.rectangle(a_ - 1.2, b_ - 1.2, 2.4, 2.4)

@@ -10,6 +10,7 @@ are exactly Cairo's); one with transparency is left to Cairo, which un-premultip
 from __future__ import annotations
 
 import struct
+import sys
 import zlib
 
 import cairo
@@ -38,12 +39,17 @@ def encode_png(surface: cairo.ImageSurface) -> bytes:
     raw = np.empty((h, 1 + 3 * w), dtype=np.uint8)
     raw[:, 0] = 0  # row filter: none
     rgb = raw[:, 1:].reshape(h, w, 3)
-    rgb[..., 0] = px >> 16
-    rgb[..., 1] = px >> 8
-    rgb[..., 2] = px
+    octets = px.view(np.uint8).reshape(h, w, 4)  # the word's bytes in memory order
+    for channel, shift in enumerate((16, 8, 0)):  # R, G, B
+        rgb[..., channel] = octets[..., _BYTE_OF_SHIFT[shift]]
     header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8 bits, truecolour, no interlace
     return (PNG_SIGNATURE + _chunk(b"IHDR", header)
-            + _chunk(b"IDAT", zlib.compress(raw.tobytes(), ZLIB_LEVEL)) + _chunk(b"IEND", b""))
+            + _chunk(b"IDAT", zlib.compress(raw, ZLIB_LEVEL)) + _chunk(b"IEND", b""))
+
+
+#: where the byte ``(word >> shift) & 0xFF`` of a native 32-bit word lies in memory
+_BYTE_OF_SHIFT = {shift: (shift // 8 if sys.byteorder == "little" else 3 - shift // 8)
+                  for shift in (0, 8, 16, 24)}
 
 
 def _cairo_png(surface: cairo.ImageSurface) -> bytes:
