@@ -3,8 +3,8 @@
 The emulators run in a child process (``mikes sim both``), so this process is the daemon alone
 (links, odometry, MCL, planner, navigator, renderer, web server) at the given config's settings,
 and ``resource.getrusage`` measures only the daemon. The robot makes deliveries between a few
-doors near its start for ``--seconds`` after a warm-up, while a client does what the open web
-page does: ``/api/status`` every 0.5 s and ``/map.png`` every second (``--no-page``: nobody
+doors near its start for ``--seconds`` after a warm-up, while a client process does what the open
+web page does: ``/api/status`` every 0.5 s and ``/map.png`` every second (``--no-page``: nobody
 looks).
 
 Figures:
@@ -29,6 +29,7 @@ Prints figures, asserts nothing.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -100,50 +101,39 @@ def _pct(values, q: float) -> float | None:
     return round(float(np.percentile(a, q)), 2) if a.size else None
 
 
-class _Page:
-    """What the open web page asks for: the status every 0.5 s, the map every second."""
+def page_client(url: str) -> None:
+    """What the open web page asks for, until stdin closes: the status every 0.5 s, the map
+    every second; then one JSON line with the map request times (ms) and the failures. Runs in
+    a process of its own (``mikes bench daemon`` starts it), so that the HTTP client's memory
+    and CPU are not counted as the daemon's."""
+    import urllib.request
 
-    def __init__(self, url: str) -> None:
-        self.url = url
-        self.map_ms: list[float] = []
-        self.map_bytes = 0
-        self.status_requests = 0
-        self.failures = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="bench-page", daemon=True)
+    stats = {"map_ms": [], "map_bytes": 0, "status_requests": 0, "failures": 0}
+    done = threading.Event()
+    threading.Thread(target=lambda: (sys.stdin.read(), done.set()), daemon=True).start()
 
-    def start(self) -> None:
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(5.0)
-
-    def _get(self, path: str) -> bytes | None:
-        import urllib.request
-
+    def get(path: str) -> bytes | None:
         try:
-            with urllib.request.urlopen(self.url + path, timeout=5) as r:
+            with urllib.request.urlopen(url + path, timeout=5) as r:
                 return r.read()
         except OSError:
-            self.failures += 1
+            stats["failures"] += 1
             return None
 
-    def _run(self) -> None:
-        tick = 0
-        next_t = time.monotonic()
-        while not self._stop.is_set():
-            if self._get("api/status") is not None:
-                self.status_requests += 1
-            if tick % 2 == 0:
-                t0 = time.perf_counter()
-                png = self._get(f"map.png?t={tick}")
-                if png is not None:
-                    self.map_ms.append((time.perf_counter() - t0) * 1000.0)
-                    self.map_bytes += len(png)
-            tick += 1
-            next_t += 0.5
-            self._stop.wait(max(0.0, next_t - time.monotonic()))
+    tick, next_t = 0, time.monotonic()
+    while not done.is_set():
+        if get("api/status") is not None:
+            stats["status_requests"] += 1
+        if tick % 2 == 0:
+            t0 = time.perf_counter()
+            png = get(f"map.png?t={tick}")
+            if png is not None:
+                stats["map_ms"].append(round((time.perf_counter() - t0) * 1000.0, 2))
+                stats["map_bytes"] += len(png)
+        tick += 1
+        next_t += 0.5
+        done.wait(max(0.0, next_t - time.monotonic()))
+    print(json.dumps(stats), flush=True)
 
 
 def run(args: argparse.Namespace, config: Config) -> int:
@@ -176,7 +166,9 @@ def run(args: argparse.Namespace, config: Config) -> int:
         setup_logging(config.log_dir)
         logging.getLogger().handlers[0].setLevel(logging.ERROR)
         daemon = Daemon(config, web_port=0)
-        daemon.start()
+        with contextlib.redirect_stdout(sys.stderr):  # its "web page at" lines: not the figures
+            daemon.start()
+        started_t = time.monotonic()
         doors = [d.strip() for d in args.doors.split(",") if d.strip()]
         control, render = daemon.control_thread, daemon.render
         mcl = next(t for t in daemon.threads if isinstance(t, MclThread))
@@ -196,9 +188,12 @@ def run(args: argparse.Namespace, config: Config) -> int:
         feeder = threading.Thread(target=loop, name="bench-goals", daemon=True)
         feeder.start()
         if args.page and daemon.web is not None:
-            page = _Page(daemon.web.url)
-            page.start()
+            page = subprocess.Popen(
+                [sys.executable, "-c", "import sys; from mikes.bench.daemon import page_client; "
+                 "page_client(sys.argv[1])", daemon.web.url],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         time.sleep(args.warmup)
+        warm_t = time.monotonic()
         rss_warm, threads0 = _proc_status()
         control.latencies_ms.clear()
         control.scan_steps.clear()
@@ -206,7 +201,6 @@ def run(args: argparse.Namespace, config: Config) -> int:
         mcl.update_particles_log.clear()
         frames0 = len(render.frame_log) if render is not None else 0
         files0 = render.files_written if render is not None else 0
-        map0 = len(page.map_ms) if page is not None else 0
         cpu0, wall0, per0 = _cpu_s(), time.monotonic(), _thread_cpu()
         end = wall0 + args.seconds
         rss_t, rss_mb = [0.0], [rss_warm]
@@ -222,13 +216,20 @@ def run(args: argparse.Namespace, config: Config) -> int:
         mcl_n = np.array(mcl.update_particles_log, dtype=float)
         frames = list(render.frame_log)[frames0:] if render is not None else []
         files = render.files_written - files0 if render is not None else 0
-        map_ms = page.map_ms[map0:] if page is not None else []
+        map_ms: list[float] = []
         stop.set()
         if page is not None:
-            page.stop()
+            out, _ = page.communicate("", timeout=10)  # closing stdin ends it
+            stats = json.loads(out.strip().splitlines()[-1])
+            # the requests of the measured time (one map request a second from the start)
+            skip = int((warm_t - started_t) // 1.0)
+            map_ms = stats["map_ms"][skip:]
         daemon.state.request_exit(0, "bench done")
         daemon.shutdown()
     finally:
+        if page is not None and page.poll() is None:
+            page.kill()
+            page.wait(5)
         sim.terminate()
         sim.wait(5)
         tmp.cleanup()
@@ -236,7 +237,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
     wall = wall1 - wall0
     by_thread = {name: 100.0 * (per1.get(name, 0.0) - per0.get(name, 0.0)) / wall
                  for name in per1}
-    # the bench's own threads (goal feeder, page client, this loop) are not the daemon
+    # the bench's own threads (goal feeder, this loop) are not the daemon
     own = sum(v for k, v in by_thread.items() if k.startswith("bench-") or k == "MainThread")
     cpu_pct = 100.0 * (cpu1 - cpu0) / wall - own
     late_ms = (steps[:, 0] - steps[:, 1]) * 1000.0 if len(steps) else np.zeros(0)
