@@ -80,6 +80,8 @@ base:
   max_ticks_per_s: 600.0
   # no byte for this long while status lines are on: close and reopen the port (0 = never) [s]
   reopen_after_silence_s: 2.0
+  # longest one command write may block (a stuck port: the command is dropped, a failed @S is tried again); the stop path's budget counts on it [ms]
+  write_timeout_ms: 50.0
 
 # serial link to the RPLidar A2
 lidar:
@@ -101,6 +103,8 @@ lidar:
   reconnect_min_s: 0.2
   # longest reconnect delay (doubles up to it) [s]
   reconnect_max_s: 3.0
+  # longest one write may block at shutdown (STOP, PWM 0); a write that does not finish is skipped and the daemon exits non-zero, naming it [ms]
+  write_timeout_ms: 50.0
 
 # the simulator (used when sim is true)
 simulator:
