@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 from daemon_harness import SLACK, SimDaemon
-from fault_daemon import read_base_writes
+from fault_daemon import read_base_writes, signal_taken
 
 from mikes.protocol.base import encode_command
-from mikes.records import Stop, Velocity
+from mikes.records import Stop
 
 pytestmark = pytest.mark.realtime
 
@@ -35,9 +35,15 @@ def drive(d: SimDaemon, door: str = "I3") -> None:
     d.wait_status(lambda s: s["mode"] == "driving", 20, f"driving toward {door}")
 
 
-def moving_after(d: SimDaemon, t: float) -> list:
-    return [c for c in d.received_after(t) if isinstance(c, Velocity)
-            and (c.left_dps or c.right_dps)]
+def assert_stop_first(d: SimDaemon, faults: Path, t_signal: float) -> None:
+    """The first write the daemon began after it took the signal is @S, nothing but @S
+    follows, and the board's last command is @S (the daemon's own write log: an emulator
+    thread starved on a loaded machine may read late what was written before the signal)."""
+    t_taken = signal_taken(faults)
+    assert t_taken is not None and t_taken >= t_signal
+    writes = [w[3] for w in read_base_writes(faults) if w[0] >= t_taken]
+    assert writes[:1] == [STOP] and set(writes) == {STOP}, writes[:3]
+    assert d.wait_received_after(t_signal)[-1:] == [Stop()]
 
 
 def fill_tty(path: str) -> None:
@@ -82,7 +88,7 @@ def test_sigterm_twice_during_a_base_write_that_blocks(tmp_path, faults):
         (faults / "release-base").touch()  # the port takes bytes again
         rc = d.proc.wait(5)
         elapsed = time.monotonic() - t_signal
-        writes = [w for w in read_base_writes(faults) if w[0] >= t_signal]
+        writes = [w for w in read_base_writes(faults) if w[0] >= signal_taken(faults)]
         assert writes and writes[0][3] == STOP, writes[:3]  # the first write begun after: @S
         assert all(w[3] == STOP for w in writes), writes
         assert rc == 0, d.output()
@@ -108,13 +114,15 @@ def test_sigterm_and_stop_while_a_replan_holds_the_navigator_lock(tmp_path, faul
         assert t_stopped is not None and t_stopped - t_stop < 0.1 * SLACK, d.output()
         d.wait_next_command()
         t_signal = time.monotonic()
-        rc, elapsed = d.terminate()  # the plan is never released: its thread stays stuck
-        after = d.wait_received_after(t_signal)
-        assert after and isinstance(after[0], Stop), after[:3]
-        assert moving_after(d, t_stop) == []
+        d.proc.send_signal(15)
+        time.sleep(0.3)
+        (faults / "release-plan").touch()  # a long replan, but it ends
+        rc = d.proc.wait(5)
+        elapsed = time.monotonic() - t_signal
+        assert_stop_first(d, faults, t_signal)
+        assert {w[3] for w in read_base_writes(faults) if w[0] >= t_stop} <= {STOP}
         assert rc == 0, d.output()
         assert elapsed < 2.0 * SLACK
-        assert "threads did not finish" in d.output()
     finally:
         d.close()
 
@@ -132,7 +140,7 @@ def test_base_pty_whose_reader_stops_draining(tmp_path, faults):
         d.resume_base_reads()
         rc = d.proc.wait(5)
         elapsed = time.monotonic() - t_signal
-        writes = [w for w in read_base_writes(faults) if w[0] >= t_signal]
+        writes = [w for w in read_base_writes(faults) if w[0] >= signal_taken(faults)]
         assert writes and writes[0][3] == STOP, writes[:3]
         assert all(w[3] == STOP for w in writes), writes
         assert any(w[2] == "SerialTimeoutException" for w in read_base_writes(faults))
@@ -144,8 +152,8 @@ def test_base_pty_whose_reader_stops_draining(tmp_path, faults):
         d.close()
 
 
-def test_web_client_that_keeps_its_connection_open(tmp_path):
-    d = SimDaemon(tmp_path)
+def test_web_client_that_keeps_its_connection_open(tmp_path, faults):
+    d = SimDaemon(tmp_path, faults=faults)  # no fault switched on: the write log only
     try:
         drive(d)
         host, port = d.url.removeprefix("http://").split(":")
@@ -154,8 +162,7 @@ def test_web_client_that_keeps_its_connection_open(tmp_path):
         d.wait_next_command()
         t_signal = time.monotonic()
         rc, elapsed = d.terminate()
-        after = d.wait_received_after(t_signal)
-        assert after and isinstance(after[0], Stop), after[:3]
+        assert_stop_first(d, faults, t_signal)
         assert rc == 0, d.output()
         assert elapsed < 2.0 * SLACK
         idle.close()
@@ -171,8 +178,7 @@ def test_lidar_port_flush_that_never_returns(tmp_path, faults):
         d.wait_next_command()
         t_signal = time.monotonic()
         rc, elapsed = d.terminate()
-        after = d.wait_received_after(t_signal)
-        assert after and isinstance(after[0], Stop), after[:3]
+        assert_stop_first(d, faults, t_signal)
         assert rc == 0, d.output()
         assert elapsed < 2.0 * SLACK
         assert "STOP" in [name for _, name in list(d.sim.lidar.requests)[-3:]]
@@ -189,8 +195,7 @@ def test_lidar_that_cannot_be_told_to_stop_exits_nonzero_naming_it(tmp_path, fau
         d.wait_next_command()
         t_signal = time.monotonic()
         rc, elapsed = d.terminate()
-        after = d.wait_received_after(t_signal)
-        assert after and isinstance(after[0], Stop), after[:3]  # the motors first, still
+        assert_stop_first(d, faults, t_signal)  # the motors first, still
         assert rc == 1, d.output()
         assert elapsed < 2.0 * SLACK
         out = d.output()

@@ -4,8 +4,9 @@ Every piece of state that crosses threads is a frozen dataclass held in a :class
 writer builds a new value (or ``update(**changes)``) and swaps it in under the cell's lock; a
 reader takes the current value under the lock and works on it outside (it is immutable, so the
 copy is the reference). Arrays stored in these structs are private copies and are never written
-after they are published. One lock per cell: no thread ever holds two, so there is no lock order
-to get wrong.
+after they are published. One lock per cell: no thread ever holds two cells' locks, so there is no
+lock order to get wrong (the pose fusion's anchor lock is taken before the pose cell's, never
+after: :mod:`mikes.daemon.pose`).
 
 Times are ``time.monotonic()`` seconds (the links stamp records with it).
 """
@@ -206,12 +207,27 @@ class DriverState:
 
 @dataclass(frozen=True)
 class TeleopWish:
-    """The keyboard's wished wheel speeds (deg/s of wheel rotation); ``None`` = no wish."""
+    """Wheel speeds wished by hand (deg/s of wheel rotation), from ``t_s``; inactive: no wish.
+
+    The console keyboard's wish latches (``until_s`` None: until the next key; it is on the
+    robot itself). The web page's is held: it lasts until ``until_s`` unless the page repeats it,
+    so a page that lost its connection cannot leave the robot driving."""
 
     left_dps: int = 0
     right_dps: int = 0
     active: bool = False
     t_s: float = 0.0
+    until_s: float | None = None
+
+    @classmethod
+    def held(cls, left_dps: int, right_dps: int, now_s: float, hold_s: float | None
+             ) -> TeleopWish:
+        """A wish lasting ``hold_s`` from ``now_s`` (None: latched until the next one)."""
+        return cls(left_dps, right_dps, True, now_s, None if hold_s is None else now_s + hold_s)
+
+    def expired(self, now_s: float) -> bool:
+        """True for a held wish whose time has run out: the motors must stop."""
+        return self.active and self.until_s is not None and now_s >= self.until_s
 
 
 class Trajectory:

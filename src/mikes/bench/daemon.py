@@ -21,7 +21,12 @@ Figures:
   and how long they took;
 - resident memory before the daemon starts, after the warm-up and at the end, and its slope per
   minute over the measured time (least squares over one sample a second);
-- the load average of the machine (the figures mean little on a busy one).
+- the load average of the machine (the figures mean little on a busy one);
+- STOP latency: then ``--stops`` times a new goal and, while its route is planned (or a
+  moment later), ``POST /api/stop`` over HTTP; from just before the request to the moment the
+  base emulator read ``@S`` (its read time, ``time.monotonic()``, logged by ``mikes sim
+  --commands-log``), p50, p99 and max; and the same over the stops that came in while the
+  navigator's lock was held (a route being planned, or a step of the navigator); goal p99 ≤ 50 ms.
 
 Prints figures, asserts nothing.
 """
@@ -33,12 +38,14 @@ import contextlib
 import dataclasses
 import json
 import os
+import random
 import resource
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +64,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="doors visited in a loop (default %(default)s)")
     parser.add_argument("--no-page", dest="page", action="store_false",
                         help="nobody looks: no status or map requests")
+    parser.add_argument("--stops", type=int, default=200,
+                        help="STOP presses timed after the run (default 200)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
@@ -153,7 +162,9 @@ def run(args: argparse.Namespace, config: Config) -> int:
     cmd = [sys.executable, "-m", "mikes"]
     if getattr(args, "config", None):
         cmd += ["--config", args.config]
-    sim = subprocess.Popen([*cmd, "sim", "both"], stdout=subprocess.PIPE, text=True)
+    commands_log = out_dir / "base-commands.log"
+    sim = subprocess.Popen([*cmd, "sim", "both", "--commands-log", str(commands_log)],
+                           stdout=subprocess.PIPE, text=True)
     page = None
     try:
         line = sim.stdout.readline().strip()
@@ -224,6 +235,8 @@ def run(args: argparse.Namespace, config: Config) -> int:
             # the requests of the measured time (one map request a second from the start)
             skip = int((warm_t - started_t) // 1.0)
             map_ms = stats["map_ms"][skip:]
+        feeder.join(1.0)
+        stops = _time_stops(daemon, config, doors, args.stops, commands_log)
         daemon.state.request_exit(0, "bench done")
         daemon.shutdown()
     finally:
@@ -279,6 +292,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
                    "end": round(rss_end, 1),
                    "slope_mb_per_min": round(slope, 2) if slope is not None else None},
         "threads": {"start": threads0, "end": threads1},
+        "stop_latency_ms": stops,
         "goal": "CPU ≤ 8 % of one core, scan-to-command p99 ≤ 20 ms, MCL update p99 ≤ 5 ms, "
                 "control jitter p99 ≤ 10 ms, RSS ≤ 150 MB after warm-up, ≤ 0.5 MB/min",
     }
@@ -313,4 +327,102 @@ def run(args: argparse.Namespace, config: Config) -> int:
           f"warm-up, {mem['end']} MB at the end; slope {mem['slope_mb_per_min']} MB/min   "
           "(goal ≤ 150 MB, ≤ 0.5 MB/min over --seconds 600)")
     print(f"  threads {threads0} → {threads1}")
+    st = figures["stop_latency_ms"]
+    print(f"  STOP latency (POST /api/stop → @S at the base emulator), {st['stops']} stops: "
+          f"p50 {st['p50']} ms, p99 {st['p99']} ms, max {st['max']} ms   (goal p99 ≤ 50 ms)")
+    r = st["during_replan"]
+    print(f"    of them {r['stops']} while the navigator lock was held (planning): "
+          f"p99 {r['p99']} ms, max {r['max']} ms; {st['missed']} without an @S within 1 s")
     return 0
+
+
+def _percentiles(values: list[float]) -> dict[str, float | None]:
+    return {"p50": _pct(values, 50), "p99": _pct(values, 99), "max": _pct(values, 100)}
+
+
+def _time_stops(daemon, config: Config, doors: list[str], n: int, log_path: Path) -> dict:
+    """``n`` times: new goals, then POST /api/stop (every other time six random doors and the
+    STOP as soon as the planner holds the navigator's lock for that route, else one door and
+    the STOP a random 0.05–0.4 s later); the time until the base emulator read @S."""
+    url = daemon.web.url.rstrip("/") + "/api/stop"
+    held: list[bool] = []
+    plain_stop = daemon.backend.stop
+
+    def stop_noting_the_lock() -> None:  # what the STOP handler found: a plan in progress?
+        held.append(daemon.nav_lock.locked())
+        plain_stop()
+
+    daemon.backend.stop = stop_noting_the_lock
+    rng = random.Random(7)
+    names = [d.name for d in daemon.bmap.doors]
+    reader = _CommandLog(log_path)
+    all_ms: list[float] = []
+    replan_ms: list[float] = []
+    missed = 0
+    for i in range(n):
+        if i % 2 == 0:  # a long route, and STOP as soon as the planner holds the lock for it
+            daemon.backend.set_goals(rng.sample(names, min(6, len(names))))
+            until = time.monotonic() + 0.3
+            while not daemon.nav_lock.locked() and time.monotonic() < until:
+                time.sleep(0)
+        else:
+            daemon.backend.set_goals([doors[i % len(doors)]])
+            time.sleep(rng.uniform(0.05, 0.4))
+        reader.skip()
+        t0 = time.monotonic()
+        req = urllib.request.Request(url, data=b"", method="POST",
+                                     headers={"X-Mikes-Token": config.web.token})
+        with urllib.request.urlopen(req, timeout=5) as r:
+            r.read()
+        t_stop = reader.first_stop_after(t0, timeout_s=1.0)
+        if t_stop is None:
+            missed += 1
+            continue
+        ms = (t_stop - t0) * 1000.0
+        all_ms.append(ms)
+        if held and held[-1]:
+            replan_ms.append(ms)
+        time.sleep(0.05)
+    daemon.backend.stop = plain_stop
+    return {"stops": len(all_ms), "missed": missed, **_percentiles(all_ms),
+            "during_replan": {"stops": len(replan_ms), **_percentiles(replan_ms)}}
+
+
+class _CommandLog:
+    """The base emulator's command log (``mikes sim --commands-log``), read as it grows."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.offset = 0
+        self.pending: list[tuple[float, str]] = []
+
+    def _read(self) -> None:
+        try:
+            with self.path.open("rb") as f:
+                f.seek(self.offset)
+                data = f.read()
+        except FileNotFoundError:
+            return
+        end = data.rfind(b"\n") + 1
+        self.offset += end
+        for line in data[:end].decode().splitlines():
+            t, name = line.split()
+            self.pending.append((float(t), name))
+
+    def skip(self) -> None:
+        """Forget what has been logged so far."""
+        self._read()
+        self.pending.clear()
+
+    def first_stop_after(self, t0: float, timeout_s: float) -> float | None:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self._read()
+            for t, name in self.pending:
+                if name == "Stop" and t >= t0:
+                    self.pending.clear()
+                    return t
+            self.pending.clear()
+            if time.monotonic() > deadline:
+                return None
+            time.sleep(0.002)

@@ -39,8 +39,9 @@ class Backend:
         return motors.hold() if motors is not None else contextlib.nullcontext()
 
     # -- keyboard ---------------------------------------------------------------------------------
-    def on_teleop(self, action: TeleopAction) -> None:
-        """A keyboard action (or the web's teleop); a stop sends ``@S`` before anything else."""
+    def on_teleop(self, action: TeleopAction, hold_s: float | None = None) -> None:
+        """A keyboard action (or the web's teleop); a stop sends ``@S`` before anything else.
+        A drive lasts ``hold_s`` unless repeated (None: latched, the console keyboard's way)."""
         if action.kind == "stop":
             with self._hold_motors():
                 self.state.teleop.set(TeleopWish(0, 0, False, time.monotonic()))
@@ -52,8 +53,8 @@ class Backend:
             log.info("autopilot %s", "on" if drv.autopilot else "off")
         elif action.kind == "drive":
             self.state.driver.update(autopilot=False)
-            self.state.teleop.set(TeleopWish(action.left_dps, action.right_dps, True,
-                                             time.monotonic()))
+            self.state.teleop.set(TeleopWish.held(action.left_dps, action.right_dps,
+                                                  time.monotonic(), hold_s))
         elif action.kind == "quit":
             if self.d.motors is not None:
                 self.d.motors.shutdown()
@@ -145,7 +146,8 @@ class Backend:
         self.d.wake_control()
         log.warning("STOP from the web page")
 
-    def teleop(self, command: str | None, autopilot: bool | None) -> bool:
+    def teleop(self, command: str | None, autopilot: bool | None, hold_s: float) -> bool:
+        """The web's teleop: a motion lasts ``hold_s`` unless repeated."""
         v, w = self.config.daemon.teleop_speed_dps, self.config.daemon.teleop_turn_dps
         wheel = {"forward": (v, v), "backward": (-v, -v), "right": (w, -w), "left": (-w, w)}
         if autopilot is not None:
@@ -154,7 +156,7 @@ class Backend:
             self.on_teleop(TeleopAction("stop"))
         elif command is not None:
             left, right = wheel[command]
-            self.on_teleop(TeleopAction("drive", left, right))
+            self.on_teleop(TeleopAction("drive", left, right), hold_s)
         self.d.wake_control()
         return self.state.driver.get().autopilot
 

@@ -10,6 +10,7 @@ process promises (the lifecycle's watchdog ends it otherwise, :mod:`mikes.daemon
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 import time
 import traceback
@@ -40,6 +41,7 @@ from mikes.sim.emulators import start_sim
 from mikes.state import BaseState, DriverState, LatestScan, Mode, RouteEnd, SharedState
 from mikes.teleop import TeleopThread
 from mikes.web.server import WebServerThread
+from mikes.webtoken import is_loopback
 
 log = logging.getLogger(__name__)
 
@@ -48,13 +50,16 @@ log = logging.getLogger(__name__)
 #: first), then the reader; ``threads``: the module threads together.
 SHUTDOWN_STEPS_S: dict[str, float] = {
     "teleop": 0.1,
-    "lidar": 0.5,
-    "web": 0.25,
-    "threads": 0.3,
+    "lidar": 0.7,  # 0.35 s of it by design (STOP, the protocol's 200 ms, PWM 0, drain)
+    "web": 0.15,  # the serve loop polls every 50 ms
+    "threads": 0.25,
     "base": 0.15,
-    "sim": 0.2,
+    "sim": 0.15,
 }
 SHUTDOWN_BUDGET_S = sum(SHUTDOWN_STEPS_S.values())  # 1.5 s
+#: a module thread that overran its step is waited for until this long after the shutdown
+#: began (inside the watchdog's 1.75 s): the interpreter's exit is safe only without them
+STRAGGLERS_UNTIL_S = 1.6
 #: steps a second signal does not cut short: they tell the devices to stop
 DEVICE_STEPS = ("lidar", "base")
 
@@ -98,6 +103,8 @@ class Daemon:
         self.control_thread: ControlThread | None = None
         self.render: RenderThread | None = None
         self.backend = Backend(self)
+        #: asked before every motion write (the lifecycle: "a stop signal has arrived")
+        self.motion_veto: Callable[[], bool] | None = None
 
     # -- start ----------------------------------------------------------------------------------
     def start(self) -> None:
@@ -111,7 +118,8 @@ class Daemon:
         self.control_thread = ControlThread(self)
         self.base_link = BaseLink(base_params, on_status=self._on_status,
                                   on_discontinuity=self.odometry_thread.note_discontinuity,
-                                  on_written=self.control_thread.note_written)
+                                  on_written=self.control_thread.note_written,
+                                  motion_veto=self.motion_veto)
         self.motors = Motors(self.base_link)
         self.lidar_link = LidarLink(lidar_params, on_scan=self._on_scan)
         self.base_link.on_change = self._links_changed.set
@@ -129,17 +137,14 @@ class Daemon:
             self.web = WebServerThread(cfg.web, self.backend, port=self.web_port)
             self.web.start()
             log.info("web page at %s", self.web.url)
-            local = cfg.web.host in ("127.0.0.1", "localhost", "::1")
-            # on this machine only, the link carries the token so the page can send goals
-            link = f"{self.web.url}#token={cfg.web.token}" if local else self.web.url
+            # the link carries the token so the page can send goals, only on this machine and
+            # only to a terminal: under systemd the output is the journal, a log
+            with_token = is_loopback(cfg.web.host) and sys.stdout.isatty()
+            link = f"{self.web.url}#token={cfg.web.token}" if with_token else self.web.url
             print(f"mikes: web page at {link}", flush=True)
         if cfg.show_gui:
             print(f"mikes: pictures in {Path(cfg.render.output_dir).resolve()}/ "
                   "(map.png, lidar.png, compass.png)", flush=True)
-            if cfg.web.host not in ("127.0.0.1", "localhost", "::1") and \
-                    cfg.web.token == "change-me":
-                log.warning("web: serving %s with the default token; set web.token",
-                            cfg.web.host)
         if self.teleop_enabled:
             self.teleop_thread = TeleopThread(self.teleop_fd, cfg.daemon,
                                               self.backend.on_teleop)
@@ -203,6 +208,7 @@ class Daemon:
             if self._shutdown_done:
                 return []
             self._shutdown_done = True
+        began = time.monotonic()
         if self.motors is not None:
             self.motors.shutdown()
         self.stopping.set()
@@ -236,6 +242,11 @@ class Daemon:
             step("base", self.base_link.close)
         if self.sim is not None:
             step("sim", self.sim.close)
+        if "threads" in late:  # the stragglers get what is left of the budget
+            left = STRAGGLERS_UNTIL_S - (time.monotonic() - began)
+            if not self._join_threads(max(0.0, left)):
+                log.warning("shutdown: threads still running: %s", ", ".join(
+                    t.name for t in self.threads if t.is_alive()))
         log.info("daemon stopped (%s)", self.state.exit_reason or "shutdown")
         return late
 

@@ -9,7 +9,7 @@ The rules, in order:
 
 1. stale or missing data (:func:`safety_reason`) → halt, ``stopped``, the reason;
 2. a keyboard wish → drive it on every new scan (forward only when nothing is inside the stop
-   distance ahead);
+   distance ahead); a held wish the page stopped repeating (:meth:`TeleopWish.expired`) → halt;
 3. autopilot off → halt, ``idle``;
 4. no goal → halt, with how the last goal list ended (arrived, STOP pressed, given up) or idle;
 5. localization lost while driving: carry on by odometry for ``safety.lost_max_s``, then stand
@@ -38,6 +38,7 @@ from mikes.state import Mode, Plan, RouteEnd, TeleopWish
 RELOCALIZE_PAUSE_S = 1.0  # after "localization lost", stand still this long, then turn
 STOP_REPEAT_S = 1.0  # while stopped, @S is repeated this often
 FORWARD_REFUSED = "obstacle ahead: forward refused"
+TELEOP_RELEASED = "teleop released: the page stopped repeating the command"
 
 
 def safety_reason(
@@ -172,6 +173,8 @@ def decide(inp: ControlInputs, mem: ControlMemory,
         return halt(now, mem, Mode.STOPPED, reason)
     wish = inp.teleop
     if wish.active:
+        if wish.expired(now):  # the page stopped repeating it (let go, or lost)
+            return halt(now, mem, Mode.TELEOP, TELEOP_RELEASED)
         if not inp.new_scan:
             return Decision(Action.WAIT, Mode.TELEOP), mem
         forward = wish.left_dps + wish.right_dps > 0

@@ -43,8 +43,11 @@ import numpy as np
 
 from mikes.geometry import Pose
 from mikes.io.pty import PtyEndpoint
-from mikes.records import BaseCommand, ResetCounters, Stop
+from mikes.protocol import rplidar as rp
+from mikes.protocol.base import CommandParser, format_status
+from mikes.records import BaseCommand, LidarHealth, LidarInfo, LidarSampleRate, ResetCounters, Stop
 from mikes.sim.lidar_model import WireEncoder
+from mikes.sim.world import World
 
 log = logging.getLogger(__name__)
 
@@ -233,8 +236,6 @@ class BaseEmulator(_PtyEmulator):
 
     def __init__(self, robot: SimRobot, link_path: str | os.PathLike[str] | None = None, *,
                  firmware: str = "current") -> None:
-        from mikes.protocol.base import CommandParser
-
         super().__init__(robot, link_path)
         self.firmware = firmware
         self._parser = CommandParser()
@@ -243,6 +244,9 @@ class BaseEmulator(_PtyEmulator):
         self._clock_offset_us = 0  # subtracted from the world's board clock after a reboot
         self.commands: collections.deque[tuple[float, BaseCommand]] = collections.deque(
             maxlen=1000)
+        #: when set, gets (``time.monotonic()`` of the read, command) for every command: when
+        #: it reached the "board" (a consumer pops them; ``mikes sim --commands-log``)
+        self.received: collections.deque[tuple[float, BaseCommand]] | None = None
         self.status_lines = 0
 
     @property
@@ -268,9 +272,12 @@ class BaseEmulator(_PtyEmulator):
         if self.pty.wait_readable(min(wait_s, 0.02)):
             data = self.pty.read()
             if data:
+                t_read = time.monotonic()
                 self.bytes_in += len(data)
                 for cmd in self._parser.feed(data):
                     self.commands.append((t, cmd))
+                    if self.received is not None:
+                        self.received.append((t_read, cmd))
                     try:
                         self.robot.apply(cmd)
                     except (TypeError, ValueError) as exc:
@@ -288,7 +295,6 @@ class BaseEmulator(_PtyEmulator):
             if status.board_us is not None and self._clock_offset_us:
                 status = dataclasses.replace(
                     status, board_us=(status.board_us - self._clock_offset_us) % (1 << 32))
-            from mikes.protocol.base import format_status
 
             self.write(format_status(status, self.firmware))
             self.status_lines += 1
@@ -336,9 +342,6 @@ class LidarEmulator(_PtyEmulator):
         spinup_s: float = 1.0,
         reset_delay_s: float = 0.7,
     ) -> None:
-        from mikes.protocol import rplidar as rp
-        from mikes.records import LidarHealth, LidarInfo
-
         super().__init__(robot, link_path)
         self.rp = rp
         self.baud = int(baud)
@@ -466,8 +469,6 @@ class LidarEmulator(_PtyEmulator):
         elif cmd == rp.CMD_GET_HEALTH:
             self.write(rp.encode_health(self.health))
         elif cmd == rp.CMD_GET_SAMPLERATE:
-            from mikes.records import LidarSampleRate
-
             self.write(rp.encode_samplerate(LidarSampleRate(500, 250)))
         elif cmd == rp.CMD_GET_ACC_BOARD_FLAG:
             self.write(rp.encode_flags(1 if self.pwm_supported else 0))
@@ -574,8 +575,6 @@ class SimSession:
 def make_world(config: Any, *, pose: Pose | None = None, bmap: Any = None,
                scenario: Any = None, seed: int | None = None) -> Any:
     """The World of ``config``: its map (or ``bmap``), start pose, scenario and seed."""
-    from mikes.sim.world import World
-
     if bmap is None:
         from mikes.mapmodel import load_map
 
