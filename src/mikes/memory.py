@@ -7,8 +7,13 @@ Measured with ``mikes bench daemon`` (RSS in the simulator, development machine)
   numpy is first imported, in ``mikes/__init__.py``);
 - glibc gives every thread that allocates its own heap arena (the daemon has a dozen threads)
   and keeps freed pages in them: the localizer's start with many particles leaves ~70 MB
-  resident that nothing uses afterwards. :func:`limit_arenas` caps the arenas before the threads
-  start, :func:`trim` hands free pages back to the system (``malloc_trim``).
+  resident that nothing uses afterwards. :func:`tune_allocator` caps the arenas before the
+  threads start, :func:`trim` hands free pages back to the system (``malloc_trim``);
+- glibc also raises its mmap threshold to the size of every large block freed (up to 32 MB), so
+  after the start's 32 MB arrays every array below that lives in the heap and stays resident
+  when freed; a fixed threshold of 8 MB keeps the localizer's per-update arrays (~6 MB at 2000
+  particles) in the heap, where they are reused, and gives anything larger back at once
+  (~6 MB less resident in ``mikes bench daemon``).
 
 Both are no-ops where the C library is not glibc.
 """
@@ -22,10 +27,13 @@ import logging
 
 log = logging.getLogger(__name__)
 
-#: glibc's mallopt parameter number for the arena count
+#: glibc's mallopt parameter numbers
+_M_MMAP_THRESHOLD = -3
 _M_ARENA_MAX = -8
 #: at most this many malloc arenas (the main one and one shared by the threads)
 ARENA_MAX = 2
+#: blocks from this size up are mapped on their own and returned when freed
+MMAP_THRESHOLD_BYTES = 8 * 1024 * 1024
 
 
 @functools.cache
@@ -40,10 +48,14 @@ def _glibc() -> ctypes.CDLL | None:
         return None
 
 
-def limit_arenas(count: int = ARENA_MAX) -> bool:
-    """Cap glibc's malloc arenas (call before the threads start); True when it took effect."""
+def tune_allocator(arenas: int = ARENA_MAX, mmap_threshold: int = MMAP_THRESHOLD_BYTES) -> bool:
+    """Cap glibc's malloc arenas and fix its mmap threshold (call before the threads start);
+    True when both took effect."""
     libc = _glibc()
-    return bool(libc is not None and libc.mallopt(_M_ARENA_MAX, count))
+    if libc is None:
+        return False
+    return bool(libc.mallopt(_M_ARENA_MAX, arenas)) & bool(
+        libc.mallopt(_M_MMAP_THRESHOLD, mmap_threshold))
 
 
 def trim() -> bool:

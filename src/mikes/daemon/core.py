@@ -33,7 +33,7 @@ from mikes.geometry import Pose
 from mikes.io.base_link import BaseLink
 from mikes.io.lidar_link import LidarLink
 from mikes.mapmodel import load_map
-from mikes.memory import limit_arenas
+from mikes.memory import tune_allocator
 from mikes.navigation.navigator import Navigator
 from mikes.params import Config
 from mikes.records import Scan
@@ -70,6 +70,8 @@ class Daemon:
 
     def __init__(self, config: Config, *, sim: bool = False, teleop: bool = False,
                  teleop_fd: int = 0, web_port: int | None = None) -> None:
+        # before the map, the planner and the threads: see mikes.memory
+        tune_allocator()
         self.config = config
         self.sim_enabled = sim
         self.teleop_enabled = teleop
@@ -109,7 +111,6 @@ class Daemon:
     # -- start ----------------------------------------------------------------------------------
     def start(self) -> None:
         """Links (and the simulator), module threads, views."""
-        limit_arenas()  # before the threads: they would each get a heap arena of their own
         cfg = self.config
         base_params, lidar_params = cfg.base, cfg.lidar
         if self.sim_enabled:

@@ -39,7 +39,7 @@ AFTER_CONTROL_MAX_S = 0.05
 #: the link watcher's period when no link wakes it (the simulation's true pose, the trim)
 LINK_WATCH_S = 0.1
 #: the link watcher hands the allocator's free pages back this often (mikes.memory)
-TRIM_PERIOD_S = 30.0
+TRIM_PERIOD_S = 10.0
 
 
 def _parse_fault(env: str | None) -> tuple[str, float | str] | None:
