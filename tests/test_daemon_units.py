@@ -223,3 +223,14 @@ def test_the_localizer_waits_for_the_control_step_of_its_scan():
     started = time.monotonic()
     ctl.wait_handled(1, 5.0)  # even a failed step releases the localizer
     assert time.monotonic() - started < 1.0
+
+
+def test_allocator_tuning_takes_effect_where_the_c_library_is_glibc():
+    import platform
+
+    from mikes import memory
+
+    if platform.libc_ver()[0] != "glibc":
+        pytest.skip("not glibc: the tuning is a no-op")
+    assert memory.tune_allocator()
+    memory.trim()  # returns whether pages were given back; it must not fail either way
