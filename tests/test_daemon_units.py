@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -195,6 +196,8 @@ def test_mcl_thread_pairs_each_scan_with_the_odometry_at_its_time_stamp():
     fed = []
 
     class Recorder:
+        particles = np.zeros((1, 3))
+
         def predict(self, delta):
             fed.append(delta)
 
@@ -215,3 +218,72 @@ def test_mcl_thread_pairs_each_scan_with_the_odometry_at_its_time_stamp():
     # has integrated up to 1.0 s
     assert fed[1].forward_mm == pytest.approx(30 * per_tick, rel=1e-6)
     assert odo.odometry.pose.y_mm == pytest.approx(100 * per_tick, rel=1e-6)
+
+
+def _control():
+    """A control thread (not started) on a bare daemon: config, state, a stop event."""
+    import types
+
+    from mikes.config import Config
+    from mikes.daemon import ControlThread
+
+    st = SharedState(Pose(0, 0, 0))
+    d = types.SimpleNamespace(config=Config(), state=st, stopping=threading.Event())
+    return ControlThread(d), st
+
+
+def test_control_sleeps_until_the_newest_data_would_go_stale():
+    """No polling: the control thread sleeps until its scan or status line would be too old
+    (the safety limits), a lost-localization timer runs out, or the @S repeat while stopped."""
+    import dataclasses
+
+    from mikes.records import Scan
+    from mikes.state import LatestScan
+
+    ctl, st = _control()
+    safety = ctl.d.config.safety
+    scan = Scan(100.0, np.arange(0, 360, 1.0), np.full(360, 3000.0))
+    st.scan.set(LatestScan(scan, 1))
+    st.links.update(base_connected=True, lidar_connected=True, base_last_s=100.0)
+    ctl.memory = dataclasses.replace(ctl.memory, moving=True)
+    first = min(safety.scan_max_age_ms, safety.base_max_age_ms) / 1000.0
+    assert ctl.wait_s(100.0) == pytest.approx(first, abs=0.002)
+    ctl.memory = dataclasses.replace(ctl.memory, lost_since_s=100.0)  # lost while driving
+    assert ctl.wait_s(100.0) == pytest.approx(min(first, safety.lost_max_s), abs=0.002)
+    # stopped and everything stale: only the @S repeat is due, a second after the stop
+    ctl.memory = dataclasses.replace(ctl.memory, moving=False, lost_since_s=None,
+                                     last_stop_s=100.0)
+    assert ctl.wait_s(100.4) == pytest.approx(0.6, abs=0.002)
+    ctl.wake()
+    started = time.monotonic()
+    ctl.wait_trigger()  # a wake (new scan, link change, goals, STOP) returns at once
+    assert time.monotonic() - started < 0.5
+
+
+def test_the_localizer_waits_for_the_control_step_of_its_scan():
+    ctl, st = _control()
+    started = time.monotonic()
+    ctl.wait_handled(1, 0.05)  # nothing acted on yet: gives up after the bound
+    assert time.monotonic() - started >= 0.04
+
+    def boom():
+        ctl._scan_count = 1
+        raise RuntimeError("a failing step")
+
+    ctl._decide = boom
+    with pytest.raises(RuntimeError):
+        ctl.step()
+    started = time.monotonic()
+    ctl.wait_handled(1, 5.0)  # even a failed step releases the localizer
+    assert time.monotonic() - started < 1.0
+
+
+def test_allocator_tuning_takes_effect_where_the_c_library_is_glibc():
+    import platform
+
+    from mikes import memory
+
+    if platform.libc_ver()[0] != "glibc":
+        pytest.skip("not glibc: the tuning is a no-op")
+    assert memory.tune_allocator()
+    memory.trim()  # returns whether pages were given back; it must not fail either way

@@ -60,6 +60,7 @@ class Backend:
             if self.d.motors is not None:
                 self.d.motors.shutdown()
             self.state.request_exit(0, "quit key")
+        self.d.wake_control()
 
     # -- web backend ------------------------------------------------------------------------------
     def status(self) -> dict[str, Any]:
@@ -121,6 +122,8 @@ class Backend:
         ]
 
     def map_png(self) -> bytes | None:
+        if self.d.render is not None:
+            self.d.render.fresh_map()  # the picture is drawn when the page asks for it
         path = pictures_dir(self.config.render.output_dir) / "map.png"
         try:
             return path.read_bytes()
@@ -140,6 +143,7 @@ class Backend:
             self.state.teleop.set(TeleopWish(0, 0, False, time.monotonic()))
             self.state.driver.update(autopilot=True, mode=Mode.PLANNING, reason="new goal",
                                      distance_to_goal_mm=None, remaining_mm=None, eta_s=None)
+        self.d.wake_control()
         log.info("goals%s: %s", " (appended)" if append else "", " → ".join(queue))
         return queue
 
@@ -155,6 +159,7 @@ class Backend:
             self.state.teleop.set(TeleopWish(0, 0, False, now))
             self.state.set_goals([], now, ended=RouteEnd.STOPPED, reason=STOP_PRESSED)
             self.state.driver.update(mode=Mode.STOPPED, reason=STOP_PRESSED, last_command="Stop")
+        self.d.wake_control()
         if motors is not None and not motors.wait_stop_written(mark, STOP_CONFIRM_S):
             log.warning("STOP: @S not on the wire within %.0f ms (the base port is slow)",
                         STOP_CONFIRM_S * 1000)
@@ -171,6 +176,7 @@ class Backend:
         elif command is not None:
             left, right = wheel[command]
             self.on_teleop(TeleopAction("drive", left, right), hold_s)
+        self.d.wake_control()
         return self.state.driver.get().autopilot
 
     # -- pictures ---------------------------------------------------------------------------------

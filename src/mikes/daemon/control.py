@@ -1,7 +1,10 @@
 """The control thread: a thin loop around the pure decision (:mod:`mikes.daemon.decide`).
 
-On every new scan, and every ``safety.check_period_ms`` without one (so stale data stops the
-motors within that period), it copies its inputs out of the shared state, asks
+It sleeps until it is woken (:meth:`ControlThread.wake`: a new scan, a link opening or closing,
+new goals, STOP, the keyboard) or until the decision could change without new data (the newest
+scan or status line going stale, a lost-localization timer, the ``@S`` repeat): it never polls,
+and stale data stops the motors the moment it is stale. Then it copies its inputs out of the
+shared state, asks
 :func:`~mikes.daemon.decide.decide`, steps the navigator when told to, sends the one motor
 command through the gate and publishes the mode and reason. A web teleop wish that was not
 repeated in time (:meth:`~mikes.state.TeleopWish.expired`) → ``@S`` on the next step.
@@ -14,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import threading
 import time
 from collections import deque
 from typing import TYPE_CHECKING
@@ -21,6 +25,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from mikes.daemon.decide import (
+    RELOCALIZE_PAUSE_S,
+    STOP_REPEAT_S,
     Action,
     ControlInputs,
     ControlMemory,
@@ -42,6 +48,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 ETA_PRIOR_S = 10.0  # the ETA's speed: the cruising speed counts as this much driving already
+DUE_SLACK_S = 0.001  # wake this long after a deadline, so that the data is past it
 
 
 class ControlThread(ModuleThread):
@@ -53,10 +60,11 @@ class ControlThread(ModuleThread):
         self.params = ControlParams.from_teleop_turn(cfg.safety, cfg.daemon.teleop_turn_dps)
         self.memory = ControlMemory()
         self._scan_count = 0
-        self._scan_version = 0
         #: scan-to-command latency (ms) of every driving command, measured when the base link's
         #: writer has written it (see :meth:`note_written`)
         self.latencies_ms: deque[float] = deque(maxlen=20000)
+        #: (step start, receive time of the new scan it acts on), monotonic s (for the bench)
+        self.scan_steps: deque[tuple[float, float]] = deque(maxlen=20000)
         self.clock = time.monotonic  # what "now" is (tests step it by hand)
         self._started_s = self.clock()
         # the ETA's measured speed: distance and time driven for the current goal list
@@ -64,9 +72,52 @@ class ControlThread(ModuleThread):
         self._driven_mm = 0.0
         self._driven_s = 0.0
         self._last_sample: tuple[float, float, float] | None = None
+        self._wake = threading.Event()
+        self._handled = 0  # count of the newest scan a step has looked at
+        self._handled_cond = threading.Condition()
+
+    def wake(self) -> None:
+        """Decide now: new data or a new wish (called from other threads)."""
+        self._wake.set()
 
     def wait_trigger(self) -> None:
-        _, self._scan_version = self.d.state.scan.wait_newer(self._scan_version, self.period_s)
+        self._wake.wait(self.wait_s(self.clock()))
+        self._wake.clear()
+
+    def wait_s(self, now: float) -> float:
+        """How long the decision cannot change without new data (which wakes the thread): until
+        the newest scan or status line goes stale, a lost-localization timer runs out or the
+        ``@S`` repeat is due; ``period_s`` when none of these is pending, at most
+        STOP_REPEAT_S."""
+        p = self.d.config.safety
+        mem = self.memory
+        due = [] if mem.moving else [mem.last_stop_s + STOP_REPEAT_S]
+        scan = self.d.state.scan.get().scan
+        if scan is not None:
+            due.append(scan.t_s + p.scan_max_age_ms / 1000.0)
+        base_t = self.d.state.links.get().base_last_s
+        if base_t:
+            due.append(base_t + p.base_max_age_ms / 1000.0)
+        if mem.lost_since_s is not None:
+            due.append(mem.lost_since_s + p.lost_max_s)
+            due.append(mem.lost_since_s + p.lost_max_s + RELOCALIZE_PAUSE_S)
+        future = [t for t in due if t >= now]
+        wait = min(future) - now + DUE_SLACK_S if future else self.period_s
+        return min(wait, STOP_REPEAT_S)
+
+    def wait_handled(self, count: int, timeout_s: float) -> None:
+        """Block until the scan numbered ``count`` has been acted on (at most ``timeout_s``).
+
+        The localizer waits for this before its update of the same scan: both wake on every
+        scan, and the motor command, which needs the interpreter lock for a millisecond or
+        two, would otherwise queue behind the update's several milliseconds for it."""
+        deadline = time.monotonic() + timeout_s
+        with self._handled_cond:
+            while self._handled < count:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return
+                self._handled_cond.wait(left)
 
     def note_written(self, _cmd, tag: object, t_s: float) -> None:
         """From the base writer: a command tagged with its scan's receive time went out."""
@@ -75,6 +126,14 @@ class ControlThread(ModuleThread):
 
     # -- the loop step --------------------------------------------------------------------------
     def step(self) -> None:
+        try:
+            self._decide()
+        finally:
+            with self._handled_cond:
+                self._handled = self._scan_count
+                self._handled_cond.notify_all()
+
+    def _decide(self) -> None:
         d = self.d
         epoch = d.motors.epoch  # before the inputs: a later stop voids this step's command
         now = self.clock()
@@ -82,6 +141,8 @@ class ControlThread(ModuleThread):
         scan = latest.scan
         new_scan = scan is not None and latest.count != self._scan_count
         self._scan_count = latest.count
+        if new_scan:
+            self.scan_steps.append((time.monotonic(), scan.t_s))
         inp = self._inputs(now, scan, new_scan)
         was_ready = self.memory.links_ready
         decision, self.memory = decide(inp, self.memory, self.params)

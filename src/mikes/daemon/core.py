@@ -35,6 +35,7 @@ from mikes.io.base_link import BaseLink
 from mikes.io.lidar_link import LidarLink
 from mikes.io.serial_port import device_problem
 from mikes.mapmodel import load_map
+from mikes.memory import tune_allocator
 from mikes.navigation.navigator import Navigator
 from mikes.params import Config
 from mikes.records import Scan
@@ -45,8 +46,6 @@ from mikes.web.server import WebServerThread
 from mikes.webtoken import is_loopback
 
 log = logging.getLogger(__name__)
-
-GIL_SWITCH_S = 0.001
 
 #: How long each shutdown step may wait (s), in order. ``lidar``: STOP, 200 ms, PWM 0 and a
 #: drain, each write bounded by ``lidar.write_timeout_ms``; ``base``: what is queued (``@S``
@@ -73,6 +72,8 @@ class Daemon:
 
     def __init__(self, config: Config, *, sim: bool = False, teleop: bool = False,
                  teleop_fd: int = 0, web_port: int | None = None) -> None:
+        # before the map, the planner and the threads: see mikes.memory
+        tune_allocator()
         self.config = config
         self.sim_enabled = sim
         self.teleop_enabled = teleop
@@ -103,6 +104,9 @@ class Daemon:
         self.nav_lock = threading.Lock()
         self._shutdown_done = False
         self._shutdown_lock = threading.Lock()
+        self._links_changed = threading.Event()
+        self.control_thread: ControlThread | None = None
+        self.render: RenderThread | None = None
         self.backend = Backend(self)
         #: asked before every motion write (the lifecycle: "a stop signal has arrived")
         self.motion_veto: Callable[[], bool] | None = None
@@ -110,10 +114,6 @@ class Daemon:
     # -- start ----------------------------------------------------------------------------------
     def start(self) -> None:
         """Links (and the simulator), module threads, views."""
-        # Hand the interpreter lock over every 1 ms instead of 5 ms: the control thread, woken
-        # by a scan, then waits less behind the localizer and the renderer.
-        sys.setswitchinterval(GIL_SWITCH_S)
-
         cfg = self.config
         if cfg.web.enabled:  # bind first: a port in use stops the start before anything runs
             self.web = WebServerThread(cfg.web, self.backend, port=self.web_port)
@@ -130,12 +130,15 @@ class Daemon:
                                   motion_veto=self.motion_veto)
         self.motors = Motors(self.base_link)
         self.lidar_link = LidarLink(lidar_params, on_scan=self._on_scan)
+        self.base_link.on_change = self._links_changed.set
+        self.lidar_link.on_change = self._links_changed.set
         self.base_link.start()
         self.lidar_link.start()
         self.threads = [LinkHealthThread(self), self.odometry_thread, MclThread(self),
                         PlannerThread(self), self.control_thread]
         if cfg.show_gui:
-            self.threads.append(RenderThread(self))
+            self.render = RenderThread(self)
+            self.threads.append(self.render)
         for t in self.threads:
             t.start()
         if self.web is not None:
@@ -185,6 +188,12 @@ class Daemon:
     def _on_scan(self, scan: Scan) -> None:
         self.state.scan.modify(lambda s: LatestScan(scan=scan, count=s.count + 1))
         self.state.links.update(lidar_connected=True, lidar_last_s=scan.t_s)
+        self.wake_control()
+
+    def wake_control(self) -> None:
+        """New data or a new wish: the control thread decides now (it sleeps otherwise)."""
+        if self.control_thread is not None:
+            self.control_thread.wake()
 
     # -- goals ------------------------------------------------------------------------------------
     def goal_failed(self, door: str, why: str) -> None:
@@ -225,6 +234,10 @@ class Daemon:
         if self.motors is not None:
             self.motors.shutdown()
         self.stopping.set()
+        self._links_changed.set()
+        self.wake_control()
+        if self.render is not None:
+            self.render.stop_waiting()
         if self.lidar_link is not None:
             self.lidar_link.request_close()  # STOP, 200 ms, PWM 0 start now, in its thread
         self.state.driver.update(mode=Mode.SHUTDOWN, reason=self.state.exit_reason or "shutdown")

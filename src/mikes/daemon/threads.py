@@ -23,6 +23,7 @@ import numpy as np
 
 from mikes.geometry import Pose
 from mikes.mcl import Mcl
+from mikes.memory import trim
 from mikes.navigation.planner import PlanError
 from mikes.odometry import Odometry, OdometryDelta
 from mikes.state import Localization
@@ -33,6 +34,12 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 FAULT_ENV = "MIKES_FAULT"
+#: the localizer waits at most this long for the control step of the same scan
+AFTER_CONTROL_MAX_S = 0.05
+#: the link watcher's period when no link wakes it (the simulation's true pose, the trim)
+LINK_WATCH_S = 0.1
+#: the link watcher hands the allocator's free pages back this often (mikes.memory)
+TRIM_PERIOD_S = 10.0
 
 
 def _parse_fault(env: str | None) -> tuple[str, float | str] | None:
@@ -151,7 +158,10 @@ class MclThread(ModuleThread):
         self._scan_version = 0
         self._odom_at_last: Pose | None = None
         self._forced_t = -1e9
+        self._trim_at_n = 0  # most particles since the last trim
         self.update_ms_log: deque[float] = deque(maxlen=20000)  # predict + update, ms
+        #: particles the update weighed, beside ``update_ms_log`` (for the bench)
+        self.update_particles_log: deque[int] = deque(maxlen=20000)
 
     def setup(self) -> None:
         d = self.d
@@ -169,7 +179,12 @@ class MclThread(ModuleThread):
         self._publish(time.monotonic(), 0.0)
 
     def wait_trigger(self) -> None:
-        _, self._scan_version = self.d.state.scan.wait_newer(self._scan_version, self.period_s)
+        latest, self._scan_version = self.d.state.scan.wait_newer(self._scan_version,
+                                                                  self.period_s)
+        control = getattr(self.d, "control_thread", None)
+        if control is not None and latest.scan is not None:
+            # the motor command of this scan first (see ControlThread.wait_handled)
+            control.wait_handled(latest.count, AFTER_CONTROL_MAX_S)
 
     def step(self) -> None:
         latest = self.d.state.scan.get()
@@ -185,6 +200,7 @@ class MclThread(ModuleThread):
         self._odom_at_last = odom
         base = self.d.state.base.get().status
         compass = float(base.compass_deg) if base is not None else None
+        n_before = len(self.mcl.particles)
         t0 = time.perf_counter()
         self.mcl.predict(delta)
         # Standing still, the filter skips updates (no new information, and repeated updates
@@ -196,6 +212,7 @@ class MclThread(ModuleThread):
         ms = (time.perf_counter() - t0) * 1000.0
         if updated:
             self.update_ms_log.append(ms)
+            self.update_particles_log.append(n_before)
             if force:
                 self._forced_t = scan.t_s
         self._publish(scan.t_s, ms, odom)
@@ -208,6 +225,12 @@ class MclThread(ModuleThread):
         if len(particles) > self.MAX_DRAWN_PARTICLES:
             idx = np.linspace(0, len(particles) - 1, self.MAX_DRAWN_PARTICLES).astype(int)
             particles, weights = particles[idx], weights[idx]
+        n = int(est.n_particles)
+        if n < 0.5 * self._trim_at_n:
+            trim()  # the many particles before it left freed heap pages behind (mikes.memory)
+            self._trim_at_n = n
+        else:
+            self._trim_at_n = max(self._trim_at_n, n)
         old = self.d.state.localization.get()
         loc = Localization(
             pose=est.pose, spread_mm=spread_mm, spread_deg=spread_deg,
@@ -291,11 +314,20 @@ def _replace(obj: Any, **changes: Any) -> Any:
 
 
 class LinkHealthThread(ModuleThread):
-    """Keeps the links' connected flags current (a closed port shows at once) and, in
-    simulation, the true pose. A failure here is a dead module like any other."""
+    """Keeps the links' connected flags current and wakes the control thread when they change:
+    woken by a link when its port opens or closes or its state changes (a closed port shows at
+    once), else every LINK_WATCH_S for the simulation's true pose. Also hands the allocator's
+    free pages back every TRIM_PERIOD_S (:mod:`mikes.memory`). A failure here is a dead module
+    like any other."""
 
     def __init__(self, daemon: Daemon) -> None:
-        super().__init__(daemon, "link-health", 0.01)
+        super().__init__(daemon, "link-health", LINK_WATCH_S)
+        self._next_trim = time.monotonic() + TRIM_PERIOD_S
+
+    def wait_trigger(self) -> None:
+        changed = self.d._links_changed
+        changed.wait(self.period_s)
+        changed.clear()
 
     def step(self) -> None:
         d = self.d
@@ -306,15 +338,69 @@ class LinkHealthThread(ModuleThread):
         if links.base_connected != base_up or links.lidar_connected != lidar_up:
             d.state.links.update(base_connected=base_up, lidar_connected=lidar_up,
                                  base_detail=b.last_error or "", lidar_detail=li.last_error or "")
+            d.wake_control()
         if d.sim is not None and d.sim.robot is not None:
             d.state.true_pose.set(d.sim.robot.true_pose)
+        if time.monotonic() >= self._next_trim:
+            trim()
+            self._next_trim = time.monotonic() + TRIM_PERIOD_S
 
 
 class RenderThread(ModuleThread):
-    """The live pictures every ``render.period_s``."""
+    """The live pictures, drawn only when wanted and never before everything else.
+
+    - The map when the web page asks for it (:meth:`fresh_map`), all three pictures every
+      ``render.period_s`` for those who read the files;
+    - never twice for the same data: a picture of data that has not changed since the last one
+      is not drawn again;
+    - frames are spaced so that drawing takes at most ``render.max_cpu_share`` of one core: on a
+      slow or busy machine the pictures come less often, and the localizer and the control loop
+      keep their time.
+    """
+
+    #: how long a web request waits for a fresh map before it gets the previous one
+    MAP_WAIT_S = 1.0
 
     def __init__(self, daemon: Daemon) -> None:
         super().__init__(daemon, "render", daemon.config.render.period_s)
+        self.max_share = daemon.config.render.max_cpu_share
+        self._cond = threading.Condition()
+        self._map_wanted = False
+        self._map_key: tuple[int, ...] | None = None  # data drawn in the newest map.png
+        self._all_key: tuple[int, ...] | None = None  # data drawn in the newest set of three
+        self._all_t = -1e9  # when the three were last written
+        self._next_ok_t = 0.0  # earliest start of the next frame (the CPU share)
+        self._stopping = False
+        #: (thread CPU ms, wall ms, files written) per frame (for the bench)
+        self.frame_log: deque[tuple[float, float, int]] = deque(maxlen=20000)
+        self.files_written = 0
+
+    def data_key(self) -> tuple[int, ...]:
+        """Versions of everything a picture shows: equal keys, equal pictures."""
+        st = self.d.state
+        return tuple(cell.get_versioned()[1] for cell in (
+            st.pose, st.localization, st.scan, st.plan, st.driver, st.base, st.true_pose))
+
+    def fresh_map(self, timeout_s: float | None = None) -> None:
+        """Block until ``map.png`` shows the current data, at most ``timeout_s`` (default
+        MAP_WAIT_S; returns at once when the CPU share cannot allow a frame that soon)."""
+        deadline = time.monotonic() + (self.MAP_WAIT_S if timeout_s is None else timeout_s)
+        with self._cond:
+            if self._map_key == self.data_key() or self._next_ok_t > deadline:
+                return
+            self._map_wanted = True
+            self._cond.notify_all()
+            while self._map_wanted and not self._stopping:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return
+                self._cond.wait(left)
+
+    def stop_waiting(self) -> None:
+        """Shutdown: the thread and any web request waiting for a map return at once."""
+        with self._cond:
+            self._stopping = True
+            self._cond.notify_all()
 
     def setup(self) -> None:
         from mikes.render.scene import SceneRenderer
@@ -322,6 +408,45 @@ class RenderThread(ModuleThread):
         self.renderer = SceneRenderer(self.d.bmap, self.d.config)
         self.step()
 
-    def step(self) -> None:
-        self.renderer.render(self.d.backend.snapshot_for_render())
+    def wait_trigger(self) -> None:
+        with self._cond:
+            while not self._stopping:
+                now = time.monotonic()
+                due = self._next_ok_t if self._map_wanted else max(
+                    self._next_ok_t, self._all_t + self.period_s)
+                if now >= due:
+                    return
+                self._cond.wait(due - now)
 
+    def step(self) -> None:
+        now = time.monotonic()
+        with self._cond:
+            wanted = self._map_wanted
+        key = self.data_key()  # before the snapshot: the pictures show at least this data
+        every = now >= self._all_t + self.period_s
+        if every:
+            self._all_t = now
+        draw_all = every and key != self._all_key
+        draw_map = (draw_all or wanted) and key != self._map_key
+        if not (draw_all or draw_map):
+            with self._cond:
+                self._map_wanted = False
+                self._cond.notify_all()
+            return
+        cpu0, wall0 = time.thread_time(), time.perf_counter()
+        snap = self.d.backend.snapshot_for_render()
+        if draw_all:
+            written = len(self.renderer.render(snap))
+            self._all_key = key
+        else:
+            self.renderer.render_map(snap)
+            written = 1
+        cpu_s = time.thread_time() - cpu0
+        wall_ms = (time.perf_counter() - wall0) * 1000.0
+        self.files_written += written
+        self.frame_log.append((cpu_s * 1000.0, wall_ms, written))
+        with self._cond:
+            self._map_key = key
+            self._map_wanted = False
+            self._next_ok_t = now + cpu_s / self.max_share
+            self._cond.notify_all()

@@ -15,6 +15,7 @@ import logging
 import os
 import threading
 import time
+from collections.abc import Callable
 from typing import Protocol, Self
 
 import serial
@@ -79,15 +80,17 @@ def device_problem(device: str) -> str | None:
     return None
 
 
-def read_chunk(port: serial.Serial) -> bytes:
-    """Whatever has arrived on ``port``, waiting up to its timeout for the first byte.
+def read_chunk(port: serial.Serial, min_bytes: int = 1) -> bytes:
+    """Whatever has arrived on ``port``, waiting up to its timeout for the first ``min_bytes``.
 
     ``read(in_waiting or 1)`` (pyserial's ReaderThread habit) returns a burst's first byte on
     its own when the read had to wait for it; the rest of the burst, already in the tty buffer,
-    is taken in the same chunk here, so the decoders are not run once for a single byte.
+    is taken in the same chunk here, so the decoders are not run once for a single byte. A
+    decoder that knows it can do nothing with fewer than ``min_bytes`` (the lidar's, between
+    revolutions) asks for them, and is then run once for them rather than once per burst.
     """
-    data = port.read(port.in_waiting or 1)
-    if len(data) == 1:
+    data = port.read(max(port.in_waiting, min_bytes, 1))
+    if len(data) <= min_bytes:
         more = port.in_waiting
         if more:
             data += port.read(more)
@@ -180,6 +183,9 @@ class LinkThread:
         self._connected = False
         self._last_error: str | None = None
         self._io = LinkCounters()
+        #: called (from the link thread, no lock held) when the port opens or closes, or the
+        #: link's state changes: a watcher waits for it instead of polling ``connected``
+        self.on_change: Callable[[], None] | None = None
 
     # -- lifecycle -----------------------------------------------------------------------------
     def start(self) -> Self:
@@ -278,6 +284,13 @@ class LinkThread:
             log.warning("%s: %s", self.device_name, text)
         self._last_error = text
 
+    def _changed_hook(self) -> None:
+        if self.on_change is not None:
+            try:
+                self.on_change()
+            except Exception:  # noqa: BLE001 - a watcher's bug must not kill the link
+                log.exception("%s: on_change failed", self.device_name)
+
     def _call(self, fn, arg, what: str = "callback") -> None:
         """Call a consumer's callback; its bug is logged, never kills the link."""
         if fn is None:
@@ -305,6 +318,7 @@ class LinkThread:
                 self._connected = True
                 self._io.connects += 1
                 self._attach(port)
+            self._changed_hook()
             self._tee("event", f"open {device} {port.baudrate}".encode())
             reason = "closed"
             try:
@@ -320,6 +334,7 @@ class LinkThread:
                 self._io.disconnects += 1
                 self._detach(port)
                 self._changed.notify_all()
+            self._changed_hook()
             with contextlib.suppress(*PORT_ERRORS):
                 port.close()
             self._tee("event", f"close {reason}".encode())
