@@ -77,3 +77,15 @@ def test_particles_outside_get_zero_weight_and_zero_total_falls_back(world):
     assert mcl.update(scan)
     assert mcl.zero_weight_updates == 1
     assert np.allclose(mcl.weights.sum(), 1.0)
+
+
+def test_a_likelihood_drop_injects_only_when_the_scan_is_not_explained(world):
+    mcl, _ = track(world, 3)
+    mcl.w_slow, mcl.w_fast = 1.0, 0.5  # the short-term likelihood halved (clutter or kidnap)
+    p = mcl.params
+    mcl.inlier_fraction = p.localized_min_inliers + 0.2  # the chosen place explains the scan
+    assert mcl.injection_probability() == 0.0
+    mcl.inlier_fraction = 0.0  # it does not: the robot may be elsewhere
+    assert mcl.injection_probability() == pytest.approx(p.injection_max_fraction)
+    mcl.inlier_fraction = p.localized_min_inliers * 0.9  # barely: the drop decides
+    assert mcl.injection_probability() == pytest.approx(min(0.5, p.injection_max_fraction))

@@ -344,6 +344,12 @@ class Mcl:
         miss = 0.0
         if p.localized_min_inliers > 0 and self.updates:
             miss = 1.0 - self.inlier_fraction / p.localized_min_inliers
+            # A drop while the strongest hypothesis still explains the scan is clutter (people,
+            # an opened door, a dark surface), not a kidnapping: a robot carried elsewhere
+            # leaves a scan its old place does not explain. Injecting then only scatters a
+            # filter that was right.
+            if miss <= 0.0:
+                drop = 0.0
         return min(max(0.0, drop, miss), p.injection_max_fraction)
 
     def resample(self) -> None:
