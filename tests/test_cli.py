@@ -156,3 +156,19 @@ def test_sim_runs_from_another_folder(tmp_path):
         _, err = proc.communicate(timeout=20)
     assert line.startswith("/dev/pts/"), (line, err)
     assert proc.returncode == 0, err
+
+
+def test_experiments_and_benches_find_the_bundled_map_from_another_folder(tmp_path,
+                                                                           monkeypatch):
+    """The registry commands (experiment, bench) get map.path found as the daemon finds it."""
+    import argparse
+
+    from mikes.commands import _with_found_map
+    from mikes.config import Config
+    from mikes.mapmodel import load_map
+
+    monkeypatch.chdir(tmp_path)
+    config = Config()
+    found = _with_found_map(config, argparse.Namespace(config=None))
+    assert Path(found.map.path).is_absolute() and Path(found.map.path).is_file()
+    assert len(load_map(found.map.path, found.map, found.robot).doors) == 54

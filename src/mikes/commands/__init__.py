@@ -103,7 +103,7 @@ def _runner(module):
     def run(args: argparse.Namespace) -> int:
         from mikes.config import load_args_config
 
-        config = load_args_config(args)
+        config = _with_found_map(load_args_config(args), args)
         if getattr(args, "out", None) is not None:
             from mikes.paths import check_output_dir
 
@@ -112,6 +112,23 @@ def _runner(module):
         return int(module.run(args, config) or 0)
 
     return run
+
+
+def _with_found_map(config, args: argparse.Namespace):
+    """``config`` with ``map.path`` found as the daemon finds it (as given, next to the config
+    file, else among the bundled files), so that every experiment and benchmark runs from any
+    folder; left as it is when not found (the command's own load then names the file)."""
+    import dataclasses
+
+    from mikes.config import find_config
+    from mikes.mapmodel import MapError, resolve_map_path
+
+    try:
+        path = resolve_map_path(config.map.path, find_config(getattr(args, "config", None)))
+    except MapError:
+        return config
+    return dataclasses.replace(config, map=dataclasses.replace(config.map,
+                                                                path=str(path.absolute())))
 
 
 def _missing(message: str):
