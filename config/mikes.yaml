@@ -338,6 +338,16 @@ follower:
   slow_down_mm: 700.0
   # the slow-down near the goal never goes below this fraction of the speed
   min_speed_scale: 0.15
+  # at the last goal, confirm the place from the scan before reporting arrived (otherwise: arrived, unconfirmed)
+  arrival_check: true
+  # the scan is matched with the pose shifted along the door's wall this far either way [mm]
+  arrival_search_mm: 1500.0
+  # confirmed when the scan fixes the place along the corridor this sharply (standard deviation) and the localizer's along-corridor spread is below it too [mm]
+  arrival_sigma_mm: 100.0
+  # … and the scan's place is this close to the believed one [mm]
+  arrival_offset_mm: 120.0
+  # standing at the goal, wait this long for a confirming scan before reporting arrived, unconfirmed [s]
+  arrival_wait_s: 3.0
 
 # temporary (unmapped) obstacles
 obstacles:
@@ -361,6 +371,12 @@ obstacles:
   replan_interval_s: 1.0
   # a way around temporary obstacles longer than the way through them by more than this is not taken: the robot waits for them to go (until no progress) [mm]
   max_detour_mm: 10000.0
+  # scans mark or clear cells only while the localizer is localized with a position standard deviation (along its worst direction) below this [mm]
+  learn_max_sigma_mm: 100.0
+  # … and a heading spread below this [deg]
+  learn_max_spread_deg: 3.0
+  # this many replans for a blocked path without getting 1 m closer to the goal (by the mapped walls) → failed, with the reason
+  max_blocked_replans: 12
 
 # obstacle-avoiding driver
 driver:
@@ -392,6 +408,14 @@ driver:
   side_gain_per_m: 1.5
   # lidar returns shorter than this are ignored [mm]
   min_range_mm: 60.0
+  # blocked ahead: stand and wait this long (a person walks on) before turning in place toward the side with more room [s]
+  block_wait_s: 2.0
+  # something this close to the body's front (a person walking into the robot) → back off [mm]
+  reverse_gap_mm: 100.0
+  # speed backing off [mm/s]
+  reverse_speed_mm_s: 100.0
+  # back off at most this far (the lidar does not see behind; the robot came that way) until it drives forward again [mm]
+  reverse_max_mm: 400.0
   # @M power per wheel degree per second (power 90 ≈ 600 deg/s) [power·s/deg]
   power_per_dps: 0.15
 

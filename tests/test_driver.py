@@ -175,3 +175,34 @@ def test_never_forward_into_a_close_obstacle_random_posts(seed):
             k = d.last.turn_rate_rad_s / d.last.speed_mm_s
             assert d.free_travel(d.scan_points(scan), 1.0, k, p.stop_distance_mm) >= (
                 p.stop_distance_mm)
+
+
+def test_blocked_waits_then_turns_toward_room():
+    # a person steps in front, 130 mm from the body: stand still for block_wait_s, then turn
+    walls = box(0, 0, 4000) + [[-300, 380, 300, 380]]
+    d = Driver()
+    scan = scan_of(walls, t_s=0.0)
+    for t in (0.0, 0.5, 1.5):
+        left, right = wheels(d.step(0.0, POSE, scan_of(walls, t_s=t), t_s=t))
+        assert (left, right) == (0, 0) and d.last.mode is DriveMode.WAIT
+    assert scan.ranges_mm[0] < 1000
+    left, right = wheels(d.step(0.0, POSE, scan_of(walls, t_s=2.1), t_s=2.1))
+    assert d.last.mode is DriveMode.BLOCKED and left == -right and left != 0
+
+
+def test_someone_walking_into_the_front_makes_it_back_off_a_bounded_distance():
+    walls = box(0, 0, 4000) + [[-300, 300, 300, 300]]  # 50 mm from the body's front
+    d = Driver()
+    backed = 0.0
+    modes = []
+    for i in range(80):
+        t = 0.1 * i
+        left, right = wheels(d.step(0.0, POSE, scan_of(walls, t_s=t), t_s=t))
+        modes.append(d.last.mode)
+        if d.last.mode is DriveMode.REVERSE:
+            assert left == right < 0  # straight back, no turn toward a wall
+            backed += 0.1 * -d.last.speed_mm_s
+    assert modes[0] is DriveMode.REVERSE
+    # the lidar does not see behind: at most reverse_max_mm (+ one 0.1 s step)
+    assert backed <= DriverParams().reverse_max_mm + 0.1 * DriverParams().reverse_speed_mm_s
+    assert DriveMode.REVERSE not in modes[-10:]  # then waits / turns, never forward into it

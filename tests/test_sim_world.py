@@ -296,10 +296,29 @@ def test_box_and_person_contacts_are_told_apart():
     assert w.contacts == 1 and w.contact_events[0][1] == "box"
     assert w.true_pose.y_mm == pytest.approx(2800 - 250, abs=15)
 
-    walker = Person(np.array([[2000.0, 3500.0], [2000.0, 500.0]]), 1000.0, 250.0)
+    walker = Person(np.array([[2000.0, 3500.0], [2000.0, 500.0]]), 1000.0, 250.0,
+                    avoids_robot=False)
     w = make_world(scenario=Scenario(people=[walker], compass_disturbances=[]))
     w.step(2.0)  # the person walks into the standing robot
     assert w.contacts == 1 and w.contact_events[0][1] == "person"
+
+
+def test_a_person_slows_down_and_steps_aside_for_the_robot():
+    # the same walk straight at the standing robot, by a person who avoids it: slower near
+    # the robot, a step aside, past it without touching
+    walker = Person(np.array([[2000.0, 3500.0], [2000.0, 500.0]]), 1000.0, 250.0)
+    w = make_world(scenario=Scenario(people=[walker], compass_disturbances=[]))
+    track = []
+    for _ in range(60):
+        w.step(0.1)
+        track.append(w.people_xy()[0].copy())
+    track = np.array(track)
+    assert w.contacts == 0
+    walked_mm = -np.diff(track[:, 1])  # along the walk, per 0.1 s
+    approaching = (track[1:, 1] > 2000.0) & (track[1:, 1] < 3000.0)  # the robot 0-1 m ahead
+    assert approaching.any() and walked_mm[approaching].min() < 0.6 * 100.0  # slower than 1 m/s
+    assert np.abs(track[:, 0] - 2000.0).max() > 500.0  # stepped aside
+    assert track[-1, 1] < 1500.0  # and walked on past the robot
 
 
 def test_turning_in_place_against_a_wall_is_allowed():

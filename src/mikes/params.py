@@ -564,6 +564,27 @@ class FollowerParams:
         0.15, "the slow-down near the goal never goes below this fraction of the speed",
         min=0, max=1,
     )
+    arrival_check: bool = param(
+        True, "at the last goal, confirm the place from the scan before reporting arrived "
+        "(otherwise: arrived, unconfirmed)"
+    )
+    arrival_search_mm: float = param(
+        1500.0, "the scan is matched with the pose shifted along the door's wall this far either "
+        "way", "mm", min=100, max=10000,
+    )
+    arrival_sigma_mm: float = param(
+        100.0, "confirmed when the scan fixes the place along the corridor this sharply "
+        "(standard deviation) and the localizer's along-corridor spread is below it too", "mm",
+        min=1, max=10000,
+    )
+    arrival_offset_mm: float = param(
+        120.0, "… and the scan's place is this close to the believed one", "mm", min=1,
+        max=10000,
+    )
+    arrival_wait_s: float = param(
+        3.0, "standing at the goal, wait this long for a confirming scan before reporting "
+        "arrived, unconfirmed", "s", min=0, max=600,
+    )
 
 
 @dataclass(frozen=True)
@@ -603,6 +624,17 @@ class ObstacleParams:
         10000.0, "a way around temporary obstacles longer than the way through them by more "
         "than this is not taken: the robot waits for them to go (until no progress)", "mm",
         min=0, max=1000000,
+    )
+    learn_max_sigma_mm: float = param(
+        100.0, "scans mark or clear cells only while the localizer is localized with a position "
+        "standard deviation (along its worst direction) below this", "mm", min=1, max=100000,
+    )
+    learn_max_spread_deg: float = param(
+        3.0, "… and a heading spread below this", "deg", min=0.1, max=180,
+    )
+    max_blocked_replans: int = param(
+        12, "this many replans for a blocked path without getting 1 m closer to the goal (by "
+        "the mapped walls) → failed, with the reason", min=1, max=10000,
     )
 
 
@@ -656,6 +688,19 @@ class DriverParams:
     )
     min_range_mm: float = param(60.0, "lidar returns shorter than this are ignored", "mm",
                                 min=0, max=1000)
+    block_wait_s: float = param(
+        2.0, "blocked ahead: stand and wait this long (a person walks on) before turning in "
+        "place toward the side with more room", "s", min=0, max=600,
+    )
+    reverse_gap_mm: float = param(
+        100.0, "something this close to the body's front (a person walking into the robot) → "
+        "back off", "mm", min=0, max=2000,
+    )
+    reverse_speed_mm_s: float = param(100.0, "speed backing off", "mm/s", min=10, max=1000)
+    reverse_max_mm: float = param(
+        400.0, "back off at most this far (the lidar does not see behind; the robot came that "
+        "way) until it drives forward again", "mm", min=0, max=5000,
+    )
     power_per_dps: float = param(
         0.15, "@M power per wheel degree per second (power 90 ≈ 600 deg/s)", "power·s/deg",
         min=0.001, max=10,

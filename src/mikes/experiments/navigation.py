@@ -13,16 +13,24 @@ temporary obstacles, on the pose the robot believes:
   ``--jump-mm`` from the believed pose only after ``--jump-confirm`` consistent updates
   (:class:`JumpGate`; ``--jump-mm 0`` takes every localized estimate).
 
-Recorded per run: success (the navigator reports arrival and the true pose is within 30 cm of the
-goal point), wall contacts (and contacts with boxes / people), simulated time, driven length
-(true path) over the planned driving-path length, replans. A PNG for every failed run (map,
-obstacles, planned path, true and believed trajectories). JSON metrics on stdout, progress on
-stderr. ``--jobs`` runs seeds in parallel processes (each run is seeded; results are the same).
+The navigator confirms the arrival from the scan (:mod:`mikes.navigation.arrival`) and, with
+MCL, from the estimate's spread along the corridor; the localizer is updated while the robot
+stands at the goal confirming. Outcomes: ``arrived`` (confirmed), ``unconfirmed`` (stood at the
+goal without a confirming scan: not a success, whatever the true error), ``failed`` (with the
+navigator's reason), ``timeout``.
+
+Recorded per run: success (the navigator reports a confirmed arrival and the true pose is within
+30 cm of the goal point), wall contacts (and contacts with boxes / people), simulated time,
+driven length (true path) over the planned driving-path length, replans. A PNG for every
+failed run (map, obstacles, planned path, true and believed trajectories). JSON metrics on
+stdout, progress on stderr. ``--jobs`` runs seeds in parallel processes (each run is seeded;
+results are the same).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import statistics
@@ -160,8 +168,12 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
         mcl = Mcl(bmap, config.mcl, config.robot, np.random.default_rng(seed + 10_000),
                   mcl_field)
         mcl.init_pose(start)
+    from mikes.navigation.arrival import ArrivalChecker
+
     nav = Navigator(bmap, config.planner, config.follower, config.driver, config.obstacles,
-                    config.robot, config.safety)
+                    config.robot, config.safety,
+                    arrival=ArrivalChecker(bmap, config.follower, config.mcl, config.robot,
+                                           mcl_field))
     belief = start
     statuses, _ = sim.advance(0.04)
     for s in statuses:
@@ -181,6 +193,7 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
     updates = localized = 0
     gate = JumpGate(args.jump_mm, args.jump_confirm)
     status = None
+    est = None
     while sim.t_s < args.max_time_s:
         statuses, scans = sim.advance(STEP_S)
         for s in statuses:
@@ -193,7 +206,8 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
             if mcl is not None:
                 mcl.predict(mcl_delta)
                 mcl_delta = OdometryDelta()
-                if mcl.update(sc, compass_deg=compass):
+                confirming = nav.state is FollowState.CONFIRMING
+                if mcl.update(sc, compass_deg=compass, force=confirming):
                     updates += 1
                     est = mcl.estimate()
                     if est.localized:
@@ -202,14 +216,16 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
                             belief = est.pose
                         else:
                             res.extra["jumps_rejected"] = res.extra.get("jumps_rejected", 0) + 1
+                            # the believed pose is not the estimate's: nothing vouches for it
+                            est = dataclasses.replace(est, localized=False)
         true = sim.true_pose
         res.driven_mm += math.hypot(true.x_mm - last_true.x_mm, true.y_mm - last_true.y_mm)
         last_true = true
         true_xy.append((true.x_mm, true.y_mm))
         belief_xy.append((belief.x_mm, belief.y_mm))
-        cmd, status = nav.step(belief, scan, sim.t_s, new_scan=bool(scans))
+        cmd, status = nav.step(belief, scan, sim.t_s, new_scan=bool(scans), estimate=est)
         sim.send(cmd)
-        if status.state in (FollowState.ARRIVED, FollowState.FAILED):
+        if status.state in (FollowState.ARRIVED, FollowState.FAILED, FollowState.UNCONFIRMED):
             break
     # let the wheels come to rest before judging where the robot stopped
     sim.send(nav.driver.stop())
@@ -218,7 +234,7 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
     res.driven_mm += math.hypot(true.x_mm - last_true.x_mm, true.y_mm - last_true.y_mm)
     true_xy.append((true.x_mm, true.y_mm))
     res.state = status.state.value if status is not None else "failed"
-    if res.state not in ("arrived", "failed"):
+    if res.state not in ("arrived", "failed", "unconfirmed"):
         res.state, res.reason = "timeout", f"not there after {args.max_time_s:g} s"
     else:
         res.reason = status.reason
@@ -238,12 +254,12 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
                 f"{'' if res.success else '_failed'}.png")
         res.png = str(out_dir / name)
         _picture(bmap, scenario, res, planned, nav, np.array(true_xy), np.array(belief_xy),
-                 door, out_dir / name, sim.t_s)
+                 door, out_dir / name, sim.t_s, sim.world.people_xy())
     return res
 
 
 def _picture(bmap, scenario, res: Delivery, planned, nav, true_xy, belief_xy, door, path: Path,
-             t_s: float) -> None:
+             t_s: float, people_xy) -> None:
     from mikes.render import COLOURS, MapView
 
     view = MapView.for_map(bmap, 20.0)
@@ -256,9 +272,9 @@ def _picture(bmap, scenario, res: Delivery, planned, nav, true_xy, belief_xy, do
     for box in scenario.boxes:
         v = np.vstack([box.vertices_mm, box.vertices_mm[:1]])
         view.draw_path(v, (0.45, 0.25, 0.05), width=2.0, label="box")
-    for person in scenario.people:
+    for person, xy in zip(scenario.people, people_xy, strict=True):
         view.draw_path(person.waypoints_mm, (0.6, 0.3, 0.8), width=1.0, label="person's walk")
-        view.draw_points([person.position(t_s)], colour=(0.6, 0.3, 0.8), size_px=9)
+        view.draw_points([xy], colour=(0.6, 0.3, 0.8), size_px=9)
     blocked = nav.obstacles.raw(t_s)
     if blocked.any():
         iy, ix = np.nonzero(blocked)
@@ -278,8 +294,7 @@ def _picture(bmap, scenario, res: Delivery, planned, nav, true_xy, belief_xy, do
 def _worker(job):
     config, map_path, seed, loc, obst, args, out_dir = job
     bmap, field_ = _load(config, map_path)
-    return run_one(bmap, config, seed, loc, obst, args, field_ if loc == "mcl" else None,
-                   out_dir)
+    return run_one(bmap, config, seed, loc, obst, args, field_, out_dir)
 
 
 _CACHE: dict = {}
@@ -303,6 +318,13 @@ def _summary(rs: list[Delivery]) -> dict:
         "runs": n,
         "success": len(ok),
         "success_rate": round(len(ok) / n, 3) if n else None,
+        "arrived": sum(1 for r in rs if r.state == "arrived"),
+        "arrived_beyond_300_mm": sum(1 for r in rs if r.state == "arrived"
+                                     and not r.goal_error_mm <= SUCCESS_MM),
+        "unconfirmed": sum(1 for r in rs if r.state == "unconfirmed"),
+        "unconfirmed_within_300_mm": sum(1 for r in rs if r.state == "unconfirmed"
+                                         and r.goal_error_mm <= SUCCESS_MM),
+        "failed_or_timeout": sum(1 for r in rs if r.state in ("failed", "timeout")),
         "wall_contacts": sum(r.wall_contacts for r in rs),
         "runs_with_wall_contact": sum(1 for r in rs if r.wall_contacts),
         "box_or_person_contacts": sum(r.other_contacts for r in rs),

@@ -10,11 +10,13 @@ base-board command per step:
   slows, the robot bends right), in proportion to how close it is and to the speed;
 - the arc is checked against the scan: the robot's circle is swept along the commanded arc and
   the free travel until it would touch a return is measured. Less than ``stop_distance_mm`` of
-  free travel → no forward motion at all: stop and turn in place toward the side with more room
-  (the mean range of the front-left vs the front-right beams); less than ``slow_distance_mm`` →
-  slower. So it never commands motion toward an obstacle inside the stop distance, whatever
-  part of the body would meet it (the whole footprint is swept, the lidar's offset ahead of the
-  axle is applied);
+  free travel → no forward motion at all: stand and wait ``block_wait_s`` (a person walks
+  on; one who walks into the robot, closer than ``reverse_gap_mm`` to its front, makes it back
+  off at ``reverse_speed_mm_s``, at most ``reverse_max_mm``, the way it came), then turn in place
+  toward the side with more room (the mean range of the front-left vs the front-right beams);
+  less than ``slow_distance_mm`` → slower. So it never commands forward motion toward an
+  obstacle inside the stop distance, whatever part of the body would meet it (the whole
+  footprint is swept, the lidar's offset ahead of the axle is applied);
 - speed lowered near the goal by the caller's ``speed_scale``;
 - no scan, or an old one: stop.
 
@@ -44,6 +46,8 @@ class DriveMode(StrEnum):
     ARC = "arc"  # driving an arc toward the desired heading
     TURN = "turn"  # turning in place toward the desired heading
     BLOCKED = "blocked"  # obstacle within the stop distance: turning in place toward room
+    WAIT = "wait"  # obstacle within the stop distance: standing, waiting for it to go
+    REVERSE = "reverse"  # something walked into the robot's front: backing off
 
 
 @dataclass(frozen=True)
@@ -70,6 +74,9 @@ class Driver:
         self.safety = safety or SafetyParams()
         self._turning = False
         self._blocked_dir = 0.0
+        self._blocked_since_s: float | None = None
+        self._reversed_mm = 0.0
+        self._last_t_s: float | None = None
         self.last: DriveDecision | None = None
 
     # -- outputs -------------------------------------------------------------------------------
@@ -78,6 +85,7 @@ class Driver:
         """The zero command of the configured kind."""
         self._turning = False
         self._blocked_dir = 0.0
+        self._blocked_since_s = None
         return self._command(0.0, 0.0)
 
     def _command(self, v_mm_s: float, w_rad_s: float) -> Velocity | MotorPower:
@@ -171,15 +179,34 @@ class Driver:
         w = float(np.clip(w, -w_max, w_max))
         horizon = p.slow_distance_mm
         free = self.free_travel(pts, 1.0, w / v if v > 0 else 0.0, horizon)
+        dt = 0.0 if t_s is None or self._last_t_s is None else max(t_s - self._last_t_s, 0.0)
+        self._last_t_s = t_s
+        if self.last is not None and self.last.mode is DriveMode.REVERSE:
+            self._reversed_mm += -self.last.speed_mm_s * min(dt, 0.5)
         if free < p.stop_distance_mm:
-            # Blocked ahead: no forward motion; turn toward the side with more room (keep
-            # the side once chosen, so it does not dither).
+            # Blocked ahead: no forward motion. Back off from what walks into the front, wait
+            # for it to go, then turn toward the side with more room (keep the side once
+            # chosen, so it does not dither).
+            now = t_s if t_s is not None else 0.0
+            if self._blocked_since_s is None:
+                self._blocked_since_s = now
+            if (t_s is not None and self._front_gap(pts) < p.reverse_gap_mm
+                    and self._reversed_mm < p.reverse_max_mm):
+                self.last = DriveDecision(DriveMode.REVERSE, -p.reverse_speed_mm_s, 0.0, free,
+                                          left_gap, right_gap, err)
+                return self._command(-p.reverse_speed_mm_s, 0.0)
+            if t_s is not None and now - self._blocked_since_s < p.block_wait_s:
+                self.last = DriveDecision(DriveMode.WAIT, 0.0, 0.0, free, left_gap, right_gap,
+                                          err)
+                return self._command(0.0, 0.0)
             if self._blocked_dir == 0.0:
                 self._blocked_dir = self._roomier_side(pts, err)
             wt = self._blocked_dir * math.radians(p.turn_rate_deg_s)
             self.last = DriveDecision(DriveMode.BLOCKED, 0.0, wt, free, left_gap, right_gap, err)
             return self._command(0.0, wt)
         self._blocked_dir = 0.0
+        self._blocked_since_s = None
+        self._reversed_mm = 0.0
         span = max(p.slow_distance_mm - p.stop_distance_mm, 1.0)
         frac = (free - p.stop_distance_mm) / span
         v_obst = p.creep_speed_mm_s + frac * (p.max_speed_mm_s - p.creep_speed_mm_s)
@@ -201,6 +228,16 @@ class Driver:
         lg = float(gap[left].min()) if left.any() else math.inf
         rg = float(gap[right].min()) if right.any() else math.inf
         return lg, rg
+
+    def _front_gap(self, pts: np.ndarray) -> float:
+        """Gap (mm) from the body's edge to the nearest return ahead (bearing within ±60°)."""
+        if len(pts) == 0:
+            return math.inf
+        bearing = np.degrees(np.arctan2(pts[:, 1], pts[:, 0]))
+        front = np.abs(bearing) <= 60.0
+        if not front.any():
+            return math.inf
+        return float((np.hypot(pts[front, 0], pts[front, 1]) - self.robot.radius_mm).min())
 
     def _roomier_side(self, pts: np.ndarray, err: float) -> float:
         """+1 (turn right) or −1 (left): the side whose front beams reach farther on average."""

@@ -31,6 +31,8 @@ class FollowState(StrEnum):
     ARRIVED = "arrived"
     REPLAN = "replan"  # asks for a new path (off the path or no progress)
     FAILED = "failed"  # gave up; ``reason`` says why
+    CONFIRMING = "confirming"  # at the last goal, checking the place from the scan (navigator)
+    UNCONFIRMED = "unconfirmed"  # arrived, unconfirmed: the scan did not fix the place (navigator)
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,20 @@
 """The navigation loop: plan → follow → drive, replanning around temporary obstacles.
 
 :class:`Navigator` composes planner, temporary obstacles, follower and driver into the one step
-the daemon and the simulator experiments call: ``step(pose, scan, t_s) -> command``. It replans
-when the path is blocked by a temporary obstacle, when the robot is more than
-``PlannerParams.replan_distance_mm`` from the path, and when the follower asks.
+the daemon and the simulator experiments call: ``step(pose, scan, t_s, estimate=…) -> command``.
+It replans when the path is blocked by a temporary obstacle, when the robot is more than
+``PlannerParams.replan_distance_mm`` from the path, and when the follower asks; a path that
+stays blocked (``ObstacleParams.max_blocked_replans`` replans without getting closer) fails
+with that reason.
+
+Given the localizer's estimate, the pose is judged before it is used for more than steering:
+the temporary-obstacle layer learns (marks and clears cells) only while the robot is localized
+with a small spread (``ObstacleParams.learn_max_sigma_mm`` / ``learn_max_spread_deg``), since a
+scan put into the map at a wrong pose draws phantom obstacles across the corridor; and at the
+last goal the arrival is confirmed from the scan (:mod:`mikes.navigation.arrival`) and the
+estimate's spread along the corridor before it is reported: ``arrived`` only when both fix the
+place, else, after ``FollowerParams.arrival_wait_s`` standing there, ``unconfirmed`` with the
+spreads. Without an estimate (odometry only, tests) the pose is taken as given.
 """
 
 from __future__ import annotations
@@ -16,6 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from mikes.geometry import Pose
+from mikes.mcl.estimate import Estimate
+from mikes.navigation.arrival import ArrivalCheck, ArrivalChecker, along_direction_rad
 from mikes.navigation.driver import Driver
 from mikes.navigation.follower import Follower, FollowerOutput, FollowState
 from mikes.navigation.obstacles import ObstacleLayer
@@ -50,8 +63,14 @@ class Navigator:
     def __init__(self, bmap, planner: PlannerParams | None = None,
                  follower: FollowerParams | None = None, driver: DriverParams | None = None,
                  obstacles: ObstacleParams | None = None, robot: RobotParams | None = None,
-                 safety: SafetyParams | None = None) -> None:
+                 safety: SafetyParams | None = None,
+                 arrival: ArrivalChecker | None = None) -> None:
         self.bmap = bmap
+        self.fp = follower or FollowerParams()
+        #: Confirms arrival from the scan (None: arrival is not checked).
+        self.arrival = arrival if self.fp.arrival_check else None
+        self.arrival_result: ArrivalCheck | None = None
+        self.arrival_sigma_along_mm: float | None = None
         self.pp = planner or PlannerParams()
         self.robot = robot or RobotParams()
         self.planner = planner_for_map(bmap, self.pp)
@@ -68,6 +87,11 @@ class Navigator:
         self.reason = ""
         self._last_block_replan_s = -math.inf
         self.replan_reasons: dict[str, int] = {}
+        self.learning = True  # whether the last scan was trusted for the obstacle layer
+        self._blocked_run = 0  # blocked replans since the goal last came 1 m closer
+        self._best_static_mm = math.inf
+        self._confirm_since_s: float | None = None
+        self._reapproaches = 0
 
     # -- goals ---------------------------------------------------------------------------------
 
@@ -86,7 +110,16 @@ class Navigator:
         self.planned_length_mm = route.legs[0].driving_length_mm
         self.follower.set_path(route.legs[0].waypoints_mm, t_s)
         self.state, self.reason = FollowState.FOLLOWING, ""
+        self._new_leg()
+        self._reapproaches = 0
         return route
+
+    def _new_leg(self) -> None:
+        self._blocked_run = 0
+        self._best_static_mm = math.inf
+        self._confirm_since_s = None
+        self.arrival_result = None
+        self.arrival_sigma_along_mm = None
 
     def cancel(self) -> None:
         self.follower.clear()
@@ -110,6 +143,17 @@ class Navigator:
         except PlanError as exc:
             self.state, self.reason = FollowState.FAILED, str(exc)
             return False
+        if path.length_mm < self._best_static_mm - 1000.0:  # 1 m closer by the mapped walls
+            self._best_static_mm = path.length_mm
+            self._blocked_run = 0
+        if why == "path blocked":
+            self._blocked_run += 1
+            if self._blocked_run > self.obstacles.p.max_blocked_replans:
+                self.state, self.reason = FollowState.FAILED, (
+                    f"blocked: the way to {self.goal_names[self.leg]} stayed blocked by "
+                    f"unmapped obstacles ({self._blocked_run - 1} replans without getting 1 m "
+                    f"closer; {path.length_mm / 1000.0:.1f} m to go)")
+                return False
         blocked = self.obstacles.blocked(t_s)
         if blocked.any():
             try:
@@ -129,15 +173,29 @@ class Navigator:
 
     # -- the loop step -------------------------------------------------------------------------
 
-    def step(self, pose: Pose, scan: Scan | None, t_s: float,
-             new_scan: bool = True) -> tuple[Velocity | MotorPower, NavStatus]:
-        """One control step: update the obstacle layer with ``scan`` (when ``new_scan``),
-        replan when needed, and the driver's command toward the look-ahead point."""
+    def trusted(self, estimate: Estimate | None) -> bool:
+        """Whether a pose with this estimate is good enough to learn obstacles from."""
+        if estimate is None:
+            return True
+        op = self.obstacles.p
+        return bool(estimate.localized and _sigma_max_mm(estimate) <= op.learn_max_sigma_mm
+                    and estimate.spread_deg <= op.learn_max_spread_deg)
+
+    def step(self, pose: Pose, scan: Scan | None, t_s: float, new_scan: bool = True,
+             estimate: Estimate | None = None) -> tuple[Velocity | MotorPower, NavStatus]:
+        """One control step: update the obstacle layer with ``scan`` (when ``new_scan`` and the
+        pose is trusted), replan when needed, and the driver's command toward the look-ahead
+        point; at the last goal, confirm the arrival. ``estimate``: the localizer's, for the
+        pose ``pose`` came from (None: the pose is taken as exact)."""
         if scan is not None and new_scan:
-            self.obstacles.update(pose, scan, t_s)
-        if self.state in (FollowState.IDLE, FollowState.FAILED, FollowState.ARRIVED) or \
-                not self.goals:
+            self.learning = self.trusted(estimate)
+            if self.learning:
+                self.obstacles.update(pose, scan, t_s)
+        if self.state in (FollowState.IDLE, FollowState.FAILED, FollowState.ARRIVED,
+                          FollowState.UNCONFIRMED) or not self.goals:
             return self.driver.stop(), NavStatus(self.state, self.reason)
+        if self.state is FollowState.CONFIRMING:
+            return self._confirm(pose, scan, t_s, new_scan, estimate)
         replanned = False
         path = self.follower.path
         if (path is not None and new_scan
@@ -146,6 +204,8 @@ class Navigator:
                                                 self.follower.progress_mm)):
             self._last_block_replan_s = t_s
             replanned = self._replan(pose, t_s, "path blocked", count=False)
+            if self.state is FollowState.FAILED:
+                return self.driver.stop(), NavStatus(self.state, self.reason, replanned)
         out = self.follower.step(pose, t_s)
         if out.state is FollowState.REPLAN:
             replanned = self._replan(pose, t_s, out.reason, count=True)
@@ -155,9 +215,14 @@ class Navigator:
         if out.state is FollowState.ARRIVED:
             if self.leg + 1 < len(self.goals):
                 self.leg += 1
+                self._new_leg()
                 self._replan(pose, t_s, "next stop", count=False)
                 self.follower._replans = 0
                 out = self.follower.step(pose, t_s)
+            elif self.arrival is not None:
+                self.state, self.reason = FollowState.CONFIRMING, ""
+                self._confirm_since_s = t_s
+                return self._confirm(pose, scan, t_s, True, estimate)
             else:
                 self.state, self.reason = FollowState.ARRIVED, ""
                 return self.driver.stop(), NavStatus(self.state, "", replanned, out)
@@ -168,3 +233,57 @@ class Navigator:
             return self.driver.stop(), NavStatus(out.state, out.reason, replanned, out)
         cmd = self.driver.step(out.desired_heading_rad, pose, scan, out.speed_scale, t_s)
         return cmd, NavStatus(FollowState.FOLLOWING, "", replanned, out)
+
+    # -- arrival -------------------------------------------------------------------------------
+
+    def _along_rad(self, pose: Pose) -> float:
+        """The corridor's direction at the current goal: the door's wall, else the way the
+        robot faces (a goal given as a point)."""
+        name = self.goal_names[self.leg]
+        if name in self.bmap.door_names:
+            return along_direction_rad(self.bmap.door(name))
+        return math.pi / 2 - pose.heading_rad
+
+    def _confirm(self, pose: Pose, scan: Scan | None, t_s: float, new_scan: bool,
+                 estimate: Estimate | None) -> tuple[Velocity | MotorPower, NavStatus]:
+        """Standing at the last goal: confirm the place, go back to it, or give up waiting."""
+        gx, gy = self.goals[self.leg]
+        if math.hypot(gx - pose.x_mm, gy - pose.y_mm) > 2.0 * self.fp.goal_tolerance_mm \
+                and self._reapproaches < 2:
+            # The localizer moved the pose while we stood: not at the door after all.
+            self._reapproaches += 1
+            self.state = FollowState.FOLLOWING
+            self._confirm_since_s = None
+            self._replan(pose, t_s, "not at the goal", count=False)
+            return self.driver.stop(), NavStatus(FollowState.FOLLOWING, "not at the goal", True)
+        along = self._along_rad(pose)
+        if scan is not None and new_scan:
+            check = self.arrival.check(pose, scan, along)
+            self.arrival_result = check
+            sigma = estimate.sigma_along_mm(along) if estimate is not None else 0.0
+            self.arrival_sigma_along_mm = sigma
+            sure = estimate is None or (estimate.localized and sigma <= self.fp.arrival_sigma_mm)
+            if check.confirmed and sure:
+                self.state = FollowState.ARRIVED
+                self.reason = (f"{check.describe()}; localizer ±{sigma:.0f} mm along the "
+                               "corridor")
+                return self.driver.stop(), NavStatus(self.state, self.reason)
+        if t_s - (self._confirm_since_s or t_s) >= self.fp.arrival_wait_s:
+            check = self.arrival_result
+            sigma = self.arrival_sigma_along_mm
+            self.state = FollowState.UNCONFIRMED
+            self.reason = ("arrived, unconfirmed: "
+                           + (check.describe() if check is not None else "no scan")
+                           + (f"; localizer ±{sigma:.0f} mm along the corridor"
+                              if sigma is not None else ""))
+            return self.driver.stop(), NavStatus(self.state, self.reason)
+        return self.driver.stop(), NavStatus(FollowState.CONFIRMING, "confirming the place")
+
+
+def _sigma_max_mm(est: Estimate) -> float:
+    """Position standard deviation along the estimate's worst direction (mm)."""
+    xx, xy, yy = est.cov_mm2
+    if not all(math.isfinite(v) for v in (xx, xy, yy)):
+        return math.inf
+    half = 0.5 * (xx + yy)
+    return math.sqrt(max(half + math.sqrt(max(0.25 * (xx - yy) ** 2 + xy * xy, 0.0)), 0.0))

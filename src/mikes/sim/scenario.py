@@ -53,12 +53,18 @@ class Box:
 
 @dataclass(frozen=True, eq=False)
 class Person:
-    """A walking person: a circle that walks along its waypoints and back, forever."""
+    """A walking person: a circle that walks along its waypoints and back, forever.
+
+    ``position(t)`` is the walk alone; in the world (:class:`mikes.sim.world.World`) a person
+    who ``avoids_robot`` also slows down when the robot is ahead in the way and steps aside,
+    as people in a corridor do.
+    """
 
     waypoints_mm: np.ndarray  # (P, 2), P >= 2
     speed_mm_s: float = 900.0
     radius_mm: float = 250.0
     start_mm: float = 0.0  # distance already walked at time 0
+    avoids_robot: bool = True
 
     def __post_init__(self) -> None:
         w = np.asarray(self.waypoints_mm, dtype=np.float64).reshape(-1, 2)
@@ -73,19 +79,28 @@ class Person:
         object.__setattr__(self, "_cum", cum)
 
     def position(self, t_s: float) -> tuple[float, float]:
-        """Centre (x_mm, y_mm) at time ``t_s``."""
+        """Centre (x_mm, y_mm) at time ``t_s`` (walking at full speed all the time)."""
+        x, y, _, _ = self.at(self.start_mm + self.speed_mm_s * t_s)
+        return x, y
+
+    def at(self, walked_mm: float) -> tuple[float, float, float, float]:
+        """Centre (x_mm, y_mm) and unit walking direction (ux, uy) after walking this far."""
         pts, cum = self._pts, self._cum
         total = cum[-1]
         if total <= 0.0:
-            return pts[0]
-        s = (self.start_mm + self.speed_mm_s * t_s) % (2.0 * total)
-        if s > total:
+            return pts[0][0], pts[0][1], 0.0, 0.0
+        s = walked_mm % (2.0 * total)
+        back = s > total
+        if back:
             s = 2.0 * total - s
         i = min(bisect.bisect_right(cum, s) - 1, len(pts) - 2)
         seg = cum[i + 1] - cum[i]
         f = (s - cum[i]) / seg if seg > 0 else 0.0
         (x0, y0), (x1, y1) = pts[i], pts[i + 1]
-        return x0 + f * (x1 - x0), y0 + f * (y1 - y0)
+        ux, uy = ((x1 - x0) / seg, (y1 - y0) / seg) if seg > 0 else (0.0, 0.0)
+        if back:
+            ux, uy = -ux, -uy
+        return x0 + f * (x1 - x0), y0 + f * (y1 - y0), ux, uy
 
 
 @dataclass(frozen=True)

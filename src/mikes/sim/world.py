@@ -56,6 +56,9 @@ BOARD_PERIOD_S = 0.02  # the firmware's loop: one status line, one compass read,
 VELOCITY_TICKS = 8  # the firmware measures a wheel's velocity every 8 ticks
 VELOCITY_TIMEOUT_S = 0.25  # ... and reports 0 after 250 ms without a tick
 KIND_WALL, KIND_BOX, KIND_PERSON = "wall", "box", "person"
+PERSON_LOOK_MM = 3000.0  # a person reacts to the robot this far ahead
+PERSON_PASS_GAP_MM = 150.0  # and passes it with this much room, stepping aside for it
+PERSON_SIDESTEP_MM_S = 400.0  # at this lateral speed
 IR_PERIOD_S = 0.038  # a SHARP 2Y0A21 measures every 38 ms; the board reads the last value
 _HISTORY_S = 0.5  # poses kept for the lidar's per-sample pose (motion skew)
 
@@ -120,6 +123,10 @@ class World:
         box_segs = [b.segments() for b in self.scenario.boxes]
         boxes = np.vstack(box_segs) if box_segs else np.zeros((0, 4))
         self._lidar_solid = np.vstack([walls[~glass], boxes])  # people are added per instant
+        people = self.scenario.people
+        self._people_walked = [person.start_mm for person in people]
+        self._people_aside = [0.0] * len(people)
+        self._people_xy = [person.position(0.0) for person in people]
         self._lidar_glass = walls[glass]
         self._contact_segs = np.vstack([walls, boxes])  # glass is glass: the robot hits it
         self._contact_kind = np.array([KIND_WALL] * len(walls) + [KIND_BOX] * len(boxes))
@@ -218,11 +225,47 @@ class World:
         self._ir = None
 
     def people_xy(self, t_s: float | None = None) -> np.ndarray:
-        """(P, 2) centres of the scenario's people at a time (default now)."""
-        t = self.t_s if t_s is None else t_s
+        """(P, 2) centres of the scenario's people now (they react to the robot, so only the
+        present is known; ``t_s`` within the last step reads the same)."""
         if not self.scenario.people:
             return np.zeros((0, 2))
-        return np.array([p.position(t) for p in self.scenario.people])
+        return np.array(self._people_xy)
+
+    def _walk_people(self, dt: float) -> None:
+        """People walk their rounds; one who avoids the robot slows down while the robot is
+        ahead in the way (to a quarter of the speed at 0.7 m, standing when about to touch it)
+        and steps aside, away from it, to pass it with ``PERSON_PASS_GAP_MM`` of room as far as
+        the walls let it, and back onto its walk after."""
+        for i, person in enumerate(self.scenario.people):
+            x, y, ux, uy = person.at(self._people_walked[i])
+            speed, target = person.speed_mm_s, 0.0
+            if person.avoids_robot:
+                rx, ry = self._x - x, self._y - y
+                ahead = rx * ux + ry * uy
+                left = -rx * uy + ry * ux  # the robot's offset to the person's left
+                gap = math.hypot(rx, ry) - person.radius_mm - self.robot.radius_mm
+                bodies = person.radius_mm + self.robot.radius_mm
+                side_gap = abs(left - self._people_aside[i]) - bodies
+                if 0.0 < ahead < PERSON_LOOK_MM and side_gap < PERSON_PASS_GAP_MM:
+                    # in the way: slower the closer, stands when it would touch, steps aside
+                    speed *= min(1.0, max(0.25, (gap - 200.0) / 1500.0))
+                    if gap < 250.0 and side_gap < 50.0:
+                        speed = 0.0
+                    target = -math.copysign(bodies + PERSON_PASS_GAP_MM,
+                                            left if left != 0 else 1.0) + left
+            aside = self._people_aside[i]
+            step = PERSON_SIDESTEP_MM_S * dt
+            aside += max(-step, min(step, target - aside))
+            # a sidestep stops where the walls leave the person no room
+            px, py = x - uy * aside, y + ux * aside
+            room = float(self.bmap.distance.lookup(px, py)) if hasattr(self.bmap, "distance") \
+                else math.inf
+            if room < person.radius_mm + 50.0 and abs(aside) > abs(self._people_aside[i]):
+                aside = self._people_aside[i]
+                px, py = x - uy * aside, y + ux * aside
+            self._people_aside[i] = aside
+            self._people_walked[i] += speed * dt
+            self._people_xy[i] = (px, py)
 
     # ------------------------------------------------------------------ commands
 
@@ -350,8 +393,7 @@ class World:
         else:
             best, kind = self._static_clearance(x, y)
             self._free_at = (x, y, best)
-        for person in self.scenario.people:
-            px, py = person.position(t_s)
+        for (px, py), person in zip(self._people_xy, self.scenario.people, strict=True):
             d = math.hypot(x - px, y - py) - person.radius_mm
             if d < best:
                 best, kind = d, KIND_PERSON
@@ -360,6 +402,8 @@ class World:
     def _step(self, dt: float) -> None:
         p = self.p
         t_new = self.t_s + dt
+        if self.scenario.people:
+            self._walk_people(dt)
         if self.t_s >= self._next_board_s - 1e-12:
             self._board_tick()
             self._next_board_s += BOARD_PERIOD_S
