@@ -382,7 +382,7 @@ obstacles:
   # … and a heading spread below this [deg]
   learn_max_spread_deg: 3.0
   # this many replans for a blocked path without getting 1 m closer to the goal (by the mapped walls) → failed, with the reason
-  max_blocked_replans: 12
+  max_blocked_replans: 20
 
 # obstacle-avoiding driver
 driver:

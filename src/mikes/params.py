@@ -648,7 +648,7 @@ class ObstacleParams:
         3.0, "… and a heading spread below this", "deg", min=0.1, max=180,
     )
     max_blocked_replans: int = param(
-        12, "this many replans for a blocked path without getting 1 m closer to the goal (by "
+        20, "this many replans for a blocked path without getting 1 m closer to the goal (by "
         "the mapped walls) → failed, with the reason", min=1, max=10000,
     )
 

@@ -108,6 +108,9 @@ class Localization:
     n_particles: int = 0
     update_ms: float = 0.0
     t_s: float = 0.0
+    #: The estimate itself (:class:`mikes.mcl.estimate.Estimate`: covariance, hypotheses), for
+    #: the navigator's trust in the pose and its arrival check; None before the first.
+    estimate: Any = None
 
 
 @dataclass(frozen=True)

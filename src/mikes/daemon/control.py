@@ -179,7 +179,8 @@ class ControlThread(ModuleThread):
     def _navigate_locked(self, now: float, plan, scan: Scan) -> None:
         d = self.d
         pose = d.state.pose.get().pose
-        cmd, st = d.nav.step(pose, scan, now, new_scan=True)
+        estimate = d.state.localization.get().estimate
+        cmd, st = d.nav.step(pose, scan, now, new_scan=True, estimate=estimate)
         leg = d.nav.leg
         names = list(d.nav.goal_names)
         path = d.nav.current_path
@@ -200,6 +201,13 @@ class ControlThread(ModuleThread):
         if done:
             self._halt(now, "arrived", f"arrived at {names[-1]}" if names else "arrived",
                        force=True)
+            return
+        if st.state is FollowState.UNCONFIRMED:
+            # standing at the door's goal point, but the scan did not confirm the place: said
+            # so, not counted as arrived
+            log.warning("at %s: %s", names[-1], st.reason)
+            d.state.set_goals([], time.monotonic(), ended=f"{names[-1]}: {st.reason}")
+            self._halt(now, "unconfirmed", st.reason, force=True)
             return
         if st.state is FollowState.FAILED:
             d.goal_failed(", ".join(names[leg:]), st.reason)

@@ -26,6 +26,8 @@ from mikes.geometry import Pose
 from mikes.io.base_link import BaseLink
 from mikes.io.lidar_link import LidarLink
 from mikes.mapmodel import load_map
+from mikes.mcl.sensor import refined_distance_field
+from mikes.navigation.arrival import ArrivalChecker
 from mikes.navigation.navigator import Navigator
 from mikes.params import Config
 from mikes.records import Scan
@@ -69,8 +71,12 @@ class Daemon:
         self.threads: list[ModuleThread] = []
         self.web = None
         self.teleop_thread = None
+        # One refined distance field for the localizer and the arrival check.
+        self.mcl_field = refined_distance_field(self.bmap)
         self.nav = Navigator(self.bmap, config.planner, config.follower, config.driver,
-                             config.obstacles, config.robot, config.safety)
+                             config.obstacles, config.robot, config.safety,
+                             arrival=ArrivalChecker(self.bmap, config.follower, config.mcl,
+                                                    config.robot, self.mcl_field))
         self.nav_lock = threading.Lock()
         self._shutdown_done = False
         self._shutdown_lock = threading.Lock()

@@ -23,6 +23,7 @@ import numpy as np
 
 from mikes.geometry import Pose
 from mikes.mcl import Mcl
+from mikes.navigation.follower import FollowState
 from mikes.navigation.planner import PlanError
 from mikes.odometry import Odometry, OdometryDelta
 from mikes.state import Localization
@@ -149,7 +150,8 @@ class MclThread(ModuleThread):
     def setup(self) -> None:
         d = self.d
         rng = np.random.default_rng(d.config.seed)
-        self.mcl = Mcl(d.bmap, d.config.mcl, d.config.robot, rng)
+        self.mcl = Mcl(d.bmap, d.config.mcl, d.config.robot, rng,
+                       getattr(d, "mcl_field", None))
         dp = d.config.daemon
         pose = d.start_pose
         inside = bool(d.bmap.contains(pose.x_mm, pose.y_mm))
@@ -182,7 +184,10 @@ class MclThread(ModuleThread):
         # of one view deplete the particles); until it is localized, a scan every
         # FORCED_UPDATE_S is used anyway, so a robot at rest still localizes.
         loc = self.d.state.localization.get()
-        force = not loc.localized and scan.t_s - self._forced_t >= self.FORCED_UPDATE_S
+        # Standing at the goal confirming the place, the check wants the freshest estimate.
+        confirming = self.d.nav.state is FollowState.CONFIRMING
+        force = ((not loc.localized or confirming)
+                 and scan.t_s - self._forced_t >= self.FORCED_UPDATE_S)
         updated = self.mcl.update(scan, compass_deg=compass, force=force)
         ms = (time.perf_counter() - t0) * 1000.0
         if updated:
@@ -205,7 +210,7 @@ class MclThread(ModuleThread):
             localized=bool(est.localized), particles=np.array(particles, copy=True),
             weights=np.array(weights, copy=True), updates=old.updates + (odom is not None),
             n_particles=int(est.n_particles),
-            update_ms=ms, t_s=t_s,
+            update_ms=ms, t_s=t_s, estimate=est,
         )
         self.d.state.localization.set(loc)
         if loc.localized and odom is not None:

@@ -9,7 +9,9 @@ temporary obstacles, on the pose the robot believes:
 
 - ``odometry``: the start pose integrated with wheel odometry only;
 - ``mcl``: the same, but whenever the localizer (started around the known start pose) reports
-  ``localized`` after an update, the pose is set from its estimate — an estimate more than
+  ``localized`` after an update — or one dominant hypothesis placed across the corridor and in
+  heading while unsure along it (:func:`~mikes.navigation.navigator.drivable`) — the pose is set
+  from its estimate — an estimate more than
   ``--jump-mm`` from the believed pose only after ``--jump-confirm`` consistent updates
   (:class:`~mikes.mcl.gate.JumpGate`, the localizer's own; ``--jump-mm 0`` takes every
   localized estimate).
@@ -125,7 +127,7 @@ def _setup(bmap, seed: int, with_obstacles: bool, args):
 def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, args,
             mcl_field, out_dir: Path) -> Delivery:
     from mikes.navigation.follower import FollowState
-    from mikes.navigation.navigator import Navigator
+    from mikes.navigation.navigator import Navigator, drivable
     from mikes.navigation.planner import PlanError
     from mikes.odometry import Odometry, OdometryDelta
     from mikes.sim.lockstep import LockstepSim
@@ -185,8 +187,8 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
                 if mcl.update(sc, compass_deg=compass, force=confirming):
                     updates += 1
                     est = mcl.estimate()
-                    if est.localized:
-                        localized += 1
+                    localized += est.localized
+                    if drivable(est, config.mcl):
                         if gate.accept(est.pose, belief):
                             belief = est.pose
                         else:

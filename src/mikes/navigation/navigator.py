@@ -36,6 +36,7 @@ from mikes.navigation.planner import PlanError, Route, planner_for_map, resolve_
 from mikes.params import (
     DriverParams,
     FollowerParams,
+    MclParams,
     ObstacleParams,
     PlannerParams,
     RobotParams,
@@ -268,7 +269,9 @@ class Navigator:
                 self.reason = (f"{check.describe()}; localizer ±{sigma:.0f} mm along the "
                                "corridor")
                 return self.driver.stop(), NavStatus(self.state, self.reason)
-        if t_s - (self._confirm_since_s or t_s) >= self.fp.arrival_wait_s:
+        if self._confirm_since_s is None:
+            self._confirm_since_s = t_s
+        if t_s - self._confirm_since_s >= self.fp.arrival_wait_s:
             check = self.arrival_result
             sigma = self.arrival_sigma_along_mm
             self.state = FollowState.UNCONFIRMED
@@ -278,6 +281,21 @@ class Navigator:
                               if sigma is not None else ""))
             return self.driver.stop(), NavStatus(self.state, self.reason)
         return self.driver.stop(), NavStatus(FollowState.CONFIRMING, "confirming the place")
+
+
+def drivable(est: Estimate | None, params: MclParams) -> bool:
+    """Whether an estimate is good enough to steer by: localized, or one dominant hypothesis
+    placed across the way it faces and in heading (``localized_max_spread_mm`` /
+    ``_deg``) while unsure along it — a long featureless corridor, where the position along
+    it comes from odometry and is checked at the goal (:meth:`Navigator.step`)."""
+    if est is None:
+        return False
+    if est.localized:
+        return True
+    if est.weight < params.localized_min_weight or est.spread_deg > params.localized_max_spread_deg:
+        return False
+    across = math.pi - est.pose.heading_rad  # map frame, counter-clockwise from +x
+    return est.sigma_along_mm(across) <= params.localized_max_spread_mm
 
 
 def _sigma_max_mm(est: Estimate) -> float:

@@ -1,0 +1,186 @@
+"""Knowing what the pose does not tell: a straight featureless corridor (the lab's map has
+43 m of them, 1.7 m wide, doors flush in the walls), the covariance along it, arrival refused
+while the scan cannot confirm the place, and the obstacle layer learning only from a trusted
+pose."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from mikes.config import Config
+from mikes.geometry import Pose
+from mikes.mapmodel import load_map
+from mikes.mcl import Mcl
+from mikes.mcl.estimate import Estimate
+from mikes.mcl.sensor import refined_distance_field
+from mikes.navigation.arrival import ArrivalChecker, along_direction_rad
+from mikes.navigation.follower import FollowState
+from mikes.navigation.navigator import Navigator, drivable
+from mikes.odometry import Odometry, OdometryDelta
+from mikes.raycast import cast
+from mikes.records import Scan, Velocity
+from mikes.sim.lockstep import LockstepSim
+
+LENGTH_CM, WIDTH_CM = 3000, 170  # 30 m × 1.7 m, one door in the middle of the north wall
+DOOR_X_CM = 1500
+
+
+def _corridor_svg() -> str:
+    lines = [
+        (0, 0, DOOR_X_CM - 45, 0, None),
+        (DOOR_X_CM - 45, 0, DOOR_X_CM + 45, 0, "D"),
+        (DOOR_X_CM + 45, 0, LENGTH_CM, 0, None),
+        (LENGTH_CM, 0, LENGTH_CM, WIDTH_CM, None),
+        (LENGTH_CM, WIDTH_CM, 0, WIDTH_CM, None),
+        (0, WIDTH_CM, 0, 0, None),
+    ]
+    rows = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{LENGTH_CM}" height="{WIDTH_CM}">']
+    for i, (x1, y1, x2, y2, door) in enumerate(lines):
+        extra = f' doors="{door}"' if door else ""
+        rows.append(f'<line x1="{x1}" y1="{y1}" x2="{x2}" y2="{y2}" lineId="{i}"{extra}/>')
+    rows.append("</svg>")
+    return "\n".join(rows)
+
+
+@pytest.fixture(scope="module")
+def corridor(tmp_path_factory):
+    path = tmp_path_factory.mktemp("maps") / "corridor.svg"
+    path.write_text(_corridor_svg(), encoding="utf-8")
+    cfg = Config()
+    bmap = load_map(path, cfg.map, cfg.robot)
+    return cfg, bmap, refined_distance_field(bmap)
+
+
+def _drive(corridor, start: Pose, seconds: float, seed: int = 4):
+    """Drive straight along the corridor with MCL started around the true start."""
+    cfg, bmap, field = corridor
+    sim = LockstepSim(bmap, cfg, seed, start, through_codecs=False)
+    mcl = Mcl(bmap, cfg.mcl, cfg.robot, np.random.default_rng(seed), field)
+    mcl.init_pose(start, spread_mm=150.0, spread_deg=3.0)
+    odo = Odometry(cfg.robot, cfg.odometry)
+    st, _ = sim.advance(0.1)
+    for s in st:
+        odo.update(s)
+    last = odo.pose
+    sim.send(Velocity(120, 120))
+    scan = None
+    for _ in range(int(seconds / 0.1)):
+        st, scans = sim.advance(0.1)
+        for s in st:
+            odo.update(s)
+        for scan in scans:
+            mcl.predict(OdometryDelta.between(last, odo.pose))
+            last = odo.pose
+            mcl.update(scan, compass_deg=st[-1].compass_deg)
+    return mcl.estimate(), sim.true_pose, scan
+
+
+def test_covariance_is_wide_along_a_featureless_corridor_and_narrow_across(corridor):
+    # From 7 m to 12 m of a 30 m corridor: the ends are beyond the lidar's 8 m range most of
+    # the way, so only odometry says where along it the robot is.
+    est, true, _ = _drive(corridor, Pose.from_deg(7000.0, 850.0, 90.0), 12.0)
+    along = est.sigma_along_mm(0.0)  # the corridor runs along x
+    across = est.sigma_along_mm(math.pi / 2)
+    assert across < 40.0
+    assert along > 2.5 * across
+    # and the truth lies where the covariance says it may
+    assert abs(true.y_mm - est.pose.y_mm) < 3 * across + 20.0
+    assert abs(true.x_mm - est.pose.x_mm) < 3 * along + 20.0
+    # well placed across and in heading: good enough to steer by, whether localized or not
+    assert drivable(est, Config().mcl)
+
+
+def test_arrival_check_cannot_confirm_mid_corridor_and_confirms_near_its_end(corridor):
+    cfg, bmap, field = corridor
+    checker = ArrivalChecker(bmap, cfg.follower, cfg.mcl, cfg.robot, field)
+    door = bmap.door("D")
+    along = along_direction_rad(door)
+    assert abs(math.sin(along)) < 1e-9  # the door's wall runs along x
+    for x_mm, confirmed in ((15000.0, False), (27500.0, True)):
+        pose = Pose.from_deg(x_mm, float(door.goal_mm[1]), 90.0)
+        scan = _scan(bmap, pose)
+        check = checker.check(pose, scan, along)
+        assert check.confirmed is confirmed, (x_mm, check)
+        if not confirmed:
+            assert check.sigma_mm > 3 * cfg.follower.arrival_sigma_mm
+    # a believed pose 0.5 m off near the end: the scan says so, not confirmed
+    pose = Pose.from_deg(27500.0, float(door.goal_mm[1]), 90.0)
+    believed = Pose(pose.x_mm + 500.0, pose.y_mm, pose.heading_rad)
+    check = checker.check(believed, _scan(bmap, pose), along)
+    assert not check.confirmed
+    assert check.offset_mm * math.cos(check.along_rad) == pytest.approx(-500.0, abs=120.0)
+
+
+def _scan(bmap, pose: Pose, extra=None, t_s: float = 0.0) -> Scan:
+    walls = bmap.walls_mm if extra is None else np.vstack([bmap.walls_mm, extra])
+    angles = np.arange(720) * 0.5
+    ox, oy = pose.forward(Config().robot.lidar_offset_mm)
+    r = cast(walls, ox, oy, pose.heading_rad + np.radians(angles), 8000.0)
+    valid = r < 8000.0
+    return Scan(t_s, angles, np.where(valid, r, 0.0), np.zeros(len(angles), np.uint8), valid)
+
+
+def _estimate(pose: Pose, sigma_along_mm: float, localized: bool = True) -> Estimate:
+    return Estimate(pose, 30.0, 1.0, 0.99, localized, 2000, None, [],
+                    (sigma_along_mm ** 2, 0.0, 20.0 ** 2))
+
+
+def test_arrival_refused_while_unconfirmed(corridor):
+    cfg, bmap, field = corridor
+    nav = Navigator(bmap, cfg.planner, cfg.follower, cfg.driver, cfg.obstacles, cfg.robot,
+                    cfg.safety, arrival=ArrivalChecker(bmap, cfg.follower, cfg.mcl, cfg.robot,
+                                                       field))
+    door = bmap.door("D")
+    at_goal = Pose.from_deg(float(door.goal_mm[0]), float(door.goal_mm[1]), 90.0)
+    nav.set_goals(["D"], at_goal, 0.0)
+    states = []
+    for i in range(40):  # 4 s standing at the goal, a fresh scan every 0.1 s
+        t = 0.1 * i
+        cmd, st = nav.step(at_goal, _scan(bmap, at_goal, t_s=t), t,
+                           estimate=_estimate(at_goal, 60.0))
+        states.append(st.state)
+        assert cmd.left_dps == cmd.right_dps == 0
+    assert FollowState.ARRIVED not in states
+    assert states[0] is FollowState.CONFIRMING and states[-1] is FollowState.UNCONFIRMED
+    assert nav.reason.startswith("arrived, unconfirmed") and "along the corridor" in nav.reason
+
+
+def test_arrival_confirmed_needs_the_scan_and_the_localizer_along_the_corridor(corridor):
+    cfg, bmap, field = corridor
+    checker = ArrivalChecker(bmap, cfg.follower, cfg.mcl, cfg.robot, field)
+    goal = (27500.0, 850.0)
+    here = Pose.from_deg(*goal, 90.0)
+    for sigma, want in ((250.0, FollowState.UNCONFIRMED), (40.0, FollowState.ARRIVED)):
+        nav = Navigator(bmap, cfg.planner, cfg.follower, cfg.driver, cfg.obstacles, cfg.robot,
+                        cfg.safety, arrival=checker)
+        nav.set_goals([goal], here, 0.0)
+        for i in range(40):
+            _, st = nav.step(here, _scan(bmap, here, t_s=0.1 * i), 0.1 * i,
+                             estimate=_estimate(here, sigma))
+            if st.state in (FollowState.ARRIVED, FollowState.UNCONFIRMED):
+                break
+        assert st.state is want, (sigma, nav.reason)
+
+
+def test_obstacle_layer_does_not_learn_while_unsure(corridor):
+    cfg, bmap, _ = corridor
+    pose = Pose.from_deg(10000.0, 850.0, 90.0)
+    person = np.array([[11200.0, 700.0, 11200.0, 1000.0]])  # 1.2 m ahead, unmapped
+    scan = _scan(bmap, pose, person, t_s=0.0)
+    nav = Navigator(bmap, cfg.planner, cfg.follower, cfg.driver, cfg.obstacles, cfg.robot,
+                    cfg.safety)
+    nav.set_goals([(20000.0, 850.0)], pose, 0.0)
+    unsure = [_estimate(pose, 60.0, localized=False), _estimate(pose, 400.0),
+              dataclasses.replace(_estimate(pose, 60.0), spread_deg=8.0)]
+    for i, est in enumerate(unsure):
+        nav.step(pose, dataclasses.replace(scan, t_s=0.1 * i), 0.1 * i, estimate=est)
+        assert not nav.learning and not nav.obstacles.raw(0.1 * i).any()
+    nav.step(pose, dataclasses.replace(scan, t_s=0.5), 0.5, estimate=_estimate(pose, 60.0))
+    assert nav.learning and nav.obstacles.raw(0.5).any()
+    # a trusted scan that sees the cells free forgets them at once
+    nav.step(pose, _scan(bmap, pose, t_s=0.6), 0.6, estimate=_estimate(pose, 60.0))
+    assert not nav.obstacles.raw(0.6).any()
