@@ -102,6 +102,9 @@ class Localization:
     spread_mm: float = float("inf")
     spread_deg: float = float("inf")
     localized: bool = False
+    #: Good enough to steer by: localized, or placed across the corridor and in heading while
+    #: unsure along it (:func:`mikes.navigation.navigator.drivable`).
+    drivable: bool = False
     particles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
     updates: int = 0

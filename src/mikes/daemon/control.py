@@ -124,13 +124,15 @@ class ControlThread(ModuleThread):
                 self._halt(now, "stopped", STOP_PRESSED)
             elif plan.ended.startswith("arrived"):
                 self._halt(now, "arrived", plan.ended)
+            elif plan.ended.startswith("unconfirmed"):
+                self._halt(now, "unconfirmed", plan.ended)
             elif plan.ended:
                 self._halt(now, "failed", plan.ended)
             else:
                 self._halt(now, "idle", "no goal")
             return
         loc = d.state.localization.get()
-        if loc.localized:
+        if loc.drivable:  # localized, or sure across the corridor and in heading
             self._lost_since = None
         elif d.fusion.ever_localized:
             if self._lost_since is None:
@@ -206,7 +208,8 @@ class ControlThread(ModuleThread):
             # standing at the door's goal point, but the scan did not confirm the place: said
             # so, not counted as arrived
             log.warning("at %s: %s", names[-1], st.reason)
-            d.state.set_goals([], time.monotonic(), ended=f"{names[-1]}: {st.reason}")
+            d.state.set_goals([], time.monotonic(), ended=f"unconfirmed at {names[-1]}: "
+                              f"{st.reason}")
             self._halt(now, "unconfirmed", st.reason, force=True)
             return
         if st.state is FollowState.FAILED:

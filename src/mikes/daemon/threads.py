@@ -24,6 +24,7 @@ import numpy as np
 from mikes.geometry import Pose
 from mikes.mcl import Mcl
 from mikes.navigation.follower import FollowState
+from mikes.navigation.navigator import drivable
 from mikes.navigation.planner import PlanError
 from mikes.odometry import Odometry, OdometryDelta
 from mikes.state import Localization
@@ -207,13 +208,14 @@ class MclThread(ModuleThread):
         old = self.d.state.localization.get()
         loc = Localization(
             pose=est.pose, spread_mm=spread_mm, spread_deg=spread_deg,
-            localized=bool(est.localized), particles=np.array(particles, copy=True),
+            localized=bool(est.localized), drivable=drivable(est, self.d.config.mcl),
+            particles=np.array(particles, copy=True),
             weights=np.array(weights, copy=True), updates=old.updates + (odom is not None),
             n_particles=int(est.n_particles),
             update_ms=ms, t_s=t_s, estimate=est,
         )
         self.d.state.localization.set(loc)
-        if loc.localized and odom is not None:
+        if loc.drivable and odom is not None:
             self.d.fusion.localized_fix(est.pose, odom, t_s)
 
 
@@ -244,7 +246,7 @@ class PlannerThread(ModuleThread):
             d.state.plan.modify(lambda p: p if p.version != version else _replace(
                 p, planned_version=version, path_xy=np.zeros((0, 2)), goal_xy=None))
             return
-        if not d.state.localization.get().localized and (d.fusion.ever_localized
+        if not d.state.localization.get().drivable and (d.fusion.ever_localized
                                                           or not d.trust_start_pose):
             return  # plan from a pose we believe in; the control thread says why it waits
         pose = d.state.pose.get().pose
