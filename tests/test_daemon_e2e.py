@@ -29,6 +29,12 @@ def drive_toward(d: SimDaemon, door: str, seconds: float) -> None:
 def test_goal_through_the_web_arrives_and_sigterm_stops_first(daemon):
     d = daemon
     d.wait_ready()
+    # the page's door list is the lab map's: 54 doorways, 51 labels, duplicates addressable
+    code, body = d.request("GET", "/api/doors")
+    names = [x["name"] for x in body["doors"]]
+    assert code == 200 and len(names) == len(set(names)) == 54
+    assert len({x["label"] for x in body["doors"]}) == 51
+    assert {"wc#2", "I14#2", "I32#2"} <= set(names)
     assert d.request("POST", "/api/goal", {"doors": ["I2"]}, token=None)[0] == 401
     code, body = d.request("POST", "/api/goal", {"doors": ["I99"]})
     assert code == 404 and "I99" in body["error"]
