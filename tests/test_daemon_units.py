@@ -117,7 +117,7 @@ class FakeNav:
         self.route = None
         self.current_path = np.array([[0.0, 0.0], [0.0, 5000.0]])
 
-    def step(self, pose, scan, t_s, new_scan=True):
+    def step(self, pose, scan, t_s, new_scan=True, estimate=None):
         from mikes.navigation.follower import FollowerOutput, FollowState
         from mikes.navigation.navigator import NavStatus
 

@@ -102,9 +102,6 @@ class Localization:
     spread_mm: float = float("inf")
     spread_deg: float = float("inf")
     localized: bool = False
-    #: Good enough to steer by: localized, or placed across the corridor and in heading while
-    #: unsure along it (:func:`mikes.navigation.navigator.drivable`).
-    drivable: bool = False
     particles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
     updates: int = 0
@@ -114,6 +111,14 @@ class Localization:
     #: The estimate itself (:class:`mikes.mcl.estimate.Estimate`: covariance, hypotheses), for
     #: the navigator's trust in the pose and its arrival check; None before the first.
     estimate: Any = None
+    #: Good enough to steer by although not localized: placed across the corridor and in
+    #: heading while unsure along it (:func:`mikes.navigation.navigator.drivable`).
+    drivable: bool = False
+
+    @property
+    def steerable(self) -> bool:
+        """Localized, or drivable: the pose may be driven on."""
+        return self.localized or self.drivable
 
 
 @dataclass(frozen=True)

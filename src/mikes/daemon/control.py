@@ -132,7 +132,7 @@ class ControlThread(ModuleThread):
                 self._halt(now, "idle", "no goal")
             return
         loc = d.state.localization.get()
-        if loc.drivable:  # localized, or sure across the corridor and in heading
+        if loc.steerable:  # localized, or sure across the corridor and in heading
             self._lost_since = None
         elif d.fusion.ever_localized:
             if self._lost_since is None:

@@ -215,7 +215,7 @@ class MclThread(ModuleThread):
             update_ms=ms, t_s=t_s, estimate=est,
         )
         self.d.state.localization.set(loc)
-        if loc.drivable and odom is not None:
+        if loc.steerable and odom is not None:
             self.d.fusion.localized_fix(est.pose, odom, t_s)
 
 
@@ -246,7 +246,7 @@ class PlannerThread(ModuleThread):
             d.state.plan.modify(lambda p: p if p.version != version else _replace(
                 p, planned_version=version, path_xy=np.zeros((0, 2)), goal_xy=None))
             return
-        if not d.state.localization.get().drivable and (d.fusion.ever_localized
+        if not d.state.localization.get().steerable and (d.fusion.ever_localized
                                                           or not d.trust_start_pose):
             return  # plan from a pose we believe in; the control thread says why it waits
         pose = d.state.pose.get().pose
