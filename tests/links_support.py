@@ -12,8 +12,9 @@ import serial
 from mikes.geometry import Pose
 from mikes.params import Config
 
-#: the config's start pose: the north corridor, facing east with 20 m free ahead
-START = Pose.from_deg(23500.0, 41780.0, 90.0)
+#: the lab map's west corridor south of I2, facing north: walls within the lidar's range ahead
+#: and on both sides
+START = Pose.from_deg(860.0, 35450.0, 0.0)
 
 
 def fast_config(**lidar: object) -> Config:

@@ -125,7 +125,7 @@ def test_motor_power_moves_the_simulated_robot():
         link.send(MotorPower(30, 30))
         assert wait_until(lambda: link.last_status.ticks_left > 20, 5.0) is not None
         link.send(Stop())
-        assert s.robot.true_pose.x_mm > start.x_mm + 20  # heading 90°: forward is +x
+        assert s.robot.true_pose.y_mm > start.y_mm + 20  # heading 0°: forward is +y
 
 
 def test_pause_and_resume_status_lines():
