@@ -147,7 +147,8 @@ def test_boxes_and_people_block_beams():
     scan = w.scan(0.1)
     ahead = (scan.angles_deg < 2) | (scan.angles_deg > 358)
     assert np.all(scan.ranges_mm[ahead] < 1000 - 70)
-    assert w.people_xy(1.0)[0] == pytest.approx([3000.0, 2000.0])
+    w.step(1.0)  # people walk with the world (they react to the robot): 1 m on
+    assert w.people_xy()[0] == pytest.approx([3000.0, 2000.0])
 
 
 def test_sharp_curve_falls_with_distance():

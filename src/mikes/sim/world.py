@@ -253,6 +253,8 @@ class World:
                         speed = 0.0
                     target = -math.copysign(bodies + PERSON_PASS_GAP_MM,
                                             left if left != 0 else 1.0) + left
+            self._people_walked[i] += speed * dt
+            x, y, ux, uy = person.at(self._people_walked[i])
             aside = self._people_aside[i]
             step = PERSON_SIDESTEP_MM_S * dt
             aside += max(-step, min(step, target - aside))
@@ -264,7 +266,6 @@ class World:
                 aside = self._people_aside[i]
                 px, py = x - uy * aside, y + ux * aside
             self._people_aside[i] = aside
-            self._people_walked[i] += speed * dt
             self._people_xy[i] = (px, py)
 
     # ------------------------------------------------------------------ commands
