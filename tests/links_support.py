@@ -12,9 +12,8 @@ import serial
 from mikes.geometry import Pose
 from mikes.params import Config
 
-#: the lab map's west corridor south of I2, facing north: walls within the lidar's range ahead
-#: and on both sides
-START = Pose.from_deg(860.0, 35450.0, 0.0)
+#: the config's start place in the bundled map's north corridor, facing east along it
+START = Pose.from_deg(Config().start_pose.x_mm, Config().start_pose.y_mm, 90.0)
 
 
 def fast_config(**lidar: object) -> Config:

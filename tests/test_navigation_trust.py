@@ -184,3 +184,43 @@ def test_obstacle_layer_does_not_learn_while_unsure(corridor):
     # a trusted scan that sees the cells free forgets them at once
     nav.step(pose, _scan(bmap, pose, t_s=0.6), 0.6, estimate=_estimate(pose, 60.0))
     assert not nav.obstacles.raw(0.6).any()
+
+
+@pytest.mark.timeout(60)
+def test_the_control_loop_passes_the_estimate_and_reports_an_unconfirmed_arrival(corridor):
+    """The daemon's control step gives the navigator the localizer's estimate: standing at a
+    goal the scan confirms, a spread of ±250 mm along the corridor ends the goal list
+    ``unconfirmed`` (mode and reason), not ``arrived``."""
+    import threading
+    import types
+
+    from mikes.daemon import ControlThread
+    from mikes.daemon.decide import Action
+    from mikes.state import Localization, Mode, RouteEnd, SharedState
+
+    cfg, bmap, field = corridor
+    here = Pose.from_deg(27500.0, 850.0, 90.0)
+    nav = Navigator(bmap, cfg.planner, cfg.follower, cfg.driver, cfg.obstacles, cfg.robot,
+                    cfg.safety, arrival=ArrivalChecker(bmap, cfg.follower, cfg.mcl, cfg.robot,
+                                                       field))
+    nav.set_goals([(27500.0, 850.0)], here, 0.0)
+    st = SharedState(here)
+    st.localization.set(Localization(pose=here, localized=True,
+                                     estimate=_estimate(here, 250.0)))
+    st.set_goals(list(nav.goal_names), 0.0)
+    st.plan.modify(lambda p: dataclasses.replace(p, planned_version=p.version))
+    d = types.SimpleNamespace(config=cfg, state=st, stopping=threading.Event(), nav=nav,
+                              nav_lock=threading.Lock())
+    ctl = ControlThread(d)
+    decisions = []
+    for i in range(40):
+        plan = st.plan.get()
+        if not plan.queue:
+            break
+        decisions.append(ctl._navigate(0.1 * i, plan, _scan(bmap, here, t_s=0.1 * i)))
+    last = decisions[-1]
+    assert (last.action, last.mode) == (Action.HALT, Mode.UNCONFIRMED)
+    assert all(x.mode is not Mode.ARRIVED for x in decisions)
+    plan = st.plan.get()
+    assert plan.ended is RouteEnd.UNCONFIRMED and plan.arrived == ()
+    assert "arrived, unconfirmed" in plan.ended_reason and "along the corridor" in plan.ended_reason

@@ -18,6 +18,7 @@ TOKEN = "s3cret"
 class FakeBackend:
     def __init__(self) -> None:
         self.goals: list[list[str]] = []
+        self.appends: list[bool] = []
         self.stops = 0
         self.teleops: list[tuple] = []
         self.autopilot = True
@@ -32,18 +33,20 @@ class FakeBackend:
     def map_png(self):
         return b"\x89PNG fake"
 
-    def set_goals(self, doors):
+    def set_goals(self, doors, append=False):
         for d in doors:
             if d not in ("I17", "wc"):
                 raise MikesError(f"unknown door {d!r}; close names: I17")
         self.goals.append(doors)
+        self.appends.append(append)
         return doors
 
     def stop(self):
         self.stops += 1
 
-    def teleop(self, command, autopilot):
+    def teleop(self, command, autopilot, hold_s):
         self.teleops.append((command, autopilot))
+        self.hold_s = hold_s
         if autopilot is not None:
             self.autopilot = autopilot
         return self.autopilot
@@ -158,11 +161,13 @@ def test_teleop(server):
     status, _, body = call(url, "/api/teleop", {"command": "forward"}, token=TOKEN)
     assert status == 200
     status, _, body = call(url, "/api/teleop", {"autopilot": False}, token=TOKEN)
-    assert json.loads(body) == {"ok": True, "autopilot": False}
+    assert json.loads(body) == {"ok": True, "autopilot": False, "hold_ms": 500.0,
+                                "repeat_ms": 500.0 / 3}
     for bad in ({"command": "jump"}, {}, {"autopilot": "yes"}, {"command": "stop", "x": 1}):
         assert call(url, "/api/teleop", bad, token=TOKEN)[0] == 400, bad
     assert call(url, "/api/teleop", {"command": "stop"})[0] == 401
     assert backend.teleops == [("forward", None), (None, False)]
+    assert backend.hold_s == 0.5  # web.teleop_hold_ms: a motion from the web is held
 
 
 def test_keep_alive_survives_an_error_with_a_body(server):

@@ -50,6 +50,7 @@ from scipy.spatial import cKDTree
 from mikes.errors import MikesError
 from mikes.geometry import Pose
 from mikes.params import MapParams, RobotParams
+from mikes.yamltext import parse_yaml
 
 #: Step (mm) used when searching a door's goal point along the doorway's normal.
 GOAL_STEP_MM = 10.0
@@ -62,7 +63,12 @@ class MapError(MikesError):
 
 
 class UnknownDoor(MikesError):  # noqa: N818 - the name is the interface
-    """A door name that is not in the map; the message lists the closest names."""
+    """A door name that is not in the map; the message names the map file and lists the
+    closest names, ``public`` says the same without the file (for web clients)."""
+
+    def __init__(self, message: str, public: str | None = None) -> None:
+        super().__init__(message)
+        self.public = public or message
 
 
 # --------------------------------------------------------------------------------------------
@@ -263,7 +269,8 @@ class BuildingMap:
             return folded[0]
         close = difflib.get_close_matches(name, self.door_names, n=5, cutoff=0.5)
         hint = f"; closest: {', '.join(close)}" if close else ""
-        raise UnknownDoor(f"unknown door {name!r} in {self.source}{hint}")
+        raise UnknownDoor(f"unknown door {name!r} in {self.source}{hint}",
+                          public=f"unknown door {name!r}{hint}")
 
     # The ROS world frame (REP 105) and the map frame differ by ``origin_mm`` (a pure shift:
     # rotated maps are refused). A ROS user's poses, goals and logs are in the world frame.
@@ -348,14 +355,19 @@ def resolve_map_path(path: str | os.PathLike[str],
     expanded), then, for a relative ``path``, relative to the directory of ``config_path`` and
     to that directory's parent (so ``/etc/mikes/mikes.yaml`` with ``maps/pavilion_i.svg``
     finds ``/etc/mikes/maps/…`` or ``/etc/maps/…``, and the repo's ``config/mikes.yaml`` finds
-    the repo's ``maps/``). Returns the first existing file; raises :class:`MapError` listing
-    every place tried.
+    the repo's ``maps/``), and last among the package's bundled files (so the default
+    ``maps/pavilion_i.svg`` is found from any folder, by an installed wheel too). Returns the
+    first existing file; raises :class:`MapError` listing every place tried.
     """
+    from mikes.paths import bundled
+
     given = Path(path).expanduser()
     tried = [given]
     if not given.is_absolute() and config_path is not None:
         cdir = Path(config_path).expanduser().absolute().parent
         tried += [cdir / given, cdir.parent / given]
+    if not given.is_absolute():
+        tried.append(bundled(given))
     seen: list[Path] = []
     for cand in tried:
         if cand in seen:
@@ -856,8 +868,6 @@ def _runs(mask: np.ndarray, cell: float, horizontal: bool) -> np.ndarray:
 
 
 def _load_ros(src: Path, mp: MapParams, rp: RobotParams) -> BuildingMap:
-    from mikes.yamltext import parse_yaml
-
     try:
         text = src.read_text(encoding="utf-8")
     except FileNotFoundError:

@@ -14,6 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from mikes.webtoken import DEFAULT_TOKEN, serving_problem
+
 
 def param(
     default: Any,
@@ -23,9 +25,13 @@ def param(
     min: float | None = None,  # noqa: A002 - reads naturally at the call sites
     max: float | None = None,  # noqa: A002
     nonempty: bool = False,
+    secret: bool = False,
 ) -> Any:
-    """A config field: its default, a one-line meaning, its unit and its allowed range."""
-    meta = {"doc": doc, "unit": unit, "min": min, "max": max, "nonempty": nonempty}
+    """A config field: its default, a one-line meaning, its unit and its allowed range.
+
+    A ``secret`` value is never shown in an error message."""
+    meta = {"doc": doc, "unit": unit, "min": min, "max": max, "nonempty": nonempty,
+            "secret": secret}
     if isinstance(default, list | dict):
         return field(default_factory=lambda: type(default)(default), metadata=meta)
     return field(default=default, metadata=meta)
@@ -130,6 +136,10 @@ class BaseLinkParams:
         2.0, "no byte for this long while status lines are on: close and reopen the port "
         "(0 = never)", "s", min=0, max=600,
     )
+    write_timeout_ms: float = param(
+        50.0, "longest one command write may block (a stuck port: the command is dropped, a "
+        "failed @S is tried again); the stop path's budget counts on it", "ms", min=5, max=500,
+    )
 
 
 @dataclass(frozen=True)
@@ -157,6 +167,10 @@ class LidarLinkParams:
                                    max=60)
     reconnect_max_s: float = param(3.0, "longest reconnect delay (doubles up to it)", "s",
                                    min=0.01, max=600)
+    write_timeout_ms: float = param(
+        50.0, "longest one write may block at shutdown (STOP, PWM 0); a write that does not "
+        "finish is skipped and the daemon exits non-zero, naming it", "ms", min=5, max=500,
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -485,12 +499,17 @@ class MclParams:
         max=100000,
     )
     localized_max_spread_mm: float = param(
-        80.0, "…and its position's standard deviation along its least certain direction (the "
-        "covariance's major axis) is below this", "mm", min=1,
+        120.0, "…and its position's standard deviation along its least certain direction (the "
+        "covariance's major axis) is below this (120: four sigmas inside half a metre)", "mm",
+        min=1,
         max=100000,
     )
     localized_max_spread_deg: float = param(5.0, "…and its heading spread is below this",
                                             "deg", min=0.1, max=180)
+    localized_min_inliers: float = param(
+        0.5, "…and at least this share of the scan's beams end within two hit sigmas of a wall "
+        "seen from it (a look-alike place explains fewer)", min=0, max=1,
+    )
     jump_gate_mm: float = param(
         1000.0, "a strongest hypothesis farther than this from the chosen one is taken only "
         "after jump_gate_confirm consistent updates (0: the gate is off)", "mm", min=0,
@@ -736,7 +755,8 @@ class SafetyParams:
         250.0, "newest base-board status line older than this → stop", "ms", min=20, max=5000
     )
     check_period_ms: float = param(
-        20.0, "the driver re-checks freshness this often even without a new scan", "ms",
+        20.0, "the control thread's longest sleep while no data can go stale (it wakes on new "
+        "data, and when the newest data goes stale)", "ms",
         min=5, max=100,
     )
     lost_max_s: float = param(
@@ -760,6 +780,9 @@ class DaemonParams:
                                   "deg/s of wheel rotation", min=10, max=999)
     teleop_turn_dps: int = param(120, "keyboard turn-in-place wheel speed",
                                  "deg/s of wheel rotation", min=10, max=999)
+    wait_for_devices: bool = param(
+        False, "a serial device that is missing or cannot be opened at start: wait for it "
+        "(the service, started at boot before the USB devices) instead of exiting with status 2")
     trajectory_points: int = param(5000, "driven trajectory kept for the pictures (points)",
                                    min=10, max=1000000)
 
@@ -768,9 +791,18 @@ class DaemonParams:
 class RenderParams:
     """PNG pictures of what the robot thinks."""
 
-    output_dir: str = param("out", "directory the PNGs are written to", nonempty=True)
-    period_s: float = param(1.0, "write the pictures every this many seconds", "s", min=0.05,
-                            max=3600)
+    output_dir: str | None = param(
+        None, "directory the PNGs are written to (null: the per-user state folder's out/, "
+        "~/.local/state/mikes/out, or /var/lib/mikes/out under systemd's StateDirectory)",
+        nonempty=True)
+    period_s: float = param(
+        5.0, "write all three pictures this often for whoever reads the files (the web page "
+        "has the map drawn when it asks for it; unchanged data is never drawn again)", "s",
+        min=0.05, max=3600)
+    max_cpu_share: float = param(
+        0.05, "largest share of one core the pictures may take: frames are spaced out to stay "
+        "below it, so on a slow or busy computer the pictures come less often first", min=0.005,
+        max=1.0)
     scale_px_per_m: float = param(20.0, "map picture scale", "px/m", min=1, max=500)
 
 
@@ -781,13 +813,39 @@ class WebParams:
     enabled: bool = param(True, "serve the web page")
     host: str = param("127.0.0.1", "address to bind; 0.0.0.0 serves the whole network",
                       nonempty=True)
-    port: int = param(8080, "TCP port", min=1, max=65535)
-    token: str = param("change-me", "token commands must carry (header X-Mikes-Token)",
-                       nonempty=True)
+    port: int = param(8080, "TCP port (0: any free port, printed at start)", min=0,
+                      max=65535)
+    token: str = param(DEFAULT_TOKEN, "token commands must carry (header X-Mikes-Token); off "
+                       "the loopback interface at least 16 characters and not this default "
+                       "(`mikes config token` makes one)", nonempty=True, secret=True)
     public_status: bool = param(True, "status and map picture readable without the token")
     open_stop: bool = param(
         True, "POST /api/stop works without the token (anyone may stop the robot)"
     )
+    teleop_hold_ms: float = param(500.0, "a motion command from the page lasts this long "
+                                  "unless repeated (the page repeats it while a button or key "
+                                  "is held)", "ms", min=100, max=5000)
+    commands_per_s: float = param(10.0, "commands (goals, teleop) each client may send per "
+                                  "second on average; more get 429 (STOP is never limited)",
+                                  "1/s", min=1, max=1000)
+    command_burst: int = param(20, "commands a client may send at once before the rate "
+                               "applies", min=1, max=10000)
+
+    @property
+    def teleop_repeat_ms(self) -> float:
+        """How often the page repeats a held motion: three times per hold (a lost answer or
+        two does not stop the robot, a lost connection does)."""
+        return self.teleop_hold_ms / 3.0
+
+    def __post_init__(self) -> None:
+        if self.enabled:
+            problem = serving_problem(self.host, self.token)
+            if problem is not None:
+                raise ValueError(problem)
+        if self.commands_per_s < 1000.0 / self.teleop_repeat_ms:
+            raise ValueError(f"web.commands_per_s ({self.commands_per_s:g}) is below the "
+                             f"{1000.0 / self.teleop_repeat_ms:g} a second the page sends "
+                             f"while driving by hand (3 per web.teleop_hold_ms)")
 
 
 @dataclass(frozen=True)
@@ -813,7 +871,10 @@ class Config:
     teleop: bool = param(False, "drive with the keyboard instead of the autopilot at start")
     sim: bool = param(False, "run against the built-in simulator instead of /dev/base, /dev/lidar")
     seed: int = param(1, "seed of every random generator (simulator, localizer)", min=0)
-    log_dir: str = param("logs", "directory of the per-run log files", nonempty=True)
+    log_dir: str | None = param(
+        None, "directory of the per-run log files (null: the per-user state folder's logs/, "
+        "~/.local/state/mikes/logs, or /var/lib/mikes/logs under systemd's StateDirectory)",
+        nonempty=True)
     start_pose: StartPose = section(
         StartPose, "where the robot believes it starts before localization"
     )

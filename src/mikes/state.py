@@ -4,8 +4,9 @@ Every piece of state that crosses threads is a frozen dataclass held in a :class
 writer builds a new value (or ``update(**changes)``) and swaps it in under the cell's lock; a
 reader takes the current value under the lock and works on it outside (it is immutable, so the
 copy is the reference). Arrays stored in these structs are private copies and are never written
-after they are published. One lock per cell: no thread ever holds two, so there is no lock order
-to get wrong.
+after they are published. One lock per cell: no thread ever holds two cells' locks, so there is no
+lock order to get wrong (the pose fusion's anchor lock is taken before the pose cell's, never
+after: :mod:`mikes.daemon.pose`).
 
 Times are ``time.monotonic()`` seconds (the links stamp records with it).
 """
@@ -17,6 +18,7 @@ import threading
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any, Generic, TypeVar
 
 import numpy as np
@@ -79,6 +81,32 @@ class Cell(Generic[T]):
 
 # --------------------------------------------------------------------------------------------
 # The structs
+
+
+class Mode(StrEnum):
+    """What the robot is doing (``DriverState.mode``, the status JSON's ``mode``)."""
+
+    STARTING = "starting"  # the links coming up
+    IDLE = "idle"
+    PLANNING = "planning"
+    LOCALIZING = "localizing"
+    DRIVING = "driving"
+    ARRIVED = "arrived"
+    UNCONFIRMED = "unconfirmed"  # at the door's goal point, the scan did not confirm the place
+    STOPPED = "stopped"  # a safety stop or the STOP button; the reason says which
+    FAILED = "failed"  # the goal was given up
+    TELEOP = "teleop"
+    SHUTDOWN = "shutdown"
+
+
+class RouteEnd(StrEnum):
+    """How the last goal list ended (``Plan.ended``, with an empty queue)."""
+
+    NONE = ""  # not ended (or never given)
+    ARRIVED = "arrived"
+    UNCONFIRMED = "unconfirmed"  # at the goal point, the place not confirmed from the scan
+    STOPPED = "stopped"  # the STOP button
+    FAILED = "failed"  # given up; ``Plan.ended_reason`` says why
 
 
 @dataclass(frozen=True)
@@ -161,13 +189,15 @@ class Plan:
     queue: tuple[str, ...] = ()
     goal_xy: tuple[float, float] | None = None
     path_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    later_xy: tuple[np.ndarray, ...] = ()  # driving paths of the legs after the current one
     path_length_mm: float = 0.0
     version: int = 0
     planned_version: int = -1
     replan: bool = False
     error: str = ""
     arrived: tuple[str, ...] = ()
-    ended: str = ""  # with an empty queue: how the last list ended (arrived, STOP, gave up)
+    ended: RouteEnd = RouteEnd.NONE  # with an empty queue: how the last list ended
+    ended_reason: str = ""  # "arrived at I17", "STOP pressed", "gave up: …"
     t_s: float = 0.0
 
 
@@ -175,12 +205,11 @@ class Plan:
 class DriverState:
     """What the driving thread is doing and, when stopped, why.
 
-    ``mode``: ``"idle"``, ``"localizing"``, ``"driving"``, ``"arrived"``, ``"stopped"`` (a safety
-    stop: ``reason`` says which), ``"teleop"``, ``"failed"`` (the goal was given up) or
-    ``"shutdown"``.
+    ``mode``: a :class:`Mode` (``starting`` while the links come up); when stopped, ``reason``
+    says why.
     """
 
-    mode: str = "idle"
+    mode: Mode = Mode.IDLE
     reason: str = ""
     autopilot: bool = True
     last_command: str = ""
@@ -194,12 +223,27 @@ class DriverState:
 
 @dataclass(frozen=True)
 class TeleopWish:
-    """The keyboard's wished wheel speeds (deg/s of wheel rotation); ``None`` = no wish."""
+    """Wheel speeds wished by hand (deg/s of wheel rotation), from ``t_s``; inactive: no wish.
+
+    The console keyboard's wish latches (``until_s`` None: until the next key; it is on the
+    robot itself). The web page's is held: it lasts until ``until_s`` unless the page repeats it,
+    so a page that lost its connection cannot leave the robot driving."""
 
     left_dps: int = 0
     right_dps: int = 0
     active: bool = False
     t_s: float = 0.0
+    until_s: float | None = None
+
+    @classmethod
+    def held(cls, left_dps: int, right_dps: int, now_s: float, hold_s: float | None
+             ) -> TeleopWish:
+        """A wish lasting ``hold_s`` from ``now_s`` (None: latched until the next one)."""
+        return cls(left_dps, right_dps, True, now_s, None if hold_s is None else now_s + hold_s)
+
+    def expired(self, now_s: float) -> bool:
+        """True for a held wish whose time has run out: the motors must stop."""
+        return self.active and self.until_s is not None and now_s >= self.until_s
 
 
 class Trajectory:
@@ -280,8 +324,11 @@ class SharedState:
                 self.exit_reason = reason
         self.exit_requested.set()
 
-    def set_goals(self, doors: list[str], t_s: float, ended: str = "") -> Plan:
-        """Replace the goal queue (an empty list clears it, ``ended`` saying why)."""
+    def set_goals(self, doors: list[str], t_s: float, ended: RouteEnd = RouteEnd.NONE,
+                  reason: str = "") -> Plan:
+        """Replace the goal queue (an empty list clears it, ``ended`` and ``reason`` saying
+        why, and keeps the list of doors already reached; a new list starts a new one)."""
         return self.plan.modify(
-            lambda old: Plan(queue=tuple(doors), version=old.version + 1, ended=ended, t_s=t_s)
+            lambda old: Plan(queue=tuple(doors), version=old.version + 1, ended=ended,
+                             ended_reason=reason, t_s=t_s, arrived=() if doors else old.arrived)
         )

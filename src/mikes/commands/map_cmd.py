@@ -6,6 +6,8 @@ origin lower-left, y up):
 
 - ``map``: the file as given; ``format``: ``"svg"`` or ``"ros"``
 - ``width_mm``, ``height_mm``: size of the map area
+- ``origin_mm``: world-frame position of the map area's lower-left corner (a ROS map's
+  ``origin``; 0, 0 for the lab's SVG); points below are in the map frame, world = map + origin
 - ``wall_segments``: every wall segment, doorways included; ``door_segments``: doorways only
 - ``polygons``: list of ``{role, vertices, corners, area_m2, first_line_id, last_line_id}``;
   ``role`` is ``"outer"`` (corridor boundary) or ``"inner"`` (a block); ``vertices`` counts chain
@@ -32,10 +34,13 @@ import json
 from collections import Counter
 from typing import Any
 
+from mikes.commands import plain
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("map", help="inspect or draw a building map (SVG or ROS YAML)",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=plain(__doc__),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     s = p.add_subparsers(dest="map_command", required=True, metavar="ACTION")
     i = s.add_parser("info", help="size, walls, polygons, doors with goal points, grid, "
                      "reachability")
@@ -82,6 +87,7 @@ def map_summary(bmap: Any, map_params: Any = None) -> dict[str, Any]:
         "format": bmap.kind,
         "width_mm": round(bmap.width_mm, 1),
         "height_mm": round(bmap.height_mm, 1),
+        "origin_mm": [round(v, 1) for v in bmap.origin_mm],
         "wall_segments": int(bmap.walls_mm.shape[0]),
         "door_segments": int(bmap.door_mask.sum()),
         "polygons": [
@@ -139,6 +145,8 @@ def run_info(args: argparse.Namespace) -> int:
         f"map        {s['map']} ({s['format']})",
         f"size       {s['width_mm'] / 1000:.2f} m × {s['height_mm'] / 1000:.2f} m "
         f"({s['width_mm']:g} × {s['height_mm']:g} mm)",
+        f"origin     lower-left corner at ({s['origin_mm'][0] / 1000:g}, "
+        f"{s['origin_mm'][1] / 1000:g}) m in the file's world frame",
         f"segments   {s['wall_segments']} walls, of them {s['door_segments']} doorways",
     ]
     for j, p in enumerate(s["polygons"]):
@@ -168,8 +176,10 @@ def run_info(args: argparse.Namespace) -> int:
 
 
 def run_render(args: argparse.Namespace) -> int:
+    from mikes.paths import output_file
     from mikes.render import render_map
 
+    output_file(args.output, "-o")
     config, bmap = _load(args)
     scale = args.scale if args.scale is not None else config.render.scale_px_per_m
     if not 1 <= scale <= 500:

@@ -13,12 +13,14 @@ a few lines of pyserial, minicom.
 from __future__ import annotations
 
 import argparse
+import collections
 import contextlib
 import signal
 import sys
 import threading
 from collections.abc import Iterator
 
+from mikes.commands import plain
 from mikes.errors import MikesError
 
 
@@ -50,7 +52,8 @@ def _pose(text: str):
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``mikes sim``."""
     p = sub.add_parser("sim", help="serve the base-board and lidar emulators on ptys",
-                       description=__doc__.split("\n\n")[0])
+                       description=plain(__doc__),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("device", choices=("base", "lidar", "both"), help="which emulator(s)")
     p.add_argument("--link", metavar="PATH",
                    help="stable symlink to the device (re-pointed after a re-plug); for 'both' "
@@ -62,6 +65,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, help="seed of the simulated world (default: config)")
     p.add_argument("--lidar-baud", type=int, default=115200, choices=(115200, 256000),
                    help="the emulated lidar's baud rate (A2M8 115200, A2M12 256000)")
+    p.add_argument("--commands-log", metavar="PATH",
+                   help="append every command the base emulator reads to PATH, one line each: "
+                        "the read's time.monotonic() and the command (benchmarks time it)")
     p.set_defaults(func=run)
 
 
@@ -124,8 +130,23 @@ def run(args: argparse.Namespace) -> int:
                 print(session.base_path, flush=True)
             else:
                 print(session.lidar_path, flush=True)
-            while not stop.wait(0.5):
-                pass
+            log_file = None
+            if args.commands_log and session.base is not None:
+                log_file = open(args.commands_log, "a", encoding="utf-8")  # noqa: SIM115
+                session.base.received = collections.deque()
+            while not stop.wait(0.005 if log_file else 0.5):
+                if log_file is not None:
+                    _log_commands(session.base.received, log_file)
         finally:
             session.close()
+            if log_file is not None:
+                log_file.close()
     return 0
+
+
+def _log_commands(received: collections.deque, f) -> None:
+    """Append (and take) the commands the base emulator has read since the last call."""
+    while received:
+        t, cmd = received.popleft()
+        f.write(f"{t:.6f} {type(cmd).__name__}\n")
+    f.flush()

@@ -3,21 +3,25 @@ keyboard's actions, and the snapshot the pictures are drawn from."""
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import logging
 import math
 import time
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from mikes.daemon.control import STOP_PRESSED
 from mikes.geometry import Pose
-from mikes.state import TeleopWish
+from mikes.paths import pictures_dir
+from mikes.state import Mode, RouteEnd, TeleopWish
 from mikes.teleop import TeleopAction
 
 if TYPE_CHECKING:
     from mikes.daemon.core import Daemon
 
 log = logging.getLogger(__name__)
+
+STOP_PRESSED = "STOP pressed"
+STOP_CONFIRM_S = 0.1  # the STOP answer waits at most this long for its @S to be on the wire
 
 
 class Backend:
@@ -30,31 +34,33 @@ class Backend:
         self.config = daemon.config
         self.bmap = daemon.bmap
 
-    @property
-    def motors(self):
-        return self.d.motors
+    def _hold_motors(self):
+        """``@S`` first, and no motion command until the block ends (before start: nothing)."""
+        motors = self.d.motors
+        return motors.hold() if motors is not None else contextlib.nullcontext()
 
     # -- keyboard ---------------------------------------------------------------------------------
-    def on_teleop(self, action) -> None:
-        now = time.monotonic()
-        if action.kind == "drive":
-            self.state.driver.update(autopilot=False)
-            self.state.teleop.set(TeleopWish(action.left_dps, action.right_dps, True, now))
-        elif action.kind == "stop":
-            self.state.teleop.set(TeleopWish(0, 0, False, now))
-            if self.motors is not None:
-                self.motors.stop()
+    def on_teleop(self, action: TeleopAction, hold_s: float | None = None) -> None:
+        """A keyboard action (or the web's teleop); a stop sends ``@S`` before anything else.
+        A drive lasts ``hold_s`` unless repeated (None: latched, the console keyboard's way)."""
+        if action.kind == "stop":
+            with self._hold_motors():
+                self.state.teleop.set(TeleopWish(0, 0, False, time.monotonic()))
         elif action.kind == "autopilot":
-            drv = self.state.driver.get()
-            self.state.teleop.set(TeleopWish(0, 0, False, now))
-            if self.motors is not None:
-                self.motors.stop()
-            self.state.driver.update(autopilot=not drv.autopilot)
-            log.info("autopilot %s", "on" if not drv.autopilot else "off")
+            with self._hold_motors():
+                self.state.teleop.set(TeleopWish(0, 0, False, time.monotonic()))
+                drv = self.state.driver.modify(
+                    lambda old: dataclasses.replace(old, autopilot=not old.autopilot))
+            log.info("autopilot %s", "on" if drv.autopilot else "off")
+        elif action.kind == "drive":
+            self.state.driver.update(autopilot=False)
+            self.state.teleop.set(TeleopWish.held(action.left_dps, action.right_dps,
+                                                  time.monotonic(), hold_s))
         elif action.kind == "quit":
-            if self.motors is not None:
-                self.motors.shutdown()
+            if self.d.motors is not None:
+                self.d.motors.shutdown()
             self.state.request_exit(0, "quit key")
+        self.d.wake_control()
 
     # -- web backend ------------------------------------------------------------------------------
     def status(self) -> dict[str, Any]:
@@ -64,9 +70,13 @@ class Backend:
         links = st.links.get()
         now = time.monotonic()
 
+        starting = drv.mode == Mode.STARTING
+        # figures of the route being driven only: none while the new one is being planned
+        planned = bool(plan.queue) and plan.planned_version == plan.version and not plan.error
+
         def link_text(up: bool, last: float, max_ms: float) -> str:
             if not up:
-                return "down"
+                return "starting" if starting and not last else "down"
             if not last:
                 return "no data"
             return "ok" if (now - last) * 1000.0 <= max_ms else "stale"
@@ -82,9 +92,9 @@ class Backend:
             "goal": plan.queue[0] if plan.queue else None,
             "queue": list(plan.queue),
             "arrived": list(plan.arrived),
-            "distance_to_goal_mm": _finite(drv.distance_to_goal_mm) if plan.queue else None,
-            "remaining_mm": _finite(drv.remaining_mm) if plan.queue else None,
-            "eta_s": _finite(drv.eta_s) if plan.queue else None,
+            "distance_to_goal_mm": _finite(drv.distance_to_goal_mm) if planned else None,
+            "remaining_mm": _finite(drv.remaining_mm) if planned else None,
+            "eta_s": _finite(drv.eta_s) if planned else None,
             "plan_error": plan.error,
             "last_command": drv.last_command,
             "links": {
@@ -112,30 +122,51 @@ class Backend:
         ]
 
     def map_png(self) -> bytes | None:
-        path = Path(self.config.render.output_dir) / "map.png"
+        if self.d.render is not None:
+            self.d.render.fresh_map()  # the picture is drawn when the page asks for it
+        path = pictures_dir(self.config.render.output_dir) / "map.png"
         try:
             return path.read_bytes()
         except OSError:
             return None
 
-    def set_goals(self, doors: list[str]) -> list[str]:
+    def set_goals(self, doors: list[str], append: bool = False) -> list[str]:
+        """Replace the goal queue with ``doors`` (or append them to it); a stop equal to the
+        one before it is dropped. Returns the new queue."""
         names = [self.bmap.door(name).name for name in doors]  # raises UnknownDoor
-        self.state.set_goals(names, time.monotonic())
-        self.state.teleop.set(TeleopWish(0, 0, False, time.monotonic()))
-        self.state.driver.update(autopilot=True, mode="planning", reason="new goal")
-        log.info("goals: %s", " → ".join(names))
-        return names
+        with self.d.nav_lock:  # the queue read and replaced at once (the planner takes it too)
+            queue = list(self.state.plan.get().queue) if append else []
+            for name in names:
+                if not queue or queue[-1] != name:
+                    queue.append(name)
+            self.state.set_goals(queue, time.monotonic())
+            self.state.teleop.set(TeleopWish(0, 0, False, time.monotonic()))
+            self.state.driver.update(autopilot=True, mode=Mode.PLANNING, reason="new goal",
+                                     distance_to_goal_mm=None, remaining_mm=None, eta_s=None)
+        self.d.wake_control()
+        log.info("goals%s: %s", " (appended)" if append else "", " → ".join(queue))
+        return queue
 
     def stop(self) -> None:
-        with self.d.nav_lock:  # no command of the old goals is sent after this @S
-            self.state.teleop.set(TeleopWish(0, 0, False, time.monotonic()))
-            self.state.set_goals([], time.monotonic(), ended=STOP_PRESSED)
-            if self.motors is not None:
-                self.motors.stop()
-            self.state.driver.update(mode="stopped", reason=STOP_PRESSED)
+        """The STOP button: ``@S`` before any other lock (the navigator's may be held by a
+        replan), then the goals cleared; no command computed for them is sent after the ``@S``
+        (the gate is held until they are gone). The answer waits, holding nothing and at most
+        ``STOP_CONFIRM_S``, until the writer has put the ``@S`` on the wire."""
+        motors = self.d.motors
+        mark = motors.stops_written if motors is not None else 0
+        with self._hold_motors():
+            now = time.monotonic()
+            self.state.teleop.set(TeleopWish(0, 0, False, now))
+            self.state.set_goals([], now, ended=RouteEnd.STOPPED, reason=STOP_PRESSED)
+            self.state.driver.update(mode=Mode.STOPPED, reason=STOP_PRESSED, last_command="Stop")
+        self.d.wake_control()
+        if motors is not None and not motors.wait_stop_written(mark, STOP_CONFIRM_S):
+            log.warning("STOP: @S not on the wire within %.0f ms (the base port is slow)",
+                        STOP_CONFIRM_S * 1000)
         log.warning("STOP from the web page")
 
-    def teleop(self, command: str | None, autopilot: bool | None) -> bool:
+    def teleop(self, command: str | None, autopilot: bool | None, hold_s: float) -> bool:
+        """The web's teleop: a motion lasts ``hold_s`` unless repeated."""
         v, w = self.config.daemon.teleop_speed_dps, self.config.daemon.teleop_turn_dps
         wheel = {"forward": (v, v), "backward": (-v, -v), "right": (w, -w), "left": (-w, w)}
         if autopilot is not None:
@@ -144,7 +175,8 @@ class Backend:
             self.on_teleop(TeleopAction("stop"))
         elif command is not None:
             left, right = wheel[command]
-            self.on_teleop(TeleopAction("drive", left, right))
+            self.on_teleop(TeleopAction("drive", left, right), hold_s)
+        self.d.wake_control()
         return self.state.driver.get().autopilot
 
     # -- pictures ---------------------------------------------------------------------------------
@@ -155,7 +187,8 @@ class Backend:
             "localization": st.localization.get(),
             "scan": st.scan.get().scan,
             "base": st.base.get().status,
-            "plan": st.plan.get(),
+            "plan": (plan := st.plan.get()),
+            "later_legs": plan.later_xy,
             "driver": st.driver.get(),
             "trajectory": st.trajectory.array(),
             "true_pose": st.true_pose.get(),

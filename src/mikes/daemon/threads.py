@@ -23,6 +23,7 @@ import numpy as np
 
 from mikes.geometry import Pose
 from mikes.mcl import Mcl
+from mikes.memory import trim
 from mikes.navigation.follower import FollowState
 from mikes.navigation.navigator import drivable
 from mikes.navigation.planner import PlanError
@@ -35,6 +36,12 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 FAULT_ENV = "MIKES_FAULT"
+#: the localizer waits at most this long for the control step of the same scan
+AFTER_CONTROL_MAX_S = 0.05
+#: the link watcher's period when no link wakes it (the simulation's true pose, the trim)
+LINK_WATCH_S = 0.1
+#: the link watcher hands the allocator's free pages back this often (mikes.memory)
+TRIM_PERIOD_S = 10.0
 
 
 def _parse_fault(env: str | None) -> tuple[str, float | str] | None:
@@ -107,7 +114,13 @@ class OdometryThread(ModuleThread):
         self.queue: deque = deque(maxlen=2000)
         self.event = threading.Event()
         self._lock = threading.Lock()
+        self._odometry_lock = threading.Lock()  # the odometry's history, read by the MCL thread
         self._discontinuity = False
+
+    def pose_at(self, t_s: float) -> Pose:
+        """The odometry pose at time ``t_s`` (the newest one if no status that late is in)."""
+        with self._odometry_lock:
+            return self.odometry.pose_at(t_s)
 
     def push(self, status) -> None:
         """From the base link thread: one status line (continuous counters)."""
@@ -128,7 +141,8 @@ class OdometryThread(ModuleThread):
             status = self.queue.popleft()
             with self._lock:
                 jump, self._discontinuity = self._discontinuity, False
-            delta = self.odometry.update(status, discontinuity=jump)
+            with self._odometry_lock:
+                delta = self.odometry.update(status, discontinuity=jump)
             moved = moved or delta.translation_mm > 0 or delta.turn_rad != 0
         if moved:
             self.d.fusion.odometry_moved(self.odometry.pose)
@@ -146,7 +160,10 @@ class MclThread(ModuleThread):
         self._scan_version = 0
         self._odom_at_last: Pose | None = None
         self._forced_t = -1e9
+        self._trim_at_n = 0  # most particles since the last trim
         self.update_ms_log: deque[float] = deque(maxlen=20000)  # predict + update, ms
+        #: particles the update weighed, beside ``update_ms_log`` (for the bench)
+        self.update_particles_log: deque[int] = deque(maxlen=20000)
 
     def setup(self) -> None:
         d = self.d
@@ -165,7 +182,12 @@ class MclThread(ModuleThread):
         self._publish(time.monotonic(), 0.0)
 
     def wait_trigger(self) -> None:
-        _, self._scan_version = self.d.state.scan.wait_newer(self._scan_version, self.period_s)
+        latest, self._scan_version = self.d.state.scan.wait_newer(self._scan_version,
+                                                                  self.period_s)
+        control = getattr(self.d, "control_thread", None)
+        if control is not None and latest.scan is not None:
+            # the motor command of this scan first (see ControlThread.wait_handled)
+            control.wait_handled(latest.count, AFTER_CONTROL_MAX_S)
 
     def step(self) -> None:
         latest = self.d.state.scan.get()
@@ -173,12 +195,15 @@ class MclThread(ModuleThread):
         if scan is None or latest.count == getattr(self, "_done_count", -1):
             return
         self._done_count = latest.count
-        odom = self.d.fusion.odometry_pose()
+        # The odometry at the scan's own time stamp, not the newest: status lines keep
+        # arriving while a scan is read out and waits, and the estimate is for scan.t_s.
+        odom = self.d.odometry_thread.pose_at(scan.t_s)
         delta = (OdometryDelta() if self._odom_at_last is None
                  else OdometryDelta.between(self._odom_at_last, odom))
         self._odom_at_last = odom
         base = self.d.state.base.get().status
         compass = float(base.compass_deg) if base is not None else None
+        n_before = len(self.mcl.particles)
         t0 = time.perf_counter()
         self.mcl.predict(delta)
         # Standing still, the filter skips updates (no new information, and repeated updates
@@ -193,6 +218,7 @@ class MclThread(ModuleThread):
         ms = (time.perf_counter() - t0) * 1000.0
         if updated:
             self.update_ms_log.append(ms)
+            self.update_particles_log.append(n_before)
             if force:
                 self._forced_t = scan.t_s
         self._publish(scan.t_s, ms, odom)
@@ -205,6 +231,12 @@ class MclThread(ModuleThread):
         if len(particles) > self.MAX_DRAWN_PARTICLES:
             idx = np.linspace(0, len(particles) - 1, self.MAX_DRAWN_PARTICLES).astype(int)
             particles, weights = particles[idx], weights[idx]
+        n = int(est.n_particles)
+        if n < 0.5 * self._trim_at_n:
+            trim()  # the many particles before it left freed heap pages behind (mikes.memory)
+            self._trim_at_n = n
+        else:
+            self._trim_at_n = max(self._trim_at_n, n)
         old = self.d.state.localization.get()
         loc = Localization(
             pose=est.pose, spread_mm=spread_mm, spread_deg=spread_deg,
@@ -222,6 +254,15 @@ class MclThread(ModuleThread):
 def _spread_of(est: Any) -> tuple[float, float]:
     """(position spread mm, heading spread deg) of an estimate."""
     return float(est.spread_mm), float(est.spread_deg)
+
+
+def later_legs_xy(nav) -> tuple[np.ndarray, ...]:
+    """The driving paths of the route's legs after the current one (copies, for the state)."""
+    route = nav.route
+    if route is None:
+        return ()
+    return tuple(np.array(leg.waypoints_mm, dtype=float, copy=True).reshape(-1, 2)
+                 for leg in route.legs[nav.leg + 1:])
 
 
 class PlannerThread(ModuleThread):
@@ -246,8 +287,7 @@ class PlannerThread(ModuleThread):
             d.state.plan.modify(lambda p: p if p.version != version else _replace(
                 p, planned_version=version, path_xy=np.zeros((0, 2)), goal_xy=None))
             return
-        if not d.state.localization.get().steerable and (d.fusion.ever_localized
-                                                          or not d.trust_start_pose):
+        if not d.state.localization.get().steerable:  # localized, or drivable
             return  # plan from a pose we believe in; the control thread says why it waits
         pose = d.state.pose.get().pose
         now = time.monotonic()
@@ -255,6 +295,7 @@ class PlannerThread(ModuleThread):
             with d.nav_lock:
                 route = d.nav.set_goals(list(plan.queue), pose, now)
                 path = np.array(d.nav.current_path, dtype=float, copy=True)
+                later = later_legs_xy(d.nav)
         except PlanError as exc:
             text = str(exc)
             log.warning("planner: %s → %s: %s", pose, " → ".join(plan.queue), text)
@@ -263,8 +304,13 @@ class PlannerThread(ModuleThread):
                 goal_xy=None))
             return
         goal = tuple(float(v) for v in path[-1])
+        total_mm = float(sum(leg.driving_length_mm for leg in route.legs))
+        # the first figures, before the follower has any: the planned distance at cruising speed
+        d.state.driver.update(distance_to_goal_mm=float(route.legs[0].driving_length_mm),
+                              remaining_mm=total_mm,
+                              eta_s=total_mm / d.config.driver.max_speed_mm_s)
         d.state.plan.modify(lambda p: p if p.version != version else _replace(
-            p, planned_version=version, error="", path_xy=path, goal_xy=goal,
+            p, planned_version=version, error="", path_xy=path, goal_xy=goal, later_xy=later,
             path_length_mm=float(route.legs[0].driving_length_mm), t_s=now))
         log.info("planner: from %s via %s: %.1f m", pose, " → ".join(plan.queue),
                  sum(leg.driving_length_mm for leg in route.legs) / 1000.0)
@@ -274,11 +320,94 @@ def _replace(obj: Any, **changes: Any) -> Any:
     return dataclasses.replace(obj, **changes)
 
 
+class LinkHealthThread(ModuleThread):
+    """Keeps the links' connected flags current and wakes the control thread when they change:
+    woken by a link when its port opens or closes or its state changes (a closed port shows at
+    once), else every LINK_WATCH_S for the simulation's true pose. Also hands the allocator's
+    free pages back every TRIM_PERIOD_S (:mod:`mikes.memory`). A failure here is a dead module
+    like any other."""
+
+    def __init__(self, daemon: Daemon) -> None:
+        super().__init__(daemon, "link-health", LINK_WATCH_S)
+        self._next_trim = time.monotonic() + TRIM_PERIOD_S
+
+    def wait_trigger(self) -> None:
+        changed = self.d._links_changed
+        changed.wait(self.period_s)
+        changed.clear()
+
+    def step(self) -> None:
+        d = self.d
+        b, li = d.base_link, d.lidar_link
+        base_up = bool(b.connected)
+        lidar_up = bool(li.connected) and li.state == "scanning"
+        links = d.state.links.get()
+        if links.base_connected != base_up or links.lidar_connected != lidar_up:
+            d.state.links.update(base_connected=base_up, lidar_connected=lidar_up,
+                                 base_detail=b.last_error or "", lidar_detail=li.last_error or "")
+            d.wake_control()
+        if d.sim is not None and d.sim.robot is not None:
+            d.state.true_pose.set(d.sim.robot.true_pose)
+        if time.monotonic() >= self._next_trim:
+            trim()
+            self._next_trim = time.monotonic() + TRIM_PERIOD_S
+
+
 class RenderThread(ModuleThread):
-    """The live pictures every ``render.period_s``."""
+    """The live pictures, drawn only when wanted and never before everything else.
+
+    - The map when the web page asks for it (:meth:`fresh_map`), all three pictures every
+      ``render.period_s`` for those who read the files;
+    - never twice for the same data: a picture of data that has not changed since the last one
+      is not drawn again;
+    - frames are spaced so that drawing takes at most ``render.max_cpu_share`` of one core: on a
+      slow or busy machine the pictures come less often, and the localizer and the control loop
+      keep their time.
+    """
+
+    #: how long a web request waits for a fresh map before it gets the previous one
+    MAP_WAIT_S = 1.0
 
     def __init__(self, daemon: Daemon) -> None:
         super().__init__(daemon, "render", daemon.config.render.period_s)
+        self.max_share = daemon.config.render.max_cpu_share
+        self._cond = threading.Condition()
+        self._map_wanted = False
+        self._map_key: tuple[int, ...] | None = None  # data drawn in the newest map.png
+        self._all_key: tuple[int, ...] | None = None  # data drawn in the newest set of three
+        self._all_t = -1e9  # when the three were last written
+        self._next_ok_t = 0.0  # earliest start of the next frame (the CPU share)
+        self._stopping = False
+        #: (thread CPU ms, wall ms, files written) per frame (for the bench)
+        self.frame_log: deque[tuple[float, float, int]] = deque(maxlen=20000)
+        self.files_written = 0
+
+    def data_key(self) -> tuple[int, ...]:
+        """Versions of everything a picture shows: equal keys, equal pictures."""
+        st = self.d.state
+        return tuple(cell.get_versioned()[1] for cell in (
+            st.pose, st.localization, st.scan, st.plan, st.driver, st.base, st.true_pose))
+
+    def fresh_map(self, timeout_s: float | None = None) -> None:
+        """Block until ``map.png`` shows the current data, at most ``timeout_s`` (default
+        MAP_WAIT_S; returns at once when the CPU share cannot allow a frame that soon)."""
+        deadline = time.monotonic() + (self.MAP_WAIT_S if timeout_s is None else timeout_s)
+        with self._cond:
+            if self._map_key == self.data_key() or self._next_ok_t > deadline:
+                return
+            self._map_wanted = True
+            self._cond.notify_all()
+            while self._map_wanted and not self._stopping:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return
+                self._cond.wait(left)
+
+    def stop_waiting(self) -> None:
+        """Shutdown: the thread and any web request waiting for a map return at once."""
+        with self._cond:
+            self._stopping = True
+            self._cond.notify_all()
 
     def setup(self) -> None:
         from mikes.render.scene import SceneRenderer
@@ -286,6 +415,45 @@ class RenderThread(ModuleThread):
         self.renderer = SceneRenderer(self.d.bmap, self.d.config)
         self.step()
 
-    def step(self) -> None:
-        self.renderer.render(self.d.backend.snapshot_for_render())
+    def wait_trigger(self) -> None:
+        with self._cond:
+            while not self._stopping:
+                now = time.monotonic()
+                due = self._next_ok_t if self._map_wanted else max(
+                    self._next_ok_t, self._all_t + self.period_s)
+                if now >= due:
+                    return
+                self._cond.wait(due - now)
 
+    def step(self) -> None:
+        now = time.monotonic()
+        with self._cond:
+            wanted = self._map_wanted
+        key = self.data_key()  # before the snapshot: the pictures show at least this data
+        every = now >= self._all_t + self.period_s
+        if every:
+            self._all_t = now
+        draw_all = every and key != self._all_key
+        draw_map = (draw_all or wanted) and key != self._map_key
+        if not (draw_all or draw_map):
+            with self._cond:
+                self._map_wanted = False
+                self._cond.notify_all()
+            return
+        cpu0, wall0 = time.thread_time(), time.perf_counter()
+        snap = self.d.backend.snapshot_for_render()
+        if draw_all:
+            written = len(self.renderer.render(snap))
+            self._all_key = key
+        else:
+            self.renderer.render_map(snap)
+            written = 1
+        cpu_s = time.thread_time() - cpu0
+        wall_ms = (time.perf_counter() - wall0) * 1000.0
+        self.files_written += written
+        self.frame_log.append((cpu_s * 1000.0, wall_ms, written))
+        with self._cond:
+            self._map_key = key
+            self._map_wanted = False
+            self._next_ok_t = now + cpu_s / self.max_share
+            self._cond.notify_all()

@@ -15,6 +15,7 @@ import logging
 import os
 import threading
 import time
+from collections.abc import Callable
 from typing import Protocol, Self
 
 import serial
@@ -36,9 +37,12 @@ class ByteTee(Protocol):
 
 
 def open_port(
-    device: str, baud: int, *, timeout_s: float = 0.02, dtr: bool | None = None
+    device: str, baud: int, *, timeout_s: float = 0.02, dtr: bool | None = None,
+    write_timeout_s: float = 1.0,
 ) -> serial.Serial:
     """Open ``device`` at ``baud`` 8N1, no flow control; DTR/RTS forced low when ``dtr`` is False.
+
+    A write blocks at most ``write_timeout_s`` (then ``serial.SerialTimeoutException``).
 
     The port is opened exclusively (``flock``): two readers of one serial device would each get
     part of the bytes, so a second daemon (or a link left behind) is refused instead.
@@ -55,7 +59,7 @@ def open_port(
     port.rtscts = False
     port.dsrdtr = False
     port.timeout = timeout_s
-    port.write_timeout = 1.0
+    port.write_timeout = write_timeout_s
     port.exclusive = True  # flock: a second mikes process cannot read the same device
     if dtr is not None:
         port.dtr = dtr
@@ -64,15 +68,29 @@ def open_port(
     return port
 
 
-def read_chunk(port: serial.Serial) -> bytes:
-    """Whatever has arrived on ``port``, waiting up to its timeout for the first byte.
+def device_problem(device: str) -> str | None:
+    """Why ``device`` cannot be opened at all (None: it is there and this user may open it).
+
+    Checked without opening it (an open would toggle the lines a lidar's motor hangs on).
+    """
+    if not os.path.exists(device):
+        return "no such device" + (" (a dangling link)" if os.path.islink(device) else "")
+    if not os.access(device, os.R_OK | os.W_OK):
+        return "permission denied (is this user in the group dialout?)"
+    return None
+
+
+def read_chunk(port: serial.Serial, min_bytes: int = 1) -> bytes:
+    """Whatever has arrived on ``port``, waiting up to its timeout for the first ``min_bytes``.
 
     ``read(in_waiting or 1)`` (pyserial's ReaderThread habit) returns a burst's first byte on
     its own when the read had to wait for it; the rest of the burst, already in the tty buffer,
-    is taken in the same chunk here, so the decoders are not run once for a single byte.
+    is taken in the same chunk here, so the decoders are not run once for a single byte. A
+    decoder that knows it can do nothing with fewer than ``min_bytes`` (the lidar's, between
+    revolutions) asks for them, and is then run once for them rather than once per burst.
     """
-    data = port.read(port.in_waiting or 1)
-    if len(data) == 1:
+    data = port.read(max(port.in_waiting, min_bytes, 1))
+    if len(data) <= min_bytes:
         more = port.in_waiting
         if more:
             data += port.read(more)
@@ -165,6 +183,9 @@ class LinkThread:
         self._connected = False
         self._last_error: str | None = None
         self._io = LinkCounters()
+        #: called (from the link thread, no lock held) when the port opens or closes, or the
+        #: link's state changes: a watcher waits for it instead of polling ``connected``
+        self.on_change: Callable[[], None] | None = None
 
     # -- lifecycle -----------------------------------------------------------------------------
     def start(self) -> Self:
@@ -177,11 +198,18 @@ class LinkThread:
             self._thread.start()
         return self
 
-    def close(self, timeout_s: float | None = None) -> None:
-        """Stop the thread (it ends the connection in order) and wait for it."""
+    def request_close(self) -> None:
+        """Ask the thread to end the connection in order, without waiting (see :meth:`close`)."""
+        self._stop.set()
+
+    def close(self, timeout_s: float | None = None) -> bool:
+        """Stop the thread (it ends the connection in order) and wait for it, at most
+        ``timeout_s`` (default ``close_timeout_s``); True when it has ended."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(self.close_timeout_s if timeout_s is None else timeout_s)
+            return not self._thread.is_alive()
+        return True
 
     def __enter__(self) -> Self:
         return self.start()
@@ -256,6 +284,13 @@ class LinkThread:
             log.warning("%s: %s", self.device_name, text)
         self._last_error = text
 
+    def _changed_hook(self) -> None:
+        if self.on_change is not None:
+            try:
+                self.on_change()
+            except Exception:  # noqa: BLE001 - a watcher's bug must not kill the link
+                log.exception("%s: on_change failed", self.device_name)
+
     def _call(self, fn, arg, what: str = "callback") -> None:
         """Call a consumer's callback; its bug is logged, never kills the link."""
         if fn is None:
@@ -283,6 +318,7 @@ class LinkThread:
                 self._connected = True
                 self._io.connects += 1
                 self._attach(port)
+            self._changed_hook()
             self._tee("event", f"open {device} {port.baudrate}".encode())
             reason = "closed"
             try:
@@ -298,6 +334,7 @@ class LinkThread:
                 self._io.disconnects += 1
                 self._detach(port)
                 self._changed.notify_all()
+            self._changed_hook()
             with contextlib.suppress(*PORT_ERRORS):
                 port.close()
             self._tee("event", f"close {reason}".encode())

@@ -35,6 +35,16 @@ class FollowState(StrEnum):
     UNCONFIRMED = "unconfirmed"  # arrived, unconfirmed: the scan did not fix the place (navigator)
 
 
+class ReplanReason(StrEnum):
+    """Why a new path was planned (the key of ``Navigator.replan_reasons``)."""
+
+    NO_PROGRESS = "no progress"
+    OFF_PATH = "off the path"
+    PATH_BLOCKED = "path blocked"  # by a temporary obstacle
+    NEXT_STOP = "next stop"
+    NOT_AT_GOAL = "not at the goal"  # the localizer moved the pose while confirming arrival
+
+
 @dataclass(frozen=True)
 class FollowerOutput:
     """One follower step: the state, the desired heading (None unless following), where the
@@ -49,6 +59,7 @@ class FollowerOutput:
     remaining_mm: float = 0.0
     goal_distance_mm: float = 0.0
     reason: str = ""
+    replan: ReplanReason | None = None  # with state REPLAN: why
 
 
 class Follower:
@@ -85,6 +96,10 @@ class Follower:
         seg = np.hypot(*np.diff(way, axis=0).T)
         self._cum = np.concatenate([[0.0], np.cumsum(seg)])
         self._t_progress = t_progress  # a replan does not restart the no-progress clock
+
+    def reset_replans(self) -> None:
+        """Start counting no-progress replans from zero (a new stop of the same route)."""
+        self._replans = 0
 
     @property
     def progress_mm(self) -> float:
@@ -156,10 +171,11 @@ class Follower:
                 return self._done
             self._replans += 1
             self._t_progress = t_s
-            return FollowerOutput(FollowState.REPLAN, None, 0.0, reason="no progress", **base)
+            return FollowerOutput(FollowState.REPLAN, None, 0.0, reason="no progress",
+                                  replan=ReplanReason.NO_PROGRESS, **base)
         if off > self.pp.replan_distance_mm:
             return FollowerOutput(FollowState.REPLAN, None, 0.0, reason=(
-                f"{off:.0f} mm off the path"), **base)
+                f"{off:.0f} mm off the path"), replan=ReplanReason.OFF_PATH, **base)
         look = self._point_at(s + self.p.lookahead_mm)
         if goal_d < self.p.lookahead_mm or s + self.p.lookahead_mm >= total:
             look = self.path[-1]

@@ -95,6 +95,8 @@ class MapView:
         self.ctx.paint()
         self.ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_NORMAL)
         self._legend: list[tuple[str, Colour, str]] = []
+        #: where :meth:`draw_legend` put each entry (label → symbol's x, y in px)
+        self.legend_positions: dict[str, tuple[float, float]] = {}
         if title:
             self.draw_title(title)
 
@@ -235,6 +237,9 @@ class MapView:
             for d in bmap.doors:
                 self._door_label(d)
         self._add_legend("wall", COLOURS["wall"], "line")
+        if bmap.corridor is not None and len(bmap.polygons) > 1:
+            self._add_legend("inside a block (rooms)", COLOURS["block"], "box")
+        self._add_legend("outside the building", COLOURS["outside"], "box")
         if bmap.doors:
             self._add_legend("doorway (label = room)", COLOURS["door"], "thick")
         if any(d.glass for d in bmap.doors):
@@ -353,23 +358,31 @@ class MapView:
         iy = np.floor(py).astype(np.int64)
         ok = (ix >= 0) & (ix < self.width_px) & (iy >= 0) & (iy < self.height_px)
         w = np.ones(pts.shape[0]) if weights is None else np.asarray(weights, float).ravel()
-        acc = np.bincount(iy[ok] * self.width_px + ix[ok], weights=w[ok],
-                          minlength=self.width_px * self.height_px)
-        acc = acc.reshape(self.height_px, self.width_px)
+        ix, iy, w = ix[ok], iy[ok], w[ok]
+        if ix.size == 0:
+            return
+        # only the box around the points is binned and painted (a localized cloud covers a
+        # few hundred pixels of a million)
+        pad = size_px
+        x0, y0 = max(int(ix.min()) - pad, 0), max(int(iy.min()) - pad, 0)
+        bw = min(int(ix.max()) + pad + 1, self.width_px) - x0
+        bh = min(int(iy.max()) + pad + 1, self.height_px) - y0
+        acc = np.bincount((iy - y0) * bw + (ix - x0), weights=w, minlength=bw * bh)
+        acc = acc.reshape(bh, bw)
         if acc.max() <= 0:
             return
         alpha = (acc > 0) * 0.35 + 0.65 * np.sqrt(acc / acc.max())
         if size_px > 1:
-            alpha = ndimage.maximum_filter(alpha, size=size_px)
+            alpha = ndimage.maximum_filter(alpha, size=size_px, mode="constant")
         surf = self._paint_image(colour, np.clip(alpha, 0, 1))
-        self.ctx.set_source_surface(surf, 0, 0)
+        self.ctx.set_source_surface(surf, x0, y0)
         self.ctx.paint()
         if label:
             self._add_legend(label, colour, "dot")
 
     def draw_path(self, xy, colour: Colour | None = None, width: float = 2.5,
-                  label: str | None = None) -> None:
-        """A polyline through (N, 2) map points (mm)."""
+                  label: str | None = None, dash_px: float | None = None) -> None:
+        """A polyline through (N, 2) map points (mm); dashed with ``dash_px``."""
         pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         if pts.shape[0] < 2:
             return
@@ -379,10 +392,13 @@ class MapView:
         self._rgb(colour)
         ctx.set_line_width(width)
         ctx.set_line_join(cairo.LINE_JOIN_ROUND)
-        ctx.set_line_cap(cairo.LINE_CAP_ROUND)
+        ctx.set_line_cap(cairo.LINE_CAP_BUTT if dash_px else cairo.LINE_CAP_ROUND)
+        if dash_px:
+            ctx.set_dash([dash_px, dash_px * 0.7])
         ctx.stroke()
+        ctx.set_dash([])
         if label:
-            self._add_legend(label, colour, "line")
+            self._add_legend(label, colour, "dash" if dash_px else "line")
 
     def draw_pose(self, pose: Any, colour: Colour | None = None, radius_mm: float = 250.0,
                   label: str | None = None) -> None:
@@ -422,14 +438,25 @@ class MapView:
         sx, sy = self.to_px(lx, ly)
         px, py = self.to_px(ex, ey)
         ctx = self.ctx
-        if lines:
-            c = colour[:3]
-            ctx.set_source_rgba(c[0], c[1], c[2], 0.25)
+        if lines and px.size:
+            # opaque beams, one stroke each, into a group clipped to their box, painted at 25 %:
+            # the look of one translucent path, without Cairo working out how the 400 segments
+            # of one path overlap (four times cheaper)
+            ctx.save()
+            x0, y0 = min(float(px.min()), sx) - 2.0, min(float(py.min()), sy) - 2.0
+            ctx.rectangle(x0, y0, max(float(px.max()), sx) + 2.0 - x0,
+                          max(float(py.max()), sy) + 2.0 - y0)
+            ctx.clip()
+            ctx.push_group()
+            self._rgb(colour[:3])
             ctx.set_line_width(0.6)
             for a_, b_ in zip(px, py, strict=True):
                 ctx.move_to(sx, sy)
                 ctx.line_to(a_, b_)
-            ctx.stroke()
+                ctx.stroke()
+            ctx.pop_group_to_source()
+            ctx.paint_with_alpha(0.25)
+            ctx.restore()
         self._rgb(colour)
         for a_, b_ in zip(px, py, strict=True):
             ctx.rectangle(a_ - 1.2, b_ - 1.2, 2.4, 2.4)
@@ -468,9 +495,15 @@ class MapView:
             self._legend.append((label, colour, kind))
 
     def draw_legend(self, items: Iterable[tuple[str, Colour] | tuple[str, Colour, str]]
-                    | None = None) -> None:
-        """A legend in the footer: ``(label, colour[, kind])`` items, kind line/thick/dot/box/
-        pose; without items, what the draw calls so far registered."""
+                    | None = None, hidden: Iterable[str] = ()) -> None:
+        """A legend in the footer: ``(label, colour[, kind])`` items, kind line/thick/dash/dot/
+        ring/box/pose; without items, what the draw calls so far registered.
+
+        Entries named in ``hidden`` keep their place but are left blank: a live picture lays
+        out every entry it may ever show, so the legend does not reflow between frames, and
+        shows only what this frame drew.
+        """
+        hidden = set(hidden)
         entries: list[tuple[str, Colour, str]] = list(self._legend)
         for item in items or []:
             kind = item[2] if len(item) > 2 else "line"  # type: ignore[misc]
@@ -495,6 +528,9 @@ class MapView:
         for col, width in zip(cols, widths, strict=True):
             for j, (label, colour, kind) in enumerate(col):
                 y = top + j * row_h + row_h / 2
+                self.legend_positions[label] = (x, y)
+                if label in hidden:
+                    continue
                 self._legend_symbol(x, y, colour, kind)
                 self._rgb(COLOURS["text"])
                 ctx.move_to(x + 26, y + fs * 0.35)
@@ -505,15 +541,28 @@ class MapView:
         ctx = self.ctx
         ctx.new_path()  # no stray line from the previous text's current point
         self._rgb(colour)
-        if kind in ("line", "thick"):
-            ctx.set_line_width(4.0 if kind == "thick" else 2.0)
+        if kind in ("line", "thick", "dash"):
+            ctx.set_line_width(4.0 if kind == "thick" else 2.5)
             ctx.set_line_cap(cairo.LINE_CAP_BUTT)
+            if kind == "dash":
+                ctx.set_dash([5.0, 3.5])
             ctx.move_to(x, y)
             ctx.line_to(x + 20, y)
             ctx.stroke()
+            ctx.set_dash([])
+        elif kind == "ring":
+            ctx.set_line_width(2.0)
+            ctx.set_dash([3.0, 2.0])
+            ctx.new_sub_path()
+            ctx.arc(x + 10, y, 6, 0, 2 * math.pi)
+            ctx.stroke()
+            ctx.set_dash([])
         elif kind == "box":
             ctx.rectangle(x + 4, y - 6, 12, 12)
-            ctx.fill()
+            ctx.fill_preserve()
+            ctx.set_source_rgba(0.4, 0.4, 0.4, 0.8)
+            ctx.set_line_width(0.8)
+            ctx.stroke()
         elif kind == "pose":
             ctx.set_line_width(2.0)
             ctx.new_sub_path()
@@ -585,12 +634,9 @@ class MapView:
     # ---------------------------------------------------------------- output
     def png_bytes(self) -> bytes:
         """The picture as PNG bytes (for the web page)."""
-        import io
+        from mikes.render.png import encode_png
 
-        buf = io.BytesIO()
-        self.surface.flush()
-        self.surface.write_to_png(buf)
-        return buf.getvalue()
+        return encode_png(self.surface)
 
     def save_png(self, path: str | os.PathLike[str]) -> Path:
         """Write the picture, replacing ``path`` atomically (temp file + ``os.replace``)."""
@@ -600,17 +646,26 @@ class MapView:
 def save_surface_png(surface: cairo.ImageSurface, path: str | os.PathLike[str]) -> Path:
     """Write any Cairo image surface as a PNG, replacing ``path`` atomically (a temp file in
     the same directory, then ``os.replace``: a reader never sees half a picture)."""
+    from mikes.errors import MikesError
+    from mikes.render.png import encode_png
+
     dest = Path(path)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    data = encode_png(surface)
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    except OSError as exc:
+        raise MikesError(f"{dest}: cannot write the picture: {exc.strerror or exc}") from None
     try:
         with os.fdopen(fd, "wb") as f:
-            surface.flush()
-            surface.write_to_png(f)
+            f.write(data)
         os.replace(tmp, dest)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError):
+            raise MikesError(f"{dest}: cannot write the picture: {exc.strerror or exc}") \
+                from None
         raise
     return dest
 

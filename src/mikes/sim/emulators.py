@@ -43,8 +43,11 @@ import numpy as np
 
 from mikes.geometry import Pose
 from mikes.io.pty import PtyEndpoint
-from mikes.records import BaseCommand, ResetCounters, Stop
+from mikes.protocol import rplidar as rp
+from mikes.protocol.base import CommandParser, format_status
+from mikes.records import BaseCommand, LidarHealth, LidarInfo, LidarSampleRate, ResetCounters, Stop
 from mikes.sim.lidar_model import WireEncoder
+from mikes.sim.world import World
 
 log = logging.getLogger(__name__)
 
@@ -133,13 +136,20 @@ class _PtyEmulator:
             self._thread.start()
         return self
 
-    def close(self) -> None:
-        """Stop the thread, close the pty and remove the symlink."""
+    def request_stop(self) -> None:
+        """Ask the thread to stop without waiting for it (:meth:`close` waits)."""
+        self._stop.set()
+        self._wake.set()
+
+    def close(self, timeout_s: float = 3.0) -> bool:
+        """Stop the thread (waiting at most ``timeout_s``), close the pty and remove the
+        symlink; True when the thread has ended."""
         self._stop.set()
         self._wake.set()
         if self._thread is not None:
-            self._thread.join(3.0)
+            self._thread.join(timeout_s)
         self.pty.destroy()
+        return self._thread is None or not self._thread.is_alive()
 
     def __enter__(self) -> _PtyEmulator:
         return self.start()
@@ -226,8 +236,6 @@ class BaseEmulator(_PtyEmulator):
 
     def __init__(self, robot: SimRobot, link_path: str | os.PathLike[str] | None = None, *,
                  firmware: str = "current") -> None:
-        from mikes.protocol.base import CommandParser
-
         super().__init__(robot, link_path)
         self.firmware = firmware
         self._parser = CommandParser()
@@ -236,6 +244,9 @@ class BaseEmulator(_PtyEmulator):
         self._clock_offset_us = 0  # subtracted from the world's board clock after a reboot
         self.commands: collections.deque[tuple[float, BaseCommand]] = collections.deque(
             maxlen=1000)
+        #: when set, gets (``time.monotonic()`` of the read, command) for every command: when
+        #: it reached the "board" (a consumer pops them; ``mikes sim --commands-log``)
+        self.received: collections.deque[tuple[float, BaseCommand]] | None = None
         self.status_lines = 0
 
     @property
@@ -261,9 +272,12 @@ class BaseEmulator(_PtyEmulator):
         if self.pty.wait_readable(min(wait_s, 0.02)):
             data = self.pty.read()
             if data:
+                t_read = time.monotonic()
                 self.bytes_in += len(data)
                 for cmd in self._parser.feed(data):
                     self.commands.append((t, cmd))
+                    if self.received is not None:
+                        self.received.append((t_read, cmd))
                     try:
                         self.robot.apply(cmd)
                     except (TypeError, ValueError) as exc:
@@ -281,7 +295,6 @@ class BaseEmulator(_PtyEmulator):
             if status.board_us is not None and self._clock_offset_us:
                 status = dataclasses.replace(
                     status, board_us=(status.board_us - self._clock_offset_us) % (1 << 32))
-            from mikes.protocol.base import format_status
 
             self.write(format_status(status, self.firmware))
             self.status_lines += 1
@@ -329,9 +342,6 @@ class LidarEmulator(_PtyEmulator):
         spinup_s: float = 1.0,
         reset_delay_s: float = 0.7,
     ) -> None:
-        from mikes.protocol import rplidar as rp
-        from mikes.records import LidarHealth, LidarInfo
-
         super().__init__(robot, link_path)
         self.rp = rp
         self.baud = int(baud)
@@ -459,8 +469,6 @@ class LidarEmulator(_PtyEmulator):
         elif cmd == rp.CMD_GET_HEALTH:
             self.write(rp.encode_health(self.health))
         elif cmd == rp.CMD_GET_SAMPLERATE:
-            from mikes.records import LidarSampleRate
-
             self.write(rp.encode_samplerate(LidarSampleRate(500, 250)))
         elif cmd == rp.CMD_GET_ACC_BOARD_FLAG:
             self.write(rp.encode_flags(1 if self.pwm_supported else 0))
@@ -540,14 +548,22 @@ class SimSession:
                                                                   if b != self.lidar.baud]])
         return base, lidar
 
-    def close(self) -> None:
-        """Stop both emulators and remove their device links."""
+    def close(self, timeout_s: float | None = None) -> bool:
+        """Stop both emulators and remove their device links; with ``timeout_s``, waiting at
+        most that long for both threads in all. True when both have ended."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        ended = True
         for emu in (self.base, self.lidar):
             if emu is not None:
-                emu.close()
+                emu.request_stop()  # both stop at once; then each is waited for
+        for emu in (self.base, self.lidar):
+            if emu is not None:
+                left = 3.0 if deadline is None else max(0.0, deadline - time.monotonic())
+                ended = emu.close(left) and ended
         if self._tmpdir is not None:
             self._tmpdir.cleanup()
             self._tmpdir = None
+        return ended
 
     def __enter__(self) -> SimSession:
         return self
@@ -559,8 +575,6 @@ class SimSession:
 def make_world(config: Any, *, pose: Pose | None = None, bmap: Any = None,
                scenario: Any = None, seed: int | None = None) -> Any:
     """The World of ``config``: its map (or ``bmap``), start pose, scenario and seed."""
-    from mikes.sim.world import World
-
     if bmap is None:
         from mikes.mapmodel import load_map
 

@@ -40,20 +40,29 @@ Commands carry the token of ``web.token`` in the header ``X-Mikes-Token``; a mis
 ``GET /map.png``
     The newest live picture (PNG); 503 while none has been drawn yet (or ``show_gui`` is false).
 
-``POST /api/goal`` with ``{"doors": ["I17", "wc"]}``
-    Replace the goal queue: visit the doors in this order. 200 ``{"ok": true, "queue": [...]}``;
-    an unknown door → 404 naming it; bad JSON or not a non-empty list of names → 400.
+``POST /api/goal`` with ``{"doors": ["I17", "wc"], "mode": "replace"}``
+    Visit the doors in this order: ``"mode": "replace"`` (the default) replaces the goal queue,
+    ``"append"`` adds them after it; a stop equal to the one before it is dropped. 200
+    ``{"ok": true, "queue": [...]}`` (the whole new queue); an unknown door → 404 naming it (no
+    file paths); bad JSON, not a non-empty list of names, another mode or field → 400.
 
 ``POST /api/stop``
-    Stop the motors now and clear the goal queue. 200 ``{"ok": true}``.
+    Stop the motors now and clear the goal queue. 200 ``{"ok": true}``. Never rate-limited.
 
 ``POST /api/teleop`` with ``{"command": "forward"|"backward"|"left"|"right"|"stop"}`` or
 ``{"autopilot": true|false}``
-    Drive by hand (switches the autopilot off; a motion lasts until the next command or
-    ``stop``) or switch the autopilot; the safety stop still applies. 200
-    ``{"ok": true, "autopilot": false}``; anything else → 400.
+    Drive by hand (switches the autopilot off) or switch the autopilot; the safety stop still
+    applies. A motion is held, not latched: it lasts ``web.teleop_hold_ms`` unless the same
+    command comes again (the page repeats it while its button or key is held), then ``@S``;
+    ``stop`` ends it at once. 200 ``{"ok": true, "autopilot": false, "hold_ms": 500.0,
+    "repeat_ms": 166.7}`` (how often to repeat a held motion); anything else → 400.
 
 Any other path → 404, a known path with another method → 405, a body over 64 KiB → 413.
+
+Commands (goal, teleop motions and the autopilot switch) are rate-limited per client address:
+``web.command_burst`` at once, ``web.commands_per_s`` on average; beyond that 429 with
+``Retry-After`` (whole seconds) and the wait in the message. A refused command is not applied.
+``POST /api/stop`` and the teleop ``stop`` are never limited or counted.
 
 The page itself is ``GET /`` (``static/index.html``) with ``/static/app.js`` and
 ``/static/style.css``: no framework, no CDN.
@@ -64,7 +73,9 @@ from __future__ import annotations
 import hmac
 import json
 import logging
+import math
 import threading
+import time
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
@@ -72,6 +83,7 @@ from typing import Any, Protocol
 
 from mikes.errors import MikesError
 from mikes.params import WebParams
+from mikes.web.ratelimit import RateLimiter
 
 log = logging.getLogger(__name__)
 
@@ -97,30 +109,70 @@ class WebBackend(Protocol):
 
     def map_png(self) -> bytes | None: ...
 
-    def set_goals(self, doors: list[str]) -> list[str]:
-        """Queue the doors (raises a MikesError whose message names an unknown door)."""
+    def set_goals(self, doors: list[str], append: bool = False) -> list[str]:
+        """Queue the doors, replacing the queue or appended to it; the new queue (raises a
+        MikesError whose message names an unknown door)."""
         ...
 
     def stop(self) -> None: ...
 
-    def teleop(self, command: str | None, autopilot: bool | None) -> bool:
-        """Apply a keyboard-like command or an autopilot switch; return the autopilot flag."""
+    def teleop(self, command: str | None, autopilot: bool | None, hold_s: float) -> bool:
+        """Apply a keyboard-like command or an autopilot switch; return the autopilot flag.
+        A motion lasts ``hold_s`` unless it is repeated."""
         ...
 
 
 class RequestError(Exception):
     """A bad request: HTTP status and a one-line message."""
 
-    def __init__(self, status: HTTPStatus, message: str) -> None:
+    def __init__(self, status: HTTPStatus, message: str,
+                 headers: dict[str, str] | None = None) -> None:
         super().__init__(message)
         self.status = status
+        self.headers = headers or {}
+
+
+GOAL_MODES = ("replace", "append")
+
+
+def _goal_request(body: Any) -> tuple[list[str], bool]:
+    """``{"doors": [...], "mode": "replace"|"append"}`` → (names, append); 400 otherwise."""
+    usage = 'expected {"doors": ["NAME", ...], "mode": "replace" or "append"}'
+    if not isinstance(body, dict):
+        raise RequestError(HTTPStatus.BAD_REQUEST, usage)
+    unknown = set(body) - {"doors", "mode"}
+    if unknown:
+        raise RequestError(HTTPStatus.BAD_REQUEST,
+                           f"unknown field(s): {', '.join(sorted(map(str, unknown)))}; {usage}")
+    doors = body.get("doors")
+    if (not isinstance(doors, list) or not doors
+            or not all(isinstance(d, str) and d.strip() for d in doors)):
+        raise RequestError(HTTPStatus.BAD_REQUEST, f"{usage} with at least one name")
+    mode = body.get("mode", "replace")
+    if mode not in GOAL_MODES:
+        raise RequestError(HTTPStatus.BAD_REQUEST, f"mode {mode!r}: {usage}")
+    return [d.strip() for d in doors], mode == "append"
 
 
 def make_server(params: WebParams, backend: WebBackend, port: int | None = None
                 ) -> ThreadingHTTPServer:
     """Bind the server (``port`` overrides the config, 0 picks a free port)."""
+    import errno
+
     handler = _make_handler(params, backend)
-    server = ThreadingHTTPServer((params.host, params.port if port is None else port), handler)
+    port = params.port if port is None else port
+    try:
+        server = ThreadingHTTPServer((params.host, port), handler)
+    except OSError as exc:
+        where = f"{params.host}:{port}"
+        if exc.errno == errno.EADDRINUSE:
+            raise MikesError(f"web.port {port}: {where} is already in use (another mikes?); "
+                             "set web.port to a free port, or 0 to pick one") from None
+        if exc.errno == errno.EACCES:
+            raise MikesError(f"web.port {port}: not allowed to listen on {where} (ports below "
+                             "1024 need privileges); set web.port") from None
+        raise MikesError(f"web.host {params.host}: cannot listen on {where}: "
+                         f"{exc.strerror or exc}") from None
     server.daemon_threads = True
     return server
 
@@ -135,20 +187,41 @@ class WebServerThread(threading.Thread):
         self.url = f"http://{host}:{bound_port}/"
 
     def run(self) -> None:
-        self.server.serve_forever(poll_interval=0.2)
+        self.server.serve_forever(poll_interval=0.05)  # stop() waits for one poll at most
 
-    def stop(self) -> None:
-        self.server.shutdown()
+    def stop(self, timeout_s: float = 1.0) -> bool:
+        """Stop serving, waiting at most ``timeout_s``; True when the server stopped.
+
+        ``server.shutdown()`` waits without limit for the serve loop, so it runs in a helper
+        thread. Request threads are daemon threads: a client that keeps its connection open
+        holds only its own thread, never the exit.
+        """
+        if not self.is_alive():  # shutdown() waits for serve_forever: never when it did not run
+            self.server.server_close()
+            return True
+        helper = threading.Thread(target=self.server.shutdown, name="web-shutdown", daemon=True)
+        helper.start()
+        helper.join(timeout_s)
+        if helper.is_alive():
+            return False
         self.server.server_close()
+        return True
 
 
 def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPRequestHandler]:
+    limiter = RateLimiter(params.commands_per_s, params.command_burst)
+
     class Handler(BaseHTTPRequestHandler):
         server_version = "mikes/0.1"
         protocol_version = "HTTP/1.1"
+        # headers and body go out in two writes: without TCP_NODELAY the body of every answer
+        # on a kept-alive connection waits for the client's delayed ACK (~40 ms)
+        disable_nagle_algorithm = True
 
         def log_message(self, fmt: str, *args: Any) -> None:  # route to logging, not stderr
-            log.debug("%s %s", self.address_string(), fmt % args)
+            # a request line may carry the token (someone typed ?token=…): never log it
+            log.debug("%s %s", self.address_string(),
+                      (fmt % args).replace(params.token, "<token>"))
 
         # -- dispatch ------------------------------------------------------------------------
         def do_GET(self) -> None:  # noqa: N802 - the standard library's name
@@ -164,6 +237,7 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
             self._dispatch("DELETE")
 
         def _dispatch(self, method: str) -> None:
+            self._body_read = False  # one handler serves every request of a kept-alive connection
             path = self.path.split("?", 1)[0].split("#", 1)[0]
             routes = {
                 ("GET", "/"): self._page,
@@ -188,7 +262,7 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
                 route()
             except RequestError as exc:
                 self._drain_body()
-                self._json(exc.status, {"error": str(exc)})
+                self._json(exc.status, {"error": str(exc)}, exc.headers)
             except MikesError as exc:
                 self._json(HTTPStatus.BAD_REQUEST, {"error": str(exc)})
             except Exception:  # a bug in a backend call: answer, log, keep serving
@@ -197,9 +271,11 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
 
         # -- helpers -------------------------------------------------------------------------
         def _send(self, status: HTTPStatus, body: bytes, content_type: str,
-                  cache: bool = False) -> None:
+                  cache: bool = False, headers: dict[str, str] | None = None) -> None:
             self.send_response(status)
             self.send_header("Content-Type", content_type)
+            for name, value in (headers or {}).items():
+                self.send_header(name, value)
             self.send_header("Content-Length", str(len(body)))
             if not cache:
                 self.send_header("Cache-Control", "no-store")
@@ -207,9 +283,10 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
             if self.command != "HEAD":
                 self.wfile.write(body)
 
-        def _json(self, status: HTTPStatus, payload: Any) -> None:
+        def _json(self, status: HTTPStatus, payload: Any,
+                  headers: dict[str, str] | None = None) -> None:
             body = json.dumps(payload, ensure_ascii=False, allow_nan=False).encode("utf-8")
-            self._send(status, body, "application/json; charset=utf-8")
+            self._send(status, body, "application/json; charset=utf-8", headers=headers)
 
         def _check_token(self) -> None:
             given = self.headers.get(TOKEN_HEADER)
@@ -218,6 +295,18 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
                                    f"this needs the token in the header {TOKEN_HEADER}")
             if not hmac.compare_digest(given.encode("utf-8"), params.token.encode("utf-8")):
                 raise RequestError(HTTPStatus.FORBIDDEN, "wrong token")
+
+        def _check_rate(self) -> None:
+            """A command over this client's rate → 429 (checked after the token: requests
+            with a wrong one never reach the robot and do not use up the owner's budget)."""
+            client = self.client_address[0]
+            wait_s = limiter.allow(client, time.monotonic())
+            if wait_s > 0.0:
+                raise RequestError(
+                    HTTPStatus.TOO_MANY_REQUESTS,
+                    f"too many commands from {client}: at most {params.command_burst} at once "
+                    f"and {params.commands_per_s:g} a second; retry in {wait_s:.2f} s",
+                    {"Retry-After": str(max(1, math.ceil(wait_s)))})
 
         def _check_read(self) -> None:
             if not params.public_status:
@@ -282,16 +371,14 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
 
         def _goal(self) -> None:
             self._check_token()
+            self._check_rate()
             body = self._body_json()
-            doors = body.get("doors") if isinstance(body, dict) else None
-            if (not isinstance(doors, list) or not doors
-                    or not all(isinstance(d, str) and d.strip() for d in doors)):
-                raise RequestError(HTTPStatus.BAD_REQUEST,
-                                   'expected {"doors": ["NAME", ...]} with at least one name')
+            doors, append = _goal_request(body)
             try:
-                queue = backend.set_goals([d.strip() for d in doors])
-            except MikesError as exc:
-                raise RequestError(HTTPStatus.NOT_FOUND, str(exc)) from None
+                queue = backend.set_goals(doors, append=append)
+            except MikesError as exc:  # no server paths in an answer: the public message
+                raise RequestError(HTTPStatus.NOT_FOUND, getattr(exc, "public", str(exc))) \
+                    from None
             self._json(HTTPStatus.OK, {"ok": True, "queue": queue})
 
         def _stop(self) -> None:
@@ -320,7 +407,11 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
                                    + ", ".join(TELEOP_COMMANDS))
             if autopilot is not None and not isinstance(autopilot, bool):
                 raise RequestError(HTTPStatus.BAD_REQUEST, '"autopilot" must be true or false')
-            state = backend.teleop(command, autopilot)
-            self._json(HTTPStatus.OK, {"ok": True, "autopilot": state})
+            if command != "stop" or autopilot is not None:  # a stop is never limited
+                self._check_rate()
+            state = backend.teleop(command, autopilot, params.teleop_hold_ms / 1000.0)
+            self._json(HTTPStatus.OK, {"ok": True, "autopilot": state,
+                                       "hold_ms": params.teleop_hold_ms,
+                                       "repeat_ms": params.teleop_repeat_ms})
 
     return Handler
