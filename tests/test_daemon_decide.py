@@ -62,6 +62,10 @@ CASES = [
      Action.HALT, Mode.IDLE, "no goal", True),
     ("arrived", inputs(plan=Plan(ended=RouteEnd.ARRIVED, ended_reason="arrived at I2")), MOVING,
      Action.HALT, Mode.ARRIVED, "arrived at I2", True),
+    ("arrived, unconfirmed: not counted as arrived",
+     inputs(plan=Plan(ended=RouteEnd.UNCONFIRMED,
+                      ended_reason="at I4: arrived, unconfirmed: ±900 mm along the corridor")),
+     MOVING, Action.HALT, Mode.UNCONFIRMED, "arrived, unconfirmed", True),
     ("STOP pressed", inputs(plan=Plan(ended=RouteEnd.STOPPED, ended_reason="STOP pressed")),
      STILL, Action.HALT, Mode.STOPPED, "STOP pressed", False),
     ("given up", inputs(plan=Plan(ended=RouteEnd.FAILED, ended_reason="gave up: no progress")),
@@ -111,6 +115,13 @@ CASES = [
     ("lost while standing: stop",
      inputs(localized=False), STILL,
      Action.HALT, Mode.STOPPED, "localization lost", False),
+    ("not localized but drivable (sure across the corridor): drive on",
+     inputs(localized=False, drivable=True), STILL,
+     Action.NAVIGATE, Mode.DRIVING, "", False),
+    ("never localized but drivable from the start: drive on",
+     inputs(localized=False, drivable=True, ever_localized=False,
+            plan=dataclasses.replace(PLANNED, t_s=NOW - 1.0)), STILL,
+     Action.NAVIGATE, Mode.DRIVING, "", False),
 ]
 
 
@@ -152,12 +163,16 @@ def test_a_short_loss_while_driving_carries_on_then_stops_then_turns():
 @pytest.mark.parametrize("state, cmd, action, mode, words", [
     (FollowState.ARRIVED, None, Action.HALT, Mode.ARRIVED, "arrived at I2"),
     (FollowState.FAILED, None, Action.HALT, Mode.FAILED, "gave up: stuck"),
+    (FollowState.UNCONFIRMED, None, Action.HALT, Mode.UNCONFIRMED, "arrived, unconfirmed"),
+    (FollowState.CONFIRMING, None, Action.HALT, Mode.DRIVING, "confirming the place"),
     (FollowState.FOLLOWING, Velocity(200, 180), Action.DRIVE, Mode.DRIVING, ""),
     (FollowState.FOLLOWING, Velocity(0, 0), Action.HALT, Mode.DRIVING, "holding still"),
 ])
 def test_after_navigation(state, cmd, action, mode, words):
-    d, new = after_navigation(NOW, STILL, state, "stuck" if state is FollowState.FAILED else "",
-                              cmd, "I2")
+    reason = {FollowState.FAILED: "stuck",
+              FollowState.UNCONFIRMED: "arrived, unconfirmed: ±900 mm along the corridor",
+              FollowState.CONFIRMING: "confirming the place"}.get(state, "")
+    d, new = after_navigation(NOW, STILL, state, reason, cmd, "I2")
     assert (d.action, d.mode) == (action, mode) and words in d.reason
-    if state in (FollowState.ARRIVED, FollowState.FAILED):
+    if state in (FollowState.ARRIVED, FollowState.FAILED, FollowState.UNCONFIRMED):
         assert d.send_stop  # at once, even right after another @S

@@ -176,6 +176,7 @@ def test_mcl_thread_pairs_each_scan_with_the_odometry_at_its_time_stamp():
     from mikes.daemon.pose import PoseFusion
     from mikes.daemon.threads import MclThread, OdometryThread
     from mikes.geometry import Pose
+    from mikes.navigation.follower import FollowState
     from mikes.records import BaseStatus, Scan
     from mikes.state import LatestScan, SharedState
 
@@ -183,7 +184,8 @@ def test_mcl_thread_pairs_each_scan_with_the_odometry_at_its_time_stamp():
     start = Pose(0.0, 0.0, 0.0)
     state = SharedState(start)
     d = types.SimpleNamespace(config=cfg, state=state, fusion=PoseFusion(state, start),
-                              stopping=threading.Event(), bmap=None, start_pose=start)
+                              stopping=threading.Event(), bmap=None, start_pose=start,
+                              nav=types.SimpleNamespace(state=FollowState.IDLE))
     odo = OdometryThread(d)
     d.odometry_thread = odo
 

@@ -92,6 +92,7 @@ class Mode(StrEnum):
     LOCALIZING = "localizing"
     DRIVING = "driving"
     ARRIVED = "arrived"
+    UNCONFIRMED = "unconfirmed"  # at the door's goal point, the scan did not confirm the place
     STOPPED = "stopped"  # a safety stop or the STOP button; the reason says which
     FAILED = "failed"  # the goal was given up
     TELEOP = "teleop"
@@ -103,6 +104,7 @@ class RouteEnd(StrEnum):
 
     NONE = ""  # not ended (or never given)
     ARRIVED = "arrived"
+    UNCONFIRMED = "unconfirmed"  # at the goal point, the place not confirmed from the scan
     STOPPED = "stopped"  # the STOP button
     FAILED = "failed"  # given up; ``Plan.ended_reason`` says why
 
@@ -134,6 +136,17 @@ class Localization:
     n_particles: int = 0
     update_ms: float = 0.0
     t_s: float = 0.0
+    #: The estimate itself (:class:`mikes.mcl.estimate.Estimate`: covariance, hypotheses), for
+    #: the navigator's trust in the pose and its arrival check; None before the first.
+    estimate: Any = None
+    #: Good enough to steer by although not localized: placed across the corridor and in
+    #: heading while unsure along it (:func:`mikes.navigation.navigator.drivable`).
+    drivable: bool = False
+
+    @property
+    def steerable(self) -> bool:
+        """Localized, or drivable: the pose may be driven on."""
+        return self.localized or self.drivable
 
 
 @dataclass(frozen=True)

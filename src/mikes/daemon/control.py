@@ -156,6 +156,7 @@ class ControlThread(ModuleThread):
         st = self.d.state
         links = st.links.get()
         teleop = st.teleop.get()
+        loc = st.localization.get()
         forward_clear = True
         if teleop.active and new_scan and teleop.left_dps + teleop.right_dps > 0:
             forward_clear = self.d.nav.driver.forward_clear(scan)
@@ -164,7 +165,7 @@ class ControlThread(ModuleThread):
             base_t_s=links.base_last_s or None, lidar_up=links.lidar_connected,
             base_up=links.base_connected, plan=st.plan.get(), teleop=teleop,
             forward_clear=forward_clear, autopilot=st.driver.get().autopilot,
-            localized=st.localization.get().localized,
+            localized=loc.localized, drivable=loc.drivable,
             ever_localized=self.d.fusion.ever_localized,
             trust_start_pose=self.d.trust_start_pose, since_start_s=now - self._started_s,
         )
@@ -176,7 +177,8 @@ class ControlThread(ModuleThread):
             if d.state.plan.get().version != plan.version:  # replaced meanwhile: not this one
                 return Decision(Action.WAIT, Mode.DRIVING)
             pose = d.state.pose.get().pose
-            cmd, st = d.nav.step(pose, scan, now, new_scan=True)
+            estimate = d.state.localization.get().estimate  # the pose's trust, arrival check
+            cmd, st = d.nav.step(pose, scan, now, new_scan=True, estimate=estimate)
             prog = d.nav.progress()
             later_xy = later_legs_xy(d.nav) if prog.arrived != plan.arrived or st.replanned else ()
         if prog.arrived != plan.arrived or st.replanned:
@@ -190,7 +192,14 @@ class ControlThread(ModuleThread):
                 p, queue=prog.queue, arrived=prog.arrived, path_xy=xy, ended=ended,
                 ended_reason=why, later_xy=later_xy,
                 goal_xy=tuple(float(v) for v in xy[-1]) if len(xy) else None))
-        if st.state is FollowState.FAILED:
+        last = prog.goal_names[-1] if prog.goal_names else ""
+        if st.state is FollowState.UNCONFIRMED:
+            # standing at the door's goal point, but the scan did not confirm the place: said
+            # so, not counted as arrived
+            log.warning("at %s: %s", last, st.reason)
+            d.state.set_goals([], time.monotonic(), ended=RouteEnd.UNCONFIRMED,
+                              reason=f"unconfirmed at {last}: {st.reason}")
+        elif st.state is FollowState.FAILED:
             d.goal_failed(", ".join(prog.queue), st.reason)
         elif prog.remaining_mm is not None and st.state is not FollowState.ARRIVED:
             d.state.driver.update(distance_to_goal_mm=prog.goal_distance_mm,
@@ -198,7 +207,6 @@ class ControlThread(ModuleThread):
                                   eta_s=prog.remaining_mm / self._speed_mm_s(now, pose,
                                                                              plan.version),
                                   follower_state=str(st.state.value))
-        last = prog.goal_names[-1] if prog.goal_names else ""
         decision, self.memory = after_navigation(now, self.memory, st.state, st.reason, cmd, last)
         return decision
 

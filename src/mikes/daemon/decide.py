@@ -12,13 +12,17 @@ The rules, in order:
 2. a keyboard wish → drive it on every new scan (forward only when nothing is inside the stop
    distance ahead); a held wish the page stopped repeating (:meth:`TeleopWish.expired`) → halt;
 3. autopilot off → halt, ``idle``;
-4. no goal → halt, with how the last goal list ended (arrived, STOP pressed, given up) or idle;
-5. localization lost while driving: carry on by odometry for ``safety.lost_max_s``, then stand
-   still for ``RELOCALIZE_PAUSE_S``, then turn in place until localized again; never localized
+4. no goal → halt, with how the last goal list ended (arrived, arrived unconfirmed, STOP
+   pressed, given up) or idle;
+5. the pose may be driven on when localized or drivable (sure across the corridor and in
+   heading while unsure along it: :attr:`mikes.state.Localization.steerable`); neither while
+   driving: carry on by odometry for ``safety.lost_max_s``, then stand still for
+   ``RELOCALIZE_PAUSE_S``, then turn in place until it may be driven on again; never localized
    → no driving on a guess: from a known start pose stand still for ``LOCALIZE_STILL_S`` after
    the goal (the localizer converges at rest), else (or after that) turn in place;
 6. the route not planned yet → halt, ``planning``; no path → halt, ``failed``;
-7. otherwise, on a new scan, navigate.
+7. otherwise, on a new scan, navigate; the navigator's answer: arrived, arrived but not
+   confirmed from the scan (``unconfirmed``, not counted as arrived), given up, or drive.
 
 A halt sends ``@S`` on the transition from moving and then every ``STOP_REPEAT_S`` (a lost byte
 costs nothing).
@@ -109,6 +113,9 @@ class ControlInputs:
     forward_clear: bool = True  # nothing inside the stop distance straight ahead
     autopilot: bool = True
     localized: bool = True
+    #: not localized, but sure across the corridor and in heading (the navigator confirms the
+    #: place along it at the goal): good enough to steer by
+    drivable: bool = False
     ever_localized: bool = True
     trust_start_pose: bool = True  # the configured start pose is where the robot stands
     since_start_s: float = math.inf  # since the control loop started
@@ -154,8 +161,8 @@ def drive(now_s: float, mem: ControlMemory, cmd: Velocity | MotorPower | None, m
 
 def _ended(plan: Plan) -> tuple[Mode, str]:
     """The mode and reason of an empty goal queue: how the last list ended."""
-    mode = {RouteEnd.ARRIVED: Mode.ARRIVED, RouteEnd.STOPPED: Mode.STOPPED,
-            RouteEnd.FAILED: Mode.FAILED}.get(plan.ended, Mode.IDLE)
+    mode = {RouteEnd.ARRIVED: Mode.ARRIVED, RouteEnd.UNCONFIRMED: Mode.UNCONFIRMED,
+            RouteEnd.STOPPED: Mode.STOPPED, RouteEnd.FAILED: Mode.FAILED}.get(plan.ended, Mode.IDLE)
     return mode, plan.ended_reason or ("no goal" if mode is Mode.IDLE else str(plan.ended))
 
 
@@ -199,7 +206,7 @@ def decide(inp: ControlInputs, mem: ControlMemory,
     if not plan.queue:
         mode, why = _ended(plan)
         return halt(now, mem, mode, why)
-    if inp.localized:
+    if inp.localized or inp.drivable:
         mem = dataclasses.replace(mem, lost_since_s=None)
     elif inp.ever_localized:
         if mem.lost_since_s is None:
@@ -231,10 +238,13 @@ def decide(inp: ControlInputs, mem: ControlMemory,
 def after_navigation(now_s: float, mem: ControlMemory, state: FollowState, reason: str,
                      cmd: Velocity | MotorPower | None,
                      last_stop: str) -> tuple[Decision, ControlMemory]:
-    """The decision from the navigator's step: arrived / gave up (``@S`` at once) or drive."""
+    """The decision from the navigator's step: arrived / arrived unconfirmed / gave up (``@S``
+    at once) or drive."""
     if state is FollowState.ARRIVED:
         return halt(now_s, mem, Mode.ARRIVED, f"arrived at {last_stop}" if last_stop
                     else "arrived", force=True)
+    if state is FollowState.UNCONFIRMED:
+        return halt(now_s, mem, Mode.UNCONFIRMED, reason, force=True)
     if state is FollowState.FAILED:
         return halt(now_s, mem, Mode.FAILED, f"gave up: {reason}", force=True)
     return drive(now_s, mem, cmd, Mode.DRIVING, reason)

@@ -24,6 +24,8 @@ import numpy as np
 from mikes.geometry import Pose
 from mikes.mcl import Mcl
 from mikes.memory import trim
+from mikes.navigation.follower import FollowState
+from mikes.navigation.navigator import drivable
 from mikes.navigation.planner import PlanError
 from mikes.odometry import Odometry, OdometryDelta
 from mikes.state import Localization
@@ -166,7 +168,8 @@ class MclThread(ModuleThread):
     def setup(self) -> None:
         d = self.d
         rng = np.random.default_rng(d.config.seed)
-        self.mcl = Mcl(d.bmap, d.config.mcl, d.config.robot, rng)
+        self.mcl = Mcl(d.bmap, d.config.mcl, d.config.robot, rng,
+                       getattr(d, "mcl_field", None))
         dp = d.config.daemon
         pose = d.start_pose
         inside = bool(d.bmap.contains(pose.x_mm, pose.y_mm))
@@ -207,7 +210,10 @@ class MclThread(ModuleThread):
         # of one view deplete the particles); until it is localized, a scan every
         # FORCED_UPDATE_S is used anyway, so a robot at rest still localizes.
         loc = self.d.state.localization.get()
-        force = not loc.localized and scan.t_s - self._forced_t >= self.FORCED_UPDATE_S
+        # Standing at the goal confirming the place, the check wants the freshest estimate.
+        confirming = self.d.nav.state is FollowState.CONFIRMING
+        force = ((not loc.localized or confirming)
+                 and scan.t_s - self._forced_t >= self.FORCED_UPDATE_S)
         updated = self.mcl.update(scan, compass_deg=compass, force=force)
         ms = (time.perf_counter() - t0) * 1000.0
         if updated:
@@ -234,13 +240,14 @@ class MclThread(ModuleThread):
         old = self.d.state.localization.get()
         loc = Localization(
             pose=est.pose, spread_mm=spread_mm, spread_deg=spread_deg,
-            localized=bool(est.localized), particles=np.array(particles, copy=True),
+            localized=bool(est.localized), drivable=drivable(est, self.d.config.mcl),
+            particles=np.array(particles, copy=True),
             weights=np.array(weights, copy=True), updates=old.updates + (odom is not None),
             n_particles=int(est.n_particles),
-            update_ms=ms, t_s=t_s,
+            update_ms=ms, t_s=t_s, estimate=est,
         )
         self.d.state.localization.set(loc)
-        if loc.localized and odom is not None:
+        if loc.steerable and odom is not None:
             self.d.fusion.localized_fix(est.pose, odom, t_s)
 
 
@@ -280,7 +287,7 @@ class PlannerThread(ModuleThread):
             d.state.plan.modify(lambda p: p if p.version != version else _replace(
                 p, planned_version=version, path_xy=np.zeros((0, 2)), goal_xy=None))
             return
-        if not d.state.localization.get().localized:
+        if not d.state.localization.get().steerable:  # localized, or drivable
             return  # plan from a pose we believe in; the control thread says why it waits
         pose = d.state.pose.get().pose
         now = time.monotonic()

@@ -31,6 +31,8 @@ class FollowState(StrEnum):
     ARRIVED = "arrived"
     REPLAN = "replan"  # asks for a new path (off the path or no progress)
     FAILED = "failed"  # gave up; ``reason`` says why
+    CONFIRMING = "confirming"  # at the last goal, checking the place from the scan (navigator)
+    UNCONFIRMED = "unconfirmed"  # arrived, unconfirmed: the scan did not fix the place (navigator)
 
 
 class ReplanReason(StrEnum):
@@ -40,6 +42,7 @@ class ReplanReason(StrEnum):
     OFF_PATH = "off the path"
     PATH_BLOCKED = "path blocked"  # by a temporary obstacle
     NEXT_STOP = "next stop"
+    NOT_AT_GOAL = "not at the goal"  # the localizer moved the pose while confirming arrival
 
 
 @dataclass(frozen=True)
