@@ -230,7 +230,7 @@ def _new_scan(state, t_s):
 
 
 def test_pictures_are_drawn_when_asked_and_only_for_new_data(tmp_path):
-    from mikes.daemon.threads import RenderThread
+    from mikes.daemon.render_thread import RenderThread
 
     d = _render_daemon(tmp_path, period_s=3600.0, max_cpu_share=1.0)
     rt = RenderThread(d)
@@ -256,7 +256,7 @@ def test_pictures_are_drawn_when_asked_and_only_for_new_data(tmp_path):
 
 
 def test_pictures_give_way_when_they_would_take_more_than_their_share(tmp_path):
-    from mikes.daemon.threads import RenderThread
+    from mikes.daemon.render_thread import RenderThread
 
     d = _render_daemon(tmp_path, period_s=3600.0, max_cpu_share=0.005)
     rt = RenderThread(d)

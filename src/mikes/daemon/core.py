@@ -21,13 +21,13 @@ from mikes.daemon.backend import Backend
 from mikes.daemon.control import ControlThread
 from mikes.daemon.motors import Motors
 from mikes.daemon.pose import PoseFusion
+from mikes.daemon.render_thread import RenderThread
 from mikes.daemon.threads import (
     LinkHealthThread,
     MclThread,
     ModuleThread,
     OdometryThread,
     PlannerThread,
-    RenderThread,
 )
 from mikes.errors import MikesError
 from mikes.geometry import Pose
