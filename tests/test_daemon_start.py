@@ -77,14 +77,22 @@ def test_no_device_waits_when_configured(tmp_path):
                   daemon={"wait_for_devices": True}, web={"port": free_port()})
     proc = subprocess.Popen([sys.executable, "-m", "mikes", "--config", str(cfg)], cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = tmp_path / "logs" / "last"
     try:
-        time.sleep(3.0)
-        assert proc.poll() is None  # still waiting for the hardware
+        # Wait for the daemon to say it waits (on a loaded machine its imports alone can take
+        # seconds; a SIGTERM before its handlers exist would end it by the default action).
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None:
+            if log.exists() and "waiting for it" in log.read_text(encoding="utf-8"):
+                break
+            time.sleep(0.1)
+        assert "waiting for it" in log.read_text(encoding="utf-8")
+        time.sleep(1.0)
+        assert proc.poll() is None  # still waiting for the hardware, not given up
     finally:
         proc.terminate()
         out, err = proc.communicate(timeout=10)
     assert proc.returncode == 0, err
-    assert "waiting for it" in (tmp_path / "logs" / "last").read_text(encoding="utf-8")
 
 def test_healthy_start_is_quiet_and_waits_to_be_localized(tmp_path):
     d = SimDaemon(tmp_path, extra={"lidar": {"spinup_s": 1.0}})
