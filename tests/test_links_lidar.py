@@ -176,3 +176,34 @@ def test_emulated_byte_rate_fits_115200_baud():
             rate = (s.lidar.bytes_out - b0) / (s.robot.now() - t0)
             # 115200 baud 8N1 = 11 520 B/s; express ≈ 10.5 kB/s, standard ≈ 10 kB/s
             assert 5000 < rate < 11520, (mode, rate)
+
+
+def test_paced_reading_sleeps_until_most_of_the_revolution_is_in():
+    """The scanning loop's pacer: no sleep before it knows the byte rate; then the time the
+    missing bytes take at the rate of the last second, less the lead, at most PACE_MAX_S."""
+    from mikes.io.lidar_link import PACE_LEAD_S, PACE_MAX_S, _Pacer
+
+    pacer = _Pacer()
+    assert pacer.sleep_s(1000) == 0.0  # rate unknown: read at once
+    for i in range(60):  # 84 bytes every 10 ms: 8400 B/s
+        pacer.note(i * 0.01, 84)
+    assert pacer.rate_bps() == pytest.approx(8400.0)
+    assert pacer.sleep_s(840) == pytest.approx(0.1 - PACE_LEAD_S)
+    assert pacer.sleep_s(84) == 0.0  # due within the lead: read now
+    assert pacer.sleep_s(100000) == PACE_MAX_S
+    for i in range(200):  # the window keeps about the last second
+        pacer.note(0.6 + i * 0.01, 168)
+    assert pacer.rate_bps() == pytest.approx(16800.0)
+
+
+def test_scans_keep_coming_at_the_revolution_rate_while_paced():
+    """Paced reads lose no revolution: ten scans a second."""
+    with sim(("lidar",)) as s, LidarLink(lidar_params(s)) as link:
+        assert link.wait_scan(5.0, after_t_s=0.0) is not None
+        time.sleep(1.0)  # the pacer knows the rate
+        c0, t0 = link.counters, time.monotonic()
+        time.sleep(2.0)
+        c1, dt = link.counters, time.monotonic() - t0
+        scans = c1["scans"] - c0["scans"]
+        assert scans >= 0.8 * 10 * dt * s.robot.time_scale
+        assert c1["overruns"] == c0["overruns"]

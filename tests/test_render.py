@@ -143,3 +143,32 @@ def test_fast_png_decodes_to_the_same_pixels(small):
     back = cairo.ImageSurface.create_from_png(io.BytesIO(encode_png(clear)))
     np.testing.assert_array_equal(_argb(back) >> 24, _argb(clear) >> 24)
     assert int((_argb(back) >> 24).max()) > 0 and int((_argb(back) >> 24).min()) == 0
+
+
+def test_band_encoder_reuses_unchanged_rows_and_decodes_to_the_same_pixels(small):
+    """The live map's encoder: frame after frame libpng reads back exactly the surface, only the
+    bands of rows that changed are compressed again, and transparency still goes to Cairo."""
+    import io
+    import zlib
+
+    from mikes.render.png import PngEncoder, adler32_combine
+
+    a, b = b"walls and doors" * 50, b"\x00\xff" * 777
+    assert adler32_combine(zlib.adler32(a), zlib.adler32(b), len(b)) == zlib.adler32(a + b)
+    enc = PngEncoder(band_rows=16)
+    view = render_map(small, 20)
+    frames = []
+    for k in range(3):
+        view.ctx.set_source_rgb(0.1 * k, 0.5, 0.2)
+        view.ctx.rectangle(10 + 5 * k, 40, 8, 8)  # rows 40..47: within band 2 (32..47)
+        view.ctx.fill()
+        frames.append(enc.encode(view.surface))
+        back = cairo.ImageSurface.create_from_png(io.BytesIO(frames[-1]))
+        np.testing.assert_array_equal(_argb(back) & 0xFFFFFF, _argb(view.surface) & 0xFFFFFF)
+    bands = -(-view.height_px // 16)
+    assert (enc.last_recompressed, enc.last_reused) == (1, bands - 1)
+    assert enc.encode(view.surface) == frames[-1]  # nothing changed: the same bytes
+    assert enc.last_recompressed == 0
+    clear = cairo.ImageSurface(cairo.FORMAT_ARGB32, view.width_px, view.height_px)
+    back = cairo.ImageSurface.create_from_png(io.BytesIO(enc.encode(clear)))
+    assert int((_argb(back) >> 24).max()) == 0  # transparent, as drawn

@@ -244,8 +244,54 @@ class _Stopping(Exception):  # noqa: N818 - a signal, not an error
 #: runs once for most of it (close() cancels the wait at once)
 SCAN_READ_TIMEOUT_S = 0.15
 
+#: paced reading while scanning (see :class:`_Pacer`): wake this long before the bytes a
+#: revolution surely still needs are expected, and never sleep longer than this at once
+PACE_LEAD_S = 0.01
+PACE_MAX_S = 0.1
+
 #: firmware from which the A2 supports the legacy express scan (the SDK's check, 1.17)
 EXPRESS_MIN_FIRMWARE = (1, 17)
+
+
+class _Pacer:
+    """When to read next while scanning: the byte rate of the last second, and how long the
+    bytes the decoder can take before a revolution could complete take to arrive.
+
+    A blocking read wakes the thread for every burst the port delivers (a capsule at a time on
+    the emulator, a USB packet on the robot): sixteen or more wake-ups per revolution, each a
+    few hundred microseconds of the interpreter. Sleeping until most of those bytes are in and
+    then reading them at once leaves two or three. The sleep ends :data:`PACE_LEAD_S` before the
+    bytes are due (the rate may vary), and the decoder's count already keeps a twentieth of a
+    revolution in hand, so a scan is read as soon as it is complete.
+    """
+
+    WINDOW_S = 1.0
+
+    def __init__(self) -> None:
+        self._log: collections.deque[tuple[float, int]] = collections.deque()
+        self._total = 0
+
+    def note(self, t_s: float, n_bytes: int) -> None:
+        """``n_bytes`` were read at ``t_s``."""
+        self._total += n_bytes
+        self._log.append((t_s, self._total))
+        while len(self._log) > 2 and t_s - self._log[1][0] >= self.WINDOW_S:
+            self._log.popleft()
+
+    def rate_bps(self) -> float | None:
+        """Bytes per second over the last second, None before half a second of data."""
+        if len(self._log) < 2:
+            return None
+        (t0, b0), (t1, b1) = self._log[0], self._log[-1]
+        return (b1 - b0) / (t1 - t0) if t1 - t0 >= 0.5 * self.WINDOW_S else None
+
+    def sleep_s(self, missing_bytes: int) -> float:
+        """How long to sleep before reading ``missing_bytes`` more (0: read now)."""
+        rate = self.rate_bps()
+        if not rate or missing_bytes <= 0:
+            return 0.0
+        s = missing_bytes / rate - PACE_LEAD_S
+        return min(s, PACE_MAX_S) if s > 0.002 else 0.0
 
 
 class _Session:
@@ -274,6 +320,7 @@ class _Session:
         if data:
             with self.link._lock:
                 self.link._io.bytes_rx += len(data)
+                self.link._io.reads += 1
             self.link._tee("rx", data)
         return data
 
@@ -432,6 +479,7 @@ class _Session:
         # samples arrive only once the motor is stable: allow the spin-up once more
         scan_timeout = max(2.0, 3.0 * p.read_timeout_s) + p.spinup_s
         first = True
+        pacer = _Pacer()
         while not link._stop.is_set():
             for event in pending:
                 if isinstance(event, Scan):
@@ -441,11 +489,17 @@ class _Session:
                         backoff.reset()
                         first = False
             # wait for as many bytes as the revolution in progress surely still needs: one
-            # decoder run for most of a revolution, not one per capsule
-            data = self.read(self.decoder.bytes_before_due())
+            # decoder run for most of a revolution, not one per capsule, and (paced) about as
+            # few wake-ups
+            need = self.decoder.bytes_before_due()
+            pause = pacer.sleep_s(need - self.port.in_waiting) if need > 1 else 0.0
+            if pause and link._stop.wait(pause):
+                break
+            data = self.read(need)
             now = time.monotonic()
             if data:
                 last_data = now
+                pacer.note(now, len(data))
                 pending = self.decoder.feed(data, now)
                 continue
             pending = []

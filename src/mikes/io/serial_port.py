@@ -147,6 +147,7 @@ class LinkCounters:
     def __init__(self) -> None:
         self.bytes_rx = 0
         self.bytes_tx = 0
+        self.reads = 0  # reads that returned bytes (each one a wake-up of the link's thread)
         self.connects = 0
         self.disconnects = 0
         self.errors = 0

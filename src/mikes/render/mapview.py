@@ -638,19 +638,21 @@ class MapView:
 
         return encode_png(self.surface)
 
-    def save_png(self, path: str | os.PathLike[str]) -> Path:
-        """Write the picture, replacing ``path`` atomically (temp file + ``os.replace``)."""
-        return save_surface_png(self.surface, path)
+    def save_png(self, path: str | os.PathLike[str], encoder: Any = None) -> Path:
+        """Write the picture, replacing ``path`` atomically (temp file + ``os.replace``);
+        ``encoder``: a :class:`~mikes.render.png.PngEncoder` kept for a picture redrawn often."""
+        return save_surface_png(self.surface, path, encoder)
 
 
-def save_surface_png(surface: cairo.ImageSurface, path: str | os.PathLike[str]) -> Path:
+def save_surface_png(surface: cairo.ImageSurface, path: str | os.PathLike[str],
+                     encoder: Any = None) -> Path:
     """Write any Cairo image surface as a PNG, replacing ``path`` atomically (a temp file in
     the same directory, then ``os.replace``: a reader never sees half a picture)."""
     from mikes.errors import MikesError
     from mikes.render.png import encode_png
 
     dest = Path(path)
-    data = encode_png(surface)
+    data = encoder.encode(surface) if encoder is not None else encode_png(surface)
     try:
         dest.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)

@@ -32,6 +32,7 @@ import numpy as np
 
 from mikes.params import Config
 from mikes.render import COLOURS, MapView
+from mikes.render.png import PngEncoder
 
 LIDAR_PX = 460
 COMPASS_PX = 280
@@ -93,12 +94,15 @@ class SceneRenderer:
                               else pictures_dir(config.render.output_dir), "render.output_dir")
         self.scale = config.render.scale_px_per_m
         self.frames = 0
+        # map.png is redrawn every second while the page is open: its unchanged bands of rows
+        # are not compressed again
+        self._map_png = PngEncoder()
 
     # ------------------------------------------------------------------------------------------
     def render(self, snap: dict[str, Any]) -> list[Path]:
         """Write map.png, lidar.png and compass.png from a snapshot; return their paths."""
         paths = [
-            _readable(self.map_view(snap).save_png(self.out / "map.png")),
+            _readable(self.map_view(snap).save_png(self.out / "map.png", self._map_png)),
             _save(self.lidar_surface(snap), self.out / "lidar.png"),
             _save(self.compass_surface(snap), self.out / "compass.png"),
         ]
@@ -107,7 +111,7 @@ class SceneRenderer:
 
     def render_map(self, snap: dict[str, Any]) -> Path:
         """Write map.png alone (what the web page shows); return its path."""
-        return _readable(self.map_view(snap).save_png(self.out / "map.png"))
+        return _readable(self.map_view(snap).save_png(self.out / "map.png", self._map_png))
 
     def map_view(self, snap: dict[str, Any]) -> MapView:
         """The map picture as a :class:`MapView` (not yet saved)."""
