@@ -222,6 +222,59 @@ def test_mcl_thread_pairs_each_scan_with_the_odometry_at_its_time_stamp():
     assert odo.odometry.pose.y_mm == pytest.approx(100 * per_tick, rel=1e-6)
 
 
+def test_localizer_publishes_only_after_an_update():
+    """A scan the filter skips (too little motion) costs a predict and nothing else: no
+    estimate, no copy of the particles, the published localization unchanged."""
+    import types
+
+    from mikes.config import Config
+    from mikes.daemon.pose import PoseFusion
+    from mikes.daemon.threads import MclThread
+    from mikes.geometry import Pose
+    from mikes.mcl.estimate import Estimate
+    from mikes.navigation.follower import FollowState
+    from mikes.records import Scan
+    from mikes.state import LatestScan, SharedState
+
+    start = Pose(0.0, 0.0, 0.0)
+    state = SharedState(start)
+    d = types.SimpleNamespace(config=Config(), state=state, fusion=PoseFusion(state, start),
+                              stopping=threading.Event(), bmap=None, start_pose=start,
+                              nav=types.SimpleNamespace(state=FollowState.IDLE),
+                              odometry_thread=types.SimpleNamespace(pose_at=lambda t: start))
+    calls = []
+
+    class Filter:
+        particles = np.zeros((1, 3))
+        weights = np.ones(1)
+        take = False
+
+        def predict(self, delta):
+            calls.append("predict")
+
+        def update(self, scan, compass_deg=None, force=False):
+            calls.append("update")
+            return self.take
+
+        def estimate(self):
+            calls.append("estimate")
+            return Estimate(start, 1.0, 1.0, 1.0, False, 1, 0.0, [])
+
+    mcl = MclThread(d)
+    mcl.mcl = Filter()
+    version = state.localization.get_versioned()[1]
+    for i, take in enumerate((False, True)):
+        mcl.mcl.take = take
+        state.scan.set(LatestScan(Scan(0.1 * i, np.zeros(1), np.zeros(1)), count=i + 1))
+        mcl.step()
+        if not take:
+            assert calls == ["predict", "update"]
+            assert state.localization.get_versioned()[1] == version
+    assert calls[2:] == ["predict", "update", "estimate"]
+    assert state.localization.get_versioned()[1] > version
+    assert state.localization.get().updates == 1 and len(mcl.update_ms_log) == 1
+
+
 def _control():
     """A control thread (not started) on a bare daemon: config, state, a stop event."""
     import types

@@ -150,7 +150,9 @@ class OdometryThread(ModuleThread):
 
 
 class MclThread(ModuleThread):
-    """Localizer: one predict + update per new scan; publishes the estimate."""
+    """Localizer: one predict per new scan, an update when the filter takes one (it skips
+    scans until the robot moved ``mcl.update_min_travel_mm`` or turned
+    ``update_min_turn_deg``); publishes the estimate after each update."""
 
     MAX_DRAWN_PARTICLES = 3000
     FORCED_UPDATE_S = 0.5
@@ -217,11 +219,14 @@ class MclThread(ModuleThread):
                  and scan.t_s - self._forced_t >= self.FORCED_UPDATE_S)
         updated = self.mcl.update(scan, compass_deg=compass, force=force)
         ms = (time.perf_counter() - t0) * 1000.0
-        if updated:
-            self.update_ms_log.append(ms)
-            self.update_particles_log.append(n_before)
-            if force:
-                self._forced_t = scan.t_s
+        if not updated:
+            # the filter only moved its particles by the odometry, which the pose fusion
+            # applies anyway: nothing new to publish (no estimate, no copies of the particles)
+            return
+        self.update_ms_log.append(ms)
+        self.update_particles_log.append(n_before)
+        if force:
+            self._forced_t = scan.t_s
         self._publish(scan.t_s, ms, odom)
 
     def _publish(self, t_s: float, ms: float, odom: Pose | None = None) -> None:
