@@ -115,3 +115,25 @@ def test_a_likelihood_drop_injects_only_when_the_scan_is_not_explained(world):
     assert mcl.injection_probability() == pytest.approx(p.injection_max_fraction)
     mcl.inlier_fraction = p.localized_min_inliers * 0.9  # barely: the drop decides
     assert mcl.injection_probability() == pytest.approx(min(0.5, p.injection_max_fraction))
+
+
+def test_updates_are_sparser_while_localized(model_world):
+    """Finding the place updates every ``update_min_travel_mm``; once the last update left the
+    filter localized, only every ``update_min_travel_localized_mm`` (or the turn)."""
+    cfg, bmap, field = model_world
+    mcl, _ = track(model_world, 3)
+    p = cfg.mcl
+    assert mcl._localized and p.update_min_travel_localized_mm > p.update_min_travel_mm
+    from mikes.records import Scan
+
+    scan = Scan(10.0, np.arange(0, 360, 3.0), np.full(120, 2000.0), np.zeros(120, np.uint8),
+                np.ones(120, bool))
+    step = OdometryDelta(forward_mm=0.6 * p.update_min_travel_localized_mm)
+    mcl._since_update_mm = mcl._since_update_rad = 0.0  # as right after an update
+    mcl.predict(step)
+    assert not mcl.update(scan)  # more than update_min_travel_mm, less than the localized one
+    mcl.predict(step)
+    assert mcl.update(scan)
+    mcl._localized = False  # e.g. the scan above fits nowhere: finding the place again
+    mcl.predict(OdometryDelta(forward_mm=1.2 * p.update_min_travel_mm))
+    assert mcl.update(scan)

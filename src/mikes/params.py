@@ -445,6 +445,15 @@ class MclParams:
     )
     update_min_turn_deg: float = param(2.0, "update only after this much turn (or the travel "
                                        "above)", "deg", min=0, max=360)
+    update_min_travel_localized_mm: float = param(
+        100.0, "while localized (the last update's estimate): update only after this much "
+        "travel (or the turn below); tracking needs fewer updates than finding the place",
+        "mm", min=0, max=10000,
+    )
+    update_min_turn_localized_deg: float = param(
+        5.0, "while localized: update only after this much turn (or the travel above)", "deg",
+        min=0, max=360,
+    )
     resample_ess_ratio: float = param(
         0.5, "resample when the effective sample size falls below this fraction of N", min=0,
         max=1,

@@ -266,6 +266,10 @@ mcl:
   update_min_travel_mm: 20.0
   # update only after this much turn (or the travel above) [deg]
   update_min_turn_deg: 2.0
+  # while localized (the last update's estimate): update only after this much travel (or the turn below); tracking needs fewer updates than finding the place [mm]
+  update_min_travel_localized_mm: 100.0
+  # while localized: update only after this much turn (or the travel above) [deg]
+  update_min_turn_localized_deg: 5.0
   # resample when the effective sample size falls below this fraction of N
   resample_ess_ratio: 0.5
   # after resampling each particle is jittered by this (standard deviation in x and y; × global_sigma_scale while not localized): copies spread even without motion [mm]

@@ -226,14 +226,21 @@ class Mcl:
         """Weigh the particles by ``scan`` (and the compass), resample when the ESS drops.
 
         Skipped (returns False) until the robot moved ``update_min_travel_mm`` or turned
-        ``update_min_turn_deg`` since the last update, unless ``force`` or nothing was updated
-        since initialisation.
+        ``update_min_turn_deg`` since the last update (``update_min_travel_localized_mm`` and
+        ``update_min_turn_localized_deg`` while the last update left it localized), unless
+        ``force`` or nothing was updated since initialisation.
         """
         p = self.params
         if self.particles.shape[0] == 0:
             raise RuntimeError("Mcl.update before init_global/init_pose")
-        moved = (self._since_update_mm >= p.update_min_travel_mm
-                 or math.degrees(self._since_update_rad) >= p.update_min_turn_deg)
+        # Tracking a known place needs fewer updates than finding it (global localization,
+        # a kidnapping noticed): the localized thresholds apply while the last update's
+        # estimate was localized.
+        travel_mm, turn_deg = ((p.update_min_travel_localized_mm, p.update_min_turn_localized_deg)
+                               if self._localized else
+                               (p.update_min_travel_mm, p.update_min_turn_deg))
+        moved = (self._since_update_mm >= travel_mm
+                 or math.degrees(self._since_update_rad) >= turn_deg)
         if not (force or moved or self._needs_update):
             self._scan_seen(scan)
             return False
