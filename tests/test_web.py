@@ -170,6 +170,31 @@ def test_teleop(server):
     assert backend.hold_s == 0.5  # web.teleop_hold_ms: a motion from the web is held
 
 
+def test_teleop_motion_overtaken_by_a_stop_is_not_applied(server):
+    """A motion numbered before the page's stop but arriving after it must not drive again."""
+    url, backend = server
+
+    def send(body):
+        status, _, raw = call(url, "/api/teleop", body, token=TOKEN)
+        assert status == 200, raw
+        return json.loads(raw)
+
+    send({"command": "forward", "client": "page1", "seq": 1})
+    send({"command": "stop", "client": "page1", "seq": 3})
+    late = send({"command": "forward", "client": "page1", "seq": 2})  # overtaken in transit
+    assert late.get("ignored") == "out of order"
+    send({"command": "forward", "client": "page2", "seq": 1})  # another page counts alone
+    send({"command": "stop", "client": "page1", "seq": 2})  # a stop applies however late
+    send({"command": "left", "client": "page1", "seq": 4})  # pressed again: newer, drives
+    assert backend.teleops == [("forward", None), ("stop", None), ("forward", None),
+                               ("stop", None), ("left", None)]
+    for bad in ({"command": "stop", "seq": 1}, {"command": "stop", "client": "p", "seq": -1},
+                {"command": "stop", "client": "", "seq": 1},
+                {"command": "stop", "client": "p", "seq": True},
+                {"command": "stop", "client": 5, "seq": 1}):
+        assert call(url, "/api/teleop", bad, token=TOKEN)[0] == 400, bad
+
+
 def test_keep_alive_survives_an_error_with_a_body(server):
     """An error answered before the body was read must not poison the next request."""
     import http.client

@@ -56,6 +56,11 @@ Commands carry the token of ``web.token`` in the header ``X-Mikes-Token``; a mis
     command comes again (the page repeats it while its button or key is held), then ``@S``;
     ``stop`` ends it at once. 200 ``{"ok": true, "autopilot": false, "hold_ms": 500.0,
     "repeat_ms": 166.7}`` (how often to repeat a held motion); anything else → 400.
+    Optional ``"client"`` (a string of at most 64 characters the page draws once) and ``"seq"``
+    (an integer it counts up per request): requests travel on separate connections, so a motion
+    sent before a stop can arrive after it; one numbered below the newest stop (or below the
+    newest request) of its client is answered ``{"ok": true, "ignored": "out of order"}`` and
+    not applied.
 
 Any other path → 404, a known path with another method → 405, a body over 64 KiB → 413.
 
@@ -177,6 +182,30 @@ def make_server(params: WebParams, backend: WebBackend, port: int | None = None
     return server
 
 
+class TeleopOrder:
+    """Per page, the newest teleop request number seen: a request numbered below it arrived
+    out of order (a motion overtaken by the stop that followed it) and must not drive.
+    Bounded: the oldest clients are forgotten first."""
+
+    MAX_CLIENTS = 64
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._newest: dict[str, int] = {}
+
+    def admit(self, client: str, seq: int) -> bool:
+        """True when ``seq`` is the newest of ``client`` so far (and remember it)."""
+        with self._lock:
+            last = self._newest.pop(client, None)
+            if last is not None and seq < last:
+                self._newest[client] = last
+                return False
+            self._newest[client] = seq
+            while len(self._newest) > self.MAX_CLIENTS:
+                del self._newest[next(iter(self._newest))]
+            return True
+
+
 class WebServerThread(threading.Thread):
     """Serves until :meth:`stop`; the bound address is known once constructed."""
 
@@ -210,6 +239,7 @@ class WebServerThread(threading.Thread):
 
 def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPRequestHandler]:
     limiter = RateLimiter(params.commands_per_s, params.command_burst)
+    teleop_order = TeleopOrder()
 
     class Handler(BaseHTTPRequestHandler):
         server_version = "mikes/0.1"
@@ -395,7 +425,8 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
                 raise RequestError(HTTPStatus.BAD_REQUEST, "expected a JSON object")
             command = body.get("command")
             autopilot = body.get("autopilot")
-            unknown = set(body) - {"command", "autopilot"}
+            client, seq = body.get("client"), body.get("seq")
+            unknown = set(body) - {"command", "autopilot", "client", "seq"}
             if unknown:
                 raise RequestError(HTTPStatus.BAD_REQUEST,
                                    f"unknown field(s): {', '.join(sorted(unknown))}")
@@ -407,8 +438,22 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
                                    + ", ".join(TELEOP_COMMANDS))
             if autopilot is not None and not isinstance(autopilot, bool):
                 raise RequestError(HTTPStatus.BAD_REQUEST, '"autopilot" must be true or false')
+            if (client is None) != (seq is None):
+                raise RequestError(HTTPStatus.BAD_REQUEST, '"client" and "seq" go together')
+            if client is not None and (not isinstance(client, str) or not 0 < len(client) <= 64):
+                raise RequestError(HTTPStatus.BAD_REQUEST,
+                                   '"client" must be a string of 1 to 64 characters')
+            if seq is not None and (isinstance(seq, bool) or not isinstance(seq, int)
+                                    or seq < 0):
+                raise RequestError(HTTPStatus.BAD_REQUEST, '"seq" must be an integer >= 0')
             if command != "stop" or autopilot is not None:  # a stop is never limited
                 self._check_rate()
+            # A stop always applies; only a motion or switch overtaken by a newer request of
+            # the same page is dropped.
+            if (client is not None and not teleop_order.admit(client, seq)
+                    and command != "stop"):
+                self._json(HTTPStatus.OK, {"ok": True, "ignored": "out of order"})
+                return
             state = backend.teleop(command, autopilot, params.teleop_hold_ms / 1000.0)
             self._json(HTTPStatus.OK, {"ok": True, "autopilot": state,
                                        "hold_ms": params.teleop_hold_ms,

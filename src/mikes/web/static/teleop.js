@@ -11,7 +11,16 @@ const teleop = {
   timer: null,
   inFlight: null,    // the motion request not answered yet
   repeatMs: 150,     // until the first answer says how often to repeat (repeat_ms)
+  // Requests go on separate connections: a motion sent before a stop may arrive after it.
+  // Numbered, the robot drops a motion older than the newest request of this page.
+  client: Math.random().toString(36).slice(2) + Date.now().toString(36),
+  seq: 0,
 };
+
+function teleopPost(body) {
+  teleop.seq += 1;
+  return post("/api/teleop", Object.assign({ client: teleop.client, seq: teleop.seq }, body));
+}
 
 function teleopSay(text, isError) {
   const m = $("drive-message");
@@ -27,7 +36,7 @@ function teleopMark() {
 
 async function teleopRepeat(command) {
   if (teleop.held !== command) return;
-  teleop.inFlight = post("/api/teleop", { command: command });
+  teleop.inFlight = teleopPost({ command: command });
   try {
     const data = await teleop.inFlight;
     if (data.repeat_ms > 0) teleop.repeatMs = data.repeat_ms;
@@ -55,7 +64,7 @@ function teleopPress(command) {
 }
 
 function teleopStop() {
-  post("/api/teleop", { command: "stop" })
+  teleopPost({ command: "stop" })
     .then(() => teleopSay("Stopped (autopilot off)."))
     .catch((e) => teleopSay(e.message, true));
 }
