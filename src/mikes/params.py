@@ -314,6 +314,56 @@ class OdometryParams:
         1000, "a counter change larger than this in one status line is a counter reset, not "
         "motion (pose kept)", "ticks", min=1, max=1000000,
     )
+    # --- self-calibration from the localizer's pinned fixes (mikes.mcl.calibration)
+    calibration: bool = param(
+        True, "learn the odometry's travel scale, heading drift per metre and turn scale from "
+        "the localizer's fixes at both ends of a stretch, and correct the increments the "
+        "filter's predict receives")
+    calibration_scale: float = param(
+        1.0, "prior travel scale: true travel / odometry travel (a learned figure can be put "
+        "here)", min=0.5, max=1.5)
+    calibration_scale_sigma: float = param(
+        0.03, "σ of the prior travel scale", min=1e-5, max=0.5)
+    calibration_max_scale_error: float = param(
+        0.1, "the learned scales stay within 1 ± this of the prior", min=0.001, max=0.5)
+    calibration_drift_sigma_deg_per_m: float = param(
+        1.0, "σ of the prior heading drift per metre of straight travel (wheel mismatch)",
+        "deg/m", min=1e-4, max=20)
+    calibration_max_drift_deg_per_m: float = param(
+        5.0, "the learned heading drift stays within ± this", "deg/m", min=0.01, max=45)
+    calibration_turn_scale_sigma: float = param(
+        0.03, "σ of the prior turn scale (true turn / odometry turn; wheel slip)", min=1e-5,
+        max=0.5)
+    calibration_pin_sigma_mm: float = param(
+        40.0, "a fix pins a stretch's end when localized with a position σ along the stretch "
+        "below this", "mm", min=1, max=1000)
+    calibration_pin_deg: float = param(
+        2.0, "…and a heading spread below this", "deg", min=0.01, max=45)
+    calibration_min_stretch_mm: float = param(
+        2000.0, "a stretch is used once the robot travelled at least this between its pinned "
+        "ends", "mm", min=100, max=100000)
+    calibration_max_stretch_mm: float = param(
+        40000.0, "a stretch longer than this without a pinned end is dropped", "mm", min=1000,
+        max=1000000)
+    calibration_fix_floor_mm: float = param(
+        20.0, "least position σ of a pinned fix (the filter's spread is no truth)", "mm",
+        min=0, max=1000)
+    calibration_travel_noise_frac: float = param(
+        0.02, "σ of the odometry's random travel error over 1 m (grows with √distance)",
+        min=0, max=0.5)
+    calibration_heading_noise_deg: float = param(
+        0.5, "σ of the odometry's random heading error over 1 m (grows with √distance)", "deg",
+        min=0, max=45)
+    calibration_scale_drift_per_km: float = param(
+        0.005, "σ by which the true scale may change over 1 km (tyres, load): keeps learning",
+        min=0, max=0.5)
+    calibration_jump_mm: float = param(
+        500.0, "a stretch is dropped when an estimate moved farther than this from the last "
+        "one moved by the odometry (a kidnapping, a recovery, a jump)", "mm", min=10,
+        max=100000)
+    calibration_gate_chi2: float = param(
+        16.3, "a stretch whose misfit (Mahalanobis², 3 dof) exceeds this is rejected as a "
+        "wrong fix (16.3: 0.1 % of the right ones)", min=1, max=1000)
 
 
 

@@ -142,6 +142,9 @@ class Localization:
     #: Good enough to steer by although not localized: placed across the corridor and in
     #: heading while unsure along it (:func:`mikes.navigation.navigator.drivable`).
     drivable: bool = False
+    #: The odometry's learned scale and its σ (:class:`mikes.mcl.calibration.CalibrationFigure`)
+    #: at this estimate; None before the localizer started.
+    odometry_calibration: Any = None
 
     @property
     def steerable(self) -> bool:

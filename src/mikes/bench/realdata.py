@@ -80,14 +80,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run_mcl(bmap, mcl_params, robot, scans, ref, odo, start: str, seed: int,
-            field_: tuple) -> Trace:
-    """The mikes localizer through its public API (README), one scan at a time."""
+            field_: tuple, odometry_params=None) -> Trace:
+    """The mikes localizer through its public API (README), one scan at a time, with the
+    daemon's odometry self-calibration between the odometry and ``predict``."""
     from mikes.geometry import Pose
     from mikes.mcl import Mcl
+    from mikes.mcl.calibration import OdometryCalibration
     from mikes.odometry import OdometryDelta
 
     rng = np.random.default_rng([seed, 1])
     mcl = Mcl(bmap, mcl_params, robot, rng, field=field_)
+    cal = OdometryCalibration(odometry_params)
     if start == "track":
         mcl.init_pose(Pose(*ref[0]))
     else:
@@ -103,15 +106,18 @@ def run_mcl(bmap, mcl_params, robot, scans, ref, odo, start: str, seed: int,
         now = Pose(*odo[i])
         t0 = time.perf_counter()
         if i:
-            mcl.predict(OdometryDelta.between(prev, now))
+            mcl.predict(cal.predict(OdometryDelta.between(prev, now)))
         upd[i] = mcl.update(scan)
         e = mcl.estimate()
+        if upd[i]:
+            cal.update(e, mcl.gate)
         times[i] = time.perf_counter() - t0
         prev = now
         est[i] = (e.pose.x_mm, e.pose.y_mm, e.pose.heading_rad)
         loc[i] = e.localized
         parts[i] = e.n_particles
-    return Trace("mikes", est, loc, upd, times, parts)
+    return Trace("mikes", est, loc, upd, times, parts,
+                 extra={"odometry_calibration": cal.figure().as_dict()})
 
 
 # --------------------------------------------------------------------------------------------
@@ -340,7 +346,8 @@ def run(args: argparse.Namespace, config) -> int:
     for k in range(args.runs):
         seed = args.seed + k
         odo = noisy_odometry(ref, alphas, np.random.default_rng([seed, 0]))
-        run_traces = [run_mcl(bmap, params, robot, scans, ref, odo, args.start, seed, field_)]
+        run_traces = [run_mcl(bmap, params, robot, scans, ref, odo, args.start, seed, field_,
+                              config.odometry)]
         if peer_model is not None:
             run_traces.append(peer_model.run(scans, ref, odo, args.start, seed))
         figs = []
@@ -351,6 +358,14 @@ def run(args: argparse.Namespace, config) -> int:
             figs.append(f)
             print(f"  seed {seed} {_line(tr.name, f)}"
                   + _travel_note(f, args.start), flush=True)
+            fig = tr.extra.get("odometry_calibration")
+            if fig is not None:
+                f["odometry_calibration"] = fig
+                print(f"    odometry calibration: scale {fig['scale']:.4f} ± "
+                      f"{fig['scale_sigma']:.4f}, drift {fig['drift_deg_per_m']:.2f} °/m, turn "
+                      f"scale {fig['turn_scale']:.4f}; stretches used {fig['stretches_used']}, "
+                      f"rejected {fig['stretches_rejected']}, dropped "
+                      f"{fig['stretches_dropped']}", flush=True)
         png = draw_run(bmap, ref, run_traces, figs, args.off_mm,
                        out / f"{stem}-{args.start}-seed{seed}.png",
                        f"{stem}: {args.start} start, seed {seed}, noise ×{args.noise:g}")

@@ -106,6 +106,8 @@ class Backend:
             "link_errors": {"base": links.base_detail, "lidar": links.lidar_detail},
             "mcl": {"updates": loc.updates, "update_ms": round(loc.update_ms, 1),
                     "particles": int(loc.n_particles)},
+            "odometry_calibration": (loc.odometry_calibration.as_dict()
+                                     if loc.odometry_calibration is not None else None),
             "errors": [m for _, m in st.errors.items()][-5:],
             "uptime_s": round(now - self.d.started_s, 1),
         }

@@ -24,6 +24,7 @@ import numpy as np
 
 from mikes.geometry import Pose
 from mikes.mcl import Mcl
+from mikes.mcl.calibration import OdometryCalibration
 from mikes.memory import trim
 from mikes.navigation.follower import FollowState
 from mikes.navigation.navigator import drivable
@@ -158,6 +159,8 @@ class MclThread(ModuleThread):
     def __init__(self, daemon: Daemon) -> None:
         super().__init__(daemon, "mcl", 0.1)
         self.mcl = None
+        #: learns the odometry's scale from the localizer's pinned fixes (mcl/calibration.py)
+        self.calibration = OdometryCalibration(getattr(daemon.config, "odometry", None))
         self._scan_version = 0
         self._odom_at_last: Pose | None = None
         self._forced_t = -1e9
@@ -206,7 +209,7 @@ class MclThread(ModuleThread):
         compass = float(base.compass_deg) if base is not None else None
         n_before = len(self.mcl.particles)
         t0 = time.perf_counter()
-        self.mcl.predict(delta)
+        self.mcl.predict(self.calibration.predict(delta))
         # Standing still, the filter skips updates (no new information, and repeated updates
         # of one view deplete the particles); until it is localized, a scan every
         # FORCED_UPDATE_S is used anyway, so a robot at rest still localizes.
@@ -218,11 +221,24 @@ class MclThread(ModuleThread):
         updated = self.mcl.update(scan, compass_deg=compass, force=force)
         ms = (time.perf_counter() - t0) * 1000.0
         if updated:
+            self._learn()
             self.update_ms_log.append(ms)
             self.update_particles_log.append(n_before)
             if force:
                 self._forced_t = scan.t_s
         self._publish(scan.t_s, ms, odom)
+
+    def _learn(self) -> None:
+        """Give the calibration the update's estimate; log a stretch used or rejected."""
+        cal = self.calibration
+        before = (cal.used, cal.rejected)
+        cal.update(self.mcl.estimate(), self.mcl.gate)
+        if (cal.used, cal.rejected) != before:
+            fig = cal.figure()
+            log.info("odometry calibration: %s; scale %.4f ± %.4f, drift %.2f ± %.2f °/m, turn "
+                     "scale %.4f ± %.4f (%d stretches, %.0f m)", cal.last_outcome, fig.scale,
+                     fig.scale_sigma, fig.drift_deg_per_m, fig.drift_sigma_deg_per_m,
+                     fig.turn_scale, fig.turn_scale_sigma, fig.stretches_used, fig.calibrated_m)
 
     def _publish(self, t_s: float, ms: float, odom: Pose | None = None) -> None:
         est = self.mcl.estimate()
@@ -246,6 +262,7 @@ class MclThread(ModuleThread):
             weights=np.array(weights, copy=True), updates=old.updates + (odom is not None),
             n_particles=int(est.n_particles),
             update_ms=ms, t_s=t_s, estimate=est,
+            odometry_calibration=self.calibration.figure(),
         )
         self.d.state.localization.set(loc)
         if loc.steerable and odom is not None:

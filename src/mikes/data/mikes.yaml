@@ -193,6 +193,40 @@ simulator:
 odometry:
   # a counter change larger than this in one status line is a counter reset, not motion (pose kept) [ticks]
   max_jump_ticks: 1000
+  # learn the odometry's travel scale, heading drift per metre and turn scale from the localizer's fixes at both ends of a stretch, and correct the increments the filter's predict receives
+  calibration: true
+  # prior travel scale: true travel / odometry travel (a learned figure can be put here)
+  calibration_scale: 1.0
+  # σ of the prior travel scale
+  calibration_scale_sigma: 0.03
+  # the learned scales stay within 1 ± this of the prior
+  calibration_max_scale_error: 0.1
+  # σ of the prior heading drift per metre of straight travel (wheel mismatch) [deg/m]
+  calibration_drift_sigma_deg_per_m: 1.0
+  # the learned heading drift stays within ± this [deg/m]
+  calibration_max_drift_deg_per_m: 5.0
+  # σ of the prior turn scale (true turn / odometry turn; wheel slip)
+  calibration_turn_scale_sigma: 0.03
+  # a fix pins a stretch's end when localized with a position σ along the stretch below this [mm]
+  calibration_pin_sigma_mm: 40.0
+  # …and a heading spread below this [deg]
+  calibration_pin_deg: 2.0
+  # a stretch is used once the robot travelled at least this between its pinned ends [mm]
+  calibration_min_stretch_mm: 2000.0
+  # a stretch longer than this without a pinned end is dropped [mm]
+  calibration_max_stretch_mm: 40000.0
+  # least position σ of a pinned fix (the filter's spread is no truth) [mm]
+  calibration_fix_floor_mm: 20.0
+  # σ of the odometry's random travel error over 1 m (grows with √distance)
+  calibration_travel_noise_frac: 0.02
+  # σ of the odometry's random heading error over 1 m (grows with √distance) [deg]
+  calibration_heading_noise_deg: 0.5
+  # σ by which the true scale may change over 1 km (tyres, load): keeps learning
+  calibration_scale_drift_per_km: 0.005
+  # a stretch is dropped when an estimate moved farther than this from the last one moved by the odometry (a kidnapping, a recovery, a jump) [mm]
+  calibration_jump_mm: 500.0
+  # a stretch whose misfit (Mahalanobis², 3 dof) exceeds this is rejected as a wrong fix (16.3: 0.1 % of the right ones)
+  calibration_gate_chi2: 16.3
 
 # Monte Carlo localization
 mcl:

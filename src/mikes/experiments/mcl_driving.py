@@ -25,7 +25,13 @@ from pathlib import Path
 
 import numpy as np
 
-from mikes.experiments.shared import STEP_S, errors, open_heading, start_pose
+from mikes.experiments.shared import (
+    STEP_S,
+    errors,
+    open_heading,
+    start_pose,
+    true_odometry_error,
+)
 from mikes.odometry import Odometry, OdometryDelta
 
 RIGHT_MM = 500.0
@@ -57,10 +63,13 @@ class RunResult:
     wrong_after_kidnap_m: float = 0.0  # travel while it claimed localized at the old place
     travel_m: float = 0.0
     contacts: int = 0
+    calibration: dict = field(default_factory=dict)  # the learned odometry figure at the end
+    true_odometry: dict = field(default_factory=dict)  # the simulated world's own
 
 
 def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> RunResult:
     from mikes.mcl import Mcl
+    from mikes.mcl.calibration import OdometryCalibration
     from mikes.navigation.driver import Driver
     from mikes.sim.lockstep import LockstepSim
 
@@ -70,6 +79,7 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
     mcl = Mcl(bmap, config.mcl, config.robot, np.random.default_rng(seed + 10_000), mcl_field)
     driver = Driver(config.driver, config.robot, config.safety)
     odo = Odometry(config.robot, config.odometry)
+    cal = OdometryCalibration(config.odometry)
     res = RunResult(seed)
     statuses, _ = sim.advance(0.2)
     for s in statuses:
@@ -91,8 +101,9 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
             delta = OdometryDelta.between(last, odo.pose)
             last = odo.pose
             travel += delta.translation_mm
-            mcl.predict(delta)
-            mcl.update(scan, compass_deg=compass)
+            mcl.predict(cal.predict(delta))
+            if mcl.update(scan, compass_deg=compass):
+                cal.update(mcl.estimate(), mcl.gate)
             est = mcl.estimate()
             true = sim.true_pose
             if kidnap_at is not None and not kidnap_marked:
@@ -131,6 +142,8 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
             sim.send(driver.step(open_heading(scan, odo.pose), odo.pose, scan, t_s=sim.t_s))
     res.travel_m = travel / 1000.0
     res.contacts = sim.contacts
+    res.calibration = cal.figure().as_dict()
+    res.true_odometry = {k: round(v, 6) for k, v in true_odometry_error(sim.world).items()}
     if picture is not None:
         _picture(bmap, mcl, np.array(true_xy), np.array(est_xy), picture, seed)
     return res
@@ -223,10 +236,21 @@ def run(args: argparse.Namespace, config) -> int:
         "after_kidnap_localized_wrong_travel_m_p95": _pct(
             [r.wrong_after_kidnap_m for r in kid], 95),
         "contacts_total": sum(r.contacts for r in results),
+        # the odometry's travel scale: the learned one's error vs the uncalibrated one's
+        "scale_error_calibrated_median": round(float(np.median(
+            [abs(r.calibration["scale"] - r.true_odometry["scale"]) for r in results])), 5)
+        if results else None,
+        "scale_error_uncalibrated_median": round(float(np.median(
+            [abs(1.0 - r.true_odometry["scale"]) for r in results])), 5) if results else None,
+        "calibration_stretches_used_median": _pct(
+            [r.calibration["stretches_used"] for r in results], 50),
+        "calibration_stretches_rejected_total": sum(
+            r.calibration["stretches_rejected"] for r in results),
         "seconds": round(time.monotonic() - t0, 1),
         "per_run": [{"seed": r.seed, "localized_m": r.localized_travel_m,
                      "right": r.localized_right, "recovered_m": r.recovered_travel_m,
-                     "travel_m": round(r.travel_m, 1)} for r in results],
+                     "travel_m": round(r.travel_m, 1), "calibration": r.calibration,
+                     "true_odometry": r.true_odometry} for r in results],
     }
     print(json.dumps(metrics))
     return 0

@@ -98,6 +98,13 @@ class Delivery:
     replans: int = 0
     localized_fraction: float = 0.0
     belief_error_mm_final: float = math.nan
+    #: the stop's error along the robot's heading there (the along-corridor component), true
+    #: minus goal (positive: stopped beyond the door point), and the belief's (belief − true)
+    goal_error_along_mm: float = math.nan
+    belief_error_along_mm: float = math.nan
+    #: the learned odometry figure at the end (mcl/calibration.py) and the world's own
+    calibration: dict = field(default_factory=dict)
+    true_odometry: dict = field(default_factory=dict)
     png: str | None = None
     extra: dict = field(default_factory=dict)
 
@@ -126,6 +133,8 @@ def _setup(bmap, seed: int, with_obstacles: bool, args):
 
 def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, args,
             mcl_field, out_dir: Path) -> Delivery:
+    from mikes.experiments.shared import true_odometry_error
+    from mikes.mcl.calibration import OdometryCalibration
     from mikes.navigation.follower import FollowState
     from mikes.navigation.navigator import Navigator, drivable
     from mikes.navigation.planner import PlanError
@@ -138,6 +147,7 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
     sim = LockstepSim(bmap, config, seed, start, scenario=scenario,
                       through_codecs=args.through_codecs)
     odo = Odometry(config.robot, config.odometry)
+    cal = OdometryCalibration(config.odometry)
     mcl = None
     if localization == "mcl":
         from mikes.mcl import Mcl
@@ -175,18 +185,19 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
         statuses, scans = sim.advance(STEP_S)
         for s in statuses:
             d = odo.update(s)
-            belief = d.apply(belief)
+            belief = cal.correct(d).apply(belief)
             mcl_delta = mcl_delta.then(d) if mcl is not None else mcl_delta
             compass = s.compass_deg
         for sc in scans:
             scan = sc
             if mcl is not None:
-                mcl.predict(mcl_delta)
+                mcl.predict(cal.predict(mcl_delta))
                 mcl_delta = OdometryDelta()
                 confirming = nav.state is FollowState.CONFIRMING
                 if mcl.update(sc, compass_deg=compass, force=confirming):
                     updates += 1
                     est = mcl.estimate()
+                    cal.update(est, mcl.gate)
                     localized += est.localized
                     if drivable(est, config.mcl):
                         if gate.accept(est.pose, belief):
@@ -226,6 +237,12 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
     res.extra["replan_reasons"] = dict(nav.replan_reasons)
     res.localized_fraction = localized / updates if updates else 0.0
     res.belief_error_mm_final = math.hypot(belief.x_mm - true.x_mm, belief.y_mm - true.y_mm)
+    fx, fy = math.sin(true.heading_rad), math.cos(true.heading_rad)
+    res.goal_error_along_mm = ((true.x_mm - door.goal_mm[0]) * fx
+                               + (true.y_mm - door.goal_mm[1]) * fy)
+    res.belief_error_along_mm = (belief.x_mm - true.x_mm) * fx + (belief.y_mm - true.y_mm) * fy
+    res.calibration = cal.figure().as_dict()
+    res.true_odometry = {k: round(v, 6) for k, v in true_odometry_error(sim.world).items()}
     if args.pictures == "all" or (args.pictures == "failed" and not res.success):
         name = (f"6.2.3_{localization}_{'obst' if with_obstacles else 'clear'}_seed{seed}"
                 f"{'' if res.success else '_failed'}.png")
@@ -287,6 +304,21 @@ def _load(config, map_path):
     return _CACHE[map_path]
 
 
+def _median5(values: list[float]) -> float | None:
+    return round(float(statistics.median(values)), 5) if values else None
+
+
+def _along_summary(stood: list[Delivery]) -> dict:
+    """|goal error| and |belief error| along the heading at the stop: median, p90, max (mm)."""
+    out: dict = {}
+    for key, attr in (("goal_error_along_mm", "goal_error_along_mm"),
+                      ("belief_error_along_mm", "belief_error_along_mm")):
+        v = [abs(getattr(r, attr)) for r in stood if math.isfinite(getattr(r, attr))]
+        out[key] = ({"median": round(statistics.median(v)), "p90": round(float(
+            np.percentile(v, 90))), "max": round(max(v)), "n": len(v)} if v else None)
+    return out
+
+
 def _summary(rs: list[Delivery]) -> dict:
     n = len(rs)
     ok = [r for r in rs if r.success]
@@ -311,6 +343,14 @@ def _summary(rs: list[Delivery]) -> dict:
         "goal_error_mm_median": round(statistics.median([r.goal_error_mm for r in ok]), 0)
         if ok else None,
         "replans_median": statistics.median([r.replans for r in rs]) if rs else None,
+        # at the stop of every run that stood at the goal (arrived or unconfirmed): |error
+        # along the robot's heading|, the along-corridor component
+        **_along_summary([r for r in rs if r.state in ("arrived", "unconfirmed")]),
+        "scale_error_calibrated_median": _median5(
+            [abs(r.calibration["scale"] - r.true_odometry["scale"]) for r in rs
+             if r.calibration and r.true_odometry]),
+        "scale_error_uncalibrated_median": _median5(
+            [abs(1.0 - r.true_odometry["scale"]) for r in rs if r.true_odometry]),
         "localized_fraction_median": round(statistics.median(
             [r.localized_fraction for r in rs]), 3) if rs else None,
         "failed": [{"seed": r.seed, "door": r.door, "state": r.state, "reason": r.reason,

@@ -40,3 +40,15 @@ def start_pose(bmap, rng: np.random.Generator, clearance_mm: float = 500.0) -> P
 def errors(est_pose: Pose, true: Pose) -> tuple[float, float]:
     return (math.hypot(est_pose.x_mm - true.x_mm, est_pose.y_mm - true.y_mm),
             abs(math.degrees(wrap_angle(est_pose.heading_rad - true.heading_rad))))
+
+
+def true_odometry_error(world) -> dict[str, float]:
+    """The simulated world's own odometry error, in the calibration's terms
+    (:mod:`mikes.mcl.calibration`): travel scale, heading drift per metre, turn scale."""
+    nominal = world.robot.wheel_perimeter_mm / 360.0
+    left, right = (float(v) / nominal - 1.0 for v in world.wheel_mm_per_deg)
+    slip = world.p.turn_slip_bias_frac
+    return {"scale": 1.0 + 0.5 * (left + right),
+            "drift_deg_per_m": math.degrees((left - right) * (1.0 - slip)
+                                            / world.robot.wheel_base_mm * 1000.0),
+            "turn_scale": (1.0 + 0.5 * (left + right)) * (1.0 - slip)}
