@@ -13,6 +13,8 @@ from mikes.mcl.estimate import Estimate, Hypothesis
 from mikes.odometry import OdometryDelta
 from mikes.params import OdometryParams
 
+#: stretches end at the first pinned update (the tests below pin an end once)
+ONCE = replace(OdometryParams(), calibration_pin_updates=1)
 TRUE = np.array([1.03, math.radians(0.6) / 1000.0, 0.98])  # scale, drift rad/mm, turn scale
 
 
@@ -36,13 +38,13 @@ def _track(rng: np.random.Generator, legs_mm=(8000, 6000, 9000, 5000, 7000, 6000
     truth = OdometryCalibration()
     truth.theta = TRUE.copy()
     pose = Pose(0.0, 0.0, 0.0)
-    out = []  # (raw delta, true pose after it, end of a leg)
+    out = []  # (raw delta, true pose after it, within the last 1.5 m of a leg)
     for leg in legs_mm:
         n = int(leg / 30)
         for i in range(n):
             raw = OdometryDelta(30.0 + rng.normal(0, 0.3), 0.0, rng.normal(0, 1e-4))
             pose = truth.correct(raw).apply(pose)
-            out.append((raw, pose, i == n - 1))
+            out.append((raw, pose, i >= n - 50))
         for _ in range(30):  # a 90° right turn in place in 30 steps
             raw = OdometryDelta(0.0, 0.0, math.radians(3.0))
             pose = truth.correct(raw).apply(pose)
@@ -50,24 +52,22 @@ def _track(rng: np.random.Generator, legs_mm=(8000, 6000, 9000, 5000, 7000, 6000
     return out
 
 
-def _drive(cal: OdometryCalibration, track, rng, pinned_every: int = 0,
-           along_unpinned_mm: float = 400.0, fix_noise_mm: float = 10.0) -> None:
-    """Feed the track; the estimate is pinned at each leg's end (and every ``pinned_every``
-    steps if given), with ``fix_noise_mm`` of error, else sure only across the corridor."""
+def _drive(cal: OdometryCalibration, track, rng, along_unpinned_mm: float = 400.0,
+           fix_noise_mm: float = 10.0) -> None:
+    """Feed the track, a filter update every tenth increment; the estimate is pinned near
+    each leg's end (a corner in view), with ``fix_noise_mm`` of error, else sure only across
+    the corridor."""
     for i, (raw, pose, leg_end) in enumerate(track):
         cal.predict(raw)
-        pin = leg_end or (pinned_every and i % pinned_every == 0)
-        if i % 10 and not pin:
-            continue  # a filter update every tenth increment, and at each leg's end
+        if i % 10:
+            continue
+        pin = leg_end
         noisy = Pose(pose.x_mm + rng.normal(0, fix_noise_mm),
                      pose.y_mm + rng.normal(0, fix_noise_mm),
                      pose.heading_rad + rng.normal(0, math.radians(0.3)))
         est = (_estimate(noisy, 15.0) if pin
                else _estimate(noisy, 30.0, along_unpinned_mm, localized=False))
         cal.update(est)
-    # a last update at the end of the track (the end of the last leg is pinned)
-    raw, pose, _ = track[-1]
-    cal.update(_estimate(pose, 15.0))
 
 
 def test_compose_is_the_corrected_increments_applied_in_turn():
@@ -131,7 +131,7 @@ def test_learns_nothing_from_unpinned_stretches():
 
 
 def test_a_wrong_fix_is_rejected_not_learned():
-    cal = OdometryCalibration()
+    cal = OdometryCalibration(ONCE)
     cal.update(_estimate(Pose(0.0, 0.0, 0.0), 15.0))
     # 9 m straight ahead; the filter slides onto a look-alike stretch, its estimate running
     # 20 % ahead of the odometry, and ends pinned there, 1.8 m beyond the true place
@@ -158,7 +158,7 @@ def test_a_jump_or_a_doubt_in_between_drops_the_stretch():
         rejected = 0
 
     gate = Gate()
-    cal = OdometryCalibration()
+    cal = OdometryCalibration(ONCE)
     cal.update(_estimate(Pose(0.0, 0.0, 0.0), 15.0), gate)
     for i in range(300):
         cal.predict(OdometryDelta(30.0, 0.0, 0.0))
@@ -186,7 +186,7 @@ def test_disabled_changes_nothing():
 
 
 def test_learned_values_stay_within_their_bounds():
-    cal = OdometryCalibration(replace(OdometryParams(), calibration_scale_sigma=0.5,
+    cal = OdometryCalibration(replace(ONCE, calibration_scale_sigma=0.5,
                                       calibration_max_scale_error=0.05,
                                       calibration_gate_chi2=1000.0,
                                       calibration_jump_mm=100000.0))

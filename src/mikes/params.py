@@ -339,6 +339,9 @@ class OdometryParams:
         "below this", "mm", min=1, max=1000)
     calibration_pin_deg: float = param(
         2.0, "…and a heading spread below this", "deg", min=0.01, max=45)
+    calibration_pin_updates: int = param(
+        3, "a stretch ends at the N-th pinned update in a row (the first ones after a "
+        "featureless stretch still lag toward the odometry)", min=1, max=100)
     calibration_min_stretch_mm: float = param(
         2000.0, "a stretch is used once the robot travelled at least this between its pinned "
         "ends", "mm", min=100, max=100000)

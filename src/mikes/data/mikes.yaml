@@ -211,6 +211,8 @@ odometry:
   calibration_pin_sigma_mm: 40.0
   # …and a heading spread below this [deg]
   calibration_pin_deg: 2.0
+  # a stretch ends at the N-th pinned update in a row (the first ones after a featureless stretch still lag toward the odometry)
+  calibration_pin_updates: 3
   # a stretch is used once the robot travelled at least this between its pinned ends [mm]
   calibration_min_stretch_mm: 2000.0
   # a stretch longer than this without a pinned end is dropped [mm]

@@ -142,7 +142,7 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
             sim.send(driver.step(open_heading(scan, odo.pose), odo.pose, scan, t_s=sim.t_s))
     res.travel_m = travel / 1000.0
     res.contacts = sim.contacts
-    res.calibration = cal.figure().as_dict()
+    res.calibration = cal.figure().as_dict() | {"drops": dict(cal.drop_reasons)}
     res.true_odometry = {k: round(v, 6) for k, v in true_odometry_error(sim.world).items()}
     if picture is not None:
         _picture(bmap, mcl, np.array(true_xy), np.array(est_xy), picture, seed)

@@ -241,7 +241,7 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
     res.goal_error_along_mm = ((true.x_mm - door.goal_mm[0]) * fx
                                + (true.y_mm - door.goal_mm[1]) * fy)
     res.belief_error_along_mm = (belief.x_mm - true.x_mm) * fx + (belief.y_mm - true.y_mm) * fy
-    res.calibration = cal.figure().as_dict()
+    res.calibration = cal.figure().as_dict() | {"drops": dict(cal.drop_reasons)}
     res.true_odometry = {k: round(v, 6) for k, v in true_odometry_error(sim.world).items()}
     if args.pictures == "all" or (args.pictures == "failed" and not res.success):
         name = (f"6.2.3_{localization}_{'obst' if with_obstacles else 'clear'}_seed{seed}"

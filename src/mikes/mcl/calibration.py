@@ -74,6 +74,17 @@ class CalibrationFigure:
     stretches_rejected: int  #: misfits (a wrong fix) — the others are never measured
     stretches_dropped: int  #: unsure in between, or too long without a pinned end
     calibrated_m: float  #: travel over the stretches used
+    travel_noise_frac: float = 0.02  #: the odometry's random travel σ over 1 m (the config's)
+
+    def along_sigma_mm(self, distance_mm: float) -> float:
+        """σ (mm) of the along-track error the odometry adds over ``distance_mm`` of travel
+        since the last fix that pinned the position along the track: the remaining scale
+        uncertainty (systematic, ``scale_sigma · D``) and the random travel noise
+        (``travel_noise_frac · √(D / 1 m)``), independent. An arrival check bounds the
+        along-corridor error after D of featureless corridor by k times this."""
+        d = abs(float(distance_mm))
+        return math.hypot(self.scale_sigma * d,
+                          self.travel_noise_frac * 1000.0 * math.sqrt(d / 1000.0))
 
     def as_dict(self) -> dict:
         return {k: (round(v, 6) if isinstance(v, float) else v) for k, v in asdict(self).items()}
@@ -133,8 +144,10 @@ class OdometryCalibration:
         self._gate_seen: tuple[int, int] | None = None
         #: the last update's pose moved on by the corrected increments since (a jump check)
         self._dead: Pose | None = None
-        #: why the last stretch ended without being used (for logs and tests)
+        self._pinned_run = 0  # consecutive pinned updates
+        #: what became of the last stretch (for logs and tests), and the drops by reason
         self.last_outcome = ""
+        self.drop_reasons: dict[str, int] = {}
 
     # ------------------------------------------------------------------ correction
     def correct(self, delta: OdometryDelta) -> OdometryDelta:
@@ -173,8 +186,7 @@ class OdometryCalibration:
         self._gate_seen = self._dead = None
 
     def _drop(self, reason: str) -> None:
-        self.dropped += 1
-        self.last_outcome = f"dropped: {reason}"
+        self._drop_quiet(reason)
         self._start, self._steps, self._travel_mm = None, [], 0.0
 
     def _pinned(self, est) -> bool:
@@ -199,13 +211,19 @@ class OdometryCalibration:
                 est.pose.y_mm - self._dead.y_mm) > p.calibration_jump_mm:
             jumped = True
         self._dead = est.pose
-        if self._start is not None and (jumped or not est.hypotheses
-                                        or est.weight < DOUBT_WEIGHT):
-            self._drop("the filter was unsure where it was (a jump, no dominant hypothesis)")
+        if self._start is not None and jumped:
+            self._drop("the estimate jumped")
+        elif self._start is not None and (not est.hypotheses or est.weight < DOUBT_WEIGHT):
+            self._drop("no dominant hypothesis")
         if not self._pinned(est):
+            self._pinned_run = 0
             return False
+        self._pinned_run += 1
         fix = _Fix(est.pose, tuple(est.cov_mm2), math.radians(est.spread_deg))
-        if self._start is None or self._travel_mm < p.calibration_min_stretch_mm:
+        # the first pinned fixes after a featureless stretch still lag toward the odometry's
+        # belief: the end is the calibration_pin_updates-th pinned update in a row
+        if (self._start is None or self._travel_mm < p.calibration_min_stretch_mm
+                or self._pinned_run < p.calibration_pin_updates):
             if self._start is None:
                 self._start, self._steps, self._travel_mm = fix, [], 0.0
             return False
@@ -261,6 +279,7 @@ class OdometryCalibration:
     def _drop_quiet(self, reason: str) -> None:
         self.dropped += 1
         self.last_outcome = f"dropped: {reason}"
+        self.drop_reasons[reason] = self.drop_reasons.get(reason, 0) + 1
 
     def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
         p = self.params
@@ -303,13 +322,8 @@ class OdometryCalibration:
         return math.sqrt(max(float(self.P[0, 0]), 0.0))
 
     def along_sigma_mm(self, distance_mm: float) -> float:
-        """σ (mm) of the along-track error that odometry adds over ``distance_mm`` of travel
-        since the last fix: the remaining scale uncertainty (systematic, ∝ D) and the random
-        travel noise (∝ √D), independent."""
-        d = abs(float(distance_mm))
-        systematic = self.scale_sigma * d
-        random_mm = self.params.calibration_travel_noise_frac * 1000.0 * math.sqrt(d / 1000.0)
-        return math.hypot(systematic, random_mm)
+        """:meth:`CalibrationFigure.along_sigma_mm` of the current figure."""
+        return self.figure().along_sigma_mm(distance_mm)
 
     def figure(self) -> CalibrationFigure:
         sd = np.sqrt(np.maximum(np.diag(self.P), 0.0))
@@ -319,7 +333,8 @@ class OdometryCalibration:
             drift_deg_per_m=float(self.theta[1]) * k, drift_sigma_deg_per_m=float(sd[1]) * k,
             turn_scale=float(self.theta[2]), turn_scale_sigma=float(sd[2]),
             stretches_used=self.used, stretches_rejected=self.rejected,
-            stretches_dropped=self.dropped, calibrated_m=self.calibrated_mm / 1000.0)
+            stretches_dropped=self.dropped, calibrated_m=self.calibrated_mm / 1000.0,
+            travel_noise_frac=self.params.calibration_travel_noise_frac)
 
 
 def _between(a: Pose, b: Pose) -> np.ndarray:
