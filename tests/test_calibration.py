@@ -196,3 +196,20 @@ def test_learned_values_stay_within_their_bounds():
     cal.update(_estimate(Pose(0.0, 9000.0 * 1.3, 0.0), 15.0))  # 30 % long
     assert cal.figure().stretches_used == 1
     assert cal.scale == pytest.approx(1.05)
+
+
+def test_travel_since_the_last_pin_bounds_the_along_error():
+    cal = OdometryCalibration()
+    assert cal.figure().along_sigma_now_mm == math.inf  # nothing pinned yet
+    cal.update(_estimate(Pose(0.0, 0.0, 0.0), 15.0))
+    for i in range(1, 501):  # 15 m of featureless corridor after the pin
+        cal.predict(OdometryDelta(30.0, 0.0, 0.0))
+        if i % 10 == 0:
+            cal.update(_estimate(Pose(0.0, 30.0 * i, 0.0), 15.0, 300.0, localized=False))
+    fig = cal.figure()
+    assert fig.travel_since_pin_mm == pytest.approx(15000.0)
+    # prior σ 3 % over 15 m: 450 mm systematic, 77 mm random
+    assert fig.along_sigma_now_mm == pytest.approx(math.hypot(450.0, 20.0 * math.sqrt(15.0)))
+    assert fig.as_dict()["along_sigma_now_mm"] == pytest.approx(fig.along_sigma_now_mm, abs=0.1)
+    cal.update(_estimate(Pose(0.0, 15000.0, 0.0), 15.0))
+    assert cal.figure().travel_since_pin_mm == 0.0

@@ -45,6 +45,9 @@ def test_goal_through_the_web_arrives_and_sigterm_stops_first(daemon):
     s = d.wait_status(lambda s: s["mode"] == "arrived", 40, "arrival at I2")
     assert s["arrived"] == ["I2"] and s["goal"] is None
     assert d.true_distance_to("I2") < 300.0  # the simulated robot is really there
+    # the status shows the odometry's self-calibration: a scale within its bounds, its σ
+    cal = s["odometry_calibration"]
+    assert 0.9 <= cal["scale"] <= 1.1 and 0.0 < cal["scale_sigma"] <= 0.03
     assert any(isinstance(c, Velocity) and c.left_dps > 0 for c in d.received_after(0.0))
 
     # mid-drive toward the next door: SIGTERM → the board's next command is @S, exit 0 < 2 s

@@ -75,6 +75,8 @@ class CalibrationFigure:
     stretches_dropped: int  #: unsure in between, or too long without a pinned end
     calibrated_m: float  #: travel over the stretches used
     travel_noise_frac: float = 0.02  #: the odometry's random travel σ over 1 m (the config's)
+    #: travel since the last pinned fix (inf before the first): the D of :meth:`along_sigma_mm`
+    travel_since_pin_mm: float = math.inf
 
     def along_sigma_mm(self, distance_mm: float) -> float:
         """σ (mm) of the along-track error the odometry adds over ``distance_mm`` of travel
@@ -86,8 +88,21 @@ class CalibrationFigure:
         return math.hypot(self.scale_sigma * d,
                           self.travel_noise_frac * 1000.0 * math.sqrt(d / 1000.0))
 
+    @property
+    def along_sigma_now_mm(self) -> float:
+        """:meth:`along_sigma_mm` over the travel since the last pinned fix (inf before one)."""
+        return self.along_sigma_mm(self.travel_since_pin_mm)
+
     def as_dict(self) -> dict:
-        return {k: (round(v, 6) if isinstance(v, float) else v) for k, v in asdict(self).items()}
+        """JSON-ready (rounded; an infinite value is None)."""
+        out: dict = {}
+        for k, v in asdict(self).items():
+            if isinstance(v, float):
+                v = round(v, 6) if math.isfinite(v) else None
+            out[k] = v
+        d = self.along_sigma_now_mm
+        out["along_sigma_now_mm"] = round(d, 1) if math.isfinite(d) else None
+        return out
 
 
 def compose(steps: np.ndarray, theta: np.ndarray) -> np.ndarray:
@@ -145,6 +160,7 @@ class OdometryCalibration:
         #: the last update's pose moved on by the corrected increments since (a jump check)
         self._dead: Pose | None = None
         self._pinned_run = 0  # consecutive pinned updates
+        self._since_pin_mm = math.inf
         #: what became of the last stretch (for logs and tests), and the drops by reason
         self.last_outcome = ""
         self.drop_reasons: dict[str, int] = {}
@@ -165,6 +181,7 @@ class OdometryCalibration:
 
     def predict(self, delta: OdometryDelta) -> OdometryDelta:
         """Record the raw increment in the current stretch; returns it corrected."""
+        self._since_pin_mm += abs(delta.translation_mm)
         if self.enabled and self._start is not None:
             rot1, trans, rot2 = decompose(delta)
             if rot1 != 0.0 or trans != 0.0 or rot2 != 0.0:
@@ -184,12 +201,15 @@ class OdometryCalibration:
             self._drop(reason)
         self._start, self._steps, self._travel_mm = None, [], 0.0
         self._gate_seen = self._dead = None
+        self._since_pin_mm = math.inf
 
     def _drop(self, reason: str) -> None:
         self._drop_quiet(reason)
         self._start, self._steps, self._travel_mm = None, [], 0.0
 
     def _pinned(self, est) -> bool:
+        """Localized, a small heading spread, and sure in every direction within 1.5 × the pin
+        σ (the stretch's own direction, known at its end, is held to the pin σ itself)."""
         p = self.params
         return (bool(est.localized) and bool(est.hypotheses)
                 and math.radians(est.spread_deg) <= math.radians(p.calibration_pin_deg)
@@ -198,8 +218,10 @@ class OdometryCalibration:
     def update(self, est, gate=None) -> bool:
         """One filter update's estimate (after its :meth:`predict`); ``gate`` the filter's
         :class:`~mikes.mcl.gate.JumpGate` (its counters tell a jump). Returns True when a
-        stretch ended here was used."""
+        stretch ended here was used. Disabled, it only tracks the travel since a pin."""
         if not self.enabled:
+            if self._pinned(est):
+                self._since_pin_mm = 0.0
             return False
         seen = (gate.switches, gate.rejected) if gate is not None else None
         jumped = seen is not None and self._gate_seen is not None and seen != self._gate_seen
@@ -211,6 +233,8 @@ class OdometryCalibration:
                 est.pose.y_mm - self._dead.y_mm) > p.calibration_jump_mm:
             jumped = True
         self._dead = est.pose
+        if jumped:
+            self._since_pin_mm = math.inf  # the last pin was another place's
         if self._start is not None and jumped:
             self._drop("the estimate jumped")
         elif self._start is not None and (not est.hypotheses or est.weight < DOUBT_WEIGHT):
@@ -219,6 +243,7 @@ class OdometryCalibration:
             self._pinned_run = 0
             return False
         self._pinned_run += 1
+        self._since_pin_mm = 0.0
         fix = _Fix(est.pose, tuple(est.cov_mm2), math.radians(est.spread_deg))
         # the first pinned fixes after a featureless stretch still lag toward the odometry's
         # belief: the end is the calibration_pin_updates-th pinned update in a row
@@ -334,7 +359,8 @@ class OdometryCalibration:
             turn_scale=float(self.theta[2]), turn_scale_sigma=float(sd[2]),
             stretches_used=self.used, stretches_rejected=self.rejected,
             stretches_dropped=self.dropped, calibrated_m=self.calibrated_mm / 1000.0,
-            travel_noise_frac=self.params.calibration_travel_noise_frac)
+            travel_noise_frac=self.params.calibration_travel_noise_frac,
+            travel_since_pin_mm=self._since_pin_mm)
 
 
 def _between(a: Pose, b: Pose) -> np.ndarray:

@@ -24,6 +24,7 @@ Commands carry the token of ``web.token`` in the header ``X-Mikes-Token``; a mis
          "plan_error": "", "last_command": "Velocity 210 180",
          "links": {"base": "ok", "lidar": "ok"}, "link_errors": {"base": "", "lidar": ""},
          "mcl": {"updates": 812, "update_ms": 4.6, "particles": 2000},
+         "odometry_calibration": {"scale": 1.0213, "scale_sigma": 0.0061, ...},
          "errors": [], "uptime_s": 81.2,
          "true_pose": {"x_mm": ..., "y_mm": ..., "heading_deg": ...}}
 
@@ -31,7 +32,10 @@ Commands carry the token of ``web.token`` in the header ``X-Mikes-Token``; a mis
     safety stop or the STOP button; ``reason`` says which), ``failed`` (goal given up),
     ``teleop`` or ``shutdown``. ``pose.source``: ``start``, ``odometry`` or ``mcl``. Links:
     ``ok``, ``stale``, ``no data`` or ``down``. ``true_pose`` only in simulation; ``eta_s``,
-    ``remaining_mm`` and ``distance_to_goal_mm`` are null without a goal.
+    ``remaining_mm`` and ``distance_to_goal_mm`` are null without a goal. ``odometry_calibration``:
+    what the odometry's self-calibration learned (:mod:`mikes.mcl.calibration`): ``scale``
+    (true travel / odometry travel) and its σ ``scale_sigma``, ``drift_deg_per_m``,
+    ``turn_scale`` with their σ, and the stretches used / rejected / dropped.
 
 ``GET /api/doors``
     The map's doors in the map's order:
