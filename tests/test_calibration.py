@@ -213,3 +213,36 @@ def test_travel_since_the_last_pin_bounds_the_along_error():
     assert fig.as_dict()["along_sigma_now_mm"] == pytest.approx(fig.along_sigma_now_mm, abs=0.1)
     cal.update(_estimate(Pose(0.0, 15000.0, 0.0), 15.0))
     assert cal.figure().travel_since_pin_mm == 0.0
+
+
+def _noisy_legs(cal: OdometryCalibration, rng: np.random.Generator) -> None:
+    """16 legs of 8 m, each then a right turn in place, on an odometry with 10 % noise per
+    0.5 m step and per turn and no scale error; pinned at each leg's end and after each turn,
+    unsure along the corridor in between."""
+    pose = Pose(0.0, 0.0, 0.0)
+    cal.update(_estimate(pose, 15.0))
+    for _leg in range(16):
+        for _ in range(16):
+            pose = OdometryDelta(500.0, 0.0, 0.0).apply(pose)
+            t_m = 0.5 * (1.0 + 0.1 * rng.standard_normal())
+            cal.predict(OdometryDelta(1000.0 * t_m, 0.0, math.sqrt(2 * 0.002) * 0.5
+                                      * rng.standard_normal()))
+            cal.update(_estimate(pose, 30.0, 400.0, localized=False))
+        cal.update(_estimate(pose, 15.0))
+        pose = OdometryDelta(0.0, 0.0, math.pi / 2).apply(pose)
+        cal.predict(OdometryDelta(0.0, 0.0, math.pi / 2 * (1.0 + 0.1 * rng.standard_normal())))
+        cal.update(_estimate(pose, 15.0))
+
+
+def test_per_step_odometry_noise_is_taken_as_noise_not_as_wrong_fixes():
+    """Told the bench's per-step noise, the calibration rejects (almost) no stretch and stays
+    near 1 (such a noisy odometry biases it by 1–3 %: see README); not told, most stretches
+    look like wrong fixes."""
+    cal = OdometryCalibration(ONCE, step_alphas=(0.01, 0.002, 0.01, 0.002))
+    _noisy_legs(cal, np.random.default_rng(11))
+    fig = cal.figure()
+    assert fig.stretches_used >= 12 and fig.stretches_rejected <= 1
+    assert abs(fig.scale - 1.0) <= 0.04 and abs(fig.turn_scale - 1.0) <= 0.04
+    blind = OdometryCalibration(ONCE)
+    _noisy_legs(blind, np.random.default_rng(11))
+    assert blind.figure().stretches_rejected >= 8

@@ -80,9 +80,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run_mcl(bmap, mcl_params, robot, scans, ref, odo, start: str, seed: int,
-            field_: tuple, odometry_params=None) -> Trace:
+            field_: tuple, odometry_params=None, noise_alphas=None) -> Trace:
     """The mikes localizer through its public API (README), one scan at a time, with the
-    daemon's odometry self-calibration between the odometry and ``predict``."""
+    daemon's odometry self-calibration between the odometry and ``predict`` (told the
+    bench's per-step odometry noise, ``noise_alphas``)."""
     from mikes.geometry import Pose
     from mikes.mcl import Mcl
     from mikes.mcl.calibration import OdometryCalibration
@@ -90,7 +91,9 @@ def run_mcl(bmap, mcl_params, robot, scans, ref, odo, start: str, seed: int,
 
     rng = np.random.default_rng([seed, 1])
     mcl = Mcl(bmap, mcl_params, robot, rng, field=field_)
-    cal = OdometryCalibration(odometry_params)
+    cal = OdometryCalibration(odometry_params, None if noise_alphas is None else (
+        noise_alphas.rot_from_rot, noise_alphas.rot_from_trans, noise_alphas.trans_from_trans,
+        noise_alphas.trans_from_rot))
     if start == "track":
         mcl.init_pose(Pose(*ref[0]))
     else:
@@ -347,7 +350,7 @@ def run(args: argparse.Namespace, config) -> int:
         seed = args.seed + k
         odo = noisy_odometry(ref, alphas, np.random.default_rng([seed, 0]))
         run_traces = [run_mcl(bmap, params, robot, scans, ref, odo, args.start, seed, field_,
-                              config.odometry)]
+                              config.odometry, alphas)]
         if peer_model is not None:
             run_traces.append(peer_model.run(scans, ref, odo, args.start, seed))
         figs = []

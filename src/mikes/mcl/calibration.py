@@ -142,9 +142,14 @@ class OdometryCalibration:
     """The online estimator: :meth:`predict` per odometry increment, :meth:`update` per filter
     update, :meth:`abort` when the filter is re-initialised."""
 
-    def __init__(self, params: OdometryParams | None = None) -> None:
+    def __init__(self, params: OdometryParams | None = None,
+                 step_alphas: tuple[float, float, float, float] | None = None) -> None:
+        """``step_alphas``: (α1, α2, α3, α4) of an odometry whose noise is per step (the
+        motion model's units: rad²/rad², rad²/m², m²/m², m²/rad²), added to the config's
+        per-√m noise in the measurement's covariance."""
         p = params or OdometryParams()
         self.params = p
+        self.step_alphas = step_alphas
         self.enabled = bool(p.calibration)
         self.prior = np.array([p.calibration_scale, 0.0, 1.0])
         self.theta = self.prior.copy()
@@ -266,15 +271,24 @@ class OdometryCalibration:
         if max(along) > p.calibration_pin_sigma_mm:
             self._drop_quiet("an end not pinned along the stretch")
             return False
-        f0 = compose(steps, self.theta)
+        if dist < 0.5 * p.calibration_min_stretch_mm:
+            self._drop_quiet("the stretch ends near its start")
+            return False
+        # In polar form (chord length, bearing, turn): the scale is measured by the length,
+        # which the odometry's random sideways wander hardly changes.
+        f0 = _polar(compose(steps, self.theta))
         H = np.empty((3, 3))
         for j, eps in enumerate(_EPS):
             th = self.theta.copy()
             th[j] += eps
-            H[:, j] = (compose(steps, th) - f0) / eps
-        r = z - f0
-        r[2] = float(wrap_angle(r[2]))
-        R = self._noise(a, b, z, dist, float(np.sum(np.abs(steps[:, 1]))))
+            d = _polar(compose(steps, th)) - f0
+            d[1:] = wrap_angle(d[1:])
+            H[:, j] = d / eps
+        r = _polar(z) - f0
+        r[1:] = wrap_angle(r[1:])
+        u0, u1 = z[0] / dist, z[1] / dist
+        J = np.array([[u0, u1, 0.0], [-u1 / dist, u0 / dist, 0.0], [0.0, 0.0, 1.0]])
+        R = J @ self._noise(a, b, z, steps) @ J.T
         # the scale may change slowly (tyres, load): process noise over the stretch's travel
         travel_km = float(np.sum(np.abs(steps[:, 1]))) / 1e6
         P = self.P.copy()
@@ -313,8 +327,7 @@ class OdometryCalibration:
         return (np.array([self.prior[0] * (1 - m), -k, 1 - m]),
                 np.array([self.prior[0] * (1 + m), k, 1 + m]))
 
-    def _noise(self, a: _Fix, b: _Fix, z: np.ndarray, dist: float,
-               travel_mm: float) -> np.ndarray:
+    def _noise(self, a: _Fix, b: _Fix, z: np.ndarray, steps: np.ndarray) -> np.ndarray:
         """Covariance of the measured motion ``z`` (in ``a``'s frame) minus the composed one:
         the two fixes (floored) and the odometry's random noise over the stretch."""
         p = self.params
@@ -324,18 +337,36 @@ class OdometryCalibration:
         for f, j in ((a, np.array([z[1], -z[0], -1.0])), (b, np.array([0.0, 0.0, 1.0]))):
             R[:2, :2] += _frame_cov(f.cov_mm2, a.pose.heading_rad) + floor * np.eye(2)
             R += max(f.spread_rad, math.radians(0.2)) ** 2 * np.outer(j, j)
-        # odometry random noise: travel along the chord, heading as a random walk
-        travel_m = travel_mm / 1000.0
-        var_along = (p.calibration_travel_noise_frac * 1000.0) ** 2 * travel_m
-        var_h = math.radians(p.calibration_heading_noise_deg) ** 2 * travel_m
-        var_across = var_h * dist * dist / 3.0
-        u = np.array([z[0], z[1]]) / dist if dist > 0 else np.array([1.0, 0.0])
-        v = np.array([-u[1], u[0]])
-        R[:2, :2] += var_along * np.outer(u, u) + var_across * np.outer(v, v)
-        R[2, 2] += var_h
-        R[:2, 2] += 0.5 * var_h * dist * v
-        R[2, :2] += 0.5 * var_h * dist * v
+        R += self._odometry_noise(steps)
         return R
+
+    def _odometry_noise(self, steps: np.ndarray) -> np.ndarray:
+        """Covariance of the composed motion from the odometry's random error, each step's
+        propagated to the stretch's end (linearised): a step's travel error moves the end along
+        that step's chord, a heading error turns everything after it. Per step: travel
+        variance ``f²·|t|`` and heading variance ``h²·|t|`` (the config's per-√m figures), plus
+        the four-alpha terms of ``step_alphas`` when given (an odometry whose noise is per
+        step, e.g. the bench's)."""
+        p = self.params
+        s, k, c = self.theta
+        rot1, trans, rot2 = steps[:, 0], steps[:, 1], steps[:, 2]
+        r1 = c * rot1 + 0.5 * k * trans
+        r2 = c * rot2 + 0.5 * k * trans
+        before = np.concatenate([[0.0], np.cumsum(r1 + r2)[:-1]])
+        chord = before + r1
+        t = s * trans
+        fwd = np.cumsum(t * np.cos(chord))
+        right = np.cumsum(t * np.sin(chord))
+        t_m = np.abs(trans) / 1000.0
+        var_t = (p.calibration_travel_noise_frac * 1000.0) ** 2 * t_m
+        var_h = math.radians(p.calibration_heading_noise_deg) ** 2 * t_m
+        if self.step_alphas is not None:
+            a1, a2, a3, a4 = self.step_alphas
+            var_t = var_t + 1e6 * (a3 * t_m ** 2 + a4 * (rot1 ** 2 + rot2 ** 2))
+            var_h = var_h + a1 * (rot1 ** 2 + rot2 ** 2) + 2.0 * a2 * t_m ** 2
+        u = np.column_stack([np.cos(chord), np.sin(chord), np.zeros(len(t))])
+        g = np.column_stack([-(right[-1] - right), fwd[-1] - fwd, np.ones(len(t))])
+        return (u * var_t[:, None]).T @ u + (g * var_h[:, None]).T @ g
 
     # ------------------------------------------------------------------ reading out
     @property
@@ -361,6 +392,11 @@ class OdometryCalibration:
             stretches_dropped=self.dropped, calibrated_m=self.calibrated_mm / 1000.0,
             travel_noise_frac=self.params.calibration_travel_noise_frac,
             travel_since_pin_mm=self._since_pin_mm)
+
+
+def _polar(v: np.ndarray) -> np.ndarray:
+    """``(forward, right, turn)`` → ``(chord length, chord bearing, turn)``."""
+    return np.array([math.hypot(v[0], v[1]), math.atan2(v[1], v[0]), v[2]])
 
 
 def _between(a: Pose, b: Pose) -> np.ndarray:
