@@ -111,15 +111,20 @@ def compose(steps: np.ndarray, theta: np.ndarray) -> np.ndarray:
     frame of the start pose."""
     if len(steps) == 0:
         return np.zeros(3)
+    t, chord, turn = _corrected(steps, theta)
+    return np.array([float(np.dot(t, np.cos(chord))), float(np.dot(t, np.sin(chord))),
+                     float(np.sum(turn))])
+
+
+def _corrected(steps: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Per step under ``theta``: travel (mm), chord bearing from the start heading and turn
+    (rad)."""
     s, k, c = float(theta[0]), float(theta[1]), float(theta[2])
     rot1, trans, rot2 = steps[:, 0], steps[:, 1], steps[:, 2]
     r1 = c * rot1 + 0.5 * k * trans
-    r2 = c * rot2 + 0.5 * k * trans
-    before = np.concatenate([[0.0], np.cumsum(r1 + r2)[:-1]])
-    chord = before + r1
-    t = s * trans
-    return np.array([float(np.dot(t, np.cos(chord))), float(np.dot(t, np.sin(chord))),
-                     float(np.sum(r1 + r2))])
+    turn = r1 + c * rot2 + 0.5 * k * trans
+    chord = np.concatenate([[0.0], np.cumsum(turn)[:-1]]) + r1
+    return s * trans, chord, turn
 
 
 def _frame_cov(cov_mm2: tuple[float, float, float], heading_rad: float) -> np.ndarray:
@@ -348,13 +353,8 @@ class OdometryCalibration:
         the four-alpha terms of ``step_alphas`` when given (an odometry whose noise is per
         step, e.g. the bench's)."""
         p = self.params
-        s, k, c = self.theta
         rot1, trans, rot2 = steps[:, 0], steps[:, 1], steps[:, 2]
-        r1 = c * rot1 + 0.5 * k * trans
-        r2 = c * rot2 + 0.5 * k * trans
-        before = np.concatenate([[0.0], np.cumsum(r1 + r2)[:-1]])
-        chord = before + r1
-        t = s * trans
+        t, chord, _ = _corrected(steps, self.theta)
         fwd = np.cumsum(t * np.cos(chord))
         right = np.cumsum(t * np.sin(chord))
         t_m = np.abs(trans) / 1000.0
