@@ -232,7 +232,7 @@ class MclThread(ModuleThread):
         """Give the calibration the update's estimate; log a stretch used or rejected."""
         cal = self.calibration
         before = (cal.used, cal.rejected)
-        cal.update(self.mcl.estimate(), self.mcl.gate)
+        cal.update(self.mcl.estimate(), getattr(self.mcl, "gate", None))
         if (cal.used, cal.rejected) != before:
             fig = cal.figure()
             log.info("odometry calibration: %s; scale %.4f ± %.4f, drift %.2f ± %.2f °/m, turn "

@@ -178,8 +178,9 @@ class OdometryCalibration:
     # ------------------------------------------------------------------ correction
     def correct(self, delta: OdometryDelta) -> OdometryDelta:
         """The increment as the calibrated odometry sees it (unchanged when disabled)."""
-        if not self.enabled:
-            return delta
+        if not self.enabled or (self.theta[0] == 1.0 and self.theta[1] == 0.0
+                                and self.theta[2] == 1.0):
+            return delta  # nothing learned yet (and the prior is exact): the increment as is
         rot1, trans, rot2 = decompose(delta)
         if rot1 == 0.0 and trans == 0.0 and rot2 == 0.0:
             return delta
