@@ -17,7 +17,7 @@ from mikes.mapmodel import load_map
 from mikes.mcl import Mcl
 from mikes.mcl.estimate import Estimate
 from mikes.mcl.sensor import refined_distance_field
-from mikes.navigation.arrival import ArrivalChecker, along_direction_rad
+from mikes.navigation.arrival import AlongTrack, ArrivalChecker, along_direction_rad
 from mikes.navigation.follower import FollowState
 from mikes.navigation.navigator import Navigator, drivable
 from mikes.odometry import Odometry, OdometryDelta
@@ -196,6 +196,7 @@ def test_the_control_loop_passes_the_estimate_and_reports_an_unconfirmed_arrival
 
     from mikes.daemon import ControlThread
     from mikes.daemon.decide import Action
+    from mikes.daemon.pose import PoseFusion
     from mikes.state import Localization, Mode, RouteEnd, SharedState
 
     cfg, bmap, field = corridor
@@ -210,7 +211,7 @@ def test_the_control_loop_passes_the_estimate_and_reports_an_unconfirmed_arrival
     st.set_goals(list(nav.goal_names), 0.0)
     st.plan.modify(lambda p: dataclasses.replace(p, planned_version=p.version))
     d = types.SimpleNamespace(config=cfg, state=st, stopping=threading.Event(), nav=nav,
-                              nav_lock=threading.Lock())
+                              nav_lock=threading.Lock(), fusion=PoseFusion(st, here))
     ctl = ControlThread(d)
     decisions = []
     for i in range(40):
@@ -224,3 +225,74 @@ def test_the_control_loop_passes_the_estimate_and_reports_an_unconfirmed_arrival
     plan = st.plan.get()
     assert plan.ended is RouteEnd.UNCONFIRMED and plan.arrived == ()
     assert "arrived, unconfirmed" in plan.ended_reason and "along the corridor" in plan.ended_reason
+
+
+def test_track_carries_the_place_along_from_a_pin_with_a_growing_bound():
+    """The position along the corridor (x here) follows the odometry from the last sharp
+    estimate; its bound grows by the scale bound × distance plus two σ of pin and travel noise;
+    a sharper estimate later pins again; an unsure one does not."""
+    fp = Config().follower
+    track = AlongTrack(fp)
+    track.reset(0.0)
+    odo_frame = Pose(500.0, -200.0, math.radians(30.0))  # the odometry's frame is its own
+    belief = Pose.from_deg(3000.0, 850.0, 90.0)  # facing +x
+    track.move(odo_frame, belief, 1.0)
+    assert not track.result(belief).pinned
+    assert not track.pin(belief, _estimate(belief, 30.0, localized=False))
+    assert track.pin(belief, _estimate(belief, 30.0))
+    # 5 m forward by odometry; the belief says 5.2 m (the localizer drifted ahead)
+    track.move(OdometryDelta(5000.0, 0.0, 0.0).apply(odo_frame), belief, 1.0)
+    res = track.result(Pose(belief.x_mm + 5200.0, belief.y_mm, belief.heading_rad))
+    assert res.offset_mm == pytest.approx(-200.0, abs=1e-6)
+    assert res.driven_mm == pytest.approx(5000.0)
+    noise = fp.arrival_odometry_noise_frac * math.sqrt(1000.0 * 5000.0)
+    want = fp.arrival_odometry_scale_frac * 5000.0 + 2.0 * math.hypot(30.0, noise)
+    assert res.bound_mm == pytest.approx(want)
+    assert "5.0 m back" in res.describe() and "-200 mm" in res.describe()
+    # an estimate whose two σ are not tighter than the carried bound keeps the old pin
+    here = Pose(belief.x_mm + 5200.0, belief.y_mm, belief.heading_rad)
+    assert not track.pin(here, _estimate(here, want / 2.0 + 1.0))
+    assert track.pin(here, _estimate(here, 40.0))
+    assert track.result(here).offset_mm == 0.0 and track.result(here).bound_mm == 80.0
+
+
+def _arrive_by_track(corridor, back_mm: float, believed_ahead_mm: float = 0.0):
+    """Pinned by a sharp estimate ``back_mm`` before the mid-corridor door D (which no scan
+    there can confirm), then driven to its goal point by odometry; the belief ends
+    ``believed_ahead_mm`` ahead of where the odometry says."""
+    cfg, bmap, field = corridor
+    nav = Navigator(bmap, cfg.planner, cfg.follower, cfg.driver, cfg.obstacles, cfg.robot,
+                    cfg.safety, arrival=ArrivalChecker(bmap, cfg.follower, cfg.mcl, cfg.robot,
+                                                       field))
+    gx, gy = (float(v) for v in bmap.door("D").goal_mm)
+    start = Pose.from_deg(gx - back_mm, gy, 90.0)
+    nav.set_goals(["D"], start, 0.0)
+    n = int(back_mm / 50.0)
+    st = None
+    k = 0  # steps driven: 50 mm each by odometry, until the navigator stands confirming
+    for i in range(n + 40):
+        if st is None or st.state is FollowState.FOLLOWING:
+            k = min(k + 1, n) if st is not None else 0
+        s = k * 50.0
+        pose = Pose.from_deg(gx - back_mm + s + believed_ahead_mm * k / n, gy, 90.0)
+        odometry = Pose(0.0, s, 0.0)  # frame-free: only its increments count
+        est = _estimate(pose, 30.0 if i == 0 else 400.0, localized=i == 0)
+        _, st = nav.step(pose, _scan(bmap, pose, t_s=0.1 * i), 0.1 * i, estimate=est,
+                         odometry=odometry)
+        if st.state in (FollowState.ARRIVED, FollowState.UNCONFIRMED, FollowState.FAILED):
+            break
+    return nav, st
+
+
+def test_arrival_confirmed_by_the_track_near_a_pin_not_far_from_it(corridor):
+    nav, st = _arrive_by_track(corridor, 1500.0)
+    assert st.state is FollowState.ARRIVED, nav.reason
+    assert nav.reason.startswith("confirmed by the track") and "m back (±30 mm there)" in nav.reason
+    # 12 m of featureless corridor: the scale bound alone is half a metre
+    nav, st = _arrive_by_track(corridor, 12000.0)
+    assert st.state is FollowState.UNCONFIRMED, nav.reason
+    assert "the track from a pin 11.8 m back" in nav.reason  # stopped 0.15 m short
+    # the belief ran 0.4 m ahead of the odometry: the track does not vouch for it
+    nav, st = _arrive_by_track(corridor, 1500.0, believed_ahead_mm=400.0)
+    assert st.state is FollowState.UNCONFIRMED, nav.reason
+    assert "puts the robot +3" in nav.reason  # about 0.4 m × 1.35 / 1.5 behind the belief

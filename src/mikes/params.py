@@ -619,6 +619,24 @@ class FollowerParams:
         3.0, "standing at the goal, wait this long for a confirming scan before reporting "
         "arrived, unconfirmed", "s", min=0, max=600,
     )
+    arrival_track: bool = param(
+        True, "where the scan at the door cannot confirm it, confirm by the track: the position "
+        "along the corridor carried by odometry from the last place on the way that pinned it"
+    )
+    arrival_track_bound_mm: float = param(
+        300.0, "confirmed by the track when the bound on the distance from the door point is "
+        "below this (along the corridor: the carried place's distance plus its error bound; "
+        "across: the believed one plus two σ of the localizer)", "mm", min=1, max=10000,
+    )
+    arrival_odometry_scale_frac: float = param(
+        0.04, "bound on the odometry's travel-scale error (fraction of the distance driven; "
+        "systematic: a wrong wheel perimeter) that the track takes as true; 0.04 is two σ of "
+        "the simulator's uncalibrated wheels", min=0, max=1,
+    )
+    arrival_odometry_noise_frac: float = param(
+        0.02, "σ of the odometry's random travel error over 1 m (grows with √distance), taken "
+        "twice into the track's bound", min=0, max=1,
+    )
 
 
 @dataclass(frozen=True)

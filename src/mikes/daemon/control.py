@@ -178,7 +178,8 @@ class ControlThread(ModuleThread):
                 return Decision(Action.WAIT, Mode.DRIVING)
             pose = d.state.pose.get().pose
             estimate = d.state.localization.get().estimate  # the pose's trust, arrival check
-            cmd, st = d.nav.step(pose, scan, now, new_scan=True, estimate=estimate)
+            cmd, st = d.nav.step(pose, scan, now, new_scan=True, estimate=estimate,
+                                 odometry=d.fusion.odometry_pose())  # arrival by the track
             prog = d.nav.progress()
             later_xy = later_legs_xy(d.nav) if prog.arrived != plan.arrived or st.replanned else ()
         if prog.arrived != plan.arrived or st.replanned:

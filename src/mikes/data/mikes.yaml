@@ -360,6 +360,14 @@ follower:
   arrival_offset_mm: 120.0
   # standing at the goal, wait this long for a confirming scan before reporting arrived, unconfirmed [s]
   arrival_wait_s: 3.0
+  # where the scan at the door cannot confirm it, confirm by the track: the position along the corridor carried by odometry from the last place on the way that pinned it
+  arrival_track: true
+  # confirmed by the track when the bound on the distance from the door point is below this (along the corridor: the carried place's distance plus its error bound; across: the believed one plus two σ of the localizer) [mm]
+  arrival_track_bound_mm: 300.0
+  # bound on the odometry's travel-scale error (fraction of the distance driven; systematic: a wrong wheel perimeter) that the track takes as true; 0.04 is two σ of the simulator's uncalibrated wheels
+  arrival_odometry_scale_frac: 0.04
+  # σ of the odometry's random travel error over 1 m (grows with √distance), taken twice into the track's bound
+  arrival_odometry_noise_frac: 0.02
 
 # temporary (unmapped) obstacles
 obstacles:

@@ -89,6 +89,10 @@ class Delivery:
     state: str = ""
     reason: str = ""
     goal_error_mm: float = math.nan
+    along_error_mm: float = math.nan  # true minus door point, along the door's wall
+    track_bound_mm: float = math.nan  # the arrival track's error bound at the last check
+    track_error_mm: float = math.nan  # … and its true error (carried place − true, along)
+    track_driven_mm: float = math.nan  # odometry travel from the track's pin
     time_s: float = 0.0
     driven_mm: float = 0.0
     planned_mm: float = 0.0
@@ -145,7 +149,7 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
         mcl = Mcl(bmap, config.mcl, config.robot, np.random.default_rng(seed + 10_000),
                   mcl_field)
         mcl.init_pose(start)
-    from mikes.navigation.arrival import ArrivalChecker
+    from mikes.navigation.arrival import ArrivalChecker, along_direction_rad
 
     nav = Navigator(bmap, config.planner, config.follower, config.driver, config.obstacles,
                     config.robot, config.safety,
@@ -200,7 +204,8 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
         last_true = true
         true_xy.append((true.x_mm, true.y_mm))
         belief_xy.append((belief.x_mm, belief.y_mm))
-        cmd, status = nav.step(belief, scan, sim.t_s, new_scan=bool(scans), estimate=est)
+        cmd, status = nav.step(belief, scan, sim.t_s, new_scan=bool(scans), estimate=est,
+                               odometry=odo.pose)
         sim.send(cmd)
         if status.state in (FollowState.ARRIVED, FollowState.FAILED, FollowState.UNCONFIRMED):
             break
@@ -216,6 +221,18 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
     else:
         res.reason = status.reason
     res.goal_error_mm = math.hypot(true.x_mm - door.goal_mm[0], true.y_mm - door.goal_mm[1])
+    along = along_direction_rad(door)
+    res.along_error_mm = ((true.x_mm - door.goal_mm[0]) * math.cos(along)
+                          + (true.y_mm - door.goal_mm[1]) * math.sin(along))
+    track = nav.arrival_track
+    if track is not None and track.pinned:
+        # the track's place at the last check (the robot stood since) against the truth: the
+        # figure that says whether its bound is true
+        ux, uy = math.cos(along), math.sin(along)
+        res.track_bound_mm = round(track.bound_mm)
+        res.track_driven_mm = round(track.driven_mm)
+        res.track_error_mm = round(belief.x_mm * ux + belief.y_mm * uy + track.offset_mm
+                                   - (true.x_mm * ux + true.y_mm * uy))
     res.success = res.state == "arrived" and res.goal_error_mm <= SUCCESS_MM
     res.time_s = sim.t_s
     res.ratio = res.driven_mm / res.planned_mm if res.planned_mm > 0 else math.nan
@@ -313,6 +330,9 @@ def _summary(rs: list[Delivery]) -> dict:
         "replans_median": statistics.median([r.replans for r in rs]) if rs else None,
         "localized_fraction_median": round(statistics.median(
             [r.localized_fraction for r in rs]), 3) if rs else None,
+        "track_bound_exceeded": sum(1 for r in rs if abs(r.track_error_mm) > r.track_bound_mm),
+        "confirmed_by_track": sum(1 for r in rs if r.state == "arrived"
+                                  and r.reason.startswith("confirmed by the track")),
         "failed": [{"seed": r.seed, "door": r.door, "state": r.state, "reason": r.reason,
                     "goal_error_mm": round(r.goal_error_mm), "png": r.png}
                    for r in rs if not r.success],
@@ -340,7 +360,8 @@ def run(args: argparse.Namespace, config) -> int:
               f"{'ok  ' if r.success else 'FAIL'} {r.state:<8} err {r.goal_error_mm:5.0f} mm "
               f"{r.time_s:5.1f} s ratio {r.ratio:4.2f} walls {r.wall_contacts} "
               f"other {r.other_contacts} replans {r.replans} {r.extra.get('replan_reasons')} "
-              f"{r.reason} "
+              f"track {r.track_error_mm:+.0f}/{r.track_bound_mm:.0f} mm "
+              f"over {r.track_driven_mm / 1000:.1f} m {r.reason} "
               f"({time.monotonic() - t0:.0f} s)", file=sys.stderr, flush=True)
 
     if args.jobs > 1:

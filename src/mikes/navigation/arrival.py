@@ -24,6 +24,7 @@ import numpy as np
 
 from mikes.geometry import Pose
 from mikes.mcl.sensor import LikelihoodFieldModel, refined_distance_field, select_beams
+from mikes.odometry import OdometryDelta
 from mikes.params import FollowerParams, MclParams, RobotParams
 from mikes.records import Scan
 
@@ -98,3 +99,108 @@ class ArrivalChecker:
         sigma = float(math.sqrt(max(float(np.dot(w, (s - mean) ** 2)), 0.0)))
         ok = sigma <= self.p.arrival_sigma_mm and abs(mean) <= self.p.arrival_offset_mm
         return ArrivalCheck(bool(ok), mean, sigma, along_rad, len(beams))
+
+
+@dataclass(frozen=True)
+class TrackBound:
+    """The place along the corridor carried by odometry from where the localizer pinned it.
+
+    ``offset_mm``: the carried place minus the believed one, along ``along_rad`` (map frame);
+    ``bound_mm``: a bound on the carried place's error (:class:`AlongTrack`); ``pin_sigma_mm``:
+    the localizer's standard deviation along the corridor at the pin; ``driven_mm``: odometry
+    travel since the pin. ``bound_mm`` is infinite before the first pin.
+    """
+
+    offset_mm: float
+    bound_mm: float
+    pin_sigma_mm: float
+    driven_mm: float
+
+    @property
+    def pinned(self) -> bool:
+        return math.isfinite(self.bound_mm)
+
+    def describe(self) -> str:
+        if not self.pinned:
+            return "no place on the way pinned the position along the corridor"
+        return (f"the track from a pin {self.driven_mm / 1000.0:.1f} m back (±"
+                f"{self.pin_sigma_mm:.0f} mm there) puts the robot {self.offset_mm:+.0f} mm "
+                f"± {self.bound_mm:.0f} mm along the corridor from where it believes it is")
+
+
+class AlongTrack:
+    """Carries the position along one direction (the goal door's corridor) from a pin by odometry.
+
+    A *pin* is a localized estimate sharp along the direction (a junction, a corner or the end
+    of a corridor in the lidar's range): its position there, with its standard deviation. From
+    there each odometry increment, turned into the map frame by the believed heading (the walls
+    keep that one sure), moves the carried position. The bound is the odometry's travel-scale
+    error (``FollowerParams.arrival_odometry_scale_frac`` × distance: systematic, so linear)
+    plus two σ of the independent random parts: the pin's, the odometry's random travel error
+    (``arrival_odometry_noise_frac`` × √distance, as the simulator draws it for the axle
+    centre) and the heading's uncertainty (the estimate's heading spread) times the travel
+    across the direction. A later estimate whose own two σ are tighter than the carried bound
+    pins again. The bound is a check, not a guess, as far as the odometry figures it takes are
+    true.
+
+    Pure: odometry poses (any frame), believed poses and estimates in, :class:`TrackBound` out.
+    """
+
+    def __init__(self, params: FollowerParams) -> None:
+        self.p = params
+        self.reset(0.0)
+
+    def reset(self, along_rad: float) -> None:
+        """Forget the pin; track along ``along_rad`` (map frame, counter-clockwise from +x)."""
+        self.along_rad = along_rad
+        self._u = (math.cos(along_rad), math.sin(along_rad))
+        self._last_odom: Pose | None = None
+        self._along_mm = 0.0
+        self._pin_sigma_mm = math.inf
+        self._driven_mm = 0.0
+        self._heading_mm = 0.0
+
+    @property
+    def bound_mm(self) -> float:
+        """The carried position's error bound now (mm; infinite before the first pin)."""
+        d = self._driven_mm
+        noise_var = self.p.arrival_odometry_noise_frac ** 2 * 1000.0 * d
+        return (self.p.arrival_odometry_scale_frac * d + 2.0 * math.sqrt(
+            self._pin_sigma_mm ** 2 + noise_var + self._heading_mm ** 2))
+
+    def move(self, odometry: Pose, belief: Pose, heading_sigma_deg: float) -> None:
+        """The odometry moved to ``odometry`` while the robot believed it was at ``belief``."""
+        last, self._last_odom = self._last_odom, odometry
+        if last is None:
+            return
+        delta = OdometryDelta.between(last, odometry)
+        moved = delta.apply(Pose(0.0, 0.0, belief.heading_rad))
+        ux, uy = self._u
+        self._along_mm += moved.x_mm * ux + moved.y_mm * uy
+        self._driven_mm += delta.translation_mm
+        across = abs(-moved.x_mm * uy + moved.y_mm * ux)
+        # a heading error δ turns travel across the direction into δ × that along it (the
+        # believed heading's errors are correlated over a stretch: σ summed, then squared)
+        self._heading_mm += math.radians(heading_sigma_deg) * across
+
+    def pin(self, belief: Pose, estimate) -> bool:
+        """Pin at ``belief``, the pose just set from a localized ``estimate`` whose two σ along
+        the direction are tighter than the carried bound; returns whether it pinned."""
+        if estimate is None or not estimate.localized:
+            return False
+        sigma = estimate.sigma_along_mm(self.along_rad)
+        if not math.isfinite(sigma) or 2.0 * sigma >= self.bound_mm:
+            return False
+        ux, uy = self._u
+        self._along_mm = belief.x_mm * ux + belief.y_mm * uy
+        self._pin_sigma_mm = sigma
+        self._driven_mm = self._heading_mm = 0.0
+        return True
+
+    def result(self, belief: Pose) -> TrackBound:
+        """Where the track puts the robot relative to ``belief``, and how surely."""
+        ux, uy = self._u
+        offset = self._along_mm - (belief.x_mm * ux + belief.y_mm * uy)
+        bound = self.bound_mm
+        return TrackBound(offset if math.isfinite(bound) else 0.0, bound, self._pin_sigma_mm,
+                          self._driven_mm)

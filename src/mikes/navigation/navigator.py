@@ -28,7 +28,13 @@ import numpy as np
 
 from mikes.geometry import Pose
 from mikes.mcl.estimate import Estimate
-from mikes.navigation.arrival import ArrivalCheck, ArrivalChecker, along_direction_rad
+from mikes.navigation.arrival import (
+    AlongTrack,
+    ArrivalCheck,
+    ArrivalChecker,
+    TrackBound,
+    along_direction_rad,
+)
 from mikes.navigation.driver import Driver
 from mikes.navigation.follower import Follower, FollowerOutput, FollowState, ReplanReason
 from mikes.navigation.obstacles import ObstacleLayer
@@ -94,6 +100,10 @@ class Navigator:
         self.arrival = arrival if self.fp.arrival_check else None
         self.arrival_result: ArrivalCheck | None = None
         self.arrival_sigma_along_mm: float | None = None
+        #: The position along the goal's corridor carried by odometry from the last pin.
+        self.track = AlongTrack(self.fp)
+        self.arrival_track: TrackBound | None = None
+        self._last_estimate: Estimate | None = None
         self.pp = planner or PlannerParams()
         self.robot = robot or RobotParams()
         self.planner = planner_for_map(bmap, self.pp)
@@ -135,16 +145,18 @@ class Navigator:
         self.planned_length_mm = route.legs[0].driving_length_mm
         self.follower.set_path(route.legs[0].waypoints_mm, t_s)
         self.state, self.reason = FollowState.FOLLOWING, ""
-        self._new_leg()
+        self._new_leg(pose)
         self._reapproaches = 0
         return route
 
-    def _new_leg(self) -> None:
+    def _new_leg(self, pose: Pose) -> None:
+        self.track.reset(self._along_rad(pose))
         self._blocked_run = 0
         self._best_static_mm = math.inf
         self._confirm_since_s = None
         self.arrival_result = None
         self.arrival_sigma_along_mm = None
+        self.arrival_track = None
 
     def cancel(self) -> None:
         self.follower.clear()
@@ -223,11 +235,18 @@ class Navigator:
                     and estimate.spread_deg <= op.learn_max_spread_deg)
 
     def step(self, pose: Pose, scan: Scan | None, t_s: float, new_scan: bool = True,
-             estimate: Estimate | None = None) -> tuple[Velocity | MotorPower, NavStatus]:
+             estimate: Estimate | None = None,
+             odometry: Pose | None = None) -> tuple[Velocity | MotorPower, NavStatus]:
         """One control step: update the obstacle layer with ``scan`` (when ``new_scan`` and the
         pose is trusted), replan when needed, and the driver's command toward the look-ahead
         point; at the last goal, confirm the arrival. ``estimate``: the localizer's, for the
-        pose ``pose`` came from (None: the pose is taken as exact)."""
+        pose ``pose`` came from (None: the pose is taken as exact); ``odometry``: the wheel
+        odometry's pose now (any frame; None: no confirmation by the track)."""
+        if odometry is not None and self.goals:
+            self.track.move(odometry, pose, estimate.spread_deg if estimate is not None else 0.0)
+            if estimate is not None and estimate is not self._last_estimate:
+                self.track.pin(pose, estimate)
+        self._last_estimate = estimate
         if scan is not None and new_scan:
             self.learning = self.trusted(estimate)
             if self.learning:
@@ -258,7 +277,7 @@ class Navigator:
         if out.state is FollowState.ARRIVED:
             if self.leg + 1 < len(self.goals):
                 self.leg += 1
-                self._new_leg()
+                self._new_leg(pose)
                 self._replan(pose, t_s, ReplanReason.NEXT_STOP, count=False)
                 self.follower.reset_replans()
                 out = self._last_out = self.follower.step(pose, t_s)
@@ -311,6 +330,11 @@ class Navigator:
                 self.reason = (f"{check.describe()}; localizer ±{sigma:.0f} mm along the "
                                "corridor")
                 return self.driver.stop(), NavStatus(self.state, self.reason)
+            track = self.arrival_track = self.track.result(pose)
+            if self._track_confirms(pose, check, track, estimate, along):
+                self.state = FollowState.ARRIVED
+                self.reason = f"confirmed by the track: {track.describe()}"
+                return self.driver.stop(), NavStatus(self.state, self.reason)
         if self._confirm_since_s is None:
             self._confirm_since_s = t_s
         if t_s - self._confirm_since_s >= self.fp.arrival_wait_s:
@@ -320,9 +344,31 @@ class Navigator:
             self.reason = ("arrived, unconfirmed: "
                            + (check.describe() if check is not None else "no scan")
                            + (f"; localizer ±{sigma:.0f} mm along the corridor"
-                              if sigma is not None else ""))
+                              if sigma is not None else "")
+                           + (f"; {self.arrival_track.describe()}"
+                              if self.arrival_track is not None and self.fp.arrival_track
+                              else ""))
             return self.driver.stop(), NavStatus(self.state, self.reason)
         return self.driver.stop(), NavStatus(FollowState.CONFIRMING, "confirming the place")
+
+    def _track_confirms(self, pose: Pose, check: ArrivalCheck, track: TrackBound,
+                        estimate: Estimate | None, along_rad: float) -> bool:
+        """Whether the track bounds the distance from the door point below
+        ``arrival_track_bound_mm``: along the corridor the carried place's distance from the
+        goal plus its bound, across it two σ of the localizer. Only where the scan cannot tell
+        (a sharp scan that puts the robot elsewhere is not outvoted)."""
+        if not self.fp.arrival_track or not track.pinned:
+            return False
+        if check.sigma_mm <= self.fp.arrival_sigma_mm:  # the scan tells, and says elsewhere
+            return False
+        ux, uy = math.cos(along_rad), math.sin(along_rad)
+        gx, gy = self.goals[self.leg]
+        carried = pose.x_mm * ux + pose.y_mm * uy + track.offset_mm
+        along = abs(carried - (gx * ux + gy * uy)) + track.bound_mm
+        across = abs((pose.x_mm - gx) * -uy + (pose.y_mm - gy) * ux) + (
+            2.0 * estimate.sigma_along_mm(along_rad + math.pi / 2) if estimate is not None
+            else 0.0)
+        return math.hypot(along, across) <= self.fp.arrival_track_bound_mm
 
 
 def drivable(est: Estimate | None, params: MclParams) -> bool:
