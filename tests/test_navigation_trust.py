@@ -295,4 +295,4 @@ def test_arrival_confirmed_by_the_track_near_a_pin_not_far_from_it(corridor):
     # the belief ran 0.4 m ahead of the odometry: the track does not vouch for it
     nav, st = _arrive_by_track(corridor, 1500.0, believed_ahead_mm=400.0)
     assert st.state is FollowState.UNCONFIRMED, nav.reason
-    assert "puts the robot +3" in nav.reason  # about 0.4 m × 1.35 / 1.5 behind the belief
+    assert "puts the robot +293 mm" in nav.reason  # the belief ran ahead (along is −x)
