@@ -94,3 +94,46 @@ def test_disabled_layer_marks_nothing(lab):
     layer = ObstacleLayer(bmap, ObstacleParams(enabled=False), cfg.robot)
     layer.update(POSE, scan_at(bmap, POSE, box(3000.0, 1200.0, 150.0)), 0.0)
     assert not layer.blocked(0.0).any()
+
+
+def _corridor(tmp_path, cfg):
+    """A 10 m × 1.7 m corridor (the lab's side corridors), one door in its north wall."""
+    lines = [(0, 0, 1000, 0, None), (1000, 0, 1000, 170, None), (1000, 170, 545, 170, None),
+             (545, 170, 455, 170, "D"), (455, 170, 0, 170, None), (0, 170, 0, 0, None)]
+    rows = ['<svg xmlns="http://www.w3.org/2000/svg" width="1000" height="170">']
+    for i, (x1, y1, x2, y2, door) in enumerate(lines):
+        extra = f' doors="{door}"' if door else ""
+        rows.append(f'<line x1="{x1}" y1="{y1}" x2="{x2}" y2="{y2}" lineId="{i}"{extra}/>')
+    path = tmp_path / "corridor.svg"
+    path.write_text("\n".join(rows + ["</svg>"]), encoding="utf-8")
+    return load_map(path, cfg.map, cfg.robot)
+
+
+def test_a_box_in_a_narrow_corridor_leaves_the_gap_the_robot_fits(tmp_path):
+    """A box 0.8 m deep against one wall of a 1.7 m corridor leaves 0.9 m: the robot (0.5 m)
+    fits, and the planner finds the way past it; 1.2 m deep leaves 0.5 m: closed."""
+    from mikes.navigation.planner import PlanError
+
+    cfg = load_config(None)
+    bmap = _corridor(tmp_path, cfg)
+    y_wall = min(bmap.walls_mm[:, 1].min(), bmap.walls_mm[:, 3].min())
+    planner = Planner(bmap.grid, cfg.planner)
+    start, goal = (1500.0, y_wall + 850.0), (8500.0, y_wall + 850.0)
+    pose = Pose(start[0], start[1], 1.5707963)  # facing +x
+    for depth_mm, passable in ((800.0, True), (1200.0, False)):
+        layer = ObstacleLayer(bmap, cfg.obstacles, cfg.robot)
+        x0, x1 = 3500.0, 3900.0  # within obstacles.max_range_mm
+        y0, y1 = y_wall, y_wall + depth_mm
+        obstacle = np.array([[x0, y0, x0, y1], [x0, y1, x1, y1], [x1, y1, x1, y0]])
+        layer.update(pose, scan_at(bmap, pose, obstacle), 0.0)
+        blocked = layer.blocked(0.0)
+        assert blocked.any()
+        if passable:
+            path = planner.plan(start, goal, extra_blocked=blocked)
+            # the way past keeps the body clear of the box
+            pts = path.waypoints_mm
+            beside = (pts[:, 0] > x0 - 300) & (pts[:, 0] < x1 + 300)
+            assert (pts[beside, 1] >= y1 + cfg.robot.radius_mm).all() or not beside.any()
+        else:
+            with pytest.raises(PlanError):
+                planner.plan(start, goal, extra_blocked=blocked)

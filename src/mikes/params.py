@@ -677,6 +677,10 @@ class ObstacleParams:
         "than this is not taken: the robot waits for them to go (until no progress)", "mm",
         min=0, max=1000000,
     )
+    clearance_mm: float = param(
+        50.0, "the planner keeps the robot's centre this much beyond its radius from an unmapped "
+        "return (the driver's own stop and side distances do the rest)", "mm", min=0, max=2000,
+    )
     learn_max_sigma_mm: float = param(
         100.0, "scans mark or clear cells only while the localizer is localized with a position "
         "standard deviation (along its worst direction) below this", "mm", min=1, max=100000,

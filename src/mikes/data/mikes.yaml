@@ -391,6 +391,8 @@ obstacles:
   replan_interval_s: 1.0
   # a way around temporary obstacles longer than the way through them by more than this is not taken: the robot waits for them to go (until no progress) [mm]
   max_detour_mm: 10000.0
+  # the planner keeps the robot's centre this much beyond its radius from an unmapped return (the driver's own stop and side distances do the rest) [mm]
+  clearance_mm: 50.0
   # scans mark or clear cells only while the localizer is localized with a position standard deviation (along its worst direction) below this [mm]
   learn_max_sigma_mm: 100.0
   # … and a heading spread below this [deg]

@@ -5,9 +5,13 @@ map frame (the lidar sits ``RobotParams.lidar_offset_mm`` ahead of the axle). A 
 corridor and farther than ``match_distance_mm`` (+ ``match_distance_per_m`` per metre of range)
 from every mapped wall (the map's distance field) is an unmapped obstacle: its grid cell is
 blocked until ``hold_s`` after it was last seen. Cells a beam passed through freely are cleared
-at once (a person who walked on). The blocked cells are grown by the robot's radius for the
-planner. Mapped walls are the grid's own and never
-decay; this layer only adds to them.
+at once (a person who walked on). For the planner the blocked cells are grown by the robot's
+radius from the returns themselves, not from their cells: each cell keeps the bounding box of the
+returns in it, and a cell is blocked when its centre is within ``RobotParams.radius_mm`` +
+``ObstacleParams.clearance_mm`` of that box. On a 250 mm grid, growing whole cells would add up
+to a cell and a half to a box (a box in a 1.7 m corridor closed the three free cells there);
+the exact distance keeps the gap the robot really fits through. Mapped walls are the grid's own
+and never decay; this layer only adds to them.
 """
 
 from __future__ import annotations
@@ -15,7 +19,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import ndimage
 
 from mikes.geometry import Pose
 from mikes.params import ObstacleParams, RobotParams
@@ -34,11 +37,15 @@ class ObstacleLayer:
         self.rows, self.cols = self.grid.blocked.shape
         self.cell_mm = float(self.grid.cell_mm)
         self.until_s = np.full((self.rows, self.cols), -math.inf)  # raw cells: blocked until
-        r = int(math.ceil(self.robot.radius_mm / self.cell_mm - 1e-9))
+        # bounding box of the returns seen in each raw cell (x0, x1, y0, y1), mm
+        self.box_mm = np.zeros((4, self.rows, self.cols))
+        self.reach_mm = self.robot.radius_mm + self.p.clearance_mm
+        r = int(math.ceil(self.reach_mm / self.cell_mm + 0.5))
         yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
-        # a cell is grown into when the robot's centre there would be within the radius of it
-        self._kernel = np.hypot(np.maximum(np.abs(xx) - 0.5, 0), np.maximum(np.abs(yy) - 0.5, 0)
-                                ) * self.cell_mm < self.robot.radius_mm
+        # the neighbours whose centre can be within reach of a point in the cell
+        near = np.hypot(np.maximum(np.abs(xx) - 0.5, 0), np.maximum(np.abs(yy) - 0.5, 0)
+                        ) * self.cell_mm < self.reach_mm
+        self._offsets = np.column_stack([yy[near], xx[near]])
         self._cache: tuple[float, np.ndarray] | None = None
         self.last_points_mm = np.zeros((0, 2))
 
@@ -76,6 +83,14 @@ class ObstacleLayer:
         hx, hy = hx[unmapped], hy[unmapped]
         if len(hx):
             ix, iy = self._cells(hx, hy)
+            fresh = self.until_s[iy, ix] <= t_s  # not held: the box starts anew
+            b = self.box_mm
+            b[0, iy[fresh], ix[fresh]] = b[2, iy[fresh], ix[fresh]] = math.inf
+            b[1, iy[fresh], ix[fresh]] = b[3, iy[fresh], ix[fresh]] = -math.inf
+            np.minimum.at(b[0], (iy, ix), hx)
+            np.maximum.at(b[1], (iy, ix), hx)
+            np.minimum.at(b[2], (iy, ix), hy)
+            np.maximum.at(b[3], (iy, ix), hy)
             self.until_s[iy, ix] = t_s + self.p.hold_s
         self._cache = None
         self.last_points_mm = np.column_stack([hx, hy])
@@ -92,12 +107,24 @@ class ObstacleLayer:
         return self.until_s > t_s
 
     def blocked(self, t_s: float) -> np.ndarray:
-        """Temporarily blocked cells at ``t_s`` grown by the robot's radius (rows, cols) bool,
-        for :meth:`mikes.navigation.planner.Planner.plan`'s ``extra_blocked``."""
+        """Cells at ``t_s`` whose centre is within the robot's radius + ``clearance_mm`` of an
+        unmapped return still held (rows, cols) bool, for
+        :meth:`mikes.navigation.planner.Planner.plan`'s ``extra_blocked``."""
         if self._cache is not None and self._cache[0] == t_s:
             return self._cache[1]
         raw = self.raw(t_s)
-        grown = ndimage.binary_dilation(raw, structure=self._kernel) if raw.any() else raw
+        grown = raw.copy()
+        iy, ix = np.nonzero(raw)
+        if len(iy):
+            x0, x1, y0, y1 = (self.box_mm[k, iy, ix] for k in range(4))
+            ty = iy[:, None] + self._offsets[None, :, 0]
+            tx = ix[:, None] + self._offsets[None, :, 1]
+            on = (ty >= 0) & (ty < self.rows) & (tx >= 0) & (tx < self.cols)
+            cx, cy = (tx + 0.5) * self.cell_mm, (ty + 0.5) * self.cell_mm
+            dx = np.maximum(np.maximum(x0[:, None] - cx, cx - x1[:, None]), 0.0)
+            dy = np.maximum(np.maximum(y0[:, None] - cy, cy - y1[:, None]), 0.0)
+            hit = on & (np.hypot(dx, dy) < self.reach_mm)
+            grown[ty[hit], tx[hit]] = True
         self._cache = (t_s, grown)
         return grown
 
