@@ -89,7 +89,6 @@ class Delivery:
     state: str = ""
     reason: str = ""
     goal_error_mm: float = math.nan
-    along_error_mm: float = math.nan  # true minus door point, along the door's wall
     track_bound_mm: float = math.nan  # the arrival track's error bound at the last check
     track_error_mm: float = math.nan  # … and its true error (carried place − true, along)
     track_driven_mm: float = math.nan  # odometry travel from the track's pin
@@ -181,6 +180,7 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
     last_true = start
     scan = None
     mcl_delta = OdometryDelta()
+    odo_cal = Pose(0.0, 0.0, 0.0)
     updates = localized = 0
     gate = JumpGate(args.jump_mm, args.jump_confirm)
     status = None
@@ -190,6 +190,7 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
         for s in statuses:
             d = odo.update(s)
             belief = cal.correct(d).apply(belief)
+            odo_cal = cal.correct(d).apply(odo_cal)  # the calibrated odometry, for the track
             mcl_delta = mcl_delta.then(d) if mcl is not None else mcl_delta
             compass = s.compass_deg
         for sc in scans:
@@ -215,8 +216,9 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
         last_true = true
         true_xy.append((true.x_mm, true.y_mm))
         belief_xy.append((belief.x_mm, belief.y_mm))
+        scale_bound = 2.0 * cal.figure().scale_sigma if cal.enabled else None
         cmd, status = nav.step(belief, scan, sim.t_s, new_scan=bool(scans), estimate=est,
-                               odometry=odo.pose)
+                               odometry=odo_cal, odometry_scale_bound_frac=scale_bound)
         sim.send(cmd)
         if status.state in (FollowState.ARRIVED, FollowState.FAILED, FollowState.UNCONFIRMED):
             break
@@ -233,8 +235,6 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
         res.reason = status.reason
     res.goal_error_mm = math.hypot(true.x_mm - door.goal_mm[0], true.y_mm - door.goal_mm[1])
     along = along_direction_rad(door)
-    res.along_error_mm = ((true.x_mm - door.goal_mm[0]) * math.cos(along)
-                          + (true.y_mm - door.goal_mm[1]) * math.sin(along))
     track = nav.arrival_track
     if track is not None and track.pinned:
         # the track's place at the last check (the robot stood since) against the truth: the

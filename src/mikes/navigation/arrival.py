@@ -158,6 +158,7 @@ class AlongTrack:
         self._along_mm = 0.0
         self._pin_sigma_mm = math.inf
         self._driven_mm = 0.0
+        self._scale_mm = 0.0
         self._heading_mm = 0.0
 
     @property
@@ -165,11 +166,14 @@ class AlongTrack:
         """The carried position's error bound now (mm; infinite before the first pin)."""
         d = self._driven_mm
         noise_var = self.p.arrival_odometry_noise_frac ** 2 * 1000.0 * d
-        return (self.p.arrival_odometry_scale_frac * d + 2.0 * math.sqrt(
+        return (self._scale_mm + 2.0 * math.sqrt(
             self._pin_sigma_mm ** 2 + noise_var + self._heading_mm ** 2))
 
-    def move(self, odometry: Pose, belief: Pose, heading_sigma_deg: float) -> None:
-        """The odometry moved to ``odometry`` while the robot believed it was at ``belief``."""
+    def move(self, odometry: Pose, belief: Pose, heading_sigma_deg: float,
+             scale_bound_frac: float | None = None) -> None:
+        """The odometry moved to ``odometry`` while the robot believed it was at ``belief``;
+        ``scale_bound_frac``: the bound on this odometry's scale error (None:
+        ``FollowerParams.arrival_odometry_scale_frac``; a calibrated odometry's own figure)."""
         last, self._last_odom = self._last_odom, odometry
         if last is None:
             return
@@ -178,6 +182,8 @@ class AlongTrack:
         ux, uy = self._u
         self._along_mm += moved.x_mm * ux + moved.y_mm * uy
         self._driven_mm += delta.translation_mm
+        frac = self.p.arrival_odometry_scale_frac if scale_bound_frac is None else scale_bound_frac
+        self._scale_mm += frac * delta.translation_mm
         across = abs(-moved.x_mm * uy + moved.y_mm * ux)
         # a heading error δ turns travel across the direction into δ × that along it (the
         # believed heading's errors are correlated over a stretch: σ summed, then squared)
@@ -194,7 +200,7 @@ class AlongTrack:
         ux, uy = self._u
         self._along_mm = belief.x_mm * ux + belief.y_mm * uy
         self._pin_sigma_mm = sigma
-        self._driven_mm = self._heading_mm = 0.0
+        self._driven_mm = self._scale_mm = self._heading_mm = 0.0
         return True
 
     def result(self, belief: Pose) -> TrackBound:
