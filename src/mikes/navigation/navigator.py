@@ -13,8 +13,11 @@ with a small spread (``ObstacleParams.learn_max_sigma_mm`` / ``learn_max_spread_
 scan put into the map at a wrong pose draws phantom obstacles across the corridor; and at the
 last goal the arrival is confirmed from the scan (:mod:`mikes.navigation.arrival`) and the
 estimate's spread along the corridor before it is reported: ``arrived`` only when both fix the
-place, else, after ``FollowerParams.arrival_wait_s`` standing there, ``unconfirmed`` with the
-spreads. Without an estimate (odometry only, tests) the pose is taken as given.
+place, or, where the scan at the door cannot tell, when the track bounds the distance from the
+door point (:class:`~mikes.navigation.arrival.AlongTrack`: the position along the door's
+corridor carried by odometry from the last place on the way that pinned it); else, after
+``FollowerParams.arrival_wait_s`` standing there, ``unconfirmed`` with the spreads and the
+track's bound. Without an estimate (odometry only, tests) the pose is taken as given.
 """
 
 from __future__ import annotations
