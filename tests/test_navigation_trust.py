@@ -19,7 +19,7 @@ from mikes.mcl.estimate import Estimate
 from mikes.mcl.sensor import refined_distance_field
 from mikes.navigation.arrival import AlongTrack, ArrivalChecker, along_direction_rad
 from mikes.navigation.follower import FollowState
-from mikes.navigation.navigator import Navigator, drivable
+from mikes.navigation.navigator import Navigator, across_fix, drivable
 from mikes.odometry import Odometry, OdometryDelta
 from mikes.raycast import cast
 from mikes.records import Scan, Velocity
@@ -296,3 +296,22 @@ def test_arrival_confirmed_by_the_track_near_a_pin_not_far_from_it(corridor):
     nav, st = _arrive_by_track(corridor, 1500.0, believed_ahead_mm=400.0)
     assert st.state is FollowState.UNCONFIRMED, nav.reason
     assert "puts the robot +293 mm" in nav.reason  # the belief ran ahead (along is −x)
+
+
+def test_across_fix_keeps_the_belief_off_the_walls_while_the_place_along_is_unsure():
+    """Two look-alike places along the corridor (x): no hypothesis dominates, so the estimate
+    is not driven on; its place across and its heading still correct the believed pose, whose
+    place along stays its own. Not when it disagrees along, nor when it is driven on anyway."""
+    mcl = Config().mcl
+    est_pose = Pose.from_deg(10000.0, 850.0, 90.0)
+    unsure = dataclasses.replace(_estimate(est_pose, 300.0), weight=0.5, localized=False)
+    assert not drivable(unsure, mcl)
+    belief = Pose.from_deg(10200.0, 1030.0, 93.0)  # 180 mm off across, 3° off in heading
+    fixed = across_fix(unsure, belief, mcl)
+    assert fixed is not None
+    assert fixed.x_mm == pytest.approx(10200.0, abs=1e-6)  # along: the belief's
+    assert fixed.y_mm == pytest.approx(850.0, abs=1e-6)  # across: the estimate's
+    assert fixed.heading_deg == pytest.approx(90.0)
+    far_along = Pose.from_deg(12000.0, 1030.0, 93.0)  # 2 m along: another look-alike place
+    assert across_fix(unsure, far_along, mcl) is None
+    assert across_fix(_estimate(est_pose, 60.0), belief, mcl) is None  # drivable: driven on

@@ -142,7 +142,7 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
     from mikes.experiments.shared import true_odometry_error
     from mikes.mcl.calibration import OdometryCalibration
     from mikes.navigation.follower import FollowState
-    from mikes.navigation.navigator import Navigator, drivable
+    from mikes.navigation.navigator import Navigator, across_fix, drivable
     from mikes.navigation.planner import PlanError
     from mikes.odometry import Odometry, OdometryDelta
     from mikes.sim.lockstep import LockstepSim
@@ -207,7 +207,11 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
                     est = mcl.estimate()
                     cal.update(est, mcl.gate)
                     localized += est.localized
-                    if drivable(est, config.mcl):
+                    fixed = across_fix(est, belief, config.mcl)
+                    if fixed is not None:  # unsure along, sure across: keep off the walls
+                        belief = fixed
+                        res.extra["across_fixes"] = res.extra.get("across_fixes", 0) + 1
+                    elif drivable(est, config.mcl):
                         if gate.accept(est.pose, belief):
                             belief = est.pose
                         else:

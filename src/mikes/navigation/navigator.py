@@ -393,6 +393,35 @@ def drivable(est: Estimate | None, params: MclParams) -> bool:
     return est.sigma_along_mm(across) <= params.localized_max_spread_mm
 
 
+#: An across-the-corridor correction (:func:`across_fix`) moves the pose at most this far.
+ACROSS_FIX_MAX_MM = 300.0
+
+
+def across_fix(est: Estimate | None, belief: Pose, params: MclParams) -> Pose | None:
+    """The believed pose put across the corridor and in heading where the estimate is sure of
+    those although not of the place along it, or None.
+
+    When the filter weighs look-alike places along one corridor (no hypothesis dominant: not
+    :func:`drivable`), the believed pose runs on odometry, and its heading error walks it into
+    a wall over metres. The strongest hypothesis still knows the robot's place across the
+    corridor and its heading: taken when it is sure of them (``localized_max_spread_mm`` /
+    ``_deg``) and agrees with the belief along the corridor within three of its σ there, and
+    the correction is small (``ACROSS_FIX_MAX_MM``); the position along stays the belief's."""
+    if est is None or drivable(est, params) or est.spread_deg > params.localized_max_spread_deg:
+        return None
+    across = math.pi - est.pose.heading_rad  # map frame, counter-clockwise from +x
+    along = across - math.pi / 2
+    if est.sigma_along_mm(across) > params.localized_max_spread_mm:
+        return None
+    dx, dy = est.pose.x_mm - belief.x_mm, est.pose.y_mm - belief.y_mm
+    d_across = dx * math.cos(across) + dy * math.sin(across)
+    d_along = dx * math.cos(along) + dy * math.sin(along)
+    if abs(d_across) > ACROSS_FIX_MAX_MM or abs(d_along) > 3.0 * est.sigma_along_mm(along):
+        return None
+    return Pose(belief.x_mm + d_across * math.cos(across),
+                belief.y_mm + d_across * math.sin(across), est.pose.heading_rad)
+
+
 def _sigma_max_mm(est: Estimate) -> float:
     """Position standard deviation along the estimate's worst direction (mm)."""
     xx, xy, yy = est.cov_mm2
