@@ -77,8 +77,14 @@ def test_no_device_waits_when_configured(tmp_path):
                   daemon={"wait_for_devices": True}, web={"port": free_port()})
     proc = subprocess.Popen([sys.executable, "-m", "mikes", "--config", str(cfg)], cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = tmp_path / "logs" / "last"
     try:
-        time.sleep(3.0)
+        # started (imports take seconds on a loaded machine) and waiting, not given up
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and proc.poll() is None and not (
+                log.exists() and "waiting for it" in log.read_text(encoding="utf-8")):
+            time.sleep(0.2)
+        time.sleep(1.0)
         assert proc.poll() is None  # still waiting for the hardware
     finally:
         proc.terminate()
