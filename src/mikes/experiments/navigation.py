@@ -17,8 +17,11 @@ temporary obstacles, on the pose the robot believes:
   localized estimate).
 
 The navigator confirms the arrival from the scan (:mod:`mikes.navigation.arrival`) and, with
-MCL, from the estimate's spread along the corridor; the localizer is updated while the robot
-stands at the goal confirming. Outcomes: ``arrived`` (confirmed), ``unconfirmed`` (stood at the
+MCL, from the estimate's spread along the corridor, or by the track (the calibrated odometry
+carried from the last pin, its scale bound two σ of the calibration's); the localizer is
+updated while the robot stands at the goal confirming. Per run the track's bound and its true
+error at the stop are recorded (``track_bound_exceeded`` counts the runs where the bound was
+not true). Outcomes: ``arrived`` (confirmed), ``unconfirmed`` (stood at the
 goal without a confirming scan: not a success, whatever the true error), ``failed`` (with the
 navigator's reason), ``timeout``.
 
@@ -89,6 +92,9 @@ class Delivery:
     state: str = ""
     reason: str = ""
     goal_error_mm: float = math.nan
+    track_bound_mm: float = math.nan  # the arrival track's error bound at the last check
+    track_error_mm: float = math.nan  # … and its true error (carried place − true, along)
+    track_driven_mm: float = math.nan  # odometry travel from the track's pin
     time_s: float = 0.0
     driven_mm: float = 0.0
     planned_mm: float = 0.0
@@ -136,7 +142,7 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
     from mikes.experiments.shared import true_odometry_error
     from mikes.mcl.calibration import OdometryCalibration
     from mikes.navigation.follower import FollowState
-    from mikes.navigation.navigator import Navigator, drivable
+    from mikes.navigation.navigator import Navigator, across_fix, drivable
     from mikes.navigation.planner import PlanError
     from mikes.odometry import Odometry, OdometryDelta
     from mikes.sim.lockstep import LockstepSim
@@ -155,7 +161,7 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
         mcl = Mcl(bmap, config.mcl, config.robot, np.random.default_rng(seed + 10_000),
                   mcl_field)
         mcl.init_pose(start)
-    from mikes.navigation.arrival import ArrivalChecker
+    from mikes.navigation.arrival import ArrivalChecker, along_direction_rad
 
     nav = Navigator(bmap, config.planner, config.follower, config.driver, config.obstacles,
                     config.robot, config.safety,
@@ -177,6 +183,7 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
     last_true = start
     scan = None
     mcl_delta = OdometryDelta()
+    odo_cal = Pose(0.0, 0.0, 0.0)
     updates = localized = 0
     gate = JumpGate(args.jump_mm, args.jump_confirm)
     status = None
@@ -186,6 +193,7 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
         for s in statuses:
             d = odo.update(s)
             belief = cal.correct(d).apply(belief)
+            odo_cal = cal.correct(d).apply(odo_cal)  # the calibrated odometry, for the track
             mcl_delta = mcl_delta.then(d) if mcl is not None else mcl_delta
             compass = s.compass_deg
         for sc in scans:
@@ -199,7 +207,11 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
                     est = mcl.estimate()
                     cal.update(est, mcl.gate)
                     localized += est.localized
-                    if drivable(est, config.mcl):
+                    fixed = across_fix(est, belief, config.mcl)
+                    if fixed is not None:  # unsure along, sure across: keep off the walls
+                        belief = fixed
+                        res.extra["across_fixes"] = res.extra.get("across_fixes", 0) + 1
+                    elif drivable(est, config.mcl):
                         if gate.accept(est.pose, belief):
                             belief = est.pose
                         else:
@@ -211,7 +223,9 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
         last_true = true
         true_xy.append((true.x_mm, true.y_mm))
         belief_xy.append((belief.x_mm, belief.y_mm))
-        cmd, status = nav.step(belief, scan, sim.t_s, new_scan=bool(scans), estimate=est)
+        scale_bound = 2.0 * cal.figure().scale_sigma if cal.enabled else None
+        cmd, status = nav.step(belief, scan, sim.t_s, new_scan=bool(scans), estimate=est,
+                               odometry=odo_cal, odometry_scale_bound_frac=scale_bound)
         sim.send(cmd)
         if status.state in (FollowState.ARRIVED, FollowState.FAILED, FollowState.UNCONFIRMED):
             break
@@ -227,6 +241,16 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
     else:
         res.reason = status.reason
     res.goal_error_mm = math.hypot(true.x_mm - door.goal_mm[0], true.y_mm - door.goal_mm[1])
+    along = along_direction_rad(door)
+    track = nav.arrival_track
+    if track is not None and track.pinned:
+        # the track's place at the last check (the robot stood since) against the truth: the
+        # figure that says whether its bound is true
+        ux, uy = math.cos(along), math.sin(along)
+        res.track_bound_mm = round(track.bound_mm)
+        res.track_driven_mm = round(track.driven_mm)
+        res.track_error_mm = round(belief.x_mm * ux + belief.y_mm * uy + track.offset_mm
+                                   - (true.x_mm * ux + true.y_mm * uy))
     res.success = res.state == "arrived" and res.goal_error_mm <= SUCCESS_MM
     res.time_s = sim.t_s
     res.ratio = res.driven_mm / res.planned_mm if res.planned_mm > 0 else math.nan
@@ -353,6 +377,9 @@ def _summary(rs: list[Delivery]) -> dict:
             [abs(1.0 - r.true_odometry["scale"]) for r in rs if r.true_odometry]),
         "localized_fraction_median": round(statistics.median(
             [r.localized_fraction for r in rs]), 3) if rs else None,
+        "track_bound_exceeded": sum(1 for r in rs if abs(r.track_error_mm) > r.track_bound_mm),
+        "confirmed_by_track": sum(1 for r in rs if r.state == "arrived"
+                                  and r.reason.startswith("confirmed by the track")),
         "failed": [{"seed": r.seed, "door": r.door, "state": r.state, "reason": r.reason,
                     "goal_error_mm": round(r.goal_error_mm), "png": r.png}
                    for r in rs if not r.success],
@@ -380,7 +407,8 @@ def run(args: argparse.Namespace, config) -> int:
               f"{'ok  ' if r.success else 'FAIL'} {r.state:<8} err {r.goal_error_mm:5.0f} mm "
               f"{r.time_s:5.1f} s ratio {r.ratio:4.2f} walls {r.wall_contacts} "
               f"other {r.other_contacts} replans {r.replans} {r.extra.get('replan_reasons')} "
-              f"{r.reason} "
+              f"track {r.track_error_mm:+.0f}/{r.track_bound_mm:.0f} mm "
+              f"over {r.track_driven_mm / 1000:.1f} m {r.reason} "
               f"({time.monotonic() - t0:.0f} s)", file=sys.stderr, flush=True)
 
     if args.jobs > 1:
