@@ -69,3 +69,24 @@ def test_without_a_chosen_pose_the_first_place_needs_confirm_consistent_updates(
     assert gate.pose is None
     out = gate.filter(est_at((30200.0, 0.0, 0.95)))
     assert out.localized and gate.pose is not None and gate.pose.x_mm == 30200.0
+
+
+def test_a_place_that_explains_too_little_of_the_scan_is_not_committed_to():
+    gate = JumpGate(1000.0, 3, commit_min_inliers=0.8)
+    # a global start: a compact, dominant place that explains 60 % of each scan is reported,
+    # never chosen, and one poor update breaks a run of good ones
+    for _ in range(5):
+        assert not gate.filter(est_at((5000.0, 0.0, 0.99)), inliers=0.6).localized
+    assert gate.pose is None
+    for inl in (0.95, 0.9, 0.6, 0.9, 0.95):
+        assert not gate.filter(est_at((5000.0, 0.0, 0.99)), inliers=inl).localized
+    assert gate.pose is None
+    out = gate.filter(est_at((5000.0, 0.0, 0.99)), inliers=0.85)
+    assert out.localized and gate.pose.x_mm == 5000.0
+    # once chosen, the place is held and a far look-alike that explains little is no jump
+    for _ in range(5):
+        out = gate.filter(est_at((20000.0, 0.0, 0.99), (5000.0, 0.0, 0.01)), inliers=0.7)
+        assert not out.localized and out.pose.x_mm == 5000.0
+    assert gate.switches == 0
+    # a near update needs no such evidence (localized is the filter's own decision)
+    assert gate.filter(est_at((5100.0, 0.0, 0.99)), inliers=0.6).localized

@@ -519,6 +519,11 @@ class MclParams:
         5, "updates in a row a far hypothesis must stay the strongest before it is taken",
         min=1, max=1000,
     )
+    commit_min_inliers: float = param(
+        0.8, "committing to a place (the first after a uniform start, or a far jump) wants each "
+        "of those updates to explain this share of the scan there (being localized at a place "
+        "already held wants localized_min_inliers)", min=0, max=1,
+    )
 
     def __post_init__(self) -> None:
         if self.particles_min > self.particles_max:

@@ -308,7 +308,10 @@ def run(args: argparse.Namespace, config) -> int:
     log, bmap, map_path = load_inputs(args, config)
     ref = reference_in_map(log, bmap, map_path)
     params = config.mcl if args.beams is None else replace(config.mcl, beams=args.beams)
-    params = replace(params, compass_enabled=False)
+    # The log's scanner is not the robot's A2: its own maximum range, not the robot's 8 m, says
+    # which readings are returns (a SICK reaches corridor-end walls 20-50 m away, and dropping
+    # those beams leaves the position along a corridor to the odometry).
+    params = replace(params, compass_enabled=False, range_max_mm=1000.0 * log.max_range_m)
     # The log's poses are the laser's: no mounting offset, no hidden sector.
     robot = replace(config.robot, lidar_offset_mm=0.0, lidar_rear_sector_deg=[0.0, 0.0])
     scans = [s.scan for s in log.scans]

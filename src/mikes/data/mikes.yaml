@@ -314,6 +314,8 @@ mcl:
   jump_gate_mm: 1000.0
   # updates in a row a far hypothesis must stay the strongest before it is taken
   jump_gate_confirm: 5
+  # committing to a place (the first after a uniform start, or a far jump) wants each of those updates to explain this share of the scan there (being localized at a place already held wants localized_min_inliers)
+  commit_min_inliers: 0.8
 
 # A* planner
 planner:

@@ -145,7 +145,8 @@ class Mcl:
         self.inlier_fraction = 0.0
         self._estimate: Estimate | None = None
         #: Keeps the chosen hypothesis against hops to look-alike places (mcl/gate.py).
-        self.gate = JumpGate(params.jump_gate_mm, params.jump_gate_confirm)
+        self.gate = JumpGate(params.jump_gate_mm, params.jump_gate_confirm,
+                             params.commit_min_inliers)
         self._last_scan_t: float | None = None
         self._since_scan = OdometryDelta()
 
@@ -297,7 +298,7 @@ class Mcl:
         self._localized = raw.localized
         self._fine = (raw.weight >= p.localized_min_weight
                       and raw.sigma_major_mm <= p.fine_max_spread_mm)
-        est = self.gate.filter(raw)
+        est = self.gate.filter(raw, inliers=self.inlier_fraction)
         if should_resample(self.weights, p.resample_ess_ratio):
             self.resample()
         self._estimate = est  # resampling redraws the same posterior

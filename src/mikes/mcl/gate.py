@@ -10,6 +10,13 @@ not noise). Meanwhile the chosen hypothesis is what is reported, never as locali
 weight is elsewhere, so the pose is not to be trusted either. With nothing chosen yet (a global
 start) the first place needs the same evidence: ``confirm`` consistent localized updates.
 
+Committing to a place (the first one, or a far jump) also wants each update of that run to
+explain ``commit_min_inliers`` of the scan there (the share of beams ending near a wall seen from
+it, given by the filter). Being localized only asks for half: a place already held may see
+clutter for a while, but a place chosen from nothing has no history to vouch for it, and a
+look-alike that won the weight because the true place had no particles left (a sparse uniform
+start) typically explains 50-80 % of a scan where the true place explains 90-100 %.
+
 Used by :class:`~mikes.mcl.filter.Mcl` (its :meth:`~mikes.mcl.filter.Mcl.estimate` is gated),
 by the daemon and the experiments through it, and by experiment 6.2.3 (:meth:`JumpGate.accept`
 against the robot's believed pose). ``jump_mm`` ≤ 0 switches the gate off.
@@ -32,9 +39,10 @@ def _distance_mm(a: Pose, b: Pose) -> float:
 class JumpGate:
     """Steppable gate over estimates: :meth:`reset`, :meth:`predict`, :meth:`filter`."""
 
-    def __init__(self, jump_mm: float, confirm: int) -> None:
+    def __init__(self, jump_mm: float, confirm: int, commit_min_inliers: float = 0.0) -> None:
         self.jump_mm = float(jump_mm)
         self.confirm = max(1, int(confirm))
+        self.commit_min_inliers = float(commit_min_inliers)
         self.pose: Pose | None = None  # the chosen hypothesis (None: nothing chosen yet)
         self.rejected = 0  # updates on which a far strongest hypothesis was held off
         self.switches = 0  # jumps taken after confirmation
@@ -53,12 +61,17 @@ class JumpGate:
         if self._last is not None:
             self._last = delta.apply(self._last)
 
-    def accept(self, candidate: Pose, current: Pose) -> bool:
+    def accept(self, candidate: Pose, current: Pose, inliers: float = 1.0) -> bool:
         """Whether ``candidate`` may replace ``current``: near it, or far but confirmed by
-        ``confirm`` consecutive consistent candidates (counted by the calls)."""
+        ``confirm`` consecutive consistent candidates (counted by the calls), each explaining
+        ``commit_min_inliers`` of its scan (``inliers``; a poorer one breaks the run)."""
         if self.jump_mm <= 0 or _distance_mm(candidate, current) <= self.jump_mm:
             self._run, self._last = 0, None
             return True
+        if inliers < self.commit_min_inliers:
+            self._run, self._last = 0, None
+            self.rejected += 1
+            return False
         if self._last is not None and _distance_mm(candidate, self._last) <= self.jump_mm:
             self._run += 1
         else:
@@ -71,11 +84,12 @@ class JumpGate:
         self.rejected += 1
         return False
 
-    def filter(self, est: Estimate, step: bool = True) -> Estimate:
+    def filter(self, est: Estimate, step: bool = True, inliers: float = 1.0) -> Estimate:
         """The estimate to report for the filter's ``est``, the chosen pose updated.
 
         ``step`` counts ``est`` as evidence (once per filter update); ``False`` only reads (an
-        estimate after a prediction, between updates).
+        estimate after a prediction, between updates). ``inliers``: the share of the scan that
+        ``est.pose`` explains (see :attr:`commit_min_inliers`).
         """
         if self.jump_mm <= 0 or not est.hypotheses:
             return est
@@ -83,7 +97,7 @@ class JumpGate:
             # Nothing chosen yet (a global start): the first place is chosen on the same
             # evidence as a jump, ``confirm`` consistent localized updates; until then the
             # estimate is reported, not localized.
-            if est.localized and step:
+            if est.localized and step and inliers >= self.commit_min_inliers:
                 run_on = self._last is not None and (
                     _distance_mm(est.pose, self._last) <= self.jump_mm)
                 self._run = self._run + 1 if run_on else 1
@@ -96,7 +110,7 @@ class JumpGate:
                 self._run, self._last = 0, None
             return replace(est, localized=False) if est.localized else est
         near = _distance_mm(est.pose, self.pose) <= self.jump_mm
-        if near or (step and self.accept(est.pose, self.pose)):
+        if near or (step and self.accept(est.pose, self.pose, inliers)):
             if near and step:
                 self._run, self._last = 0, None
             self.pose = est.pose
