@@ -157,3 +157,20 @@ def test_peer_amcl_gets_the_same_frames_as_mikes(room):
                                                 "track", 1)
     err = np.hypot(*(trace.est[:, :2] - ref[:, :2]).T)
     assert np.median(err) < 200.0 and trace.updated.sum() >= 30
+
+
+def test_the_localizer_uses_the_log_scanners_range_not_the_robots(room):
+    from mikes.bench.realdata import localizer_params
+    from mikes.mcl.sensor import select_beams
+    from mikes.params import MclParams
+
+    _, log, _, _ = room
+    robot = RobotParams(lidar_offset_mm=0.0, lidar_rear_sector_deg=[0.0, 0.0])
+    params = localizer_params(MclParams(), log.max_range_m, beams=400)
+    assert params.range_max_mm == 1000.0 * log.max_range_m and not params.compass_enabled
+    scan = log.scans[0].scan
+    far = np.asarray(scan.ranges_mm)[np.asarray(scan.valid, dtype=bool)]
+    assert (far > 8000.0).any()  # the room's far wall is beyond the A2's 8 m from here
+    used = select_beams(scan, params, robot).range_mm
+    a2 = select_beams(scan, MclParams(beams=400), robot).range_mm
+    assert used.max() > 8000.0 and len(used) > len(a2) and a2.max() <= 8000.0

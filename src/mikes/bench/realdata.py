@@ -79,6 +79,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 # One run
 
 
+def localizer_params(mcl_params, max_range_m: float, beams: int | None = None):
+    """The config's ``mcl`` section for a log: no compass (the logs have none), ``beams`` if
+    given, and the log's scanner range. That scanner is not the robot's A2: its own maximum
+    range, not the robot's 8 m, says which readings are returns (a SICK sees corridor-end walls
+    20-50 m away; dropping those beams leaves the position along a corridor to the odometry)."""
+    params = replace(mcl_params, compass_enabled=False, range_max_mm=1000.0 * max_range_m)
+    return params if beams is None else replace(params, beams=beams)
+
+
 def run_mcl(bmap, mcl_params, robot, scans, ref, odo, start: str, seed: int,
             field_: tuple) -> Trace:
     """The mikes localizer through its public API (README), one scan at a time."""
@@ -307,11 +316,7 @@ def run(args: argparse.Namespace, config) -> int:
         peer = AmclPeer
     log, bmap, map_path = load_inputs(args, config)
     ref = reference_in_map(log, bmap, map_path)
-    params = config.mcl if args.beams is None else replace(config.mcl, beams=args.beams)
-    # The log's scanner is not the robot's A2: its own maximum range, not the robot's 8 m, says
-    # which readings are returns (a SICK reaches corridor-end walls 20-50 m away, and dropping
-    # those beams leaves the position along a corridor to the odometry).
-    params = replace(params, compass_enabled=False, range_max_mm=1000.0 * log.max_range_m)
+    params = localizer_params(config.mcl, log.max_range_m, args.beams)
     # The log's poses are the laser's: no mounting offset, no hidden sector.
     robot = replace(config.robot, lidar_offset_mm=0.0, lidar_rear_sector_deg=[0.0, 0.0])
     scans = [s.scan for s in log.scans]
