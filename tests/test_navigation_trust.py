@@ -224,3 +224,43 @@ def test_the_control_loop_passes_the_estimate_and_reports_an_unconfirmed_arrival
     plan = st.plan.get()
     assert plan.ended is RouteEnd.UNCONFIRMED and plan.arrived == ()
     assert "arrived, unconfirmed" in plan.ended_reason and "along the corridor" in plan.ended_reason
+
+
+def _look_alike_filter(corridor, rival_min_weight: float):
+    """A filter whose particles sit 92 % around A and 8 % around B, 8 m further along the
+    corridor (neither sees an end wall or the door within the lidar's range), and scans at A."""
+    cfg, bmap, field = corridor
+    params = dataclasses.replace(cfg.mcl, fine_rival_min_weight=rival_min_weight)
+    a = Pose(6000.0, 850.0, math.pi / 2)  # facing +x, along the corridor
+    b = Pose(a.x_mm + 8000.0, a.y_mm, a.heading_rad)
+    sim = LockstepSim(bmap, cfg, 5, a, through_codecs=False)
+    _, scans = sim.advance(0.3)
+    mcl = Mcl(bmap, params, cfg.robot, np.random.default_rng(5), field)
+    mcl.init_pose(b, spread_mm=40.0, spread_deg=1.0, n=800)
+    at_b = mcl.particles.copy()
+    mcl.init_pose(a, spread_mm=40.0, spread_deg=1.0, n=9200)
+    mcl.particles = np.vstack([mcl.particles, at_b])
+    mcl.weights = np.full(len(mcl.particles), 1.0 / len(mcl.particles))
+    mcl.gate.reset()  # nothing chosen: as after a uniform start
+    return mcl, scans[-1], a, b
+
+
+def test_a_rival_that_explains_the_scan_as_well_keeps_the_coarse_model(corridor):
+    # The scans cannot tell A from B, so their weights must not be decided by the sharp model
+    # (under which the hypothesis with more particles wins whatever the scan says).
+    mcl, scan, a, b = _look_alike_filter(corridor, 0.01)
+    for _ in range(8):
+        mcl.update(scan, force=True)
+    est = mcl.estimate()
+    assert not est.localized
+    near_b = np.hypot(mcl.particles[:, 0] - b.x_mm, mcl.particles[:, 1] - b.y_mm) < 750.0
+    assert mcl.weights[near_b].sum() > 0.02  # B is still alive
+    # without the rule the sharp model is entered at once, and localized is claimed at A
+    # although B, which the scans cannot tell from A, is still in the filter
+    mcl, scan, a, b = _look_alike_filter(corridor, 1.0)
+    for _ in range(8):
+        mcl.update(scan, force=True)
+    est = mcl.estimate()
+    near_b = np.hypot(mcl.particles[:, 0] - b.x_mm, mcl.particles[:, 1] - b.y_mm) < 750.0
+    assert est.localized and abs(est.pose.x_mm - a.x_mm) < 300.0
+    assert mcl.weights[near_b].sum() > 0.02

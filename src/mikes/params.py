@@ -498,6 +498,12 @@ class MclParams:
         "localized_min_weight and its position spread is below this", "mm", min=1,
         max=100000,
     )
+    fine_rival_min_weight: float = param(
+        0.01, "…and, to switch from the coarse model, no second hypothesis holds this share of "
+        "the weight while explaining commit_min_inliers of the scan (a look-alike is decided by "
+        "the scans, not by the sharp model favouring the hypothesis with more particles)",
+        min=0, max=1,
+    )
     localized_max_spread_mm: float = param(
         120.0, "…and its position's standard deviation along its least certain direction (the "
         "covariance's major axis) is below this (120: four sigmas inside half a metre)", "mm",

@@ -304,6 +304,8 @@ mcl:
   localized_min_weight: 0.9
   # the sharp (not global) sensor model is used once the strongest cluster holds localized_min_weight and its position spread is below this [mm]
   fine_max_spread_mm: 300.0
+  # …and, to switch from the coarse model, no second hypothesis holds this share of the weight while explaining commit_min_inliers of the scan (a look-alike is decided by the scans, not by the sharp model favouring the hypothesis with more particles)
+  fine_rival_min_weight: 0.01
   # …and its position's standard deviation along its least certain direction (the covariance's major axis) is below this (120: four sigmas inside half a metre) [mm]
   localized_max_spread_mm: 120.0
   # …and its heading spread is below this [deg]

@@ -296,13 +296,30 @@ class Mcl:
         if raw.localized and (coarse or self.inlier_fraction < p.localized_min_inliers):
             raw = dataclasses.replace(raw, localized=False)
         self._localized = raw.localized
-        self._fine = (raw.weight >= p.localized_min_weight
-                      and raw.sigma_major_mm <= p.fine_max_spread_mm)
+        compact = (raw.weight >= p.localized_min_weight
+                   and raw.sigma_major_mm <= p.fine_max_spread_mm)
+        # Entering the sharp model decides between the hypotheses: under it the one with more
+        # particles nearly always holds the best-placed ones, so its share runs to 1 whatever
+        # the scan says. That is only right once no rival is left that explains the scan as
+        # well (a look-alike stretch); until then the coarse model keeps both alive and lets
+        # the scans decide. Once sharp, a compact top hypothesis keeps it (tracking).
+        self._fine = compact and (self._fine or not self._rival(raw, beams))
         est = self.gate.filter(raw, inliers=self.inlier_fraction)
         if should_resample(self.weights, p.resample_ess_ratio):
             self.resample()
         self._estimate = est  # resampling redraws the same posterior
         return True
+
+    def _rival(self, raw: Estimate, beams: Beams) -> bool:
+        """Whether the second hypothesis holds ``fine_rival_min_weight`` and explains
+        ``commit_min_inliers`` of the scan from its own pose."""
+        if len(raw.hypotheses) < 2 or not isinstance(self.sensor, LikelihoodFieldModel):
+            return False
+        second = raw.hypotheses[1]
+        if second.weight < self.params.fine_rival_min_weight:
+            return False
+        pose = np.array([second.pose.x_mm, second.pose.y_mm, second.pose.heading_rad])
+        return self.sensor.inlier_fraction(pose, beams) >= self.params.commit_min_inliers
 
     def _tempered(self, logw: np.ndarray, ll: np.ndarray) -> np.ndarray:
         """``ll`` scaled down (tempered) just enough that the weighted set keeps an effective
