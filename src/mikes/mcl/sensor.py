@@ -178,15 +178,15 @@ class LikelihoodFieldModel:
         self.rows, self.cols = rows, cols
         self.stride = cols + 2
         self.table_size = (rows + 2) * (cols + 2)
-        p_rand = params.z_random / params.range_max_mm
-        rand = np.full(d.shape, p_rand)
+        glass = None  # cells that may be seen through a glass doorway
+        if corridor is not None and glass_segments_mm is not None and len(glass_segments_mm):
+            glass = self.glass_region(d.shape, glass_segments_mm, params.glass_room_depth_mm)
+        #: Cells whose random density is scaled by ``behind_wall_factor``.
         self.behind_wall = np.zeros(d.shape, dtype=bool)
         if corridor is not None and params.behind_wall_factor < 1.0:
             behind = ~np.asarray(corridor, dtype=bool) & (d > 2.0 * self.sigma_for(0.0))
-            if glass_segments_mm is not None and len(glass_segments_mm):
-                behind &= ~self.glass_region(d.shape, glass_segments_mm,
-                                             params.glass_room_depth_mm)
-            rand[behind] *= params.behind_wall_factor
+            if glass is not None:
+                behind &= ~glass
             self.behind_wall = behind
         edges = sorted(params.sigma_class_edges_mm)
         # a laser that reaches farther than the configured classes: more classes, each 1.6×
@@ -196,35 +196,59 @@ class LikelihoodFieldModel:
         self.class_edges_mm = np.asarray(edges, dtype=np.float32)
         uppers = [*self.class_edges_mm.tolist(), params.range_max_mm]
         self.sigmas_mm = [self.sigma_for(r) for r in uppers]
-        tables = []
-        for scale in (1.0, params.global_sigma_scale):
-            for sigma0 in self.sigmas_mm:
-                sigma = sigma0 * scale
-                p = params.z_hit * np.exp(-0.5 * (d / sigma) ** 2) / (sigma * SQRT_2PI)
-                table = np.full((rows + 2, cols + 2), math.log(p_rand), dtype=np.float32)
-                table[1:-1, 1:-1] = np.log(np.maximum(p + rand, 1e-300))
-                tables.append(table.ravel())
+        self.n_classes = len(uppers)
+        # What the tables are built from: the distances (the caller's array, not a copy) and
+        # behind_wall.
+        self._p_rand = params.z_random / params.range_max_mm
+        self._distance_mm = d
+        self._tables: list[np.ndarray | None] = [None, None]  # fine, coarse: built on first use
         #: Distance to the nearest wall per cell (float32, with the ring: off the map is far).
         dist = np.full((rows + 2, cols + 2), np.inf, dtype=np.float32)
         dist[1:-1, 1:-1] = d
         self.distance_flat = dist.ravel()
-        #: Flat log-likelihood tables (fine classes, then coarse classes), each with a one-cell
-        #: ring (off the map) around the grid.
-        self.table = np.concatenate(tables)
-        self.n_classes = len(uppers)
         self.coarse = False
         # Negative information: a probe point beyond a solid wall (outside the corridor, not
         # seen through glass, or off the map) along a beam that returned nothing.
         solid_behind = np.ones(d.shape, dtype=bool)
         if corridor is not None:
             solid_behind = ~np.asarray(corridor, dtype=bool)
-            if glass_segments_mm is not None and len(glass_segments_mm):
-                solid_behind &= ~self.glass_region(d.shape, glass_segments_mm,
-                                                   params.glass_room_depth_mm)
+            if glass is not None:
+                solid_behind &= ~glass
         probe = np.ones((rows + 2, cols + 2), dtype=np.uint8)  # off the map: behind a wall
         probe[1:-1, 1:-1] = solid_behind
         self.no_return_log = math.log(params.no_return_weight)
         self.probe_table = probe.ravel() if corridor is not None else None
+
+    def level_table(self, coarse: bool) -> np.ndarray:
+        """The flat log-likelihood tables of one level (fine or coarse), one per range class,
+        each ``(rows + 2) × (cols + 2)`` with a one-cell ring (off the map): float32, built on
+        first use (a model that never runs coarse, like the arrival check's, never holds
+        those 4 × 3.5 MB on the lab's map)."""
+        level = int(bool(coarse))
+        table = self._tables[level]
+        if table is None:
+            p = self.params
+            d = self._distance_mm
+            rows, cols = self.rows, self.cols
+            rand = np.full(d.shape, self._p_rand)
+            rand[self.behind_wall] *= p.behind_wall_factor
+            scale = p.global_sigma_scale if coarse else 1.0
+            table = np.full((self.n_classes, rows + 2, cols + 2), math.log(self._p_rand),
+                            dtype=np.float32)
+            for k, sigma0 in enumerate(self.sigmas_mm):
+                sigma = sigma0 * scale
+                hit = p.z_hit * np.exp(-0.5 * (d / sigma) ** 2) / (sigma * SQRT_2PI)
+                table[k, 1:-1, 1:-1] = np.log(np.maximum(hit + rand, 1e-300))
+            table = table.ravel()
+            self._tables[level] = table
+            if all(t is not None for t in self._tables):
+                self._distance_mm = None  # both levels built: the float64 input can go
+        return table
+
+    @property
+    def table(self) -> np.ndarray:
+        """The fine level's flat tables (:meth:`level_table`)."""
+        return self.level_table(False)
 
     def sigma_for(self, range_mm: float) -> float:
         """Hit sigma (mm) of a beam of this range."""
@@ -232,10 +256,9 @@ class LikelihoodFieldModel:
         return math.hypot(p.hit_sigma_mm, p.hit_sigma_range_frac * range_mm)
 
     def beam_offsets(self, beams: Beams, coarse: bool | None = None) -> np.ndarray:
-        """Per-beam offset (int32) of the table its range class (and level) uses."""
-        coarse = self.coarse if coarse is None else coarse
+        """Per-beam offset (int32), in :meth:`level_table`, of the table its range class uses
+        (``coarse`` only says which level: the offsets are the same in both)."""
         cls = np.searchsorted(self.class_edges_mm, beams.range_mm, side="right")
-        cls = cls + (self.n_classes if coarse else 0)
         return (cls * self.table_size).astype(np.int32)
 
     def glass_region(self, shape: tuple[int, int], glass_segments_mm: np.ndarray,
@@ -302,12 +325,13 @@ class LikelihoodFieldModel:
         if n == 0:
             return out
         if len(beams):
-            offsets = self.beam_offsets(beams, coarse)
+            table = self.level_table(self.coarse if coarse is None else coarse)
+            offsets = self.beam_offsets(beams)
             chunk = max(1, (1 << 16) // len(beams))  # keep temporaries in cache
             for a in range(0, n, chunk):
                 idx = self.endpoint_cells(particles[a:a + chunk], beams)
                 idx += offsets
-                out[a:a + chunk] = np.take(self.table, idx).sum(axis=1, dtype=np.float64)
+                out[a:a + chunk] = np.take(table, idx).sum(axis=1, dtype=np.float64)
         if self.probe_table is not None and len(beams.probe_forward_mm):
             pts = (beams.probe_forward_mm, beams.probe_right_mm)
             chunk = max(1, (1 << 16) // len(pts[0]))
