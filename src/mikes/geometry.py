@@ -51,8 +51,28 @@ class Pose:
 
 
 def wrap_angle(a):
-    """Wrap an angle (scalar or array, radians) into [-π, π)."""
+    """Wrap an angle (scalar or array, radians) into [-π, π).
+
+    ``(a + π) mod 2π − π``; for an array already within one turn of the range (the usual
+    case: particle headings, differences of two wrapped angles) the modulo, which alone costs
+    as much as 50 additions, is skipped, since it returns its argument there (same values).
+    """
+    if isinstance(a, np.ndarray) and a.size:
+        t = a + math.pi
+        if t.min() >= 0.0 and t.max() < TWO_PI:  # (False with a NaN: the full formula)
+            t -= math.pi
+            return t
+        return t % TWO_PI - math.pi
     return (a + math.pi) % TWO_PI - math.pi
+
+
+def mod_2pi(a: np.ndarray) -> np.ndarray:
+    """``np.mod(a, 2π)`` of an array: angles in [0, 2π); a cheap exact path for angles within
+    one turn of zero (a negative one plus 2π, as the modulo does)."""
+    a = np.asarray(a, dtype=np.float64)
+    if a.size and a.min() > -TWO_PI and a.max() < TWO_PI:
+        return np.where(a < 0.0, a + TWO_PI, a)
+    return np.mod(a, TWO_PI)
 
 
 def heading_rad_to_deg(h_rad: float) -> float:

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from mikes.geometry import Pose, wrap_angle
+from mikes.geometry import Pose, mod_2pi, wrap_angle
 from mikes.params import MclParams
 
 
@@ -98,15 +98,31 @@ def sigma_major_mm(cov_mm2: tuple[float, float, float]) -> float:
 
 def weighted_pose(particles: np.ndarray, weights: np.ndarray) -> tuple[Pose, float, float]:
     """Weighted mean pose (circular heading), RMS position spread (mm), heading spread (deg)."""
+    return _cluster_stats(particles, weights, np.sin(particles[:, 2]),
+                          np.cos(particles[:, 2]))[:3]
+
+
+def _cluster_stats(particles: np.ndarray, weights: np.ndarray, sin_h: np.ndarray,
+                   cos_h: np.ndarray, covariance: bool = False
+                   ) -> tuple[Pose, float, float, tuple[float, float, float] | None]:
+    """:func:`weighted_pose` from the headings' sines and cosines (computed once per cloud by
+    the caller), and with ``covariance`` also :func:`position_covariance` (same sums)."""
     w = weights / weights.sum()
     mx = float(np.dot(w, particles[:, 0]))
     my = float(np.dot(w, particles[:, 1]))
-    s = float(np.dot(w, np.sin(particles[:, 2])))
-    c = float(np.dot(w, np.cos(particles[:, 2])))
-    var = float(np.dot(w, (particles[:, 0] - mx) ** 2 + (particles[:, 1] - my) ** 2))
+    s = float(np.dot(w, sin_h))
+    c = float(np.dot(w, cos_h))
+    dx = particles[:, 0] - mx
+    dy = particles[:, 1] - my
+    dx2 = dx * dx
+    dy2 = dy * dy
+    var = float(np.dot(w, dx2 + dy2))
     r = min(math.hypot(s, c), 1.0)
     spread_deg = math.degrees(math.sqrt(-2.0 * math.log(r))) if r > 0 else 180.0
-    return Pose(mx, my, math.atan2(s, c)), math.sqrt(max(var, 0.0)), spread_deg
+    cov = None
+    if covariance:
+        cov = (float(np.dot(w, dx2)), float(np.dot(w, dx * dy)), float(np.dot(w, dy2)))
+    return Pose(mx, my, math.atan2(s, c)), math.sqrt(max(var, 0.0)), spread_deg, cov
 
 
 #: Weight left outside the hypotheses found so far below which no further one is sought.
@@ -126,18 +142,23 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
     y0 = float(particles[:, 1].min())
     bx = ((particles[:, 0] - x0) / cell).astype(np.int64)
     by = ((particles[:, 1] - y0) / cell).astype(np.int64)
-    bh = (np.mod(particles[:, 2], 2 * math.pi) / (2 * math.pi) * nh).astype(np.int64) % nh
+    bh = (mod_2pi(particles[:, 2]) / (2 * math.pi) * nh).astype(np.int64) % nh
     nx, ny = int(bx.max()) + 1, int(by.max()) + 1
     flat = (bx * ny + by) * nh + bh
+    sin_h = np.sin(particles[:, 2])
+    cos_h = np.cos(particles[:, 2])
     remaining = np.ones(particles.shape[0], dtype=bool)
     rad_h = math.radians(params.cluster_radius_deg)
     r2 = params.cluster_radius_mm ** 2
     out: list[Hypothesis] = []
     left = 1.0
-    for _ in range(k):
-        if not remaining.any() or left < MIN_WEIGHT:
+    for i in range(k):
+        if i and (not remaining.any() or left < MIN_WEIGHT):
             break
-        grid = np.bincount(flat[remaining], w[remaining], minlength=nx * ny * nh)
+        if i:
+            grid = np.bincount(flat[remaining], w[remaining], minlength=nx * ny * nh)
+        else:
+            grid = np.bincount(flat, w, minlength=nx * ny * nh)
         grid = ndimage.uniform_filter(grid.reshape(nx, ny, nh), size=3,
                                       mode=("constant", "constant", "wrap"))
         peak = int(np.argmax(grid))
@@ -147,23 +168,28 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
         pby, pbh = divmod(rem, nh)
         near = (remaining & (np.abs(bx - pbx) <= 1) & (np.abs(by - pby) <= 1)
                 & (np.abs((bh - pbh + nh // 2 + nh) % nh - nh // 2) <= 1))
-        if not near.any() or w[near].sum() <= 0:
+        w_near = w[near]
+        weight = float(w_near.sum())
+        if weight <= 0:  # (also when no particle is near)
             break
-        centre, _, _ = weighted_pose(particles[near], w[near])
-        members = remaining.copy()
+        near_stats = _cluster_stats(particles[near], w_near, sin_h[near], cos_h[near], True)
+        members, stats = near, near_stats
         for _refine in range(2):
+            centre = stats[0]
             dx = particles[:, 0] - centre.x_mm
             dy = particles[:, 1] - centre.y_mm
             dh = np.abs(wrap_angle(particles[:, 2] - centre.heading_rad))
-            members = remaining & (dx * dx + dy * dy <= r2) & (dh <= rad_h)
-            if not members.any() or w[members].sum() <= 0:
-                members = near
+            cand = remaining & (dx * dx + dy * dy <= r2) & (dh <= rad_h)
+            w_cand = w[cand]
+            w_sum = float(w_cand.sum())
+            if w_sum <= 0:  # (also when the set is empty): the near ones stay the members
+                members, stats = near, near_stats
+                weight = float(w_near.sum())
                 break
-            centre, spread_mm, spread_deg = weighted_pose(particles[members], w[members])
-        pose, spread_mm, spread_deg = weighted_pose(particles[members], w[members])
-        out.append(Hypothesis(pose, float(w[members].sum()), spread_mm, spread_deg,
-                              int(members.sum()),
-                              position_covariance(particles[members], w[members])))
+            members, weight = cand, w_sum
+            stats = _cluster_stats(particles[cand], w_cand, sin_h[cand], cos_h[cand], True)
+        pose, spread_mm, spread_deg, cov = stats
+        out.append(Hypothesis(pose, weight, spread_mm, spread_deg, int(members.sum()), cov))
         remaining &= ~members
         left -= out[-1].weight
     return out

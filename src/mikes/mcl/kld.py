@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from mikes.geometry import mod_2pi
 from mikes.params import MclParams
 
 
@@ -30,7 +31,7 @@ def bin_ids(particles: np.ndarray, params: MclParams) -> np.ndarray:
     bx = np.floor(particles[:, 0] / params.kld_bin_mm).astype(np.int64)
     by = np.floor(particles[:, 1] / params.kld_bin_mm).astype(np.int64)
     nb = int(math.ceil(360.0 / params.kld_bin_deg))
-    bh = np.floor(np.mod(particles[:, 2], 2 * math.pi) / math.radians(params.kld_bin_deg))
+    bh = np.floor(mod_2pi(particles[:, 2]) / math.radians(params.kld_bin_deg))
     bh = np.minimum(bh.astype(np.int64), nb - 1)
     return (bx * 1_000_003 + by) * nb + bh
 

@@ -1,0 +1,139 @@
+"""The localizer's fast paths against straightforward implementations of the same arithmetic.
+
+The speed work on the update (issue 12) must not change what the filter computes: every fast
+path here is compared for exact equality (``==`` on floats) with the plain formula it replaces,
+on clouds where the two could part (ties, headings at ±π, several clusters).
+"""
+
+import math
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from mikes.geometry import TWO_PI, mod_2pi, wrap_angle
+from mikes.mcl.estimate import Hypothesis, hypotheses, position_covariance
+from mikes.mcl.kld import kld_bound, kld_count
+from mikes.params import MclParams
+
+
+def _plain_wrap(a):
+    return (a + math.pi) % TWO_PI - math.pi
+
+
+def test_wrap_angle_and_mod_2pi_equal_the_modulo():
+    rng = np.random.default_rng(7)
+    for scale in (0.5, math.pi, 6.0, 7.0, 40.0):
+        a = rng.uniform(-scale, scale, 500)
+        a[:4] = [-math.pi, math.pi, np.nextafter(math.pi, 0.0), -0.0]
+        assert np.array_equal(wrap_angle(a), _plain_wrap(a))
+        assert np.array_equal(mod_2pi(a), np.mod(a, TWO_PI))
+    assert np.isnan(wrap_angle(np.array([0.0, np.nan]))[1])
+    assert wrap_angle(3 * math.pi) == _plain_wrap(3 * math.pi)
+
+
+def _plain_weighted_pose(particles, weights):
+    w = weights / weights.sum()
+    mx = float(np.dot(w, particles[:, 0]))
+    my = float(np.dot(w, particles[:, 1]))
+    s = float(np.dot(w, np.sin(particles[:, 2])))
+    c = float(np.dot(w, np.cos(particles[:, 2])))
+    var = float(np.dot(w, (particles[:, 0] - mx) ** 2 + (particles[:, 1] - my) ** 2))
+    r = min(math.hypot(s, c), 1.0)
+    spread_deg = math.degrees(math.sqrt(-2.0 * math.log(r))) if r > 0 else 180.0
+    return (mx, my, math.atan2(s, c)), math.sqrt(max(var, 0.0)), spread_deg
+
+
+def _plain_hypotheses(particles, weights, params, k):
+    """The clustering as first written: every weighted mean recomputed from its members."""
+    w = weights / float(weights.sum())
+    cell = params.cluster_cell_mm
+    nh = max(1, int(round(360.0 / params.cluster_cell_deg)))
+    bx = ((particles[:, 0] - particles[:, 0].min()) / cell).astype(np.int64)
+    by = ((particles[:, 1] - particles[:, 1].min()) / cell).astype(np.int64)
+    bh = (np.mod(particles[:, 2], 2 * math.pi) / (2 * math.pi) * nh).astype(np.int64) % nh
+    nx, ny = int(bx.max()) + 1, int(by.max()) + 1
+    flat = (bx * ny + by) * nh + bh
+    remaining = np.ones(len(particles), dtype=bool)
+    out, left = [], 1.0
+    for _ in range(k):
+        if not remaining.any() or left < 1e-3:
+            break
+        grid = np.bincount(flat[remaining], w[remaining], minlength=nx * ny * nh)
+        grid = ndimage.uniform_filter(grid.reshape(nx, ny, nh), size=3,
+                                      mode=("constant", "constant", "wrap"))
+        peak = int(np.argmax(grid))
+        if grid.flat[peak] <= 0:
+            break
+        pbx, rem = divmod(peak, ny * nh)
+        pby, pbh = divmod(rem, nh)
+        near = (remaining & (np.abs(bx - pbx) <= 1) & (np.abs(by - pby) <= 1)
+                & (np.abs((bh - pbh + nh // 2 + nh) % nh - nh // 2) <= 1))
+        if not near.any() or w[near].sum() <= 0:
+            break
+        centre = _plain_weighted_pose(particles[near], w[near])[0]
+        members = remaining
+        for _refine in range(2):
+            dx = particles[:, 0] - centre[0]
+            dy = particles[:, 1] - centre[1]
+            dh = np.abs(_plain_wrap(particles[:, 2] - centre[2]))
+            members = (remaining & (dx * dx + dy * dy <= params.cluster_radius_mm ** 2)
+                       & (dh <= math.radians(params.cluster_radius_deg)))
+            if not members.any() or w[members].sum() <= 0:
+                members = near
+                break
+            centre = _plain_weighted_pose(particles[members], w[members])[0]
+        pose, spread_mm, spread_deg = _plain_weighted_pose(particles[members], w[members])
+        out.append((pose, float(w[members].sum()), spread_mm, spread_deg, int(members.sum()),
+                    position_covariance(particles[members], w[members])))
+        remaining &= ~members
+        left -= out[-1][1]
+    return out
+
+
+def _as_tuple(h: Hypothesis):
+    return ((h.pose.x_mm, h.pose.y_mm, h.pose.heading_rad), h.weight, h.spread_mm,
+            h.spread_deg, h.count, h.cov_mm2)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_hypotheses_equal_the_plain_clustering(seed):
+    rng = np.random.default_rng(9100 + seed)
+    parts = []
+    for _ in range(int(rng.integers(1, 4))):  # one to three clusters, some across ±π
+        n = int(rng.integers(5, 400))
+        parts.append(np.column_stack([rng.normal(rng.uniform(0, 8000), rng.uniform(20, 600), n),
+                                      rng.normal(rng.uniform(0, 3000), rng.uniform(20, 600), n),
+                                      wrap_angle(rng.normal(rng.choice([0.3, math.pi]), 0.2,
+                                                            n))]))
+    cloud = np.vstack(parts)
+    # uniform weights make ties in the density grid; a power law makes a dominant particle
+    weights = np.ones(len(cloud)) if seed % 2 else rng.random(len(cloud)) ** 8
+    params = MclParams()
+    got = [_as_tuple(h) for h in hypotheses(cloud, weights, params, k=3)]
+    assert got == _plain_hypotheses(cloud, weights, params, 3)
+
+
+def _plain_kld_count(stream, params, lo):
+    """The sequential test written with np.unique's first occurrences."""
+    from mikes.mcl.kld import bin_ids
+
+    m = stream.shape[0]
+    _, first = np.unique(bin_ids(stream, params), return_index=True)
+    new_bin = np.zeros(m, dtype=np.int64)
+    new_bin[first] = 1
+    need = kld_bound(np.cumsum(new_bin), params.kld_epsilon, params.kld_z)
+    ok = np.flatnonzero((np.arange(1, m + 1) >= need) & (np.arange(1, m + 1) >= lo))
+    n = int(ok[0]) + 1 if ok.size else m
+    return int(min(max(n, lo), params.particles_max, m))
+
+
+@pytest.mark.parametrize("spread_mm", [5.0, 200.0, 3000.0, 30000.0])
+def test_kld_count_equals_the_plain_test(spread_mm):
+    params = MclParams(particles_min=50, particles_max=20000)
+    rng = np.random.default_rng(9200)
+    stream = np.column_stack([rng.normal(5000, spread_mm, 6000), rng.normal(-3000, spread_mm, 6000),
+                              wrap_angle(rng.normal(3.0, spread_mm / 3000.0, 6000))])
+    stream = stream[rng.integers(0, 6000, 6000)]  # repeated draws, as resampling gives
+    for lo in (50, 500):
+        assert kld_count(stream, params, lo) == _plain_kld_count(stream, params, lo)
