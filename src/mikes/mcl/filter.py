@@ -39,7 +39,7 @@ from mikes.geometry import Pose, wrap_angle
 from mikes.mcl.compass import CompassModel
 from mikes.mcl.estimate import Estimate, Hypothesis, estimate, hypotheses
 from mikes.mcl.gate import JumpGate
-from mikes.mcl.kld import kld_count
+from mikes.mcl.kld import bin_labels, kld_count
 from mikes.mcl.motion import DifferentialMotionModel
 from mikes.mcl.resample import should_resample, systematic
 from mikes.mcl.sensor import (
@@ -360,9 +360,10 @@ class Mcl:
         # KLD on a stream of candidate draws: start at twice what is needed now and double
         # only while the test wants more (a converged filter never draws particles_max).
         m = min(p.particles_max, 2 * max(lo, self.particles.shape[0]))
+        labels, n_labels = bin_labels(self.particles, p)  # the draws' bins: their particles'
         while True:
-            stream = self.particles[self.rng.permutation(systematic(self.weights, m, self.rng))]
-            n = kld_count(stream, p, lo)
+            draws = self.rng.permutation(systematic(self.weights, m, self.rng))
+            n = kld_count(None, p, lo, labels=(labels[draws], n_labels))
             if n < m or m >= p.particles_max:
                 break
             m = min(p.particles_max, 2 * m)

@@ -28,28 +28,60 @@ def kld_bound(k: np.ndarray | int, epsilon: float, z: float) -> np.ndarray:
 
 def bin_ids(particles: np.ndarray, params: MclParams) -> np.ndarray:
     """Integer id of each particle's x/y/heading bin."""
+    bx, by, bh, nb = _bins(particles, params)
+    return (bx * 1_000_003 + by) * nb + bh
+
+
+def _bins(particles: np.ndarray, params: MclParams) -> tuple[np.ndarray, np.ndarray,
+                                                              np.ndarray, int]:
     bx = np.floor(particles[:, 0] / params.kld_bin_mm).astype(np.int64)
     by = np.floor(particles[:, 1] / params.kld_bin_mm).astype(np.int64)
     nb = int(math.ceil(360.0 / params.kld_bin_deg))
     bh = np.floor(mod_2pi(particles[:, 2]) / math.radians(params.kld_bin_deg))
     bh = np.minimum(bh.astype(np.int64), nb - 1)
-    return (bx * 1_000_003 + by) * nb + bh
+    return bx, by, bh, nb
 
 
-def kld_count(stream: np.ndarray, params: MclParams, minimum: int | None = None) -> int:
+#: Bin labels are counted in a dense array up to this many bins (a localized cloud spans a few
+#: hundred; 512 kB of counters), else through a sort.
+DENSE_BINS_MAX = 1 << 16
+
+
+def bin_labels(particles: np.ndarray, params: MclParams) -> tuple[np.ndarray, int]:
+    """Each particle's bin as a small label (equal labels ⇔ equal :func:`bin_ids`) and how many
+    labels there can be: the bins of the particles' bounding box when that is small, else the
+    distinct bins (np.unique)."""
+    bx, by, bh, nb = _bins(particles, params)
+    if bx.size == 0:
+        return bx, 0
+    x0, y0 = int(bx.min()), int(by.min())
+    nx, ny = int(bx.max()) - x0 + 1, int(by.max()) - y0 + 1
+    if nx * ny * nb <= DENSE_BINS_MAX:
+        return ((bx - x0) * ny + (by - y0)) * nb + bh, nx * ny * nb
+    uniq, labels = np.unique((bx * 1_000_003 + by) * nb + bh, return_inverse=True)
+    return labels.reshape(-1), int(uniq.size)
+
+
+def kld_count(stream: np.ndarray | None, params: MclParams, minimum: int | None = None,
+              labels: tuple[np.ndarray, int] | None = None) -> int:
     """How many of the candidate draws ``stream`` (M, 3) (in draw order) the KLD test keeps.
 
+    ``labels``: instead of the stream, the draws' :func:`bin_labels` (the labels of the
+    particles drawn, picked by the draws: no bins are computed for the copies).
     The result lies in [minimum (default particles_min), min(particles_max, M)].
     """
-    m = stream.shape[0]
+    ids, n_labels = bin_labels(stream, params) if labels is None else labels
+    m = ids.shape[0]
     lo = min(params.particles_min if minimum is None else minimum, m)
-    ids = bin_ids(stream, params)
-    _, first = np.unique(ids, return_index=True)
-    new_bin = np.zeros(m, dtype=np.int64)
-    new_bin[first] = 1
-    k = np.cumsum(new_bin)  # occupied bins after draw i (1-based count of draws i+1)
-    need = kld_bound(k, params.kld_epsilon, params.kld_z)
-    drawn = np.arange(1, m + 1)
+    if m == 0:
+        return 0
+    # the occupied bins after each draw: a draw is new when it is its bin's first
+    first = np.full(n_labels, m, dtype=np.int64)
+    order = np.arange(m)
+    np.minimum.at(first, ids, order)
+    k = np.cumsum(first[ids] == order)  # occupied bins after draw i (1-based count of draws i+1)
+    need = kld_bound(np.arange(1, int(k[-1]) + 1), params.kld_epsilon, params.kld_z)[k - 1]
+    drawn = order + 1
     ok = np.flatnonzero((drawn >= need) & (drawn >= lo))
     n = int(ok[0]) + 1 if ok.size else m
     return int(min(max(n, lo), params.particles_max, m))
