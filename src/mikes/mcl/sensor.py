@@ -197,15 +197,12 @@ class LikelihoodFieldModel:
         uppers = [*self.class_edges_mm.tolist(), params.range_max_mm]
         self.sigmas_mm = [self.sigma_for(r) for r in uppers]
         self.n_classes = len(uppers)
-        # What the tables are built from: the distances (the caller's array, not a copy) and
-        # behind_wall.
+        # What the tables are built from: the distances (the caller's array, not a copy: the
+        # daemon's localizer and arrival check share one) and behind_wall.
         self._p_rand = params.z_random / params.range_max_mm
         self._distance_mm = d
         self._tables: list[np.ndarray | None] = [None, None]  # fine, coarse: built on first use
-        #: Distance to the nearest wall per cell (float32, with the ring: off the map is far).
-        dist = np.full((rows + 2, cols + 2), np.inf, dtype=np.float32)
-        dist[1:-1, 1:-1] = d
-        self.distance_flat = dist.ravel()
+        self._distance_flat: np.ndarray | None = None
         self.coarse = False
         # Negative information: a probe point beyond a solid wall (outside the corridor, not
         # seen through glass, or off the map) along a beam that returned nothing.
@@ -241,9 +238,17 @@ class LikelihoodFieldModel:
                 table[k, 1:-1, 1:-1] = np.log(np.maximum(hit + rand, 1e-300))
             table = table.ravel()
             self._tables[level] = table
-            if all(t is not None for t in self._tables):
-                self._distance_mm = None  # both levels built: the float64 input can go
         return table
+
+    @property
+    def distance_flat(self) -> np.ndarray:
+        """Distance to the nearest wall per cell (float32, in the tables' layout with the ring:
+        off the map is far); built on first use (:meth:`inlier_fraction`)."""
+        if self._distance_flat is None:
+            dist = np.full((self.rows + 2, self.cols + 2), np.inf, dtype=np.float32)
+            dist[1:-1, 1:-1] = self._distance_mm
+            self._distance_flat = dist.ravel()
+        return self._distance_flat
 
     @property
     def table(self) -> np.ndarray:
