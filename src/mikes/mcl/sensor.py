@@ -225,17 +225,22 @@ class LikelihoodFieldModel:
         table = self._tables[level]
         if table is None:
             p = self.params
-            d = self._distance_mm
             rows, cols = self.rows, self.cols
-            rand = np.full(d.shape, self._p_rand)
-            rand[self.behind_wall] *= p.behind_wall_factor
             scale = p.global_sigma_scale if coarse else 1.0
             table = np.full((self.n_classes, rows + 2, cols + 2), math.log(self._p_rand),
                             dtype=np.float32)
-            for k, sigma0 in enumerate(self.sigmas_mm):
-                sigma = sigma0 * scale
-                hit = p.z_hit * np.exp(-0.5 * (d / sigma) ** 2) / (sigma * SQRT_2PI)
-                table[k, 1:-1, 1:-1] = np.log(np.maximum(hit + rand, 1e-300))
+            # in blocks of rows: the float64 temporaries stay ~1 MB (not 5 × 7 MB of heap
+            # that the allocator keeps after the start)
+            step = max(1, (1 << 17) // max(cols, 1))
+            for r0 in range(0, rows, step):
+                d = self._distance_mm[r0:r0 + step]
+                rand = np.full(d.shape, self._p_rand)
+                rand[self.behind_wall[r0:r0 + step]] *= p.behind_wall_factor
+                for k, sigma0 in enumerate(self.sigmas_mm):
+                    sigma = sigma0 * scale
+                    hit = p.z_hit * np.exp(-0.5 * (d / sigma) ** 2) / (sigma * SQRT_2PI)
+                    table[k, 1 + r0:1 + r0 + d.shape[0], 1:-1] = np.log(
+                        np.maximum(hit + rand, 1e-300))
             table = table.ravel()
             self._tables[level] = table
         return table
