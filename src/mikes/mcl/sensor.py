@@ -327,6 +327,12 @@ class LikelihoodFieldModel:
                        * beams.range_mm.astype(np.float64))
         return float(np.mean(d <= 2.0 * sig))
 
+    #: Endpoints (particles × beams) looked up per pass: the particles go in chunks of this
+    #: many lookups, so the temporaries stay in the processor's cache. 2¹⁷: the usual 2000
+    #: particles × 60 beams in one pass (same CPU time as two of 2¹⁶, half the numpy calls,
+    #: each of which lets another thread take the interpreter lock).
+    CHUNK_ELEMENTS = 1 << 17
+
     def log_likelihood(self, particles: np.ndarray, beams: Beams,
                        coarse: bool | None = None) -> np.ndarray:
         """log p(scan | particle) for every particle, (N,) float64 (0 with no beams)."""
@@ -337,14 +343,14 @@ class LikelihoodFieldModel:
         if len(beams):
             table = self.level_table(self.coarse if coarse is None else coarse)
             offsets = self.beam_offsets(beams)
-            chunk = max(1, (1 << 16) // len(beams))  # keep temporaries in cache
+            chunk = max(1, self.CHUNK_ELEMENTS // len(beams))  # temporaries stay in cache
             for a in range(0, n, chunk):
                 idx = self.endpoint_cells(particles[a:a + chunk], beams)
                 idx += offsets
                 out[a:a + chunk] = np.take(table, idx).sum(axis=1, dtype=np.float64)
         if self.probe_table is not None and len(beams.probe_forward_mm):
             pts = (beams.probe_forward_mm, beams.probe_right_mm)
-            chunk = max(1, (1 << 16) // len(pts[0]))
+            chunk = max(1, self.CHUNK_ELEMENTS // len(pts[0]))
             for a in range(0, n, chunk):
                 idx = self.endpoint_cells(particles[a:a + chunk], beams, pts)
                 # a beam is penalised once, whichever of its probes lie beyond a wall
