@@ -137,3 +137,34 @@ def test_kld_count_equals_the_plain_test(spread_mm):
     stream = stream[rng.integers(0, 6000, 6000)]  # repeated draws, as resampling gives
     for lo in (50, 500):
         assert kld_count(stream, params, lo) == _plain_kld_count(stream, params, lo)
+
+
+def test_a_plain_field_borrowing_the_corridor_tables_scores_as_its_own():
+    """The arrival check's plain field uses the localizer's tables, patched behind walls."""
+    from mikes.mcl.sensor import Beams, LikelihoodFieldModel
+
+    rng = np.random.default_rng(9300)
+    yy, xx = np.mgrid[0:90, 0:120]
+    d = np.minimum(np.abs(yy - 45.0) * 50.0, 2000.0)  # a corridor along x, walls at ±25 cells
+    d = np.abs(d - 1250.0) + rng.uniform(0, 30, d.shape)
+    corridor = np.abs(yy - 45) < 25
+    params = MclParams()
+    donor = LikelihoodFieldModel(d, 50.0, params, corridor=corridor)
+    assert donor.behind_wall.any()
+    n_beams = 40
+    ang = np.linspace(-2.0, 2.0, n_beams)
+    rng_mm = rng.uniform(300, 7000, n_beams)
+    beams = Beams(forward_mm=(rng_mm * np.cos(ang)).astype(np.float32),
+                  right_mm=(rng_mm * np.sin(ang)).astype(np.float32),
+                  angle_rad=ang.astype(np.float32), range_mm=rng_mm.astype(np.float32),
+                  is_max=np.zeros(n_beams, bool), lidar_offset_mm=0.0)
+    parts = np.column_stack([rng.uniform(0, 6000, 300), rng.uniform(1000, 3500, 300),
+                             rng.uniform(-math.pi, math.pi, 300)])
+    for coarse in (False, True):
+        donor.level_table(coarse)
+        plain = LikelihoodFieldModel(d, 50.0, params)
+        own = LikelihoodFieldModel(d.copy(), 50.0, params)  # another array: no donor
+        got = plain.log_likelihood(parts, beams, coarse=coarse)
+        assert plain._borrowed[int(coarse)] is donor and own._borrowed[int(coarse)] is None
+        assert np.array_equal(got, own.log_likelihood(parts, beams, coarse=coarse))
+        assert not np.array_equal(got, donor.log_likelihood(parts, beams, coarse=coarse))

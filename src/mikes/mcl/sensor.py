@@ -32,6 +32,7 @@ passed through it). It costs a ray cast per particle and beam: for small particl
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,6 +42,10 @@ from mikes.params import MclParams, RobotParams
 from mikes.records import Scan
 
 SQRT_2PI = math.sqrt(2.0 * math.pi)
+
+#: Models with behind-wall cells whose tables are built: a plain model over the same distances
+#: uses theirs (LikelihoodFieldModel._donor).
+_DONORS: weakref.WeakSet = weakref.WeakSet()
 
 
 @dataclass(frozen=True)
@@ -202,6 +207,9 @@ class LikelihoodFieldModel:
         self._p_rand = params.z_random / params.range_max_mm
         self._distance_mm = d
         self._tables: list[np.ndarray | None] = [None, None]  # fine, coarse: built on first use
+        #: per level, the model whose tables this one uses instead (see _donor)
+        self._borrowed: list[LikelihoodFieldModel | None] = [None, None]
+        self._behind_flat: np.ndarray | None = None
         self._distance_flat: np.ndarray | None = None
         self.coarse = False
         # Negative information: a probe point beyond a solid wall (outside the corridor, not
@@ -223,6 +231,11 @@ class LikelihoodFieldModel:
         those 4 × 3.5 MB on the lab's map)."""
         level = int(bool(coarse))
         table = self._tables[level]
+        if table is None and not self.behind_wall.any():
+            donor = self._donor(coarse)
+            if donor is not None:  # the same tables but behind walls: borrowed, patched there
+                self._borrowed[level] = donor
+                return donor.level_table(coarse)
         if table is None:
             p = self.params
             rows, cols = self.rows, self.cols
@@ -237,13 +250,59 @@ class LikelihoodFieldModel:
                 rand = np.full(d.shape, self._p_rand)
                 rand[self.behind_wall[r0:r0 + step]] *= p.behind_wall_factor
                 for k, sigma0 in enumerate(self.sigmas_mm):
-                    sigma = sigma0 * scale
-                    hit = p.z_hit * np.exp(-0.5 * (d / sigma) ** 2) / (sigma * SQRT_2PI)
-                    table[k, 1 + r0:1 + r0 + d.shape[0], 1:-1] = np.log(
-                        np.maximum(hit + rand, 1e-300))
+                    table[k, 1 + r0:1 + r0 + d.shape[0], 1:-1] = self._log_p(
+                        d, sigma0 * scale, rand)
             table = table.ravel()
             self._tables[level] = table
+            if self.behind_wall.any():
+                _DONORS.add(self)
         return table
+
+    def _log_p(self, d_mm: np.ndarray, sigma_mm, rand: np.ndarray | float) -> np.ndarray:
+        """The tables' entry: log of the hit density at distance ``d_mm`` plus the random one
+        (float64; the tables hold it as float32)."""
+        hit = self.params.z_hit * np.exp(-0.5 * (d_mm / sigma_mm) ** 2) / (sigma_mm * SQRT_2PI)
+        return np.log(np.maximum(hit + rand, 1e-300))
+
+    def _donor(self, coarse: bool) -> LikelihoodFieldModel | None:
+        """A model with a corridor over the same distance array and sigmas whose tables this
+        one (no behind-wall cells) can use: they differ only at the donor's behind-wall cells,
+        which :meth:`log_likelihood` recomputes. (The daemon's arrival check and localizer: one
+        copy of the fine tables, 4 × 3.5 MB on the lab's map, instead of two.)"""
+        for other in list(_DONORS):
+            if (other._distance_mm is self._distance_mm and other.cell_mm == self.cell_mm
+                    and other.origin_mm == self.origin_mm and other.sigmas_mm == self.sigmas_mm
+                    and other._p_rand == self._p_rand
+                    and other.params.z_hit == self.params.z_hit
+                    and (not coarse or other.params.global_sigma_scale
+                         == self.params.global_sigma_scale)
+                    and other._tables[int(coarse)] is not None):
+                return other
+        return None
+
+    def _patch_borrowed(self, values: np.ndarray, idx: np.ndarray, offsets: np.ndarray,
+                        coarse: bool) -> None:
+        """Entries of ``values`` (looked up at ``idx`` in a donor's tables) that fall on the
+        donor's behind-wall cells, recomputed with this model's random density."""
+        donor = self._borrowed[int(coarse)]
+        cells = idx - offsets  # the cell in the ring layout
+        behind = donor.behind_flat[cells]
+        if not behind.any():
+            return
+        r, c = np.nonzero(behind)
+        iy, ix = np.divmod(cells[r, c], self.stride)  # behind-wall cells are never the ring
+        scale = self.params.global_sigma_scale if coarse else 1.0
+        sigma = np.asarray(self.sigmas_mm)[offsets[c] // self.table_size] * scale
+        values[r, c] = self._log_p(self._distance_mm[iy - 1, ix - 1], sigma, self._p_rand)
+
+    @property
+    def behind_flat(self) -> np.ndarray:
+        """``behind_wall`` in the tables' ring layout (flat, bool)."""
+        if self._behind_flat is None:
+            flat = np.zeros((self.rows + 2, self.cols + 2), dtype=bool)
+            flat[1:-1, 1:-1] = self.behind_wall
+            self._behind_flat = flat.ravel()
+        return self._behind_flat
 
     @property
     def distance_flat(self) -> np.ndarray:
@@ -341,13 +400,18 @@ class LikelihoodFieldModel:
         if n == 0:
             return out
         if len(beams):
-            table = self.level_table(self.coarse if coarse is None else coarse)
+            coarse = self.coarse if coarse is None else coarse
+            table = self.level_table(coarse)
+            borrowed = self._borrowed[int(coarse)] is not None
             offsets = self.beam_offsets(beams)
             chunk = max(1, self.CHUNK_ELEMENTS // len(beams))  # temporaries stay in cache
             for a in range(0, n, chunk):
                 idx = self.endpoint_cells(particles[a:a + chunk], beams)
                 idx += offsets
-                out[a:a + chunk] = np.take(table, idx).sum(axis=1, dtype=np.float64)
+                values = np.take(table, idx)
+                if borrowed:
+                    self._patch_borrowed(values, idx, offsets, coarse)
+                out[a:a + chunk] = values.sum(axis=1, dtype=np.float64)
         if self.probe_table is not None and len(beams.probe_forward_mm):
             pts = (beams.probe_forward_mm, beams.probe_right_mm)
             chunk = max(1, self.CHUNK_ELEMENTS // len(pts[0]))
