@@ -4,7 +4,9 @@ Times the sensor update (``LikelihoodFieldModel.log_likelihood``: endpoint trans
 index, table lookup, sum) on the bundled map at several particle counts × ``--beams`` beams, and
 the same computation as a naive per-particle, per-beam Python loop on fewer particles (scaled to
 evaluations per second) in the same run, and prints the ratio. Also times a whole ``Mcl.update``
-(sensor + compass + corridor check + resampling policy) at 20 000 particles. Figures only.
+(sensor + compass + corridor check + resampling policy) at 20 000 particles, and the CPU time of
+every update while the simulated robot drives with the filter (``--track-s``), at the particle
+counts it really ran. Figures only.
 """
 
 from __future__ import annotations
@@ -26,6 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--naive-particles", type=int, default=300,
                         help="particles for the naive Python loop")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--track-s", type=float, default=60.0, metavar="S",
+                        help="simulated seconds of driving with the filter (global start, as "
+                        "experiment 6.1.4), timing every update by CPU time (0: skip)")
 
 
 def _best(fn, repeats: int) -> float:
@@ -136,8 +141,64 @@ def run(args: argparse.Namespace, config) -> int:
     t_up = float(min(ups))
     print(f"  whole Mcl.update (20000 particles, incl. corridor check, compass, resampling, "
           f"KLD resampling, estimate, probes): {t_up * 1e3:.1f} ms")
+    track = tracking_update_cpu_ms(bmap, config, args.seed, args.track_s)
     print(json.dumps({"bench": "mcl", "beams": b, "results": results,
                       "naive_evaluations_per_s_M": round(naive_rate / 1e6, 4),
                       "speedup_vs_naive": round(ratio, 1),
-                      "whole_update_ms_20000": round(t_up * 1e3, 2)}))
+                      "whole_update_ms_20000": round(t_up * 1e3, 2), "tracking": track}))
     return 0
+
+
+def tracking_update_cpu_ms(bmap, config, seed: int, seconds: float) -> dict:
+    """CPU time (process time: a loaded machine barely moves it) of ``predict`` + ``update`` +
+    ``estimate`` per scan while the simulated robot drives with the filter from a global start
+    (as experiment 6.1.4, without the kidnapping); printed at the counts the filter ran."""
+    from mikes.experiments.shared import STEP_S, open_heading, start_pose
+    from mikes.mcl import Mcl
+    from mikes.navigation.driver import Driver
+    from mikes.odometry import Odometry, OdometryDelta
+    from mikes.sim.lockstep import LockstepSim
+
+    if seconds <= 0:
+        return {}
+    rng = np.random.default_rng(seed)
+    sim = LockstepSim(bmap, config, seed, start_pose(bmap, rng), through_codecs=False)
+    mcl = Mcl(bmap, config.mcl, config.robot, np.random.default_rng(seed + 10_000))
+    driver = Driver(config.driver, config.robot, config.safety)
+    odo = Odometry(config.robot, config.odometry)
+    statuses, _ = sim.advance(0.2)
+    for s in statuses:
+        odo.update(s)
+    compass = statuses[-1].compass_deg if statuses else None
+    mcl.init_global(compass_deg=compass)
+    last = odo.pose
+    by_count: dict[int, list[float]] = {}
+    while sim.t_s < seconds:
+        statuses, scans = sim.advance(STEP_S)
+        for s in statuses:
+            odo.update(s)
+            compass = s.compass_deg
+        for scan in scans:
+            delta = OdometryDelta.between(last, odo.pose)
+            last = odo.pose
+            n = int(mcl.particles.shape[0])
+            t0 = time.process_time()
+            mcl.predict(delta)
+            updated = mcl.update(scan, compass_deg=compass)
+            mcl.estimate()
+            if updated:
+                by_count.setdefault(n, []).append((time.process_time() - t0) * 1e3)
+            sim.send(driver.step(open_heading(scan, odo.pose), odo.pose, scan, t_s=sim.t_s))
+    out = {}
+    for n, ms in sorted(by_count.items(), key=lambda kv: -len(kv[1])):
+        a = np.array(ms)
+        out[str(n)] = {"updates": int(a.size), "p50_ms": round(float(np.median(a)), 3),
+                       "p99_ms": round(float(np.percentile(a, 99)), 3)}
+    usual = next(iter(out), None)
+    if usual is not None:
+        f = out[usual]
+        print(f"  tracking ({seconds:g} s simulated, global start, seed {seed}): "
+              f"{sum(v['updates'] for v in out.values())} updates; at the usual {usual} "
+              f"particles ({f['updates']} updates) CPU p50 {f['p50_ms']:.2f} ms, p99 "
+              f"{f['p99_ms']:.2f} ms per predict + update + estimate")
+    return out
