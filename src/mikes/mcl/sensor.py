@@ -32,6 +32,7 @@ passed through it). It costs a ray cast per particle and beam: for small particl
 from __future__ import annotations
 
 import math
+import threading
 import weakref
 from dataclasses import dataclass, field
 
@@ -46,6 +47,7 @@ SQRT_2PI = math.sqrt(2.0 * math.pi)
 #: Models with behind-wall cells whose tables are built: a plain model over the same distances
 #: uses theirs (LikelihoodFieldModel._donor).
 _DONORS: weakref.WeakSet = weakref.WeakSet()
+_DONORS_LOCK = threading.Lock()  # the localizer's and the arrival check's threads both look
 
 
 @dataclass(frozen=True)
@@ -255,7 +257,8 @@ class LikelihoodFieldModel:
             table = table.ravel()
             self._tables[level] = table
             if self.behind_wall.any():
-                _DONORS.add(self)
+                with _DONORS_LOCK:
+                    _DONORS.add(self)
         return table
 
     def _log_p(self, d_mm: np.ndarray, sigma_mm, rand: np.ndarray | float) -> np.ndarray:
@@ -269,7 +272,9 @@ class LikelihoodFieldModel:
         one (no behind-wall cells) can use: they differ only at the donor's behind-wall cells,
         which :meth:`log_likelihood` recomputes. (The daemon's arrival check and localizer: one
         copy of the fine tables, 4 × 3.5 MB on the lab's map, instead of two.)"""
-        for other in list(_DONORS):
+        with _DONORS_LOCK:
+            donors = list(_DONORS)
+        for other in donors:
             if (other._distance_mm is self._distance_mm and other.cell_mm == self.cell_mm
                     and other.origin_mm == self.origin_mm and other.sigmas_mm == self.sigmas_mm
                     and other._p_rand == self._p_rand
