@@ -194,11 +194,10 @@ def tracking_update_cpu_ms(bmap, config, seed: int, seconds: float) -> dict:
         a = np.array(ms)
         out[str(n)] = {"updates": int(a.size), "p50_ms": round(float(np.median(a)), 3),
                        "p99_ms": round(float(np.percentile(a, 99)), 3)}
-    usual = next(iter(out), None)
-    if usual is not None:
-        f = out[usual]
-        print(f"  tracking ({seconds:g} s simulated, global start, seed {seed}): "
-              f"{sum(v['updates'] for v in out.values())} updates; at the usual {usual} "
-              f"particles ({f['updates']} updates) CPU p50 {f['p50_ms']:.2f} ms, p99 "
-              f"{f['p99_ms']:.2f} ms per predict + update + estimate")
+    total = sum(v["updates"] for v in out.values())
+    print(f"  tracking ({seconds:g} s simulated, global start, seed {seed}): {total} updates, "
+          "CPU per predict + update + estimate:")
+    for n, f in list(out.items())[:3]:
+        print(f"    at {n} particles ({f['updates']} updates): p50 {f['p50_ms']:.2f} ms, p99 "
+              f"{f['p99_ms']:.2f} ms")
     return out
