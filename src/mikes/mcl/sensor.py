@@ -32,6 +32,8 @@ passed through it). It costs a ray cast per particle and beam: for small particl
 from __future__ import annotations
 
 import math
+import threading
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,6 +43,11 @@ from mikes.params import MclParams, RobotParams
 from mikes.records import Scan
 
 SQRT_2PI = math.sqrt(2.0 * math.pi)
+
+#: Models with behind-wall cells whose tables are built: a plain model over the same distances
+#: uses theirs (LikelihoodFieldModel._donor).
+_DONORS: weakref.WeakSet = weakref.WeakSet()
+_DONORS_LOCK = threading.Lock()  # the localizer's and the arrival check's threads both look
 
 
 @dataclass(frozen=True)
@@ -178,15 +185,15 @@ class LikelihoodFieldModel:
         self.rows, self.cols = rows, cols
         self.stride = cols + 2
         self.table_size = (rows + 2) * (cols + 2)
-        p_rand = params.z_random / params.range_max_mm
-        rand = np.full(d.shape, p_rand)
+        glass = None  # cells that may be seen through a glass doorway
+        if corridor is not None and glass_segments_mm is not None and len(glass_segments_mm):
+            glass = self.glass_region(d.shape, glass_segments_mm, params.glass_room_depth_mm)
+        #: Cells whose random density is scaled by ``behind_wall_factor``.
         self.behind_wall = np.zeros(d.shape, dtype=bool)
         if corridor is not None and params.behind_wall_factor < 1.0:
             behind = ~np.asarray(corridor, dtype=bool) & (d > 2.0 * self.sigma_for(0.0))
-            if glass_segments_mm is not None and len(glass_segments_mm):
-                behind &= ~self.glass_region(d.shape, glass_segments_mm,
-                                             params.glass_room_depth_mm)
-            rand[behind] *= params.behind_wall_factor
+            if glass is not None:
+                behind &= ~glass
             self.behind_wall = behind
         edges = sorted(params.sigma_class_edges_mm)
         # a laser that reaches farther than the configured classes: more classes, each 1.6×
@@ -196,35 +203,126 @@ class LikelihoodFieldModel:
         self.class_edges_mm = np.asarray(edges, dtype=np.float32)
         uppers = [*self.class_edges_mm.tolist(), params.range_max_mm]
         self.sigmas_mm = [self.sigma_for(r) for r in uppers]
-        tables = []
-        for scale in (1.0, params.global_sigma_scale):
-            for sigma0 in self.sigmas_mm:
-                sigma = sigma0 * scale
-                p = params.z_hit * np.exp(-0.5 * (d / sigma) ** 2) / (sigma * SQRT_2PI)
-                table = np.full((rows + 2, cols + 2), math.log(p_rand), dtype=np.float32)
-                table[1:-1, 1:-1] = np.log(np.maximum(p + rand, 1e-300))
-                tables.append(table.ravel())
-        #: Distance to the nearest wall per cell (float32, with the ring: off the map is far).
-        dist = np.full((rows + 2, cols + 2), np.inf, dtype=np.float32)
-        dist[1:-1, 1:-1] = d
-        self.distance_flat = dist.ravel()
-        #: Flat log-likelihood tables (fine classes, then coarse classes), each with a one-cell
-        #: ring (off the map) around the grid.
-        self.table = np.concatenate(tables)
         self.n_classes = len(uppers)
+        # What the tables are built from: the distances (the caller's array, not a copy: the
+        # daemon's localizer and arrival check share one) and behind_wall.
+        self._p_rand = params.z_random / params.range_max_mm
+        self._distance_mm = d
+        self._tables: list[np.ndarray | None] = [None, None]  # fine, coarse: built on first use
+        #: per level, the model whose tables this one uses instead (see _donor)
+        self._borrowed: list[LikelihoodFieldModel | None] = [None, None]
+        self._behind_flat: np.ndarray | None = None
+        self._distance_flat: np.ndarray | None = None
         self.coarse = False
         # Negative information: a probe point beyond a solid wall (outside the corridor, not
         # seen through glass, or off the map) along a beam that returned nothing.
         solid_behind = np.ones(d.shape, dtype=bool)
         if corridor is not None:
             solid_behind = ~np.asarray(corridor, dtype=bool)
-            if glass_segments_mm is not None and len(glass_segments_mm):
-                solid_behind &= ~self.glass_region(d.shape, glass_segments_mm,
-                                                   params.glass_room_depth_mm)
+            if glass is not None:
+                solid_behind &= ~glass
         probe = np.ones((rows + 2, cols + 2), dtype=np.uint8)  # off the map: behind a wall
         probe[1:-1, 1:-1] = solid_behind
         self.no_return_log = math.log(params.no_return_weight)
         self.probe_table = probe.ravel() if corridor is not None else None
+
+    def level_table(self, coarse: bool) -> np.ndarray:
+        """The flat log-likelihood tables of one level (fine or coarse), one per range class,
+        each ``(rows + 2) × (cols + 2)`` with a one-cell ring (off the map): float32, built on
+        first use (a model that never runs coarse, like the arrival check's, never holds
+        those 4 × 3.5 MB on the lab's map)."""
+        level = int(bool(coarse))
+        table = self._tables[level]
+        if table is None and not self.behind_wall.any():
+            donor = self._donor(coarse)
+            if donor is not None:  # the same tables but behind walls: borrowed, patched there
+                self._borrowed[level] = donor
+                return donor.level_table(coarse)
+        if table is None:
+            p = self.params
+            rows, cols = self.rows, self.cols
+            scale = p.global_sigma_scale if coarse else 1.0
+            table = np.full((self.n_classes, rows + 2, cols + 2), math.log(self._p_rand),
+                            dtype=np.float32)
+            # in blocks of rows: the float64 temporaries stay ~1 MB (not 5 × 7 MB of heap
+            # that the allocator keeps after the start)
+            step = max(1, (1 << 17) // max(cols, 1))
+            for r0 in range(0, rows, step):
+                d = self._distance_mm[r0:r0 + step]
+                rand = np.full(d.shape, self._p_rand)
+                rand[self.behind_wall[r0:r0 + step]] *= p.behind_wall_factor
+                for k, sigma0 in enumerate(self.sigmas_mm):
+                    table[k, 1 + r0:1 + r0 + d.shape[0], 1:-1] = self._log_p(
+                        d, sigma0 * scale, rand)
+            table = table.ravel()
+            self._tables[level] = table
+            if self.behind_wall.any():
+                with _DONORS_LOCK:
+                    _DONORS.add(self)
+        return table
+
+    def _log_p(self, d_mm: np.ndarray, sigma_mm, rand: np.ndarray | float) -> np.ndarray:
+        """The tables' entry: log of the hit density at distance ``d_mm`` plus the random one
+        (float64; the tables hold it as float32)."""
+        hit = self.params.z_hit * np.exp(-0.5 * (d_mm / sigma_mm) ** 2) / (sigma_mm * SQRT_2PI)
+        return np.log(np.maximum(hit + rand, 1e-300))
+
+    def _donor(self, coarse: bool) -> LikelihoodFieldModel | None:
+        """A model with a corridor over the same distance array and sigmas whose tables this
+        one (no behind-wall cells) can use: they differ only at the donor's behind-wall cells,
+        which :meth:`log_likelihood` recomputes. (The daemon's arrival check and localizer: one
+        copy of the fine tables, 4 × 3.5 MB on the lab's map, instead of two.)"""
+        with _DONORS_LOCK:
+            donors = list(_DONORS)
+        for other in donors:
+            if (other._distance_mm is self._distance_mm and other.cell_mm == self.cell_mm
+                    and other.origin_mm == self.origin_mm and other.sigmas_mm == self.sigmas_mm
+                    and other._p_rand == self._p_rand
+                    and other.params.z_hit == self.params.z_hit
+                    and (not coarse or other.params.global_sigma_scale
+                         == self.params.global_sigma_scale)
+                    and other._tables[int(coarse)] is not None):
+                return other
+        return None
+
+    def _patch_borrowed(self, values: np.ndarray, idx: np.ndarray, offsets: np.ndarray,
+                        coarse: bool) -> None:
+        """Entries of ``values`` (looked up at ``idx`` in a donor's tables) that fall on the
+        donor's behind-wall cells, recomputed with this model's random density."""
+        donor = self._borrowed[int(coarse)]
+        cells = idx - offsets  # the cell in the ring layout
+        behind = donor.behind_flat[cells]
+        if not behind.any():
+            return
+        r, c = np.nonzero(behind)
+        iy, ix = np.divmod(cells[r, c], self.stride)  # behind-wall cells are never the ring
+        scale = self.params.global_sigma_scale if coarse else 1.0
+        sigma = np.asarray(self.sigmas_mm)[offsets[c] // self.table_size] * scale
+        values[r, c] = self._log_p(self._distance_mm[iy - 1, ix - 1], sigma, self._p_rand)
+
+    @property
+    def behind_flat(self) -> np.ndarray:
+        """``behind_wall`` in the tables' ring layout (flat, bool)."""
+        if self._behind_flat is None:
+            flat = np.zeros((self.rows + 2, self.cols + 2), dtype=bool)
+            flat[1:-1, 1:-1] = self.behind_wall
+            self._behind_flat = flat.ravel()
+        return self._behind_flat
+
+    @property
+    def distance_flat(self) -> np.ndarray:
+        """Distance to the nearest wall per cell (float32, in the tables' layout with the ring:
+        off the map is far); built on first use (:meth:`inlier_fraction`)."""
+        if self._distance_flat is None:
+            dist = np.full((self.rows + 2, self.cols + 2), np.inf, dtype=np.float32)
+            dist[1:-1, 1:-1] = self._distance_mm
+            self._distance_flat = dist.ravel()
+        return self._distance_flat
+
+    @property
+    def table(self) -> np.ndarray:
+        """The fine level's flat tables (:meth:`level_table`)."""
+        return self.level_table(False)
 
     def sigma_for(self, range_mm: float) -> float:
         """Hit sigma (mm) of a beam of this range."""
@@ -232,10 +330,9 @@ class LikelihoodFieldModel:
         return math.hypot(p.hit_sigma_mm, p.hit_sigma_range_frac * range_mm)
 
     def beam_offsets(self, beams: Beams, coarse: bool | None = None) -> np.ndarray:
-        """Per-beam offset (int32) of the table its range class (and level) uses."""
-        coarse = self.coarse if coarse is None else coarse
+        """Per-beam offset (int32), in :meth:`level_table`, of the table its range class uses
+        (``coarse`` only says which level: the offsets are the same in both)."""
         cls = np.searchsorted(self.class_edges_mm, beams.range_mm, side="right")
-        cls = cls + (self.n_classes if coarse else 0)
         return (cls * self.table_size).astype(np.int32)
 
     def glass_region(self, shape: tuple[int, int], glass_segments_mm: np.ndarray,
@@ -294,6 +391,12 @@ class LikelihoodFieldModel:
                        * beams.range_mm.astype(np.float64))
         return float(np.mean(d <= 2.0 * sig))
 
+    #: Endpoints (particles × beams) looked up per pass: the particles go in chunks of this
+    #: many lookups, so the temporaries stay in the processor's cache. 2¹⁷: the usual 2000
+    #: particles × 60 beams in one pass (same CPU time as two of 2¹⁶, half the numpy calls,
+    #: each of which lets another thread take the interpreter lock).
+    CHUNK_ELEMENTS = 1 << 17
+
     def log_likelihood(self, particles: np.ndarray, beams: Beams,
                        coarse: bool | None = None) -> np.ndarray:
         """log p(scan | particle) for every particle, (N,) float64 (0 with no beams)."""
@@ -302,15 +405,21 @@ class LikelihoodFieldModel:
         if n == 0:
             return out
         if len(beams):
-            offsets = self.beam_offsets(beams, coarse)
-            chunk = max(1, (1 << 16) // len(beams))  # keep temporaries in cache
+            coarse = self.coarse if coarse is None else coarse
+            table = self.level_table(coarse)
+            borrowed = self._borrowed[int(coarse)] is not None
+            offsets = self.beam_offsets(beams)
+            chunk = max(1, self.CHUNK_ELEMENTS // len(beams))  # temporaries stay in cache
             for a in range(0, n, chunk):
                 idx = self.endpoint_cells(particles[a:a + chunk], beams)
                 idx += offsets
-                out[a:a + chunk] = np.take(self.table, idx).sum(axis=1, dtype=np.float64)
+                values = np.take(table, idx)
+                if borrowed:
+                    self._patch_borrowed(values, idx, offsets, coarse)
+                out[a:a + chunk] = values.sum(axis=1, dtype=np.float64)
         if self.probe_table is not None and len(beams.probe_forward_mm):
             pts = (beams.probe_forward_mm, beams.probe_right_mm)
-            chunk = max(1, (1 << 16) // len(pts[0]))
+            chunk = max(1, self.CHUNK_ELEMENTS // len(pts[0]))
             for a in range(0, n, chunk):
                 idx = self.endpoint_cells(particles[a:a + chunk], beams, pts)
                 # a beam is penalised once, whichever of its probes lie beyond a wall
