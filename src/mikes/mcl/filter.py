@@ -39,7 +39,7 @@ from mikes.geometry import Pose, wrap_angle
 from mikes.mcl.compass import CompassModel
 from mikes.mcl.estimate import Estimate, Hypothesis, estimate, hypotheses
 from mikes.mcl.gate import JumpGate
-from mikes.mcl.kld import kld_count
+from mikes.mcl.kld import bin_labels, kld_count
 from mikes.mcl.motion import DifferentialMotionModel
 from mikes.mcl.resample import should_resample, systematic
 from mikes.mcl.sensor import (
@@ -145,7 +145,8 @@ class Mcl:
         self.inlier_fraction = 0.0
         self._estimate: Estimate | None = None
         #: Keeps the chosen hypothesis against hops to look-alike places (mcl/gate.py).
-        self.gate = JumpGate(params.jump_gate_mm, params.jump_gate_confirm)
+        self.gate = JumpGate(params.jump_gate_mm, params.jump_gate_confirm,
+                             params.commit_min_inliers)
         self._last_scan_t: float | None = None
         self._since_scan = OdometryDelta()
 
@@ -302,13 +303,30 @@ class Mcl:
         if raw.localized and (coarse or self.inlier_fraction < p.localized_min_inliers):
             raw = dataclasses.replace(raw, localized=False)
         self._localized = raw.localized
-        self._fine = (raw.weight >= p.localized_min_weight
-                      and raw.sigma_major_mm <= p.fine_max_spread_mm)
-        est = self.gate.filter(raw)
+        compact = (raw.weight >= p.localized_min_weight
+                   and raw.sigma_major_mm <= p.fine_max_spread_mm)
+        # Entering the sharp model decides between the hypotheses: under it the one with more
+        # particles nearly always holds the best-placed ones, so its share runs to 1 whatever
+        # the scan says. That is only right once no rival is left that explains the scan as
+        # well (a look-alike stretch); until then the coarse model keeps both alive and lets
+        # the scans decide. Once sharp, a compact top hypothesis keeps it (tracking).
+        self._fine = compact and (self._fine or not self._rival(raw, beams))
+        est = self.gate.filter(raw, inliers=self.inlier_fraction)
         if should_resample(self.weights, p.resample_ess_ratio):
             self.resample()
         self._estimate = est  # resampling redraws the same posterior
         return True
+
+    def _rival(self, raw: Estimate, beams: Beams) -> bool:
+        """Whether the second hypothesis holds ``fine_rival_min_weight`` and explains
+        ``commit_min_inliers`` of the scan from its own pose."""
+        if len(raw.hypotheses) < 2 or not isinstance(self.sensor, LikelihoodFieldModel):
+            return False
+        second = raw.hypotheses[1]
+        if second.weight < self.params.fine_rival_min_weight:
+            return False
+        pose = np.array([second.pose.x_mm, second.pose.y_mm, second.pose.heading_rad])
+        return self.sensor.inlier_fraction(pose, beams) >= self.params.commit_min_inliers
 
     def _tempered(self, logw: np.ndarray, ll: np.ndarray) -> np.ndarray:
         """``ll`` scaled down (tempered) just enough that the weighted set keeps an effective
@@ -367,9 +385,10 @@ class Mcl:
         # KLD on a stream of candidate draws: start at twice what is needed now and double
         # only while the test wants more (a converged filter never draws particles_max).
         m = min(p.particles_max, 2 * max(lo, self.particles.shape[0]))
+        labels, n_labels = bin_labels(self.particles, p)  # the draws' bins: their particles'
         while True:
-            stream = self.particles[self.rng.permutation(systematic(self.weights, m, self.rng))]
-            n = kld_count(stream, p, lo)
+            draws = self.rng.permutation(systematic(self.weights, m, self.rng))
+            n = kld_count(None, p, lo, labels=(labels[draws], n_labels))
             if n < m or m >= p.particles_max:
                 break
             m = min(p.particles_max, 2 * m)
