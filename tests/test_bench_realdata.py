@@ -62,17 +62,31 @@ def test_ros_map_with_a_non_zero_origin_keeps_poses_in_its_world_frame(room):
     bmap = load_map(yaml_path, MapParams(), RobotParams())
     assert bmap.origin_mm == pytest.approx(omap.origin_mm)
     assert omap.origin_mm[0] < -13000 and omap.origin_mm[1] > 18000
-    world = Pose(-5000.0, 24000.0, 0.3)  # in the room, world frame (REP 105)
-    inside = bmap.pose_to_map(world)
-    assert bmap.contains(inside.x_mm, inside.y_mm)
-    assert not bmap.contains(world.x_mm, world.y_mm)  # the raw world point is off the raster
-    back = bmap.pose_to_world(inside)
-    assert (back.x_mm, back.y_mm, back.heading_rad) == pytest.approx((-5000.0, 24000.0, 0.3))
-    # a wall in the world frame is a wall in the map: the block's corner (−9, 22) m
-    bx, by = bmap.to_map_xy(-9000.0, 22000.0)
-    assert bmap.distance.lookup(bx, by) <= 75.0
-    wx, wy = bmap.to_world_xy(*bmap.to_map_xy(1.0, 2.0))
-    assert (float(wx), float(wy)) == pytest.approx((1.0, 2.0))
+    # The map's frame is the world frame (REP 105): a point of the room is in the corridor, a
+    # wall of the world is a wall of the map (the block's corner at (−9, 22) m), and the lower-
+    # left corner's own (0, 0)-relative position is not (it lies far outside the map).
+    world = Pose(-5000.0, 24000.0, 0.3)
+    assert bmap.contains(world.x_mm, world.y_mm)
+    assert bmap.distance.lookup(-9000.0, 22000.0) <= 75.0
+    ox, oy = bmap.origin_mm
+    assert not bmap.in_bounds(world.x_mm - ox, world.y_mm - oy)
+    assert not bmap.contains(world.x_mm - ox, world.y_mm - oy)
+    # the planner's grid, the filter's field and a plan are all in the same frame
+    from mikes.mcl.sensor import refined_distance_field
+    from mikes.navigation.planner import Planner
+    from mikes.params import PlannerParams
+
+    values, cell, corner = refined_distance_field(bmap)
+    assert corner[0] < ox and corner[1] < oy
+    iy, ix = int((22000.0 - corner[1]) // cell), int((-9000.0 - corner[0]) // cell)
+    assert values[iy, ix] <= 75.0
+    ix, iy = bmap.grid.to_cell(world.x_mm, world.y_mm)
+    assert bmap.grid.is_free(ix, iy)
+    leg = Planner(bmap.grid, PlannerParams()).plan((world.x_mm, world.y_mm), (-11000.0, 21000.0))
+    pts = leg.waypoints_mm
+    assert tuple(pts[0]) == (world.x_mm, world.y_mm) and tuple(pts[-1]) == (-11000.0, 21000.0)
+    cx, cy = bmap.grid.to_world(leg.cells[:, 0], leg.cells[:, 1])
+    assert bmap.contains(cx, cy).all()
 
 
 def test_map_info_and_render_load_the_built_map(room, tmp_path):
@@ -150,9 +164,8 @@ def test_peer_amcl_gets_the_same_frames_as_mikes(room):
 
     _, log, _, yaml_path = room
     bmap = load_map(yaml_path, MapParams(), RobotParams())
-    w = log.poses
-    x, y = bmap.to_map_xy(w[:, 0], w[:, 1])
-    ref = np.column_stack([x, y, w[:, 2]])
+    ref = np.asarray(log.poses, dtype=np.float64)  # world frame, far from (0, 0)
+    assert ref[:, 0].max() < -1000.0 and ref[:, 1].min() > 15000.0
     trace = AmclPeer(bmap, log.max_range_m).run([s.scan for s in log.scans], ref, ref,
                                                 "track", 1)
     err = np.hypot(*(trace.est[:, :2] - ref[:, :2]).T)

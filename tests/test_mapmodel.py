@@ -421,38 +421,47 @@ def test_ros_map_loads_into_the_same_interface(tmp_path, binary):
     bmap = load_map(path, MP, RP)
     assert bmap.kind == "ros"
     assert (bmap.width_mm, bmap.height_mm) == (4000, 3000)
+    # Everything is in the ROS world frame: the image's lower-left corner is at the origin.
     assert bmap.origin_mm == (-2000.0, -1000.0)
-    # Inside the room, not in the pillar (picture rows 10..13 → y 1600..2000 mm), not outside.
-    assert bmap.contains(1000, 1000)
-    assert not bmap.contains(1800, 1800)
-    assert not bmap.contains(3600, 1500)  # unknown patch
-    assert bmap.contains(np.array([1000.0, 1800.0]), np.array([1000.0, 1800.0])).tolist() == [
+    assert bmap.bounds_mm == (-2000.0, -1000.0, 2000.0, 2000.0)
+    assert bmap.in_bounds(-1999.0, -999.0) and not bmap.in_bounds(-2001.0, 0.0)
+    # Inside the room, not in the pillar (picture rows 10..13 → y 600..1000 mm), not outside.
+    assert bmap.contains(-1000, 0)
+    assert not bmap.contains(-200, 800)
+    assert not bmap.contains(1600, 500)  # unknown patch
+    assert bmap.contains(np.array([-1000.0, -200.0]), np.array([0.0, 800.0])).tolist() == [
         True, False]
     assert bmap.corridor_area_m2 == pytest.approx((32 * 28 - 24) * 0.01)
-    # Walls along the occupied cells: a ray east from (1000, 500) hits the inner face of the
-    # east border column (x = 3300) at 2300 mm.
-    r = raycast.cast(bmap.walls_mm, 1000.0, 500.0, math.pi / 2, 8000.0)
+    # Walls along the occupied cells: a ray east from (-1000, -500) hits the inner face of the
+    # east border column (x = -2000 + 3300) at 2300 mm.
+    r = raycast.cast(bmap.walls_mm, -1000.0, -500.0, math.pi / 2, 8000.0)
     assert r == pytest.approx(2300.0)
-    # North from under the pillar: its south face is at y = (30-14)·100 = 1600 mm.
-    assert raycast.cast(bmap.walls_mm, 1800.0, 500.0, 0.0, 8000.0) == pytest.approx(1100.0)
-    assert bmap.distance.lookup(1000, 1000) == pytest.approx(781, abs=75)  # pillar corner
+    # North from under the pillar: its south face is at y = -1000 + (30-14)·100 = 600 mm.
+    assert raycast.cast(bmap.walls_mm, -200.0, -500.0, 0.0, 8000.0) == pytest.approx(1100.0)
+    assert bmap.distance.lookup(-1000, 0) == pytest.approx(781, abs=75)  # pillar corner
+    assert bmap.distance.lookup(5000, 5000) == bmap.distance.max_mm  # off the map
     assert bmap.grid.shape == (12, 16)
-    # The door given in ROS world metres lands in the map frame (origin shifted).
+    assert bmap.grid.to_cell(-1999.0, -999.0) == (0, 0)
+    assert bmap.grid.to_world(0, 0) == pytest.approx((-1875.0, -875.0))
+    assert bmap.grid.is_free_xy(-1000.0, 0.0) and not bmap.grid.is_free_xy(1000.0, 0.0)
+    pts = bmap.sample_free(200, np.random.default_rng(3))
+    assert bmap.contains(pts[:, 0], pts[:, 1]).all() and pts[:, 0].min() < 0
+    # The door given in ROS world metres stays there.
     door = bmap.door("lab")
-    assert np.allclose(door.mid_mm, [100.0, 1900.0])
+    assert np.allclose(door.mid_mm, [-1900.0, 900.0])
     assert bmap.contains(*door.goal_mm)
 
 
 def test_ros_negate_scale_raw(tmp_path):
     img = _pgm_room()
     neg = load_map(_ros(tmp_path, 255 - img, "negate: 1\n", name="neg"), MP, RP)
-    assert neg.contains(1000, 1000) and not neg.contains(1800, 1800)
+    assert neg.contains(-1000, 0) and not neg.contains(-200, 800)
     scale = load_map(_ros(tmp_path, img, "mode: scale\n", name="scale"), MP, RP)
-    assert scale.contains(1000, 1000) and not scale.contains(1800, 1800)
+    assert scale.contains(-1000, 0) and not scale.contains(-200, 800)
     raw_img = np.where(img == 254, 0, np.where(img == 0, 100, 255)).astype(np.uint8)
     raw = load_map(_ros(tmp_path, raw_img, "mode: raw\n", name="raw"), MP, RP)
-    assert raw.contains(1000, 1000) and not raw.contains(1800, 1800)
-    assert not raw.contains(3600, 1500)
+    assert raw.contains(-1000, 0) and not raw.contains(-200, 800)
+    assert not raw.contains(1600, 500)
 
 
 @pytest.mark.parametrize(
@@ -465,7 +474,7 @@ def test_ros_negate_scale_raw(tmp_path):
         ("image: room.pgm\n", "key 'resolution' is missing"),
         ("image: room.pgm\nresolution: fine\n", "resolution: expected a number"),
         ("image: room.pgm\nresolution: 0.1\nmode: fancy\n", "mode: expected trinary"),
-        ("image: room.pgm\nresolution: 0.1\norigin: [0, 0, 0.5]\n", "rotated map"),
+        ("image: room.pgm\nresolution: 0.1\norigin: [0, 0, 0.5]\n", "yaw 0.5 rad (a rotated map)"),
         ("image: room.pgm\nresolution: 0.1\ndoors: [{name: '', segment: [0,0,1,1]}]\n",
          "empty name"),
     ],

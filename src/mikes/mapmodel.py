@@ -12,15 +12,16 @@ Two file formats load into the same :class:`BuildingMap` (:func:`load_map` picks
   first and outside the others.
 * **A ROS map_server map**: a YAML file (``image``, ``resolution``, ``origin``, ``negate``,
   ``occupied_thresh``, ``free_thresh``, ``mode``) and its PGM image. Free cells are the corridor;
-  the edges of occupied cells are the walls. The map frame's origin is the image's lower-left
-  corner; ``BuildingMap.origin_mm`` is the ROS ``origin``, the world-frame position of that corner
-  (REP 105), and ``to_map_xy``/``pose_to_map`` and ``to_world_xy``/``pose_to_world`` convert
-  between the frames, so poses, goals and logs of a ROS user stay in the world frame. Doors are
-  empty unless the YAML has a ``doors`` list of ``{name: I1, segment: [x1, y1, x2, y2]}`` in
-  ROS world metres.
+  the edges of occupied cells are the walls. Doors are empty unless the YAML has a ``doors``
+  list of ``{name: I1, segment: [x1, y1, x2, y2]}`` in ROS world metres.
 
-Frame: millimetres, origin at the lower-left corner, x right, y up (robot.md). SVG ``(x, y)`` cm
-becomes ``(10·x, 10·(height − y))`` mm.
+Frame: the map's own world frame, millimetres, x right, y up; every pose, goal, wall and cell of
+a loaded map is in it, so nothing converts at the boundaries (config, command line, web API,
+logs, pictures). An SVG's world frame is robot.md's: origin at the drawing's lower-left corner,
+SVG ``(x, y)`` cm becomes ``(10·x, 10·(height − y))`` mm. A ROS map's is its REP 105 ``map``
+frame: the image's lower-left corner lies at the ROS ``origin`` (``BuildingMap.origin_mm``), and
+the grid, the distance field and the free raster carry that origin (a rotated ``origin`` is
+refused). The map area is ``origin_mm`` + ``[0, width_mm] × [0, height_mm]``.
 
 The occupancy grid follows the thesis: a cell is blocked where any wall segment crosses or
 touches it, or when its centre is outside the corridor; then blocked cells are grown by
@@ -48,7 +49,6 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from mikes.errors import MikesError
-from mikes.geometry import Pose
 from mikes.params import MapParams, RobotParams
 from mikes.yamltext import parse_yaml
 
@@ -109,7 +109,8 @@ class Door:
 class OccupancyGrid:
     """The planner's grid: ``blocked[iy, ix]`` with ``iy`` counted from the bottom (y up).
 
-    Cell ``(ix, iy)`` covers ``[ix·cell, (ix+1)·cell) × [iy·cell, (iy+1)·cell)`` mm.
+    Cell ``(ix, iy)`` covers ``ox + [ix·cell, (ix+1)·cell) × oy + [iy·cell, (iy+1)·cell)`` mm,
+    ``(ox, oy) = origin_mm`` (the map area's lower-left corner: 0, 0 for an SVG map).
     ``walls`` marks the cells a wall crosses (before inflation), ``outside`` the cells whose
     centre is outside the corridor.
     """
@@ -118,6 +119,7 @@ class OccupancyGrid:
     blocked: np.ndarray
     walls: np.ndarray
     outside: np.ndarray
+    origin_mm: tuple[float, float] = (0.0, 0.0)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -144,16 +146,17 @@ class OccupancyGrid:
 
     def to_cell(self, x_mm, y_mm):
         """Cell indices ``(ix, iy)`` (int arrays or ints) holding the points; may be off-grid."""
-        ix = np.floor(np.asarray(x_mm, dtype=np.float64) / self.cell_mm).astype(np.int64)
-        iy = np.floor(np.asarray(y_mm, dtype=np.float64) / self.cell_mm).astype(np.int64)
+        ox, oy = self.origin_mm
+        ix = np.floor((np.asarray(x_mm, dtype=np.float64) - ox) / self.cell_mm).astype(np.int64)
+        iy = np.floor((np.asarray(y_mm, dtype=np.float64) - oy) / self.cell_mm).astype(np.int64)
         if ix.ndim == 0:
             return int(ix), int(iy)
         return ix, iy
 
     def to_world(self, ix, iy):
         """Centres ``(x_mm, y_mm)`` of cells ``(ix, iy)``."""
-        x = (np.asarray(ix, dtype=np.float64) + 0.5) * self.cell_mm
-        y = (np.asarray(iy, dtype=np.float64) + 0.5) * self.cell_mm
+        x = self.origin_mm[0] + (np.asarray(ix, dtype=np.float64) + 0.5) * self.cell_mm
+        y = self.origin_mm[1] + (np.asarray(iy, dtype=np.float64) + 0.5) * self.cell_mm
         if x.ndim == 0:
             return float(x), float(y)
         return x, y
@@ -182,11 +185,15 @@ class OccupancyGrid:
 
 @dataclass(frozen=True, eq=False)
 class DistanceField:
-    """Distance (mm) from each fine cell's centre to the nearest wall, capped at ``max_mm``."""
+    """Distance (mm) from each fine cell's centre to the nearest wall, capped at ``max_mm``.
+
+    Cell ``(ix, iy)`` starts at ``origin_mm + (ix, iy)·cell_mm`` (the map area's lower-left
+    corner: 0, 0 for an SVG map)."""
 
     cell_mm: float
     values_mm: np.ndarray
     max_mm: float
+    origin_mm: tuple[float, float] = (0.0, 0.0)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -198,8 +205,8 @@ class DistanceField:
         y = np.asarray(y_mm, dtype=np.float64)
         rows, cols = self.values_mm.shape
         with np.errstate(invalid="ignore"):
-            fx = np.floor(x / self.cell_mm)
-            fy = np.floor(y / self.cell_mm)
+            fx = np.floor((x - self.origin_mm[0]) / self.cell_mm)
+            fy = np.floor((y - self.origin_mm[1]) / self.cell_mm)
             ok = (fx >= 0) & (fx < cols) & (fy >= 0) & (fy < rows)
         ix = np.clip(np.nan_to_num(fx, nan=0.0), 0, cols - 1).astype(np.intp)
         iy = np.clip(np.nan_to_num(fy, nan=0.0), 0, rows - 1).astype(np.intp)
@@ -234,7 +241,7 @@ class Polygon:
 
 @dataclass(frozen=True, eq=False)
 class BuildingMap:
-    """A loaded map; see the module docstring. Everything in mm, map frame."""
+    """A loaded map; see the module docstring. Everything in mm, in the map's world frame."""
 
     source: str
     kind: str  # "svg" or "ros"
@@ -250,7 +257,7 @@ class BuildingMap:
     corridor_area_m2: float
     grid: OccupancyGrid
     distance: DistanceField
-    origin_mm: tuple[float, float] = (0.0, 0.0)  # ROS origin of the lower-left corner, else 0
+    origin_mm: tuple[float, float] = (0.0, 0.0)  # lower-left corner (ROS ``origin``; SVG 0, 0)
     free_raster: np.ndarray | None = None  # ROS: (rows, cols) bool, row 0 at the bottom
     raster_cell_mm: float = 0.0
     _door_index: dict[str, Door] = field(default_factory=dict, repr=False, compare=False)
@@ -272,34 +279,26 @@ class BuildingMap:
         raise UnknownDoor(f"unknown door {name!r} in {self.source}{hint}",
                           public=f"unknown door {name!r}{hint}")
 
-    # The ROS world frame (REP 105) and the map frame differ by ``origin_mm`` (a pure shift:
-    # rotated maps are refused). A ROS user's poses, goals and logs are in the world frame.
-    def to_map_xy(self, x_mm, y_mm):
-        """World-frame points (mm) → map frame (the image's lower-left corner at 0, 0)."""
-        return (np.asarray(x_mm, dtype=np.float64) - self.origin_mm[0],
-                np.asarray(y_mm, dtype=np.float64) - self.origin_mm[1])
+    @property
+    def bounds_mm(self) -> tuple[float, float, float, float]:
+        """The map area ``(x_min, y_min, x_max, y_max)`` in the map's world frame."""
+        ox, oy = self.origin_mm
+        return ox, oy, ox + self.width_mm, oy + self.height_mm
 
-    def to_world_xy(self, x_mm, y_mm):
-        """Map-frame points (mm) → the map file's world frame (ROS: ``origin`` added)."""
-        return (np.asarray(x_mm, dtype=np.float64) + self.origin_mm[0],
-                np.asarray(y_mm, dtype=np.float64) + self.origin_mm[1])
-
-    def pose_to_map(self, pose: Pose) -> Pose:
-        """A world-frame pose in the map frame (heading unchanged)."""
-        return Pose(pose.x_mm - self.origin_mm[0], pose.y_mm - self.origin_mm[1],
-                    pose.heading_rad)
-
-    def pose_to_world(self, pose: Pose) -> Pose:
-        """A map-frame pose (what the localizer reports) in the map file's world frame."""
-        return Pose(pose.x_mm + self.origin_mm[0], pose.y_mm + self.origin_mm[1],
-                    pose.heading_rad)
+    def in_bounds(self, x_mm, y_mm):
+        """Whether points lie in the map area (vectorised; scalars give a bool)."""
+        x0, y0, x1, y1 = self.bounds_mm
+        x = np.asarray(x_mm, dtype=np.float64)
+        y = np.asarray(y_mm, dtype=np.float64)
+        res = (x >= x0) & (x < x1) & (y >= y0) & (y < y1)
+        return bool(res) if res.ndim == 0 else res
 
     def contains(self, x_mm, y_mm):
         """Whether points are in the corridor (vectorised; scalars give a bool)."""
         x = np.asarray(x_mm, dtype=np.float64)
         y = np.asarray(y_mm, dtype=np.float64)
         if self.free_raster is not None:
-            res = _raster_lookup(self.free_raster, self.raster_cell_mm, x, y)
+            res = _raster_lookup(self.free_raster, self.raster_cell_mm, x, y, self.origin_mm)
         else:
             res = shapely.contains_xy(self.corridor, x, y)
         res = np.asarray(res, dtype=bool)
@@ -309,19 +308,21 @@ class BuildingMap:
         """``(n, 2)`` points drawn uniformly over the corridor (rejection sampling)."""
         out = np.empty((0, 2))
         frac = max(self.corridor_area_m2 * 1e6 / (self.width_mm * self.height_mm), 1e-3)
+        x0, y0, x1, y1 = self.bounds_mm
         while out.shape[0] < n:
             m = int((n - out.shape[0]) / frac * 1.2) + 16
-            pts = rng.uniform((0.0, 0.0), (self.width_mm, self.height_mm), size=(m, 2))
+            pts = rng.uniform((x0, y0), (x1, y1), size=(m, 2))
             pts = pts[self.contains(pts[:, 0], pts[:, 1])]
             out = np.vstack([out, pts])
         return out[:n]
 
 
-def _raster_lookup(raster: np.ndarray, cell_mm: float, x: np.ndarray, y: np.ndarray):
+def _raster_lookup(raster: np.ndarray, cell_mm: float, x: np.ndarray, y: np.ndarray,
+                   origin_mm: tuple[float, float] = (0.0, 0.0)):
     rows, cols = raster.shape
     with np.errstate(invalid="ignore"):
-        fx = np.floor(x / cell_mm)
-        fy = np.floor(y / cell_mm)
+        fx = np.floor((x - origin_mm[0]) / cell_mm)
+        fy = np.floor((y - origin_mm[1]) / cell_mm)
         ok = (fx >= 0) & (fx < cols) & (fy >= 0) & (fy < rows)
     ix = np.clip(np.nan_to_num(fx, nan=0.0), 0, cols - 1).astype(np.intp)
     iy = np.clip(np.nan_to_num(fy, nan=0.0), 0, rows - 1).astype(np.intp)
@@ -699,22 +700,28 @@ def _mark_cells(pts: np.ndarray, cell: float, rows: int, cols: int, eps: float) 
 
 
 def _wall_raster(walls_mm: np.ndarray, width_mm: float, height_mm: float, cell: float,
-                 step_mm: float, eps: float) -> np.ndarray:
-    """Cells of ``cell`` mm over the map that a wall passes through (walls sampled every
-    ``step_mm``; see :func:`_mark_cells` for ``eps``), shape (rows, cols)."""
+                 step_mm: float, eps: float,
+                 origin_mm: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """Cells of ``cell`` mm over the map area (lower-left corner ``origin_mm``) that a wall
+    passes through (walls sampled every ``step_mm``; see :func:`_mark_cells` for ``eps``),
+    shape (rows, cols)."""
     cols = int(math.ceil(width_mm / cell - 1e-9))
     rows = int(math.ceil(height_mm / cell - 1e-9))
-    return _mark_cells(sample_segments(walls_mm, step_mm), cell, rows, cols, eps=eps)
+    pts = sample_segments(walls_mm, step_mm) - np.asarray(origin_mm, dtype=np.float64)
+    return _mark_cells(pts, cell, rows, cols, eps=eps)
 
 
 def build_grid(walls_mm: np.ndarray, width_mm: float, height_mm: float, contains,
-               mp: MapParams) -> OccupancyGrid:
-    """The planner grid (thesis 5.1.1): wall cells + cells outside the corridor, inflated."""
+               mp: MapParams, origin_mm: tuple[float, float] = (0.0, 0.0)) -> OccupancyGrid:
+    """The planner grid (thesis 5.1.1): wall cells + cells outside the corridor, inflated.
+
+    The grid covers ``origin_mm`` + ``[0, width_mm] × [0, height_mm]``."""
     cell = float(mp.grid_cell_mm)
-    wall_cells = _wall_raster(walls_mm, width_mm, height_mm, cell, cell / 8.0, eps=1.0)
+    wall_cells = _wall_raster(walls_mm, width_mm, height_mm, cell, cell / 8.0, eps=1.0,
+                              origin_mm=origin_mm)
     rows, cols = wall_cells.shape
-    cx = (np.arange(cols) + 0.5) * cell
-    cy = (np.arange(rows) + 0.5) * cell
+    cx = origin_mm[0] + (np.arange(cols) + 0.5) * cell
+    cy = origin_mm[1] + (np.arange(rows) + 0.5) * cell
     gx, gy = np.meshgrid(cx, cy)
     outside = ~np.asarray(contains(gx, gy), dtype=bool)
     blocked = wall_cells | outside
@@ -723,14 +730,18 @@ def build_grid(walls_mm: np.ndarray, width_mm: float, height_mm: float, contains
         blocked = ndimage.binary_dilation(blocked, structure=np.ones((size, size), dtype=bool))
     for arr in (blocked, wall_cells, outside):
         arr.setflags(write=False)
-    return OccupancyGrid(cell, blocked, wall_cells, outside)
+    return OccupancyGrid(cell, blocked, wall_cells, outside,
+                         (float(origin_mm[0]), float(origin_mm[1])))
 
 
 def build_distance_field(walls_mm: np.ndarray, width_mm: float, height_mm: float,
-                         mp: MapParams) -> DistanceField:
-    """Distance from each fine cell's centre to the nearest wall cell's centre, capped."""
+                         mp: MapParams,
+                         origin_mm: tuple[float, float] = (0.0, 0.0)) -> DistanceField:
+    """Distance from each fine cell's centre to the nearest wall cell's centre, capped; the
+    field covers ``origin_mm`` + ``[0, width_mm] × [0, height_mm]``."""
     cell = float(mp.distance_field_cell_mm)
-    wall = _wall_raster(walls_mm, width_mm, height_mm, cell, cell / 3.0, eps=1e-6)
+    wall = _wall_raster(walls_mm, width_mm, height_mm, cell, cell / 3.0, eps=1e-6,
+                        origin_mm=origin_mm)
     rows, cols = wall.shape
     if wall.any():
         values = ndimage.distance_transform_edt(~wall) * cell
@@ -738,7 +749,8 @@ def build_distance_field(walls_mm: np.ndarray, width_mm: float, height_mm: float
     else:
         values = np.full((rows, cols), float(mp.distance_field_max_mm))
     values.setflags(write=False)
-    return DistanceField(cell, values, float(mp.distance_field_max_mm))
+    return DistanceField(cell, values, float(mp.distance_field_max_mm),
+                         (float(origin_mm[0]), float(origin_mm[1])))
 
 
 def goals_connected(bmap: BuildingMap) -> tuple[bool, dict[str, int]]:
@@ -897,7 +909,10 @@ def _load_ros(src: Path, mp: MapParams, rp: RobotParams) -> BuildingMap:
             or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in origin)):
         raise MapError(f"{src}: origin: expected [x, y, yaw] numbers, got {origin!r}")
     if len(origin) == 3 and abs(float(origin[2])) > 1e-9:
-        raise MapError(f"{src}: origin: a rotated map (yaw {origin[2]}) is not supported")
+        raise MapError(f"{src}: origin: yaw {origin[2]} rad (a rotated map) is not supported; "
+                       "rotate the image instead and give yaw 0")
+    if not all(math.isfinite(float(v)) for v in origin):
+        raise MapError(f"{src}: origin: expected finite numbers, got {origin!r}")
     negate = meta.get("negate", 0)
     if negate not in (0, 1, True, False):
         raise MapError(f"{src}: negate: expected 0 or 1, got {negate!r}")
@@ -925,16 +940,17 @@ def _load_ros(src: Path, mp: MapParams, rp: RobotParams) -> BuildingMap:
     width_mm, height_mm = cols * cell, rows * cell
     if not free.any():
         raise MapError(f"{src}: the image has no free cells")
-    walls = _occupied_edges(occ, free, cell)
+    ox_mm, oy_mm = float(origin[0]) * 1000.0, float(origin[1]) * 1000.0
+    corner = (ox_mm, oy_mm)
+    walls = _occupied_edges(occ, free, cell) + np.array([ox_mm, oy_mm, ox_mm, oy_mm])
     free.setflags(write=False)
 
     def contains(x, y):
-        return _raster_lookup(free, cell, np.asarray(x, float), np.asarray(y, float))
+        return _raster_lookup(free, cell, np.asarray(x, float), np.asarray(y, float), corner)
 
-    grid = build_grid(walls, width_mm, height_mm, contains, mp)
-    dist = build_distance_field(walls, width_mm, height_mm, mp)
-    ox_mm, oy_mm = float(origin[0]) * 1000.0, float(origin[1]) * 1000.0
-    door_rows, labels = _ros_doors(meta.get("doors"), src, ox_mm, oy_mm)
+    grid = build_grid(walls, width_mm, height_mm, contains, mp, corner)
+    dist = build_distance_field(walls, width_mm, height_mm, mp, corner)
+    door_rows, labels = _ros_doors(meta.get("doors"), src)
     all_walls = np.vstack([walls, door_rows]) if len(door_rows) else walls
     all_labels: list[str | None] = [None] * len(walls) + labels
     doors = _make_doors(all_walls, all_labels, contains, grid, rp, mp, src)
@@ -953,7 +969,7 @@ def _load_ros(src: Path, mp: MapParams, rp: RobotParams) -> BuildingMap:
     )
 
 
-def _ros_doors(spec: Any, src: Path, ox_mm: float, oy_mm: float):
+def _ros_doors(spec: Any, src: Path):
     if spec is None:
         return np.empty((0, 4)), []
     if not isinstance(spec, list):
@@ -970,6 +986,6 @@ def _ros_doors(spec: Any, src: Path, ox_mm: float, oy_mm: float):
                 or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in seg)):
             raise MapError(f"{src}: doors[{j}] ({name}): segment must be four numbers (metres)")
         x1, y1, x2, y2 = (float(v) * 1000.0 for v in seg)
-        rows.append([x1 - ox_mm, y1 - oy_mm, x2 - ox_mm, y2 - oy_mm])
+        rows.append([x1, y1, x2, y2])
         labels.append(name)
     return np.asarray(rows, dtype=np.float64), labels

@@ -3,18 +3,19 @@
 An optional benchmark extra (``pip install 'mikes[bench]'``), never a runtime dependency: a
 missing package is one line and exit status 2.
 
-It gets what mikes gets: the same map (occupied = the map's wall cells, free = the corridor,
-the rest unknown, at the distance field's cell), the same scans (every beam; no return = the
-laser's maximum range, as ROS reports it) and the same noisy odometry, as ROS poses (metres,
-radians counter-clockwise from +x) in the map frame. Parameters are nav2's defaults
-(``nav2_amcl`` parameter page): 500–2000 particles, α1…α5 = 0.2, ``z_hit`` 0.5, ``z_short``
-0.05, ``z_max`` 0.05, ``z_rand`` 0.5, ``sigma_hit`` 0.2 m, ``lambda_short`` 0.1, 60 beams,
-recovery off (``recovery_alpha_slow = recovery_alpha_fast = 0``), and, like nav2's node, the
-filter is updated only after 0.25 m or 0.2 rad of odometry (``update_min_d``/``update_min_a``);
-between updates the estimate is the last one moved by the odometry since. nav2 has no
-"localized" flag, and this binding has no global initialisation (nav2's
-``global_localization`` service is not in it), so the peer runs tracking starts only; the
-initial covariance is mikes' ``mcl.init_spread_mm`` / ``init_spread_deg``.
+It gets what mikes gets: the same map (occupied = the map's wall cells, free = the corridor, the
+rest unknown, at the distance field's cell), the same scans (every beam; no return = the laser's
+maximum range, as ROS reports it) and the same noisy odometry, as ROS poses (metres, radians
+counter-clockwise from +x); the binding's grid starts at 0, 0, so poses go in relative to the map's
+lower-left corner and come out back in the map's world frame. Parameters are nav2's defaults
+(``nav2_amcl`` parameter page): 500–2000 particles, α1…α5 = 0.2, ``z_hit`` 0.5, ``z_short`` 0.05,
+``z_max`` 0.05, ``z_rand`` 0.5, ``sigma_hit`` 0.2 m, ``lambda_short`` 0.1, 60 beams, recovery off
+(``recovery_alpha_slow = recovery_alpha_fast = 0``), and, like nav2's node, the filter is updated
+only after 0.25 m or 0.2 rad of odometry (``update_min_d``/``update_min_a``); between updates the
+estimate is the last one moved by the odometry since. nav2 has no "localized" flag, and this
+binding has no global initialisation (nav2's ``global_localization`` service is not in it), so the
+peer runs tracking starts only; the initial covariance is mikes' ``mcl.init_spread_mm`` /
+``init_spread_deg``.
 """
 
 from __future__ import annotations
@@ -60,8 +61,9 @@ class AmclPeer:
         df = bmap.distance
         rows, cols = df.shape
         cell = float(df.cell_mm)
-        xs = (np.arange(cols) + 0.5) * cell
-        ys = (np.arange(rows) + 0.5) * cell
+        self.corner_mm = np.array([*df.origin_mm, 0.0])  # the grid's (0, 0) in the world
+        xs = df.origin_mm[0] + (np.arange(cols) + 0.5) * cell
+        ys = df.origin_mm[1] + (np.arange(rows) + 0.5) * cell
         gx, gy = np.meshgrid(xs, ys)
         free = np.asarray(bmap.contains(gx.ravel(), gy.ravel()), dtype=bool).reshape(rows, cols)
         cells = np.full((rows, cols), -1, dtype=np.int64)
@@ -109,6 +111,8 @@ class AmclPeer:
                              "global initialisation); use --start track")
         a = self.amcl
         f = self._filter()
+        ref = np.asarray(ref, dtype=np.float64) - self.corner_mm
+        odo = np.asarray(odo, dtype=np.float64) - self.corner_mm
         x, y, th = _to_ros(ref[0])
         vxy, vth = self.init_var
         f.set_initial_pose(a.Vector3D(x, y, th), a.create_diagonal_covariance(vxy, vxy, vth))
@@ -135,6 +139,7 @@ class AmclPeer:
                 cur = OdometryDelta.between(last_odo, now).apply(last_est)
             times[i] = time.perf_counter() - t0
             est[i] = (cur.x_mm, cur.y_mm, math.remainder(cur.heading_rad, 2 * math.pi))
+        est += self.corner_mm
         return Trace("amcl", est, np.zeros(n, dtype=bool), upd, times, np.zeros(n, np.int64),
                      extra={"has_localized_flag": False, "particle_count_known": False})
 

@@ -6,8 +6,8 @@ as a ROS map_server YAML + PGM into ``--out``. Odometry is made from the referen
 with seeded noise (:mod:`mikes.bench.odometry_noise`, ``--noise K`` scales its α). The localizer
 is driven only through its public API, as README shows: ``Mcl(...)``, ``init_pose`` or
 ``init_global``, then per scan ``predict(OdometryDelta.between(prev, now))``, ``update(scan)``,
-``estimate()``. Poses are given to it and read from it in the map frame and reported in the map
-file's world frame (the log's), so a map with any ROS ``origin`` works.
+``estimate()``. A loaded map's frame is its world frame (a ROS map's ``origin`` included), so
+the log's poses are given to the filter, read from it and reported as they are.
 
 Run ``k`` (0-based) of ``--runs N`` uses seed ``S + k``: its odometry noise and the filter's
 random numbers come from it alone, so a seed repeats a run exactly.
@@ -222,19 +222,18 @@ def load_inputs(args: argparse.Namespace, config) -> tuple[Any, Any, Path]:
 
 
 def reference_in_map(log, bmap, map_path: Path) -> np.ndarray:
-    """The log's poses in the map frame, ``(N, 3)``; a pose off the map is an error."""
-    world = log.poses
-    x, y = bmap.to_map_xy(world[:, 0], world[:, 1])
-    off = (x < 0) | (x >= bmap.width_mm) | (y < 0) | (y >= bmap.height_mm)
+    """The log's poses, ``(N, 3)``, checked to lie in the map's area; a pose off it is an error."""
+    world = np.asarray(log.poses, dtype=np.float64)
+    off = ~np.asarray(bmap.in_bounds(world[:, 0], world[:, 1]), dtype=bool).reshape(-1)
     if off.any():
         i = int(np.flatnonzero(off)[0])
-        ox, oy = (v / 1000.0 for v in bmap.origin_mm)
+        x0, y0, x1, y1 = (v / 1000.0 for v in bmap.bounds_mm)
         raise MikesError(
             f"{log.path}: line {log.scans[i].line}: pose ({world[i, 0] / 1000:.2f}, "
-            f"{world[i, 1] / 1000:.2f}) m lies outside the map {map_path} (world x "
-            f"{ox:.2f}…{ox + bmap.width_mm / 1000:.2f}, y {oy:.2f}…"
-            f"{oy + bmap.height_mm / 1000:.2f} m); {int(off.sum())} of {len(off)} poses are off")
-    return np.column_stack([x, y, world[:, 2]])
+            f"{world[i, 1] / 1000:.2f}) m lies outside the map {map_path} (x "
+            f"{x0:.2f}…{x1:.2f}, y {y0:.2f}…{y1:.2f} m); {int(off.sum())} of {len(off)} "
+            "poses are off")
+    return world.copy()
 
 
 # --------------------------------------------------------------------------------------------
@@ -266,7 +265,7 @@ def draw_run(bmap, ref: np.ndarray, traces: list[Trace], runs: list[dict], off_m
         if bad.any():
             view.draw_points(trace.est[bad, :2], colour=off_colour, size_px=4,
                              label=f"{trace.name} > {off_mm / 1000:g} m off")
-    view.draw_title(title, "map frame of the map file, y up")
+    view.draw_title(title, "the map file's world frame, y up")
     view.finish()
     return view.save_png(path)
 

@@ -1,13 +1,13 @@
 """``mikes map info`` and ``mikes map render``: look at a building map.
 
 ``mikes map info MAP [--json]`` prints what the loader made of the map. The JSON object
-(``--json``) has these keys (lengths in mm, areas in m², points ``[x_mm, y_mm]`` in the map frame:
-origin lower-left, y up):
+(``--json``) has these keys (lengths in mm, areas in m², points ``[x_mm, y_mm]`` in the map's
+world frame, y up: the SVG's lower-left corner at 0, 0; a ROS map's REP 105 ``map`` frame):
 
 - ``map``: the file as given; ``format``: ``"svg"`` or ``"ros"``
 - ``width_mm``, ``height_mm``: size of the map area
-- ``origin_mm``: world-frame position of the map area's lower-left corner (a ROS map's
-  ``origin``; 0, 0 for the lab's SVG); points below are in the map frame, world = map + origin
+- ``origin_mm``: position of the map area's lower-left corner (a ROS map's ``origin``; 0, 0 for
+  an SVG); the area is ``origin_mm`` + ``[0, width_mm] × [0, height_mm]``
 - ``wall_segments``: every wall segment, doorways included; ``door_segments``: doorways only
 - ``polygons``: list of ``{role, vertices, corners, area_m2, first_line_id, last_line_id}``;
   ``role`` is ``"outer"`` (corridor boundary) or ``"inner"`` (a block); ``vertices`` counts chain
@@ -146,7 +146,7 @@ def run_info(args: argparse.Namespace) -> int:
         f"size       {s['width_mm'] / 1000:.2f} m × {s['height_mm'] / 1000:.2f} m "
         f"({s['width_mm']:g} × {s['height_mm']:g} mm)",
         f"origin     lower-left corner at ({s['origin_mm'][0] / 1000:g}, "
-        f"{s['origin_mm'][1] / 1000:g}) m in the file's world frame",
+        f"{s['origin_mm'][1] / 1000:g}) m; poses and points are in the file's world frame",
         f"segments   {s['wall_segments']} walls, of them {s['door_segments']} doorways",
     ]
     for j, p in enumerate(s["polygons"]):

@@ -61,8 +61,8 @@ def find_lookalike(bmap, config, rng: np.random.Generator, mcl_field,
         p = start_pose(bmap, rng, 700.0)
         poses.append(Pose(p.x_mm, p.y_mm, (i % 4) * math.pi / 2))
     # Every corridor point on a 250 mm lattice is a possible look-alike.
-    gx, gy = np.meshgrid(np.arange(125.0, bmap.width_mm, 250.0),
-                         np.arange(125.0, bmap.height_mm, 250.0))
+    x0, y0, x1, y1 = bmap.bounds_mm
+    gx, gy = np.meshgrid(np.arange(x0 + 125.0, x1, 250.0), np.arange(y0 + 125.0, y1, 250.0))
     grid = np.column_stack([gx.ravel(), gy.ravel()])
     grid = grid[bmap.contains(grid[:, 0], grid[:, 1])]
     best = None

@@ -342,17 +342,19 @@ def refined_distance_field(bmap, margin_mm: float = 1000.0,
     cap = float(bmap.distance.max_mm)
     walls = np.asarray(bmap.walls_mm, dtype=np.float64).reshape(-1, 4)
     mp = MapParams(distance_field_cell_mm=cell, distance_field_max_mm=cap)
-    df = build_distance_field(walls + margin_mm, bmap.width_mm + 2 * margin_mm,
-                              bmap.height_mm + 2 * margin_mm, mp)
+    ox, oy = getattr(bmap, "origin_mm", (0.0, 0.0))  # the map area's lower-left corner
+    corner = (float(ox) - margin_mm, float(oy) - margin_mm)
+    df = build_distance_field(walls, bmap.width_mm + 2 * margin_mm,
+                              bmap.height_mm + 2 * margin_mm, mp, corner)
     values = np.array(df.values_mm, dtype=np.float64)
     refine = min(500.0, cap)
     iy, ix = np.nonzero(values < refine)
     if len(walls) and iy.size:
         tree = cKDTree(sample_segments(walls, wall_sample_mm))
-        q = np.column_stack([-margin_mm + (ix + 0.5) * cell, -margin_mm + (iy + 0.5) * cell])
+        q = np.column_stack([corner[0] + (ix + 0.5) * cell, corner[1] + (iy + 0.5) * cell])
         d, _ = tree.query(q, distance_upper_bound=refine + 2 * cell)
         values[iy, ix] = np.minimum(d, cap)
-    return values, cell, (-margin_mm, -margin_mm)
+    return values, cell, corner
 
 
 class BeamModel:

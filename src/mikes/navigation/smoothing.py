@@ -123,6 +123,9 @@ def visible(planner: Planner, a: np.ndarray, b: np.ndarray, min_clear: float,
     # lines (cell (ix, iy) covers [ix·c, (ix+1)·c) × [iy·c, (iy+1)·c)) and take the cell
     # of each piece's midpoint.
     c = planner.cell_mm
+    ox, oy = getattr(planner.grid, "origin_mm", (0.0, 0.0))
+    a = (a[0] - ox, a[1] - oy)  # grid-relative: cell (0, 0) starts at the grid's origin
+    b = (b[0] - ox, b[1] - oy)
     ts = [np.array([0.0, 1.0])]
     for k in (0, 1):
         lo, hi = sorted((a[k], b[k]))

@@ -123,7 +123,11 @@ class MapView:
     @classmethod
     def for_map(cls, bmap: Any, scale_px_per_m: float = 20.0, title: str | None = None,
                 **kwargs: Any) -> MapView:
-        """A view fitted to a :class:`~mikes.mapmodel.BuildingMap` with a label margin."""
+        """A view fitted to a :class:`~mikes.mapmodel.BuildingMap` (its area starts at the
+        map's ``origin_mm``) with a label margin."""
+        x0, y0 = getattr(bmap, "origin_mm", (0.0, 0.0))
+        kwargs.setdefault("x0_mm", x0)
+        kwargs.setdefault("y0_mm", y0)
         return cls(bmap.width_mm, bmap.height_mm, scale_px_per_m, title=title, **kwargs)
 
     # ---------------------------------------------------------------- transforms
@@ -215,7 +219,7 @@ class MapView:
                 self._fill_ring(poly.vertices_mm, COLOURS["block"])
         elif getattr(bmap, "free_raster", None) is not None:
             free = np.asarray(bmap.free_raster, dtype=bool)
-            self._paint_mask(free, bmap.raster_cell_mm, COLOURS["corridor"])
+            self._paint_mask(free, bmap.raster_cell_mm, COLOURS["corridor"], bmap.origin_mm)
         if grid:
             self.draw_grid(bmap.grid)
         walls = np.asarray(bmap.walls_mm, dtype=np.float64)
@@ -253,8 +257,9 @@ class MapView:
     def draw_grid(self, grid: Any) -> None:
         """Blocked planner cells (translucent) and the cell lines where they are legible."""
         inside = ~np.asarray(grid.outside, dtype=bool)
+        gx0, gy0 = getattr(grid, "origin_mm", (0.0, 0.0))
         self._paint_mask(np.asarray(grid.blocked, dtype=bool) & inside, grid.cell_mm,
-                         COLOURS["blocked_cell"])
+                         COLOURS["blocked_cell"], (gx0, gy0))
         cell_px = grid.cell_mm * self.scale
         step = max(1, int(math.ceil(4.0 / cell_px)))  # lines at least 4 px apart
         ctx = self.ctx
@@ -262,9 +267,9 @@ class MapView:
         ctx.set_line_width(0.5)
         rows, cols = grid.shape
         cell = grid.cell_mm
-        self._grid_lines([ix * cell for ix in range(0, cols + 1, step)],
-                         [iy * cell for iy in range(0, rows + 1, step)],
-                         0.0, cols * cell, 0.0, rows * cell)
+        self._grid_lines([gx0 + ix * cell for ix in range(0, cols + 1, step)],
+                         [gy0 + iy * cell for iy in range(0, rows + 1, step)],
+                         gx0, gx0 + cols * cell, gy0, gy0 + rows * cell)
         ctx.stroke()
 
     def _fill_ring(self, verts_mm: np.ndarray, colour: Colour) -> None:
@@ -287,8 +292,10 @@ class MapView:
         ctx.fill()
         ctx.set_fill_rule(cairo.FILL_RULE_WINDING)
 
-    def _paint_mask(self, mask: np.ndarray, cell_mm: float, colour: Colour) -> None:
-        """Paint the True cells of a (rows, cols) mask (row 0 at the bottom) in one colour."""
+    def _paint_mask(self, mask: np.ndarray, cell_mm: float, colour: Colour,
+                    origin_mm: tuple[float, float] = (0.0, 0.0)) -> None:
+        """Paint the True cells of a (rows, cols) mask (row 0 at the bottom, its lower-left
+        corner at ``origin_mm``) in one colour."""
         rows, cols = mask.shape
         if rows == 0 or cols == 0 or not mask.any():
             return
@@ -296,7 +303,7 @@ class MapView:
         surf = self._paint_image(colour, mask[::-1] * a)  # picture rows go down
         ctx = self.ctx
         ctx.save()
-        x0, y0 = self.to_px(0.0, rows * cell_mm)
+        x0, y0 = self.to_px(origin_mm[0], origin_mm[1] + rows * cell_mm)
         ctx.translate(x0, y0)
         ctx.scale(cell_mm * self.scale, cell_mm * self.scale)
         ctx.set_source_surface(surf, 0, 0)
@@ -678,6 +685,14 @@ def _pose_xyh(pose: Any) -> tuple[float, float, float]:
     return float(seq[0]), float(seq[1]), float(seq[2])
 
 
+def _frame_note(bmap: Any) -> str:
+    """Where the map's world frame is: robot.md's lower-left origin, or a ROS map's corner."""
+    ox, oy = getattr(bmap, "origin_mm", (0.0, 0.0))
+    if ox == 0.0 and oy == 0.0:
+        return "origin lower-left, y up"
+    return f"lower-left corner at ({ox / 1000:g}, {oy / 1000:g}) m, y up"
+
+
 def render_map(bmap: Any, scale_px_per_m: float = 20.0, grid: bool = False,
                labels: bool = True, title: str | None = None) -> MapView:
     """The standard map picture: title, map, labels, scale bar, legend and up arrow."""
@@ -686,7 +701,7 @@ def render_map(bmap: Any, scale_px_per_m: float = 20.0, grid: bool = False,
     view.draw_title(
         title or f"{name} — {bmap.width_mm / 1000:.1f} m × {bmap.height_mm / 1000:.1f} m",
         (f"{len(bmap.doors)} doorways, named on the room side · " if bmap.doors else "")
-        + "corridor white · origin lower-left, y up",
+        + "corridor white · " + _frame_note(bmap),
     )
     view.draw_map(bmap, grid=grid, labels=labels)
     view.finish()
