@@ -1,7 +1,8 @@
 """Poses, angles and frame conversions: the one place where units and frames change.
 
 Internal convention, the same as what a person reads (robot.md) but in radians: positions in
-millimetres in the map frame (origin lower-left, x right, y up); headings in radians clockwise
+millimetres in the map frame (the map file's world frame: an SVG's lower-left corner at 0, 0, a
+ROS map's REP 105 ``map`` frame; x right, y up); headings in radians clockwise
 from map up (+y). A direction ``a`` in that convention points along ``(sin a, cos a)``. Lidar beam
 angles are clockwise from the robot's front, so a beam at ``b`` from a robot at heading ``h``
 points along the map direction ``h + b``.

@@ -596,8 +596,11 @@ def _assemble_polygons(walls: np.ndarray, ids: list[str], src: Path, tol_mm: flo
 
 
 def _make_doors(walls: np.ndarray, labels: list[str | None], contains, grid: OccupancyGrid,
-                rp: RobotParams, mp: MapParams, src: Path) -> list[Door]:
-    """Doors in file order; the n-th doorway with the same label is named ``label#n``."""
+                rp: RobotParams, mp: MapParams, src: Path, probe_mm: float = 20.0) -> list[Door]:
+    """Doors in file order; the n-th doorway with the same label is named ``label#n``.
+
+    The corridor side is the one where a point ``probe_mm`` from the middle is in the corridor
+    (a ROS map's walls are cells thick, so its doorways are probed two cells out)."""
     seen: dict[str, int] = {}
     taken: set[str] = set()
     doors: list[Door] = []
@@ -619,7 +622,7 @@ def _make_doors(walls: np.ndarray, labels: list[str | None], contains, grid: Occ
         if length == 0:
             raise MapError(f"{src}: doorway {name!r} has zero length")
         nrm = np.array([-d[1], d[0]]) / length
-        probe = 20.0
+        probe = probe_mm
         side_a = bool(contains(mid[0] + nrm[0] * probe, mid[1] + nrm[1] * probe))
         side_b = bool(contains(mid[0] - nrm[0] * probe, mid[1] - nrm[1] * probe))
         if side_b and not side_a:
@@ -953,7 +956,8 @@ def _load_ros(src: Path, mp: MapParams, rp: RobotParams) -> BuildingMap:
     door_rows, labels = _ros_doors(meta.get("doors"), src)
     all_walls = np.vstack([walls, door_rows]) if len(door_rows) else walls
     all_labels: list[str | None] = [None] * len(walls) + labels
-    doors = _make_doors(all_walls, all_labels, contains, grid, rp, mp, src)
+    doors = _make_doors(all_walls, all_labels, contains, grid, rp, mp, src,
+                        probe_mm=max(20.0, 2.0 * cell))
     glass = _glass_mask(doors, len(all_walls), mp, src)
     doors = [Door(d.name, d.label, d.segment_mm, d.mid_mm, d.normal, d.goal_mm, d.wall_index,
                   bool(glass[d.wall_index])) for d in doors]

@@ -5,7 +5,8 @@ carry their unit (``_mm``, ``_deg``, ``_s``). Each field is declared with :func:
 ``doc`` and ``unit`` become the comment in config/mikes.yaml (``mikes config defaults``
 regenerates it) and whose ``min``/``max`` are checked when a config is loaded.
 
-Conventions (robot.md): positions in mm in the map frame (origin lower-left, y up); headings in
+Conventions (robot.md): positions in mm in the map frame, which is the map file's world frame
+(an SVG's lower-left corner at 0, 0; a ROS map's REP 105 ``map`` frame), y up; headings in
 degrees clockwise from map up; lidar angles in degrees clockwise from the robot's front.
 """
 
@@ -850,7 +851,7 @@ class WebParams:
 
 @dataclass(frozen=True)
 class StartPose:
-    """A pose in the map frame, as a person reads it."""
+    """A pose in the map frame (the map file's world frame), as a person reads it."""
 
     x_mm: float = param(21500.0, "x in the map frame (default: the north corridor, between "
                         "I34 and I33ab, facing west)", "mm")

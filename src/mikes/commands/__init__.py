@@ -11,6 +11,11 @@ import importlib
 import re
 from collections.abc import Callable
 
+#: A value that starts with a minus but is numbers joined by commas (``-11000,21000``,
+#: ``-3.5,2,90``): a point or pose in a map whose world frame has negative coordinates (a ROS
+#: map's), not an option. argparse's own pattern takes only a single negative number.
+NEGATIVE_VALUES = re.compile(r"^-\d*\.?\d+(?:[eE][-+]?\d+)?(?:,\s*-?\d*\.?\d+(?:[eE][-+]?\d+)?)*$")
+
 CONFIG_HELP = ("config file (default: the first of ./config/mikes.yaml, "
                "~/.config/mikes/mikes.yaml, /etc/mikes/mikes.yaml; else the built-in defaults)")
 
@@ -26,6 +31,7 @@ class LazyParser(argparse.ArgumentParser):
     def __init__(self, *args, populate: Callable[[argparse.ArgumentParser], None] | None = None,
                  top_level: bool = False, **kwargs) -> None:
         super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_VALUES  # --from -11000,21000 is a value
         self._populate = populate
         self.add_argument("--config", metavar="PATH", help=CONFIG_HELP,
                           **({} if top_level else {"default": argparse.SUPPRESS}))

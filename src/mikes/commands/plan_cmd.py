@@ -1,8 +1,9 @@
 """mikes plan MAP --from X,Y|DOOR --to DOOR [--via DOOR …] [--json] [-o out.png].
 
-Plans with mikes.navigation.planner on the map's grid: from a point (mm, map frame) or a
-door, via the given doors in order, to the last door (or point). Prints each leg (cost, lengths,
-waypoints in mm), or one JSON object with ``--json``; ``-o`` draws the route on the map (PNG).
+Plans with mikes.navigation.planner on the map's grid: from a point (mm, in the map's world frame:
+a ROS map's REP 105 ``map`` frame, e.g. ``--from -11000,21000``) or a door, via the given doors in
+order, to the last door (or point). Prints each leg (cost, lengths, waypoints in mm), or one JSON
+object with ``--json``; ``-o`` draws the route on the map (PNG).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "doors in order, to a door.")
     p.add_argument("map", metavar="MAP", help="map file (SVG or ROS YAML)")
     p.add_argument("--from", dest="start", required=True, metavar="X,Y|DOOR",
-                   help="start: a point in mm (map frame) or a door name")
+                   help="start: a point in mm (the map's world frame) or a door name")
     p.add_argument("--to", required=True, metavar="DOOR", help="the last stop: a door (or X,Y)")
     p.add_argument("--via", action="append", default=[], metavar="DOOR",
                    help="a stop on the way (repeat for several, visited in the given order)")

@@ -181,7 +181,10 @@ class Planner:
         x0, x1 = max(ix - r, 0), min(ix + r + 1, self.cols)
         y0, y1 = max(iy - r, 0), min(iy + r + 1, self.rows)
         if x0 >= x1 or y0 >= y1:
-            raise PlanError(f"point ({x_mm:.0f}, {y_mm:.0f}) mm is outside the map grid")
+            gx0, gy0 = getattr(self.grid, "origin_mm", (0.0, 0.0))
+            raise PlanError(f"point ({x_mm:.0f}, {y_mm:.0f}) mm is outside the map grid (x "
+                            f"{gx0:.0f}…{gx0 + self.cols * self.cell_mm:.0f}, y {gy0:.0f}…"
+                            f"{gy0 + self.rows * self.cell_mm:.0f} mm)")
         wy, wx = np.mgrid[y0:y1, x0:x1]
         ok = self.free[y0:y1, x0:x1].copy()
         if component is not None:

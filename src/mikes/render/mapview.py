@@ -690,7 +690,7 @@ def _frame_note(bmap: Any) -> str:
     ox, oy = getattr(bmap, "origin_mm", (0.0, 0.0))
     if ox == 0.0 and oy == 0.0:
         return "origin lower-left, y up"
-    return f"lower-left corner at ({ox / 1000:g}, {oy / 1000:g}) m, y up"
+    return f"lower-left corner ({ox / 1000:g}, {oy / 1000:g}) m"
 
 
 def render_map(bmap: Any, scale_px_per_m: float = 20.0, grid: bool = False,

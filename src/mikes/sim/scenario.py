@@ -2,7 +2,7 @@
 
 A :class:`Scenario` is plain data. It is written by hand (YAML, keys below), or drawn at random
 in the corridor with :func:`random_obstacles` (seeded, away from the door goals). All positions
-are in mm in the map frame (origin lower-left, y up).
+are in mm in the map frame (the map file's world frame, y up).
 
 YAML keys (every key optional)::
 
