@@ -111,8 +111,9 @@ def test_bench_realdata_runs_and_reports_in_the_world_frame(room, tmp_path):
     assert m["runs"] == 1 and m["per_run"][0]["scans"] == 60
     assert m["error_mm"]["median"] < 300.0  # tracking in a room it was given the map of
     for key in ("error_mm", "heading_error_deg", "localized_fraction", "localized_while_off",
-                "update_ms"):
+                "update_ms", "update_cpu_ms"):
         assert key in m
+    assert m["update_cpu_ms"]["median"] > 0 and "(CPU " in res.stdout
     assert (out / "room-map.yaml").is_file() and (out / "room-track-seed4.png").is_file()
     again = mikes("bench", "realdata", str(log_path), "--out", str(out), "--json", "--settle",
                   "5", "--seed", "4", "--map", str(out / "room-map.yaml"))
@@ -170,3 +171,4 @@ def test_peer_amcl_gets_the_same_frames_as_mikes(room):
                                                 "track", 1)
     err = np.hypot(*(trace.est[:, :2] - ref[:, :2]).T)
     assert np.median(err) < 200.0 and trace.updated.sum() >= 30
+    assert trace.cpu_s is not None and trace.cpu_s[trace.updated].sum() > 0

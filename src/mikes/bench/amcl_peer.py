@@ -120,12 +120,13 @@ class AmclPeer:
         est = np.zeros((n, 3))
         upd = np.zeros(n, dtype=bool)
         times = np.zeros(n)
+        cpu = np.zeros(n)
         last_odo = None
         last_est = Pose(*ref[0])
         p = NAV2
         for i, scan in enumerate(scans):
             now = Pose(*odo[i])
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             moved = last_odo is None or _moved(last_odo, now, p["update_min_d"],
                                                p["update_min_a"])
             if moved:
@@ -138,10 +139,12 @@ class AmclPeer:
             else:
                 cur = OdometryDelta.between(last_odo, now).apply(last_est)
             times[i] = time.perf_counter() - t0
+            cpu[i] = time.process_time() - c0
             est[i] = (cur.x_mm, cur.y_mm, math.remainder(cur.heading_rad, 2 * math.pi))
         est += self.corner_mm
         return Trace("amcl", est, np.zeros(n, dtype=bool), upd, times, np.zeros(n, np.int64),
-                     extra={"has_localized_flag": False, "particle_count_known": False})
+                     extra={"has_localized_flag": False, "particle_count_known": False},
+                     cpu_s=cpu)
 
 
 def _to_ros(pose) -> tuple[float, float, float]:

@@ -22,8 +22,9 @@ of the same scan, one value per filter update, i.e. per scan that ``update`` did
 * the fraction of updates flagged localized (after convergence, and over the whole run);
 * updates flagged localized while more than ``--off-mm`` off (the whole run);
 * travel until first localized, and until localized at the right place (global start);
-* update time (``predict`` + ``update`` + ``estimate``) median / p95, wall clock. Set
-  ``OPENBLAS_NUM_THREADS=1`` for one core (printed).
+* update time (``predict`` + ``update`` + ``estimate``) median / p95, wall clock and CPU time
+  (``process_time``: what a loaded machine does not inflate). Set ``OPENBLAS_NUM_THREADS=1``
+  for one core (printed).
 
 It writes ``NAME-START-seedS.png`` per run: the map, the reference and estimated trajectories and
 the points where the estimate was more than ``--off-mm`` off. ``--peer amcl`` runs nav2's AMCL
@@ -97,21 +98,23 @@ def run_mcl(bmap, mcl_params, robot, scans, ref, odo, start: str, seed: int,
     loc = np.zeros(n, dtype=bool)
     upd = np.zeros(n, dtype=bool)
     times = np.zeros(n)
+    cpu = np.zeros(n)
     parts = np.zeros(n, dtype=np.int64)
     prev = Pose(*odo[0])
     for i, scan in enumerate(scans):
         now = Pose(*odo[i])
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if i:
             mcl.predict(OdometryDelta.between(prev, now))
         upd[i] = mcl.update(scan)
         e = mcl.estimate()
         times[i] = time.perf_counter() - t0
+        cpu[i] = time.process_time() - c0
         prev = now
         est[i] = (e.pose.x_mm, e.pose.y_mm, e.pose.heading_rad)
         loc[i] = e.localized
         parts[i] = e.n_particles
-    return Trace("mikes", est, loc, upd, times, parts)
+    return Trace("mikes", est, loc, upd, times, parts, cpu_s=cpu)
 
 
 # --------------------------------------------------------------------------------------------
@@ -140,7 +143,6 @@ def figures(trace: Trace, ref: np.ndarray, travel_mm: np.ndarray, start: str, se
         conv = int(first_right[0]) if len(first_right) else len(err)
     after = idx[idx >= conv]
     e, h = err[after], herr[after]
-    t_ms = trace.time_s[idx] * 1e3
     out = {
         "updates": int(len(idx)),
         "scans": int(len(err)),
@@ -162,8 +164,8 @@ def figures(trace: Trace, ref: np.ndarray, travel_mm: np.ndarray, start: str, se
                              if len(idx) and trace.extra.get("particle_count_known", True)
                              else None),
     }
-    out["update_ms"] = {k: (round(float(np.quantile(t_ms, q)), 2) if len(t_ms) else None)
-                        for k, q in (("median", 0.5), ("p95", 0.95))}
+    out["update_ms"] = _quantiles_ms(trace.time_s[idx])
+    out["update_cpu_ms"] = _quantiles_ms(None if trace.cpu_s is None else trace.cpu_s[idx])
     out["_err"] = err
     out["_after"] = after
     out["_herr"] = h
@@ -173,7 +175,6 @@ def figures(trace: Trace, ref: np.ndarray, travel_mm: np.ndarray, start: str, se
 def pooled(runs: list[dict[str, Any]], traces: list[Trace], max_travel_m: float) -> dict:
     """Figures over all runs: errors and times pooled, counts summed."""
     e = np.concatenate([r["_err"][r["_after"]] for r in runs]) if runs else np.zeros(0)
-    t_ms = np.concatenate([t.time_s[t.updated] * 1e3 for t in traces])
     right = [r["travel_to_right_place_m"] for r in runs]
     return {
         "runs": len(runs),
@@ -189,9 +190,18 @@ def pooled(runs: list[dict[str, Any]], traces: list[Trace], max_travel_m: float)
         "right_place_within_m": max_travel_m,
         "runs_at_right_place_in_time": int(sum(1 for v in right
                                                if v is not None and v <= max_travel_m)),
-        "update_ms": {k: (round(float(np.quantile(t_ms, q)), 2) if len(t_ms) else None)
-                      for k, q in (("median", 0.5), ("p95", 0.95))},
+        "update_ms": _quantiles_ms(np.concatenate([t.time_s[t.updated] for t in traces])),
+        "update_cpu_ms": _quantiles_ms(
+            None if any(t.cpu_s is None for t in traces)
+            else np.concatenate([t.cpu_s[t.updated] for t in traces])),
     }
+
+
+def _quantiles_ms(t_s: np.ndarray | None) -> dict[str, float | None]:
+    """Median and p95 of per-update times (s) in ms; None without them."""
+    ok = t_s is not None and len(t_s) > 0
+    return {k: (round(float(np.quantile(t_s, q)) * 1e3, 2) if ok else None)
+            for k, q in (("median", 0.5), ("p95", 0.95))}
 
 
 def _mean(vals: list) -> float | None:
@@ -275,7 +285,7 @@ def draw_run(bmap, ref: np.ndarray, traces: list[Trace], runs: list[dict], off_m
 
 
 def _line(name: str, f: dict) -> str:
-    e, h, t = f["error_mm"], f["heading_error_deg"], f["update_ms"]
+    e, h, t, c = f["error_mm"], f["heading_error_deg"], f["update_ms"], f["update_cpu_ms"]
 
     def v(x, fmt="{:.0f}"):
         return "–" if x is None else fmt.format(x)
@@ -286,7 +296,8 @@ def _line(name: str, f: dict) -> str:
     s = (f"{name:6s} error median {v(e['median'])} / p95 {v(e['p95'])} / max {v(e['max'])} mm, "
          f"RMSE {v(e['rmse'])} mm; heading median {v(h['median'], '{:.1f}')} / p95 "
          f"{v(h['p95'], '{:.1f}')}°; {loc}; update median "
-         f"{v(t['median'], '{:.1f}')} / p95 {v(t['p95'], '{:.1f}')} ms")
+         f"{v(t['median'], '{:.1f}')} / p95 {v(t['p95'], '{:.1f}')} ms (CPU "
+         f"{v(c['median'], '{:.1f}')} / {v(c['p95'], '{:.1f}')} ms)")
     return s
 
 
@@ -371,9 +382,12 @@ def run(args: argparse.Namespace, config) -> int:
     if "amcl" in summary:
         m, a = summary["mikes"], summary["amcl"]
         if m["error_mm"]["rmse"] is not None and a["error_mm"]["rmse"]:
+            cpu = ""
+            if m["update_cpu_ms"]["median"] and a["update_cpu_ms"]["median"]:
+                cpu = (f", CPU {m['update_cpu_ms']['median'] / a['update_cpu_ms']['median']:.2f}")
             print(f"  RMSE mikes / amcl = {m['error_mm']['rmse'] / a['error_mm']['rmse']:.3g}; "
                   f"update time (median) mikes / amcl = "
-                  f"{m['update_ms']['median'] / a['update_ms']['median']:.2f}")
+                  f"{m['update_ms']['median'] / a['update_ms']['median']:.2f} (wall clock){cpu}")
     if args.json:
         print(json.dumps(summary))
     return 0
