@@ -4,6 +4,7 @@ user runs it (a synthetic CARMEN log of a room whose world frame is far from the
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -172,3 +173,30 @@ def test_peer_amcl_gets_the_same_frames_as_mikes(room):
     err = np.hypot(*(trace.est[:, :2] - ref[:, :2]).T)
     assert np.median(err) < 200.0 and trace.updated.sum() >= 30
     assert trace.cpu_s is not None and trace.cpu_s[trace.updated].sum() > 0
+
+
+def test_a_messy_log_still_runs(room, tmp_path):
+    """Real logs are messy: stamps that go backwards or stand still, a turn of over 100° between
+    two scans, and about 1 m between scans. The bench reads it (stamps repaired and counted) and
+    the filter keeps track."""
+    _, _, _, yaml_path = room
+    loop = path_poses(60)
+    sparse = loop[::3]  # about 0.9 m between scans
+    turn = sparse[7].copy()
+    turn[2] += math.radians(110.0)  # a turn in place of 110° between two scans
+    poses = np.vstack([sparse[:8], turn, sparse[8:], sparse[:8]])
+    path = write_log(tmp_path / "messy.log", poses, compress=False)
+    lines = path.read_text().splitlines()
+    flaser = [i for i, line in enumerate(lines) if line.startswith("FLASER")]
+    for k, stamp in ((5, "101.000000"), (6, "101.000000"), (12, "99.000000")):  # still, back
+        f = lines[flaser[k]].split()
+        f[-3] = f[-1] = stamp
+        lines[flaser[k]] = " ".join(f)
+    path.write_text("\n".join(lines) + "\n")
+    res = mikes("bench", "realdata", str(path), "--map", str(yaml_path), "--out",
+                str(tmp_path / "o"), "--json", "--settle", "3", "--seed", "5")
+    assert res.returncode == 0, res.stderr
+    assert "and 110°" in res.stdout and "3 time stamps repaired" in res.stdout
+    m = json.loads(res.stdout.strip().splitlines()[-1])["mikes"]
+    assert m["per_run"][0]["scans"] == len(poses)
+    assert m["error_mm"]["median"] < 300.0 and m["error_mm"]["max"] < 1000.0
