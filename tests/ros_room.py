@@ -41,3 +41,23 @@ def write_ros_room(folder: Path, name: str = "room") -> Path:
                     f"free_thresh: 0.196\ndoors:\n  - {{name: lab, segment: [{d}]}}\n",
                     encoding="utf-8")
     return path
+
+
+def write_ros_from_map(bmap, folder: Path, origin_m: tuple[float, float],
+                       name: str = "model") -> Path:
+    """An SVG-loaded map drawn as a ROS map at 5 cm whose image corner lies at ``origin_m``:
+    the same building, its world frame shifted by the origin (free = corridor, occupied = the
+    wall cells of the map's distance field, the rest unknown)."""
+    res_mm = 50.0
+    cols, rows = int(np.ceil(bmap.width_mm / res_mm)), int(np.ceil(bmap.height_mm / res_mm))
+    gx, gy = np.meshgrid((np.arange(cols) + 0.5) * res_mm, (np.arange(rows) + 0.5) * res_mm)
+    img = np.full((rows, cols), 205, dtype=np.uint8)
+    img[bmap.contains(gx, gy)] = 254
+    img[bmap.distance.lookup(gx, gy) <= 0.75 * res_mm] = 0
+    (folder / f"{name}.pgm").write_bytes(f"P5\n{cols} {rows}\n255\n".encode()
+                                        + img[::-1].tobytes())
+    path = folder / f"{name}.yaml"
+    path.write_text(f"image: {name}.pgm\nresolution: {res_mm / 1000.0}\norigin: "
+                    f"[{origin_m[0]:g}, {origin_m[1]:g}, 0.0]\nnegate: 0\n"
+                    "occupied_thresh: 0.65\nfree_thresh: 0.196\n", encoding="utf-8")
+    return path

@@ -109,3 +109,30 @@ def test_the_daemon_takes_and_reports_world_frame_poses(room_yaml, tmp_path):
         assert "localized at x=-11" in log_text and "planner: from x=-1" in log_text
     finally:
         d.close()
+
+
+def test_replay_localizes_in_the_world_frame(tmp_path):
+    """The driving fixture (recorded on our model of the building) replayed on the same building
+    as a ROS map whose corner lies at (−30, 12) m: the start pose from the config and every
+    reported pose are in that frame, i.e. the recorded truth shifted by the origin."""
+    from ros_room import write_ros_from_map
+
+    rec = ROOT / "tests" / "fixtures" / "recordings" / "driving.rec"
+    model = load_map(ROOT / "maps" / "pavilion_i_model.svg", MapParams(), RobotParams())
+    yaml_path = write_ros_from_map(model, tmp_path, (-30.0, 12.0))
+    shift = np.array([-30000.0, 12000.0])
+    config = tmp_path / "ros.yaml"
+    config.write_text(f"map:\n  path: {yaml_path}\nstart_pose:\n  x_mm: {23500.0 + shift[0]}\n"
+                      f"  y_mm: {41780.0 + shift[1]}\n  heading_deg: 90.0\n")
+    res = subprocess.run([sys.executable, "-m", "mikes", "--config", str(config), "replay",
+                          str(rec), "--localize", "--out", str(tmp_path / "o")], cwd=ROOT,
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    ups = [json.loads(line) for line in (tmp_path / "o" / "driving-updates.jsonl").read_text()
+           .splitlines()]
+    truth = np.array(json.loads(rec.with_suffix(".truth.json").read_text())["poses"])
+    t = np.array([u["t_s"] for u in ups])
+    tx = np.interp(t, truth[:, 0], truth[:, 1]) + shift[0]
+    ty = np.interp(t, truth[:, 0], truth[:, 2]) + shift[1]
+    err = np.hypot(np.array([u["x_mm"] for u in ups]) - tx, np.array([u["y_mm"] for u in ups]) - ty)
+    assert err.max() < 150.0 and ups[-1]["localized"] and err[-1] < 100.0
