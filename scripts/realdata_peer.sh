@@ -20,7 +20,7 @@ run() {
     tail -n 1 "$out/$name.txt" > "$out/$name.json"
 }
 pids=()
-for name in aces csail freiburg-079; do
+for name in freiburg-079 aces csail; do  # the longest first
     run "$name" &
     pids+=($!)
     if (( ${#pids[@]} >= jobs )); then wait "${pids[0]}"; pids=("${pids[@]:1}"); fi
