@@ -19,13 +19,13 @@ run() {
         --runs 3 --peer amcl --json --out "$out/$name" > "$out/$name.txt"
     tail -n 1 "$out/$name.txt" > "$out/$name.json"
 }
-pids=()
+running=0
 for name in freiburg-079 aces csail; do  # the longest first
     run "$name" &
-    pids+=($!)
-    if (( ${#pids[@]} >= jobs )); then wait "${pids[0]}"; pids=("${pids[@]:1}"); fi
+    running=$((running + 1))
+    if (( running >= jobs )); then wait -n; running=$((running - 1)); fi
 done
-for pid in "${pids[@]}"; do wait "$pid"; done
+wait
 echo "load after: $(uptime)"
 .venv/bin/python - "$out" <<'EOF'
 import json
