@@ -148,7 +148,7 @@ def test_a_plain_field_borrowing_the_corridor_tables_scores_as_its_own():
     d = np.minimum(np.abs(yy - 45.0) * 50.0, 2000.0)  # a corridor along x, walls at ±25 cells
     d = np.abs(d - 1250.0) + rng.uniform(0, 30, d.shape)
     corridor = np.abs(yy - 45) < 25
-    params = MclParams()
+    params = MclParams(global_cell_factor=1)  # coarse tables at the fine cell: borrowed too
     donor = LikelihoodFieldModel(d, 50.0, params, corridor=corridor)
     assert donor.behind_wall.any()
     n_beams = 40
@@ -168,3 +168,54 @@ def test_a_plain_field_borrowing_the_corridor_tables_scores_as_its_own():
         assert plain._borrowed[int(coarse)] is donor and own._borrowed[int(coarse)] is None
         assert np.array_equal(got, own.log_likelihood(parts, beams, coarse=coarse))
         assert not np.array_equal(got, donor.log_likelihood(parts, beams, coarse=coarse))
+
+
+def test_coarse_tables_hold_the_log_mean_density_of_the_fine_cells_they_cover():
+    """A coarse cell (global_cell_factor² fine cells, fewer at the ragged edges) holds the log
+    of the mean density of the wide-sigma field over its fine cells; lookups use that grid."""
+    from mikes.mcl.sensor import Beams, LikelihoodFieldModel
+
+    rng = np.random.default_rng(9301)
+    yy, _ = np.mgrid[0:37, 0:53]  # not multiples of the factor
+    d_shape = yy.shape
+    d = np.abs(np.minimum(np.abs(yy - 18.0) * 50.0, 2000.0) - 700.0) + rng.uniform(0, 30, d_shape)
+    corridor = np.abs(yy - 18) < 14
+    f = 4
+    fine = LikelihoodFieldModel(d, 50.0, MclParams(global_cell_factor=1), corridor=corridor)
+    model = LikelihoodFieldModel(d, 50.0, MclParams(global_cell_factor=f), corridor=corridor)
+    ref = fine.level_table(True).reshape(fine.n_classes, d_shape[0] + 2, d_shape[1] + 2)
+    got = model.level_table(True)
+    cell, rows, cols = model.level_grids[1]
+    assert (cell, rows, cols) == (200.0, 10, 14)
+    assert got.size == model.n_classes * (rows + 2) * (cols + 2)
+    got = got.reshape(model.n_classes, rows + 2, cols + 2)
+    for k in range(model.n_classes):
+        for r in range(rows):
+            for c in range(cols):
+                block = ref[k, 1 + r * f:1 + min((r + 1) * f, d_shape[0]),
+                            1 + c * f:1 + min((c + 1) * f, d_shape[1])].astype(np.float64)
+                want = math.log(float(np.mean(np.exp(block))))
+                assert got[k, 1 + r, 1 + c] == pytest.approx(want, rel=1e-5)
+        assert np.all(got[k, 0] == got[k, 0, 0]) and np.all(got[k, :, -1] == got[k, 0, 0])
+    # an endpoint scores the coarse cell it falls in; the fine level is unchanged
+    n_beams = 30
+    ang = np.linspace(-1.5, 1.5, n_beams)
+    rng_mm = rng.uniform(300, 3000, n_beams)
+    beams = Beams(forward_mm=(rng_mm * np.cos(ang)).astype(np.float32),
+                  right_mm=(rng_mm * np.sin(ang)).astype(np.float32),
+                  angle_rad=ang.astype(np.float32), range_mm=rng_mm.astype(np.float32),
+                  is_max=np.zeros(n_beams, bool), lidar_offset_mm=0.0)
+    parts = np.column_stack([rng.uniform(0, 2650, 50), rng.uniform(300, 1500, 50),
+                             rng.uniform(-math.pi, math.pi, 50)])
+    offsets = model.beam_offsets(beams, coarse=True)
+    flat = got.ravel()
+    for i, (x, y, h) in enumerate(parts):
+        ex = x + beams.forward_mm * math.sin(h) + beams.right_mm * math.cos(h)
+        ey = y + beams.forward_mm * math.cos(h) - beams.right_mm * math.sin(h)
+        ix = np.clip(np.floor(ex / cell).astype(int) + 1, 0, cols + 1)
+        iy = np.clip(np.floor(ey / cell).astype(int) + 1, 0, rows + 1)
+        want = float(np.sum(flat[offsets + iy * (cols + 2) + ix].astype(np.float64)))
+        assert model.log_likelihood(parts[i:i + 1], beams, coarse=True)[0] == pytest.approx(
+            want, abs=1e-3)
+    assert np.array_equal(model.log_likelihood(parts, beams, coarse=False),
+                          fine.log_likelihood(parts, beams, coarse=False))

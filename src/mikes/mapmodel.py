@@ -203,7 +203,7 @@ class DistanceField:
             ok = (fx >= 0) & (fx < cols) & (fy >= 0) & (fy < rows)
         ix = np.clip(np.nan_to_num(fx, nan=0.0), 0, cols - 1).astype(np.intp)
         iy = np.clip(np.nan_to_num(fy, nan=0.0), 0, rows - 1).astype(np.intp)
-        res = np.where(ok, self.values_mm[iy, ix], self.max_mm)
+        res = np.where(ok, self.values_mm[iy, ix].astype(np.float64), self.max_mm)
         return float(res) if res.ndim == 0 else res
 
 
@@ -732,11 +732,12 @@ def build_distance_field(walls_mm: np.ndarray, width_mm: float, height_mm: float
     cell = float(mp.distance_field_cell_mm)
     wall = _wall_raster(walls_mm, width_mm, height_mm, cell, cell / 3.0, eps=1e-6)
     rows, cols = wall.shape
+    # float32 (a millimetre field needs no more; the map keeps it for its lifetime)
     if wall.any():
-        values = ndimage.distance_transform_edt(~wall) * cell
-        np.minimum(values, mp.distance_field_max_mm, out=values)
+        values = np.minimum(ndimage.distance_transform_edt(~wall) * cell,
+                            mp.distance_field_max_mm).astype(np.float32)
     else:
-        values = np.full((rows, cols), float(mp.distance_field_max_mm))
+        values = np.full((rows, cols), float(mp.distance_field_max_mm), dtype=np.float32)
     values.setflags(write=False)
     return DistanceField(cell, values, float(mp.distance_field_max_mm))
 

@@ -379,6 +379,11 @@ class MclParams:
         6.0, "while not localized the hit sigmas are this many times larger (sparse particles "
         "are never exactly at the robot)", min=1, max=100,
     )
+    global_cell_factor: int = param(
+        4, "while not localized the likelihood field's cells are this many times larger (its "
+        "wider sigmas need no finer ones; 1/factor² of the fine level's memory)", min=1,
+        max=16,
+    )
     z_hit: float = param(0.5, "mixture weight of the hit component (endpoint near a wall)",
                          min=0, max=1)
     z_random: float = param(

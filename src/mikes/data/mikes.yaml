@@ -228,6 +228,8 @@ mcl:
   sigma_class_edges_mm: [1500.0, 3000.0, 5000.0]
   # while not localized the hit sigmas are this many times larger (sparse particles are never exactly at the robot)
   global_sigma_scale: 6.0
+  # while not localized the likelihood field's cells are this many times larger (its wider sigmas need no finer ones; 1/factor² of the fine level's memory)
+  global_cell_factor: 4
   # mixture weight of the hit component (endpoint near a wall)
   z_hit: 0.5
   # mixture weight of the random component (people, clutter, unmapped things)

@@ -170,14 +170,18 @@ class LikelihoodFieldModel:
     classes cut at ``sigma_class_edges_mm``, each with its own table, and every class has a
     second, coarse table (sigmas × ``global_sigma_scale``) used while the filter is not
     localized: sparse particles during global localization are never exactly at the robot, so
-    the field must reward "near" rather than "exact" (annealing).
+    the field must reward "near" rather than "exact" (annealing). Those wider sigmas need no
+    fine cells: the coarse tables have cells ``global_cell_factor`` times larger, each holding
+    the log of the mean density over the fine cells it covers (1/factor² of the memory).
     """
 
     def __init__(self, distance_mm: np.ndarray, cell_mm: float, params: MclParams,
                  origin_mm: tuple[float, float] = (0.0, 0.0),
                  corridor: np.ndarray | None = None,
                  glass_segments_mm: np.ndarray | None = None) -> None:
-        d = np.asarray(distance_mm, dtype=np.float64)
+        d = np.asarray(distance_mm)
+        if d.dtype not in (np.float32, np.float64):
+            d = d.astype(np.float64)
         self.cell_mm = float(cell_mm)
         self.origin_mm = (float(origin_mm[0]), float(origin_mm[1]))
         self.params = params
@@ -185,6 +189,10 @@ class LikelihoodFieldModel:
         self.rows, self.cols = rows, cols
         self.stride = cols + 2
         self.table_size = (rows + 2) * (cols + 2)
+        k = max(1, int(params.global_cell_factor))
+        #: per level (fine, coarse): cell side (mm), rows, columns of the tables (ring excluded)
+        self.level_grids = ((self.cell_mm, rows, cols),
+                            (self.cell_mm * k, -(-rows // k), -(-cols // k)))
         glass = None  # cells that may be seen through a glass doorway
         if corridor is not None and glass_segments_mm is not None and len(glass_segments_mm):
             glass = self.glass_region(d.shape, glass_segments_mm, params.glass_room_depth_mm)
@@ -212,7 +220,6 @@ class LikelihoodFieldModel:
         #: per level, the model whose tables this one uses instead (see _donor)
         self._borrowed: list[LikelihoodFieldModel | None] = [None, None]
         self._behind_flat: np.ndarray | None = None
-        self._distance_flat: np.ndarray | None = None
         self.coarse = False
         # Negative information: a probe point beyond a solid wall (outside the corridor, not
         # seen through glass, or off the map) along a beam that returned nothing.
@@ -228,12 +235,12 @@ class LikelihoodFieldModel:
 
     def level_table(self, coarse: bool) -> np.ndarray:
         """The flat log-likelihood tables of one level (fine or coarse), one per range class,
-        each ``(rows + 2) × (cols + 2)`` with a one-cell ring (off the map): float32, built on
-        first use (a model that never runs coarse, like the arrival check's, never holds
-        those 4 × 3.5 MB on the lab's map)."""
+        each ``(rows + 2) × (cols + 2)`` of that level (:attr:`level_grids`) with a one-cell
+        ring (off the map): float32, built on first use (a model that never runs coarse, like
+        the arrival check's, never holds those tables)."""
         level = int(bool(coarse))
         table = self._tables[level]
-        if table is None and not self.behind_wall.any():
+        if table is None and not self.behind_wall.any() and self._factor(level) == 1:
             donor = self._donor(coarse)
             if donor is not None:  # the same tables but behind walls: borrowed, patched there
                 self._borrowed[level] = donor
@@ -242,24 +249,47 @@ class LikelihoodFieldModel:
             p = self.params
             rows, cols = self.rows, self.cols
             scale = p.global_sigma_scale if coarse else 1.0
-            table = np.full((self.n_classes, rows + 2, cols + 2), math.log(self._p_rand),
+            f = self._factor(level)
+            _, t_rows, t_cols = self.level_grids[level]
+            table = np.full((self.n_classes, t_rows + 2, t_cols + 2), math.log(self._p_rand),
                             dtype=np.float32)
             # in blocks of rows: the float64 temporaries stay ~1 MB (not 5 × 7 MB of heap
             # that the allocator keeps after the start)
-            step = max(1, (1 << 17) // max(cols, 1))
+            step = f * max(1, (1 << 17) // max(cols, 1) // f)
             for r0 in range(0, rows, step):
-                d = self._distance_mm[r0:r0 + step]
+                d = self._distance_mm[r0:r0 + step].astype(np.float64)
                 rand = np.full(d.shape, self._p_rand)
                 rand[self.behind_wall[r0:r0 + step]] *= p.behind_wall_factor
+                h = -(-d.shape[0] // f)  # table rows of this block
+                if f > 1:  # fine cells per coarse cell (fewer at the map's far edges)
+                    count = self._block_sum(np.ones(d.shape), f, t_cols)
                 for k, sigma0 in enumerate(self.sigmas_mm):
-                    table[k, 1 + r0:1 + r0 + d.shape[0], 1:-1] = self._log_p(
-                        d, sigma0 * scale, rand)
+                    if f == 1:
+                        values = self._log_p(d, sigma0 * scale, rand)
+                    else:
+                        values = np.log(np.maximum(self._block_sum(
+                            np.exp(self._log_p(d, sigma0 * scale, rand)), f, t_cols)
+                            / count, 1e-300))
+                    table[k, 1 + r0 // f:1 + r0 // f + h, 1:-1] = values
             table = table.ravel()
             self._tables[level] = table
             if self.behind_wall.any():
                 with _DONORS_LOCK:
                     _DONORS.add(self)
         return table
+
+    def _factor(self, level: int) -> int:
+        """Fine cells per table cell side at a level (0 fine, 1 coarse)."""
+        return round(self.level_grids[level][0] / self.cell_mm)
+
+    @staticmethod
+    def _block_sum(values: np.ndarray, f: int, cols_out: int) -> np.ndarray:
+        """Sums of ``values`` (rows, cols) over blocks of f × f cells: (⌈rows/f⌉, cols_out),
+        the ragged last blocks summing only what there is."""
+        rows, cols = values.shape
+        padded = np.zeros((-(-rows // f) * f, cols_out * f))
+        padded[:rows, :cols] = values
+        return padded.reshape(-1, f, cols_out, f).sum(axis=(1, 3))
 
     def _log_p(self, d_mm: np.ndarray, sigma_mm, rand: np.ndarray | float) -> np.ndarray:
         """The tables' entry: log of the hit density at distance ``d_mm`` plus the random one
@@ -279,8 +309,9 @@ class LikelihoodFieldModel:
                     and other.origin_mm == self.origin_mm and other.sigmas_mm == self.sigmas_mm
                     and other._p_rand == self._p_rand
                     and other.params.z_hit == self.params.z_hit
-                    and (not coarse or other.params.global_sigma_scale
-                         == self.params.global_sigma_scale)
+                    and (not coarse or (other.params.global_sigma_scale
+                                        == self.params.global_sigma_scale
+                                        and other._factor(1) == 1))
                     and other._tables[int(coarse)] is not None):
                 return other
         return None
@@ -298,7 +329,8 @@ class LikelihoodFieldModel:
         iy, ix = np.divmod(cells[r, c], self.stride)  # behind-wall cells are never the ring
         scale = self.params.global_sigma_scale if coarse else 1.0
         sigma = np.asarray(self.sigmas_mm)[offsets[c] // self.table_size] * scale
-        values[r, c] = self._log_p(self._distance_mm[iy - 1, ix - 1], sigma, self._p_rand)
+        d = self._distance_mm[iy - 1, ix - 1].astype(np.float64)
+        values[r, c] = self._log_p(d, sigma, self._p_rand)
 
     @property
     def behind_flat(self) -> np.ndarray:
@@ -310,16 +342,6 @@ class LikelihoodFieldModel:
         return self._behind_flat
 
     @property
-    def distance_flat(self) -> np.ndarray:
-        """Distance to the nearest wall per cell (float32, in the tables' layout with the ring:
-        off the map is far); built on first use (:meth:`inlier_fraction`)."""
-        if self._distance_flat is None:
-            dist = np.full((self.rows + 2, self.cols + 2), np.inf, dtype=np.float32)
-            dist[1:-1, 1:-1] = self._distance_mm
-            self._distance_flat = dist.ravel()
-        return self._distance_flat
-
-    @property
     def table(self) -> np.ndarray:
         """The fine level's flat tables (:meth:`level_table`)."""
         return self.level_table(False)
@@ -329,11 +351,12 @@ class LikelihoodFieldModel:
         p = self.params
         return math.hypot(p.hit_sigma_mm, p.hit_sigma_range_frac * range_mm)
 
-    def beam_offsets(self, beams: Beams, coarse: bool | None = None) -> np.ndarray:
-        """Per-beam offset (int32), in :meth:`level_table`, of the table its range class uses
-        (``coarse`` only says which level: the offsets are the same in both)."""
+    def beam_offsets(self, beams: Beams, coarse: bool = False) -> np.ndarray:
+        """Per-beam offset (int32), in :meth:`level_table` of that level, of the table its
+        range class uses."""
         cls = np.searchsorted(self.class_edges_mm, beams.range_mm, side="right")
-        return (cls * self.table_size).astype(np.int32)
+        _, rows, cols = self.level_grids[int(bool(coarse))]
+        return (cls * ((rows + 2) * (cols + 2))).astype(np.int32)
 
     def glass_region(self, shape: tuple[int, int], glass_segments_mm: np.ndarray,
                      depth_mm: float) -> np.ndarray:
@@ -348,12 +371,14 @@ class LikelihoodFieldModel:
         return region
 
     def endpoint_cells(self, particles: np.ndarray, beams: Beams,
-                       points: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+                       points: tuple[np.ndarray, np.ndarray] | None = None,
+                       coarse: bool = False) -> np.ndarray:
         """Flat table indices (N, B) int32 of every particle's beam endpoints (or of the given
-        robot-frame ``points`` (forward_mm, right_mm))."""
+        robot-frame ``points`` (forward_mm, right_mm)) in one level's tables."""
         fwd, right = (beams.forward_mm, beams.right_mm) if points is None else points
         n = particles.shape[0]
-        inv = 1.0 / self.cell_mm
+        cell_mm, rows, cols = self.level_grids[int(bool(coarse))]
+        inv = 1.0 / cell_mm
         h = particles[:, 2]
         s = np.sin(h).astype(np.float32)
         c = np.cos(h).astype(np.float32)
@@ -374,9 +399,9 @@ class LikelihoodFieldModel:
         ix = (px @ m).astype(np.int32)
         iy = (py @ m).astype(np.int32)
         # Negative indices become huge as uint32, so one minimum clamps both ends to the ring.
-        np.minimum(ix.view(np.uint32), self.cols + 1, out=ix.view(np.uint32))
-        np.minimum(iy.view(np.uint32), self.rows + 1, out=iy.view(np.uint32))
-        iy *= self.stride
+        np.minimum(ix.view(np.uint32), cols + 1, out=ix.view(np.uint32))
+        np.minimum(iy.view(np.uint32), rows + 1, out=iy.view(np.uint32))
+        iy *= cols + 2
         iy += ix
         return iy
 
@@ -386,7 +411,10 @@ class LikelihoodFieldModel:
         if len(beams) == 0:
             return 0.0
         idx = self.endpoint_cells(np.asarray(pose, dtype=np.float64).reshape(1, 3), beams)[0]
-        d = self.distance_flat[idx]
+        iy, ix = np.divmod(idx, self.stride)  # in the ring layout: the ring is off the map, far
+        on_map = (iy >= 1) & (iy <= self.rows) & (ix >= 1) & (ix <= self.cols)
+        d = np.full(idx.shape, np.inf, dtype=np.float32)
+        d[on_map] = self._distance_mm[iy[on_map] - 1, ix[on_map] - 1]
         sig = np.hypot(self.params.hit_sigma_mm, self.params.hit_sigma_range_frac
                        * beams.range_mm.astype(np.float64))
         return float(np.mean(d <= 2.0 * sig))
@@ -408,10 +436,10 @@ class LikelihoodFieldModel:
             coarse = self.coarse if coarse is None else coarse
             table = self.level_table(coarse)
             borrowed = self._borrowed[int(coarse)] is not None
-            offsets = self.beam_offsets(beams)
+            offsets = self.beam_offsets(beams, coarse)
             chunk = max(1, self.CHUNK_ELEMENTS // len(beams))  # temporaries stay in cache
             for a in range(0, n, chunk):
-                idx = self.endpoint_cells(particles[a:a + chunk], beams)
+                idx = self.endpoint_cells(particles[a:a + chunk], beams, coarse=coarse)
                 idx += offsets
                 values = np.take(table, idx)
                 if borrowed:
@@ -440,7 +468,7 @@ def refined_distance_field(bmap, margin_mm: float = 1000.0,
     grown by the margin, so endpoints just beyond the outer walls still see them; cells closer
     than 500 mm to a wall get the exact distance from their centre to the nearest wall (KD-tree
     over points every ``wall_sample_mm`` along the walls) instead of the cell-centre distance.
-    Returns ``(values_mm, cell_mm, origin_mm)``.
+    Returns ``(values_mm, cell_mm, origin_mm)``, the values float32.
     """
     from scipy.spatial import cKDTree
 
@@ -461,7 +489,8 @@ def refined_distance_field(bmap, margin_mm: float = 1000.0,
         q = np.column_stack([-margin_mm + (ix + 0.5) * cell, -margin_mm + (iy + 0.5) * cell])
         d, _ = tree.query(q, distance_upper_bound=refine + 2 * cell)
         values[iy, ix] = np.minimum(d, cap)
-    return values, cell, (-margin_mm, -margin_mm)
+    # float32: a millimetre field needs no more, and the daemon keeps it (half the memory)
+    return values.astype(np.float32), cell, (-margin_mm, -margin_mm)
 
 
 class BeamModel:
