@@ -19,7 +19,6 @@ import dataclasses
 import logging
 import threading
 import time
-from collections import deque
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -35,6 +34,7 @@ from mikes.daemon.decide import (
     after_navigation,
     decide,
 )
+from mikes.daemon.history import History
 from mikes.daemon.motors import command_text
 from mikes.daemon.threads import ModuleThread, later_legs_xy
 from mikes.geometry import Pose
@@ -62,9 +62,9 @@ class ControlThread(ModuleThread):
         self._scan_count = 0
         #: scan-to-command latency (ms) of every driving command, measured when the base link's
         #: writer has written it (see :meth:`note_written`)
-        self.latencies_ms: deque[float] = deque(maxlen=20000)
+        self.latencies_ms = History(20000)
         #: (step start, receive time of the new scan it acts on), monotonic s (for the bench)
-        self.scan_steps: deque[tuple[float, float]] = deque(maxlen=20000)
+        self.scan_steps = History(20000, 2)
         self.clock = time.monotonic  # what "now" is (tests step it by hand)
         self._started_s = self.clock()
         # the ETA's measured speed: distance and time driven for the current goal list

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import deque
 from typing import TYPE_CHECKING
 
+from mikes.daemon.history import History
 from mikes.daemon.threads import ModuleThread
 
 if TYPE_CHECKING:
@@ -40,7 +40,7 @@ class RenderThread(ModuleThread):
         self._next_ok_t = 0.0  # earliest start of the next frame (the CPU share)
         self._stopping = False
         #: (thread CPU ms, wall ms, files written) per frame (for the bench)
-        self.frame_log: deque[tuple[float, float, int]] = deque(maxlen=20000)
+        self.frame_log = History(20000, 3)
         self.files_written = 0
 
     def data_key(self) -> tuple[int, ...]:

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from mikes.daemon.history import History
 from mikes.geometry import Pose
 from mikes.mcl import Mcl
 from mikes.memory import trim
@@ -162,9 +163,9 @@ class MclThread(ModuleThread):
         self._odom_at_last: Pose | None = None
         self._forced_t = -1e9
         self._trim_at_n = 0  # most particles since the last trim
-        self.update_ms_log: deque[float] = deque(maxlen=20000)  # predict + update, ms
+        self.update_ms_log = History(20000)  # predict + update, ms
         #: particles the update weighed, beside ``update_ms_log`` (for the bench)
-        self.update_particles_log: deque[int] = deque(maxlen=20000)
+        self.update_particles_log = History(20000)
 
     def setup(self) -> None:
         d = self.d
