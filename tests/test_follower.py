@@ -49,11 +49,24 @@ def test_look_ahead_turns_the_corner_clockwise():
 
 
 def test_arrival_within_tolerance():
-    r = ride(goal_tolerance_mm=150.0)
+    r = ride(goal_tolerance_mm=150.0, stop_lead_mm=15.0)
     assert r.step(Pose(2800.0, 3000.0, 1.5), 0.0).state is FollowState.FOLLOWING
-    out = r.step(Pose(2900.0, 3050.0, 1.5), 0.1)
+    out = r.step(Pose(2990.0, 3050.0, 1.5), 0.1)  # the goal beside, 50 mm to the right
     assert out.state is FollowState.ARRIVED and out.desired_heading_rad is None
     assert r.step(Pose(0.0, 0.0, 0.0), 0.2).state is FollowState.ARRIVED  # stays arrived
+
+
+def test_arrival_waits_until_the_goal_is_no_longer_ahead():
+    """Within the tolerance but 100 mm short along the heading: drive on (stopping there was
+    the 100–150 mm short stop of 6.2.3); 10 mm short (the stop's run-out) or past it: arrived."""
+    east = math.pi / 2
+    r = ride(goal_tolerance_mm=150.0, stop_lead_mm=15.0)
+    out = r.step(Pose(2900.0, 3000.0, east), 0.0)
+    assert out.state is FollowState.FOLLOWING and out.goal_distance_mm < 150.0
+    assert out.desired_heading_rad == pytest.approx(east)
+    assert r.step(Pose(2990.0, 3000.0, east), 0.1).state is FollowState.ARRIVED
+    r = ride(goal_tolerance_mm=150.0, stop_lead_mm=15.0)
+    assert r.step(Pose(3040.0, 3000.0, east), 0.0).state is FollowState.ARRIVED  # overshot
 
 
 def test_slows_down_near_the_goal():

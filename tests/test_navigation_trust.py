@@ -291,11 +291,11 @@ def test_arrival_confirmed_by_the_track_near_a_pin_not_far_from_it(corridor):
     # 12 m of featureless corridor: the scale bound alone is half a metre
     nav, st = _arrive_by_track(corridor, 12000.0)
     assert st.state is FollowState.UNCONFIRMED, nav.reason
-    assert "the track from a pin 11.8 m back" in nav.reason  # stopped 0.15 m short
+    assert "the track from a pin 12.0 m back" in nav.reason  # stopped on the door point
     # the belief ran 0.4 m ahead of the odometry: the track does not vouch for it
     nav, st = _arrive_by_track(corridor, 1500.0, believed_ahead_mm=400.0)
     assert st.state is FollowState.UNCONFIRMED, nav.reason
-    assert "puts the robot +293 mm" in nav.reason  # the belief ran ahead (along is −x)
+    assert "puts the robot +320 mm" in nav.reason  # the belief ran ahead (along is −x)
 
 
 def test_across_fix_keeps_the_belief_off_the_walls_while_the_place_along_is_unsure():

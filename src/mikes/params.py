@@ -630,6 +630,11 @@ class FollowerParams:
                                 max=10000)
     goal_tolerance_mm: float = param(150.0, "arrived when this close to the goal point", "mm",
                                      min=10, max=2000)
+    stop_lead_mm: float = param(
+        15.0, "… and the goal point is at most this far ahead along the heading (the run-out of "
+        "the stop at the slow-down's speed; a goal passed or beside the robot counts at once)",
+        "mm", min=0, max=2000,
+    )
     search_back_mm: float = param(
         300.0, "the closest path point is searched from this far behind the last one", "mm",
         min=0, max=100000,

@@ -4,8 +4,10 @@
 one so a path that passes a place twice is not confused), a look-ahead point a distance further
 along it (the thesis took the third cell; a distance does not depend on the grid), the desired
 heading toward it (radians clockwise from map up), arrival when within ``goal_tolerance_mm`` of
-the goal point, and progress watching: no progress for ``no_progress_s`` → a replan request;
-after ``max_replans`` such requests without progress → failed, with the reason.
+the goal point and no more than ``stop_lead_mm`` short of it along the heading (the stop lands
+on the point, not a tolerance short of it), and progress watching: no progress for
+``no_progress_s`` → a replan request; after ``max_replans`` such requests without progress →
+failed, with the reason.
 
 :class:`~mikes.navigation.navigator.Navigator` composes it with the planner, the temporary
 obstacles and the driver.
@@ -152,7 +154,8 @@ class Follower:
         remaining = (total - s) + off
         base = dict(closest_mm=(float(closest[0]), float(closest[1])), off_path_mm=off,
                     remaining_mm=remaining, goal_distance_mm=goal_d)
-        if goal_d <= self.p.goal_tolerance_mm:
+        ahead = (gx - x) * math.sin(pose.heading_rad) + (gy - y) * math.cos(pose.heading_rad)
+        if goal_d <= self.p.goal_tolerance_mm and ahead <= self.p.stop_lead_mm:
             self._done = FollowerOutput(FollowState.ARRIVED, None, 0.0, **base)
             return self._done
         if not math.isfinite(self._best_remaining):  # first step on this path
