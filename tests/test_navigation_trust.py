@@ -315,3 +315,64 @@ def test_across_fix_keeps_the_belief_off_the_walls_while_the_place_along_is_unsu
     far_along = Pose.from_deg(12000.0, 1030.0, 93.0)  # 2 m along: another look-alike place
     assert across_fix(unsure, far_along, mcl) is None
     assert across_fix(_estimate(est_pose, 60.0), belief, mcl) is None  # drivable: driven on
+
+
+def _calibration(scale: float, sigma: float, enabled: bool = True):
+    """An odometry calibration whose learned scale is ``scale`` ± ``sigma`` (its prior)."""
+    from mikes.mcl.calibration import OdometryCalibration
+    from mikes.params import OdometryParams
+
+    return OdometryCalibration(OdometryParams(calibration=enabled, calibration_scale=scale,
+                                              calibration_scale_sigma=sigma))
+
+
+def test_track_carries_the_calibrated_odometry_with_the_calibrations_scale_bound():
+    """With the localizer's calibration the track moves by the corrected increments and bounds
+    the scale error by two σ of the calibration's scale; disabled, raw and the fixed bound."""
+    fp = Config().follower
+    belief = Pose.from_deg(3000.0, 850.0, 90.0)  # facing +x
+    for cal, carried, frac in ((_calibration(0.97, 0.005), 4850.0, 0.01),
+                               (_calibration(0.97, 0.005, enabled=False), 5000.0,
+                                fp.arrival_odometry_scale_frac)):
+        track = AlongTrack(fp)
+        track.reset(0.0)
+        track.move(Pose(0.0, 0.0, 0.0), belief, 0.0, cal)
+        assert track.pin(belief, _estimate(belief, 30.0))
+        track.move(Pose(0.0, 5000.0, 0.0), belief, 0.0, cal)  # 5 m raw, straight ahead
+        res = track.result(belief)
+        assert res.offset_mm == pytest.approx(carried) and res.driven_mm == pytest.approx(carried)
+        noise = fp.arrival_odometry_noise_frac * math.sqrt(1000.0 * carried)
+        assert res.bound_mm == pytest.approx(frac * carried + 2.0 * math.hypot(30.0, noise))
+
+
+def test_the_control_loop_gives_the_track_the_localizers_calibration(corridor):
+    """The daemon's control step carries the track by the calibrated odometry, as 6.2.3 does:
+    the localizer thread's calibration (scale 0.97 ± 0.005) corrects the raw odometry's 1 m."""
+    import threading
+    import types
+
+    from mikes.daemon import ControlThread
+    from mikes.daemon.pose import PoseFusion
+    from mikes.state import Localization, SharedState
+
+    cfg, bmap, _ = corridor
+    here = Pose.from_deg(20000.0, 850.0, 90.0)
+    nav = Navigator(bmap, cfg.planner, cfg.follower, cfg.driver, cfg.obstacles, cfg.robot,
+                    cfg.safety)
+    nav.set_goals([(25000.0, 850.0)], here, 0.0)
+    st = SharedState(here)
+    st.set_goals(list(nav.goal_names), 0.0)
+    st.plan.modify(lambda p: dataclasses.replace(p, planned_version=p.version))
+    fusion = PoseFusion(st, here)
+    d = types.SimpleNamespace(config=cfg, state=st, stopping=threading.Event(), nav=nav,
+                              nav_lock=threading.Lock(), fusion=fusion,
+                              mcl_thread=types.SimpleNamespace(
+                                  calibration=_calibration(0.97, 0.005)))
+    ctl = ControlThread(d)
+    st.localization.set(Localization(pose=here, localized=True, estimate=_estimate(here, 30.0)))
+    ctl._navigate(0.0, st.plan.get(), _scan(bmap, here, t_s=0.0))  # pinned here
+    fusion.odometry_moved(Pose(0.0, 1000.0, 0.0))  # 1 m forward by the raw odometry
+    ctl._navigate(0.1, st.plan.get(), _scan(bmap, st.pose.get().pose, t_s=0.1))
+    assert nav.track.result(here).driven_mm == pytest.approx(970.0)
+    noise = cfg.follower.arrival_odometry_noise_frac * math.sqrt(1000.0 * 970.0)
+    assert nav.track.bound_mm == pytest.approx(0.01 * 970.0 + 2.0 * math.hypot(30.0, noise))

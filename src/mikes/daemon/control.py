@@ -178,8 +178,10 @@ class ControlThread(ModuleThread):
                 return Decision(Action.WAIT, Mode.DRIVING)
             pose = d.state.pose.get().pose
             estimate = d.state.localization.get().estimate  # the pose's trust, arrival check
+            mcl = getattr(d, "mcl_thread", None)  # its odometry calibration, for the track
             cmd, st = d.nav.step(pose, scan, now, new_scan=True, estimate=estimate,
-                                 odometry=d.fusion.odometry_pose())  # arrival by the track
+                                 odometry=d.fusion.odometry_pose(),
+                                 calibration=mcl.calibration if mcl is not None else None)
             prog = d.nav.progress()
             later_xy = later_legs_xy(d.nav) if prog.arrived != plan.arrived or st.replanned else ()
         if prog.arrived != plan.arrived or st.replanned:

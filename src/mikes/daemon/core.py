@@ -140,7 +140,8 @@ class Daemon:
         self.lidar_link.on_change = self._links_changed.set
         self.base_link.start()
         self.lidar_link.start()
-        self.threads = [LinkHealthThread(self), self.odometry_thread, MclThread(self),
+        self.mcl_thread = MclThread(self)
+        self.threads = [LinkHealthThread(self), self.odometry_thread, self.mcl_thread,
                         PlannerThread(self), self.control_thread]
         if cfg.show_gui:
             self.render = RenderThread(self)

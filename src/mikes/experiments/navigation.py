@@ -183,7 +183,6 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
     last_true = start
     scan = None
     mcl_delta = OdometryDelta()
-    odo_cal = Pose(0.0, 0.0, 0.0)
     updates = localized = 0
     gate = JumpGate(args.jump_mm, args.jump_confirm)
     status = None
@@ -193,7 +192,6 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
         for s in statuses:
             d = odo.update(s)
             belief = cal.correct(d).apply(belief)
-            odo_cal = cal.correct(d).apply(odo_cal)  # the calibrated odometry, for the track
             mcl_delta = mcl_delta.then(d) if mcl is not None else mcl_delta
             compass = s.compass_deg
         for sc in scans:
@@ -223,9 +221,8 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
         last_true = true
         true_xy.append((true.x_mm, true.y_mm))
         belief_xy.append((belief.x_mm, belief.y_mm))
-        scale_bound = 2.0 * cal.figure().scale_sigma if cal.enabled else None
         cmd, status = nav.step(belief, scan, sim.t_s, new_scan=bool(scans), estimate=est,
-                               odometry=odo_cal, odometry_scale_bound_frac=scale_bound)
+                               odometry=odo.pose, calibration=cal)  # as the daemon does
         sim.send(cmd)
         if status.state in (FollowState.ARRIVED, FollowState.FAILED, FollowState.UNCONFIRMED):
             break

@@ -178,13 +178,13 @@ class OdometryCalibration:
     # ------------------------------------------------------------------ correction
     def correct(self, delta: OdometryDelta) -> OdometryDelta:
         """The increment as the calibrated odometry sees it (unchanged when disabled)."""
-        if not self.enabled or (self.theta[0] == 1.0 and self.theta[1] == 0.0
-                                and self.theta[2] == 1.0):
+        theta = self.theta  # one read: the localizer's thread replaces it (the daemon's track)
+        if not self.enabled or (theta[0] == 1.0 and theta[1] == 0.0 and theta[2] == 1.0):
             return delta  # nothing learned yet (and the prior is exact): the increment as is
         rot1, trans, rot2 = decompose(delta)
         if rot1 == 0.0 and trans == 0.0 and rot2 == 0.0:
             return delta
-        s, k, c = self.theta
+        s, k, c = theta
         r1 = c * rot1 + 0.5 * k * trans
         r2 = c * rot2 + 0.5 * k * trans
         t = s * trans

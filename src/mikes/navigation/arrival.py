@@ -170,19 +170,23 @@ class AlongTrack:
             self._pin_sigma_mm ** 2 + noise_var + self._heading_mm ** 2))
 
     def move(self, odometry: Pose, belief: Pose, heading_sigma_deg: float,
-             scale_bound_frac: float | None = None) -> None:
-        """The odometry moved to ``odometry`` while the robot believed it was at ``belief``;
-        ``scale_bound_frac``: the bound on this odometry's scale error (None:
-        ``FollowerParams.arrival_odometry_scale_frac``; a calibrated odometry's own figure)."""
+             calibration=None) -> None:
+        """The raw odometry moved to ``odometry`` while the robot believed it was at ``belief``.
+        ``calibration`` (an enabled :class:`~mikes.mcl.calibration.OdometryCalibration`):
+        carry the increment as it corrects it and bound the scale error by two σ of its
+        scale; None: the raw increment and ``FollowerParams.arrival_odometry_scale_frac``."""
         last, self._last_odom = self._last_odom, odometry
         if last is None:
             return
         delta = OdometryDelta.between(last, odometry)
+        frac = self.p.arrival_odometry_scale_frac
+        if calibration is not None and calibration.enabled:
+            delta = calibration.correct(delta)
+            frac = 2.0 * calibration.scale_sigma
         moved = delta.apply(Pose(0.0, 0.0, belief.heading_rad))
         ux, uy = self._u
         self._along_mm += moved.x_mm * ux + moved.y_mm * uy
         self._driven_mm += delta.translation_mm
-        frac = self.p.arrival_odometry_scale_frac if scale_bound_frac is None else scale_bound_frac
         self._scale_mm += frac * delta.translation_mm
         across = abs(-moved.x_mm * uy + moved.y_mm * ux)
         # a heading error δ turns travel across the direction into δ × that along it (the

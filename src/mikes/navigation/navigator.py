@@ -239,18 +239,19 @@ class Navigator:
 
     def step(self, pose: Pose, scan: Scan | None, t_s: float, new_scan: bool = True,
              estimate: Estimate | None = None,
-             odometry: Pose | None = None, odometry_scale_bound_frac: float | None = None,
+             odometry: Pose | None = None, calibration=None,
              ) -> tuple[Velocity | MotorPower, NavStatus]:
         """One control step: update the obstacle layer with ``scan`` (when ``new_scan`` and the
         pose is trusted), replan when needed, and the driver's command toward the look-ahead
         point; at the last goal, confirm the arrival. ``estimate``: the localizer's, for the
         pose ``pose`` came from (None: the pose is taken as exact); ``odometry``: the wheel
-        odometry's pose now (any frame; None: no confirmation by the track), and the bound on
-        its travel-scale error (None: ``follower.arrival_odometry_scale_frac``; for a
-        calibrated odometry, two σ of the calibration's)."""
+        odometry's raw pose now (any frame; None: no confirmation by the track);
+        ``calibration``: the localizer's odometry calibration, which the track corrects the
+        increments by and takes the scale bound from (None: raw, with
+        ``follower.arrival_odometry_scale_frac``; see :meth:`AlongTrack.move`)."""
         if odometry is not None and self.goals:
             self.track.move(odometry, pose, estimate.spread_deg if estimate is not None else 0.0,
-                            odometry_scale_bound_frac)
+                            calibration)
             if estimate is not None and estimate is not self._last_estimate:
                 self.track.pin(pose, estimate)
         self._last_estimate = estimate
