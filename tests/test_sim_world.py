@@ -321,6 +321,30 @@ def test_a_person_slows_down_and_steps_aside_for_the_robot():
     assert track[-1, 1] < 1500.0  # and walked on past the robot
 
 
+def test_a_person_with_no_room_to_step_aside_gives_way():
+    """Boxes either side of its walk leave no room to pass the standing robot: the person
+    stands before it, then (after PERSON_GIVE_WAY_S) turns back instead of waiting for ever
+    (the robot waits for it as well: a deadlock in 6.2.3)."""
+    from mikes.sim.world import PERSON_GIVE_WAY_S
+
+    walker = Person(np.array([[2000.0, 3500.0], [2000.0, 500.0]]), 1000.0, 250.0)
+    boxes = [rect_box(1490.0, 2950.0, 380.0, 900.0), rect_box(2510.0, 2950.0, 380.0, 900.0)]
+    w = make_world(scenario=Scenario(boxes=boxes, people=[walker], compass_disturbances=[]))
+    ys = []
+    for _ in range(100):
+        w.step(0.1)
+        x, y = w.people_xy()[0]
+        assert x == pytest.approx(2000.0, abs=40.0)  # no sidestep into a box
+        ys.append(y)
+    ys = np.array(ys)
+    assert ys.min() > 2000.0 and w.contacts == 0
+    standing = ys < ys.min() + 5.0
+    first = int(np.argmax(standing))
+    left = first + int(np.argmin(standing[first:]))  # the first step it walked again
+    assert left > first and 0.1 * (left - first) >= PERSON_GIVE_WAY_S - 0.3  # waited first
+    assert ys[left:].max() > ys.min() + 500.0  # then walked back, away from the robot
+
+
 def test_turning_in_place_against_a_wall_is_allowed():
     w = make_world(pose=Pose.from_deg(2000, 3745, 0), quiet=True)
     w.apply(Velocity(200, -200))

@@ -60,6 +60,7 @@ KIND_WALL, KIND_BOX, KIND_PERSON = "wall", "box", "person"
 PERSON_LOOK_MM = 3000.0  # a person reacts to the robot this far ahead
 PERSON_PASS_GAP_MM = 150.0  # and passes it with this much room, stepping aside for it
 PERSON_SIDESTEP_MM_S = 400.0  # at this lateral speed
+PERSON_GIVE_WAY_S = 3.0  # standing in the robot's way this long (no room to pass): turns back
 IR_PERIOD_S = 0.038  # a SHARP 2Y0A21 measures every 38 ms; the board reads the last value
 _HISTORY_S = 0.5  # poses kept for the lidar's per-sample pose (motion skew)
 
@@ -127,6 +128,9 @@ class World:
         people = self.scenario.people
         self._people_walked = [person.start_mm for person in people]
         self._people_aside = [0.0] * len(people)
+        self._people_dir = [1.0] * len(people)  # -1: walking its round the other way
+        self._people_held_s = [0.0] * len(people)  # standing in the robot's way
+        self._box_segs = boxes  # a sidestep keeps off them as off the walls
         self._people_xy = [person.position(0.0) for person in people]
         self._lidar_glass = walls[glass]
         self._contact_segs = np.vstack([walls, boxes])  # glass is glass: the robot hits it
@@ -236,10 +240,15 @@ class World:
         """People walk their rounds; one who avoids the robot slows down while the robot is
         ahead in the way (to a quarter of the speed at 0.7 m, standing when about to touch it)
         and steps aside, away from it, to pass it with ``PERSON_PASS_GAP_MM`` of room as far as
-        the walls let it, and back onto its walk after."""
+        the walls and boxes let it, and back onto its walk after. Standing in the robot's way
+        for ``PERSON_GIVE_WAY_S`` (no room to pass; the robot waits for it as it waits for the
+        robot) it gives way: turns back and walks its round the other way."""
         for i, person in enumerate(self.scenario.people):
+            way = self._people_dir[i]
             x, y, ux, uy = person.at(self._people_walked[i])
+            ux, uy = way * ux, way * uy
             speed, target = person.speed_mm_s, 0.0
+            held = False
             if person.avoids_robot:
                 rx, ry = self._x - x, self._y - y
                 ahead = rx * ux + ry * uy
@@ -251,11 +260,18 @@ class World:
                     # in the way: slower the closer, stands when it would touch, steps aside
                     speed *= min(1.0, max(0.25, (gap - 200.0) / 1500.0))
                     if gap < 250.0 and side_gap < 50.0:
-                        speed = 0.0
+                        speed, held = 0.0, True
                     target = -math.copysign(bodies + PERSON_PASS_GAP_MM,
                                             left if left != 0 else 1.0) + left
-            self._people_walked[i] += speed * dt
+            self._people_held_s[i] = self._people_held_s[i] + dt if held else 0.0  # standing
+            if self._people_held_s[i] >= PERSON_GIVE_WAY_S:  # gives way: turns back
+                self._people_dir[i] = way = -way
+                self._people_aside[i] = -self._people_aside[i]  # the same place, seen so
+                self._people_held_s[i] = 0.0
+                speed = 0.0
+            self._people_walked[i] += way * speed * dt
             x, y, ux, uy = person.at(self._people_walked[i])
+            ux, uy = way * ux, way * uy
             aside = self._people_aside[i]
             step = PERSON_SIDESTEP_MM_S * dt
             aside += max(-step, min(step, target - aside))
@@ -263,6 +279,8 @@ class World:
             px, py = x - uy * aside, y + ux * aside
             room = float(self.bmap.distance.lookup(px, py)) if hasattr(self.bmap, "distance") \
                 else math.inf
+            if len(self._box_segs):
+                room = min(room, float(_segment_distances(px, py, self._box_segs).min()))
             if room < person.radius_mm + 50.0 and abs(aside) > abs(self._people_aside[i]):
                 aside = self._people_aside[i]
                 px, py = x - uy * aside, y + ux * aside
