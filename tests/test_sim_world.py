@@ -324,7 +324,8 @@ def test_a_person_slows_down_and_steps_aside_for_the_robot():
 def test_a_person_with_no_room_to_step_aside_gives_way():
     """Boxes either side of its walk leave no room to pass the standing robot: the person
     stands before it, then (after PERSON_GIVE_WAY_S) turns back instead of waiting for ever
-    (the robot waits for it as well: a deadlock in 6.2.3)."""
+    (the robot waits for it as well: a deadlock in 6.2.3), and does not walk back into the
+    robot's way for a while."""
     from mikes.sim.world import PERSON_GIVE_WAY_S
 
     walker = Person(np.array([[2000.0, 3500.0], [2000.0, 500.0]]), 1000.0, 250.0)
@@ -343,6 +344,8 @@ def test_a_person_with_no_room_to_step_aside_gives_way():
     left = first + int(np.argmin(standing[first:]))  # the first step it walked again
     assert left > first and 0.1 * (left - first) >= PERSON_GIVE_WAY_S - 0.3  # waited first
     assert ys[left:].max() > ys.min() + 500.0  # then walked back, away from the robot
+    back = left + int(np.argmax(ys[left:]))
+    assert ys[back:].min() > ys.min() + 500.0  # and lets the robot come first, standing away
 
 
 def test_turning_in_place_against_a_wall_is_allowed():

@@ -61,6 +61,7 @@ PERSON_LOOK_MM = 3000.0  # a person reacts to the robot this far ahead
 PERSON_PASS_GAP_MM = 150.0  # and passes it with this much room, stepping aside for it
 PERSON_SIDESTEP_MM_S = 400.0  # at this lateral speed
 PERSON_GIVE_WAY_S = 3.0  # standing in the robot's way this long (no room to pass): turns back
+PERSON_YIELD_S = 20.0  # ... and for this long does not walk into the robot's way again
 IR_PERIOD_S = 0.038  # a SHARP 2Y0A21 measures every 38 ms; the board reads the last value
 _HISTORY_S = 0.5  # poses kept for the lidar's per-sample pose (motion skew)
 
@@ -130,6 +131,7 @@ class World:
         self._people_aside = [0.0] * len(people)
         self._people_dir = [1.0] * len(people)  # -1: walking its round the other way
         self._people_held_s = [0.0] * len(people)  # standing in the robot's way
+        self._people_yield_s = [0.0] * len(people)  # gave way: waits while the robot comes
         self._box_segs = boxes  # a sidestep keeps off them as off the walls
         self._people_xy = [person.position(0.0) for person in people]
         self._lidar_glass = walls[glass]
@@ -242,7 +244,9 @@ class World:
         and steps aside, away from it, to pass it with ``PERSON_PASS_GAP_MM`` of room as far as
         the walls and boxes let it, and back onto its walk after. Standing in the robot's way
         for ``PERSON_GIVE_WAY_S`` (no room to pass; the robot waits for it as it waits for the
-        robot) it gives way: turns back and walks its round the other way."""
+        robot) it gives way: turns back, walks its round the other way, and for
+        ``PERSON_YIELD_S`` stands (stepping aside if it can) rather than walk into the robot's
+        way again."""
         for i, person in enumerate(self.scenario.people):
             way = self._people_dir[i]
             x, y, ux, uy = person.at(self._people_walked[i])
@@ -259,13 +263,17 @@ class World:
                 if 0.0 < ahead < PERSON_LOOK_MM and side_gap < PERSON_PASS_GAP_MM:
                     # in the way: slower the closer, stands when it would touch, steps aside
                     speed *= min(1.0, max(0.25, (gap - 200.0) / 1500.0))
-                    if gap < 250.0 and side_gap < 50.0:
+                    if self._people_yield_s[i] > 0.0:
+                        speed = 0.0  # gave way: lets the robot come past first
+                    elif gap < 250.0 and side_gap < 50.0:
                         speed, held = 0.0, True
                     target = -math.copysign(bodies + PERSON_PASS_GAP_MM,
                                             left if left != 0 else 1.0) + left
             self._people_held_s[i] = self._people_held_s[i] + dt if held else 0.0  # standing
+            self._people_yield_s[i] = max(0.0, self._people_yield_s[i] - dt)
             if self._people_held_s[i] >= PERSON_GIVE_WAY_S:  # gives way: turns back
                 self._people_dir[i] = way = -way
+                self._people_yield_s[i] = PERSON_YIELD_S
                 self._people_aside[i] = -self._people_aside[i]  # the same place, seen so
                 self._people_held_s[i] = 0.0
                 speed = 0.0
