@@ -23,6 +23,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from mikes.geometry import Pose
+from mikes.mcl.calibration import OdometryCalibration
 from mikes.mcl.sensor import LikelihoodFieldModel, refined_distance_field, select_beams
 from mikes.odometry import OdometryDelta
 from mikes.params import FollowerParams, MclParams, RobotParams
@@ -170,7 +171,7 @@ class AlongTrack:
             self._pin_sigma_mm ** 2 + noise_var + self._heading_mm ** 2))
 
     def move(self, odometry: Pose, belief: Pose, heading_sigma_deg: float,
-             calibration=None) -> None:
+             calibration: OdometryCalibration | None = None) -> None:
         """The raw odometry moved to ``odometry`` while the robot believed it was at ``belief``.
         ``calibration`` (an enabled :class:`~mikes.mcl.calibration.OdometryCalibration`):
         carry the increment as it corrects it and bound the scale error by two σ of its

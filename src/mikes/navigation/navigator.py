@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mikes.geometry import Pose
+from mikes.mcl.calibration import OdometryCalibration
 from mikes.mcl.estimate import Estimate
 from mikes.navigation.arrival import (
     AlongTrack,
@@ -239,7 +240,7 @@ class Navigator:
 
     def step(self, pose: Pose, scan: Scan | None, t_s: float, new_scan: bool = True,
              estimate: Estimate | None = None,
-             odometry: Pose | None = None, calibration=None,
+             odometry: Pose | None = None, calibration: OdometryCalibration | None = None,
              ) -> tuple[Velocity | MotorPower, NavStatus]:
         """One control step: update the obstacle layer with ``scan`` (when ``new_scan`` and the
         pose is trusted), replan when needed, and the driver's command toward the look-ahead
