@@ -226,18 +226,19 @@ class MclThread(ModuleThread):
             # the filter only moved its particles by the odometry, which the pose fusion
             # applies anyway: nothing new to publish (no estimate, no copies of the particles)
             return
-        self._learn()
+        est = self.mcl.estimate()  # once: the calibration and the published state share it
+        self._learn(est)
         self.update_ms_log.append(ms)
         self.update_particles_log.append(n_before)
         if force:
             self._forced_t = scan.t_s
-        self._publish(scan.t_s, ms, odom)
+        self._publish(scan.t_s, ms, odom, est)
 
-    def _learn(self) -> None:
+    def _learn(self, est) -> None:
         """Give the calibration the update's estimate; log a stretch used or rejected."""
         cal = self.calibration
         before = (cal.used, cal.rejected)
-        cal.update(self.mcl.estimate(), getattr(self.mcl, "gate", None))
+        cal.update(est, getattr(self.mcl, "gate", None))
         if (cal.used, cal.rejected) != before:
             fig = cal.figure()
             log.info("odometry calibration: %s; scale %.4f ± %.4f, drift %.2f ± %.2f °/m, turn "
@@ -245,8 +246,8 @@ class MclThread(ModuleThread):
                      fig.scale_sigma, fig.drift_deg_per_m, fig.drift_sigma_deg_per_m,
                      fig.turn_scale, fig.turn_scale_sigma, fig.stretches_used, fig.calibrated_m)
 
-    def _publish(self, t_s: float, ms: float, odom: Pose | None = None) -> None:
-        est = self.mcl.estimate()
+    def _publish(self, t_s: float, ms: float, odom: Pose | None = None, est=None) -> None:
+        est = self.mcl.estimate() if est is None else est
         spread_mm, spread_deg = _spread_of(est)
         particles = np.asarray(getattr(self.mcl, "particles", np.zeros((0, 3))))
         weights = np.asarray(getattr(self.mcl, "weights", np.zeros(len(particles))))
