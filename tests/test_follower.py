@@ -69,6 +69,22 @@ def test_arrival_waits_until_the_goal_is_no_longer_ahead():
     assert r.step(Pose(3040.0, 3000.0, east), 0.0).state is FollowState.ARRIVED  # overshot
 
 
+def test_arrival_within_tolerance_when_the_last_centimetres_do_not_come():
+    """Within the tolerance, 90 mm short along the heading and not getting closer (6.2.3 ended
+    'no progress' ~100 mm from goals so): arrived after follower.stop_settle_s, not before."""
+    east = math.pi / 2
+    r = ride(goal_tolerance_mm=150.0, stop_lead_mm=15.0, stop_settle_s=2.0)
+    stuck = Pose(2910.0, 3000.0, east)
+    assert r.step(stuck, 0.0).state is FollowState.FOLLOWING
+    assert r.step(stuck, 1.9).state is FollowState.FOLLOWING
+    assert r.step(stuck, 2.0).state is FollowState.ARRIVED
+    r = ride(goal_tolerance_mm=150.0, stop_lead_mm=15.0, stop_settle_s=2.0)
+    assert r.step(stuck, 0.0).state is FollowState.FOLLOWING
+    assert r.step(Pose(2700.0, 3000.0, east), 1.0).state is FollowState.FOLLOWING  # left it
+    assert r.step(stuck, 2.5).state is FollowState.FOLLOWING  # the clock starts again
+    assert r.step(stuck, 4.5).state is FollowState.ARRIVED
+
+
 def test_slows_down_near_the_goal():
     r = ride(slow_down_mm=700.0, min_speed_scale=0.15)
     far = r.step(Pose(0.0, 500.0, 0.0), 0.0).speed_scale

@@ -652,6 +652,11 @@ class FollowerParams:
         "the stop at the slow-down's speed; a goal passed or beside the robot counts at once)",
         "mm", min=0, max=2000,
     )
+    stop_settle_s: float = param(
+        2.0, "within goal_tolerance_mm but the point still more than stop_lead_mm ahead for this "
+        "long (the last centimetres do not come at the creep speed): arrived there", "s",
+        min=0, max=60,
+    )
     search_back_mm: float = param(
         300.0, "the closest path point is searched from this far behind the last one", "mm",
         min=0, max=100000,

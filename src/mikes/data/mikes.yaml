@@ -382,6 +382,8 @@ follower:
   goal_tolerance_mm: 150.0
   # … and the goal point is at most this far ahead along the heading (the run-out of the stop at the slow-down's speed; a goal passed or beside the robot counts at once) [mm]
   stop_lead_mm: 15.0
+  # within goal_tolerance_mm but the point still more than stop_lead_mm ahead for this long (the last centimetres do not come at the creep speed): arrived there [s]
+  stop_settle_s: 2.0
   # the closest path point is searched from this far behind the last one [mm]
   search_back_mm: 300.0
   # … to this far ahead of it (a path that passes a place twice is not confused) [mm]

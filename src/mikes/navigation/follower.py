@@ -83,6 +83,7 @@ class Follower:
         self._t_progress = 0.0
         self._replans = 0
         self._done: FollowerOutput | None = None
+        self._t_within: float | None = None  # since when within goal_tolerance_mm
 
     def set_path(self, waypoints_mm: np.ndarray, t_s: float, replan: bool = False) -> None:
         """Follow a new path from ``t_s``; ``replan=True`` keeps the count of no-progress
@@ -155,9 +156,16 @@ class Follower:
         base = dict(closest_mm=(float(closest[0]), float(closest[1])), off_path_mm=off,
                     remaining_mm=remaining, goal_distance_mm=goal_d)
         ahead = (gx - x) * math.sin(pose.heading_rad) + (gy - y) * math.cos(pose.heading_rad)
-        if goal_d <= self.p.goal_tolerance_mm and ahead <= self.p.stop_lead_mm:
-            self._done = FollowerOutput(FollowState.ARRIVED, None, 0.0, **base)
-            return self._done
+        if goal_d <= self.p.goal_tolerance_mm:
+            if self._t_within is None:
+                self._t_within = t_s
+            # on the point, or within the tolerance while the last centimetres do not come
+            if (ahead <= self.p.stop_lead_mm
+                    or t_s - self._t_within >= self.p.stop_settle_s):
+                self._done = FollowerOutput(FollowState.ARRIVED, None, 0.0, **base)
+                return self._done
+        else:
+            self._t_within = None
         if not math.isfinite(self._best_remaining):  # first step on this path
             self._best_remaining = self._start_remaining = remaining
         elif remaining < self._best_remaining - self.p.progress_mm:
