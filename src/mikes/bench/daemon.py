@@ -183,6 +183,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
         doors = [d.strip() for d in args.doors.split(",") if d.strip()]
         control, render = daemon.control_thread, daemon.render
         mcl = next(t for t in daemon.threads if isinstance(t, MclThread))
+        mcl.trace_threads = True  # who ran while an update waited (see _mcl_waits)
         stop = threading.Event()
         deliveries = [0]
 
@@ -209,9 +210,12 @@ def run(args: argparse.Namespace, config: Config) -> int:
         control.latencies_ms.clear()
         control.scan_steps.clear()
         mcl.update_ms_log.clear()
+        mcl.update_cpu_ms_log.clear()
         mcl.update_particles_log.clear()
+        mcl.update_trace.clear()
         frames0 = len(render.frame_log) if render is not None else 0
         files0 = render.files_written if render is not None else 0
+        gave0 = (render.gave_way, render.gave_way_s) if render is not None else (0, 0.0)
         cpu0, wall0, per0 = _cpu_s(), time.monotonic(), _thread_cpu()
         end = wall0 + args.seconds
         rss_t, rss_mb = [0.0], [rss_warm]
@@ -225,8 +229,12 @@ def run(args: argparse.Namespace, config: Config) -> int:
         steps = np.array(control.scan_steps, dtype=float).reshape(-1, 2)
         mcl_ms = np.array(mcl.update_ms_log, dtype=float)
         mcl_n = np.array(mcl.update_particles_log, dtype=float)
+        mcl_cpu = np.array(mcl.update_cpu_ms_log, dtype=float)
+        mcl_trace = list(mcl.update_trace)
         frames = list(render.frame_log)[frames0:] if render is not None else []
         files = render.files_written - files0 if render is not None else 0
+        gave = ((render.gave_way - gave0[0], render.gave_way_s - gave0[1])
+                if render is not None else (0, 0.0))
         map_ms: list[float] = []
         stop.set()
         if page is not None:
@@ -258,6 +266,10 @@ def run(args: argparse.Namespace, config: Config) -> int:
     slope = float(np.polyfit(rss_t, rss_mb, 1)[0]) * 60.0 if len(rss_t) >= 3 else None
     localized_n = float(np.median(mcl_n)) if mcl_n.size else None
     at_n = mcl_ms[mcl_n == localized_n] if mcl_n.size else mcl_ms
+    cpu_at_n = mcl_cpu[mcl_n == localized_n] if mcl_n.size else mcl_cpu
+    # asleep during the update: neither running nor ready to run, i.e. waiting for the
+    # interpreter lock (the update blocks on nothing else)
+    lock_wait = np.array([max(0.0, t[0] - t[1] - t[2]) for t in mcl_trace], dtype=float)
     fr = np.array(frames, dtype=float).reshape(-1, 3)
     figures = {
         "seconds": round(wall, 1),
@@ -280,12 +292,27 @@ def run(args: argparse.Namespace, config: Config) -> int:
             "particles_min": int(mcl_n.min()) if mcl_n.size else None,
             "particles_max": int(mcl_n.max()) if mcl_n.size else None,
             "particles_median": int(localized_n) if localized_n is not None else None,
-            "at_median_count_p50": _pct(at_n, 50), "at_median_count_p99": _pct(at_n, 99)},
+            "at_median_count_p50": _pct(at_n, 50), "at_median_count_p99": _pct(at_n, 99),
+            "cpu_p50": _pct(mcl_cpu, 50), "cpu_p99": _pct(mcl_cpu, 99),
+            "cpu_at_median_count_p99": _pct(cpu_at_n, 99),
+            "waiting_share": round(1.0 - float(mcl_cpu.sum() / mcl_ms.sum()), 3)
+            if mcl_ms.size else None,
+            "runqueue_share": round(sum(t[2] for t in mcl_trace) / float(mcl_ms.sum()), 3)
+            if mcl_trace and mcl_ms.size else None,
+            "lock_wait_ms_p50": _pct(lock_wait, 50), "lock_wait_ms_p99": _pct(lock_wait, 99),
+            "lock_wait_share": round(float(lock_wait.sum() / mcl_ms.sum()), 3)
+            if lock_wait.size and mcl_ms.size else None,
+            "worst": [{"wall_ms": round(t[0], 2), "cpu_ms": round(t[1], 2),
+                       "runqueue_ms": round(t[2], 2),
+                       "others_cpu_ms": dict(sorted(t[3].items(), key=lambda kv: -kv[1])[:4])}
+                      for t in sorted(mcl_trace, key=lambda t: -t[0])[:5]],
+            "slow": _mcl_waits(mcl_trace, SLOW_UPDATE_MS)},
         "render": {
             "frames": int(len(fr)), "files_written": int(files),
             "cpu_ms_per_frame_p50": _pct(fr[:, 0], 50), "cpu_ms_per_frame_max":
                 round(float(fr[:, 0].max()), 1) if len(fr) else None,
             "wall_ms_per_frame_p50": _pct(fr[:, 1], 50),
+            "gave_way": gave[0], "gave_way_ms_total": round(1000.0 * gave[1], 1),
             "map_requests": len(map_ms), "map_request_ms_p50": _pct(map_ms, 50),
             "map_request_ms_p99": _pct(map_ms, 99)},
         "rss_mb": {"start": round(rss_start, 1), "after_warmup": round(rss_warm, 1),
@@ -319,9 +346,23 @@ def run(args: argparse.Namespace, config: Config) -> int:
           f"particles {m['particles_min']}..{m['particles_max']}, at the usual "
           f"{m['particles_median']}: p50 {m['at_median_count_p50']} ms, "
           f"p99 {m['at_median_count_p99']} ms   (goal p99 ≤ 5 ms)")
+    print(f"    its own CPU (thread time): p50 {m['cpu_p50']} ms, p99 {m['cpu_p99']} ms; "
+          f"of its wall time: waiting (wall − CPU) {100.0 * (m['waiting_share'] or 0.0):.0f} %, "
+          f"{100.0 * (m['runqueue_share'] or 0.0):.0f} % ready but not running (other "
+          f"processes had the cores), {100.0 * (m['lock_wait_share'] or 0.0):.0f} % asleep "
+          f"(the interpreter lock: p50 {m['lock_wait_ms_p50']} ms, p99 {m['lock_wait_ms_p99']} "
+          "ms per update)")
+    sl = m["slow"]
+    if sl["updates"]:
+        print(f"    {sl['updates']} updates over {SLOW_UPDATE_MS:g} ms, on average: "
+              f"{sl['wall_ms_mean']} ms wall = {sl['cpu_ms_mean']} CPU + "
+              f"{sl['runqueue_ms_mean']} ready but not running (other processes) + "
+              f"{sl['lock_wait_ms_mean']} asleep (the interpreter lock); meanwhile, CPU ms of: "
+              + ", ".join(f"{k} {v}" for k, v in sl["others_cpu_ms_mean"].items()))
     print(f"  pictures: {r['frames']} frames, {r['files_written']} files written, "
           f"{r['cpu_ms_per_frame_p50']} ms CPU per frame (max {r['cpu_ms_per_frame_max']}), "
-          f"{r['wall_ms_per_frame_p50']} ms wall; {r['map_requests']} map requests, "
+          f"{r['wall_ms_per_frame_p50']} ms wall (gave way to the localizer {r['gave_way']} "
+          f"times, {r['gave_way_ms_total']} ms in all); {r['map_requests']} map requests, "
           f"p50 {r['map_request_ms_p50']} ms, p99 {r['map_request_ms_p99']} ms")
     print(f"  memory: {mem['start']} MB at the start, {mem['after_warmup']} MB after the "
           f"warm-up, {mem['end']} MB at the end; slope {mem['slope_mb_per_min']} MB/min   "
@@ -334,6 +375,32 @@ def run(args: argparse.Namespace, config: Config) -> int:
     print(f"    of them {r['stops']} while the navigator lock was held (planning): "
           f"p99 {r['p99']} ms, max {r['max']} ms; {st['missed']} without an @S within 1 s")
     return 0
+
+
+#: an MCL update slower than this (wall clock) counts as slow in the bench's breakdown
+SLOW_UPDATE_MS = 5.0
+
+
+def _mcl_waits(trace: list, slow_ms: float) -> dict:
+    """Over the updates slower than ``slow_ms``: how many; their mean wall ms, own CPU ms, ms
+    runnable but not running (other processes had the cores), and the rest (sleeping: the
+    interpreter lock); the mean CPU ms the other threads used meanwhile, by thread (the lock's
+    other holders; on 2 cores part of it ran beside the update)."""
+    slow = [t for t in trace if t[0] > slow_ms]
+    if not slow:
+        return {"updates": 0}
+    names = sorted({name for *_, others in slow for name in others})
+    mean = {name: round(sum(t[3].get(name, 0.0) for t in slow) / len(slow), 2)
+            for name in names}
+
+    def avg(i: int) -> float:
+        return round(sum(t[i] for t in slow) / len(slow), 2)
+
+    return {"updates": len(slow), "wall_ms_mean": avg(0), "cpu_ms_mean": avg(1),
+            "runqueue_ms_mean": avg(2),
+            "lock_wait_ms_mean": round(avg(0) - avg(1) - avg(2), 2),
+            "others_cpu_ms_mean": {k: v for k, v in sorted(mean.items(), key=lambda kv: -kv[1])
+                                   if v >= 0.01}}
 
 
 def _percentiles(values: list[float]) -> dict[str, float | None]:

@@ -23,11 +23,17 @@ class RenderThread(ModuleThread):
       is not drawn again;
     - frames are spaced so that drawing takes at most ``render.max_cpu_share`` of one core: on a
       slow or busy machine the pictures come less often, and the localizer and the control loop
-      keep their time.
+      keep their time;
+    - a frame gives way to the localizer (:meth:`give_way`): it starts once the newest scan's
+      control step and update are done, and pauses between its steps while a newer scan waits
+      for them.
     """
 
     #: how long a web request waits for a fresh map before it gets the previous one
     MAP_WAIT_S = 1.0
+    #: the longest one pause of a frame waits for the localizer (a scan's control step and
+    #: update take a few ms; the bound keeps pictures coming if the localizer lags)
+    YIELD_MAX_S = 0.1
 
     def __init__(self, daemon: Daemon) -> None:
         super().__init__(daemon, "render", daemon.config.render.period_s)
@@ -42,6 +48,11 @@ class RenderThread(ModuleThread):
         #: (thread CPU ms, wall ms, files written) per frame (for the bench)
         self.frame_log = History(20000, 3)
         self.files_written = 0
+        #: the localizer, which the pictures give way to (see :meth:`give_way`)
+        self.localizer = getattr(daemon, "mcl_thread", None)
+        #: pauses that waited for the localizer, and the seconds they waited (for the bench)
+        self.gave_way = 0
+        self.gave_way_s = 0.0
 
     def data_key(self) -> tuple[int, ...]:
         """Versions of everything a picture shows: equal keys, equal pictures."""
@@ -74,7 +85,21 @@ class RenderThread(ModuleThread):
         from mikes.render.scene import SceneRenderer
 
         self.renderer = SceneRenderer(self.d.bmap, self.d.config)
+        self.renderer.pause = self.give_way
         self.step()
+
+    def give_way(self) -> None:
+        """Wait while the localizer has a scan to finish (at most YIELD_MAX_S): a frame starts
+        right after the localizer is done with the latest scan and, between its steps, lets a
+        newer one go first, so that the drawing's Python work does not hold the interpreter
+        lock against an update (or the control step before it)."""
+        loc = self.localizer
+        if loc is None or not loc.is_alive() or not loc.scan_pending():
+            return
+        t0 = time.monotonic()
+        loc.wait_idle(self.YIELD_MAX_S)
+        self.gave_way += 1
+        self.gave_way_s += time.monotonic() - t0
 
     def wait_trigger(self) -> None:
         with self._cond:
@@ -101,6 +126,7 @@ class RenderThread(ModuleThread):
                 self._map_wanted = False
                 self._cond.notify_all()
             return
+        self.give_way()  # (before the snapshot: the frame shows the localizer's newest)
         cpu0, wall0 = time.thread_time(), time.perf_counter()
         snap = self.d.backend.snapshot_for_render()
         if draw_all:

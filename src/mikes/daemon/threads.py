@@ -39,6 +39,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 FAULT_ENV = "MIKES_FAULT"
+#: set (to anything but 0) to record which threads ran during each MCL update (MclThread)
+TRACE_ENV = "MIKES_MCL_TRACE"
 #: the localizer waits at most this long for the control step of the same scan
 AFTER_CONTROL_MAX_S = 0.05
 #: the link watcher's period when no link wakes it (the simulation's true pose, the trim)
@@ -168,7 +170,16 @@ class MclThread(ModuleThread):
         self._odom_at_last: Pose | None = None
         self._forced_t = -1e9
         self._trim_at_n = 0  # most particles since the last trim
-        self.update_ms_log = History(20000)  # predict + update, ms
+        self.update_ms_log = History(20000)  # predict + update, ms (wall clock)
+        #: this thread's own CPU time of the same predict + update, ms (the rest is waiting)
+        self.update_cpu_ms_log = History(20000)
+        #: with ``trace_threads`` set (the bench), per update: the CPU ms every other thread
+        #: used meanwhile, by name (who held the interpreter lock while the update waited)
+        self.trace_threads = os.environ.get(TRACE_ENV, "") not in ("", "0")
+        self.update_trace: deque = deque(maxlen=20000)
+        #: the scan cell's version this thread last finished with (see scan_pending)
+        self._handled_version = 0
+        self._idle = threading.Condition()
         #: particles the update weighed, beside ``update_ms_log`` (for the bench)
         self.update_particles_log = History(20000)
 
@@ -196,8 +207,35 @@ class MclThread(ModuleThread):
             # the motor command of this scan first (see ControlThread.wait_handled)
             control.wait_handled(latest.count, AFTER_CONTROL_MAX_S)
 
+    def scan_pending(self) -> bool:
+        """A scan is in that this thread has not finished with (its control step, predict and
+        update): the lowest-priority work waits meanwhile (:meth:`wait_idle`)."""
+        return self.d.state.scan.get_versioned()[1] > self._handled_version
+
+    def wait_idle(self, timeout_s: float) -> bool:
+        """Block while :meth:`scan_pending`, at most ``timeout_s`` (or until the daemon stops):
+        called by the pictures' thread, so that its Python work never holds the interpreter
+        lock against an update. True when nothing is pending."""
+        deadline = time.monotonic() + timeout_s
+        with self._idle:
+            while self.scan_pending() and not self.d.stopping.is_set():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._idle.wait(left)
+        return True
+
     def step(self) -> None:
-        latest = self.d.state.scan.get()
+        latest, version = self.d.state.scan.get_versioned()
+        try:
+            self._localize(latest)
+        finally:
+            with self._idle:
+                self._handled_version = max(self._handled_version, version)
+                self._idle.notify_all()
+
+    def _localize(self, latest) -> None:
+        """Predict (and update, when the filter takes the scan) with the newest scan."""
         scan = latest.scan
         if scan is None or latest.count == getattr(self, "_done_count", -1):
             return
@@ -211,6 +249,9 @@ class MclThread(ModuleThread):
         base = self.d.state.base.get().status
         compass = float(base.compass_deg) if base is not None else None
         n_before = len(self.mcl.particles)
+        others = _thread_cpu_s() if self.trace_threads else None
+        queued0 = _runqueue_wait_s() if self.trace_threads else 0.0
+        cpu0 = time.thread_time()
         t0 = time.perf_counter()
         self.mcl.predict(self.calibration.predict(delta))
         # Standing still, the filter skips updates (no new information, and repeated updates
@@ -223,6 +264,7 @@ class MclThread(ModuleThread):
                  and scan.t_s - self._forced_t >= self.FORCED_UPDATE_S)
         updated = self.mcl.update(scan, compass_deg=compass, force=force)
         ms = (time.perf_counter() - t0) * 1000.0
+        cpu_ms = (time.thread_time() - cpu0) * 1000.0
         if not updated:
             # the filter only moved its particles by the odometry, which the pose fusion
             # applies anyway: nothing new to publish (no estimate, no copies of the particles)
@@ -230,7 +272,14 @@ class MclThread(ModuleThread):
         est = self.mcl.estimate()  # once: the calibration and the published state share it
         self._learn(est)
         self.update_ms_log.append(ms)
+        self.update_cpu_ms_log.append(cpu_ms)
         self.update_particles_log.append(n_before)
+        if others is not None:
+            queued_ms = (_runqueue_wait_s() - queued0) * 1000.0
+            after = _thread_cpu_s()
+            self.update_trace.append((ms, cpu_ms, queued_ms, {
+                name: round((cpu - others.get(name, 0.0)) * 1000.0, 2)
+                for name, cpu in after.items() if name != self.name}))
         if force:
             self._forced_t = scan.t_s
         self._publish(scan.t_s, ms, odom, est)
@@ -274,6 +323,29 @@ class MclThread(ModuleThread):
         self.d.state.localization.set(loc)
         if loc.steerable and odom is not None:
             self.d.fusion.localized_fix(est.pose, odom, t_s)
+
+
+def _thread_cpu_s() -> dict[str, float]:
+    """CPU seconds of every live thread, by name (the threads' own CPU clocks, ns resolution)."""
+    out: dict[str, float] = {}
+    for t in threading.enumerate():
+        try:
+            cpu = time.clock_gettime(time.pthread_getcpuclockid(t.ident))
+        except (OSError, TypeError):  # ended meanwhile, or not started
+            continue
+        out[t.name] = out.get(t.name, 0.0) + cpu
+    return out
+
+
+def _runqueue_wait_s() -> float:
+    """Seconds this thread has been runnable but not running (the kernel scheduler gave the
+    core to another process or thread: /proc/thread-self/schedstat); 0 where unavailable. A
+    thread waiting for the interpreter lock sleeps and is not counted here."""
+    try:
+        with open("/proc/thread-self/schedstat", "rb") as f:
+            return int(f.read().split()[1]) * 1e-9
+    except (OSError, IndexError, ValueError):
+        return 0.0
 
 
 def _spread_of(est: Any) -> tuple[float, float]:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import struct
 import sys
 import zlib
+from collections.abc import Callable
 
 import cairo
 import numpy as np
@@ -106,6 +107,9 @@ class PngEncoder:
         #: bands compressed again / reused in the last picture (for tests and the bench)
         self.last_recompressed = 0
         self.last_reused = 0
+        #: called before each band is compressed: where the live pictures give way (the
+        #: daemon's pictures thread waits there for the localizer)
+        self.pause: Callable[[], object] | None = None
 
     def encode(self, surface: cairo.ImageSurface) -> bytes:
         """The surface as PNG bytes."""
@@ -138,6 +142,8 @@ class PngEncoder:
             if fmt == cairo.FORMAT_ARGB32 and int((px[r0:r1] >> 24).min()) != 255:
                 self._prev = None
                 return _cairo_png(surface)
+            if self.pause is not None:
+                self.pause()
             raw = _raw_rows(px[r0:r1]).tobytes()
             comp = zlib.compressobj(ZLIB_LEVEL, zlib.DEFLATED, -15)
             bands.append((comp.compress(raw) + comp.flush(zlib.Z_FULL_FLUSH),

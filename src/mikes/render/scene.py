@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import threading
 import weakref
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +57,10 @@ RAYS = "lidar returns"
 
 _STATIC: weakref.WeakKeyDictionary[Any, dict[float, MapView]] = weakref.WeakKeyDictionary()
 _STATIC_LOCK = threading.Lock()
+
+
+def _no_pause() -> None:
+    """The default :attr:`SceneRenderer.pause`: draw on."""
 
 
 def static_layer(bmap: Any, scale_px_per_m: float) -> MapView:
@@ -97,21 +102,34 @@ class SceneRenderer:
         # map.png is redrawn every second while the page is open: its unchanged bands of rows
         # are not compressed again
         self._map_png = PngEncoder()
+        #: called between the steps of a frame (and between the map's bands of rows): the
+        #: daemon's pictures thread waits there while the localizer has a scan to work on
+        self.pause: Callable[[], object] = _no_pause
+        self._map_png.pause = self._pause
 
     # ------------------------------------------------------------------------------------------
     def render(self, snap: dict[str, Any]) -> list[Path]:
         """Write map.png, lidar.png and compass.png from a snapshot; return their paths."""
-        paths = [
-            _readable(self.map_view(snap).save_png(self.out / "map.png", self._map_png)),
-            _save(self.lidar_surface(snap), self.out / "lidar.png"),
-            _save(self.compass_surface(snap), self.out / "compass.png"),
-        ]
+        paths = [self.render_map(snap)]
+        self.pause()
+        lidar = self.lidar_surface(snap)
+        self.pause()
+        paths.append(_save(lidar, self.out / "lidar.png"))
+        self.pause()
+        compass = self.compass_surface(snap)
+        self.pause()
+        paths.append(_save(compass, self.out / "compass.png"))
         self.frames += 1
         return paths
 
     def render_map(self, snap: dict[str, Any]) -> Path:
         """Write map.png alone (what the web page shows); return its path."""
-        return _readable(self.map_view(snap).save_png(self.out / "map.png", self._map_png))
+        view = self.map_view(snap)
+        self.pause()
+        return _readable(view.save_png(self.out / "map.png", self._map_png))
+
+    def _pause(self) -> None:
+        self.pause()
 
     def map_view(self, snap: dict[str, Any]) -> MapView:
         """The map picture as a :class:`MapView` (not yet saved)."""
@@ -130,6 +148,7 @@ class SceneRenderer:
         if pose_state is not None:
             sub.append(f"pose from {pose_state.source}")
         view.draw_title(live_title(driver), " · ".join(sub) or None)
+        self.pause()
 
         radius_px = self.config.robot.radius_mm * view.scale
         drawn: set[str] = set()
@@ -140,6 +159,7 @@ class SceneRenderer:
                                                       or spread_px > 1.5 * radius_px):
             view.draw_points(loc.particles[:, :2], loc.weights if len(loc.weights) else None)
             drawn.add(PARTICLES)
+            self.pause()
         if loc is not None and loc.pose is not None and radius_px < spread_px < math.inf:
             cx, cy = view.to_px(loc.pose.x_mm, loc.pose.y_mm)
             view.ctx.set_source_rgba(*SPREAD_COLOUR)
@@ -160,6 +180,7 @@ class SceneRenderer:
         if traj is not None and len(traj) >= 2:
             view.draw_path(traj, TRAJECTORY_COLOUR, width=2.0)
             drawn.add(TRAJECTORY)
+            self.pause()
         stops = self._stops(plan)
         for i, (name, (gx, gy)) in enumerate(stops):
             cx, cy = view.to_px(gx, gy)
@@ -177,6 +198,7 @@ class SceneRenderer:
             view.draw_rays(pose_state.pose, scan, lidar_offset_mm=self.config.robot.lidar_offset_mm,
                            lines=True)
             drawn.add(RAYS)
+            self.pause()
         if pose_state is not None:
             view.ctx.new_path()
             view.draw_pose(pose_state.pose, COLOURS["pose"], self.config.robot.radius_mm)

@@ -1,0 +1,143 @@
+"""The pictures give way to the localizer: a frame starts once the newest scan's control step
+and update are done, and pauses between its steps while a newer scan waits for them."""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+import types
+
+import numpy as np
+import pytest
+
+from mikes.config import Config
+from mikes.daemon.pose import PoseFusion
+from mikes.daemon.render_thread import RenderThread
+from mikes.daemon.threads import MclThread
+from mikes.geometry import Pose
+from mikes.mapmodel import load_map
+from mikes.mcl.estimate import Estimate
+from mikes.navigation.follower import FollowState
+from mikes.records import Scan
+from mikes.render.scene import SceneRenderer
+from mikes.state import LatestScan, SharedState
+
+START = Pose(0.0, 0.0, 0.0)
+
+
+class _Filter:
+    """Takes every scan; records the order of the calls."""
+
+    def __init__(self, calls: list[str]) -> None:
+        self.calls = calls
+        self.particles = np.zeros((1, 3))
+        self.weights = np.ones(1)
+
+    def predict(self, delta) -> None:
+        self.calls.append("predict")
+
+    def update(self, scan, compass_deg=None, force=False) -> bool:
+        self.calls.append("update")
+        return True
+
+    def estimate(self) -> Estimate:
+        return Estimate(START, 1.0, 1.0, 1.0, False, 1, 0.0, [])
+
+
+def _localizer(calls: list[str]) -> tuple[MclThread, SharedState, types.SimpleNamespace]:
+    state = SharedState(START)
+    d = types.SimpleNamespace(config=Config(), state=state, fusion=PoseFusion(state, START),
+                              stopping=threading.Event(), bmap=None, start_pose=START,
+                              nav=types.SimpleNamespace(state=FollowState.IDLE),
+                              odometry_thread=types.SimpleNamespace(pose_at=lambda t: START))
+    mcl = MclThread(d)
+    mcl.mcl = _Filter(calls)
+    mcl.is_alive = lambda: True  # (not started: its steps are run by hand)
+    d.mcl_thread = mcl
+    return mcl, state, d
+
+
+def _scan(state: SharedState, i: int) -> None:
+    state.scan.set(LatestScan(Scan(0.1 * i, np.zeros(1), np.zeros(1)), count=i))
+
+
+def test_a_scan_is_pending_until_the_localizer_has_done_its_step():
+    mcl, state, _ = _localizer([])
+    assert not mcl.scan_pending() and mcl.wait_idle(0.0)
+    _scan(state, 1)
+    assert mcl.scan_pending()
+    assert not mcl.wait_idle(0.01)  # bounded: returns when the time is up
+    mcl.step()
+    assert not mcl.scan_pending() and mcl.wait_idle(0.0)
+    _scan(state, 2)
+    _scan(state, 3)  # two scans in, one step takes the newest: nothing left pending
+    mcl.step()
+    assert not mcl.scan_pending()
+
+
+def test_a_step_that_fails_still_releases_the_waiters():
+    mcl, state, _ = _localizer([])
+
+    def broken(delta):
+        raise RuntimeError("boom")
+
+    mcl.mcl.predict = broken
+    _scan(state, 1)
+    with pytest.raises(RuntimeError):
+        mcl.step()
+    assert not mcl.scan_pending()
+
+
+def test_the_pictures_wait_for_the_update_of_a_pending_scan():
+    calls: list[str] = []
+    mcl, state, d = _localizer(calls)
+    render = RenderThread(d)
+    render.give_way()  # nothing pending: no wait
+    assert render.gave_way == 0
+    _scan(state, 1)
+
+    def localize_later() -> None:
+        time.sleep(0.03)
+        mcl.step()
+
+    t = threading.Thread(target=localize_later)
+    t.start()
+    render.give_way()
+    calls.append("drawn")
+    t.join(5)
+    assert calls == ["predict", "update", "drawn"]
+    assert render.gave_way == 1 and render.gave_way_s > 0
+
+
+def test_the_pictures_do_not_wait_for_a_stuck_localizer_longer_than_the_bound():
+    mcl, state, d = _localizer([])
+    render = RenderThread(d)
+    render.YIELD_MAX_S = 0.02
+    _scan(state, 1)
+    t0 = time.monotonic()
+    render.give_way()
+    assert time.monotonic() - t0 < 5.0  # (the bound plus a loaded machine's slack)
+    assert render.gave_way == 1 and mcl.scan_pending()
+    mcl.is_alive = lambda: False  # a localizer that ended is not waited for
+    render.give_way()
+    assert render.gave_way == 1
+
+
+def test_a_frame_pauses_between_its_steps_and_between_the_maps_bands(tmp_path):
+    cfg = Config()
+    cfg = dataclasses.replace(cfg, render=dataclasses.replace(cfg.render,
+                                                              output_dir=str(tmp_path)))
+    renderer = SceneRenderer(load_map(cfg.map.path, cfg.map, cfg.robot), cfg)
+    pauses = []
+    renderer.pause = lambda: pauses.append(1)
+    snap = {k: None for k in ("pose", "localization", "scan", "base", "plan", "driver",
+                              "true_pose")} | {"trajectory": np.zeros((0, 2))}
+    renderer.render_map(snap)
+    first = len(pauses)
+    bands = renderer._map_png.last_recompressed
+    assert bands > 1 and first >= 2 + bands  # drawn, then one before each band compressed
+    pauses.clear()
+    renderer.render(snap)
+    assert len(pauses) >= 5  # the map, then around the lidar and compass pictures
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["compass.png", "lidar.png", "map.png"]
