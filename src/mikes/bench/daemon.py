@@ -302,8 +302,10 @@ def run(args: argparse.Namespace, config: Config) -> int:
             "lock_wait_ms_p50": _pct(lock_wait, 50), "lock_wait_ms_p99": _pct(lock_wait, 99),
             "lock_wait_share": round(float(lock_wait.sum() / mcl_ms.sum()), 3)
             if lock_wait.size and mcl_ms.size else None,
+            "scheduled_p50": _pct([t[4] for t in mcl_trace], 50),
+            "scheduled_p99": _pct([t[4] for t in mcl_trace], 99),
             "worst": [{"wall_ms": round(t[0], 2), "cpu_ms": round(t[1], 2),
-                       "runqueue_ms": round(t[2], 2),
+                       "runqueue_ms": round(t[2], 2), "scheduled": t[4],
                        "others_cpu_ms": dict(sorted(t[3].items(), key=lambda kv: -kv[1])[:4])}
                       for t in sorted(mcl_trace, key=lambda t: -t[0])[:5]],
             "slow": _mcl_waits(mcl_trace, SLOW_UPDATE_MS)},
@@ -351,7 +353,8 @@ def run(args: argparse.Namespace, config: Config) -> int:
           f"{100.0 * (m['runqueue_share'] or 0.0):.0f} % ready but not running (other "
           f"processes had the cores), {100.0 * (m['lock_wait_share'] or 0.0):.0f} % asleep "
           f"(the interpreter lock: p50 {m['lock_wait_ms_p50']} ms, p99 {m['lock_wait_ms_p99']} "
-          "ms per update)")
+          f"ms per update); given a core p50 {m['scheduled_p50']}, p99 {m['scheduled_p99']} "
+          "times per update")
     sl = m["slow"]
     if sl["updates"]:
         print(f"    {sl['updates']} updates over {SLOW_UPDATE_MS:g} ms, on average: "
@@ -389,7 +392,7 @@ def _mcl_waits(trace: list, slow_ms: float) -> dict:
     slow = [t for t in trace if t[0] > slow_ms]
     if not slow:
         return {"updates": 0}
-    names = sorted({name for *_, others in slow for name in others})
+    names = sorted({name for t in slow for name in t[3]})
     mean = {name: round(sum(t[3].get(name, 0.0) for t in slow) / len(slow), 2)
             for name in names}
 

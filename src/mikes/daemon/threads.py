@@ -173,8 +173,9 @@ class MclThread(ModuleThread):
         self.update_ms_log = History(20000)  # predict + update, ms (wall clock)
         #: this thread's own CPU time of the same predict + update, ms (the rest is waiting)
         self.update_cpu_ms_log = History(20000)
-        #: with ``trace_threads`` set (the bench), per update: the CPU ms every other thread
-        #: used meanwhile, by name (who held the interpreter lock while the update waited)
+        #: with ``trace_threads`` set (the bench), per update: (wall ms, CPU ms, ms ready but
+        #: not running, the CPU ms every other thread used meanwhile by name, the times the
+        #: thread was given a core)
         self.trace_threads = os.environ.get(TRACE_ENV, "") not in ("", "0")
         self.update_trace: deque = deque(maxlen=20000)
         #: the scan cell's version this thread last finished with (see scan_pending)
@@ -250,7 +251,7 @@ class MclThread(ModuleThread):
         compass = float(base.compass_deg) if base is not None else None
         n_before = len(self.mcl.particles)
         others = _thread_cpu_s() if self.trace_threads else None
-        queued0 = _runqueue_wait_s() if self.trace_threads else 0.0
+        queued0, slices0 = _sched_stat() if self.trace_threads else (0.0, 0)
         cpu0 = time.thread_time()
         t0 = time.perf_counter()
         self.mcl.predict(self.calibration.predict(delta))
@@ -275,11 +276,11 @@ class MclThread(ModuleThread):
         self.update_cpu_ms_log.append(cpu_ms)
         self.update_particles_log.append(n_before)
         if others is not None:
-            queued_ms = (_runqueue_wait_s() - queued0) * 1000.0
+            queued_s, slices = _sched_stat()
             after = _thread_cpu_s()
-            self.update_trace.append((ms, cpu_ms, queued_ms, {
+            self.update_trace.append((ms, cpu_ms, (queued_s - queued0) * 1000.0, {
                 name: round((cpu - others.get(name, 0.0)) * 1000.0, 2)
-                for name, cpu in after.items() if name != self.name}))
+                for name, cpu in after.items() if name != self.name}, slices - slices0))
         if force:
             self._forced_t = scan.t_s
         self._publish(scan.t_s, ms, odom, est)
@@ -337,15 +338,17 @@ def _thread_cpu_s() -> dict[str, float]:
     return out
 
 
-def _runqueue_wait_s() -> float:
-    """Seconds this thread has been runnable but not running (the kernel scheduler gave the
-    core to another process or thread: /proc/thread-self/schedstat); 0 where unavailable. A
-    thread waiting for the interpreter lock sleeps and is not counted here."""
+def _sched_stat() -> tuple[float, int]:
+    """(seconds this thread has been runnable but not running, times it was given a core):
+    the kernel scheduler's /proc/thread-self/schedstat; zeros where unavailable. A thread
+    waiting for the interpreter lock sleeps: not counted in the first, one more in the second
+    each time it is woken."""
     try:
         with open("/proc/thread-self/schedstat", "rb") as f:
-            return int(f.read().split()[1]) * 1e-9
+            fields = f.read().split()
+        return int(fields[1]) * 1e-9, int(fields[2])
     except (OSError, IndexError, ValueError):
-        return 0.0
+        return 0.0, 0
 
 
 def _spread_of(est: Any) -> tuple[float, float]:

@@ -376,9 +376,13 @@ class LikelihoodFieldModel:
         """Flat table indices (N, B) int32 of every particle's beam endpoints (or of the given
         robot-frame ``points`` (forward_mm, right_mm)) in one level's tables."""
         fwd, right = (beams.forward_mm, beams.right_mm) if points is None else points
+        return self._cells(self._frame(particles, coarse), fwd, right, coarse)
+
+    def _frame(self, particles: np.ndarray, coarse: bool) -> tuple[np.ndarray, np.ndarray]:
+        """The particles' side of :meth:`endpoint_cells` (position in cells, sine and cosine of
+        the heading), which the beams' and the probes' endpoints share."""
         n = particles.shape[0]
-        cell_mm, rows, cols = self.level_grids[int(bool(coarse))]
-        inv = 1.0 / cell_mm
+        inv = 1.0 / self.level_grids[int(bool(coarse))][0]
         h = particles[:, 2]
         s = np.sin(h).astype(np.float32)
         c = np.cos(h).astype(np.float32)
@@ -392,6 +396,14 @@ class LikelihoodFieldModel:
         py[:, 0] = (particles[:, 1] - self.origin_mm[1]) * inv + 1.0
         py[:, 1] = c
         py[:, 2] = -s
+        return px, py
+
+    def _cells(self, frame: tuple[np.ndarray, np.ndarray], fwd: np.ndarray, right: np.ndarray,
+               coarse: bool) -> np.ndarray:
+        """:meth:`endpoint_cells` from a :meth:`_frame` of the same level."""
+        px, py = frame
+        cell_mm, rows, cols = self.level_grids[int(bool(coarse))]
+        inv = 1.0 / cell_mm
         m = np.empty((3, len(fwd)), dtype=np.float32)
         m[0] = 1.0
         m[1] = fwd * np.float32(inv)
@@ -437,9 +449,10 @@ class LikelihoodFieldModel:
             table = self.level_table(coarse)
             borrowed = self._borrowed[int(coarse)] is not None
             offsets = self.beam_offsets(beams, coarse)
-            chunk = max(1, self.CHUNK_ELEMENTS // len(beams))  # temporaries stay in cache
+            chunk = n_chunk = max(1, self.CHUNK_ELEMENTS // len(beams))  # stay in cache
             for a in range(0, n, chunk):
-                idx = self.endpoint_cells(particles[a:a + chunk], beams, coarse=coarse)
+                frame = self._frame(particles[a:a + chunk], coarse)
+                idx = self._cells(frame, beams.forward_mm, beams.right_mm, coarse)
                 idx += offsets
                 values = np.take(table, idx)
                 if borrowed:
@@ -448,8 +461,12 @@ class LikelihoodFieldModel:
         if self.probe_table is not None and len(beams.probe_forward_mm):
             pts = (beams.probe_forward_mm, beams.probe_right_mm)
             chunk = max(1, self.CHUNK_ELEMENTS // len(pts[0]))
+            # all particles in one pass of each (the usual count), on the fine level: the
+            # probes reuse the beams' frame (the same arrays from the same input)
+            shared = frame if len(beams) and not coarse and n <= min(chunk, n_chunk) else None
             for a in range(0, n, chunk):
-                idx = self.endpoint_cells(particles[a:a + chunk], beams, pts)
+                idx = self._cells(shared if shared is not None
+                                  else self._frame(particles[a:a + chunk], False), *pts, False)
                 # a beam is penalised once, whichever of its probes lie beyond a wall
                 n_probes = len(self.params.no_return_probes_mm)
                 hit = np.take(self.probe_table, idx).reshape(idx.shape[0], n_probes, -1)
