@@ -180,6 +180,10 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
             dy = particles[:, 1] - centre.y_mm
             dh = np.abs(wrap_angle(particles[:, 2] - centre.heading_rad))
             cand = remaining & (dx * dx + dy * dy <= r2) & (dh <= rad_h)
+            if np.array_equal(cand, members):
+                # the same members give the same statistics (and the same set again): done
+                weight = float(w[cand].sum())
+                break
             w_cand = w[cand]
             w_sum = float(w_cand.sum())
             if w_sum <= 0:  # (also when the set is empty): the near ones stay the members
