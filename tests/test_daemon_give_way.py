@@ -141,3 +141,29 @@ def test_a_frame_pauses_between_its_steps_and_between_the_maps_bands(tmp_path):
     renderer.render(snap)
     assert len(pauses) >= 5  # the map, then around the lidar and compass pictures
     assert sorted(p.name for p in tmp_path.iterdir()) == ["compass.png", "lidar.png", "map.png"]
+
+
+def test_the_localizer_traces_its_updates_when_asked():
+    """With ``trace_threads`` each update records wall ms, own CPU ms, ms without a core, the
+    other threads' CPU meanwhile and the times it was given a core (the bench's breakdown)."""
+    mcl, state, _ = _localizer([])
+    mcl.trace_threads = True
+    _scan(state, 1)
+    mcl.step()
+    assert len(mcl.update_ms_log) == len(mcl.update_cpu_ms_log) == len(mcl.update_trace) == 1
+    wall_ms, cpu_ms, queued_ms, others, scheduled = mcl.update_trace[0]
+    assert wall_ms >= 0 and cpu_ms >= 0 and queued_ms >= 0 and scheduled >= 0
+    assert isinstance(others, dict) and "mcl" not in others
+
+
+def test_the_bench_splits_the_slow_updates_wall_time():
+    from mikes.bench.daemon import _mcl_waits
+
+    trace = [(3.0, 2.9, 0.0, {"render": 0.0}, 1),
+             (9.0, 4.0, 3.0, {"render": 1.0, "base-link": 0.2}, 4),
+             (7.0, 4.0, 1.0, {"render": 3.0}, 2)]
+    slow = _mcl_waits(trace, 5.0)
+    assert slow["updates"] == 2 and slow["wall_ms_mean"] == 8.0 and slow["cpu_ms_mean"] == 4.0
+    assert slow["runqueue_ms_mean"] == 2.0 and slow["lock_wait_ms_mean"] == 2.0
+    assert slow["others_cpu_ms_mean"] == {"render": 2.0, "base-link": 0.1}
+    assert _mcl_waits(trace, 10.0) == {"updates": 0}
