@@ -167,3 +167,18 @@ def test_the_bench_splits_the_slow_updates_wall_time():
     assert slow["runqueue_ms_mean"] == 2.0 and slow["lock_wait_ms_mean"] == 2.0
     assert slow["others_cpu_ms_mean"] == {"render": 2.0, "base-link": 0.1}
     assert _mcl_waits(trace, 10.0) == {"updates": 0}
+
+
+def test_shutdown_releases_a_frame_waiting_for_the_localizer():
+    mcl, state, d = _localizer([])
+    render = RenderThread(d)
+    render.YIELD_MAX_S = 30.0
+    _scan(state, 1)
+    t = threading.Thread(target=render.give_way)
+    t.start()
+    time.sleep(0.05)
+    d.stopping.set()  # the daemon's shutdown order: the stop flag, then the pictures' thread
+    render.stop_waiting()
+    t.join(5.0)
+    assert not t.is_alive()
+    render.give_way()  # once stopping, a pause does not wait at all

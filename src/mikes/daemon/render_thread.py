@@ -80,6 +80,8 @@ class RenderThread(ModuleThread):
         with self._cond:
             self._stopping = True
             self._cond.notify_all()
+        if self.localizer is not None:
+            self.localizer.wake_waiters()  # a frame waiting for it stops waiting
 
     def setup(self) -> None:
         from mikes.render.scene import SceneRenderer
@@ -94,7 +96,8 @@ class RenderThread(ModuleThread):
         newer one go first, so that the drawing's Python work does not hold the interpreter
         lock against an update (or the control step before it)."""
         loc = self.localizer
-        if loc is None or not loc.is_alive() or not loc.scan_pending():
+        if (loc is None or self._stopping or self.d.stopping.is_set() or not loc.is_alive()
+                or not loc.scan_pending()):
             return
         t0 = time.monotonic()
         loc.wait_idle(self.YIELD_MAX_S)

@@ -226,6 +226,11 @@ class MclThread(ModuleThread):
                 self._idle.wait(left)
         return True
 
+    def wake_waiters(self) -> None:
+        """Shutdown: :meth:`wait_idle` callers re-check (and return, the daemon stopping)."""
+        with self._idle:
+            self._idle.notify_all()
+
     def step(self) -> None:
         latest, version = self.d.state.scan.get_versioned()
         try:
