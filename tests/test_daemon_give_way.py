@@ -93,6 +93,7 @@ def test_the_pictures_wait_for_the_update_of_a_pending_scan():
     calls: list[str] = []
     mcl, state, d = _localizer(calls)
     render = RenderThread(d)
+    render.YIELD_MAX_S = 30.0  # (a loaded machine's slack: the step below ends the wait)
     render.give_way()  # nothing pending: no wait
     assert render.gave_way == 0
     _scan(state, 1)
@@ -182,3 +183,21 @@ def test_shutdown_releases_a_frame_waiting_for_the_localizer():
     t.join(5.0)
     assert not t.is_alive()
     render.give_way()  # once stopping, a pause does not wait at all
+
+
+def test_the_web_backend_gives_way_to_a_pending_update(monkeypatch):
+    from mikes.daemon import backend as backend_module
+    from mikes.daemon.backend import Backend
+
+    monkeypatch.setattr(backend_module, "WEB_GIVE_WAY_S", 30.0)  # (a loaded machine's slack)
+    calls: list[str] = []
+    mcl, state, d = _localizer(calls)
+    backend = Backend(d)
+    backend.give_way()  # nothing pending: returns at once
+    _scan(state, 1)
+    t = threading.Thread(target=lambda: (time.sleep(0.02), mcl.step()))
+    t.start()
+    backend.give_way()
+    calls.append("answered")
+    t.join(5)
+    assert calls == ["predict", "update", "answered"]

@@ -211,3 +211,21 @@ def test_keep_alive_survives_an_error_with_a_body(server):
     r = conn.getresponse()
     assert r.status == 200 and json.loads(r.read())["mode"] == "idle"
     conn.close()
+
+
+def test_the_pages_periodic_reads_give_way_and_stop_never_does(server):
+    """GET /api/status and /map.png first let a pending localizer update go (the backend's
+    give_way); STOP, goals and teleop never wait for it."""
+    url, backend = server
+    backend.gave_way = 0
+
+    def give_way():
+        backend.gave_way += 1
+
+    backend.give_way = give_way
+    call(url, "/api/status")
+    call(url, "/map.png")
+    assert backend.gave_way == 2
+    call(url, "/api/stop", body={}, token=TOKEN)
+    call(url, "/api/goal", body={"doors": ["wc"]}, token=TOKEN)
+    assert backend.gave_way == 2 and backend.stops == 1 and backend.goals == [["wc"]]

@@ -22,6 +22,8 @@ log = logging.getLogger(__name__)
 
 STOP_PRESSED = "STOP pressed"
 STOP_CONFIRM_S = 0.1  # the STOP answer waits at most this long for its @S to be on the wire
+#: the page's status and map requests wait at most this long for a pending localizer update
+WEB_GIVE_WAY_S = 0.05
 
 
 class Backend:
@@ -122,6 +124,14 @@ class Backend:
              "y_mm": round(float(d.goal_mm[1]), 1), "glass": bool(d.glass)}
             for d in self.bmap.doors
         ]
+
+    def give_way(self) -> None:
+        """Before the web page's periodic reads: wait while the localizer has a scan to finish
+        (at most WEB_GIVE_WAY_S), so that answering does not hold the interpreter lock against
+        an update (:meth:`mikes.daemon.threads.MclThread.wait_idle`)."""
+        mcl = getattr(self.d, "mcl_thread", None)
+        if mcl is not None and mcl.is_alive() and not self.d.stopping.is_set():
+            mcl.wait_idle(WEB_GIVE_WAY_S)
 
     def map_png(self) -> bytes | None:
         if self.d.render is not None:

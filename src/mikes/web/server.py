@@ -388,8 +388,17 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
             kind = _CONTENT_TYPES.get(target.suffix, "application/octet-stream")
             self._send(HTTPStatus.OK, target.read_bytes(), kind)
 
+        def _give_way(self) -> None:
+            """The page's periodic reads (status, map) let a pending localizer update go first
+            (the backend's ``give_way``, bounded; a backend without it does not wait). Never
+            for STOP, goals or teleop."""
+            give_way = getattr(backend, "give_way", None)
+            if give_way is not None:
+                give_way()
+
         def _status(self) -> None:
             self._check_read()
+            self._give_way()
             self._json(HTTPStatus.OK, backend.status())
 
         def _doors(self) -> None:
@@ -398,6 +407,7 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
 
         def _map(self) -> None:
             self._check_read()
+            self._give_way()
             png = backend.map_png()
             if png is None:
                 raise RequestError(HTTPStatus.SERVICE_UNAVAILABLE, "no picture drawn yet")
