@@ -348,7 +348,8 @@ def run(args: argparse.Namespace, config: Config) -> int:
           f"particles {m['particles_min']}..{m['particles_max']}, at the usual "
           f"{m['particles_median']}: p50 {m['at_median_count_p50']} ms, "
           f"p99 {m['at_median_count_p99']} ms   (goal p99 ≤ 5 ms)")
-    print(f"    its own CPU (thread time): p50 {m['cpu_p50']} ms, p99 {m['cpu_p99']} ms; "
+    print(f"    its own CPU (thread time): p50 {m['cpu_p50']} ms, p99 {m['cpu_p99']} ms (at the "
+          f"usual count p99 {m['cpu_at_median_count_p99']} ms); "
           f"of its wall time: waiting (wall − CPU) {100.0 * (m['waiting_share'] or 0.0):.0f} %, "
           f"{100.0 * (m['runqueue_share'] or 0.0):.0f} % ready but not running (other "
           f"processes had the cores), {100.0 * (m['lock_wait_share'] or 0.0):.0f} % asleep "
