@@ -174,7 +174,7 @@ def test_mcl_thread_pairs_each_scan_with_the_odometry_at_its_time_stamp():
 
     from mikes.config import Config
     from mikes.daemon.pose import PoseFusion
-    from mikes.daemon.threads import MclThread, OdometryThread
+    from mikes.daemon.threads import MclThread, OdometryModule
     from mikes.geometry import Pose
     from mikes.navigation.follower import FollowState
     from mikes.records import BaseStatus, Scan
@@ -186,15 +186,14 @@ def test_mcl_thread_pairs_each_scan_with_the_odometry_at_its_time_stamp():
     d = types.SimpleNamespace(config=cfg, state=state, fusion=PoseFusion(state, start),
                               stopping=threading.Event(), bmap=None, start_pose=start,
                               nav=types.SimpleNamespace(state=FollowState.IDLE))
-    odo = OdometryThread(d)
+    odo = OdometryModule(d)
     d.odometry_thread = odo
 
     def status(t_s: float, ticks: int) -> BaseStatus:
         return BaseStatus(t_s, None, ticks, ticks, 0, 0, (0, 0, 0), 0, 0, (0, 0, 0), (0, 0, 0))
 
     for i in range(11):  # straight ahead, 10 ticks per 0.1 s
-        odo.push(status(0.1 * i, 10 * i))
-    odo.step()
+        odo.push(status(0.1 * i, 10 * i))  # integrated at once
     fed = []
 
     class Recorder:

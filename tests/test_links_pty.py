@@ -78,7 +78,38 @@ def test_sim_robot_follows_the_clock_and_skips_a_long_stall():
     assert robot.now() == pytest.approx(1.7)
 
 
-def test_read_chunk_takes_the_rest_of_a_burst_with_its_first_byte():
+def test_read_chunk_takes_a_whole_burst_in_one_wait_and_is_cancelled_at_once(tmp_path):
+    """On a real port: everything that arrived in one read (one wake-up), b"" after the
+    timeout, b"" at once on cancel_read() (bytes stay for the next read), and an unplug is a
+    SerialException, as with pyserial's own read."""
+    import threading
+    import time
+
+    from mikes.io.serial_port import read_chunk
+
+    ep = PtyEndpoint(tmp_path / "dev")
+    try:
+        with raw_port(ep.path, timeout_s=5.0) as port:
+            ep.write(b"$1 2 3\n" * 40)
+            assert wait_until(lambda: port.in_waiting == 280 or None, 1.0)
+            assert read_chunk(port) == b"$1 2 3\n" * 40
+            t0 = time.monotonic()
+            assert read_chunk(port, 0.05) == b""
+            assert 0.04 < time.monotonic() - t0 < 1.0
+            threading.Timer(0.05, port.cancel_read).start()
+            t0 = time.monotonic()
+            assert read_chunk(port) == b""  # 5 s timeout, cancelled after 0.05 s
+            assert time.monotonic() - t0 < 2.0
+            ep.write(b"x")
+            assert read_chunk(port) == b"x"
+            ep.close()
+            with pytest.raises(serial.SerialException):
+                read_chunk(port, 1.0)
+    finally:
+        ep.destroy()
+
+
+def test_read_chunk_without_a_descriptor_takes_the_rest_of_a_burst_with_its_first_byte():
     from mikes.io.serial_port import read_chunk
 
     class FakePort:

@@ -548,9 +548,11 @@ def test_reading_bytes_before_due_never_delays_a_scan(mode):
     for s, t in zip(out, ref, strict=True):
         np.testing.assert_array_equal(s.angles_deg, t.angles_deg)
         np.testing.assert_array_equal(s.ranges_mm, t.ranges_mm)
-    # once a revolution has been seen, a few reads per revolution (12.5 capsules, 400 nodes)
+    # once a revolution has been seen, a few reads per revolution (12.5 capsules, 400 nodes):
+    # express capsules about one (the crossing of 360° is foreseen from the start angles),
+    # a second one when the speed changed
     per_revolution = (reads_at[-1] - reads_at[0]) / (len(out) - 1)
-    assert per_revolution <= (5 if mode == "express" else 40)
+    assert per_revolution <= (2 if mode == "express" else 40)
 
 
 def test_bytes_before_due_is_one_outside_a_steady_stream():

@@ -15,7 +15,10 @@ Figures:
 - the control loop: how late its step starts after the scan it acts on (p50, p99) and the
   period jitter (the change of that lateness from one scan to the next, p99 of its size);
 - the daemon's CPU use in % of one core (user + system time / wall time), per thread, and the
-  Raspberry Pi 3 estimate (its core is about 8× slower for this work);
+  Raspberry Pi 3 estimate (its core is about 8× slower for this work); per thread also the CPU
+  seconds per minute (comparable between runs on a shared machine, where a percentage at a
+  loaded moment is not) and the wake-ups per second (voluntary context switches: each one costs
+  the scheduler, and the interpreter lock a hand-over);
 - the MCL update time (predict + update) at the particle counts the filter really ran;
 - the pictures: frames drawn, files written, CPU and wall time per frame, map requests answered
   and how long they took;
@@ -69,19 +72,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
-def _thread_cpu() -> dict[str, float]:
-    """CPU seconds of every thread of this process, by thread name (Linux /proc)."""
+def _thread_cpu() -> dict[str, tuple[float, int]]:
+    """(CPU seconds, voluntary context switches) of every thread of this process, by thread
+    name (Linux /proc). A voluntary switch is the thread going to sleep: one per wake-up."""
     names = {t.native_id: t.name for t in threading.enumerate()}
     tick = os.sysconf("SC_CLK_TCK")
-    out: dict[str, float] = {}
+    out: dict[str, tuple[float, int]] = {}
     for task in Path("/proc/self/task").iterdir():
         try:
             fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+            status = (task / "status").read_text()
         except OSError:
             continue
         cpu = (int(fields[11]) + int(fields[12])) / tick  # utime + stime
+        switches = next((int(line.split()[1]) for line in status.splitlines()
+                         if line.startswith("voluntary_ctxt_switches:")), 0)
         name = names.get(int(task.name), "other")
-        out[name] = out.get(name, 0.0) + cpu
+        c, w = out.get(name, (0.0, 0))
+        out[name] = (c + cpu, w + switches)
     return out
 
 
@@ -248,8 +256,9 @@ def run(args: argparse.Namespace, config: Config) -> int:
         tmp.cleanup()
     load1 = os.getloadavg()
     wall = wall1 - wall0
-    by_thread = {name: 100.0 * (per1.get(name, 0.0) - per0.get(name, 0.0)) / wall
-                 for name in per1}
+    cpu_s = {name: per1[name][0] - per0.get(name, (0.0, 0))[0] for name in per1}
+    wakeups = {name: per1[name][1] - per0.get(name, (0.0, 0))[1] for name in per1}
+    by_thread = {name: 100.0 * v / wall for name, v in cpu_s.items()}
     # the bench's own threads (goal feeder, this loop) are not the daemon
     own = sum(v for k, v in by_thread.items() if k.startswith("bench-") or k == "MainThread")
     cpu_pct = 100.0 * (cpu1 - cpu0) / wall - own
@@ -275,6 +284,14 @@ def run(args: argparse.Namespace, config: Config) -> int:
         "cpu_percent_by_thread": {
             name: round(v, 1) for name, v in sorted(by_thread.items(), key=lambda kv: -kv[1])
             if v > 0.05 and not name.startswith("bench-") and name != "MainThread"},
+        "cpu_s_per_min_by_thread": {
+            name: round(60.0 * v / wall, 3) for name, v in sorted(cpu_s.items(),
+                                                                  key=lambda kv: -kv[1])
+            if v > 0.0005 * wall and not name.startswith("bench-") and name != "MainThread"},
+        "wakeups_per_s_by_thread": {
+            name: round(wakeups[name] / wall, 1) for name in sorted(cpu_s, key=lambda k: -cpu_s[k])
+            if cpu_s[name] > 0.0005 * wall and not name.startswith("bench-")
+            and name != "MainThread"},
         "mcl_update_ms": {
             "updates": int(mcl_ms.size), "p50": _pct(mcl_ms, 50), "p99": _pct(mcl_ms, 99),
             "particles_min": int(mcl_n.min()) if mcl_n.size else None,
@@ -313,6 +330,10 @@ def run(args: argparse.Namespace, config: Config) -> int:
     print(f"  daemon CPU: {figures['cpu_percent_of_one_core']} % of one core   (goal ≤ 8 %)")
     print("  by thread: " + ", ".join(f"{k} {v} %"
                                       for k, v in figures["cpu_percent_by_thread"].items()))
+    print("  CPU s per minute: " + ", ".join(
+        f"{k} {v:.2f}" for k, v in figures["cpu_s_per_min_by_thread"].items()))
+    print("  wake-ups per s: " + ", ".join(
+        f"{k} {v:.0f}" for k, v in figures["wakeups_per_s_by_thread"].items()))
     print(f"  Pi 3 estimate (×8 per core): {figures['pi3_estimate_percent_of_one_core']} % "
           "of one core")
     print(f"  MCL update: {m['updates']} updates, p50 {m['p50']} ms, p99 {m['p99']} ms; "

@@ -9,10 +9,12 @@ backend, the keyboard, the pictures' snapshot).
 Threads, and what each owns:
 
 - ``base-link`` / ``base-writer`` / ``lidar-link`` (:mod:`mikes.io`): the serial ports. Their
-  callbacks only publish into :class:`~mikes.state.SharedState` (newest status, newest scan).
+  callbacks publish into :class:`~mikes.state.SharedState` (newest status, newest scan); the
+  base link's also runs the odometry module, ``odometry``
+  (:class:`~mikes.daemon.threads.OdometryModule`), which integrates every status line as it
+  is read (:class:`~mikes.odometry.Odometry`) and keeps the robot's map pose moving between
+  localizer fixes — in that thread, so a status line costs one wake-up, not two.
 - ``link-health``: keeps the links' connected flags current (and the simulator's true pose).
-- ``odometry``: integrates every status line (:class:`~mikes.odometry.Odometry`) and keeps the
-  robot's map pose moving between localizer fixes.
 - ``mcl``: on every new scan, feeds the odometry increment up to the scan's own time stamp
   (``Odometry.pose_at(scan.t_s)``) and the scan (with the compass) to :class:`~mikes.mcl.Mcl`,
   whose estimate is jump-gated (:mod:`mikes.mcl.gate`); the robot's pose is set from the

@@ -26,7 +26,7 @@ from mikes.daemon.threads import (
     LinkHealthThread,
     MclThread,
     ModuleThread,
-    OdometryThread,
+    OdometryModule,
     PlannerThread,
 )
 from mikes.errors import MikesError
@@ -128,10 +128,12 @@ class Daemon:
             base_params, lidar_params = self._start_sim()
         else:
             self._check_devices()
-        self.odometry_thread = OdometryThread(self)
+        # integrated in the base link's thread, as each status line is read (no wake-up of
+        # its own); ``odometry_thread`` is the name the localizer reads it by
+        self.odometry = self.odometry_thread = OdometryModule(self)
         self.control_thread = ControlThread(self)
         self.base_link = BaseLink(base_params, on_status=self._on_status,
-                                  on_discontinuity=self.odometry_thread.note_discontinuity,
+                                  on_discontinuity=self.odometry.note_discontinuity,
                                   on_written=self.control_thread.note_written,
                                   motion_veto=self.motion_veto)
         self.motors = Motors(self.base_link)
@@ -141,8 +143,8 @@ class Daemon:
         self.base_link.start()
         self.lidar_link.start()
         self.mcl_thread = MclThread(self)
-        self.threads = [LinkHealthThread(self), self.odometry_thread, self.mcl_thread,
-                        PlannerThread(self), self.control_thread]
+        self.threads = [LinkHealthThread(self), self.mcl_thread, PlannerThread(self),
+                        self.control_thread]
         if cfg.show_gui:
             self.render = RenderThread(self)
             self.threads.append(self.render)
@@ -190,7 +192,7 @@ class Daemon:
     def _on_status(self, status) -> None:
         self.state.base.modify(lambda b: BaseState(status=status, count=b.count + 1))
         self.state.links.update(base_connected=True, base_last_s=status.t_s)
-        self.odometry_thread.push(status)
+        self.odometry.push(status)
 
     def _on_scan(self, scan: Scan) -> None:
         self.state.scan.modify(lambda s: LatestScan(scan=scan, count=s.count + 1))

@@ -1,5 +1,6 @@
-"""The daemon's module threads (odometry, localizer, planner, link health) and their common loop
-(the pictures' thread is in :mod:`mikes.daemon.render_thread`).
+"""The daemon's module threads (localizer, planner, link health) and their common loop (the
+pictures' thread is in :mod:`mikes.daemon.render_thread`), and the odometry, which runs in the
+base link's thread.
 
 Each is a :class:`ModuleThread`: ``step()`` in a loop, woken by new data or a period. A module
 thread that raises logs its traceback, stops the motors and ends the daemon with status 1.
@@ -17,7 +18,6 @@ import logging
 import os
 import threading
 import time
-from collections import deque
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -61,6 +61,19 @@ def _parse_fault(env: str | None) -> tuple[str, float | str] | None:
         return None
 
 
+def _fault_for(name: str) -> float | str | None:
+    """When ``MIKES_FAULT`` makes the module ``name`` raise: seconds after its start or a path
+    (None: not this module)."""
+    fault = _parse_fault(os.environ.get(FAULT_ENV))
+    return fault[1] if fault is not None and fault[0] == name else None
+
+
+def _fault_due(fault: float | str, started: float) -> bool:
+    if isinstance(fault, str):
+        return os.path.exists(fault)
+    return time.monotonic() - started >= float(fault)
+
+
 class ModuleThread(threading.Thread):
     """A daemon module: ``step()`` in a loop, triggered by ``wait_trigger()`` (default: every
     ``period_s``). An exception logs its traceback, stops the motors and ends the daemon with
@@ -71,10 +84,7 @@ class ModuleThread(threading.Thread):
         self.d = daemon
         self.period_s = period_s
         self.steps = 0
-        self._fault: float | str | None = None
-        fault = _parse_fault(os.environ.get(FAULT_ENV))
-        if fault is not None and fault[0] == name:
-            self._fault = fault[1]
+        self._fault = _fault_for(name)
 
     def setup(self) -> None:
         """Called once in the thread before the loop."""
@@ -86,11 +96,6 @@ class ModuleThread(threading.Thread):
         """Block until the next step is due (or the daemon stops)."""
         self.d.stopping.wait(self.period_s)
 
-    def _fault_due(self, started: float) -> bool:
-        if isinstance(self._fault, str):
-            return os.path.exists(self._fault)
-        return time.monotonic() - started >= float(self._fault)
-
     def run(self) -> None:
         started = time.monotonic()
         try:
@@ -99,7 +104,7 @@ class ModuleThread(threading.Thread):
                 self.wait_trigger()
                 if self.d.stopping.is_set():
                     break
-                if self._fault is not None and self._fault_due(started):
+                if self._fault is not None and _fault_due(self._fault, started):
                     raise RuntimeError(f"fault injected by {FAULT_ENV} in thread {self.name}")
                 self.step()
                 self.steps += 1
@@ -107,48 +112,56 @@ class ModuleThread(threading.Thread):
             self.d.module_failed(self.name, exc)
 
 
-class OdometryThread(ModuleThread):
-    """Integrates status lines; moves the map pose between localizer fixes."""
+class OdometryModule:
+    """Integrates each status line as the base link reads it, in the link's thread, and moves
+    the map pose between localizer fixes.
+
+    Not a thread of its own: waking one for every status line (50 a second) cost more than the
+    integration itself, and the pose is newer by that wake-up. It fails like a module thread:
+    an exception (or ``MIKES_FAULT=odometry``) stops the motors and ends the daemon with
+    status 1 (:meth:`Daemon.module_failed`), and no later line is integrated.
+    """
+
+    name = "odometry"
 
     def __init__(self, daemon: Daemon) -> None:
-        super().__init__(daemon, "odometry", 0.05)
+        self.d = daemon
         params = getattr(daemon.config, "odometry", None)
         self.odometry = Odometry(daemon.config.robot, params)
-        self.queue: deque = deque(maxlen=2000)
-        self.event = threading.Event()
-        self._lock = threading.Lock()
-        self._odometry_lock = threading.Lock()  # the odometry's history, read by the MCL thread
+        self._lock = threading.Lock()  # the odometry and its history, read by the MCL thread
         self._discontinuity = False
+        self._fault = _fault_for(self.name)
+        self._started = time.monotonic()
+        self.steps = 0  # status lines integrated
+        self.failed = False
 
     def pose_at(self, t_s: float) -> Pose:
         """The odometry pose at time ``t_s`` (the newest one if no status that late is in)."""
-        with self._odometry_lock:
+        with self._lock:
             return self.odometry.pose_at(t_s)
 
-    def push(self, status) -> None:
-        """From the base link thread: one status line (continuous counters)."""
-        self.queue.append(status)
-        self.event.set()
-
     def note_discontinuity(self, _event) -> None:
+        """From the base link: the counters jumped; the next status line is a new reference."""
         with self._lock:
             self._discontinuity = True
 
-    def wait_trigger(self) -> None:
-        self.event.wait(self.period_s)
-        self.event.clear()
-
-    def step(self) -> None:
-        moved = False
-        while self.queue:
-            status = self.queue.popleft()
+    def push(self, status) -> None:
+        """From the base link's thread: integrate one status line (continuous counters)."""
+        if self.failed or self.d.stopping.is_set():
+            return
+        try:
+            if self._fault is not None and _fault_due(self._fault, self._started):
+                raise RuntimeError(f"fault injected by {FAULT_ENV} in thread {self.name}")
             with self._lock:
                 jump, self._discontinuity = self._discontinuity, False
-            with self._odometry_lock:
                 delta = self.odometry.update(status, discontinuity=jump)
-            moved = moved or delta.translation_mm > 0 or delta.turn_rad != 0
-        if moved:
-            self.d.fusion.odometry_moved(self.odometry.pose)
+                pose = self.odometry.pose
+            self.steps += 1
+            if delta.translation_mm > 0 or delta.turn_rad != 0:
+                self.d.fusion.odometry_moved(pose)
+        except Exception as exc:  # noqa: BLE001 - a dead module stops the robot and the daemon
+            self.failed = True
+            self.d.module_failed(self.name, exc)
 
 
 class MclThread(ModuleThread):

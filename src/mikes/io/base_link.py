@@ -1,10 +1,10 @@
 """The base board's serial link: a thread that owns ``/dev/base`` (base-protocol.md).
 
 :class:`BaseLink` opens the port (115200 8N1), reads whatever arrived
-(:func:`~mikes.io.serial_port.read_chunk`, a short timeout), decodes status lines with the codec's
-:class:`~mikes.protocol.base.BaseDecoder`, stamps them with the host's receive time
-(``time.monotonic()``) and publishes them: the newest one under a lock (``last_status``) and to
-an optional callback.
+(:func:`~mikes.io.serial_port.read_chunk`: one wake-up per status line), decodes status lines
+with the codec's :class:`~mikes.protocol.base.BaseDecoder`, stamps them with the host's receive
+time (``time.monotonic()``) and publishes them: the newest one under a lock (``last_status``)
+and to an optional callback.
 
 Commands go out through one writer thread that owns the port's write side: ``send(cmd)`` encodes
 the record and queues it, and never blocks on the port. ``@S`` has a slot of its own that the
@@ -59,6 +59,11 @@ log = logging.getLogger(__name__)
 _WRAP_US = 1 << 32
 _QUEUE_MAX = 64  # queued commands beyond this: the oldest is dropped (and counted)
 _STOP_BYTES = encode_command(Stop())
+#: the reader's longest wait for a byte (close() cancels it at once; silence is timed across
+#: waits): status lines come every 20 ms, so it wakes for them, not for its timeout
+READ_WAIT_S = 0.2
+#: the writer's longest sleep with nothing queued (send() and close() wake it at once)
+WRITER_IDLE_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -405,7 +410,7 @@ class BaseLink(LinkThread):
         while True:
             with self._out:
                 quitting = self._writer_quit
-            item = self._next_out(0.0 if quitting else 0.1)
+            item = self._next_out(0.0 if quitting else WRITER_IDLE_S)
             if item is None:
                 if quitting:
                     return
@@ -482,11 +487,21 @@ class BaseLink(LinkThread):
         with self._out:
             self._writer_quit = True
             self._out.notify_all()
+        self.request_close()  # the reader's wait ends now, not after READ_WAIT_S
         writer_done = True
         if self._writer is not None:
             self._writer.join(max(0.0, deadline - time.monotonic()))
             writer_done = not self._writer.is_alive()
         return super().close(max(0.0, deadline - time.monotonic())) and writer_done
+
+    def request_close(self) -> None:
+        """Ask the reader to end the connection, without waiting: its wait for a byte is
+        cancelled at once (``close()`` writes what is queued first)."""
+        self._stop.set()
+        port = self._port
+        if port is not None:
+            with contextlib.suppress(*PORT_ERRORS, AttributeError, TypeError):
+                port.cancel_read()
 
     # -- connection (the loop around it is LinkThread's) ---------------------------------------
     def _open(self, device: str):
@@ -520,7 +535,7 @@ class BaseLink(LinkThread):
         silence_s = self.params.reopen_after_silence_s
         last_rx = time.monotonic()
         while not self._stop.is_set():
-            data = read_chunk(port)
+            data = read_chunk(port, READ_WAIT_S)
             now = time.monotonic()
             if not data:
                 if self._paused:
@@ -535,6 +550,7 @@ class BaseLink(LinkThread):
             events = []
             with self._lock:
                 self._io.bytes_rx += len(data)
+                self._io.reads += 1
                 for raw in statuses:
                     status, event = self._tracker.update(raw, new_connection=fresh)
                     fresh = False

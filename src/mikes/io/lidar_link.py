@@ -315,8 +315,9 @@ class _Session:
             self.link._io.bytes_tx += len(data)
         self.link._tee("tx", data)
 
-    def read(self, min_bytes: int = 1) -> bytes:
-        data = read_chunk(self.port, min_bytes)
+    def read(self) -> bytes:
+        """What has arrived, waiting up to the port's timeout for the first byte (one wait)."""
+        data = read_chunk(self.port)
         if data:
             with self.link._lock:
                 self.link._io.bytes_rx += len(data)
@@ -480,6 +481,7 @@ class _Session:
         scan_timeout = max(2.0, 3.0 * p.read_timeout_s) + p.spinup_s
         first = True
         pacer = _Pacer()
+        held = bytearray()  # read, but too few to complete a revolution: not decoded yet
         while not link._stop.is_set():
             for event in pending:
                 if isinstance(event, Scan):
@@ -488,19 +490,24 @@ class _Session:
                     if first:
                         backoff.reset()
                         first = False
-            # wait for as many bytes as the revolution in progress surely still needs: one
-            # decoder run for most of a revolution, not one per capsule, and (paced) about as
-            # few wake-ups
+            # the decoder runs once the bytes that can complete the revolution in progress are
+            # in, not once per burst; the thread sleeps until they are due (paced) and then
+            # takes them in one read, waiting for a burst only when some are still missing
             need = self.decoder.bytes_before_due()
-            pause = pacer.sleep_s(need - self.port.in_waiting) if need > 1 else 0.0
-            if pause and link._stop.wait(pause):
-                break
-            data = self.read(need)
+            if need > 1:
+                pause = pacer.sleep_s(need - len(held) - self.port.in_waiting)
+                if pause and link._stop.wait(pause):
+                    break
+            data = self.read()
             now = time.monotonic()
             if data:
                 last_data = now
                 pacer.note(now, len(data))
-                pending = self.decoder.feed(data, now)
+                held += data
+                pending = []
+                if len(held) >= need:
+                    pending = self.decoder.feed(held, now)
+                    held.clear()
                 continue
             pending = []
             if now - last_data > p.read_timeout_s:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import select
 import threading
 import time
 from collections.abc import Callable
@@ -80,21 +81,47 @@ def device_problem(device: str) -> str | None:
     return None
 
 
-def read_chunk(port: serial.Serial, min_bytes: int = 1) -> bytes:
-    """Whatever has arrived on ``port``, waiting up to its timeout for the first ``min_bytes``.
+def read_chunk(port: serial.Serial, timeout_s: float | None = None) -> bytes:
+    """Whatever has arrived on ``port``, waiting up to ``timeout_s`` (default: the port's
+    timeout) for the first byte; ``b""`` on a timeout or when ``cancel_read()`` ended the wait.
 
-    ``read(in_waiting or 1)`` (pyserial's ReaderThread habit) returns a burst's first byte on
-    its own when the read had to wait for it; the rest of the burst, already in the tty buffer,
-    is taken in the same chunk here, so the decoders are not run once for a single byte. A
-    decoder that knows it can do nothing with fewer than ``min_bytes`` (the lidar's, between
-    revolutions) asks for them, and is then run once for them rather than once per burst.
+    One wait and one read, whatever the burst's size: pyserial's ``read(n)`` wakes the thread
+    for every burst until it has n bytes, and ``read(in_waiting or 1)`` (its ReaderThread habit)
+    returns a burst's first byte on its own when it had to wait for it, so either costs two or
+    more wake-ups, each a few hundred microseconds of a loaded machine, where one will do. A
+    reader that wants more bytes at once sleeps first (the lidar link paces itself) and then
+    takes them all here. A port without a file descriptor (not POSIX) falls back to pyserial's
+    calls.
     """
-    data = port.read(max(port.in_waiting, min_bytes, 1))
-    if len(data) <= min_bytes:
+    try:
+        fd = port.fileno()
+    except (AttributeError, OSError, ValueError, serial.SerialException):
+        fd = None
+    if not isinstance(fd, int):  # the port's own timeout applies
+        data = port.read(max(port.in_waiting, 1))
         more = port.in_waiting
-        if more:
-            data += port.read(more)
+        return data + port.read(more) if more else data
+    timeout = port.timeout if timeout_s is None else timeout_s
+    abort = getattr(port, "pipe_abort_read_r", None)
+    fds = [fd] if abort is None else [fd, abort]
+    ready, _, _ = select.select(fds, [], [], timeout)
+    if abort is not None and abort in ready:
+        os.read(abort, 1000)  # cancel_read(): the wait ends, the bytes (if any) stay
+        return b""
+    if not ready:
+        return b""
+    try:
+        data = os.read(fd, _READ_MAX)
+    except BlockingIOError:
+        return b""
+    if not data:  # readable but nothing to read: the device is gone (pyserial's reading)
+        raise serial.SerialException("device reports readiness to read but returned no data "
+                                     "(device disconnected or multiple access on port?)")
     return data
+
+
+#: the most one read takes (a tty's input buffer is 4 kB; a revolution of the lidar ~1-2 kB)
+_READ_MAX = 65536
 
 
 def device_identity(device: str) -> tuple[str, int] | None:

@@ -16,6 +16,7 @@ Device side (for the emulator): :func:`encode_descriptor`, :func:`encode_info`,
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 from numbers import Integral
@@ -548,6 +549,9 @@ _K32 = np.arange(32, dtype=np.float64) / 32.0  # sample k's share of the capsule
 _SEARCH_SLACK = 64
 # a revolution that travels this far without a start has lost its start (S flag or crossing)
 _MAX_TRAVEL_DEG = 380.0
+#: bytes_before_due() takes the next capsules' Δ this much larger than the newest one: a motor
+#: speeding up within a revolution by less than this never delays a scan
+_DUE_SPEED_MARGIN = 0.03
 
 
 class RplidarDecoder:
@@ -631,6 +635,7 @@ class RplidarDecoder:
         self._prev_q6 = -1
         self._searching = False  # express: looking for capsule alignment after damage
         self._delta_ref = 0.0  # express: usual Δ between capsule start angles, degrees×64
+        self._last_delta = 0.0  # express: the newest decoded capsule's Δ, degrees×64
         self._last_nominal = -1.0
         self._clear_revolution(started=False)
 
@@ -654,11 +659,16 @@ class RplidarDecoder:
         complete: a reader may wait for that many at once, instead of decoding every small
         chunk, without delaying a :class:`Scan`.
 
-        In a steady stream: the shortest of the recent revolutions' sample counts minus the
+        Express capsules, in a steady stream: from the start angle of the capsule held back and
+        the newest Δ (made :data:`_DUE_SPEED_MARGIN` larger, for the speed to vary), the
+        capsule in which the angle crosses 360° (the held one, when its start angle is below
+        the last decoded one); the revolution completes once its successor is in, so that many
+        bytes, and usually not one read more, complete it. Otherwise (and
+        for standard nodes): the shortest of the recent revolutions' sample counts minus the
         samples already in (held-back capsule or nodes included), less a twentieth of a
-        revolution and one record (capsule or node) for the speed to vary; at least the rest
-        of the record in progress, which nothing can be decoded without. 1 when it cannot tell
-        (not in a stream, resynchronising).
+        revolution and one record (capsule or node); at least the rest of the record in
+        progress, which nothing can be decoded without. 1 when it cannot tell (not in a
+        stream, resynchronising).
         """
         if self._state == _EXPRESS and not self._searching:
             record, per_record = CAPSULE_LEN, SAMPLES_PER_CAPSULE
@@ -668,6 +678,17 @@ class RplidarDecoder:
             return 1
         partial = len(self._buf) % record
         rest = record - partial
+        if record == CAPSULE_LEN and self._rev_started and self._last_delta > 0 \
+                and len(self._buf) >= CAPSULE_LEN:
+            b = self._buf
+            omega = (b[2] | (b[3] << 8)) & 0x7FFF  # the held capsule's start angle, deg×64
+            if omega < self._last_nominal * 64.0:  # it starts the next revolution itself
+                capsules = 1
+            else:
+                delta = self._last_delta * (1.0 + _DUE_SPEED_MARGIN)
+                first_next = math.ceil((ANGLE_FULL_Q6 - omega) * SAMPLES_PER_CAPSULE / delta)
+                capsules = first_next // SAMPLES_PER_CAPSULE + 1  # to the crossing's successor
+            return max(rest, capsules * CAPSULE_LEN - partial)
         if not self._counts or not self._rev_started:
             return rest
         typical = min(self._counts)
@@ -734,6 +755,7 @@ class RplidarDecoder:
                 self._prev_q6 = -1
                 self._searching = False
                 self._delta_ref = 0.0
+                self._last_delta = 0.0
                 self._last_nominal = -1.0
                 self._clear_revolution(started=False)
             else:
@@ -986,6 +1008,7 @@ class RplidarDecoder:
                 self._delta_ref = float(delta[~lost].mean())
         else:
             self._delta_ref = float(delta.mean())
+        self._last_delta = 0.0 if any_lost and lost[-1] else float(delta[-1])
         if not any_lost and not sflag[1:].any() and not sflag[0]:
             self._ingest_express(nominal, angles, dmm, t_s, events)
             return
@@ -1010,6 +1033,7 @@ class RplidarDecoder:
 
     def _express_restart(self) -> None:
         self._delta_ref = 0.0
+        self._last_delta = 0.0
         if self._rev_count:
             self.partial_revolutions += 1
         self._clear_revolution(started=False)
