@@ -189,7 +189,7 @@ def test_paced_reading_sleeps_until_most_of_the_revolution_is_in():
         pacer.note(i * 0.01, 84)
     assert pacer.rate_bps() == pytest.approx(8400.0)
     assert pacer.sleep_s(840) == pytest.approx(0.1 - PACE_LEAD_S)
-    assert pacer.sleep_s(84) == 0.0  # due within the lead: read now
+    assert pacer.sleep_s(int(8400 * PACE_LEAD_S)) == 0.0  # due within the lead: read now
     assert pacer.sleep_s(100000) == PACE_MAX_S
     for i in range(200):  # the window keeps about the last second
         pacer.note(0.6 + i * 0.01, 168)

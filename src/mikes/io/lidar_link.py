@@ -240,13 +240,12 @@ class _Stopping(Exception):  # noqa: N818 - a signal, not an error
     """close() was called during the bring-up: leave, then shut down in order."""
 
 
-#: longest wait of one read while scanning: above a revolution's 0.1 s, so that the decoder
-#: runs once for most of it (close() cancels the wait at once)
+#: longest wait of one read while scanning (close() cancels the wait at once)
 SCAN_READ_TIMEOUT_S = 0.15
 
-#: paced reading while scanning (see :class:`_Pacer`): wake this long before the bytes a
-#: revolution surely still needs are expected, and never sleep longer than this at once
-PACE_LEAD_S = 0.01
+#: paced reading while scanning (see :class:`_Pacer`): wake this long before the bytes that
+#: complete the revolution are expected, and never sleep longer than this at once
+PACE_LEAD_S = 0.004
 PACE_MAX_S = 0.1
 
 #: firmware from which the A2 supports the legacy express scan (the SDK's check, 1.17)
@@ -259,10 +258,14 @@ class _Pacer:
 
     A blocking read wakes the thread for every burst the port delivers (a capsule at a time on
     the emulator, a USB packet on the robot): sixteen or more wake-ups per revolution, each a
-    few hundred microseconds of the interpreter. Sleeping until most of those bytes are in and
-    then reading them at once leaves two or three. The sleep ends :data:`PACE_LEAD_S` before the
-    bytes are due (the rate may vary), and the decoder's count already keeps a twentieth of a
-    revolution in hand, so a scan is read as soon as it is complete.
+    few hundred microseconds of a loaded machine. Sleeping until the bytes that complete the
+    revolution are nearly in, then reading what is there and waiting for the rest, leaves one
+    or two. The sleep ends :data:`PACE_LEAD_S` before the bytes are due, so that the rate
+    varying or a late wake-up rarely delays a scan. On the emulator (15 s, 150 revolutions, a
+    loaded machine): 1.8 wake-ups per revolution, and more bytes in than the revolution needed
+    (a scan read later than it could have been) in fewer than a tenth of them; with a lead of
+    10 ms 2.5 wake-ups and the same, with none 1.2 wake-ups but 8 ms late at the 90th
+    percentile.
     """
 
     WINDOW_S = 1.0
