@@ -361,12 +361,15 @@ def _replace(obj: Any, **changes: Any) -> Any:
 class LinkHealthThread(ModuleThread):
     """Keeps the links' connected flags current and wakes the control thread when they change:
     woken by a link when its port opens or closes or its state changes (a closed port shows at
-    once), else every LINK_WATCH_S for the simulation's true pose. Also hands the allocator's
-    free pages back every TRIM_PERIOD_S (:mod:`mikes.memory`). A failure here is a dead module
-    like any other."""
+    once), else every LINK_WATCH_S for the built-in simulation's true pose (without one, every
+    TRIM_PERIOD_S). Also hands the allocator's free pages back every TRIM_PERIOD_S
+    (:mod:`mikes.memory`). A failure here is a dead module like any other."""
 
     def __init__(self, daemon: Daemon) -> None:
-        super().__init__(daemon, "link-health", LINK_WATCH_S)
+        # without the built-in simulator there is no true pose to copy: woken by the links,
+        # it has nothing to do between them but the trim
+        simulated = getattr(daemon, "sim", None) is not None
+        super().__init__(daemon, "link-health", LINK_WATCH_S if simulated else TRIM_PERIOD_S)
         self._next_trim = time.monotonic() + TRIM_PERIOD_S
 
     def wait_trigger(self) -> None:

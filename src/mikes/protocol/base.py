@@ -64,6 +64,12 @@ _RANGES: dict[str, tuple[tuple[int, int], ...]] = {
 # a line body may hold only digits, minus signs, spaces and tabs (one optional \r before \n)
 _BODY_RE = re.compile(rb"[-0-9 \t]*\r?")
 _INT_RE = re.compile(rb"-?[0-9]{1,11}")
+#: a whole valid line body of each variant: its number of such integers, separated by spaces or
+#: tabs (what the checks below accept, in one match)
+_LINE_RE = {
+    fw: re.compile(rb"[ \t]*-?[0-9]{1,11}(?:[ \t]+-?[0-9]{1,11}){%d}[ \t]*\r?" % (n - 1))
+    for fw, n in FIELD_COUNTS.items()
+}
 
 
 def _check_firmware(firmware: str) -> str:
@@ -181,7 +187,18 @@ class BaseDecoder:
 
 
 def parse_status_fields(body: bytes, firmware: str) -> list[int] | str:
-    """The integer fields of one line body (between ``$`` and ``\\n``), or why it is invalid."""
+    """The integer fields of one line body (between ``$`` and ``\\n``), or why it is invalid.
+
+    A well-formed line (the usual one) is checked by one pattern of the whole line and then only
+    converted and range-checked; anything else goes through the field-by-field checks that name
+    what is wrong."""
+    if _LINE_RE[firmware].fullmatch(body) is not None:
+        values = [int(tok) for tok in body.split()]
+        for v, (lo, hi) in zip(values, _RANGES[firmware], strict=True):
+            if not lo <= v <= hi:
+                break
+        else:
+            return values
     if _BODY_RE.fullmatch(body) is None:
         return "unexpected characters"
     tokens = body.split()
