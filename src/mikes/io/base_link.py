@@ -487,11 +487,13 @@ class BaseLink(LinkThread):
         with self._out:
             self._writer_quit = True
             self._out.notify_all()
-        self.request_close()  # the reader's wait ends now, not after READ_WAIT_S
         writer_done = True
         if self._writer is not None:
             self._writer.join(max(0.0, deadline - time.monotonic()))
             writer_done = not self._writer.is_alive()
+        # only now the reader: ending the connection takes the write lock and forgets the port,
+        # and a writer still finishing a write must find it for the @S behind it
+        self.request_close()  # its wait for a byte ends now, not after READ_WAIT_S
         return super().close(max(0.0, deadline - time.monotonic())) and writer_done
 
     def request_close(self) -> None:
