@@ -240,13 +240,12 @@ class _Stopping(Exception):  # noqa: N818 - a signal, not an error
     """close() was called during the bring-up: leave, then shut down in order."""
 
 
-#: longest wait of one read while scanning: above a revolution's 0.1 s, so that the decoder
-#: runs once for most of it (close() cancels the wait at once)
+#: longest wait of one read while scanning (close() cancels the wait at once)
 SCAN_READ_TIMEOUT_S = 0.15
 
-#: paced reading while scanning (see :class:`_Pacer`): wake this long before the bytes a
-#: revolution surely still needs are expected, and never sleep longer than this at once
-PACE_LEAD_S = 0.01
+#: paced reading while scanning (see :class:`_Pacer`): wake this long before the bytes that
+#: complete the revolution are expected, and never sleep longer than this at once
+PACE_LEAD_S = 0.004
 PACE_MAX_S = 0.1
 
 #: firmware from which the A2 supports the legacy express scan (the SDK's check, 1.17)
@@ -259,10 +258,14 @@ class _Pacer:
 
     A blocking read wakes the thread for every burst the port delivers (a capsule at a time on
     the emulator, a USB packet on the robot): sixteen or more wake-ups per revolution, each a
-    few hundred microseconds of the interpreter. Sleeping until most of those bytes are in and
-    then reading them at once leaves two or three. The sleep ends :data:`PACE_LEAD_S` before the
-    bytes are due (the rate may vary), and the decoder's count already keeps a twentieth of a
-    revolution in hand, so a scan is read as soon as it is complete.
+    few hundred microseconds of a loaded machine. Sleeping until the bytes that complete the
+    revolution are nearly in, then reading what is there and waiting for the rest, leaves one
+    or two. The sleep ends :data:`PACE_LEAD_S` before the bytes are due, so that the rate
+    varying or a late wake-up rarely delays a scan. On the emulator (15 s, 150 revolutions, a
+    loaded machine): 1.8 wake-ups per revolution, and more bytes in than the revolution needed
+    (a scan read later than it could have been) in fewer than a tenth of them; with a lead of
+    10 ms 2.5 wake-ups and the same, with none 1.2 wake-ups but 8 ms late at the 90th
+    percentile.
     """
 
     WINDOW_S = 1.0
@@ -315,8 +318,9 @@ class _Session:
             self.link._io.bytes_tx += len(data)
         self.link._tee("tx", data)
 
-    def read(self, min_bytes: int = 1) -> bytes:
-        data = read_chunk(self.port, min_bytes)
+    def read(self) -> bytes:
+        """What has arrived, waiting up to the port's timeout for the first byte (one wait)."""
+        data = read_chunk(self.port)
         if data:
             with self.link._lock:
                 self.link._io.bytes_rx += len(data)
@@ -480,6 +484,7 @@ class _Session:
         scan_timeout = max(2.0, 3.0 * p.read_timeout_s) + p.spinup_s
         first = True
         pacer = _Pacer()
+        held = bytearray()  # read, but too few to complete a revolution: not decoded yet
         while not link._stop.is_set():
             for event in pending:
                 if isinstance(event, Scan):
@@ -488,19 +493,24 @@ class _Session:
                     if first:
                         backoff.reset()
                         first = False
-            # wait for as many bytes as the revolution in progress surely still needs: one
-            # decoder run for most of a revolution, not one per capsule, and (paced) about as
-            # few wake-ups
+            # the decoder runs once the bytes that can complete the revolution in progress are
+            # in, not once per burst; the thread sleeps until they are due (paced) and then
+            # takes them in one read, waiting for a burst only when some are still missing
             need = self.decoder.bytes_before_due()
-            pause = pacer.sleep_s(need - self.port.in_waiting) if need > 1 else 0.0
-            if pause and link._stop.wait(pause):
-                break
-            data = self.read(need)
+            if need > 1:
+                pause = pacer.sleep_s(need - len(held) - self.port.in_waiting)
+                if pause and link._stop.wait(pause):
+                    break
+            data = self.read()
             now = time.monotonic()
             if data:
                 last_data = now
                 pacer.note(now, len(data))
-                pending = self.decoder.feed(data, now)
+                held += data
+                pending = []
+                if len(held) >= need:
+                    pending = self.decoder.feed(held, now)
+                    held.clear()
                 continue
             pending = []
             if now - last_data > p.read_timeout_s:
