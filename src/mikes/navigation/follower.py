@@ -2,10 +2,12 @@
 
 :class:`Follower`: where on the path the robot is (the closest point, searched near the last
 one so a path that passes a place twice is not confused), a look-ahead point a distance further
-along it (the thesis took the third cell; a distance does not depend on the grid), the desired
-heading toward it (radians clockwise from map up), arrival when within ``goal_tolerance_mm`` of
-the goal point and no more than ``stop_lead_mm`` short of it along the heading (the stop lands
-on the point, not a tolerance short of it), and progress watching: no progress for
+along it (the thesis took the third cell; a distance does not depend on the grid; on the final
+approach a point on the last segment's line past the goal, so the robot drives onto the point
+along the path's line rather than diagonally toward it), the desired heading toward it
+(radians clockwise from map up), arrival when within ``goal_tolerance_mm`` of the goal point
+and no more than ``stop_lead_mm`` short of it along the heading (the stop lands on the point,
+not a tolerance short of it), and progress watching: no progress for
 ``no_progress_s`` → a replan request; after ``max_replans`` such requests without progress →
 failed, with the reason.
 
@@ -140,6 +142,23 @@ class Follower:
         f = (s - self._cum[i]) / seg if seg > 0 else 0.0
         return self.path[i] + f * (self.path[i + 1] - self.path[i])
 
+    def _final_lookahead(self, x: float, y: float, beyond_mm: float) -> np.ndarray:
+        """The look-ahead point of the final approach: on the last segment's line ``beyond_mm``
+        past the goal while the goal is still ahead along it, so the robot comes onto the
+        path's line and drives along it onto the point (a goal 300 mm from a wall is reached
+        parallel to the wall, not diagonally into it, where the driver stops short); the goal
+        itself once it is passed (turn back to it) or when the path has no direction there."""
+        goal = self.path[-1]
+        d = np.diff(self.path, axis=0)
+        seg = np.hypot(d[:, 0], d[:, 1])
+        k = np.flatnonzero(seg > 1.0)
+        if len(k) == 0 or beyond_mm <= 0.0:
+            return goal
+        u = d[k[-1]] / seg[k[-1]]
+        if (goal[0] - x) * u[0] + (goal[1] - y) * u[1] <= self.p.stop_lead_mm:
+            return goal
+        return goal + u * beyond_mm
+
     def step(self, pose: Pose, t_s: float) -> FollowerOutput:
         """Where the robot is on the path and which way it should go."""
         if self._done is not None:
@@ -189,7 +208,7 @@ class Follower:
                 f"{off:.0f} mm off the path"), replan=ReplanReason.OFF_PATH, **base)
         look = self._point_at(s + self.p.lookahead_mm)
         if goal_d < self.p.lookahead_mm or s + self.p.lookahead_mm >= total:
-            look = self.path[-1]
+            look = self._final_lookahead(x, y, s + self.p.lookahead_mm - total)
         heading = float(angle_of(look[0] - x, look[1] - y))
         scale = min(1.0, max(goal_d / self.p.slow_down_mm, 0.0)) if self.p.slow_down_mm else 1.0
         scale = max(scale, self.p.min_speed_scale)
