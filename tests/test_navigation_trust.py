@@ -229,7 +229,7 @@ def test_the_control_loop_passes_the_estimate_and_reports_an_unconfirmed_arrival
 
 def test_track_carries_the_place_along_from_a_pin_with_a_growing_bound():
     """The position along the corridor (x here) follows the odometry from the last sharp
-    estimate; its bound grows by the scale bound × distance plus two σ of pin and travel noise;
+    estimate; its bound is two σ of the scale error × distance, the pin and the travel noise;
     a sharper estimate later pins again; an unsure one does not."""
     fp = Config().follower
     track = AlongTrack(fp)
@@ -246,7 +246,8 @@ def test_track_carries_the_place_along_from_a_pin_with_a_growing_bound():
     assert res.offset_mm == pytest.approx(-200.0, abs=1e-6)
     assert res.driven_mm == pytest.approx(5000.0)
     noise = fp.arrival_odometry_noise_frac * math.sqrt(1000.0 * 5000.0)
-    want = fp.arrival_odometry_scale_frac * 5000.0 + 2.0 * math.hypot(30.0, noise)
+    want = 2.0 * math.sqrt((fp.arrival_odometry_scale_frac / 2.0 * 5000.0) ** 2 + 30.0 ** 2
+                           + noise ** 2)
     assert res.bound_mm == pytest.approx(want)
     assert "5.0 m back" in res.describe() and "-200 mm" in res.describe()
     # an estimate whose two σ are not tighter than the carried bound keeps the old pin
@@ -288,7 +289,7 @@ def test_arrival_confirmed_by_the_track_near_a_pin_not_far_from_it(corridor):
     nav, st = _arrive_by_track(corridor, 1500.0)
     assert st.state is FollowState.ARRIVED, nav.reason
     assert nav.reason.startswith("confirmed by the track") and "m back (±30 mm there)" in nav.reason
-    # 12 m of featureless corridor: the scale bound alone is half a metre
+    # 12 m of featureless corridor: two σ of the uncalibrated scale alone are half a metre
     nav, st = _arrive_by_track(corridor, 12000.0)
     assert st.state is FollowState.UNCONFIRMED, nav.reason
     assert "the track from a pin 12.0 m back" in nav.reason  # stopped on the door point
@@ -367,12 +368,12 @@ def _calibration(scale: float, sigma: float, enabled: bool = True):
 
 def test_track_carries_the_calibrated_odometry_with_the_calibrations_scale_bound():
     """With the localizer's calibration the track moves by the corrected increments and bounds
-    the scale error by two σ of the calibration's scale; disabled, raw and the fixed bound."""
+    the scale error by the calibration's σ; disabled, raw and the fixed two-σ figure."""
     fp = Config().follower
     belief = Pose.from_deg(3000.0, 850.0, 90.0)  # facing +x
-    for cal, carried, frac in ((_calibration(0.97, 0.005), 4850.0, 0.01),
+    for cal, carried, frac in ((_calibration(0.97, 0.005), 4850.0, 0.005),
                                (_calibration(0.97, 0.005, enabled=False), 5000.0,
-                                fp.arrival_odometry_scale_frac)):
+                                fp.arrival_odometry_scale_frac / 2.0)):
         track = AlongTrack(fp)
         track.reset(0.0)
         track.move(Pose(0.0, 0.0, 0.0), belief, 0.0, cal)
@@ -381,7 +382,8 @@ def test_track_carries_the_calibrated_odometry_with_the_calibrations_scale_bound
         res = track.result(belief)
         assert res.offset_mm == pytest.approx(carried) and res.driven_mm == pytest.approx(carried)
         noise = fp.arrival_odometry_noise_frac * math.sqrt(1000.0 * carried)
-        assert res.bound_mm == pytest.approx(frac * carried + 2.0 * math.hypot(30.0, noise))
+        assert res.bound_mm == pytest.approx(2.0 * math.sqrt((frac * carried) ** 2 + 30.0 ** 2
+                                                             + noise ** 2))
 
 
 def test_the_control_loop_gives_the_track_the_localizers_calibration(corridor):
@@ -414,4 +416,5 @@ def test_the_control_loop_gives_the_track_the_localizers_calibration(corridor):
     ctl._navigate(0.1, st.plan.get(), _scan(bmap, st.pose.get().pose, t_s=0.1))
     assert nav.track.result(here).driven_mm == pytest.approx(970.0)
     noise = cfg.follower.arrival_odometry_noise_frac * math.sqrt(1000.0 * 970.0)
-    assert nav.track.bound_mm == pytest.approx(0.01 * 970.0 + 2.0 * math.hypot(30.0, noise))
+    assert nav.track.bound_mm == pytest.approx(2.0 * math.sqrt((0.005 * 970.0) ** 2 + 30.0 ** 2
+                                                               + noise ** 2))

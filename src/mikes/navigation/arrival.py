@@ -135,14 +135,18 @@ class AlongTrack:
     A *pin* is a localized estimate sharp along the direction (a junction, a corner or the end
     of a corridor in the lidar's range): its position there, with its standard deviation. From
     there each odometry increment, turned into the map frame by the believed heading (the walls
-    keep that one sure), moves the carried position. The bound is the odometry's travel-scale
-    error (``FollowerParams.arrival_odometry_scale_frac`` × distance: systematic, so linear)
-    plus two σ of the independent random parts: the pin's, the odometry's random travel error
-    (``arrival_odometry_noise_frac`` × √distance, as the simulator draws it for the axle
-    centre) and the heading's uncertainty (the estimate's heading spread) times the travel
-    across the direction. A later estimate whose own two σ are tighter than the carried bound
-    pins again. The bound is a check, not a guess, as far as the odometry figures it takes are
-    true.
+    keep that one sure), moves the carried position. The bound is two σ of the sum of four
+    independent errors: the odometry's travel scale (σ = half of
+    ``FollowerParams.arrival_odometry_scale_frac``, or the calibration's own σ, × distance: one
+    constant factor over the stretch, so its σ grows linearly), the pin's, the odometry's random
+    travel error (``arrival_odometry_noise_frac`` × √distance, as the simulator draws it for the
+    axle centre) and the heading's uncertainty (the estimate's heading spread, correlated over
+    the stretch: summed linearly) times the travel across the direction. Independent, their
+    variances add (the former bound added the scale's two σ to the others' two σ, as if the
+    scale error were always at its bound: on 6.2.3's tuning seeds the true error was a median
+    fifth of that bound). A later estimate whose own two σ are tighter than the carried bound
+    pins again. 6.2.3 records the bound and the true error per run (``track_bound_exceeded``):
+    two σ should hold in ≥ 95 % of runs, as far as the odometry figures it takes are true.
 
     Pure: odometry poses (any frame), believed poses and estimates in, :class:`TrackBound` out.
     """
@@ -167,28 +171,28 @@ class AlongTrack:
         """The carried position's error bound now (mm; infinite before the first pin)."""
         d = self._driven_mm
         noise_var = self.p.arrival_odometry_noise_frac ** 2 * 1000.0 * d
-        return (self._scale_mm + 2.0 * math.sqrt(
-            self._pin_sigma_mm ** 2 + noise_var + self._heading_mm ** 2))
+        return 2.0 * math.sqrt(self._scale_mm ** 2 + self._pin_sigma_mm ** 2 + noise_var
+                               + self._heading_mm ** 2)
 
     def move(self, odometry: Pose, belief: Pose, heading_sigma_deg: float,
              calibration: OdometryCalibration | None = None) -> None:
         """The raw odometry moved to ``odometry`` while the robot believed it was at ``belief``.
         ``calibration`` (an enabled :class:`~mikes.mcl.calibration.OdometryCalibration`):
-        carry the increment as it corrects it and bound the scale error by two σ of its
-        scale; None: the raw increment and ``FollowerParams.arrival_odometry_scale_frac``."""
+        carry the increment as it corrects it, the scale error's σ its scale's; None: the raw
+        increment, σ half of ``FollowerParams.arrival_odometry_scale_frac`` (two σ)."""
         last, self._last_odom = self._last_odom, odometry
         if last is None:
             return
         delta = OdometryDelta.between(last, odometry)
-        frac = self.p.arrival_odometry_scale_frac
+        sigma_frac = 0.5 * self.p.arrival_odometry_scale_frac
         if calibration is not None and calibration.enabled:
             delta = calibration.correct(delta)
-            frac = 2.0 * calibration.scale_sigma
+            sigma_frac = calibration.scale_sigma
         moved = delta.apply(Pose(0.0, 0.0, belief.heading_rad))
         ux, uy = self._u
         self._along_mm += moved.x_mm * ux + moved.y_mm * uy
         self._driven_mm += delta.translation_mm
-        self._scale_mm += frac * delta.translation_mm
+        self._scale_mm += sigma_frac * delta.translation_mm  # σ of the scale error here
         across = abs(-moved.x_mm * uy + moved.y_mm * ux)
         # a heading error δ turns travel across the direction into δ × that along it (the
         # believed heading's errors are correlated over a stretch: σ summed, then squared)
