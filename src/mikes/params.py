@@ -717,6 +717,11 @@ class FollowerParams:
         "below this (along the corridor: the carried place's distance plus its error bound; "
         "across: the believed one plus two σ of the localizer)", "mm", min=1, max=10000,
     )
+    arrival_track_steer_mm: float = param(
+        3000.0, "within this distance of the last goal, facing along its corridor, steer by the "
+        "track's place along the corridor where it is surer than the localizer's (0: never)",
+        "mm", min=0, max=100000,
+    )
     arrival_odometry_scale_frac: float = param(
         0.04, "bound on the odometry's travel-scale error (fraction of the distance driven; "
         "systematic: a wrong wheel perimeter) that the track takes as true; 0.04 is two σ of "

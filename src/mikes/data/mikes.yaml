@@ -414,6 +414,8 @@ follower:
   arrival_track: true
   # confirmed by the track when the bound on the distance from the door point is below this (along the corridor: the carried place's distance plus its error bound; across: the believed one plus two σ of the localizer) [mm]
   arrival_track_bound_mm: 300.0
+  # within this distance of the last goal, facing along its corridor, steer by the track's place along the corridor where it is surer than the localizer's (0: never) [mm]
+  arrival_track_steer_mm: 3000.0
   # bound on the odometry's travel-scale error (fraction of the distance driven; systematic: a wrong wheel perimeter) that the track takes as true; 0.04 is two σ of the simulator's uncalibrated wheels
   arrival_odometry_scale_frac: 0.04
   # σ of the odometry's random travel error over 1 m (grows with √distance), taken twice into the track's bound

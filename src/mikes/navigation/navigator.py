@@ -263,26 +263,27 @@ class Navigator:
         if self.state in (FollowState.IDLE, FollowState.FAILED, FollowState.ARRIVED,
                           FollowState.UNCONFIRMED) or not self.goals:
             return self.driver.stop(), NavStatus(self.state, self.reason)
+        steer = self.steer_pose(pose, estimate)
         if self.state is FollowState.CONFIRMING:
-            return self._confirm(pose, scan, t_s, new_scan, estimate)
+            return self._confirm(pose, scan, t_s, new_scan, estimate, steer)
         replanned = False
         path = self.follower.path
         if (path is not None and new_scan
                 and t_s - self._last_block_replan_s >= self.obstacles.p.replan_interval_s
-                and self.obstacles.path_blocked(path, t_s, (pose.x_mm, pose.y_mm),
+                and self.obstacles.path_blocked(path, t_s, (steer.x_mm, steer.y_mm),
                                                 self.follower.progress_mm)):
             self._last_block_replan_s = t_s
-            replanned = self._replan(pose, t_s, ReplanReason.PATH_BLOCKED, count=False)
+            replanned = self._replan(steer, t_s, ReplanReason.PATH_BLOCKED, count=False)
             if self.state is FollowState.FAILED:
                 return self.driver.stop(), NavStatus(self.state, self.reason, replanned)
-        out = self.follower.step(pose, t_s)
+        out = self.follower.step(steer, t_s)
         self._last_out = out
         if out.state is FollowState.REPLAN:
             why = out.replan if out.replan is not None else ReplanReason.OFF_PATH
-            replanned = self._replan(pose, t_s, why, count=True, detail=out.reason)
+            replanned = self._replan(steer, t_s, why, count=True, detail=out.reason)
             if self.state is FollowState.FAILED:
                 return self.driver.stop(), NavStatus(self.state, self.reason, replanned, out)
-            out = self._last_out = self.follower.step(pose, t_s)
+            out = self._last_out = self.follower.step(steer, t_s)
         if out.state is FollowState.ARRIVED:
             if self.leg + 1 < len(self.goals):
                 self.leg += 1
@@ -293,7 +294,7 @@ class Navigator:
             elif self.arrival is not None:
                 self.state, self.reason = FollowState.CONFIRMING, ""
                 self._confirm_since_s = t_s
-                return self._confirm(pose, scan, t_s, True, estimate)
+                return self._confirm(pose, scan, t_s, True, estimate, steer)
             else:
                 self.state, self.reason = FollowState.ARRIVED, ""
                 return self.driver.stop(), NavStatus(self.state, "", replanned, out)
@@ -315,17 +316,48 @@ class Navigator:
             return along_direction_rad(self.bmap.door(name))
         return math.pi / 2 - pose.heading_rad
 
-    def _confirm(self, pose: Pose, scan: Scan | None, t_s: float, new_scan: bool,
-                 estimate: Estimate | None) -> tuple[Velocity | MotorPower, NavStatus]:
-        """Standing at the last goal: confirm the place, go back to it, or give up waiting."""
+    def steer_pose(self, pose: Pose, estimate: Estimate | None) -> Pose:
+        """The pose the follower steers by: ``pose``, or on the final approach (within
+        ``FollowerParams.arrival_track_steer_mm`` of the last goal, facing along its corridor
+        within 30°) ``pose`` moved along the corridor to where the track carries it, when the
+        track is surer of that place than the localizer (its bound below the estimate's two σ
+        along) and agrees with it within both. A featureless corridor leaves the localizer's
+        cloud wide along it while the odometry from the last pin is still good to a bound:
+        the robot then stops where the track, not the wider belief, puts the door point."""
+        d = self.fp.arrival_track_steer_mm
+        if (not self.fp.arrival_track or d <= 0 or estimate is None or not self.goals
+                or self.leg != len(self.goals) - 1):
+            return pose
         gx, gy = self.goals[self.leg]
-        if math.hypot(gx - pose.x_mm, gy - pose.y_mm) > 2.0 * self.fp.goal_tolerance_mm \
+        if math.hypot(gx - pose.x_mm, gy - pose.y_mm) > d:
+            return pose
+        track = self.track.result(pose)
+        along = self.track.along_rad
+        facing = math.pi / 2 - pose.heading_rad  # map frame, counter-clockwise from +x
+        if not track.pinned or abs(math.cos(facing - along)) < math.cos(math.radians(30.0)):
+            return pose
+        two_sigma = 2.0 * estimate.sigma_along_mm(along)
+        if not (track.bound_mm < two_sigma and abs(track.offset_mm) <= two_sigma
+                + track.bound_mm):
+            return pose
+        off = track.offset_mm
+        return Pose(pose.x_mm + off * math.cos(along), pose.y_mm + off * math.sin(along),
+                    pose.heading_rad)
+
+    def _confirm(self, pose: Pose, scan: Scan | None, t_s: float, new_scan: bool,
+                 estimate: Estimate | None, steer: Pose | None = None,
+                 ) -> tuple[Velocity | MotorPower, NavStatus]:
+        """Standing at the last goal: confirm the place, go back to it, or give up waiting.
+        ``steer``: the pose the follower steered by (:meth:`steer_pose`; default ``pose``)."""
+        gx, gy = self.goals[self.leg]
+        steer = pose if steer is None else steer
+        if math.hypot(gx - steer.x_mm, gy - steer.y_mm) > 2.0 * self.fp.goal_tolerance_mm \
                 and self._reapproaches < 2:
             # The localizer moved the pose while we stood: not at the door after all.
             self._reapproaches += 1
             self.state = FollowState.FOLLOWING
             self._confirm_since_s = None
-            self._replan(pose, t_s, ReplanReason.NOT_AT_GOAL, count=False)
+            self._replan(steer, t_s, ReplanReason.NOT_AT_GOAL, count=False)
             return self.driver.stop(), NavStatus(FollowState.FOLLOWING, "not at the goal", True)
         along = self._along_rad(pose)
         if scan is not None and new_scan:
