@@ -159,3 +159,18 @@ def test_navigator_delivers_in_the_simulator(lab):
     p = sim.true_pose
     assert math.hypot(p.x_mm - goal[0], p.y_mm - goal[1]) < 300.0
     assert sim.contacts == 0
+
+
+def test_the_final_approach_follows_the_last_segments_line_onto_the_goal():
+    """Near the goal the look-ahead point is on the last segment's line past the goal, so a
+    robot beside the line comes onto it rather than heading diagonally at the point (a door
+    point 300 mm from a wall); a goal already passed is aimed at directly."""
+    r = Ride(FollowerParams(lookahead_mm=600.0), PlannerParams())
+    r.set_path(np.array([[0.0, 0.0], [0.0, 3000.0]]), 0.0)  # up (+y)
+    r.step(Pose(0.0, 1500.0, 0.0), 0.0)
+    out = r.step(Pose(100.0, 2700.0, 0.0), 0.1)  # 100 mm beside the line, 300 short
+    assert out.state is FollowState.FOLLOWING
+    assert out.lookahead_mm == pytest.approx((0.0, 3300.0))
+    assert out.desired_heading_rad == pytest.approx(math.atan2(-100.0, 600.0))  # onto the line
+    out = r.step(Pose(100.0, 3200.0, 0.0), 0.2)  # passed it: turn back to it
+    assert out.lookahead_mm == pytest.approx((0.0, 3000.0))

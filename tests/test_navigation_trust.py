@@ -1,7 +1,7 @@
 """Knowing what the pose does not tell: a straight featureless corridor (the lab's map has
 43 m of them, 1.7 m wide, doors flush in the walls), the covariance along it, arrival refused
 while the scan cannot confirm the place, and the obstacle layer learning only from a trusted
-pose."""
+pose (or, unsure only along the corridor, only what no wall within that doubt explains)."""
 
 from __future__ import annotations
 
@@ -174,8 +174,12 @@ def test_obstacle_layer_does_not_learn_while_unsure(corridor):
     nav = Navigator(bmap, cfg.planner, cfg.follower, cfg.driver, cfg.obstacles, cfg.robot,
                     cfg.safety)
     nav.set_goals([(20000.0, 850.0)], pose, 0.0)
-    unsure = [_estimate(pose, 60.0, localized=False), _estimate(pose, 400.0),
-              dataclasses.replace(_estimate(pose, 60.0), spread_deg=8.0)]
+    # unsure in heading, in more than one direction, along one beyond learn_max_along_mm, or
+    # without a dominant hypothesis
+    unsure = [dataclasses.replace(_estimate(pose, 60.0), spread_deg=8.0),
+              dataclasses.replace(_estimate(pose, 60.0), cov_mm2=(300.0 ** 2, 0.0, 300.0 ** 2)),
+              _estimate(pose, 700.0),
+              dataclasses.replace(_estimate(pose, 60.0, localized=False), weight=0.6)]
     for i, est in enumerate(unsure):
         nav.step(pose, dataclasses.replace(scan, t_s=0.1 * i), 0.1 * i, estimate=est)
         assert not nav.learning and not nav.obstacles.raw(0.1 * i).any()
@@ -184,6 +188,35 @@ def test_obstacle_layer_does_not_learn_while_unsure(corridor):
     # a trusted scan that sees the cells free forgets them at once
     nav.step(pose, _scan(bmap, pose, t_s=0.6), 0.6, estimate=_estimate(pose, 60.0))
     assert not nav.obstacles.raw(0.6).any()
+
+
+def test_obstacle_layer_learns_while_unsure_only_along_without_phantom_walls(corridor):
+    """Sure across and in heading, unsure along: a return is unmapped only if no wall is near
+    it from any place within two σ along. The corridor's end wall seen from 0.5 m further on
+    than believed is not drawn as an obstacle (as it is from a pose taken as sure); a person
+    in the corridor is."""
+    cfg, bmap, _ = corridor
+    true = Pose.from_deg(28500.0, 850.0, 90.0)  # facing the east end wall 1.5 m ahead
+    believed = Pose(true.x_mm - 500.0, true.y_mm, true.heading_rad)
+    scan = _scan(bmap, true)
+    nav = Navigator(bmap, cfg.planner, cfg.follower, cfg.driver, cfg.obstacles, cfg.robot,
+                    cfg.safety)
+    nav.set_goals([(20000.0, 850.0)], believed, 0.0)
+    nav.step(believed, scan, 0.0, estimate=_estimate(believed, 300.0, localized=False))
+    assert nav.learning and not nav.obstacles.raw(0.0).any()
+    assert nav.unsure_along(_estimate(believed, 300.0))[1] == pytest.approx(600.0)
+    person = np.array([[29300.0, 700.0, 29300.0, 1000.0]])  # 0.8 m ahead, unmapped
+    nav.step(believed, _scan(bmap, true, person, t_s=0.1), 0.1,
+             estimate=_estimate(believed, 300.0, localized=False))
+    iy, ix = np.nonzero(nav.obstacles.raw(0.1))
+    cx, _ = bmap.grid.to_world(ix, iy)
+    assert len(ix) and np.all(np.abs(cx - (29300.0 - 500.0)) < 300.0)  # where the belief puts it
+    # the same scan taken as sure: the end wall becomes a phantom obstacle
+    nav = Navigator(bmap, cfg.planner, cfg.follower, cfg.driver, cfg.obstacles, cfg.robot,
+                    cfg.safety)
+    nav.set_goals([(20000.0, 850.0)], believed, 0.0)
+    nav.step(believed, scan, 0.0, estimate=_estimate(believed, 30.0))
+    assert nav.obstacles.raw(0.0).any()
 
 
 @pytest.mark.timeout(60)
@@ -257,12 +290,16 @@ def test_track_carries_the_place_along_from_a_pin_with_a_growing_bound():
     assert track.result(here).offset_mm == 0.0 and track.result(here).bound_mm == 80.0
 
 
-def _arrive_by_track(corridor, back_mm: float, believed_ahead_mm: float = 0.0):
+def _arrive_by_track(corridor, back_mm: float, believed_ahead_mm: float = 0.0,
+                     steer_mm: float | None = None):
     """Pinned by a sharp estimate ``back_mm`` before the mid-corridor door D (which no scan
     there can confirm), then driven to its goal point by odometry; the belief ends
-    ``believed_ahead_mm`` ahead of where the odometry says."""
+    ``believed_ahead_mm`` ahead of where the odometry says. ``steer_mm``: the follower's
+    ``arrival_track_steer_mm`` (default: the config's)."""
     cfg, bmap, field = corridor
-    nav = Navigator(bmap, cfg.planner, cfg.follower, cfg.driver, cfg.obstacles, cfg.robot,
+    fp = cfg.follower if steer_mm is None else dataclasses.replace(
+        cfg.follower, arrival_track_steer_mm=steer_mm)
+    nav = Navigator(bmap, cfg.planner, fp, cfg.driver, cfg.obstacles, cfg.robot,
                     cfg.safety, arrival=ArrivalChecker(bmap, cfg.follower, cfg.mcl, cfg.robot,
                                                        field))
     gx, gy = (float(v) for v in bmap.door("D").goal_mm)
@@ -293,10 +330,37 @@ def test_arrival_confirmed_by_the_track_near_a_pin_not_far_from_it(corridor):
     nav, st = _arrive_by_track(corridor, 12000.0)
     assert st.state is FollowState.UNCONFIRMED, nav.reason
     assert "the track from a pin 12.0 m back" in nav.reason  # stopped on the door point
-    # the belief ran 0.4 m ahead of the odometry: the track does not vouch for it
-    nav, st = _arrive_by_track(corridor, 1500.0, believed_ahead_mm=400.0)
+    # the belief ran 0.4 m ahead of the odometry: the track does not vouch for it (without
+    # steering by the track, below, the robot stops where the belief puts the door)
+    nav, st = _arrive_by_track(corridor, 1500.0, believed_ahead_mm=400.0, steer_mm=0.0)
     assert st.state is FollowState.UNCONFIRMED, nav.reason
     assert "puts the robot +320 mm" in nav.reason  # the belief ran ahead (along is −x)
+
+
+def test_the_final_approach_steers_by_the_track_where_it_is_surer_than_the_localizer(corridor):
+    """Near the last goal, facing along its corridor, the follower's pose is the belief moved
+    along to where the track carries it while the track's bound is below the localizer's two
+    σ there; a sharp localizer, a goal far away or facing across keep the belief."""
+    cfg, bmap, _ = corridor
+    nav = Navigator(bmap, cfg.planner, cfg.follower, cfg.driver, cfg.obstacles, cfg.robot,
+                    cfg.safety)
+    gx, gy = (float(v) for v in bmap.door("D").goal_mm)
+    start = Pose.from_deg(gx - 2000.0, gy, 90.0)  # facing +x, the door 2 m ahead
+    nav.set_goals(["D"], start, 0.0)
+    nav.step(start, None, 0.0, estimate=_estimate(start, 30.0), odometry=Pose(0.0, 0.0, 0.0))
+    # 1 m by odometry; the belief (unsure along) says 1.3 m
+    here = Pose.from_deg(gx - 700.0, gy, 90.0)
+    wide = _estimate(here, 400.0, localized=False)
+    nav.step(here, None, 0.1, estimate=wide, odometry=Pose(0.0, 1000.0, 0.0))
+    offset = nav.track.result(here).offset_mm
+    assert offset * math.cos(nav.track.along_rad) == pytest.approx(-300.0, abs=1e-6)
+    steer = nav.steer_pose(here, wide)
+    assert (steer.x_mm, steer.y_mm) == pytest.approx((gx - 1000.0, gy))
+    assert nav.steer_pose(here, _estimate(here, 30.0, localized=False)) == here
+    assert nav.steer_pose(Pose.from_deg(gx - 700.0, gy, 0.0), wide).x_mm == gx - 700.0
+    far = dataclasses.replace(cfg.follower, arrival_track_steer_mm=500.0)
+    nav.fp = far
+    assert nav.steer_pose(here, wide) == here
 
 
 def test_across_fix_keeps_the_belief_off_the_walls_while_the_place_along_is_unsure():

@@ -782,6 +782,16 @@ class ObstacleParams:
     learn_max_spread_deg: float = param(
         3.0, "… and a heading spread below this", "deg", min=0.1, max=180,
     )
+    learn_max_along_mm: float = param(
+        1200.0, "a localized estimate sure across (learn_max_sigma_mm) and in heading but not "
+        "along a corridor still marks and clears cells, a return counting as unmapped only if it "
+        "matches no wall anywhere within its two σ along, while those are below this (0: never)",
+        "mm", min=0, max=100000,
+    )
+    learn_min_weight: float = param(
+        0.9, "… and its strongest hypothesis holds at least this fraction of the weight", min=0,
+        max=1,
+    )
     max_blocked_replans: int = param(
         20, "this many replans for a blocked path without getting 1 m closer to the goal (by "
         "the mapped walls) → failed, with the reason", min=1, max=10000,

@@ -449,6 +449,10 @@ obstacles:
   learn_max_sigma_mm: 100.0
   # … and a heading spread below this [deg]
   learn_max_spread_deg: 3.0
+  # a localized estimate sure across (learn_max_sigma_mm) and in heading but not along a corridor still marks and clears cells, a return counting as unmapped only if it matches no wall anywhere within its two σ along, while those are below this (0: never) [mm]
+  learn_max_along_mm: 1200.0
+  # … and its strongest hypothesis holds at least this fraction of the weight
+  learn_min_weight: 0.9
   # this many replans for a blocked path without getting 1 m closer to the goal (by the mapped walls) → failed, with the reason
   max_blocked_replans: 20
 

@@ -10,7 +10,10 @@ with that reason.
 Given the localizer's estimate, the pose is judged before it is used for more than steering:
 the temporary-obstacle layer learns (marks and clears cells) only while the robot is localized
 with a small spread (``ObstacleParams.learn_max_sigma_mm`` / ``learn_max_spread_deg``), since a
-scan put into the map at a wrong pose draws phantom obstacles across the corridor; and at the
+scan put into the map at a wrong pose draws phantom obstacles across the corridor — or, sure
+across and in heading but not along (:meth:`Navigator.unsure_along`), from the returns that no
+wall explains from anywhere within that doubt (a box in a featureless corridor is remembered
+while the robot waits before it); and at the
 last goal the arrival is confirmed from the scan (:mod:`mikes.navigation.arrival`) and the
 estimate's spread along the corridor before it is reported: ``arrived`` only when both fix the
 place, or, where the scan at the door cannot tell, when the track bounds the distance from the
@@ -207,10 +210,15 @@ class Navigator:
         if why is ReplanReason.PATH_BLOCKED:
             self._blocked_run += 1
             if self._blocked_run > self.obstacles.p.max_blocked_replans:
+                try:
+                    around = self.planner.plan(here, goal, self.obstacles.blocked(t_s))
+                    way = f"; the way round them: {around.length_mm / 1000.0:.1f} m"
+                except PlanError:
+                    way = "; no way round them"
                 self.state, self.reason = FollowState.FAILED, (
                     f"blocked: the way to {self.goal_names[self.leg]} stayed blocked by "
                     f"unmapped obstacles ({self._blocked_run - 1} replans without getting 1 m "
-                    f"closer; {path.length_mm / 1000.0:.1f} m to go)")
+                    f"closer; {path.length_mm / 1000.0:.1f} m to go{way})")
                 return False
         blocked = self.obstacles.blocked(t_s)
         if blocked.any():
@@ -238,6 +246,26 @@ class Navigator:
         return bool(estimate.localized and _sigma_max_mm(estimate) <= op.learn_max_sigma_mm
                     and estimate.spread_deg <= op.learn_max_spread_deg)
 
+    def unsure_along(self, estimate: Estimate | None) -> tuple[float, float] | None:
+        """For an estimate whose strongest hypothesis dominates (``ObstacleParams.
+        learn_min_weight``) and is sure across and in heading but not along one direction (a
+        long corridor): that direction (map frame, rad) and the two σ along it the obstacle
+        layer tries the scan over (``ObstacleLayer.update``); None otherwise (or beyond
+        ``ObstacleParams.learn_max_along_mm``)."""
+        op = self.obstacles.p
+        if (estimate is None or estimate.weight < op.learn_min_weight
+                or op.learn_max_along_mm <= 0 or estimate.spread_deg > op.learn_max_spread_deg):
+            return None
+        xx, xy, yy = estimate.cov_mm2
+        if not all(math.isfinite(v) for v in (xx, xy, yy)):
+            return None
+        major = 0.5 * math.atan2(2.0 * xy, xx - yy)
+        minor_sd = estimate.sigma_along_mm(major + math.pi / 2)
+        two_sigma = 2.0 * estimate.sigma_along_mm(major)
+        if minor_sd > op.learn_max_sigma_mm or two_sigma > op.learn_max_along_mm:
+            return None
+        return major, two_sigma
+
     def step(self, pose: Pose, scan: Scan | None, t_s: float, new_scan: bool = True,
              estimate: Estimate | None = None,
              odometry: Pose | None = None, calibration: OdometryCalibration | None = None,
@@ -260,6 +288,11 @@ class Navigator:
             self.learning = self.trusted(estimate)
             if self.learning:
                 self.obstacles.update(pose, scan, t_s)
+            else:
+                unsure = self.unsure_along(estimate)
+                if unsure is not None:
+                    self.learning = True
+                    self.obstacles.update(pose, scan, t_s, *unsure)
         if self.state in (FollowState.IDLE, FollowState.FAILED, FollowState.ARRIVED,
                           FollowState.UNCONFIRMED) or not self.goals:
             return self.driver.stop(), NavStatus(self.state, self.reason)

@@ -24,6 +24,10 @@ from mikes.geometry import Pose
 from mikes.params import ObstacleParams, RobotParams
 from mikes.records import Scan
 
+#: The poses an unsure scan is tried at along the corridor are at most this far apart (well
+#: below ``ObstacleParams.match_distance_mm``, so no wall slips between two of them).
+UNSURE_STEP_MM = 100.0
+
 
 class ObstacleLayer:
     """The temporary-obstacle layer over a map's planner grid (pure: explicit times)."""
@@ -53,8 +57,15 @@ class ObstacleLayer:
         self.until_s[:] = -math.inf
         self._cache = None
 
-    def update(self, pose: Pose, scan: Scan, t_s: float) -> np.ndarray:
-        """Add a scan seen from ``pose``; returns the unmapped points (k, 2) in mm."""
+    def update(self, pose: Pose, scan: Scan, t_s: float, unsure_rad: float = 0.0,
+               unsure_mm: float = 0.0) -> np.ndarray:
+        """Add a scan seen from ``pose``; returns the unmapped points (k, 2) in mm.
+
+        ``unsure_mm`` > 0: the pose is known only within ±``unsure_mm`` along ``unsure_rad``
+        (map frame, counter-clockwise from +x: a long corridor's direction). A return is then
+        unmapped only if it matches no mapped wall at any of the poses so shifted, so a wall
+        seen from a place off along the corridor is not drawn as an obstacle; what is unmapped
+        is still marked where the pose puts it, next to the believed robot as it was seen."""
         if not self.p.enabled:
             return np.zeros((0, 2))
         a = np.asarray(scan.angles_deg, dtype=np.float64)
@@ -79,6 +90,14 @@ class ObstacleLayer:
         # a small heading error displaces far returns more: the match distance grows with range
         match = self.p.match_distance_mm + self.p.match_distance_per_m * r[near] / 1000.0
         unmapped = np.asarray(self.bmap.distance.lookup(hx, hy)) > match
+        if unsure_mm > 0.0 and len(hx):
+            ux, uy = math.cos(unsure_rad), math.sin(unsure_rad)
+            n = int(math.ceil(unsure_mm / UNSURE_STEP_MM))
+            for shift in np.linspace(-unsure_mm, unsure_mm, 2 * n + 1):
+                if not unmapped.any():
+                    break
+                unmapped &= np.asarray(self.bmap.distance.lookup(
+                    hx + shift * ux, hy + shift * uy)) > match
         unmapped &= np.asarray(self.bmap.contains(hx, hy), dtype=bool)
         hx, hy = hx[unmapped], hy[unmapped]
         if len(hx):
