@@ -109,13 +109,18 @@ class TrackBound:
     ``offset_mm``: the carried place minus the believed one, along ``along_rad`` (map frame);
     ``bound_mm``: a bound on the carried place's error (:class:`AlongTrack`); ``pin_sigma_mm``:
     the localizer's standard deviation along the corridor at the pin; ``driven_mm``: odometry
-    travel since the pin. ``bound_mm`` is infinite before the first pin.
+    travel since the pin; ``scale_sigma_mm`` / ``travel_sigma_mm`` / ``heading_sigma_mm``: the
+    σ of the scale, random travel and heading terms in the bound. ``bound_mm`` is infinite
+    before the first pin.
     """
 
     offset_mm: float
     bound_mm: float
     pin_sigma_mm: float
     driven_mm: float
+    scale_sigma_mm: float = 0.0
+    travel_sigma_mm: float = 0.0
+    heading_sigma_mm: float = 0.0
 
     @property
     def pinned(self) -> bool:
@@ -126,7 +131,9 @@ class TrackBound:
             return "no place on the way pinned the position along the corridor"
         return (f"the track from a pin {self.driven_mm / 1000.0:.1f} m back (±"
                 f"{self.pin_sigma_mm:.0f} mm there) puts the robot {self.offset_mm:+.0f} mm "
-                f"± {self.bound_mm:.0f} mm along the corridor from where it believes it is")
+                f"± {self.bound_mm:.0f} mm along the corridor from where it believes it is "
+                f"(σ of the scale {self.scale_sigma_mm:.0f}, travel {self.travel_sigma_mm:.0f}, "
+                f"heading {self.heading_sigma_mm:.0f} mm)")
 
 
 class AlongTrack:
@@ -217,5 +224,6 @@ class AlongTrack:
         ux, uy = self._u
         offset = self._along_mm - (belief.x_mm * ux + belief.y_mm * uy)
         bound = self.bound_mm
+        travel = self.p.arrival_odometry_noise_frac * math.sqrt(1000.0 * self._driven_mm)
         return TrackBound(offset if math.isfinite(bound) else 0.0, bound, self._pin_sigma_mm,
-                          self._driven_mm)
+                          self._driven_mm, self._scale_mm, travel, self._heading_mm)
