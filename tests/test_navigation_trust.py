@@ -262,7 +262,8 @@ def test_the_control_loop_passes_the_estimate_and_reports_an_unconfirmed_arrival
 
 def test_track_carries_the_place_along_from_a_pin_with_a_growing_bound():
     """The position along the corridor (x here) follows the odometry from the last sharp
-    estimate; its bound is two σ of the scale error × distance, the pin and the travel noise;
+    estimate; its bound is two σ of the scale error × distance plus two σ of pin and travel
+    noise;
     a sharper estimate later pins again; an unsure one does not."""
     fp = Config().follower
     track = AlongTrack(fp)
@@ -279,8 +280,7 @@ def test_track_carries_the_place_along_from_a_pin_with_a_growing_bound():
     assert res.offset_mm == pytest.approx(-200.0, abs=1e-6)
     assert res.driven_mm == pytest.approx(5000.0)
     noise = fp.arrival_odometry_noise_frac * math.sqrt(1000.0 * 5000.0)
-    want = 2.0 * math.sqrt((fp.arrival_odometry_scale_frac / 2.0 * 5000.0) ** 2 + 30.0 ** 2
-                           + noise ** 2)
+    want = fp.arrival_odometry_scale_frac * 5000.0 + 2.0 * math.hypot(30.0, noise)
     assert res.bound_mm == pytest.approx(want)
     assert "5.0 m back" in res.describe() and "-200 mm" in res.describe()
     # an estimate whose two σ are not tighter than the carried bound keeps the old pin
@@ -446,8 +446,8 @@ def test_track_carries_the_calibrated_odometry_with_the_calibrations_scale_bound
         res = track.result(belief)
         assert res.offset_mm == pytest.approx(carried) and res.driven_mm == pytest.approx(carried)
         noise = fp.arrival_odometry_noise_frac * math.sqrt(1000.0 * carried)
-        assert res.bound_mm == pytest.approx(2.0 * math.sqrt((frac * carried) ** 2 + 30.0 ** 2
-                                                             + noise ** 2))
+        assert res.bound_mm == pytest.approx(2.0 * frac * carried
+                                             + 2.0 * math.hypot(30.0, noise))
 
 
 def test_the_control_loop_gives_the_track_the_localizers_calibration(corridor):
@@ -480,5 +480,4 @@ def test_the_control_loop_gives_the_track_the_localizers_calibration(corridor):
     ctl._navigate(0.1, st.plan.get(), _scan(bmap, st.pose.get().pose, t_s=0.1))
     assert nav.track.result(here).driven_mm == pytest.approx(970.0)
     noise = cfg.follower.arrival_odometry_noise_frac * math.sqrt(1000.0 * 970.0)
-    assert nav.track.bound_mm == pytest.approx(2.0 * math.sqrt((0.005 * 970.0) ** 2 + 30.0 ** 2
-                                                               + noise ** 2))
+    assert nav.track.bound_mm == pytest.approx(0.01 * 970.0 + 2.0 * math.hypot(30.0, noise))

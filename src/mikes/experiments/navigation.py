@@ -18,7 +18,7 @@ temporary obstacles, on the pose the robot believes:
 
 The navigator confirms the arrival from the scan (:mod:`mikes.navigation.arrival`) and, with
 MCL, from the estimate's spread along the corridor, or by the track (the calibrated odometry
-carried from the last pin, two σ of its errors with the calibration's σ of the scale); the
+carried from the last pin, its scale bound two σ of the calibration's); the
 localizer is updated while the robot stands at the goal confirming. Per run the track's bound
 and its true error at the stop are recorded (``track_bound_exceeded`` counts the runs where the
 bound was not true). Outcomes: ``arrived`` (confirmed), ``unconfirmed`` (stood at the

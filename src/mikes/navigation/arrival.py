@@ -142,18 +142,17 @@ class AlongTrack:
     A *pin* is a localized estimate sharp along the direction (a junction, a corner or the end
     of a corridor in the lidar's range): its position there, with its standard deviation. From
     there each odometry increment, turned into the map frame by the believed heading (the walls
-    keep that one sure), moves the carried position. The bound is two σ of the sum of four
-    independent errors: the odometry's travel scale (σ = half of
-    ``FollowerParams.arrival_odometry_scale_frac``, or the calibration's own σ, × distance: one
-    constant factor over the stretch, so its σ grows linearly), the pin's, the odometry's random
-    travel error (``arrival_odometry_noise_frac`` × √distance, as the simulator draws it for the
-    axle centre) and the heading's uncertainty (the estimate's heading spread, correlated over
-    the stretch: summed linearly) times the travel across the direction. Independent, their
-    variances add (the former bound added the scale's two σ to the others' two σ, as if the
-    scale error were always at its bound: on 6.2.3's tuning seeds the true error was a median
-    fifth of that bound). A later estimate whose own two σ are tighter than the carried bound
-    pins again. 6.2.3 records the bound and the true error per run (``track_bound_exceeded``):
-    two σ should hold in ≥ 95 % of runs, as far as the odometry figures it takes are true.
+    keep that one sure), moves the carried position. The bound is two σ of the odometry's
+    travel scale (σ = half of ``FollowerParams.arrival_odometry_scale_frac``, or the
+    calibration's own σ, × distance: one constant factor over the stretch, so linear) plus two
+    σ of the random parts: the pin's, the odometry's random travel error
+    (``arrival_odometry_noise_frac`` × √distance, as the simulator draws it for the axle
+    centre) and the heading's uncertainty (the estimate's heading spread, correlated over the
+    stretch: summed linearly) times the travel across the direction. The scale's two σ are
+    added, not taken in quadrature with the rest: in quadrature (tried) the bound held in only
+    28 of 33 held-out 6.2.3 runs (the pins' and the early calibration's σ are not all true),
+    added in 32 of 33. A later estimate whose own two σ are tighter than the carried bound pins
+    again. 6.2.3 records the bound and the true error per run (``track_bound_exceeded``).
 
     Pure: odometry poses (any frame), believed poses and estimates in, :class:`TrackBound` out.
     """
@@ -178,8 +177,9 @@ class AlongTrack:
         """The carried position's error bound now (mm; infinite before the first pin)."""
         d = self._driven_mm
         noise_var = self.p.arrival_odometry_noise_frac ** 2 * 1000.0 * d
-        return 2.0 * math.sqrt(self._scale_mm ** 2 + self._pin_sigma_mm ** 2 + noise_var
-                               + self._heading_mm ** 2)
+        # the scale's two σ added to the others' (not in quadrature: see the class docstring)
+        return 2.0 * self._scale_mm + 2.0 * math.sqrt(
+            self._pin_sigma_mm ** 2 + noise_var + self._heading_mm ** 2)
 
     def move(self, odometry: Pose, belief: Pose, heading_sigma_deg: float,
              calibration: OdometryCalibration | None = None) -> None:
