@@ -303,17 +303,17 @@ class Navigator:
         path = self.follower.path
         if (path is not None and new_scan
                 and t_s - self._last_block_replan_s >= self.obstacles.p.replan_interval_s
-                and self.obstacles.path_blocked(path, t_s, (steer.x_mm, steer.y_mm),
+                and self.obstacles.path_blocked(path, t_s, (pose.x_mm, pose.y_mm),
                                                 self.follower.progress_mm)):
             self._last_block_replan_s = t_s
-            replanned = self._replan(steer, t_s, ReplanReason.PATH_BLOCKED, count=False)
+            replanned = self._replan(pose, t_s, ReplanReason.PATH_BLOCKED, count=False)
             if self.state is FollowState.FAILED:
                 return self.driver.stop(), NavStatus(self.state, self.reason, replanned)
         out = self.follower.step(steer, t_s)
         self._last_out = out
         if out.state is FollowState.REPLAN:
             why = out.replan if out.replan is not None else ReplanReason.OFF_PATH
-            replanned = self._replan(steer, t_s, why, count=True, detail=out.reason)
+            replanned = self._replan(pose, t_s, why, count=True, detail=out.reason)
             if self.state is FollowState.FAILED:
                 return self.driver.stop(), NavStatus(self.state, self.reason, replanned, out)
             out = self._last_out = self.follower.step(steer, t_s)
@@ -356,7 +356,10 @@ class Navigator:
         track is surer of that place than the localizer (its bound below the estimate's two σ
         along) and agrees with it within both. A featureless corridor leaves the localizer's
         cloud wide along it while the odometry from the last pin is still good to a bound:
-        the robot then stops where the track, not the wider belief, puts the door point."""
+        the robot then stops where the track, not the wider belief, puts the door point.
+        Only the follower takes it (and the check that the robot still stands at the goal):
+        plans and the obstacle layer stay in the believed pose's frame, where the obstacles
+        were seen."""
         d = self.fp.arrival_track_steer_mm
         if (not self.fp.arrival_track or d <= 0 or estimate is None or not self.goals
                 or self.leg != len(self.goals) - 1):
@@ -390,7 +393,7 @@ class Navigator:
             self._reapproaches += 1
             self.state = FollowState.FOLLOWING
             self._confirm_since_s = None
-            self._replan(steer, t_s, ReplanReason.NOT_AT_GOAL, count=False)
+            self._replan(pose, t_s, ReplanReason.NOT_AT_GOAL, count=False)
             return self.driver.stop(), NavStatus(FollowState.FOLLOWING, "not at the goal", True)
         along = self._along_rad(pose)
         if scan is not None and new_scan:
