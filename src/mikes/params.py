@@ -717,6 +717,11 @@ class FollowerParams:
         "below this (along the corridor: the carried place's distance plus its error bound; "
         "across: the believed one plus two σ of the localizer)", "mm", min=1, max=10000,
     )
+    arrival_track_steer_mm: float = param(
+        3000.0, "within this distance of the last goal, facing along its corridor, steer by the "
+        "track's place along the corridor where it is surer than the localizer's (0: never)",
+        "mm", min=0, max=100000,
+    )
     arrival_odometry_scale_frac: float = param(
         0.04, "bound on the odometry's travel-scale error (fraction of the distance driven; "
         "systematic: a wrong wheel perimeter) that the track takes as true; 0.04 is two σ of "
@@ -776,6 +781,16 @@ class ObstacleParams:
     )
     learn_max_spread_deg: float = param(
         3.0, "… and a heading spread below this", "deg", min=0.1, max=180,
+    )
+    learn_max_along_mm: float = param(
+        1200.0, "a localized estimate sure across (learn_max_sigma_mm) and in heading but not "
+        "along a corridor still marks and clears cells, a return counting as unmapped only if it "
+        "matches no wall anywhere within its two σ along, while those are below this (0: never)",
+        "mm", min=0, max=100000,
+    )
+    learn_min_weight: float = param(
+        0.9, "… and its strongest hypothesis holds at least this fraction of the weight", min=0,
+        max=1,
     )
     max_blocked_replans: int = param(
         20, "this many replans for a blocked path without getting 1 m closer to the goal (by "

@@ -109,13 +109,18 @@ class TrackBound:
     ``offset_mm``: the carried place minus the believed one, along ``along_rad`` (map frame);
     ``bound_mm``: a bound on the carried place's error (:class:`AlongTrack`); ``pin_sigma_mm``:
     the localizer's standard deviation along the corridor at the pin; ``driven_mm``: odometry
-    travel since the pin. ``bound_mm`` is infinite before the first pin.
+    travel since the pin; ``scale_sigma_mm`` / ``travel_sigma_mm`` / ``heading_sigma_mm``: the
+    σ of the scale, random travel and heading terms in the bound. ``bound_mm`` is infinite
+    before the first pin.
     """
 
     offset_mm: float
     bound_mm: float
     pin_sigma_mm: float
     driven_mm: float
+    scale_sigma_mm: float = 0.0
+    travel_sigma_mm: float = 0.0
+    heading_sigma_mm: float = 0.0
 
     @property
     def pinned(self) -> bool:
@@ -126,7 +131,9 @@ class TrackBound:
             return "no place on the way pinned the position along the corridor"
         return (f"the track from a pin {self.driven_mm / 1000.0:.1f} m back (±"
                 f"{self.pin_sigma_mm:.0f} mm there) puts the robot {self.offset_mm:+.0f} mm "
-                f"± {self.bound_mm:.0f} mm along the corridor from where it believes it is")
+                f"± {self.bound_mm:.0f} mm along the corridor from where it believes it is "
+                f"(σ of the scale {self.scale_sigma_mm:.0f}, travel {self.travel_sigma_mm:.0f}, "
+                f"heading {self.heading_sigma_mm:.0f} mm)")
 
 
 class AlongTrack:
@@ -135,14 +142,17 @@ class AlongTrack:
     A *pin* is a localized estimate sharp along the direction (a junction, a corner or the end
     of a corridor in the lidar's range): its position there, with its standard deviation. From
     there each odometry increment, turned into the map frame by the believed heading (the walls
-    keep that one sure), moves the carried position. The bound is the odometry's travel-scale
-    error (``FollowerParams.arrival_odometry_scale_frac`` × distance: systematic, so linear)
-    plus two σ of the independent random parts: the pin's, the odometry's random travel error
+    keep that one sure), moves the carried position. The bound is two σ of the odometry's
+    travel scale (σ = half of ``FollowerParams.arrival_odometry_scale_frac``, or the
+    calibration's own σ, × distance: one constant factor over the stretch, so linear) plus two
+    σ of the random parts: the pin's, the odometry's random travel error
     (``arrival_odometry_noise_frac`` × √distance, as the simulator draws it for the axle
-    centre) and the heading's uncertainty (the estimate's heading spread) times the travel
-    across the direction. A later estimate whose own two σ are tighter than the carried bound
-    pins again. The bound is a check, not a guess, as far as the odometry figures it takes are
-    true.
+    centre) and the heading's uncertainty (the estimate's heading spread, correlated over the
+    stretch: summed linearly) times the travel across the direction. The scale's two σ are
+    added, not taken in quadrature with the rest: in quadrature (tried) the bound held in only
+    28 of 33 held-out 6.2.3 runs (the pins' and the early calibration's σ are not all true),
+    added in 32 of 33. A later estimate whose own two σ are tighter than the carried bound pins
+    again. 6.2.3 records the bound and the true error per run (``track_bound_exceeded``).
 
     Pure: odometry poses (any frame), believed poses and estimates in, :class:`TrackBound` out.
     """
@@ -167,28 +177,29 @@ class AlongTrack:
         """The carried position's error bound now (mm; infinite before the first pin)."""
         d = self._driven_mm
         noise_var = self.p.arrival_odometry_noise_frac ** 2 * 1000.0 * d
-        return (self._scale_mm + 2.0 * math.sqrt(
-            self._pin_sigma_mm ** 2 + noise_var + self._heading_mm ** 2))
+        # the scale's two σ added to the others' (not in quadrature: see the class docstring)
+        return 2.0 * self._scale_mm + 2.0 * math.sqrt(
+            self._pin_sigma_mm ** 2 + noise_var + self._heading_mm ** 2)
 
     def move(self, odometry: Pose, belief: Pose, heading_sigma_deg: float,
              calibration: OdometryCalibration | None = None) -> None:
         """The raw odometry moved to ``odometry`` while the robot believed it was at ``belief``.
         ``calibration`` (an enabled :class:`~mikes.mcl.calibration.OdometryCalibration`):
-        carry the increment as it corrects it and bound the scale error by two σ of its
-        scale; None: the raw increment and ``FollowerParams.arrival_odometry_scale_frac``."""
+        carry the increment as it corrects it, the scale error's σ its scale's; None: the raw
+        increment, σ half of ``FollowerParams.arrival_odometry_scale_frac`` (two σ)."""
         last, self._last_odom = self._last_odom, odometry
         if last is None:
             return
         delta = OdometryDelta.between(last, odometry)
-        frac = self.p.arrival_odometry_scale_frac
+        sigma_frac = 0.5 * self.p.arrival_odometry_scale_frac
         if calibration is not None and calibration.enabled:
             delta = calibration.correct(delta)
-            frac = 2.0 * calibration.scale_sigma
+            sigma_frac = calibration.scale_sigma
         moved = delta.apply(Pose(0.0, 0.0, belief.heading_rad))
         ux, uy = self._u
         self._along_mm += moved.x_mm * ux + moved.y_mm * uy
         self._driven_mm += delta.translation_mm
-        self._scale_mm += frac * delta.translation_mm
+        self._scale_mm += sigma_frac * delta.translation_mm  # σ of the scale error here
         across = abs(-moved.x_mm * uy + moved.y_mm * ux)
         # a heading error δ turns travel across the direction into δ × that along it (the
         # believed heading's errors are correlated over a stretch: σ summed, then squared)
@@ -213,5 +224,6 @@ class AlongTrack:
         ux, uy = self._u
         offset = self._along_mm - (belief.x_mm * ux + belief.y_mm * uy)
         bound = self.bound_mm
+        travel = self.p.arrival_odometry_noise_frac * math.sqrt(1000.0 * self._driven_mm)
         return TrackBound(offset if math.isfinite(bound) else 0.0, bound, self._pin_sigma_mm,
-                          self._driven_mm)
+                          self._driven_mm, self._scale_mm, travel, self._heading_mm)

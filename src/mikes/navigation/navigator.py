@@ -10,7 +10,10 @@ with that reason.
 Given the localizer's estimate, the pose is judged before it is used for more than steering:
 the temporary-obstacle layer learns (marks and clears cells) only while the robot is localized
 with a small spread (``ObstacleParams.learn_max_sigma_mm`` / ``learn_max_spread_deg``), since a
-scan put into the map at a wrong pose draws phantom obstacles across the corridor; and at the
+scan put into the map at a wrong pose draws phantom obstacles across the corridor — or, sure
+across and in heading but not along (:meth:`Navigator.unsure_along`), from the returns that no
+wall explains from anywhere within that doubt (a box in a featureless corridor is remembered
+while the robot waits before it); and at the
 last goal the arrival is confirmed from the scan (:mod:`mikes.navigation.arrival`) and the
 estimate's spread along the corridor before it is reported: ``arrived`` only when both fix the
 place, or, where the scan at the door cannot tell, when the track bounds the distance from the
@@ -207,10 +210,15 @@ class Navigator:
         if why is ReplanReason.PATH_BLOCKED:
             self._blocked_run += 1
             if self._blocked_run > self.obstacles.p.max_blocked_replans:
+                try:
+                    around = self.planner.plan(here, goal, self.obstacles.blocked(t_s))
+                    way = f"; the way round them: {around.length_mm / 1000.0:.1f} m"
+                except PlanError:
+                    way = "; no way round them"
                 self.state, self.reason = FollowState.FAILED, (
                     f"blocked: the way to {self.goal_names[self.leg]} stayed blocked by "
                     f"unmapped obstacles ({self._blocked_run - 1} replans without getting 1 m "
-                    f"closer; {path.length_mm / 1000.0:.1f} m to go)")
+                    f"closer; {path.length_mm / 1000.0:.1f} m to go{way})")
                 return False
         blocked = self.obstacles.blocked(t_s)
         if blocked.any():
@@ -238,6 +246,26 @@ class Navigator:
         return bool(estimate.localized and _sigma_max_mm(estimate) <= op.learn_max_sigma_mm
                     and estimate.spread_deg <= op.learn_max_spread_deg)
 
+    def unsure_along(self, estimate: Estimate | None) -> tuple[float, float] | None:
+        """For an estimate whose strongest hypothesis dominates (``ObstacleParams.
+        learn_min_weight``) and is sure across and in heading but not along one direction (a
+        long corridor): that direction (map frame, rad) and the two σ along it the obstacle
+        layer tries the scan over (``ObstacleLayer.update``); None otherwise (or beyond
+        ``ObstacleParams.learn_max_along_mm``)."""
+        op = self.obstacles.p
+        if (estimate is None or estimate.weight < op.learn_min_weight
+                or op.learn_max_along_mm <= 0 or estimate.spread_deg > op.learn_max_spread_deg):
+            return None
+        xx, xy, yy = estimate.cov_mm2
+        if not all(math.isfinite(v) for v in (xx, xy, yy)):
+            return None
+        major = 0.5 * math.atan2(2.0 * xy, xx - yy)
+        minor_sd = estimate.sigma_along_mm(major + math.pi / 2)
+        two_sigma = 2.0 * estimate.sigma_along_mm(major)
+        if minor_sd > op.learn_max_sigma_mm or two_sigma > op.learn_max_along_mm:
+            return None
+        return major, two_sigma
+
     def step(self, pose: Pose, scan: Scan | None, t_s: float, new_scan: bool = True,
              estimate: Estimate | None = None,
              odometry: Pose | None = None, calibration: OdometryCalibration | None = None,
@@ -260,11 +288,17 @@ class Navigator:
             self.learning = self.trusted(estimate)
             if self.learning:
                 self.obstacles.update(pose, scan, t_s)
+            else:
+                unsure = self.unsure_along(estimate)
+                if unsure is not None:
+                    self.learning = True
+                    self.obstacles.update(pose, scan, t_s, *unsure)
         if self.state in (FollowState.IDLE, FollowState.FAILED, FollowState.ARRIVED,
                           FollowState.UNCONFIRMED) or not self.goals:
             return self.driver.stop(), NavStatus(self.state, self.reason)
+        steer = self.steer_pose(pose, estimate)
         if self.state is FollowState.CONFIRMING:
-            return self._confirm(pose, scan, t_s, new_scan, estimate)
+            return self._confirm(pose, scan, t_s, new_scan, estimate, steer)
         replanned = False
         path = self.follower.path
         if (path is not None and new_scan
@@ -275,14 +309,14 @@ class Navigator:
             replanned = self._replan(pose, t_s, ReplanReason.PATH_BLOCKED, count=False)
             if self.state is FollowState.FAILED:
                 return self.driver.stop(), NavStatus(self.state, self.reason, replanned)
-        out = self.follower.step(pose, t_s)
+        out = self.follower.step(steer, t_s)
         self._last_out = out
         if out.state is FollowState.REPLAN:
             why = out.replan if out.replan is not None else ReplanReason.OFF_PATH
             replanned = self._replan(pose, t_s, why, count=True, detail=out.reason)
             if self.state is FollowState.FAILED:
                 return self.driver.stop(), NavStatus(self.state, self.reason, replanned, out)
-            out = self._last_out = self.follower.step(pose, t_s)
+            out = self._last_out = self.follower.step(steer, t_s)
         if out.state is FollowState.ARRIVED:
             if self.leg + 1 < len(self.goals):
                 self.leg += 1
@@ -293,7 +327,7 @@ class Navigator:
             elif self.arrival is not None:
                 self.state, self.reason = FollowState.CONFIRMING, ""
                 self._confirm_since_s = t_s
-                return self._confirm(pose, scan, t_s, True, estimate)
+                return self._confirm(pose, scan, t_s, True, estimate, steer)
             else:
                 self.state, self.reason = FollowState.ARRIVED, ""
                 return self.driver.stop(), NavStatus(self.state, "", replanned, out)
@@ -315,11 +349,45 @@ class Navigator:
             return along_direction_rad(self.bmap.door(name))
         return math.pi / 2 - pose.heading_rad
 
-    def _confirm(self, pose: Pose, scan: Scan | None, t_s: float, new_scan: bool,
-                 estimate: Estimate | None) -> tuple[Velocity | MotorPower, NavStatus]:
-        """Standing at the last goal: confirm the place, go back to it, or give up waiting."""
+    def steer_pose(self, pose: Pose, estimate: Estimate | None) -> Pose:
+        """The pose the follower steers by: ``pose``, or on the final approach (within
+        ``FollowerParams.arrival_track_steer_mm`` of the last goal, facing along its corridor
+        within 30°) ``pose`` moved along the corridor to where the track carries it, when the
+        track is surer of that place than the localizer (its bound below the estimate's two σ
+        along) and agrees with it within both. A featureless corridor leaves the localizer's
+        cloud wide along it while the odometry from the last pin is still good to a bound:
+        the robot then stops where the track, not the wider belief, puts the door point.
+        Only the follower takes it (and the check that the robot still stands at the goal):
+        plans and the obstacle layer stay in the believed pose's frame, where the obstacles
+        were seen."""
+        d = self.fp.arrival_track_steer_mm
+        if (not self.fp.arrival_track or d <= 0 or estimate is None or not self.goals
+                or self.leg != len(self.goals) - 1):
+            return pose
         gx, gy = self.goals[self.leg]
-        if math.hypot(gx - pose.x_mm, gy - pose.y_mm) > 2.0 * self.fp.goal_tolerance_mm \
+        if math.hypot(gx - pose.x_mm, gy - pose.y_mm) > d:
+            return pose
+        track = self.track.result(pose)
+        along = self.track.along_rad
+        facing = math.pi / 2 - pose.heading_rad  # map frame, counter-clockwise from +x
+        if not track.pinned or abs(math.cos(facing - along)) < math.cos(math.radians(30.0)):
+            return pose
+        two_sigma = 2.0 * estimate.sigma_along_mm(along)
+        if not (track.bound_mm < two_sigma and abs(track.offset_mm) <= two_sigma
+                + track.bound_mm):
+            return pose
+        off = track.offset_mm
+        return Pose(pose.x_mm + off * math.cos(along), pose.y_mm + off * math.sin(along),
+                    pose.heading_rad)
+
+    def _confirm(self, pose: Pose, scan: Scan | None, t_s: float, new_scan: bool,
+                 estimate: Estimate | None, steer: Pose | None = None,
+                 ) -> tuple[Velocity | MotorPower, NavStatus]:
+        """Standing at the last goal: confirm the place, go back to it, or give up waiting.
+        ``steer``: the pose the follower steered by (:meth:`steer_pose`; default ``pose``)."""
+        gx, gy = self.goals[self.leg]
+        steer = pose if steer is None else steer
+        if math.hypot(gx - steer.x_mm, gy - steer.y_mm) > 2.0 * self.fp.goal_tolerance_mm \
                 and self._reapproaches < 2:
             # The localizer moved the pose while we stood: not at the door after all.
             self._reapproaches += 1
