@@ -572,6 +572,22 @@ class MclParams:
         "the scans, not by the sharp model favouring the hypothesis with more particles)",
         min=0, max=1,
     )
+    rival_min_weight: float = param(
+        0.001, "a hypothesis with this share of the weight, farther than jump_gate_mm from the "
+        "strongest, explaining commit_min_inliers of the scan becomes a rival (mcl/rivals.py): "
+        "while one lives the sharp model is not entered (nothing is localized or committed)",
+        min=0, max=1,
+    )
+    rival_drop_llr: float = param(
+        4.6, "a rival is dropped once the scans favour the strongest place over it by this log "
+        "likelihood ratio (summed over updates, likelihood_exponent applied; 4.6: 100 to 1)",
+        min=0, max=1000,
+    )
+    rival_keep_particles: int = param(
+        200, "each rival keeps at least this many particles through resampling (so the weight "
+        "can move to it when a scan prefers it)", min=0, max=1000000,
+    )
+    rivals_max: int = param(4, "most rivals kept at once", min=0, max=100)
     localized_max_spread_mm: float = param(
         120.0, "…and its position's standard deviation along its least certain direction (the "
         "covariance's major axis) is below this (120: four sigmas inside half a metre)", "mm",

@@ -348,6 +348,14 @@ mcl:
   fine_max_spread_mm: 300.0
   # …and, to switch from the coarse model, no second hypothesis holds this share of the weight while explaining commit_min_inliers of the scan (a look-alike is decided by the scans, not by the sharp model favouring the hypothesis with more particles)
   fine_rival_min_weight: 0.01
+  # a hypothesis with this share of the weight, farther than jump_gate_mm from the strongest, explaining commit_min_inliers of the scan becomes a rival (mcl/rivals.py): while one lives the sharp model is not entered (nothing is localized or committed)
+  rival_min_weight: 0.001
+  # a rival is dropped once the scans favour the strongest place over it by this log likelihood ratio (summed over updates, likelihood_exponent applied; 4.6: 100 to 1)
+  rival_drop_llr: 4.6
+  # each rival keeps at least this many particles through resampling (so the weight can move to it when a scan prefers it)
+  rival_keep_particles: 200
+  # most rivals kept at once
+  rivals_max: 4
   # …and its position's standard deviation along its least certain direction (the covariance's major axis) is below this (120: four sigmas inside half a metre) [mm]
   localized_max_spread_mm: 120.0
   # …and its heading spread is below this [deg]

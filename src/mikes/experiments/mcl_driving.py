@@ -249,6 +249,8 @@ def run(args: argparse.Namespace, config) -> int:
         "seconds": round(time.monotonic() - t0, 1),
         "per_run": [{"seed": r.seed, "localized_m": r.localized_travel_m,
                      "right": r.localized_right, "recovered_m": r.recovered_travel_m,
+                     "wrong_updates": r.wrong_localizations,
+                     "wrong_after_kidnap_m": round(r.wrong_after_kidnap_m, 2),
                      "travel_m": round(r.travel_m, 1), "calibration": r.calibration,
                      "true_odometry": r.true_odometry} for r in results],
     }

@@ -42,6 +42,7 @@ from mikes.mcl.gate import JumpGate
 from mikes.mcl.kld import bin_labels, kld_count
 from mikes.mcl.motion import DifferentialMotionModel
 from mikes.mcl.resample import should_resample, systematic
+from mikes.mcl.rivals import Rivals
 from mikes.mcl.sensor import (
     BeamModel,
     Beams,
@@ -149,6 +150,9 @@ class Mcl:
                              params.commit_min_inliers)
         self._last_scan_t: float | None = None
         self._since_scan = OdometryDelta()
+        #: Look-alike places kept against the strongest one until the scans decide
+        #: (mcl/rivals.py); while one lives the sharp model is not entered.
+        self.rivals = Rivals(params)
 
     # ---------------------------------------------------------------- initialisation
     def _random_particles(self, n: int, compass_deg: float | None) -> np.ndarray:
@@ -167,6 +171,7 @@ class Mcl:
         self._fine = False
         self._coarse_last = True
         self._estimate = None
+        self.rivals.reset()
 
     def init_global(self, compass_deg: float | None = None, n: int | None = None) -> None:
         """Particles uniform over the corridor; headings from the compass reading if given
@@ -201,6 +206,7 @@ class Mcl:
             return
         self.motion.sample(self.particles, delta, self.rng)
         self.gate.predict(delta)
+        self.rivals.predict(delta)
         self._estimate = None
         self._since_update_mm += delta.translation_mm
         self._since_update_rad += abs(delta.turn_rad)
@@ -291,7 +297,9 @@ class Mcl:
         self.updates += 1
         # The estimate is read from the weighted posterior, before resampling and roughening
         # blur it (and it is what the next resampling's particle count depends on).
-        raw = estimate(self.particles, self.weights, p, self.t_s)
+        # (while unsure, more hypotheses are sought: the look-alikes become rivals)
+        raw = estimate(self.particles, self.weights, p, self.t_s,
+                       k=2 if self._fine else 2 + p.rivals_max)
         # Certainty is only claimed from an update weighed with the sharp model: the coarse
         # one's posterior is smoothed by design, and a sparse global cloud that collapsed onto
         # one place under it has not yet been checked at the resolution the claim needs.
@@ -310,7 +318,11 @@ class Mcl:
         # the scan says. That is only right once no rival is left that explains the scan as
         # well (a look-alike stretch); until then the coarse model keeps both alive and lets
         # the scans decide. Once sharp, a compact top hypothesis keeps it (tracking).
-        self._fine = compact and (self._fine or not self._rival(raw, beams))
+        if self._fine or not isinstance(self.sensor, LikelihoodFieldModel):
+            self.rivals.reset()
+        else:
+            self.rivals.observe(self.sensor, self.corridor, raw.hypotheses, beams, self.rng)
+        self._fine = compact and (self._fine or not (self.rivals or self._rival(raw, beams)))
         est = self.gate.filter(raw, inliers=self.inlier_fraction)
         if should_resample(self.weights, p.resample_ess_ratio):
             self.resample()
@@ -408,6 +420,8 @@ class Mcl:
             where = self.rng.choice(n, n_inj, replace=False)
             new[where] = self._random_particles(n_inj, self._last_compass)
             self.injected_total += n_inj
+        if self.rivals and not self._fine:
+            self.rivals.keep_alive(new, self.rng)
         self.particles = new
         self.weights = np.full(n, 1.0 / n)
         self.resamples += 1

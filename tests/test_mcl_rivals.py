@@ -1,0 +1,131 @@
+"""Look-alike places (mcl/rivals.py) on a hand-built 30 m × 1.7 m corridor: two places 6 m apart
+in its middle see the same two parallel walls within the lidar's 8 m, a place within 8 m of an
+end sees the end wall."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from mikes.config import Config
+from mikes.geometry import Pose
+from mikes.mapmodel import load_map
+from mikes.mcl import Mcl
+from mikes.mcl.estimate import Hypothesis
+from mikes.mcl.rivals import Rivals
+from mikes.mcl.sensor import refined_distance_field
+from mikes.odometry import OdometryDelta
+from mikes.raycast import cast
+from mikes.records import Scan
+
+LENGTH_CM, WIDTH_CM = 3000, 170
+WEST = -math.pi / 2  # heading towards −x (0 is +y, clockwise)
+
+
+def _svg() -> str:
+    lines = [(0, 0, 200, 0, None), (200, 0, 290, 0, "D"), (290, 0, LENGTH_CM, 0, None),
+             (LENGTH_CM, 0, LENGTH_CM, WIDTH_CM, None), (LENGTH_CM, WIDTH_CM, 0, WIDTH_CM, None),
+             (0, WIDTH_CM, 0, 0, None)]
+    rows = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{LENGTH_CM}" height="{WIDTH_CM}">']
+    for i, (x1, y1, x2, y2, door) in enumerate(lines):
+        extra = f' doors="{door}"' if door else ""
+        rows.append(f'<line x1="{x1}" y1="{y1}" x2="{x2}" y2="{y2}" lineId="{i}"{extra}/>')
+    rows.append("</svg>")
+    return "\n".join(rows)
+
+
+@pytest.fixture(scope="module")
+def corridor(tmp_path_factory):
+    path = tmp_path_factory.mktemp("maps") / "corridor.svg"
+    path.write_text(_svg(), encoding="utf-8")
+    cfg = Config()
+    bmap = load_map(path, cfg.map, cfg.robot)
+    return cfg, bmap, refined_distance_field(bmap)
+
+
+def _mid_y(bmap) -> float:
+    ys = np.arange(0.0, 3000.0, 10.0)
+    inside = ys[np.asarray(bmap.contains(np.full_like(ys, 15000.0), ys), dtype=bool)]
+    return float(inside.mean())
+
+
+def _scan(bmap, pose: Pose, t_s: float = 0.0) -> Scan:
+    angles = np.arange(720) * 0.5
+    ox, oy = pose.forward(Config().robot.lidar_offset_mm)
+    r = cast(bmap.walls_mm, ox, oy, pose.heading_rad + np.radians(angles), 8000.0)
+    valid = r < 8000.0
+    return Scan(t_s, angles, np.where(valid, r, 0.0), np.zeros(len(angles), np.uint8), valid)
+
+
+def _hyp(pose: Pose, weight: float) -> Hypothesis:
+    return Hypothesis(pose, weight, 100.0, 2.0, 100, (100.0 ** 2, 0.0, 30.0 ** 2))
+
+
+def test_a_look_alike_is_kept_until_a_scan_tells_it_apart(corridor):
+    cfg, bmap, field = corridor
+    mcl = Mcl(bmap, cfg.mcl, cfg.robot, np.random.default_rng(1), field)
+    rng = np.random.default_rng(2)
+    y = _mid_y(bmap)
+    true, look = Pose(14000.0, y, WEST), Pose(20000.0, y, WEST)
+    rivals = Rivals(cfg.mcl)
+    # a place that does not explain the scan is no rival (4 m from the west end it would see
+    # that wall where the scan has nothing)
+    rivals.observe(mcl.sensor, mcl.corridor, [_hyp(true, 0.9), _hyp(Pose(4000.0, y, 0.0), 0.1)],
+                   mcl.beams(_scan(bmap, true)), rng)
+    assert not rivals
+    # the look-alike with 2 % of the weight explains the scan as well: kept, however long
+    for _ in range(30):
+        rivals.observe(mcl.sensor, mcl.corridor, [_hyp(true, 0.98), _hyp(look, 0.02)],
+                       mcl.beams(_scan(bmap, true)), rng)
+    assert len(rivals.poses) == 1
+    assert math.hypot(rivals.poses[0].x_mm - look.x_mm, rivals.poses[0].y_mm - y) < 200.0
+    assert abs(rivals.llr[0]) < cfg.mcl.rival_drop_llr
+    # 8 m west both move by the odometry; the true place now sees the west end 6 m ahead, the
+    # look-alike (12 m from it) does not: the scans tell them apart and the rival is dropped
+    step = OdometryDelta(forward_mm=8000.0)
+    rivals.predict(step)
+    true = step.apply(true)
+    for _ in range(5):
+        rivals.observe(mcl.sensor, mcl.corridor, [_hyp(true, 0.99)], mcl.beams(_scan(bmap, true)),
+                       rng)
+    assert not rivals and rivals.dropped == 1
+
+
+@pytest.mark.parametrize("rivals_max", [4, 0])
+def test_no_localized_claim_while_a_look_alike_explains_the_scan(corridor, rivals_max):
+    """Two clouds 6 m apart, 99.5 % and 0.5 % of the particles (below fine_rival_min_weight),
+    the smaller one at the true place: both explain the scan alike. With rivals kept the filter
+    stays on its coarse model (not localized) and the look-alike keeps its particles; without
+    (``rivals_max`` 0, the filter as it was) it claims the wrong place."""
+    cfg, bmap, field = corridor
+    p = dataclasses.replace(cfg.mcl, rivals_max=rivals_max)
+    mcl = Mcl(bmap, p, cfg.robot, np.random.default_rng(3), field)
+    y = _mid_y(bmap)
+    wrong, true = Pose(14000.0, y, WEST), Pose(20000.0, y, WEST)
+    n = p.particles_min_unlocalized
+    rng = np.random.default_rng(4)
+    parts = np.empty((n, 3))
+    k = n // 200
+    for sl, pose in ((slice(0, n - k), wrong), (slice(n - k, n), true)):
+        m = sl.stop - sl.start
+        parts[sl, 0] = pose.x_mm + 60.0 * rng.standard_normal(m)
+        parts[sl, 1] = pose.y_mm + 30.0 * rng.standard_normal(m)
+        parts[sl, 2] = pose.heading_rad + math.radians(1.0) * rng.standard_normal(m)
+    mcl.init_global()
+    mcl.particles = parts
+    mcl.weights = np.full(n, 1.0 / n)
+    claimed = 0
+    for i in range(15):
+        assert mcl.update(_scan(bmap, true, t_s=0.1 * i), force=True)
+        est = mcl.raw_estimate() if mcl._fine else mcl.estimate()
+        claimed += bool(mcl._fine and est.localized)
+    if rivals_max == 0:
+        assert claimed and abs(mcl.raw_estimate().pose.x_mm - wrong.x_mm) < 300.0
+        return
+    assert claimed == 0 and mcl.rivals
+    mcl.resample()  # a resampling would leave it about its 0.5 %; it keeps more
+    dx = mcl.particles[:, 0] - true.x_mm
+    assert np.count_nonzero(np.abs(dx) < 750.0) >= p.rival_keep_particles
