@@ -121,19 +121,48 @@ def test_updates_are_sparser_while_localized(model_world):
     """Finding the place updates every ``update_min_travel_mm``; once the last update left the
     filter localized, only every ``update_min_travel_localized_mm`` (or the turn)."""
     cfg, bmap, field = model_world
-    mcl, _ = track(model_world, 3)
+    mcl, true = track(model_world, 3)
     p = cfg.mcl
     assert mcl._localized and p.update_min_travel_localized_mm > p.update_min_travel_mm
-    from mikes.records import Scan
-
-    scan = Scan(10.0, np.arange(0, 360, 3.0), np.full(120, 2000.0), np.zeros(120, np.uint8),
-                np.ones(120, bool))
+    scan = _scan_at(bmap, mcl.gate.pose, 10.0)  # what the chosen place sees: explained
     step = OdometryDelta(forward_mm=0.6 * p.update_min_travel_localized_mm)
     mcl._since_update_mm = mcl._since_update_rad = 0.0  # as right after an update
     mcl.predict(step)
     assert not mcl.update(scan)  # more than update_min_travel_mm, less than the localized one
     mcl.predict(step)
-    assert mcl.update(scan)
+    assert mcl.update(_scan_at(bmap, mcl.gate.pose, 10.1))
     mcl._localized = False  # e.g. the scan above fits nowhere: finding the place again
     mcl.predict(OdometryDelta(forward_mm=1.2 * p.update_min_travel_mm))
     assert mcl.update(scan)
+
+
+def _scan_at(bmap, pose: Pose, t_s: float):
+    from mikes.raycast import cast
+    from mikes.records import Scan
+
+    angles = np.arange(0, 360, 1.0)
+    ox, oy = pose.forward(Config().robot.lidar_offset_mm)
+    r = cast(bmap.walls_mm, ox, oy, pose.heading_rad + np.radians(angles), 8000.0)
+    valid = r < 8000.0
+    return Scan(t_s, angles, np.where(valid, r, 0.0), np.zeros(len(angles), np.uint8), valid)
+
+
+def test_a_scan_the_chosen_place_does_not_explain_is_weighed_at_once(model_world):
+    """While localized, a scan that the chosen place does not explain (the robot carried off)
+    is weighed without waiting for the travel threshold, and the claim ends with it."""
+    cfg, bmap, field = model_world
+    mcl, _ = track(model_world, 3)
+    assert mcl.estimate().localized
+    mcl._since_update_mm = mcl._since_update_rad = 0.0  # as right after an update
+    mcl.predict(OdometryDelta(forward_mm=10.0))
+    assert not mcl.update(_scan_at(bmap, mcl.gate.pose, 10.0))  # explained: skipped
+    here = mcl.gate.pose
+    rng = np.random.default_rng(7)
+    while True:  # the robot carried to a corridor pose at least 5 m away, turned
+        x, y = bmap.sample_free(1, rng)[0]
+        if math.hypot(x - here.x_mm, y - here.y_mm) > 5000.0:
+            break
+    elsewhere = Pose(float(x), float(y), here.heading_rad + 1.0)
+    mcl.predict(OdometryDelta(forward_mm=10.0))
+    assert mcl.update(_scan_at(bmap, elsewhere, 10.1))
+    assert not mcl.estimate().localized

@@ -126,6 +126,6 @@ def test_no_localized_claim_while_a_look_alike_explains_the_scan(corridor, rival
         assert claimed and abs(mcl.raw_estimate().pose.x_mm - wrong.x_mm) < 300.0
         return
     assert claimed == 0 and mcl.rivals
-    mcl.resample()  # a resampling would leave it about its 0.5 %; it keeps more
+    mcl.resample()  # a resampling would leave it about its 0.5 % (50); it keeps ~200
     dx = mcl.particles[:, 0] - true.x_mm
-    assert np.count_nonzero(np.abs(dx) < 750.0) >= p.rival_keep_particles
+    assert np.count_nonzero(np.abs(dx) < 750.0) >= 0.95 * p.rival_keep_particles

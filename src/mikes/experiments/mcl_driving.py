@@ -8,7 +8,8 @@ Odometry feeds ``predict`` once per scan, the scan and compass feed ``update``. 
 run: travel until the filter first reports ``localized`` (and whether it was right then: within
 500 mm and 10°), position and heading errors of the estimate at every localized update before
 the kidnapping, and after being teleported to a new random pose (odometry not told) the travel
-until it is localized within 500 mm of the truth again (recovered if within 15 m).
+until it is localized within 500 mm of the truth again (recovered if within 15 m), and
+the steps it claimed localized at a wrong place meanwhile.
 
 Prints one JSON object (aggregates + per run) and writes a PNG per run for the first
 ``--pictures`` runs (map, final particles shaded by weight, true and estimated trajectories).
@@ -61,6 +62,7 @@ class RunResult:
     kidnapped: bool = False
     recovered_travel_m: float | None = None
     wrong_after_kidnap_m: float = 0.0  # travel while it claimed localized at the old place
+    wrong_after_kidnap: int = 0  # steps localized at a wrong place after the kidnapping
     travel_m: float = 0.0
     contacts: int = 0
     calibration: dict = field(default_factory=dict)  # the learned odometry figure at the end
@@ -133,6 +135,7 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
             else:
                 if est.localized and not right and res.recovered_travel_m is None:
                     res.wrong_after_kidnap_m += delta.translation_mm / 1000.0
+                    res.wrong_after_kidnap += 1
                 if est.localized and right and res.recovered_travel_m is None:
                     res.recovered_travel_m = (travel - kidnap_at) / 1000.0
                 if travel - kidnap_at > 1000.0 * args.recover_m or (
@@ -227,6 +230,8 @@ def run(args: argparse.Namespace, config) -> int:
         "heading_error_deg_p95": _pct(head, 95),
         "localized_updates_wrong": sum(r.wrong_localizations for r in results),
         "localized_updates_right": len(pos),
+        # the same after the kidnapping, until localized at the right place again
+        "localized_updates_wrong_after_kidnap": sum(r.wrong_after_kidnap for r in results),
         "kidnapped_runs": len(kid),
         "kidnap_recovered_within_m_fraction": round(len(rec) / len(kid), 3) if kid else None,
         "kidnap_recovery_travel_m_median": _pct([r.recovered_travel_m for r in rec], 50),
@@ -250,6 +255,7 @@ def run(args: argparse.Namespace, config) -> int:
         "per_run": [{"seed": r.seed, "localized_m": r.localized_travel_m,
                      "right": r.localized_right, "recovered_m": r.recovered_travel_m,
                      "wrong_updates": r.wrong_localizations,
+                     "wrong_after_kidnap": r.wrong_after_kidnap,
                      "wrong_after_kidnap_m": round(r.wrong_after_kidnap_m, 2),
                      "travel_m": round(r.travel_m, 1), "calibration": r.calibration,
                      "true_odometry": r.true_odometry} for r in results],

@@ -248,7 +248,7 @@ class Mcl:
                                (p.update_min_travel_mm, p.update_min_turn_deg))
         moved = (self._since_update_mm >= travel_mm
                  or math.degrees(self._since_update_rad) >= turn_deg)
-        if not (force or moved or self._needs_update):
+        if not (force or moved or self._needs_update or self._unexplained(scan)):
             self._scan_seen(scan)
             return False
         self._needs_update = False
@@ -328,6 +328,18 @@ class Mcl:
             self.resample()
         self._estimate = est  # resampling redraws the same posterior
         return True
+
+    def _unexplained(self, scan: Scan) -> bool:
+        """While localized, whether the chosen place explains fewer than
+        ``localized_min_inliers`` of ``scan``'s beams: the robot may have been carried off
+        (kidnapped), and the update that says so must not wait for the travel threshold."""
+        pose = self.gate.pose
+        if (not self._localized or pose is None
+                or not isinstance(self.sensor, LikelihoodFieldModel)):
+            return False
+        fraction = self.sensor.inlier_fraction(
+            np.array([pose.x_mm, pose.y_mm, pose.heading_rad]), self.beams(scan))
+        return fraction < self.params.localized_min_inliers
 
     def _rival(self, raw: Estimate, beams: Beams) -> bool:
         """Whether the second hypothesis holds ``fine_rival_min_weight`` and explains

@@ -15,6 +15,13 @@ the log-likelihood ratio of the two places' best poses, summed over updates (wit
 does not switch to its sharp model (so it is not localized and commits to nothing), and the
 resampling keeps ``rival_keep_particles`` particles there, so that when a scan prefers the
 rival the weight can move to it.
+
+A cluster can also sit a metre or more along a corridor from where the scan fits best (its
+particles came from a look-alike, or a kept cloud). A wider probe (±1.5 m) around the strongest
+place and each rival finds a pose that explains the scan better by the same margin: a rival
+near the strongest place, or the rival's better pose. Without it the sharp model pinned such a
+cloud in its poorer fit (6.1.4 tuning seed 9102: localized 1.4 m off, 85–90 % of the beams
+explained).
 """
 
 from __future__ import annotations
@@ -32,6 +39,14 @@ SEARCH_POSES = 24
 #: Spread of the local search (position, heading).
 SEARCH_MM = 60.0
 SEARCH_DEG = 1.5
+#: The wider probe around a place (poses, spread in position and heading).
+PROBE_POSES = 48
+PROBE_MM = 1500.0
+PROBE_DEG = 3.0
+#: Spread of the particles kept at a rival: its place along a corridor is known no better
+#: than a cluster's (a tight cloud would look compact wherever it sits).
+KEEP_MM = 250.0
+KEEP_DEG = 3.0
 
 
 def _distance_mm(a: Pose, b: Pose) -> float:
@@ -61,8 +76,10 @@ class Rivals:
 
     def _best(self, sensor, pose: Pose, beams, rng: np.random.Generator
               ) -> tuple[Pose, float]:
-        """The best-explained pose of a local search around ``pose`` and its log-likelihood
-        under the sharp model."""
+        """A local search around ``pose`` under the sharp model: the likelihood-weighted mean
+        of the searched poses (where the scan does not pin the pose, along a featureless
+        corridor, it stays put instead of wandering with the best random draw) and the best
+        log-likelihood found."""
         cand = np.empty((SEARCH_POSES, 3))
         cand[0] = (pose.x_mm, pose.y_mm, pose.heading_rad)
         noise = rng.standard_normal((SEARCH_POSES - 1, 3))
@@ -70,6 +87,24 @@ class Rivals:
         cand[1:, 1] = pose.y_mm + SEARCH_MM * noise[:, 1]
         cand[1:, 2] = wrap_angle(pose.heading_rad + math.radians(SEARCH_DEG) * noise[:, 2])
         ll = sensor.log_likelihood(cand, beams, coarse=False)
+        top = float(np.max(ll))
+        w = np.exp(self.params.likelihood_exponent * (ll - top))
+        w /= w.sum()
+        heading = math.atan2(float(np.dot(w, np.sin(cand[:, 2]))),
+                             float(np.dot(w, np.cos(cand[:, 2]))))
+        return Pose(float(np.dot(w, cand[:, 0])), float(np.dot(w, cand[:, 1])), heading), top
+
+    def _probe(self, sensor, corridor, pose: Pose, beams, rng: np.random.Generator
+               ) -> tuple[Pose, float]:
+        """The best-explained of ``PROBE_POSES`` corridor poses spread ``PROBE_MM`` around
+        ``pose`` under the sharp model, and its log-likelihood (−inf if none is inside)."""
+        cand = np.empty((PROBE_POSES, 3))
+        noise = rng.standard_normal((PROBE_POSES, 3))
+        cand[:, 0] = pose.x_mm + PROBE_MM * noise[:, 0]
+        cand[:, 1] = pose.y_mm + PROBE_MM * noise[:, 1]
+        cand[:, 2] = wrap_angle(pose.heading_rad + math.radians(PROBE_DEG) * noise[:, 2])
+        ll = sensor.log_likelihood(cand, beams, coarse=False)
+        ll[~corridor.contains(cand[:, 0], cand[:, 1])] = -np.inf
         i = int(np.argmax(ll))
         return Pose(float(cand[i, 0]), float(cand[i, 1]), float(cand[i, 2])), float(ll[i])
 
@@ -109,12 +144,26 @@ class Rivals:
             if sensor.inlier_fraction(pose, beams) >= p.commit_min_inliers:
                 self.poses.append(h.pose)
                 self.llr.append(0.0)
+        # A place's cluster may sit metres off along a corridor from where the scan fits best
+        # (the sharp model then pins it in a poorer local fit): a wider probe around each
+        # place finds the better fit, a new rival near the strongest one, the better pose of
+        # a rival.
+        margin = p.rival_drop_llr / p.likelihood_exponent
+        _, ll_top = self._best(sensor, top, beams, rng)
+        if len(self.poses) < p.rivals_max:
+            probe, ll = self._probe(sensor, corridor, top, beams, rng)
+            if (ll > ll_top + margin and _distance_mm(probe, top) > p.jump_gate_mm
+                    and all(_distance_mm(probe, r) > p.jump_gate_mm for r in self.poses)):
+                self.poses.append(probe)
+                self.llr.append(0.0)
         if not self.poses:
             return
-        _, ll_top = self._best(sensor, top, beams, rng)
         keep_p, keep_l = [], []
         for pose, llr in zip(self.poses, self.llr, strict=True):
             best, ll = self._best(sensor, pose, beams, rng)
+            probe, ll_probe = self._probe(sensor, corridor, best, beams, rng)
+            if ll_probe > ll + margin:
+                best, ll = probe, ll_probe
             llr += p.likelihood_exponent * (ll_top - ll)
             inside = bool(corridor.contains(np.array([best.x_mm]), np.array([best.y_mm]))[0])
             if (llr > p.rival_drop_llr or not inside
@@ -133,17 +182,23 @@ class Rivals:
         want = min(p.rival_keep_particles, n // (2 * max(1, len(self.poses))))
         placed = 0
         r2 = p.cluster_radius_mm ** 2
+        near = []
         for pose in self.poses:
             dx = particles[:, 0] - pose.x_mm
             dy = particles[:, 1] - pose.y_mm
-            missing = want - int(np.count_nonzero(dx * dx + dy * dy <= r2))
+            near.append(dx * dx + dy * dy <= r2)
+        free = np.flatnonzero(~np.logical_or.reduce(near)) if near else np.arange(n)
+        for pose, at in zip(self.poses, near, strict=True):
+            missing = min(want - int(np.count_nonzero(at)), len(free))
             if missing <= 0:
                 continue
-            where = rng.choice(n, missing, replace=False)
+            pick = rng.choice(len(free), missing, replace=False)
+            where = free[pick]
+            free = np.delete(free, pick)
             noise = rng.standard_normal((missing, 3))
-            particles[where, 0] = pose.x_mm + SEARCH_MM * noise[:, 0]
-            particles[where, 1] = pose.y_mm + SEARCH_MM * noise[:, 1]
+            particles[where, 0] = pose.x_mm + KEEP_MM * noise[:, 0]
+            particles[where, 1] = pose.y_mm + KEEP_MM * noise[:, 1]
             particles[where, 2] = wrap_angle(pose.heading_rad
-                                             + math.radians(SEARCH_DEG) * noise[:, 2])
+                                             + math.radians(KEEP_DEG) * noise[:, 2])
             placed += missing
         return placed
