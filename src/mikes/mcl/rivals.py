@@ -17,11 +17,11 @@ resampling keeps ``rival_keep_particles`` particles there, so that when a scan p
 rival the weight can move to it.
 
 A cluster can also sit a metre or more along a corridor from where the scan fits best (its
-particles came from a look-alike, or a kept cloud). A wider probe (1.5 m along the heading)
-around the strongest place and each rival finds a pose that explains the scan better by the
-same margin: a rival near the strongest place, or the rival's better pose. Without it the
-sharp model pinned such a cloud in its poorer fit (6.1.4 tuning seed 9102: localized 1.4 m
-off, 85–90 % of the beams explained).
+particles came from a look-alike, or a kept cloud). A wider probe (±1.5 m) around the strongest
+place and each rival finds a pose that explains the scan better by the same margin: a rival
+near the strongest place, or the rival's better pose. Without it the sharp model pinned such a
+cloud in its poorer fit (6.1.4 tuning seed 9102: localized 1.4 m off, 85–90 % of the beams
+explained).
 """
 
 from __future__ import annotations
@@ -39,10 +39,10 @@ SEARCH_POSES = 24
 #: Spread of the local search (position, heading).
 SEARCH_MM = 60.0
 SEARCH_DEG = 1.5
-#: The wider probe around a place (poses, spread along its heading and in heading).
-PROBE_POSES = 64
+#: The wider probe around a place (poses, spread in position and heading).
+PROBE_POSES = 48
 PROBE_MM = 1500.0
-PROBE_DEG = SEARCH_DEG
+PROBE_DEG = 3.0
 #: Spread of the particles kept at a rival: its place along a corridor is known no better
 #: than a cluster's (a tight cloud would look compact wherever it sits).
 KEEP_MM = 250.0
@@ -96,17 +96,12 @@ class Rivals:
 
     def _probe(self, sensor, corridor, pose: Pose, beams, rng: np.random.Generator
                ) -> tuple[Pose, float]:
-        """The best-explained of ``PROBE_POSES`` corridor poses spread ``PROBE_MM`` along the
-        heading of ``pose`` (a robot in a corridor faces along it: that is where a pose is
-        unsure) and ``SEARCH_MM`` across it, under the sharp model, and its log-likelihood
-        (−inf if none is inside)."""
+        """The best-explained of ``PROBE_POSES`` corridor poses spread ``PROBE_MM`` around
+        ``pose`` under the sharp model, and its log-likelihood (−inf if none is inside)."""
         cand = np.empty((PROBE_POSES, 3))
         noise = rng.standard_normal((PROBE_POSES, 3))
-        along = PROBE_MM * noise[:, 0]
-        across = SEARCH_MM * noise[:, 1]
-        s, c = math.sin(pose.heading_rad), math.cos(pose.heading_rad)
-        cand[:, 0] = pose.x_mm + along * s + across * c
-        cand[:, 1] = pose.y_mm + along * c - across * s
+        cand[:, 0] = pose.x_mm + PROBE_MM * noise[:, 0]
+        cand[:, 1] = pose.y_mm + PROBE_MM * noise[:, 1]
         cand[:, 2] = wrap_angle(pose.heading_rad + math.radians(PROBE_DEG) * noise[:, 2])
         ll = sensor.log_likelihood(cand, beams, coarse=False)
         ll[~corridor.contains(cand[:, 0], cand[:, 1])] = -np.inf
