@@ -316,11 +316,14 @@ def test_across_fix_keeps_the_belief_off_the_walls_while_the_place_along_is_unsu
     assert across_fix(unsure, far_along, mcl) is None
     assert across_fix(_estimate(est_pose, 60.0), belief, mcl) is None  # drivable: driven on
 
-def _look_alike_filter(corridor, rival_min_weight: float):
+def _look_alike_filter(corridor, rival_min_weight: float, rivals_max: int | None = None):
     """A filter whose particles sit 92 % around A and 8 % around B, 8 m further along the
-    corridor (neither sees an end wall or the door within the lidar's range), and scans at A."""
+    corridor (neither sees an end wall or the door within the lidar's range), and scans at A
+    (``rivals_max`` 0: without the kept rivals of mcl/rivals.py)."""
     cfg, bmap, field = corridor
-    params = dataclasses.replace(cfg.mcl, fine_rival_min_weight=rival_min_weight)
+    params = dataclasses.replace(cfg.mcl, fine_rival_min_weight=rival_min_weight,
+                                 rivals_max=cfg.mcl.rivals_max if rivals_max is None
+                                 else rivals_max)
     a = Pose(6000.0, 850.0, math.pi / 2)  # facing +x, along the corridor
     b = Pose(a.x_mm + 8000.0, a.y_mm, a.heading_rad)
     sim = LockstepSim(bmap, cfg, 5, a, through_codecs=False)
@@ -345,9 +348,10 @@ def test_a_rival_that_explains_the_scan_as_well_keeps_the_coarse_model(corridor)
     assert not est.localized
     near_b = np.hypot(mcl.particles[:, 0] - b.x_mm, mcl.particles[:, 1] - b.y_mm) < 750.0
     assert mcl.weights[near_b].sum() > 0.02  # B is still alive
-    # without the rule the sharp model is entered at once, and localized is claimed at A
-    # although B, which the scans cannot tell from A, is still in the filter
-    mcl, scan, a, b = _look_alike_filter(corridor, 1.0)
+    # without the rule (nor the kept rivals, which guard the same) the sharp model is entered
+    # at once, and localized is claimed at A although B, which the scans cannot tell from A,
+    # is still in the filter
+    mcl, scan, a, b = _look_alike_filter(corridor, 1.0, rivals_max=0)
     for _ in range(8):
         mcl.update(scan, force=True)
     est = mcl.estimate()
