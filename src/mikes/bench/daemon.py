@@ -50,6 +50,7 @@ import threading
 import time
 import urllib.request
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -70,6 +71,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stops", type=int, default=200,
                         help="STOP presses timed after the run (default 200)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+
+
+def _below_the_daemon() -> None:
+    """Run a stand-in for other hardware (the emulated base board and lidar, the phone's page)
+    at nice 10: on the robot they are not on the daemon's CPU, so they should not take its
+    core here either (they still run, and the daemon still waits for their bytes)."""
+    os.nice(10)
 
 
 def _thread_cpu() -> dict[str, tuple[float, int]]:
@@ -172,7 +180,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
         cmd += ["--config", args.config]
     commands_log = out_dir / "base-commands.log"
     sim = subprocess.Popen([*cmd, "sim", "both", "--commands-log", str(commands_log)],
-                           stdout=subprocess.PIPE, text=True)
+                           stdout=subprocess.PIPE, text=True, preexec_fn=_below_the_daemon)
     page = None
     try:
         line = sim.stdout.readline().strip()
@@ -211,9 +219,18 @@ def run(args: argparse.Namespace, config: Config) -> int:
             page = subprocess.Popen(
                 [sys.executable, "-c", "import sys; from mikes.bench.daemon import page_client; "
                  "page_client(sys.argv[1])", daemon.web.url],
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                preexec_fn=_below_the_daemon)
         time.sleep(args.warmup)
+        # The warm-up also waits for the first sure position (at most WARMUP_LOCALIZE_MAX_S
+        # more): finding the place from a uniform start runs up to particles_min_unlocalized
+        # particles, a start-up cost reported on its own line, not the steady state measured.
+        localize_end = time.monotonic() + WARMUP_LOCALIZE_MAX_S
+        while (not daemon.state.localization.get().localized
+               and time.monotonic() < localize_end):
+            time.sleep(0.05)
         warm_t = time.monotonic()
+        startup = _startup_figures(mcl, warm_t - started_t)
         rss_warm, threads0 = _proc_status()
         control.latencies_ms.clear()
         control.scan_steps.clear()
@@ -338,6 +355,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
                    "end": round(rss_end, 1),
                    "slope_mb_per_min": round(slope, 2) if slope is not None else None},
         "threads": {"start": threads0, "end": threads1},
+        "startup": startup,
         "stop_latency_ms": stops,
         "goal": "CPU ≤ 8 % of one core, scan-to-command p99 ≤ 20 ms, MCL update p99 ≤ 5 ms, "
                 "control jitter p99 ≤ 10 ms, RSS ≤ 150 MB after warm-up, ≤ 0.5 MB/min",
@@ -352,6 +370,11 @@ def run(args: argparse.Namespace, config: Config) -> int:
           f"{lat.size} driving commands, page {'open' if page else 'closed'}")
     print(f"  load average {load['start'][0]} at the start, {load['end'][0]} at the end "
           f"({os.cpu_count()} cores; figures from a busy machine are high)")
+    su = figures["startup"]
+    print(f"  warm-up: {su['warmup_s']} s (--warmup {args.warmup:g} s, then until localized: "
+          f"{'yes' if su['localized'] else 'NOT localized'}); before it {su['mcl_updates']} MCL "
+          f"updates at up to {su['particles_max']} particles, p50 {su['mcl_p50_ms']} ms, p99 "
+          f"{su['mcl_p99_ms']} ms (finding the place; not in the figures below)")
     print(f"  scan-to-command latency: p50 {la['p50']} ms, p99 {la['p99']} ms, "
           f"max {la['max']} ms   (goal p99 ≤ 20 ms)")
     print(f"  control step after its scan: p50 {c['late_p50']} ms, p99 {c['late_p99']} ms; "
@@ -400,6 +423,20 @@ def run(args: argparse.Namespace, config: Config) -> int:
     print(f"    of them {r['stops']} while the navigator lock was held (planning): "
           f"p99 {r['p99']} ms, max {r['max']} ms; {st['missed']} without an @S within 1 s")
     return 0
+
+
+#: the warm-up waits at most this long past ``--warmup`` for the daemon to be localized
+WARMUP_LOCALIZE_MAX_S = 60.0
+
+
+def _startup_figures(mcl: Any, warmup_s: float) -> dict:
+    """The MCL updates of the warm-up (finding the place), before the bench clears them."""
+    ms = np.array(mcl.update_ms_log, dtype=float)
+    n = np.array(mcl.update_particles_log, dtype=float)
+    return {"warmup_s": round(warmup_s, 1), "localized": bool(mcl.d.state.localization.get()
+                                                              .localized),
+            "mcl_updates": int(ms.size), "mcl_p50_ms": _pct(ms, 50), "mcl_p99_ms": _pct(ms, 99),
+            "particles_max": int(n.max()) if n.size else None}
 
 
 #: an MCL update slower than this (wall clock) counts as slow in the bench's breakdown
