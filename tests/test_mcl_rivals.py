@@ -9,14 +9,13 @@ import math
 
 import numpy as np
 import pytest
+from corridor_map import corridor_svg, load_corridor
 
 from mikes.config import Config
 from mikes.geometry import Pose
-from mikes.mapmodel import load_map
 from mikes.mcl import Mcl
 from mikes.mcl.estimate import Hypothesis
 from mikes.mcl.rivals import Rivals
-from mikes.mcl.sensor import refined_distance_field
 from mikes.odometry import OdometryDelta
 from mikes.raycast import cast
 from mikes.records import Scan
@@ -25,25 +24,10 @@ LENGTH_CM, WIDTH_CM = 3000, 170
 WEST = -math.pi / 2  # heading towards −x (0 is +y, clockwise)
 
 
-def _svg() -> str:
-    lines = [(0, 0, 200, 0, None), (200, 0, 290, 0, "D"), (290, 0, LENGTH_CM, 0, None),
-             (LENGTH_CM, 0, LENGTH_CM, WIDTH_CM, None), (LENGTH_CM, WIDTH_CM, 0, WIDTH_CM, None),
-             (0, WIDTH_CM, 0, 0, None)]
-    rows = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{LENGTH_CM}" height="{WIDTH_CM}">']
-    for i, (x1, y1, x2, y2, door) in enumerate(lines):
-        extra = f' doors="{door}"' if door else ""
-        rows.append(f'<line x1="{x1}" y1="{y1}" x2="{x2}" y2="{y2}" lineId="{i}"{extra}/>')
-    rows.append("</svg>")
-    return "\n".join(rows)
-
-
 @pytest.fixture(scope="module")
 def corridor(tmp_path_factory):
-    path = tmp_path_factory.mktemp("maps") / "corridor.svg"
-    path.write_text(_svg(), encoding="utf-8")
-    cfg = Config()
-    bmap = load_map(path, cfg.map, cfg.robot)
-    return cfg, bmap, refined_distance_field(bmap)
+    return load_corridor(tmp_path_factory.mktemp("maps"),
+                         corridor_svg(LENGTH_CM, WIDTH_CM, 200, 290))
 
 
 def _mid_y(bmap) -> float:

@@ -10,13 +10,12 @@ import math
 
 import numpy as np
 import pytest
+from corridor_map import corridor_svg, load_corridor
 
 from mikes.config import Config
 from mikes.geometry import Pose
-from mikes.mapmodel import load_map
 from mikes.mcl import Mcl
 from mikes.mcl.estimate import Estimate
-from mikes.mcl.sensor import refined_distance_field
 from mikes.navigation.arrival import AlongTrack, ArrivalChecker, along_direction_rad
 from mikes.navigation.follower import FollowState
 from mikes.navigation.navigator import Navigator, across_fix, drivable
@@ -29,30 +28,10 @@ LENGTH_CM, WIDTH_CM = 3000, 170  # 30 m × 1.7 m, one door in the middle of the 
 DOOR_X_CM = 1500
 
 
-def _corridor_svg() -> str:
-    lines = [
-        (0, 0, DOOR_X_CM - 45, 0, None),
-        (DOOR_X_CM - 45, 0, DOOR_X_CM + 45, 0, "D"),
-        (DOOR_X_CM + 45, 0, LENGTH_CM, 0, None),
-        (LENGTH_CM, 0, LENGTH_CM, WIDTH_CM, None),
-        (LENGTH_CM, WIDTH_CM, 0, WIDTH_CM, None),
-        (0, WIDTH_CM, 0, 0, None),
-    ]
-    rows = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{LENGTH_CM}" height="{WIDTH_CM}">']
-    for i, (x1, y1, x2, y2, door) in enumerate(lines):
-        extra = f' doors="{door}"' if door else ""
-        rows.append(f'<line x1="{x1}" y1="{y1}" x2="{x2}" y2="{y2}" lineId="{i}"{extra}/>')
-    rows.append("</svg>")
-    return "\n".join(rows)
-
-
 @pytest.fixture(scope="module")
 def corridor(tmp_path_factory):
-    path = tmp_path_factory.mktemp("maps") / "corridor.svg"
-    path.write_text(_corridor_svg(), encoding="utf-8")
-    cfg = Config()
-    bmap = load_map(path, cfg.map, cfg.robot)
-    return cfg, bmap, refined_distance_field(bmap)
+    return load_corridor(tmp_path_factory.mktemp("maps"),
+                         corridor_svg(LENGTH_CM, WIDTH_CM, DOOR_X_CM - 45, DOOR_X_CM + 45))
 
 
 def _drive(corridor, start: Pose, seconds: float, seed: int = 4):
