@@ -67,6 +67,11 @@ class RunResult:
     contacts: int = 0
     calibration: dict = field(default_factory=dict)  # the learned odometry figure at the end
     true_odometry: dict = field(default_factory=dict)  # the simulated world's own
+    # per filter update (skipped scans not counted): particles weighed, CPU ms, and whether
+    # the update left the estimate localized
+    update_particles: list[int] = field(default_factory=list)
+    update_cpu_ms: list[float] = field(default_factory=list)
+    update_localized: list[bool] = field(default_factory=list)
 
 
 def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> RunResult:
@@ -104,7 +109,12 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
             last = odo.pose
             travel += delta.translation_mm
             mcl.predict(cal.predict(delta))
+            n_weighed = mcl.particles.shape[0]
+            cpu0 = time.process_time()
             if mcl.update(scan, compass_deg=compass):
+                res.update_cpu_ms.append(1000.0 * (time.process_time() - cpu0))
+                res.update_particles.append(n_weighed)
+                res.update_localized.append(mcl.estimate().localized)
                 cal.update(mcl.estimate(), mcl.gate)
             est = mcl.estimate()
             true = sim.true_pose
@@ -183,6 +193,21 @@ def _pct(values: list[float], q: float) -> float | None:
     return round(float(np.percentile(values, q)), 2) if values else None
 
 
+def _update_cost(results: list[RunResult]) -> dict:
+    out = {}
+    for name, want in (("localized", True), ("unlocalized", False)):
+        cpu = [c for r in results for c, lo in zip(r.update_cpu_ms, r.update_localized,
+                                                     strict=True) if lo is want]
+        n = [c for r in results for c, lo in zip(r.update_particles, r.update_localized,
+                                                   strict=True) if lo is want]
+        out[f"updates_{name}"] = len(cpu)
+        out[f"update_particles_{name}_median"] = _pct(n, 50)
+        out[f"update_particles_{name}_p99"] = _pct(n, 99)
+        out[f"update_cpu_ms_{name}_median"] = _pct(cpu, 50)
+        out[f"update_cpu_ms_{name}_p99"] = _pct(cpu, 99)
+    return out
+
+
 def run(args: argparse.Namespace, config) -> int:
     from mikes.mapmodel import load_map
     from mikes.mcl.sensor import refined_distance_field
@@ -251,6 +276,8 @@ def run(args: argparse.Namespace, config) -> int:
             [r.calibration["stretches_used"] for r in results], 50),
         "calibration_stretches_rejected_total": sum(
             r.calibration["stretches_rejected"] for r in results),
+        # what the filter costs: particles weighed and CPU (process_time) per update
+        **_update_cost(results),
         "seconds": round(time.monotonic() - t0, 1),
         "per_run": [{"seed": r.seed, "localized_m": r.localized_travel_m,
                      "right": r.localized_right, "recovered_m": r.recovered_travel_m,
