@@ -113,3 +113,84 @@ def test_no_localized_claim_while_a_look_alike_explains_the_scan(corridor, rival
     mcl.resample()  # a resampling would leave it about its 0.5 % (50); it keeps ~200
     dx = mcl.particles[:, 0] - true.x_mm
     assert np.count_nonzero(np.abs(dx) < 750.0) >= 0.95 * p.rival_keep_particles
+
+
+def _cloud(pose: Pose, n: int, rng: np.random.Generator) -> np.ndarray:
+    parts = np.empty((n, 3))
+    parts[:, 0] = pose.x_mm + 40.0 * rng.standard_normal(n)
+    parts[:, 1] = pose.y_mm + 20.0 * rng.standard_normal(n)
+    parts[:, 2] = pose.heading_rad + math.radians(0.5) * rng.standard_normal(n)
+    return parts
+
+
+@pytest.mark.parametrize("margin", [0.0, -1000.0])
+def test_a_commitment_must_beat_the_places_along_its_corridor(corridor, margin):
+    """All particles 1.5 m east of the true place near the west end (no particle where the
+    scan fits best): the probe along the corridor finds the better place, keeps it as a rival
+    and nothing is claimed at the poorer fit. With the probe made toothless (a margin of
+    −1000 asks a place to beat the cloud's by that much) the filter commits there."""
+    cfg, bmap, field = corridor
+    p = dataclasses.replace(cfg.mcl, commit_margin_llr=margin)
+    mcl = Mcl(bmap, p, cfg.robot, np.random.default_rng(5), field)
+    y = _mid_y(bmap)
+    true, poorer = Pose(4500.0, y, WEST), Pose(6000.0, y, WEST)
+    mcl.init_global()
+    mcl.particles = _cloud(poorer, p.particles_min, np.random.default_rng(6))
+    mcl.weights = np.full(p.particles_min, 1.0 / p.particles_min)
+    mcl._fine = True
+    wrong = 0
+    for i in range(12):
+        mcl.update(_scan(bmap, true, t_s=0.1 * i), force=True)
+        est = mcl.estimate()
+        wrong += bool(est.localized and abs(est.pose.x_mm - true.x_mm) > 500.0)
+    if margin < -100.0:
+        assert wrong and mcl.challenged == 0
+        return
+    assert wrong == 0 and mcl.challenged >= 1
+    assert mcl.gate.pose is None or abs(mcl.gate.pose.x_mm - poorer.x_mm) > 500.0
+
+
+def test_a_rival_the_scans_favour_takes_the_weight(corridor):
+    """The rival that the scans favour over the strongest place by twice rival_drop_llr gets
+    the strongest place's particles, moved rigidly, and the strongest place is dropped."""
+    cfg, bmap, field = corridor
+    mcl = Mcl(bmap, cfg.mcl, cfg.robot, np.random.default_rng(7), field)
+    y = _mid_y(bmap)
+    true, poorer = Pose(4500.0, y, WEST), Pose(6000.0, y, WEST)
+    rivals = Rivals(cfg.mcl)
+    rng = np.random.default_rng(8)
+    rivals.add(poorer, true)
+    beams = mcl.beams(_scan(bmap, true))
+    for _ in range(10):
+        rivals.observe(mcl.sensor, mcl.corridor, [_hyp(poorer, 0.98)], beams, rng)
+        if rivals.promoted is not None:
+            break
+    assert rivals.promoted is not None
+    parts = _cloud(poorer, 500, np.random.default_rng(9))
+    moved = rivals.take_over(parts)
+    assert moved.all() and rivals.promotions == 1
+    assert abs(float(np.mean(parts[:, 0])) - true.x_mm) < 150.0
+    assert not any(abs(r.x_mm - poorer.x_mm) < 500.0 for r in rivals.poses)
+
+
+def test_tracking_a_place_with_rivals_needs_no_global_cloud(corridor):
+    """Not localized while a rival lives, but the strongest place is the chosen one and
+    explains the scan: the resampling keeps particles_min (and the rival its particles), not
+    the particles_min_unlocalized of a search. Carried off (the chosen place far from the
+    strongest), it searches again."""
+    cfg, bmap, field = corridor
+    p = cfg.mcl
+    mcl = Mcl(bmap, p, cfg.robot, np.random.default_rng(10), field)
+    y = _mid_y(bmap)
+    here, look = Pose(14000.0, y, WEST), Pose(20000.0, y, WEST)
+    mcl.init_pose(here, spread_mm=40.0, spread_deg=0.5)
+    mcl.update(_scan(bmap, here), force=True)
+    mcl.rivals.add(here, look)
+    mcl._fine = mcl._localized = False
+    mcl.resample()
+    assert p.particles_min <= mcl.particles.shape[0] < p.particles_min_unlocalized
+    assert np.count_nonzero(np.abs(mcl.particles[:, 0] - look.x_mm) < 750.0) >= 100
+    mcl.gate.reset(look)  # the chosen place is elsewhere: finding it again is a search
+    mcl.update(_scan(bmap, here, t_s=0.1), force=True)
+    mcl.resample()
+    assert mcl.particles.shape[0] >= p.particles_min_unlocalized

@@ -588,6 +588,12 @@ class MclParams:
         "can move to it when a scan prefers it)", min=0, max=1000000,
     )
     rivals_max: int = param(4, "most rivals kept at once", min=0, max=100)
+    commit_margin_llr: float = param(
+        0.0, "committing to a place (see commit_min_inliers) also wants each of those updates to "
+        "favour it by this log likelihood ratio (likelihood_exponent applied) over the best place "
+        "probed along and across its corridor; a place that comes closer becomes a rival",
+        min=-1000, max=1000,
+    )
     localized_max_spread_mm: float = param(
         120.0, "…and its position's standard deviation along its least certain direction (the "
         "covariance's major axis) is below this (120: four sigmas inside half a metre)", "mm",

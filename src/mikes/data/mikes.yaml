@@ -356,6 +356,8 @@ mcl:
   rival_keep_particles: 200
   # most rivals kept at once
   rivals_max: 4
+  # committing to a place (see commit_min_inliers) also wants each of those updates to favour it by this log likelihood ratio (likelihood_exponent applied) over the best place probed along and across its corridor; a place that comes closer becomes a rival
+  commit_margin_llr: 0.0
   # …and its position's standard deviation along its least certain direction (the covariance's major axis) is below this (120: four sigmas inside half a metre) [mm]
   localized_max_spread_mm: 120.0
   # …and its heading spread is below this [deg]

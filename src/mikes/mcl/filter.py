@@ -153,6 +153,13 @@ class Mcl:
         #: Look-alike places kept against the strongest one until the scans decide
         #: (mcl/rivals.py); while one lives the sharp model is not entered.
         self.rivals = Rivals(params)
+        #: Commitments held off because a place along the corridor came close (mcl/rivals.py).
+        self.challenged = 0
+        self._top_pose: Pose | None = None  # the last update's strongest place
+        # localized updates in a row at the chosen place that passed the probe, and the gate's
+        # switch count when it was chosen
+        self._vouched = 0
+        self._vouched_switch = -1
 
     # ---------------------------------------------------------------- initialisation
     def _random_particles(self, n: int, compass_deg: float | None) -> np.ndarray:
@@ -171,6 +178,8 @@ class Mcl:
         self._fine = False
         self._coarse_last = True
         self._estimate = None
+        self._top_pose = None
+        self._vouched, self._vouched_switch = 0, -1
         self.rivals.reset()
 
     def init_global(self, compass_deg: float | None = None, n: int | None = None) -> None:
@@ -322,12 +331,66 @@ class Mcl:
             self.rivals.reset()
         else:
             self.rivals.observe(self.sensor, self.corridor, raw.hypotheses, beams, self.rng)
+            if self.rivals.promoted is not None:
+                self.rivals.take_over(self.particles)
+                raw = estimate(self.particles, self.weights, p, self.t_s, k=2 + p.rivals_max)
+                top = raw.pose
+                self.inlier_fraction = self.sensor.inlier_fraction(
+                    np.array([top.x_mm, top.y_mm, top.heading_rad]), beams)
+                raw = dataclasses.replace(raw, localized=False)
+                self._localized = compact = False
         self._fine = compact and (self._fine or not (self.rivals or self._rival(raw, beams)))
+        if raw.localized and self._unvouched(raw.pose):
+            # A commitment must also beat the places along its corridor that the cloud has no
+            # particles at: one that comes close is kept as a rival, back under the coarse
+            # model, until the scans tell the two apart.
+            rival = self.rivals.challenger(self.sensor, self.corridor, raw.pose, beams,
+                                           self.rng)
+            if rival is not None:
+                self.rivals.add(raw.pose, rival)
+                self.challenged += 1
+                self._fine = False
+                raw = dataclasses.replace(raw, localized=False)
+                self._localized = False
+                self._vouched = 0
+            else:
+                self._vouched += 1
+        self._top_pose = raw.pose if raw.hypotheses else None
         est = self.gate.filter(raw, inliers=self.inlier_fraction)
         if should_resample(self.weights, p.resample_ess_ratio):
             self.resample()
         self._estimate = est  # resampling redraws the same posterior
         return True
+
+    def _committing(self, pose: Pose) -> bool:
+        """Whether the jump gate would count a localized estimate at ``pose`` toward a
+        commitment: nothing chosen yet, or a place farther than ``jump_gate_mm`` from it."""
+        chosen = self.gate.pose
+        return (isinstance(self.sensor, LikelihoodFieldModel) and self.gate.jump_mm > 0
+                and (chosen is None or math.hypot(pose.x_mm - chosen.x_mm,
+                                                  pose.y_mm - chosen.y_mm) > self.gate.jump_mm))
+
+    def _unvouched(self, pose: Pose) -> bool:
+        """Whether a localized estimate at ``pose`` must still pass the probe along its
+        corridor (:meth:`Rivals.challenger`): it is a commitment (:meth:`_committing`), or the
+        chosen place has not yet passed it on ``jump_gate_confirm`` localized updates in a row
+        since it was chosen (the gate also takes a far place while the filter is unsure)."""
+        if self._committing(pose):
+            if self.gate.pose is None:  # the first place: its commitment's updates count
+                self._vouched_switch = self.gate.switches
+            return True
+        if self._vouched_switch != self.gate.switches:
+            self._vouched_switch, self._vouched = self.gate.switches, 0
+        return self._vouched < self.gate.confirm
+
+    def _tracking(self) -> bool:
+        """Whether the last update's strongest place is the chosen one and explains
+        ``localized_min_inliers`` of the scan: then the look-alikes are kept as rivals (each
+        with its own particles) and a full global cloud is not needed, even while not
+        localized. Finding a place (a global start, a kidnapping) is not tracking."""
+        top = self._top_pose
+        return (top is not None and not self._committing(top)
+                and self.inlier_fraction >= self.params.localized_min_inliers)
 
     def _unexplained(self, scan: Scan) -> bool:
         """While localized, whether the chosen place explains fewer than
@@ -404,8 +467,8 @@ class Mcl:
     def resample(self) -> None:
         """Low-variance resampling to a KLD-chosen count, with augmented-MCL injection."""
         p = self.params
-        lo = p.particles_min if self._localized else max(p.particles_min,
-                                                         p.particles_min_unlocalized)
+        lo = (p.particles_min if self._localized or self._tracking()
+              else max(p.particles_min, p.particles_min_unlocalized))
         # KLD on a stream of candidate draws: start at twice what is needed now and double
         # only while the test wants more (a converged filter never draws particles_max).
         m = min(p.particles_max, 2 * max(lo, self.particles.shape[0]))

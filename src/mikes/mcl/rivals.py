@@ -43,6 +43,15 @@ SEARCH_DEG = 1.5
 PROBE_POSES = 48
 PROBE_MM = 1500.0
 PROBE_DEG = 3.0
+#: The probe along a place's corridor before committing to it: poses on the lines through it
+#: along and across its heading, this far out either way, this far apart (its own place
+#: excluded: nearer than ``jump_gate_mm`` is the same place); the best few are refined.
+ALONG_MM = 8000.0
+ALONG_STEP_MM = 50.0
+ALONG_REFINE = 3
+#: A rival takes the strongest place's weight once the scans favour it by this many times
+#: ``rival_drop_llr``: moving the weight overrides the particles, so it wants more than a drop.
+PROMOTE_FACTOR = 2.0
 #: Spread of the particles kept at a rival: its place along a corridor is known no better
 #: than a cluster's (a tight cloud would look compact wherever it sits).
 KEEP_MM = 250.0
@@ -53,6 +62,20 @@ def _distance_mm(a: Pose, b: Pose) -> float:
     return math.hypot(a.x_mm - b.x_mm, a.y_mm - b.y_mm)
 
 
+def _scan_axis(pose: Pose, beams) -> tuple[float, float]:
+    """The unit vector (map frame) of the principal axis of the scan's endpoints seen from
+    ``pose``: along a corridor, the corridor's axis (the robot's heading need not follow it)."""
+    sh, ch = math.sin(pose.heading_rad), math.cos(pose.heading_rad)
+    f = np.asarray(beams.forward_mm, dtype=np.float64)
+    r = np.asarray(beams.right_mm, dtype=np.float64)
+    x = f * sh + r * ch  # the sensor's frame convention (LikelihoodFieldModel._frame)
+    y = f * ch - r * sh
+    x -= x.mean()
+    y -= y.mean()
+    angle = 0.5 * math.atan2(2.0 * float(np.dot(x, y)), float(np.dot(x, x) - np.dot(y, y)))
+    return math.cos(angle), math.sin(angle)
+
+
 class Rivals:
     """Steppable: :meth:`reset`, :meth:`predict`, :meth:`observe`, :meth:`keep_alive`."""
 
@@ -61,6 +84,10 @@ class Rivals:
         self.poses: list[Pose] = []
         self.llr: list[float] = []  # evidence for the strongest place over each rival
         self.dropped = 0  # rivals the scans told apart
+        #: Set by :meth:`observe` when the scans favoured a rival over the strongest place by
+        #: ``rival_drop_llr``: (the strongest place, the rival) for :meth:`take_over`.
+        self.promoted: tuple[Pose, Pose] | None = None
+        self.promotions = 0
         self._top: Pose | None = None
 
     def __bool__(self) -> bool:
@@ -74,15 +101,15 @@ class Rivals:
         if self._top is not None:
             self._top = delta.apply(self._top)
 
-    def _best(self, sensor, pose: Pose, beams, rng: np.random.Generator
-              ) -> tuple[Pose, float]:
+    def _best(self, sensor, pose: Pose, beams, noise: np.ndarray) -> tuple[Pose, float]:
         """A local search around ``pose`` under the sharp model: the likelihood-weighted mean
         of the searched poses (where the scan does not pin the pose, along a featureless
         corridor, it stays put instead of wandering with the best random draw) and the best
-        log-likelihood found."""
+        log-likelihood found. ``noise`` ((SEARCH_POSES − 1, 3) standard normal) is the same
+        for every place weighed against another on one scan: two places that fit alike then
+        score alike, and the summed ratio does not random-walk on the search's luck."""
         cand = np.empty((SEARCH_POSES, 3))
         cand[0] = (pose.x_mm, pose.y_mm, pose.heading_rad)
-        noise = rng.standard_normal((SEARCH_POSES - 1, 3))
         cand[1:, 0] = pose.x_mm + SEARCH_MM * noise[:, 0]
         cand[1:, 1] = pose.y_mm + SEARCH_MM * noise[:, 1]
         cand[1:, 2] = wrap_angle(pose.heading_rad + math.radians(SEARCH_DEG) * noise[:, 2])
@@ -108,10 +135,59 @@ class Rivals:
         i = int(np.argmax(ll))
         return Pose(float(cand[i, 0]), float(cand[i, 1]), float(cand[i, 2])), float(ll[i])
 
+    def challenger(self, sensor, corridor, pose: Pose, beams, rng: np.random.Generator
+                   ) -> Pose | None:
+        """Before committing to ``pose``: the best-explained place along or across its
+        corridor, farther than ``jump_gate_mm``, if the scan favours it over ``pose`` or trails
+        it by less than ``commit_margin_llr`` (likelihood_exponent applied); else None.
+
+        The cloud's own hypotheses are no census of the look-alikes: a place 1.5 m along a
+        corridor where no particle sits, that explains the scan better than the committed one
+        (6.1.4: a cloud pinned in a poorer fit with 85-92 % of the beams explained) is found
+        by this scan of the corridor's line."""
+        p = self.params
+        if not len(beams):
+            return None
+        offsets = np.arange(max(p.jump_gate_mm, ALONG_STEP_MM), ALONG_MM + 1.0, ALONG_STEP_MM)
+        offsets = np.concatenate([offsets, -offsets])
+        cand = []
+        ax, ay = _scan_axis(pose, beams)
+        for c, s in ((ax, ay), (-ay, ax)):
+            line = np.empty((len(offsets), 3))
+            line[:, 0] = pose.x_mm + offsets * c
+            line[:, 1] = pose.y_mm + offsets * s
+            line[:, 2] = pose.heading_rad
+            cand.append(line)
+        cand = np.concatenate(cand)
+        cand = cand[corridor.contains(cand[:, 0], cand[:, 1])]
+        if not len(cand):
+            return None
+        ll = sensor.log_likelihood(cand, beams, coarse=False)
+        noise = rng.standard_normal((SEARCH_POSES - 1, 3))
+        _, ll_top = self._best(sensor, pose, beams, noise)
+        margin = p.commit_margin_llr / p.likelihood_exponent
+        best: Pose | None = None
+        best_ll = ll_top - margin
+        for i in np.argsort(ll)[::-1][:ALONG_REFINE]:
+            at, ll_at = self._best(sensor, Pose(*map(float, cand[i])), beams, noise)
+            if ll_at > best_ll and _distance_mm(at, pose) > p.jump_gate_mm:
+                best, best_ll = at, ll_at
+        return best
+
+    def add(self, top: Pose, rival: Pose) -> None:
+        """Keep ``rival`` against the strongest place ``top``, with no evidence yet."""
+        if self._top is None or _distance_mm(top, self._top) > self.params.jump_gate_mm:
+            self.poses, self.llr = [], []
+        self._top = top
+        if all(_distance_mm(rival, r) > self.params.jump_gate_mm for r in self.poses):
+            self.poses.append(rival)
+            self.llr.append(0.0)
+
     def observe(self, sensor, corridor, hyps: list, beams, rng: np.random.Generator) -> None:
         """One update: take new rivals from the hypotheses ``hyps`` (strongest first), weigh
         each against the strongest, drop those the scans told apart or that merged with it."""
         p = self.params
+        self.promoted = None
         if not hyps or not len(beams):
             return
         top = hyps[0].pose
@@ -149,7 +225,8 @@ class Rivals:
         # place finds the better fit, a new rival near the strongest one, the better pose of
         # a rival.
         margin = p.rival_drop_llr / p.likelihood_exponent
-        _, ll_top = self._best(sensor, top, beams, rng)
+        noise = rng.standard_normal((SEARCH_POSES - 1, 3))
+        _, ll_top = self._best(sensor, top, beams, noise)
         if len(self.poses) < p.rivals_max:
             probe, ll = self._probe(sensor, corridor, top, beams, rng)
             if (ll > ll_top + margin and _distance_mm(probe, top) > p.jump_gate_mm
@@ -160,7 +237,7 @@ class Rivals:
             return
         keep_p, keep_l = [], []
         for pose, llr in zip(self.poses, self.llr, strict=True):
-            best, ll = self._best(sensor, pose, beams, rng)
+            best, ll = self._best(sensor, pose, beams, noise)
             probe, ll_probe = self._probe(sensor, corridor, best, beams, rng)
             if ll_probe > ll + margin:
                 best, ll = probe, ll_probe
@@ -173,6 +250,40 @@ class Rivals:
             keep_p.append(best)
             keep_l.append(llr)
         self.poses, self.llr = keep_p, keep_l
+        # The other way round: the scans favour a rival over the strongest place by the same
+        # ratio, yet the weight stays (the coarse model barely tells two fits apart, and the
+        # rival holds only its kept particles). The strongest place is dropped and its weight
+        # moved to the rival (:meth:`take_over`); the rest are measured against the new one.
+        if self.llr and min(self.llr) < -PROMOTE_FACTOR * p.rival_drop_llr:
+            i = int(np.argmin(self.llr))
+            base = self.llr.pop(i)
+            new_top = self.poses.pop(i)
+            self.promoted = (top, new_top)
+            self.llr = [v - base for v in self.llr]
+            self._top = new_top
+            self.dropped += 1
+
+    def take_over(self, particles: np.ndarray) -> np.ndarray:
+        """Move the particles of the strongest place that :meth:`observe` dropped in favour
+        of a rival onto the rival, by the rigid motion from the one pose to the other (in
+        place; the weights stay); returns the mask of those moved."""
+        if self.promoted is None:
+            return np.zeros(particles.shape[0], dtype=bool)
+        old, new = self.promoted
+        self.promoted = None
+        self.promotions += 1
+        p = self.params
+        dx = particles[:, 0] - old.x_mm
+        dy = particles[:, 1] - old.y_mm
+        dh = wrap_angle(particles[:, 2] - old.heading_rad)
+        at = ((dx * dx + dy * dy <= p.cluster_radius_mm ** 2)
+              & (np.abs(dh) <= math.radians(p.cluster_radius_deg)))
+        turn = wrap_angle(new.heading_rad - old.heading_rad)  # clockwise (headings are)
+        c, s = math.cos(turn), math.sin(turn)
+        particles[at, 0] = new.x_mm + c * dx[at] + s * dy[at]
+        particles[at, 1] = new.y_mm - s * dx[at] + c * dy[at]
+        particles[at, 2] = wrap_angle(particles[at, 2] + turn)
+        return at
 
     def keep_alive(self, particles: np.ndarray, rng: np.random.Generator) -> int:
         """Give each rival at least ``rival_keep_particles`` particles (replacing random ones
