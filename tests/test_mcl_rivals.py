@@ -150,29 +150,6 @@ def test_a_commitment_must_beat_the_places_along_its_corridor(corridor, margin):
     assert mcl.gate.pose is None or abs(mcl.gate.pose.x_mm - poorer.x_mm) > 500.0
 
 
-def test_a_rival_the_scans_favour_takes_the_weight(corridor):
-    """The rival that the scans favour over the strongest place by twice rival_drop_llr gets
-    the strongest place's particles, moved rigidly, and the strongest place is dropped."""
-    cfg, bmap, field = corridor
-    mcl = Mcl(bmap, cfg.mcl, cfg.robot, np.random.default_rng(7), field)
-    y = _mid_y(bmap)
-    true, poorer = Pose(4500.0, y, WEST), Pose(6000.0, y, WEST)
-    rivals = Rivals(cfg.mcl)
-    rng = np.random.default_rng(8)
-    rivals.add(poorer, true)
-    beams = mcl.beams(_scan(bmap, true))
-    for _ in range(10):
-        rivals.observe(mcl.sensor, mcl.corridor, [_hyp(poorer, 0.98)], beams, rng)
-        if rivals.promoted is not None:
-            break
-    assert rivals.promoted is not None
-    parts = _cloud(poorer, 500, np.random.default_rng(9))
-    moved = rivals.take_over(parts)
-    assert moved.all() and rivals.promotions == 1
-    assert abs(float(np.mean(parts[:, 0])) - true.x_mm) < 150.0
-    assert not any(abs(r.x_mm - poorer.x_mm) < 500.0 for r in rivals.poses)
-
-
 def test_tracking_a_place_with_rivals_needs_no_global_cloud(corridor):
     """Not localized while a rival lives, but the strongest place is the chosen one and
     explains the scan: the resampling keeps particles_min (and the rival its particles), not

@@ -331,14 +331,6 @@ class Mcl:
             self.rivals.reset()
         else:
             self.rivals.observe(self.sensor, self.corridor, raw.hypotheses, beams, self.rng)
-            if self.rivals.promoted is not None:
-                self.rivals.take_over(self.particles)
-                raw = estimate(self.particles, self.weights, p, self.t_s, k=2 + p.rivals_max)
-                top = raw.pose
-                self.inlier_fraction = self.sensor.inlier_fraction(
-                    np.array([top.x_mm, top.y_mm, top.heading_rad]), beams)
-                raw = dataclasses.replace(raw, localized=False)
-                self._localized = compact = False
         self._fine = compact and (self._fine or not (self.rivals or self._rival(raw, beams)))
         if raw.localized and self._unvouched(raw.pose):
             # A commitment must also beat the places along its corridor that the cloud has no

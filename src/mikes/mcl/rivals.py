@@ -49,9 +49,6 @@ PROBE_DEG = 3.0
 ALONG_MM = 8000.0
 ALONG_STEP_MM = 50.0
 ALONG_REFINE = 3
-#: A rival takes the strongest place's weight once the scans favour it by this many times
-#: ``rival_drop_llr``: moving the weight overrides the particles, so it wants more than a drop.
-PROMOTE_FACTOR = 2.0
 #: Spread of the particles kept at a rival: its place along a corridor is known no better
 #: than a cluster's (a tight cloud would look compact wherever it sits).
 KEEP_MM = 250.0
@@ -84,10 +81,6 @@ class Rivals:
         self.poses: list[Pose] = []
         self.llr: list[float] = []  # evidence for the strongest place over each rival
         self.dropped = 0  # rivals the scans told apart
-        #: Set by :meth:`observe` when the scans favoured a rival over the strongest place by
-        #: ``rival_drop_llr``: (the strongest place, the rival) for :meth:`take_over`.
-        self.promoted: tuple[Pose, Pose] | None = None
-        self.promotions = 0
         self._top: Pose | None = None
 
     def __bool__(self) -> bool:
@@ -187,7 +180,6 @@ class Rivals:
         """One update: take new rivals from the hypotheses ``hyps`` (strongest first), weigh
         each against the strongest, drop those the scans told apart or that merged with it."""
         p = self.params
-        self.promoted = None
         if not hyps or not len(beams):
             return
         top = hyps[0].pose
@@ -250,40 +242,6 @@ class Rivals:
             keep_p.append(best)
             keep_l.append(llr)
         self.poses, self.llr = keep_p, keep_l
-        # The other way round: the scans favour a rival over the strongest place by the same
-        # ratio, yet the weight stays (the coarse model barely tells two fits apart, and the
-        # rival holds only its kept particles). The strongest place is dropped and its weight
-        # moved to the rival (:meth:`take_over`); the rest are measured against the new one.
-        if self.llr and min(self.llr) < -PROMOTE_FACTOR * p.rival_drop_llr:
-            i = int(np.argmin(self.llr))
-            base = self.llr.pop(i)
-            new_top = self.poses.pop(i)
-            self.promoted = (top, new_top)
-            self.llr = [v - base for v in self.llr]
-            self._top = new_top
-            self.dropped += 1
-
-    def take_over(self, particles: np.ndarray) -> np.ndarray:
-        """Move the particles of the strongest place that :meth:`observe` dropped in favour
-        of a rival onto the rival, by the rigid motion from the one pose to the other (in
-        place; the weights stay); returns the mask of those moved."""
-        if self.promoted is None:
-            return np.zeros(particles.shape[0], dtype=bool)
-        old, new = self.promoted
-        self.promoted = None
-        self.promotions += 1
-        p = self.params
-        dx = particles[:, 0] - old.x_mm
-        dy = particles[:, 1] - old.y_mm
-        dh = wrap_angle(particles[:, 2] - old.heading_rad)
-        at = ((dx * dx + dy * dy <= p.cluster_radius_mm ** 2)
-              & (np.abs(dh) <= math.radians(p.cluster_radius_deg)))
-        turn = wrap_angle(new.heading_rad - old.heading_rad)  # clockwise (headings are)
-        c, s = math.cos(turn), math.sin(turn)
-        particles[at, 0] = new.x_mm + c * dx[at] + s * dy[at]
-        particles[at, 1] = new.y_mm - s * dx[at] + c * dy[at]
-        particles[at, 2] = wrap_angle(particles[at, 2] + turn)
-        return at
 
     def keep_alive(self, particles: np.ndarray, rng: np.random.Generator) -> int:
         """Give each rival at least ``rival_keep_particles`` particles (replacing random ones
