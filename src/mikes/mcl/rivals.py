@@ -44,11 +44,14 @@ PROBE_POSES = 48
 PROBE_MM = 1500.0
 PROBE_DEG = 3.0
 #: The probe along a place's corridor before committing to it: poses on the lines through it
-#: along and across its heading, this far out either way, this far apart (its own place
-#: excluded: nearer than ``jump_gate_mm`` is the same place); the best few are refined.
+#: along and across the scan's axis, this far out either way, this far apart, and on a grid
+#: of NEAR_STEP_MM within NEAR_MM (its own place excluded: nearer than ``jump_gate_mm`` is the
+#: same place); the best few are refined.
 ALONG_MM = 8000.0
 ALONG_STEP_MM = 50.0
-ALONG_REFINE = 3
+ALONG_REFINE = 5
+NEAR_MM = 3000.0
+NEAR_STEP_MM = 100.0
 #: Spread of the particles kept at a rival: its place along a corridor is known no better
 #: than a cluster's (a tight cloud would look compact wherever it sits).
 KEEP_MM = 250.0
@@ -151,6 +154,18 @@ class Rivals:
             line[:, 1] = pose.y_mm + offsets * s
             line[:, 2] = pose.heading_rad
             cand.append(line)
+        # ... and every place within NEAR_MM on a grid: a look-alike need not lie on the
+        # corridor's line (where corridors meet, the scan's axis is skewed, and a shift along
+        # and across can fit as well)
+        g = np.arange(-NEAR_MM, NEAR_MM + 1.0, NEAR_STEP_MM)
+        gx, gy = np.meshgrid(g, g)
+        r2 = gx * gx + gy * gy
+        ring = (r2 > p.jump_gate_mm ** 2) & (r2 <= NEAR_MM ** 2)
+        near = np.empty((int(np.count_nonzero(ring)), 3))
+        near[:, 0] = pose.x_mm + gx[ring]
+        near[:, 1] = pose.y_mm + gy[ring]
+        near[:, 2] = pose.heading_rad
+        cand.append(near)
         cand = np.concatenate(cand)
         cand = cand[corridor.contains(cand[:, 0], cand[:, 1])]
         if not len(cand):
