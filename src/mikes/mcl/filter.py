@@ -367,6 +367,8 @@ class Mcl:
         corridor (:meth:`Rivals.challenger`): it is a commitment (:meth:`_committing`), or the
         chosen place has not yet passed it on ``jump_gate_confirm`` localized updates in a row
         since it was chosen (the gate also takes a far place while the filter is unsure)."""
+        if not isinstance(self.sensor, LikelihoodFieldModel) or self.gate.jump_mm <= 0:
+            return False
         if self._committing(pose):
             if self.gate.pose is None:  # the first place: its commitment's updates count
                 self._vouched_switch = self.gate.switches

@@ -22,6 +22,12 @@ place and each rival finds a pose that explains the scan better by the same marg
 near the strongest place, or the rival's better pose. Without it the sharp model pinned such a
 cloud in its poorer fit (6.1.4 tuning seed 9102: localized 1.4 m off, 85–90 % of the beams
 explained).
+
+Before the filter commits to a place (and on the first updates after the jump gate took one),
+:meth:`Rivals.challenger` scans the places the cloud has no particles at: the lines along and
+across the scan's axis out to the lidar's range and a grid within 3 m. One the scan favours
+becomes a rival (6.1.4 tuning seed 9131: committed 1.55 m along and 0.4 m across from a place
+the two committing scans favoured by 14 and 6 of log-likelihood, and no later scan did).
 """
 
 from __future__ import annotations
@@ -77,7 +83,8 @@ def _scan_axis(pose: Pose, beams) -> tuple[float, float]:
 
 
 class Rivals:
-    """Steppable: :meth:`reset`, :meth:`predict`, :meth:`observe`, :meth:`keep_alive`."""
+    """Steppable: :meth:`reset`, :meth:`predict`, :meth:`observe`, :meth:`keep_alive`; and
+    :meth:`challenger` / :meth:`add` before a commitment."""
 
     def __init__(self, params: MclParams) -> None:
         self.params = params
