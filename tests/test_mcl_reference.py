@@ -26,6 +26,9 @@ def test_wrap_angle_and_mod_2pi_equal_the_modulo():
     for scale in (0.5, math.pi, 6.0, 7.0, 40.0):
         a = rng.uniform(-scale, scale, 500)
         a[:4] = [-math.pi, math.pi, np.nextafter(math.pi, 0.0), -0.0]
+        # where one turn is added or taken (differences of wrapped angles): its edges
+        a[4:10] = [-3 * math.pi, np.nextafter(-math.pi, -4.0), -math.pi - 1e-17,
+                   3 * math.pi - 1e-15, np.nextafter(3 * math.pi, 0.0), -math.pi + 1e-17]
         assert np.array_equal(wrap_angle(a), _plain_wrap(a))
         assert np.array_equal(mod_2pi(a), np.mod(a, TWO_PI))
     assert np.isnan(wrap_angle(np.array([0.0, np.nan]))[1])

@@ -55,12 +55,21 @@ def wrap_angle(a):
     """Wrap an angle (scalar or array, radians) into [-π, π).
 
     ``(a + π) mod 2π − π``; for an array already within one turn of the range (the usual
-    case: particle headings, differences of two wrapped angles) the modulo, which alone costs
-    as much as 50 additions, is skipped, since it returns its argument there (same values).
+    case: particle headings) the modulo, which alone costs as much as 50 additions, is
+    skipped, since it returns its argument there (same values); within one turn more on
+    either side (differences of two wrapped angles) it is one added or subtracted turn, which
+    is what the modulo computes there (its remainder is exact; same values).
     """
     if isinstance(a, np.ndarray) and a.size:
         t = a + math.pi
-        if t.min() >= 0.0 and t.max() < TWO_PI:  # (False with a NaN: the full formula)
+        lo, hi = t.min(), t.max()
+        if lo >= 0.0 and hi < TWO_PI:  # (False with a NaN: the full formula)
+            t -= math.pi
+            return t
+        if lo >= -TWO_PI and hi < 2.0 * TWO_PI:
+            below, above = t < 0.0, t >= TWO_PI  # both from t: −ε + 2π may round to 2π
+            t[below] += TWO_PI
+            t[above] -= TWO_PI
             t -= math.pi
             return t
         return t % TWO_PI - math.pi

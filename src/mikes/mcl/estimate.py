@@ -145,20 +145,19 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
     bh = (mod_2pi(particles[:, 2]) / (2 * math.pi) * nh).astype(np.int64) % nh
     nx, ny = int(bx.max()) + 1, int(by.max()) + 1
     flat = (bx * ny + by) * nh + bh
+    # What is left to cluster, compacted as the hypotheses take their members (the same
+    # elements in the same order as masking the whole cloud: the same sums, fewer passes).
+    pts, wr = particles, w
     sin_h = np.sin(particles[:, 2])
     cos_h = np.cos(particles[:, 2])
-    remaining = np.ones(particles.shape[0], dtype=bool)
     rad_h = math.radians(params.cluster_radius_deg)
     r2 = params.cluster_radius_mm ** 2
     out: list[Hypothesis] = []
     left = 1.0
     for i in range(k):
-        if i and (not remaining.any() or left < MIN_WEIGHT):
+        if i and (not len(wr) or left < MIN_WEIGHT):
             break
-        if i:
-            grid = np.bincount(flat[remaining], w[remaining], minlength=nx * ny * nh)
-        else:
-            grid = np.bincount(flat, w, minlength=nx * ny * nh)
+        grid = np.bincount(flat, wr, minlength=nx * ny * nh)
         grid = ndimage.uniform_filter(grid.reshape(nx, ny, nh), size=3,
                                       mode=("constant", "constant", "wrap"))
         peak = int(np.argmax(grid))
@@ -166,36 +165,39 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
             break
         pbx, rem = divmod(peak, ny * nh)
         pby, pbh = divmod(rem, nh)
-        near = (remaining & (np.abs(bx - pbx) <= 1) & (np.abs(by - pby) <= 1)
+        near = ((np.abs(bx - pbx) <= 1) & (np.abs(by - pby) <= 1)
                 & (np.abs((bh - pbh + nh // 2 + nh) % nh - nh // 2) <= 1))
-        w_near = w[near]
+        w_near = wr[near]
         weight = float(w_near.sum())
         if weight <= 0:  # (also when no particle is near)
             break
-        near_stats = _cluster_stats(particles[near], w_near, sin_h[near], cos_h[near], True)
+        near_stats = _cluster_stats(pts[near], w_near, sin_h[near], cos_h[near], True)
         members, stats = near, near_stats
         for _refine in range(2):
             centre = stats[0]
-            dx = particles[:, 0] - centre.x_mm
-            dy = particles[:, 1] - centre.y_mm
-            dh = np.abs(wrap_angle(particles[:, 2] - centre.heading_rad))
-            cand = remaining & (dx * dx + dy * dy <= r2) & (dh <= rad_h)
+            dx = pts[:, 0] - centre.x_mm
+            dy = pts[:, 1] - centre.y_mm
+            dh = np.abs(wrap_angle(pts[:, 2] - centre.heading_rad))
+            cand = (dx * dx + dy * dy <= r2) & (dh <= rad_h)
             if np.array_equal(cand, members):
                 # the same members give the same statistics (and the same set again): done
-                weight = float(w[cand].sum())
+                weight = float(wr[cand].sum())
                 break
-            w_cand = w[cand]
+            w_cand = wr[cand]
             w_sum = float(w_cand.sum())
             if w_sum <= 0:  # (also when the set is empty): the near ones stay the members
                 members, stats = near, near_stats
                 weight = float(w_near.sum())
                 break
             members, weight = cand, w_sum
-            stats = _cluster_stats(particles[cand], w_cand, sin_h[cand], cos_h[cand], True)
+            stats = _cluster_stats(pts[cand], w_cand, sin_h[cand], cos_h[cand], True)
         pose, spread_mm, spread_deg, cov = stats
         out.append(Hypothesis(pose, weight, spread_mm, spread_deg, int(members.sum()), cov))
-        remaining &= ~members
         left -= out[-1].weight
+        if i + 1 < k:
+            rest = ~members
+            pts, wr, sin_h, cos_h = pts[rest], wr[rest], sin_h[rest], cos_h[rest]
+            bx, by, bh, flat = bx[rest], by[rest], bh[rest], flat[rest]
     return out
 
 
