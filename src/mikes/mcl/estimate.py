@@ -146,12 +146,17 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
     nx, ny = int(bx.max()) + 1, int(by.max()) + 1
     flat = (bx * ny + by) * nh + bh
     # What is left to cluster, compacted as the hypotheses take their members (the same
-    # elements in the same order as masking the whole cloud: the same sums, fewer passes).
+    # elements in the same order as masking the whole cloud: the same sums, fewer passes);
+    # the tests on positions and headings run on contiguous copies (the same values).
     pts, wr = particles, w
-    sin_h = np.sin(particles[:, 2])
-    cos_h = np.cos(particles[:, 2])
+    xs = np.ascontiguousarray(particles[:, 0])
+    ys = np.ascontiguousarray(particles[:, 1])
+    hs = np.ascontiguousarray(particles[:, 2])
+    sin_h = np.sin(hs)
+    cos_h = np.cos(hs)
     rad_h = math.radians(params.cluster_radius_deg)
     r2 = params.cluster_radius_mm ** 2
+    box = np.zeros((nx, ny, nh), dtype=bool)  # the peak's cell and its 26 neighbours
     out: list[Hypothesis] = []
     left = 1.0
     for i in range(k):
@@ -165,8 +170,11 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
             break
         pbx, rem = divmod(peak, ny * nh)
         pby, pbh = divmod(rem, nh)
-        near = ((np.abs(bx - pbx) <= 1) & (np.abs(by - pby) <= 1)
-                & (np.abs((bh - pbh + nh // 2 + nh) % nh - nh // 2) <= 1))
+        # the heading bins within one of the peak's, around the circle
+        box[:] = False
+        box[max(pbx - 1, 0):pbx + 2, max(pby - 1, 0):pby + 2,
+            [(pbh - 1) % nh, pbh, (pbh + 1) % nh]] = True
+        near = box.ravel()[flat]
         w_near = wr[near]
         weight = float(w_near.sum())
         if weight <= 0:  # (also when no particle is near)
@@ -175,10 +183,12 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
         members, stats = near, near_stats
         for _refine in range(2):
             centre = stats[0]
-            dx = pts[:, 0] - centre.x_mm
-            dy = pts[:, 1] - centre.y_mm
-            dh = np.abs(wrap_angle(pts[:, 2] - centre.heading_rad))
-            cand = (dx * dx + dy * dy <= r2) & (dh <= rad_h)
+            dx = xs - centre.x_mm
+            dy = ys - centre.y_mm
+            close = np.flatnonzero(dx * dx + dy * dy <= r2)  # the heading test on those only
+            dh = np.abs(wrap_angle(hs[close] - centre.heading_rad))
+            cand = np.zeros(len(wr), dtype=bool)
+            cand[close[dh <= rad_h]] = True
             if np.array_equal(cand, members):
                 # the same members give the same statistics (and the same set again): done
                 weight = float(wr[cand].sum())
@@ -197,7 +207,7 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
         if i + 1 < k:
             rest = ~members
             pts, wr, sin_h, cos_h = pts[rest], wr[rest], sin_h[rest], cos_h[rest]
-            bx, by, bh, flat = bx[rest], by[rest], bh[rest], flat[rest]
+            xs, ys, hs, flat = xs[rest], ys[rest], hs[rest], flat[rest]
     return out
 
 
