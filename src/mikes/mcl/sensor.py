@@ -232,6 +232,7 @@ class LikelihoodFieldModel:
         probe[1:-1, 1:-1] = solid_behind
         self.no_return_log = math.log(params.no_return_weight)
         self.probe_table = probe.ravel() if corridor is not None else None
+        self._prep: tuple = (None, [None, None])  # see _prepared
 
     def level_table(self, coarse: bool) -> np.ndarray:
         """The flat log-likelihood tables of one level (fine or coarse), one per range class,
@@ -375,8 +376,10 @@ class LikelihoodFieldModel:
                        coarse: bool = False) -> np.ndarray:
         """Flat table indices (N, B) int32 of every particle's beam endpoints (or of the given
         robot-frame ``points`` (forward_mm, right_mm)) in one level's tables."""
-        fwd, right = (beams.forward_mm, beams.right_mm) if points is None else points
-        return self._cells(self._frame(particles, coarse), fwd, right, coarse)
+        if points is None:
+            return self._cells(self._frame(particles, coarse), beams.forward_mm,
+                               beams.right_mm, coarse, self._prepared(beams, coarse)[1])
+        return self._cells(self._frame(particles, coarse), *points, coarse)
 
     def _frame(self, particles: np.ndarray, coarse: bool) -> tuple[np.ndarray, np.ndarray]:
         """The particles' side of :meth:`endpoint_cells` (position in cells, sine and cosine of
@@ -398,16 +401,44 @@ class LikelihoodFieldModel:
         py[:, 2] = -s
         return px, py
 
-    def _cells(self, frame: tuple[np.ndarray, np.ndarray], fwd: np.ndarray, right: np.ndarray,
-               coarse: bool) -> np.ndarray:
-        """:meth:`endpoint_cells` from a :meth:`_frame` of the same level."""
-        px, py = frame
-        cell_mm, rows, cols = self.level_grids[int(bool(coarse))]
-        inv = 1.0 / cell_mm
+    def _points(self, fwd: np.ndarray, right: np.ndarray, coarse: bool) -> np.ndarray:
+        """The robot-frame points' side of :meth:`_cells`: (3, B) float32 rows 1, forward and
+        right in cells of the level."""
+        inv = 1.0 / self.level_grids[int(bool(coarse))][0]
         m = np.empty((3, len(fwd)), dtype=np.float32)
         m[0] = 1.0
         m[1] = fwd * np.float32(inv)
         m[2] = right * np.float32(inv)
+        return m
+
+    def _prepared(self, beams: Beams, coarse: bool) -> tuple[np.ndarray, np.ndarray,
+                                                             np.ndarray | None]:
+        """Per scan and level, what every lookup with ``beams`` shares: the beams'
+        :meth:`beam_offsets` and :meth:`_points`, and the probes' points (fine level). Kept for
+        the last ``beams`` seen (an update looks up its scan's beams for the cloud, the inlier
+        checks and the rivals' searches)."""
+        level = int(bool(coarse))
+        cache = self._prep  # (beams, per level): replaced whole, read once (threads)
+        if cache[0] is not beams:
+            cache = (beams, [None, None])
+            self._prep = cache
+        prep = cache[1][level]
+        if prep is None:
+            probes = None
+            if len(beams.probe_forward_mm):
+                probes = self._points(beams.probe_forward_mm, beams.probe_right_mm, False)
+            prep = (self.beam_offsets(beams, coarse),
+                    self._points(beams.forward_mm, beams.right_mm, coarse), probes)
+            cache[1][level] = prep
+        return prep
+
+    def _cells(self, frame: tuple[np.ndarray, np.ndarray], fwd: np.ndarray, right: np.ndarray,
+               coarse: bool, points: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`endpoint_cells` from a :meth:`_frame` of the same level (``points``: the
+        :meth:`_points` of ``fwd``, ``right`` when at hand)."""
+        px, py = frame
+        _, rows, cols = self.level_grids[int(bool(coarse))]
+        m = self._points(fwd, right, coarse) if points is None else points
         ix = (px @ m).astype(np.int32)
         iy = (py @ m).astype(np.int32)
         # Negative indices become huge as uint32, so one minimum clamps both ends to the ring.
@@ -448,11 +479,11 @@ class LikelihoodFieldModel:
             coarse = self.coarse if coarse is None else coarse
             table = self.level_table(coarse)
             borrowed = self._borrowed[int(coarse)] is not None
-            offsets = self.beam_offsets(beams, coarse)
+            offsets, m, _ = self._prepared(beams, coarse)
             chunk = n_chunk = max(1, self.CHUNK_ELEMENTS // len(beams))  # stay in cache
             for a in range(0, n, chunk):
                 frame = self._frame(particles[a:a + chunk], coarse)
-                idx = self._cells(frame, beams.forward_mm, beams.right_mm, coarse)
+                idx = self._cells(frame, beams.forward_mm, beams.right_mm, coarse, m)
                 idx += offsets
                 values = np.take(table, idx)
                 if borrowed:
@@ -460,13 +491,15 @@ class LikelihoodFieldModel:
                 out[a:a + chunk] = values.sum(axis=1, dtype=np.float64)
         if self.probe_table is not None and len(beams.probe_forward_mm):
             pts = (beams.probe_forward_mm, beams.probe_right_mm)
+            m_probes = self._prepared(beams, False)[2]
             chunk = max(1, self.CHUNK_ELEMENTS // len(pts[0]))
             # all particles in one pass of each (the usual count), on the fine level: the
             # probes reuse the beams' frame (the same arrays from the same input)
             shared = frame if len(beams) and not coarse and n <= min(chunk, n_chunk) else None
             for a in range(0, n, chunk):
                 idx = self._cells(shared if shared is not None
-                                  else self._frame(particles[a:a + chunk], False), *pts, False)
+                                  else self._frame(particles[a:a + chunk], False), *pts, False,
+                                 m_probes)
                 # a beam is penalised once, whichever of its probes lie beyond a wall
                 n_probes = len(self.params.no_return_probes_mm)
                 hit = np.take(self.probe_table, idx).reshape(idx.shape[0], n_probes, -1)
