@@ -329,6 +329,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
             "at_median_count_p50": _pct(at_n, 50), "at_median_count_p99": _pct(at_n, 99),
             "cpu_p50": _pct(mcl_cpu, 50), "cpu_p99": _pct(mcl_cpu, 99),
             "cpu_at_median_count_p99": _pct(cpu_at_n, 99),
+            "cpu_by_count": _by_count(mcl_n, mcl_cpu),
             "waiting_share": round(1.0 - float(mcl_cpu.sum() / mcl_ms.sum()), 3)
             if mcl_ms.size else None,
             "runqueue_share": round(sum(t[2] for t in mcl_trace) / float(mcl_ms.sum()), 3)
@@ -400,6 +401,10 @@ def run(args: argparse.Namespace, config: Config) -> int:
           f"(the interpreter lock: p50 {m['lock_wait_ms_p50']} ms, p99 {m['lock_wait_ms_p99']} "
           f"ms per update); given a core p50 {m['scheduled_p50']}, p99 {m['scheduled_p99']} "
           "times per update")
+    if m["cpu_by_count"]:
+        print("    its own CPU by particle count: " + "; ".join(
+            f"at {n} ({f['updates']} updates) p50 {f['p50']}, p99 {f['p99']} ms"
+            for n, f in m["cpu_by_count"].items()))
     sl = m["slow"]
     if sl["updates"]:
         print(f"    {sl['updates']} updates over {SLOW_UPDATE_MS:g} ms, on average: "
@@ -437,6 +442,17 @@ def _startup_figures(mcl: Any, warmup_s: float) -> dict:
                                                               .localized),
             "mcl_updates": int(ms.size), "mcl_p50_ms": _pct(ms, 50), "mcl_p99_ms": _pct(ms, 99),
             "particles_max": int(n.max()) if n.size else None}
+
+
+def _by_count(counts: np.ndarray, values: np.ndarray, most: int = 3) -> dict:
+    """p50/p99 of ``values`` at each of the ``most`` particle counts the filter ran most often
+    (the usual count and the coarse counts while it is unsure)."""
+    out = {}
+    kinds, freq = np.unique(counts, return_counts=True)
+    for n in kinds[np.argsort(-freq, kind="stable")][:most]:
+        at = values[counts == n]
+        out[str(int(n))] = {"updates": int(at.size), "p50": _pct(at, 50), "p99": _pct(at, 99)}
+    return out
 
 
 #: an MCL update slower than this (wall clock) counts as slow in the bench's breakdown
