@@ -233,6 +233,7 @@ class LikelihoodFieldModel:
         self.no_return_log = math.log(params.no_return_weight)
         self.probe_table = probe.ravel() if corridor is not None else None
         self._prep: tuple = (None, [None, None])  # see _prepared
+        self._thin: tuple = (None, None)  # see thinned
 
     def level_table(self, coarse: bool) -> np.ndarray:
         """The flat log-likelihood tables of one level (fine or coarse), one per range class,
@@ -468,15 +469,47 @@ class LikelihoodFieldModel:
     #: each of which lets another thread take the interpreter lock).
     CHUNK_ELEMENTS = 1 << 17
 
+    def thinned(self, beams: Beams) -> tuple[Beams, float, float]:
+        """The coarse model's beams: ``coarse_beams`` of them and the same share of the
+        no-return beams, spread evenly, with the factors that scale their sums up to all
+        (:attr:`MclParams.coarse_beams`); ``beams`` itself when there are no more."""
+        want = self.params.coarse_beams
+        b = len(beams)
+        if want <= 0 or b <= want:
+            return beams, 1.0, 1.0
+        cache = self._thin
+        if cache[0] is beams:
+            return cache[1]
+        keep = (np.arange(want) * b) // want
+        n_probes = len(self.params.no_return_probes_mm)
+        n_open = len(beams.probe_forward_mm) // n_probes if n_probes else 0
+        pf, pr, p_scale = beams.probe_forward_mm, beams.probe_right_mm, 1.0
+        if n_open:
+            m = max(1, round(n_open * want / b))
+            cols = (np.arange(m) * n_open) // m
+            pf = pf.reshape(n_probes, n_open)[:, cols].ravel()
+            pr = pr.reshape(n_probes, n_open)[:, cols].ravel()
+            p_scale = n_open / m
+        sub = Beams(beams.forward_mm[keep], beams.right_mm[keep], beams.angle_rad[keep],
+                    beams.range_mm[keep], beams.is_max[keep], beams.lidar_offset_mm, beams.t_s,
+                    pf, pr)
+        out = (sub, b / want, p_scale)
+        self._thin = (beams, out)
+        return out
+
     def log_likelihood(self, particles: np.ndarray, beams: Beams,
                        coarse: bool | None = None) -> np.ndarray:
-        """log p(scan | particle) for every particle, (N,) float64 (0 with no beams)."""
+        """log p(scan | particle) for every particle, (N,) float64 (0 with no beams); under
+        the coarse model from :meth:`thinned` beams."""
         n = particles.shape[0]
         out = np.zeros(n, dtype=np.float64)
         if n == 0:
             return out
+        coarse = self.coarse if coarse is None else coarse
+        b_scale = p_scale = 1.0
+        if coarse:
+            beams, b_scale, p_scale = self.thinned(beams)
         if len(beams):
-            coarse = self.coarse if coarse is None else coarse
             table = self.level_table(coarse)
             borrowed = self._borrowed[int(coarse)] is not None
             offsets, m, _ = self._prepared(beams, coarse)
@@ -489,6 +522,8 @@ class LikelihoodFieldModel:
                 if borrowed:
                     self._patch_borrowed(values, idx, offsets, coarse)
                 out[a:a + chunk] = values.sum(axis=1, dtype=np.float64)
+            if b_scale != 1.0:
+                out *= b_scale
         if self.probe_table is not None and len(beams.probe_forward_mm):
             pts = (beams.probe_forward_mm, beams.probe_right_mm)
             m_probes = self._prepared(beams, False)[2]
@@ -506,7 +541,8 @@ class LikelihoodFieldModel:
                 any_hit = hit[:, 0].copy()
                 for q in range(1, n_probes):
                     any_hit |= hit[:, q]
-                out[a:a + chunk] += self.no_return_log * any_hit.sum(axis=1, dtype=np.int32)
+                out[a:a + chunk] += (p_scale * self.no_return_log) * any_hit.sum(
+                    axis=1, dtype=np.int32)
         return out
 
 
