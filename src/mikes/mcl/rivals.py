@@ -74,19 +74,22 @@ class Rivals:
         if self._top is not None:
             self._top = delta.apply(self._top)
 
-    def _best(self, sensor, pose: Pose, beams, rng: np.random.Generator
-              ) -> tuple[Pose, float]:
-        """A local search around ``pose`` under the sharp model: the likelihood-weighted mean
-        of the searched poses (where the scan does not pin the pose, along a featureless
-        corridor, it stays put instead of wandering with the best random draw) and the best
-        log-likelihood found."""
+    @staticmethod
+    def _search_poses(pose: Pose, rng: np.random.Generator) -> np.ndarray:
+        """The local search's ``SEARCH_POSES`` poses around ``pose`` (its own first)."""
         cand = np.empty((SEARCH_POSES, 3))
         cand[0] = (pose.x_mm, pose.y_mm, pose.heading_rad)
         noise = rng.standard_normal((SEARCH_POSES - 1, 3))
         cand[1:, 0] = pose.x_mm + SEARCH_MM * noise[:, 0]
         cand[1:, 1] = pose.y_mm + SEARCH_MM * noise[:, 1]
         cand[1:, 2] = wrap_angle(pose.heading_rad + math.radians(SEARCH_DEG) * noise[:, 2])
-        ll = sensor.log_likelihood(cand, beams, coarse=False)
+        return cand
+
+    def _searched(self, cand: np.ndarray, ll: np.ndarray) -> tuple[Pose, float]:
+        """A local search's result from its poses' log-likelihoods under the sharp model: the
+        likelihood-weighted mean of the searched poses (where the scan does not pin the pose,
+        along a featureless corridor, it stays put instead of wandering with the best random
+        draw) and the best log-likelihood found."""
         top = float(np.max(ll))
         w = np.exp(self.params.likelihood_exponent * (ll - top))
         w /= w.sum()
@@ -94,19 +97,31 @@ class Rivals:
                              float(np.dot(w, np.cos(cand[:, 2]))))
         return Pose(float(np.dot(w, cand[:, 0])), float(np.dot(w, cand[:, 1])), heading), top
 
-    def _probe(self, sensor, corridor, pose: Pose, beams, rng: np.random.Generator
-               ) -> tuple[Pose, float]:
-        """The best-explained of ``PROBE_POSES`` corridor poses spread ``PROBE_MM`` around
-        ``pose`` under the sharp model, and its log-likelihood (−inf if none is inside)."""
+    @staticmethod
+    def _probe_poses(pose: Pose, noise: np.ndarray) -> np.ndarray:
+        """The wider probe's ``PROBE_POSES`` poses spread ``PROBE_MM`` around ``pose``
+        (``noise``: (PROBE_POSES, 3) standard normal)."""
         cand = np.empty((PROBE_POSES, 3))
-        noise = rng.standard_normal((PROBE_POSES, 3))
         cand[:, 0] = pose.x_mm + PROBE_MM * noise[:, 0]
         cand[:, 1] = pose.y_mm + PROBE_MM * noise[:, 1]
         cand[:, 2] = wrap_angle(pose.heading_rad + math.radians(PROBE_DEG) * noise[:, 2])
-        ll = sensor.log_likelihood(cand, beams, coarse=False)
-        ll[~corridor.contains(cand[:, 0], cand[:, 1])] = -np.inf
+        return cand
+
+    @staticmethod
+    def _probed(cand: np.ndarray, ll: np.ndarray) -> tuple[Pose, float]:
+        """The best-explained of a probe's poses and its log-likelihood (``ll`` −inf outside
+        the corridor; −inf if none is inside)."""
         i = int(np.argmax(ll))
         return Pose(float(cand[i, 0]), float(cand[i, 1]), float(cand[i, 2])), float(ll[i])
+
+    @staticmethod
+    def _weigh(sensor, corridor, cand: np.ndarray, beams, probes: bool) -> np.ndarray:
+        """The sharp model's log-likelihoods of poses, in one lookup for all the places' searches
+        (or probes: −inf outside the corridor)."""
+        ll = sensor.log_likelihood(cand, beams, coarse=False)
+        if probes:
+            ll[~corridor.contains(cand[:, 0], cand[:, 1])] = -np.inf
+        return ll
 
     def observe(self, sensor, corridor, hyps: list, beams, rng: np.random.Generator) -> None:
         """One update: take new rivals from the hypotheses ``hyps`` (strongest first), weigh
@@ -149,19 +164,39 @@ class Rivals:
         # place finds the better fit, a new rival near the strongest one, the better pose of
         # a rival.
         margin = p.rival_drop_llr / p.likelihood_exponent
-        _, ll_top = self._best(sensor, top, beams, rng)
-        if len(self.poses) < p.rivals_max:
-            probe, ll = self._probe(sensor, corridor, top, beams, rng)
+        # The searches and probes of all places are weighed together, a lookup for each stage
+        # (the poses drawn in the order of one place after the other: the same poses).
+        cand = self._search_poses(top, rng)
+        probe_top = len(self.poses) < p.rivals_max
+        if probe_top:
+            cand = np.concatenate([cand, self._probe_poses(
+                top, rng.standard_normal((PROBE_POSES, 3)))])
+        ll = self._weigh(sensor, corridor, cand, beams, False)
+        _, ll_top = self._searched(cand[:SEARCH_POSES], ll[:SEARCH_POSES])
+        if probe_top:
+            pc, pl = cand[SEARCH_POSES:], ll[SEARCH_POSES:]
+            pl[~corridor.contains(pc[:, 0], pc[:, 1])] = -np.inf
+            probe, ll = self._probed(pc, pl)
             if (ll > ll_top + margin and _distance_mm(probe, top) > p.jump_gate_mm
                     and all(_distance_mm(probe, r) > p.jump_gate_mm for r in self.poses)):
                 self.poses.append(probe)
                 self.llr.append(0.0)
         if not self.poses:
             return
+        searches, noises = [], []
+        for pose in self.poses:
+            searches.append(self._search_poses(pose, rng))
+            noises.append(rng.standard_normal((PROBE_POSES, 3)))
+        ll = self._weigh(sensor, corridor, np.concatenate(searches), beams, False)
+        bests = [self._searched(c, ll[i * SEARCH_POSES:(i + 1) * SEARCH_POSES])
+                 for i, c in enumerate(searches)]
+        probes = [self._probe_poses(best, noise)
+                  for (best, _), noise in zip(bests, noises, strict=True)]
+        ll_probes = self._weigh(sensor, corridor, np.concatenate(probes), beams, True)
         keep_p, keep_l = [], []
-        for pose, llr in zip(self.poses, self.llr, strict=True):
-            best, ll = self._best(sensor, pose, beams, rng)
-            probe, ll_probe = self._probe(sensor, corridor, best, beams, rng)
+        for i, (llr, (best, ll)) in enumerate(zip(self.llr, bests, strict=True)):
+            probe, ll_probe = self._probed(
+                probes[i], ll_probes[i * PROBE_POSES:(i + 1) * PROBE_POSES])
             if ll_probe > ll + margin:
                 best, ll = probe, ll_probe
             llr += p.likelihood_exponent * (ll_top - ll)
