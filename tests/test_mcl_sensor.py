@@ -160,3 +160,40 @@ def test_beam_model_glass_door_reading_past_it_is_not_penalised():
     seen_far = BeamModel(walls[1:], p, None).log_likelihood(parts, robot_beam)[0]
     assert with_glass == pytest.approx(seen_far)  # explained by "passed the glass"
     assert opaque < with_glass - 3  # an opaque door would make that reading unlikely
+
+
+def test_coarse_model_weighs_an_even_share_of_the_beams_scaled_up_to_all():
+    # 30 × 30 cells of 100 mm, a wall along column 15; a scan of 12 beams and 6 no-return beams
+    d = np.abs(np.arange(30) - 15)[None, :].repeat(30, axis=0) * 100.0
+    corridor = np.zeros((30, 30), bool)
+    corridor[:, :15] = True
+    rng = np.random.default_rng(3)
+    parts = np.column_stack([rng.uniform(200, 1400, 50), rng.uniform(200, 2800, 50),
+                             rng.uniform(-math.pi, math.pi, 50)])
+    f, r = rng.uniform(-900, 900, 12), rng.uniform(-900, 900, 12)
+    pf, pr = rng.uniform(-2000, 2000, 2 * 6), rng.uniform(-2000, 2000, 2 * 6)
+    b = beams(f, r)
+    b = Beams(b.forward_mm, b.right_mm, b.angle_rad, b.range_mm, b.is_max, 0.0, 0.0,
+              pf.astype(np.float32), pr.astype(np.float32))
+    probes = [400.0, 1200.0]
+    thin = LikelihoodFieldModel(d, 100.0, MclParams(coarse_beams=4, no_return_probes_mm=probes),
+                                corridor=corridor)
+    full = LikelihoodFieldModel(d, 100.0, MclParams(coarse_beams=0, no_return_probes_mm=probes),
+                                corridor=corridor)
+    # the sharp model and coarse_beams 0 use every beam; the coarse one 4 of 12 (every third)
+    # and 2 of the 6 no-return beams (every third, both probes of each), each sum times 3
+    assert np.array_equal(thin.log_likelihood(parts, b, coarse=False),
+                          full.log_likelihood(parts, b, coarse=False))
+    sub, b_scale, p_scale = thin.thinned(b)
+    assert (len(sub), b_scale, p_scale) == (4, 3.0, 3.0)
+    assert np.array_equal(sub.forward_mm, b.forward_mm[[0, 3, 6, 9]])
+    assert np.array_equal(sub.probe_right_mm, b.probe_right_mm[[0, 3, 6, 9]])
+    only_beams = Beams(*(getattr(sub, k) for k in ("forward_mm", "right_mm", "angle_rad",
+                                                    "range_mm", "is_max")), 0.0)
+    only_probes = Beams(*(np.zeros(0, np.float32),) * 4, np.zeros(0, bool), 0.0, 0.0,
+                        sub.probe_forward_mm, sub.probe_right_mm)
+    want = (3.0 * full.log_likelihood(parts, only_beams, coarse=True)
+            + 3.0 * full.log_likelihood(parts, only_probes, coarse=True))
+    assert thin.log_likelihood(parts, b, coarse=True) == pytest.approx(want, rel=1e-12)
+    assert thin.thinned(b)[0] is sub  # once per scan
+    assert full.thinned(b) == (b, 1.0, 1.0)
