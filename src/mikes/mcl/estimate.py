@@ -174,7 +174,8 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
         box[:] = False
         box[max(pbx - 1, 0):pbx + 2, max(pby - 1, 0):pby + 2,
             [(pbh - 1) % nh, pbh, (pbh + 1) % nh]] = True
-        near = box.ravel()[flat]
+        # member sets as sorted indices (one nonzero per set, not one per array it picks)
+        near = np.flatnonzero(box.ravel()[flat])
         w_near = wr[near]
         weight = float(w_near.sum())
         if weight <= 0:  # (also when no particle is near)
@@ -187,8 +188,7 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
             dy = ys - centre.y_mm
             close = np.flatnonzero(dx * dx + dy * dy <= r2)  # the heading test on those only
             dh = np.abs(wrap_angle(hs[close] - centre.heading_rad))
-            cand = np.zeros(len(wr), dtype=bool)
-            cand[close[dh <= rad_h]] = True
+            cand = close[dh <= rad_h]
             if np.array_equal(cand, members):
                 # the same members give the same statistics (and the same set again): done
                 weight = float(wr[cand].sum())
@@ -202,10 +202,12 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
             members, weight = cand, w_sum
             stats = _cluster_stats(pts[cand], w_cand, sin_h[cand], cos_h[cand], True)
         pose, spread_mm, spread_deg, cov = stats
-        out.append(Hypothesis(pose, weight, spread_mm, spread_deg, int(members.sum()), cov))
+        out.append(Hypothesis(pose, weight, spread_mm, spread_deg, len(members), cov))
         left -= out[-1].weight
         if i + 1 < k:
-            rest = ~members
+            keep = np.ones(len(wr), dtype=bool)
+            keep[members] = False
+            rest = np.flatnonzero(keep)
             pts, wr, sin_h, cos_h = pts[rest], wr[rest], sin_h[rest], cos_h[rest]
             xs, ys, hs, flat = xs[rest], ys[rest], hs[rest], flat[rest]
     return out
