@@ -341,3 +341,19 @@ def test_allocator_tuning_takes_effect_where_the_c_library_is_glibc():
         pytest.skip("not glibc: the tuning is a no-op")
     assert memory.tune_allocator()
     memory.trim()  # returns whether pages were given back; it must not fail either way
+
+
+def test_the_periodic_trim_waits_until_the_heap_has_grown(monkeypatch):
+    from mikes import memory
+
+    calls = []
+    monkeypatch.setattr(memory, "trim", lambda: calls.append(1) or True)
+    t = memory.PeriodicTrim(growth_mb=2.0)
+    assert t.step(140.0)  # the first check trims
+    # the next updates take the same pages again: no trim, which would only make them fault
+    assert not t.step(139.0) and not t.step(141.9)
+    assert t.step(142.5) and t.at_mb == 142.5  # grown by more than 2 MB: trimmed
+    assert not t.step(143.0)
+    assert memory.resident_mb() is None or memory.resident_mb() > 1.0
+    monkeypatch.setattr(memory, "resident_mb", lambda: None)
+    assert t.step() and len(calls) == 3 and t.trims == 3  # no resident set to read: trims

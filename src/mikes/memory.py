@@ -16,6 +16,13 @@ Measured with ``mikes bench daemon`` (RSS in the simulator, development machine)
   (~6 MB less resident in ``mikes bench daemon``).
 
 Both are no-ops where the C library is not glibc.
+
+A trim hands back every free page, also those the localizer's next update takes again: that
+update then faults them in anew (a 2000-particle update's lookup took 2–6 ms instead of 0.5 in
+the first call after ``malloc_trim``), so a trim every few seconds puts a slow update in the
+tail each time. :class:`PeriodicTrim` trims only once the resident set has grown
+``TRIM_GROWTH_MB`` beyond what it was at the last trim: in the steady state the same pages
+are freed and reused and nothing is trimmed.
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ import ctypes
 import ctypes.util
 import functools
 import logging
+import resource
 
 log = logging.getLogger(__name__)
 
@@ -62,3 +70,37 @@ def trim() -> bool:
     """Return the allocator's free pages to the system; True when some were returned."""
     libc = _glibc()
     return bool(libc is not None and libc.malloc_trim(0))
+
+
+#: the resident set grows this much beyond what it was at the last trim before the next one
+TRIM_GROWTH_MB = 2.0
+
+
+def resident_mb() -> float | None:
+    """This process's resident set (MB), None where ``/proc/self/statm`` is not."""
+    try:
+        with open("/proc/self/statm", "rb") as f:
+            pages = int(f.read().split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+    return pages * (resource.getpagesize() / (1024.0 * 1024.0))
+
+
+class PeriodicTrim:
+    """The daemon's periodic trim: ``step()`` trims (:func:`trim`) only when the resident set
+    is ``growth_mb`` above what it was before the last trim (always when it cannot be read)."""
+
+    def __init__(self, growth_mb: float = TRIM_GROWTH_MB) -> None:
+        self.growth_mb = growth_mb
+        self.at_mb: float | None = None  # resident before the last trim
+        self.trims = 0
+
+    def step(self, rss_mb: float | None = None) -> bool:
+        """Trim if due; True when it trimmed. ``rss_mb``: the resident set (default: read)."""
+        rss = resident_mb() if rss_mb is None else rss_mb
+        if rss is not None and self.at_mb is not None and rss <= self.at_mb + self.growth_mb:
+            return False
+        self.at_mb = rss
+        self.trims += 1
+        trim()
+        return True

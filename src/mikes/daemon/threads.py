@@ -27,7 +27,7 @@ from mikes.daemon.history import History
 from mikes.geometry import Pose
 from mikes.mcl import Mcl
 from mikes.mcl.calibration import OdometryCalibration
-from mikes.memory import trim
+from mikes.memory import PeriodicTrim, trim
 from mikes.navigation.follower import FollowState
 from mikes.navigation.navigator import drivable
 from mikes.navigation.planner import PlanError
@@ -443,8 +443,9 @@ class LinkHealthThread(ModuleThread):
     """Keeps the links' connected flags current and wakes the control thread when they change:
     woken by a link when its port opens or closes or its state changes (a closed port shows at
     once), else every LINK_WATCH_S for the built-in simulation's true pose (without one, every
-    TRIM_PERIOD_S). Also hands the allocator's free pages back every TRIM_PERIOD_S
-    (:mod:`mikes.memory`). A failure here is a dead module like any other."""
+    TRIM_PERIOD_S). Also hands the allocator's free pages back, checked every TRIM_PERIOD_S,
+    once the heap has grown (:class:`mikes.memory.PeriodicTrim`). A failure here is a dead
+    module like any other."""
 
     def __init__(self, daemon: Daemon) -> None:
         # without the built-in simulator there is no true pose to copy: woken by the links,
@@ -452,6 +453,7 @@ class LinkHealthThread(ModuleThread):
         simulated = getattr(daemon, "sim", None) is not None
         super().__init__(daemon, "link-health", LINK_WATCH_S if simulated else TRIM_PERIOD_S)
         self._next_trim = time.monotonic() + TRIM_PERIOD_S
+        self.trimmer = PeriodicTrim()
 
     def wait_trigger(self) -> None:
         changed = self.d._links_changed
@@ -471,5 +473,5 @@ class LinkHealthThread(ModuleThread):
         if d.sim is not None and d.sim.robot is not None:
             d.state.true_pose.set(d.sim.robot.true_pose)
         if time.monotonic() >= self._next_trim:
-            trim()
+            self.trimmer.step()  # only once the heap grew: a trim costs the next update
             self._next_trim = time.monotonic() + TRIM_PERIOD_S
