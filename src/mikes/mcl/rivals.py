@@ -104,19 +104,24 @@ class Rivals:
         if self._top is not None:
             self._top = delta.apply(self._top)
 
-    def _best(self, sensor, pose: Pose, beams, noise: np.ndarray) -> tuple[Pose, float]:
-        """A local search around ``pose`` under the sharp model: the likelihood-weighted mean
-        of the searched poses (where the scan does not pin the pose, along a featureless
-        corridor, it stays put instead of wandering with the best random draw) and the best
-        log-likelihood found. ``noise`` ((SEARCH_POSES − 1, 3) standard normal) is the same
-        for every place weighed against another on one scan: two places that fit alike then
-        score alike, and the summed ratio does not random-walk on the search's luck."""
+    @staticmethod
+    def _search_poses(pose: Pose, noise: np.ndarray) -> np.ndarray:
+        """The local search's ``SEARCH_POSES`` poses around ``pose`` (its own first).
+        ``noise`` ((SEARCH_POSES − 1, 3) standard normal) is the same for every place weighed
+        against another on one scan: two places that fit alike then score alike, and the
+        summed ratio does not random-walk on the search's luck."""
         cand = np.empty((SEARCH_POSES, 3))
         cand[0] = (pose.x_mm, pose.y_mm, pose.heading_rad)
         cand[1:, 0] = pose.x_mm + SEARCH_MM * noise[:, 0]
         cand[1:, 1] = pose.y_mm + SEARCH_MM * noise[:, 1]
         cand[1:, 2] = wrap_angle(pose.heading_rad + math.radians(SEARCH_DEG) * noise[:, 2])
-        ll = sensor.log_likelihood(cand, beams, coarse=False)
+        return cand
+
+    def _searched(self, cand: np.ndarray, ll: np.ndarray) -> tuple[Pose, float]:
+        """A local search's result from its poses' log-likelihoods under the sharp model: the
+        likelihood-weighted mean of the searched poses (where the scan does not pin the pose,
+        along a featureless corridor, it stays put instead of wandering with the best random
+        draw) and the best log-likelihood found."""
         top = float(np.max(ll))
         w = np.exp(self.params.likelihood_exponent * (ll - top))
         w /= w.sum()
@@ -124,19 +129,47 @@ class Rivals:
                              float(np.dot(w, np.cos(cand[:, 2]))))
         return Pose(float(np.dot(w, cand[:, 0])), float(np.dot(w, cand[:, 1])), heading), top
 
-    def _probe(self, sensor, corridor, pose: Pose, beams, rng: np.random.Generator
-               ) -> tuple[Pose, float]:
-        """The best-explained of ``PROBE_POSES`` corridor poses spread ``PROBE_MM`` around
-        ``pose`` under the sharp model, and its log-likelihood (−inf if none is inside)."""
+    def _search_all(self, sensor, poses: list[Pose], beams, noise: np.ndarray
+                     ) -> list[tuple[Pose, float]]:
+        """The local searches around ``poses``, weighed in one lookup."""
+        if not poses:
+            return []
+        cand = np.concatenate([self._search_poses(pose, noise) for pose in poses])
+        ll = sensor.log_likelihood(cand, beams, coarse=False)
+        return [self._searched(cand[i * SEARCH_POSES:(i + 1) * SEARCH_POSES],
+                               ll[i * SEARCH_POSES:(i + 1) * SEARCH_POSES])
+                for i in range(len(poses))]
+
+    @staticmethod
+    def _probe_poses(pose: Pose, noise: np.ndarray) -> np.ndarray:
+        """The wider probe's ``PROBE_POSES`` poses spread ``PROBE_MM`` around ``pose``
+        (``noise``: (PROBE_POSES, 3) standard normal)."""
         cand = np.empty((PROBE_POSES, 3))
-        noise = rng.standard_normal((PROBE_POSES, 3))
         cand[:, 0] = pose.x_mm + PROBE_MM * noise[:, 0]
         cand[:, 1] = pose.y_mm + PROBE_MM * noise[:, 1]
         cand[:, 2] = wrap_angle(pose.heading_rad + math.radians(PROBE_DEG) * noise[:, 2])
-        ll = sensor.log_likelihood(cand, beams, coarse=False)
-        ll[~corridor.contains(cand[:, 0], cand[:, 1])] = -np.inf
+        return cand
+
+    @staticmethod
+    def _probed(cand: np.ndarray, ll: np.ndarray) -> tuple[Pose, float]:
+        """The best-explained of a probe's poses and its log-likelihood (``ll`` −inf outside
+        the corridor; −inf if none is inside)."""
         i = int(np.argmax(ll))
         return Pose(float(cand[i, 0]), float(cand[i, 1]), float(cand[i, 2])), float(ll[i])
+
+    def _probe_all(self, sensor, corridor, poses: list[Pose], beams, noises: list[np.ndarray]
+                   ) -> list[tuple[Pose, float]]:
+        """The wider probes around ``poses`` (one noise draw each), weighed in one lookup,
+        −inf outside the corridor."""
+        if not poses:
+            return []
+        cand = np.concatenate([self._probe_poses(pose, noise)
+                               for pose, noise in zip(poses, noises, strict=True)])
+        ll = sensor.log_likelihood(cand, beams, coarse=False)
+        ll[~corridor.contains(cand[:, 0], cand[:, 1])] = -np.inf
+        return [self._probed(cand[i * PROBE_POSES:(i + 1) * PROBE_POSES],
+                             ll[i * PROBE_POSES:(i + 1) * PROBE_POSES])
+                for i in range(len(poses))]
 
     def challenger(self, sensor, corridor, pose: Pose, beams, rng: np.random.Generator
                    ) -> Pose | None:
@@ -179,12 +212,12 @@ class Rivals:
             return None
         ll = sensor.log_likelihood(cand, beams, coarse=False)
         noise = rng.standard_normal((SEARCH_POSES - 1, 3))
-        _, ll_top = self._best(sensor, pose, beams, noise)
+        refine = [Pose(*map(float, cand[i])) for i in np.argsort(ll)[::-1][:ALONG_REFINE]]
+        (_, ll_top), *refined = self._search_all(sensor, [pose, *refine], beams, noise)
         margin = p.commit_margin_llr / p.likelihood_exponent
         best: Pose | None = None
         best_ll = ll_top - margin
-        for i in np.argsort(ll)[::-1][:ALONG_REFINE]:
-            at, ll_at = self._best(sensor, Pose(*map(float, cand[i])), beams, noise)
+        for at, ll_at in refined:
             if ll_at > best_ll and _distance_mm(at, pose) > p.jump_gate_mm:
                 best, best_ll = at, ll_at
         return best
@@ -239,20 +272,24 @@ class Rivals:
         # place finds the better fit, a new rival near the strongest one, the better pose of
         # a rival.
         margin = p.rival_drop_llr / p.likelihood_exponent
+        # The searches and probes of all places are weighed together, a lookup for each stage
+        # (the probes' noise drawn in the order of one place after the other).
         noise = rng.standard_normal((SEARCH_POSES - 1, 3))
-        _, ll_top = self._best(sensor, top, beams, noise)
+        (_, ll_top), = self._search_all(sensor, [top], beams, noise)
         if len(self.poses) < p.rivals_max:
-            probe, ll = self._probe(sensor, corridor, top, beams, rng)
+            (probe, ll), = self._probe_all(sensor, corridor, [top], beams,
+                                           [rng.standard_normal((PROBE_POSES, 3))])
             if (ll > ll_top + margin and _distance_mm(probe, top) > p.jump_gate_mm
                     and all(_distance_mm(probe, r) > p.jump_gate_mm for r in self.poses)):
                 self.poses.append(probe)
                 self.llr.append(0.0)
         if not self.poses:
             return
+        bests = self._search_all(sensor, self.poses, beams, noise)
+        noises = [rng.standard_normal((PROBE_POSES, 3)) for _ in self.poses]
+        probes = self._probe_all(sensor, corridor, [b for b, _ in bests], beams, noises)
         keep_p, keep_l = [], []
-        for pose, llr in zip(self.poses, self.llr, strict=True):
-            best, ll = self._best(sensor, pose, beams, noise)
-            probe, ll_probe = self._probe(sensor, corridor, best, beams, rng)
+        for llr, (best, ll), (probe, ll_probe) in zip(self.llr, bests, probes, strict=True):
             if ll_probe > ll + margin:
                 best, ll = probe, ll_probe
             llr += p.likelihood_exponent * (ll_top - ll)
