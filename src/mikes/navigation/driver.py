@@ -132,8 +132,12 @@ class Driver:
             th = v_sign * s * k
             cx = np.sin(th) / k
             cy = (1.0 - np.cos(th)) / k
-        d = np.hypot(pts[None, :, 0] - cx[:, None], pts[None, :, 1] - cy[:, None])
         d0 = np.hypot(pts[:, 0], pts[:, 1])
+        # the arc stays within s[-1] of the centre: a point farther than that plus the reach
+        # can never be hit, so only the others are measured against every step
+        near = d0 < s[-1] + reach
+        pts, d0 = pts[near], d0[near]
+        d = np.hypot(pts[None, :, 0] - cx[:, None], pts[None, :, 1] - cy[:, None])
         hit = (d < reach) & (d < d0[None, :] - 1.0)
         rows = np.flatnonzero(hit.any(axis=1))
         if rows.size == 0:

@@ -51,11 +51,21 @@ class ObstacleLayer:
                         ) * self.cell_mm < self.reach_mm
         self._offsets = np.column_stack([yy[near], xx[near]])
         self._cache: tuple[float, np.ndarray] | None = None
+        #: no cell is held after this time (the latest ``until_s`` set; clearing a cell never
+        #: raises it): a scan or a query later than it has nothing to clear or to block
+        self._held_until_s = -math.inf
+        self._none_blocked = np.zeros((self.rows, self.cols), dtype=bool)
+        self._none_blocked.setflags(write=False)
         self.last_points_mm = np.zeros((0, 2))
 
     def clear(self) -> None:
         self.until_s[:] = -math.inf
+        self._held_until_s = -math.inf
         self._cache = None
+
+    def held(self, t_s: float) -> bool:
+        """Whether any cell may still be held at ``t_s`` (False: none is)."""
+        return self._held_until_s > t_s
 
     def update(self, pose: Pose, scan: Scan, t_s: float, unsure_rad: float = 0.0,
                unsure_mm: float = 0.0) -> np.ndarray:
@@ -75,8 +85,10 @@ class ObstacleLayer:
         ox, oy = pose.forward(self.robot.lidar_offset_mm)
         th = pose.heading_rad + np.radians(a)
         dx, dy = np.sin(th), np.cos(th)
-        # Free space: cells well before each return (capped at the range used) are cleared.
-        if self.p.clear_free_space and len(r):
+        # Free space: cells well before each return (capped at the range used) are cleared
+        # (while none is held, there is nothing to clear: a freed cell and an expired one are
+        # the same to every later query).
+        if self.p.clear_free_space and len(r) and self.held(t_s):
             reach = np.minimum(r, self.p.max_range_mm) - self.cell_mm
             steps = np.arange(0.5 * self.cell_mm, self.p.max_range_mm, 0.5 * self.cell_mm)
             m = steps[None, :] < reach[:, None]
@@ -98,7 +110,9 @@ class ObstacleLayer:
                     break
                 unmapped &= np.asarray(self.bmap.distance.lookup(
                     hx + shift * ux, hy + shift * uy)) > match
-        unmapped &= np.asarray(self.bmap.contains(hx, hy), dtype=bool)
+        inside = np.flatnonzero(unmapped)  # only these need the (slower) polygon test
+        if inside.size:
+            unmapped[inside] = np.asarray(self.bmap.contains(hx[inside], hy[inside]), dtype=bool)
         hx, hy = hx[unmapped], hy[unmapped]
         if len(hx):
             ix, iy = self._cells(hx, hy)
@@ -111,6 +125,7 @@ class ObstacleLayer:
             np.minimum.at(b[2], (iy, ix), hy)
             np.maximum.at(b[3], (iy, ix), hy)
             self.until_s[iy, ix] = t_s + self.p.hold_s
+            self._held_until_s = max(self._held_until_s, t_s + self.p.hold_s)
         self._cache = None
         self.last_points_mm = np.column_stack([hx, hy])
         return self.last_points_mm
@@ -131,6 +146,8 @@ class ObstacleLayer:
         :meth:`mikes.navigation.planner.Planner.plan`'s ``extra_blocked``."""
         if self._cache is not None and self._cache[0] == t_s:
             return self._cache[1]
+        if not self.held(t_s):
+            return self._none_blocked  # (read-only)
         raw = self.raw(t_s)
         grown = raw.copy()
         iy, ix = np.nonzero(raw)
@@ -151,6 +168,8 @@ class ObstacleLayer:
                      robot_xy: tuple[float, float] | None = None, from_s_mm: float = 0.0) -> bool:
         """Whether the path (waypoints, mm) crosses a temporarily blocked cell within
         ``check_ahead_mm`` ahead of arc length ``from_s_mm``, ignoring the robot's own spot."""
+        if not self.held(t_s):
+            return False
         grown = self.blocked(t_s)
         if not grown.any():
             return False
