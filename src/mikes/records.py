@@ -7,11 +7,32 @@ daemon, simulated time in the lockstep runner); ``board_us`` is the base board's
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
+from typing import Any, TypeVar
 
 import numpy as np
 
 from mikes.geometry import in_sector
+
+_D = TypeVar("_D")
+
+
+def replaced(value: _D, **changes: Any) -> _D:
+    """``dataclasses.replace`` for plain frozen records, a few times cheaper: the fields are
+    copied as they are, without calling ``__init__`` again (the base link and the shared state
+    do this 50 times a second). A record with a ``__post_init__`` or slots, or a name that is
+    not one of its fields, goes through ``dataclasses.replace`` (which checks and raises)."""
+    cls = type(value)
+    fields = getattr(cls, "__dataclass_fields__", None)
+    if (fields is None or hasattr(cls, "__post_init__") or not hasattr(value, "__dict__")
+            or any(name not in fields for name in changes)):
+        return dataclasses.replace(value, **changes)  # type: ignore[type-var]
+    new = object.__new__(cls)
+    attrs = new.__dict__  # a frozen dataclass forbids setattr, not its instance dict
+    attrs.update(value.__dict__)
+    attrs.update(changes)
+    return new
 
 # --------------------------------------------------------------------------------------------
 # Base board → host

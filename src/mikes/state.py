@@ -13,7 +13,6 @@ Times are ``time.monotonic()`` seconds (the links stamp records with it).
 
 from __future__ import annotations
 
-import dataclasses
 import threading
 from collections import deque
 from collections.abc import Callable
@@ -24,19 +23,23 @@ from typing import Any, Generic, TypeVar
 import numpy as np
 
 from mikes.geometry import Pose
-from mikes.records import BaseStatus, Scan
+from mikes.records import BaseStatus, Scan, replaced
 
 T = TypeVar("T")
 
 
 class Cell(Generic[T]):
-    """One guarded value: ``get()`` copies out, ``set()``/``update()`` swap in, under a lock."""
+    """One guarded value: ``get()`` copies out, ``set()``/``update()`` swap in, under a lock.
+
+    Waiters (:meth:`wait_newer`) are woken on every change; a change nobody waits for costs
+    no notification (the base link changes two cells 50 times a second)."""
 
     def __init__(self, value: T) -> None:
         self._lock = threading.Lock()
         self._value = value
         self._version = 0
         self._changed = threading.Condition(self._lock)
+        self._waiting = 0  # threads in wait_newer (changed under the lock)
 
     def get(self) -> T:
         """The current value (immutable: safe to use outside the lock)."""
@@ -48,34 +51,41 @@ class Cell(Generic[T]):
         with self._lock:
             return self._value, self._version
 
+    def _bump(self) -> None:
+        """(Holding the lock.) A new value is in: a new version, the waiters woken."""
+        self._version += 1
+        if self._waiting:
+            self._changed.notify_all()
+
     def set(self, value: T) -> None:
         """Replace the value and wake waiters."""
         with self._lock:
             self._value = value
-            self._version += 1
-            self._changed.notify_all()
+            self._bump()
 
     def update(self, **changes: Any) -> T:
         """Replace some fields of the dataclass value; return the new value."""
         with self._lock:
-            self._value = dataclasses.replace(self._value, **changes)  # type: ignore[type-var]
-            self._version += 1
-            self._changed.notify_all()
+            self._value = replaced(self._value, **changes)
+            self._bump()
             return self._value
 
     def modify(self, fn: Callable[[T], T]) -> T:
         """Replace the value by ``fn(old)`` atomically (``fn`` must be quick); return it."""
         with self._lock:
             self._value = fn(self._value)
-            self._version += 1
-            self._changed.notify_all()
+            self._bump()
             return self._value
 
     def wait_newer(self, version: int, timeout_s: float) -> tuple[T, int]:
         """Wait up to ``timeout_s`` for a version newer than ``version``; (value, version)."""
         with self._lock:
             if self._version == version:
-                self._changed.wait(timeout_s)
+                self._waiting += 1
+                try:
+                    self._changed.wait(timeout_s)
+                finally:
+                    self._waiting -= 1
             return self._value, self._version
 
 

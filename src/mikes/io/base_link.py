@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import collections
 import contextlib
-import dataclasses
 import logging
 import os
 import threading
@@ -52,6 +51,7 @@ from mikes.records import (
     ResumeStatus,
     Stop,
     Velocity,
+    replaced,
 )
 
 log = logging.getLogger(__name__)
@@ -199,7 +199,9 @@ class CounterTracker:
                 )
         self._prev = raw
         self._prev_board_out = board_out
-        out = dataclasses.replace(
+        if board_out == raw.board_us and self.offset[0] == 0 and self.offset[1] == 0:
+            return raw, event  # nothing to add (the usual case until a reset)
+        out = replaced(
             raw,
             ticks_left=raw.ticks_left + self.offset[0],
             ticks_right=raw.ticks_right + self.offset[1],
