@@ -45,7 +45,8 @@ def test_a_waiter_is_woken_by_every_kind_of_change():
                    lambda: cell.modify(lambda v: replaced(v, base_detail="x"))):
         _, version = cell.get_versioned()
         got = []
-        waiter = threading.Thread(target=lambda v=version: got.append(cell.wait_newer(v, 5.0)))
+        waiter = threading.Thread(
+            target=lambda v=version, out=got: out.append(cell.wait_newer(v, 5.0)))
         waiter.start()
         while not cell._waiting:  # in wait_newer, under the lock's condition
             threading.Event().wait(0.001)
