@@ -106,6 +106,22 @@ def test_from_background_copies_pixels_and_legend(small):
     assert "estimate" not in [e[0] for e in base.legend_items]
 
 
+def test_a_reused_frame_starts_from_the_background_alone(small):
+    base = MapView.for_map(small, 20)
+    base.draw_map(small)
+    frame = MapView.from_background(base)
+    frame.draw_pose(Pose(5000.0, 1000.0, 0.0), label="estimate")
+    frame.legend_positions["estimate"] = (1.0, 2.0)
+    assert not np.array_equal(pixels(frame), pixels(base))
+    again = MapView.from_background(base, reuse=frame)
+    assert again is frame  # the same surface, drawn over
+    assert np.array_equal(pixels(again), pixels(base))
+    assert [e[0] for e in again.legend_items] == [e[0] for e in base.legend_items]
+    assert again.legend_positions == {}
+    other = MapView.for_map(small, 10)  # another layout: not reused
+    assert MapView.from_background(base, reuse=other) is not other
+
+
 def test_trajectory_png_without_a_map(tmp_path):
     from mikes.render import draw_trajectory_png
 

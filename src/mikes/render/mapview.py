@@ -101,19 +101,38 @@ class MapView:
             self.draw_title(title)
 
     @classmethod
-    def from_background(cls, base: MapView) -> MapView:
-        """A new view with ``base``'s layout, a copy of its pixels and its legend entries.
+    def from_background(cls, base: MapView, reuse: MapView | None = None) -> MapView:
+        """A view with ``base``'s layout, a copy of its pixels and its legend entries.
 
         Draw the static map once into ``base``, then start every live frame from it.
+        ``reuse``: a view of the same layout whose picture is no longer needed (the previous
+        frame): its pixels are overwritten with ``base``'s and it is returned, with a fresh
+        drawing context, instead of a new surface being allocated and painted twice.
         """
-        view = cls(base.width_mm, base.height_mm, base.scale * 1000.0, base.margin_px,
-                   header_px=base.header_px, footer_px=base.footer_px, x0_mm=base.x0_mm,
-                   y0_mm=base.y0_mm)
         base.surface.flush()
-        view.ctx.set_source_surface(base.surface, 0, 0)
-        view.ctx.paint()
+        if reuse is not None and reuse.layout == base.layout:
+            view = reuse
+            view.surface.flush()
+            _words(view.surface)[:] = _words(base.surface)
+            view.surface.mark_dirty()
+            view.ctx = cairo.Context(view.surface)
+            view.ctx.select_font_face(FONT, cairo.FONT_SLANT_NORMAL, cairo.FONT_WEIGHT_NORMAL)
+            view.legend_positions = {}
+            view.__dict__.pop("drawn", None)
+        else:
+            view = cls(base.width_mm, base.height_mm, base.scale * 1000.0, base.margin_px,
+                       header_px=base.header_px, footer_px=base.footer_px, x0_mm=base.x0_mm,
+                       y0_mm=base.y0_mm)
+            view.ctx.set_source_surface(base.surface, 0, 0)
+            view.ctx.paint()
         view._legend = list(base._legend)
         return view
+
+    @property
+    def layout(self) -> tuple[float, ...]:
+        """What places the map on the picture (equal layouts: the same pixel for a map point)."""
+        return (self.width_mm, self.height_mm, self.scale, self.margin_px, self.header_px,
+                self.footer_px, self.x0_mm, self.y0_mm, self.width_px, self.height_px)
 
     @property
     def legend_items(self) -> list[tuple[str, Colour, str]]:
@@ -677,6 +696,12 @@ def save_surface_png(surface: cairo.ImageSurface, path: str | os.PathLike[str],
                 from None
         raise
     return dest
+
+
+def _words(surface: cairo.ImageSurface) -> np.ndarray:
+    """The surface's pixel memory as (rows, stride) bytes, writable (call ``flush`` first)."""
+    return np.ndarray((surface.get_height(), surface.get_stride()), dtype=np.uint8,
+                      buffer=surface.get_data())
 
 
 def _pose_xyh(pose: Any) -> tuple[float, float, float]:

@@ -106,6 +106,7 @@ class SceneRenderer:
         #: daemon's pictures thread waits there while the localizer has a scan to work on
         self.pause: Callable[[], object] = _no_pause
         self._map_png.pause = self._pause
+        self._frame: MapView | None = None  # the newest map frame, drawn into again
 
     # ------------------------------------------------------------------------------------------
     def render(self, snap: dict[str, Any]) -> list[Path]:
@@ -124,20 +125,23 @@ class SceneRenderer:
 
     def render_map(self, snap: dict[str, Any]) -> Path:
         """Write map.png alone (what the web page shows); return its path."""
-        view = self.map_view(snap)
+        # drawn into the previous frame's surface: it was written out, and a new one would
+        # be allocated and painted twice (white, then the static layer) for nothing
+        view = self._frame = self.map_view(snap, reuse=self._frame)
         self.pause()
         return _readable(view.save_png(self.out / "map.png", self._map_png))
 
     def _pause(self) -> None:
         self.pause()
 
-    def map_view(self, snap: dict[str, Any]) -> MapView:
-        """The map picture as a :class:`MapView` (not yet saved)."""
+    def map_view(self, snap: dict[str, Any], reuse: MapView | None = None) -> MapView:
+        """The map picture as a :class:`MapView` (not yet saved); ``reuse``: a view of an
+        earlier frame, no longer needed, to draw into (see :meth:`MapView.from_background`)."""
         driver = snap.get("driver")
         plan = snap.get("plan")
         loc = snap.get("localization")
         pose_state = snap.get("pose")
-        view = MapView.from_background(static_layer(self.bmap, self.scale))
+        view = MapView.from_background(static_layer(self.bmap, self.scale), reuse)
         sub = []
         if plan is not None and plan.queue:
             sub.append("route " + " → ".join(plan.queue))
