@@ -79,10 +79,13 @@ The page itself is ``GET /`` (``static/index.html``) with ``/static/app.js`` and
 
 from __future__ import annotations
 
+import contextlib
 import hmac
 import json
 import logging
 import math
+import os
+import selectors
 import threading
 import time
 from http import HTTPStatus
@@ -211,33 +214,53 @@ class TeleopOrder:
 
 
 class WebServerThread(threading.Thread):
-    """Serves until :meth:`stop`; the bound address is known once constructed."""
+    """Serves until :meth:`stop`; the bound address is known once constructed.
+
+    The serve loop sleeps until a request or :meth:`stop` arrives (a wake-up pipe), instead of
+    polling for the stop 20 times a second as ``serve_forever`` would have to."""
 
     def __init__(self, params: WebParams, backend: WebBackend, port: int | None = None) -> None:
         super().__init__(name="web", daemon=True)
         self.server = make_server(params, backend, port)
         host, bound_port = self.server.server_address[:2]
         self.url = f"http://{host}:{bound_port}/"
+        self._quit = threading.Event()
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_w, False)
+        self._closed = False
 
     def run(self) -> None:
-        self.server.serve_forever(poll_interval=0.05)  # stop() waits for one poll at most
+        server = self.server
+        with selectors.DefaultSelector() as selector:
+            selector.register(server, selectors.EVENT_READ)
+            selector.register(self._wake_r, selectors.EVENT_READ)
+            while not self._quit.is_set():
+                ready = selector.select()
+                if self._quit.is_set():
+                    break
+                if any(key.fileobj is server for key, _ in ready):
+                    server._handle_request_noblock()  # accept; the handler gets its thread
+                server.service_actions()
 
     def stop(self, timeout_s: float = 1.0) -> bool:
         """Stop serving, waiting at most ``timeout_s``; True when the server stopped.
 
-        ``server.shutdown()`` waits without limit for the serve loop, so it runs in a helper
-        thread. Request threads are daemon threads: a client that keeps its connection open
-        holds only its own thread, never the exit.
+        The serve loop is woken at once. Request threads are daemon threads: a client that
+        keeps its connection open holds only its own thread, never the exit.
         """
-        if not self.is_alive():  # shutdown() waits for serve_forever: never when it did not run
+        self._quit.set()
+        with contextlib.suppress(OSError):  # full (already woken) or closed: it wakes anyway
+            os.write(self._wake_w, b"x")
+        if self.is_alive():
+            self.join(timeout_s)
+            if self.is_alive():
+                return False
+        if not self._closed:
+            self._closed = True
             self.server.server_close()
-            return True
-        helper = threading.Thread(target=self.server.shutdown, name="web-shutdown", daemon=True)
-        helper.start()
-        helper.join(timeout_s)
-        if helper.is_alive():
-            return False
-        self.server.server_close()
+            for fd in (self._wake_r, self._wake_w):
+                with contextlib.suppress(OSError):
+                    os.close(fd)
         return True
 
 
