@@ -203,13 +203,7 @@ class DistanceField:
         """Distance to the nearest wall at the points (vectorised); off the map → ``max_mm``."""
         x = np.asarray(x_mm, dtype=np.float64)
         y = np.asarray(y_mm, dtype=np.float64)
-        rows, cols = self.values_mm.shape
-        with np.errstate(invalid="ignore"):
-            fx = np.floor((x - self.origin_mm[0]) / self.cell_mm)
-            fy = np.floor((y - self.origin_mm[1]) / self.cell_mm)
-            ok = (fx >= 0) & (fx < cols) & (fy >= 0) & (fy < rows)
-        ix = np.clip(np.nan_to_num(fx, nan=0.0), 0, cols - 1).astype(np.intp)
-        iy = np.clip(np.nan_to_num(fy, nan=0.0), 0, rows - 1).astype(np.intp)
+        ix, iy, ok = _cells_of(x, y, self.cell_mm, self.origin_mm, self.values_mm.shape)
         res = np.where(ok, self.values_mm[iy, ix].astype(np.float64), self.max_mm)
         return float(res) if res.ndim == 0 else res
 
@@ -317,15 +311,22 @@ class BuildingMap:
         return out[:n]
 
 
-def _raster_lookup(raster: np.ndarray, cell_mm: float, x: np.ndarray, y: np.ndarray,
-                   origin_mm: tuple[float, float] = (0.0, 0.0)):
-    rows, cols = raster.shape
+def _cells_of(x: np.ndarray, y: np.ndarray, cell_mm: float, origin_mm: tuple[float, float],
+              shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(column, row, inside) of the points on a raster of ``shape`` (rows, cols): a point off
+    the raster (or NaN) is ``inside`` False and gets cell 0, 0 (to be masked by the caller)."""
+    rows, cols = shape
     with np.errstate(invalid="ignore"):
         fx = np.floor((x - origin_mm[0]) / cell_mm)
         fy = np.floor((y - origin_mm[1]) / cell_mm)
         ok = (fx >= 0) & (fx < cols) & (fy >= 0) & (fy < rows)
-    ix = np.clip(np.nan_to_num(fx, nan=0.0), 0, cols - 1).astype(np.intp)
-    iy = np.clip(np.nan_to_num(fy, nan=0.0), 0, rows - 1).astype(np.intp)
+    # inside the raster the floors are already valid indices: no clipping needed
+    return (np.where(ok, fx, 0.0).astype(np.intp), np.where(ok, fy, 0.0).astype(np.intp), ok)
+
+
+def _raster_lookup(raster: np.ndarray, cell_mm: float, x: np.ndarray, y: np.ndarray,
+                   origin_mm: tuple[float, float] = (0.0, 0.0)):
+    ix, iy, ok = _cells_of(x, y, cell_mm, origin_mm, raster.shape)
     return ok & raster[iy, ix]
 
 
