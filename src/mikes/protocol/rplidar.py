@@ -1151,7 +1151,7 @@ class RplidarDecoder:
         if max_gap > max(self.min_gap_deg, self.gap_factor * 360.0 / count):
             self.gap_revolutions += 1
             overrun = True
-        if len(self._counts) >= 3 and count < self.short_ratio * float(np.median(self._counts)):
+        if len(self._counts) >= 3 and count < self.short_ratio * _median(self._counts):
             self.short_revolutions += 1
             overrun = True
         self._counts.append(count)
@@ -1159,6 +1159,13 @@ class RplidarDecoder:
             self.overruns += 1
         self.revolutions += 1
         events.append(Scan(t_s, a, r[order], q[order], v[order]))
+
+
+def _median(values) -> float:
+    """The median of a few numbers (``np.median``'s value, without its array machinery)."""
+    v = sorted(values)
+    m = len(v) // 2
+    return float(v[m]) if len(v) % 2 else (v[m - 1] + v[m]) / 2.0
 
 
 def _capsules_ok(caps: np.ndarray) -> np.ndarray:
