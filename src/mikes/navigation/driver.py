@@ -133,9 +133,15 @@ class Driver:
             cx = np.sin(th) / k
             cy = (1.0 - np.cos(th)) / k
         d0 = np.hypot(pts[:, 0], pts[:, 1])
-        # the arc stays within s[-1] of the centre: a point farther than that plus the reach
-        # can never be hit, so only the others are measured against every step
+        # Only points the arc can come within reach of are measured against every step: it
+        # stays within s[-1] of the centre, and on its circle (centre 0, 1/k; a straight line
+        # for k = 0), so a point farther than the reach from either is never hit (1 mm of
+        # slack for the rounding).
         near = d0 < s[-1] + reach
+        if abs(k) < 1e-9:
+            near &= np.abs(pts[:, 1]) < reach + 1.0
+        else:
+            near &= np.abs(np.hypot(pts[:, 0], pts[:, 1] - 1.0 / k) - 1.0 / abs(k)) < reach + 1.0
         pts, d0 = pts[near], d0[near]
         d = np.hypot(pts[None, :, 0] - cx[:, None], pts[None, :, 1] - cy[:, None])
         hit = (d < reach) & (d < d0[None, :] - 1.0)
