@@ -332,6 +332,47 @@ def test_the_localizer_waits_for_the_control_step_of_its_scan():
     assert time.monotonic() - started < 1.0
 
 
+def test_an_idle_control_loop_sleeps_through_scans_until_a_wish_or_the_stop_repeat():
+    """Standing without a goal, with fresh data, a new scan changes nothing: it does not wake
+    the control thread, the localizer does not wait for a step, and the thread sleeps until
+    the @S repeat; a goal, a link change or a stop (wake) still wakes it at once."""
+    import dataclasses
+
+    from mikes.daemon.decide import Action, ControlInputs, ControlMemory, Decision
+    from mikes.state import Mode, Plan, TeleopWish
+
+    ctl, st = _control()
+    fresh = dict(now_s=100.0, scan_t_s=99.95, new_scan=True, base_t_s=99.99, lidar_up=True,
+                 base_up=True)
+    halt = Decision(Action.HALT, Mode.IDLE, "no goal")
+    ctl.memory = ControlMemory(links_ready=True, last_stop_s=99.6)
+    assert ctl._idle_after(ControlInputs(plan=Plan(), **fresh), halt)
+    # not idle: a goal, teleop, moving, stale data, or a step that drove
+    assert not ctl._idle_after(ControlInputs(plan=Plan(queue=("I2",)), **fresh), halt)
+    assert not ctl._idle_after(ControlInputs(plan=Plan(), teleop=TeleopWish(10, 10, True, 99.0),
+                                             **fresh), halt)
+    assert not ctl._idle_after(ControlInputs(plan=Plan(), **(fresh | {"scan_t_s": 99.0})), halt)
+    assert not ctl._idle_after(ControlInputs(plan=Plan(), **fresh),
+                               Decision(Action.DRIVE, Mode.TELEOP))
+    ctl.memory = dataclasses.replace(ctl.memory, moving=True)
+    assert not ctl._idle_after(ControlInputs(plan=Plan(), **fresh), halt)
+
+    ctl.memory = ControlMemory(links_ready=True, last_stop_s=99.6)
+    ctl.idle = True
+    ctl.wake_for_scan()
+    assert not ctl._wake.is_set()  # a scan does not wake an idle loop
+    assert ctl.wait_s(100.0) == pytest.approx(0.6, abs=0.002)  # the @S repeat is next
+    started = time.monotonic()
+    ctl.wait_handled(5, 5.0)  # no step will come for the scan: the localizer goes on
+    assert time.monotonic() - started < 0.5
+    ctl.wake()  # a goal, STOP, teleop or a link change
+    assert ctl._wake.is_set()
+    ctl._wake.clear()
+    ctl.idle = False
+    ctl.wake_for_scan()  # driving: every scan wakes it
+    assert ctl._wake.is_set()
+
+
 def test_allocator_tuning_takes_effect_where_the_c_library_is_glibc():
     import platform
 

@@ -33,6 +33,7 @@ from mikes.daemon.decide import (
     Decision,
     after_navigation,
     decide,
+    safety_reason,
 )
 from mikes.daemon.history import History
 from mikes.daemon.motors import command_text
@@ -75,10 +76,18 @@ class ControlThread(ModuleThread):
         self._wake = threading.Event()
         self._handled = 0  # count of the newest scan a step has looked at
         self._handled_cond = threading.Condition()
+        #: the last step found nothing a new scan could change (see :meth:`_idle_after`)
+        self.idle = False
 
     def wake(self) -> None:
         """Decide now: new data or a new wish (called from other threads)."""
         self._wake.set()
+
+    def wake_for_scan(self) -> None:
+        """A new scan (from the lidar link's thread): decide now, unless idle; an idle robot
+        sleeps until a deadline or a wish (goals, STOP, teleop, a link change) wakes it."""
+        if not self.idle:
+            self._wake.set()
 
     def wait_trigger(self) -> None:
         self._wake.wait(self.wait_s(self.clock()))
@@ -92,6 +101,10 @@ class ControlThread(ModuleThread):
         p = self.d.config.safety
         mem = self.memory
         due = [] if mem.moving else [mem.last_stop_s + STOP_REPEAT_S]
+        if self.idle:
+            # standing without a goal: the motors are stopped and nothing moves them without
+            # a wish, which wakes the thread; a link going stale shows at the @S repeat
+            return min(max(min(due) - now, 0.0) + DUE_SLACK_S, STOP_REPEAT_S)
         scan = self.d.state.scan.get().scan
         if scan is not None:
             due.append(scan.t_s + p.scan_max_age_ms / 1000.0)
@@ -111,9 +124,11 @@ class ControlThread(ModuleThread):
         The localizer waits for this before its update of the same scan: both wake on every
         scan, and the motor command, which needs the interpreter lock for a millisecond or
         two, would otherwise queue behind the update's several milliseconds for it."""
+        if self.idle:
+            return  # no step will act on the scan (see wake_for_scan)
         deadline = time.monotonic() + timeout_s
         with self._handled_cond:
-            while self._handled < count:
+            while self._handled < count and not self.idle:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return
@@ -151,6 +166,17 @@ class ControlThread(ModuleThread):
         if decision.action is Action.NAVIGATE:
             decision = self._navigate(now, inp.plan, scan)
         self._apply(now, decision, epoch, scan)
+        self.idle = self._idle_after(inp, decision)
+
+    def _idle_after(self, inp: ControlInputs, decision: Decision) -> bool:
+        """Whether only time or a wish can change the next decision: halted and still, no
+        goal, no teleop, the links up and fresh. A new scan then changes nothing, so it does
+        not wake the thread (10 wake-ups a second while the robot waits for a goal)."""
+        return (decision.action is Action.HALT and not self.memory.moving
+                and self.memory.links_ready and not inp.plan.queue and not inp.teleop.active
+                and safety_reason(inp.now_s, self.params.safety, scan_t_s=inp.scan_t_s,
+                                  base_t_s=inp.base_t_s, lidar_up=inp.lidar_up,
+                                  base_up=inp.base_up) is None)
 
     def _inputs(self, now: float, scan: Scan | None, new_scan: bool) -> ControlInputs:
         st = self.d.state

@@ -197,7 +197,8 @@ class Daemon:
     def _on_scan(self, scan: Scan) -> None:
         self.state.scan.modify(lambda s: LatestScan(scan=scan, count=s.count + 1))
         self.state.links.update(lidar_connected=True, lidar_last_s=scan.t_s)
-        self.wake_control()
+        if self.control_thread is not None:
+            self.control_thread.wake_for_scan()
 
     def wake_control(self) -> None:
         """New data or a new wish: the control thread decides now (it sleeps otherwise)."""
