@@ -268,3 +268,25 @@ def test_pictures_give_way_when_they_would_take_more_than_their_share(tmp_path):
     rt.fresh_map(0.001 * cpu_ms)  # too soon for the share: the old map, at once
     assert time.monotonic() - started < 1.0
     assert len(rt.frame_log) == 1
+
+
+def test_the_files_come_with_the_pages_map_when_they_are_nearly_due(tmp_path):
+    """While the page is open the three files cost no frame of their own: a map asked for
+    within FILES_EARLY_S of their time is drawn with them."""
+    from mikes.daemon.render_thread import RenderThread
+
+    d = _render_daemon(tmp_path, period_s=5.0, max_cpu_share=1.0)
+    rt = RenderThread(d)
+    rt.setup()  # the first frame: all three files
+    assert rt.files_written == 3
+    _new_scan(d.state, 1.0)
+    rt._map_wanted = True  # (as fresh_map asks)
+    rt.step()  # well before the files are due: the map alone
+    assert rt.files_written == 4 and len(rt.frame_log) == 2
+    rt._all_t -= 5.0 - rt.FILES_EARLY_S + 0.1  # the files due in less than FILES_EARLY_S
+    rt.step()  # not asked, not due yet: nothing
+    assert len(rt.frame_log) == 2
+    _new_scan(d.state, 2.0)
+    rt._map_wanted = True
+    rt.step()
+    assert rt.files_written == 7 and len(rt.frame_log) == 3

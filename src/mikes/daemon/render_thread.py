@@ -18,7 +18,8 @@ class RenderThread(ModuleThread):
     """The live pictures, drawn only when wanted and never before everything else.
 
     - The map when the web page asks for it (:meth:`fresh_map`), all three pictures every
-      ``render.period_s`` for those who read the files;
+      ``render.period_s`` for those who read the files (with the page's map, when it asks
+      within FILES_EARLY_S of that);
     - never twice for the same data: a picture of data that has not changed since the last one
       is not drawn again;
     - frames are spaced so that drawing takes at most ``render.max_cpu_share`` of one core: on a
@@ -34,6 +35,9 @@ class RenderThread(ModuleThread):
     #: the longest one pause of a frame waits for the localizer (a scan's control step and
     #: update take a few ms; the bound keeps pictures coming if the localizer lags)
     YIELD_MAX_S = 0.1
+    #: a map the page asks for this long before the files are due is drawn with them: while
+    #: the page is open (a map a second) the files cost no frame of their own
+    FILES_EARLY_S = 1.25
 
     def __init__(self, daemon: Daemon) -> None:
         super().__init__(daemon, "render", daemon.config.render.period_s)
@@ -119,7 +123,7 @@ class RenderThread(ModuleThread):
         with self._cond:
             wanted = self._map_wanted
         key = self.data_key()  # before the snapshot: the pictures show at least this data
-        every = now >= self._all_t + self.period_s
+        every = now >= self._all_t + self.period_s - (self.FILES_EARLY_S if wanted else 0.0)
         if every:
             self._all_t = now
         draw_all = every and key != self._all_key
