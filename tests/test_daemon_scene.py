@@ -243,9 +243,11 @@ def test_pictures_are_drawn_when_asked_and_only_for_new_data(tmp_path):
         assert rt.files_written == 3 and len(rt.frame_log) == 1
         rt.fresh_map(5.0)  # nothing changed: no new frame
         assert len(rt.frame_log) == 1
+        first = rt.map_png
         _new_scan(d.state, 1.0)
-        rt.fresh_map(5.0)  # the page asks: the map alone, of the new data
-        assert len(rt.frame_log) == 2 and rt.files_written == 4
+        rt.fresh_map(5.0)  # the page asks: the map alone, of the new data, in memory
+        assert len(rt.frame_log) == 2 and rt.files_written == 3
+        assert rt.map_png != first and rt.map_png.startswith(b"\x89PNG")
         rt.fresh_map(5.0)
         assert len(rt.frame_log) == 2
     finally:
@@ -281,12 +283,12 @@ def test_the_files_come_with_the_pages_map_when_they_are_nearly_due(tmp_path):
     assert rt.files_written == 3
     _new_scan(d.state, 1.0)
     rt._map_wanted = True  # (as fresh_map asks)
-    rt.step()  # well before the files are due: the map alone
-    assert rt.files_written == 4 and len(rt.frame_log) == 2
+    rt.step()  # well before the files are due: the map alone (for the page, in memory)
+    assert rt.files_written == 3 and len(rt.frame_log) == 2
     rt._all_t -= 5.0 - rt.FILES_EARLY_S + 0.1  # the files due in less than FILES_EARLY_S
     rt.step()  # not asked, not due yet: nothing
     assert len(rt.frame_log) == 2
     _new_scan(d.state, 2.0)
     rt._map_wanted = True
     rt.step()
-    assert rt.files_written == 7 and len(rt.frame_log) == 3
+    assert rt.files_written == 6 and len(rt.frame_log) == 3

@@ -134,8 +134,11 @@ class Backend:
             mcl.wait_idle(WEB_GIVE_WAY_S)
 
     def map_png(self) -> bytes | None:
-        if self.d.render is not None:
-            self.d.render.fresh_map()  # the picture is drawn when the page asks for it
+        render = self.d.render
+        if render is not None:
+            render.fresh_map()  # the picture is drawn when the page asks for it
+            if render.map_png is not None:
+                return render.map_png  # (bytes: immutable, safe to hand to the web thread)
         path = pictures_dir(self.config.render.output_dir) / "map.png"
         try:
             return path.read_bytes()

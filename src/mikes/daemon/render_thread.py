@@ -17,9 +17,9 @@ if TYPE_CHECKING:
 class RenderThread(ModuleThread):
     """The live pictures, drawn only when wanted and never before everything else.
 
-    - The map when the web page asks for it (:meth:`fresh_map`), all three pictures every
-      ``render.period_s`` for those who read the files (with the page's map, when it asks
-      within FILES_EARLY_S of that);
+    - The map when the web page asks for it (:meth:`fresh_map`; kept in memory,
+      :attr:`map_png`), all three files every ``render.period_s`` for those who read them
+      (with the page's map, when it asks within FILES_EARLY_S of that);
     - never twice for the same data: a picture of data that has not changed since the last one
       is not drawn again;
     - frames are spaced so that drawing takes at most ``render.max_cpu_share`` of one core: on a
@@ -78,6 +78,12 @@ class RenderThread(ModuleThread):
                 if left <= 0:
                     return
                 self._cond.wait(left)
+
+    @property
+    def map_png(self) -> bytes | None:
+        """The newest map picture (PNG bytes; None before the first frame)."""
+        renderer = getattr(self, "renderer", None)
+        return renderer.map_png if renderer is not None else None
 
     def stop_waiting(self) -> None:
         """Shutdown: the thread and any web request waiting for a map return at once."""
@@ -140,8 +146,9 @@ class RenderThread(ModuleThread):
             written = len(self.renderer.render(snap))
             self._all_key = key
         else:
-            self.renderer.render_map(snap)
-            written = 1
+            # for the page alone: kept in memory (map_png), the file waits for its period
+            self.renderer.draw_map_png(snap)
+            written = 0
         cpu_s = time.thread_time() - cpu0
         wall_ms = (time.perf_counter() - wall0) * 1000.0
         self.files_written += written

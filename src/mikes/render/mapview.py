@@ -674,11 +674,18 @@ def save_surface_png(surface: cairo.ImageSurface, path: str | os.PathLike[str],
                      encoder: Any = None) -> Path:
     """Write any Cairo image surface as a PNG, replacing ``path`` atomically (a temp file in
     the same directory, then ``os.replace``: a reader never sees half a picture)."""
-    from mikes.errors import MikesError
     from mikes.render.png import encode_png
 
-    dest = Path(path)
     data = encoder.encode(surface) if encoder is not None else encode_png(surface)
+    return write_png_bytes(data, path)
+
+
+def write_png_bytes(data: bytes, path: str | os.PathLike[str]) -> Path:
+    """Write encoded PNG bytes to ``path`` atomically (a temp file in the same directory, then
+    ``os.replace``: a reader never sees half a picture)."""
+    from mikes.errors import MikesError
+
+    dest = Path(path)
     try:
         dest.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)

@@ -107,6 +107,8 @@ class SceneRenderer:
         self.pause: Callable[[], object] = _no_pause
         self._map_png.pause = self._pause
         self._frame: MapView | None = None  # the newest map frame, drawn into again
+        #: the newest map picture's PNG bytes (None before the first)
+        self.map_png: bytes | None = None
 
     # ------------------------------------------------------------------------------------------
     def render(self, snap: dict[str, Any]) -> list[Path]:
@@ -124,12 +126,20 @@ class SceneRenderer:
         return paths
 
     def render_map(self, snap: dict[str, Any]) -> Path:
-        """Write map.png alone (what the web page shows); return its path."""
-        # drawn into the previous frame's surface: it was written out, and a new one would
-        # be allocated and painted twice (white, then the static layer) for nothing
+        """Write map.png alone; return its path (the bytes are kept in :attr:`map_png`)."""
+        from mikes.render.mapview import write_png_bytes
+
+        return _readable(write_png_bytes(self.draw_map_png(snap), self.out / "map.png"))
+
+    def draw_map_png(self, snap: dict[str, Any]) -> bytes:
+        """The map picture as PNG bytes, kept in :attr:`map_png` (what the web page shows),
+        without writing the file."""
+        # drawn into the previous frame's surface: it was encoded, and a new one would be
+        # allocated and painted twice (white, then the static layer) for nothing
         view = self._frame = self.map_view(snap, reuse=self._frame)
         self.pause()
-        return _readable(view.save_png(self.out / "map.png", self._map_png))
+        self.map_png = self._map_png.encode(view.surface)
+        return self.map_png
 
     def _pause(self) -> None:
         self.pause()

@@ -276,6 +276,8 @@ def _make_handler(params: WebParams, backend: WebBackend) -> type[BaseHTTPReques
         disable_nagle_algorithm = True
 
         def log_message(self, fmt: str, *args: Any) -> None:  # route to logging, not stderr
+            if not log.isEnabledFor(logging.DEBUG):
+                return  # (every request comes here: no formatting for a line not logged)
             # a request line may carry the token (someone typed ?token=…): never log it
             log.debug("%s %s", self.address_string(),
                       (fmt % args).replace(params.token, "<token>"))
