@@ -4,8 +4,8 @@ The emulators run in a child process (``mikes sim both``), so this process is th
 (links, odometry, MCL, planner, navigator, renderer, web server) at the given config's settings,
 and ``resource.getrusage`` measures only the daemon. The robot makes deliveries between a few
 doors near its start for ``--seconds`` after a warm-up, while a client process does what the open
-web page does: ``/api/status`` every 0.5 s and ``/map.png`` every second (``--no-page``: nobody
-looks).
+web page does: ``/api/status`` every 0.5 s and ``/map.png`` every second, over a kept-alive
+connection like a browser's (``--no-page``: nobody looks).
 
 Figures:
 
@@ -128,22 +128,43 @@ def _pct(values, q: float) -> float | None:
 
 def page_client(url: str) -> None:
     """What the open web page asks for, until stdin closes: the status every 0.5 s, the map
-    every second; then one JSON line with the map request times (ms) and the failures. Runs in
-    a process of its own (``mikes bench daemon`` starts it), so that the HTTP client's memory
-    and CPU are not counted as the daemon's."""
-    import urllib.request
+    every second, over one kept-alive HTTP/1.1 connection as a browser's page does (opened
+    again after a failure); then one JSON line with the map request times (ms) and the
+    failures. Runs in a process of its own (``mikes bench daemon`` starts it), so that the
+    HTTP client's memory and CPU are not counted as the daemon's."""
+    import http.client
+    import urllib.parse
 
     stats = {"map_ms": [], "map_bytes": 0, "status_requests": 0, "failures": 0}
     done = threading.Event()
     threading.Thread(target=lambda: (sys.stdin.read(), done.set()), daemon=True).start()
+    where = urllib.parse.urlsplit(url)
+    conn: list[http.client.HTTPConnection | None] = [None]
+
+    def close() -> None:
+        if conn[0] is not None:
+            conn[0].close()
+            conn[0] = None
 
     def get(path: str) -> bytes | None:
-        try:
-            with urllib.request.urlopen(url + path, timeout=5) as r:
-                return r.read()
-        except OSError:
-            stats["failures"] += 1
-            return None
+        for attempt in range(2):  # a kept-alive connection the server closed: once more
+            try:
+                if conn[0] is None:
+                    conn[0] = http.client.HTTPConnection(where.hostname, where.port, timeout=5)
+                conn[0].request("GET", where.path + path)
+                response = conn[0].getresponse()
+                body = response.read()
+                if response.will_close:
+                    close()
+                if response.status != 200:
+                    stats["failures"] += 1
+                    return None
+                return body
+            except (OSError, http.client.HTTPException):
+                close()
+                if attempt:
+                    stats["failures"] += 1
+        return None
 
     tick, next_t = 0, time.monotonic()
     while not done.is_set():
