@@ -13,8 +13,8 @@ from mikes.daemon.decide import safety_reason
 from mikes.daemon.motors import Motors
 from mikes.geometry import Pose
 from mikes.params import SafetyParams
-from mikes.records import Stop, Velocity
-from mikes.state import Cell, Plan, SharedState, Trajectory
+from mikes.records import BaseStatus, Stop, Velocity
+from mikes.state import BaseState, Cell, Plan, SharedState, Trajectory
 
 S = SafetyParams()
 
@@ -298,7 +298,9 @@ def test_control_sleeps_until_the_newest_data_would_go_stale():
     safety = ctl.d.config.safety
     scan = Scan(100.0, np.arange(0, 360, 1.0), np.full(360, 3000.0))
     st.scan.set(LatestScan(scan, 1))
-    st.links.update(base_connected=True, lidar_connected=True, base_last_s=100.0)
+    st.links.update(base_connected=True, lidar_connected=True)
+    st.base.set(BaseState(BaseStatus(100.0, None, 0, 0, 0, 0, (0, 0, 0), 0, 0, (0, 0, 0),
+                                     (0, 0, 0)), 1))
     ctl.memory = dataclasses.replace(ctl.memory, moving=True)
     first = min(safety.scan_max_age_ms, safety.base_max_age_ms) / 1000.0
     assert ctl.wait_s(100.0) == pytest.approx(first, abs=0.002)

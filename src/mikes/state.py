@@ -177,14 +177,19 @@ class BaseState:
     status: BaseStatus | None = None
     count: int = 0
 
+    @property
+    def last_s(self) -> float:
+        """Receive time of the newest status line (0: none yet)."""
+        return self.status.t_s if self.status is not None else 0.0
+
 
 @dataclass(frozen=True)
 class LinkHealth:
-    """Health of both serial links as the daemon sees it."""
+    """Health of both serial links as the daemon sees it (the newest status line's receive
+    time is :attr:`BaseState.last_s`: the base link does not touch this cell per line)."""
 
     base_connected: bool = False
     lidar_connected: bool = False
-    base_last_s: float = 0.0  # receive time of the newest status line (0: never)
     lidar_last_s: float = 0.0  # receive time of the newest scan (0: never)
     base_detail: str = ""
     lidar_detail: str = ""

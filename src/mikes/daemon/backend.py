@@ -100,7 +100,7 @@ class Backend:
             "plan_error": plan.error,
             "last_command": drv.last_command,
             "links": {
-                "base": link_text(links.base_connected, links.base_last_s,
+                "base": link_text(links.base_connected, st.base.get().last_s,
                                   self.config.safety.base_max_age_ms),
                 "lidar": link_text(links.lidar_connected, links.lidar_last_s,
                                    self.config.safety.scan_max_age_ms),

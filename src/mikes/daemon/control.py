@@ -108,7 +108,7 @@ class ControlThread(ModuleThread):
         scan = self.d.state.scan.get().scan
         if scan is not None:
             due.append(scan.t_s + p.scan_max_age_ms / 1000.0)
-        base_t = self.d.state.links.get().base_last_s
+        base_t = self.d.state.base.get().last_s
         if base_t:
             due.append(base_t + p.base_max_age_ms / 1000.0)
         if mem.lost_since_s is not None:
@@ -188,7 +188,7 @@ class ControlThread(ModuleThread):
             forward_clear = self.d.nav.driver.forward_clear(scan)
         return ControlInputs(
             now_s=now, scan_t_s=scan.t_s if scan is not None else None, new_scan=new_scan,
-            base_t_s=links.base_last_s or None, lidar_up=links.lidar_connected,
+            base_t_s=st.base.get().last_s or None, lidar_up=links.lidar_connected,
             base_up=links.base_connected, plan=st.plan.get(), teleop=teleop,
             forward_clear=forward_clear, autopilot=st.driver.get().autopilot,
             localized=loc.localized, drivable=loc.drivable,

@@ -191,7 +191,8 @@ class Daemon:
     # -- link callbacks (called from the link threads: keep short) ------------------------------
     def _on_status(self, status) -> None:
         self.state.base.modify(lambda b: BaseState(status=status, count=b.count + 1))
-        self.state.links.update(base_connected=True, base_last_s=status.t_s)
+        if not self.state.links.get().base_connected:  # (the link watcher keeps it after)
+            self.state.links.update(base_connected=True)
         self.odometry.push(status)
 
     def _on_scan(self, scan: Scan) -> None:
