@@ -229,3 +229,13 @@ def test_the_pages_periodic_reads_give_way_and_stop_never_does(server):
     call(url, "/api/stop", body={}, token=TOKEN)
     call(url, "/api/goal", body={"doors": ["wc"]}, token=TOKEN)
     assert backend.gave_way == 2 and backend.stops == 1 and backend.goals == [["wc"]]
+
+
+def test_stop_ends_the_serve_loop_and_may_be_called_again():
+    thread = WebServerThread(WebParams(), FakeBackend(), port=0)
+    thread.start()
+    assert http_call(thread.url.rstrip("/"), "/api/status")[0] == 200
+    assert thread.stop() and not thread.is_alive()
+    assert thread.stop()  # again: nothing left to do
+    never_started = WebServerThread(WebParams(), FakeBackend(), port=0)
+    assert never_started.stop()

@@ -248,8 +248,10 @@ class WebServerThread(threading.Thread):
         The serve loop is woken at once. Request threads are daemon threads: a client that
         keeps its connection open holds only its own thread, never the exit.
         """
+        if self._closed:
+            return True  # (its pipe's descriptors may belong to another file by now)
         self._quit.set()
-        with contextlib.suppress(OSError):  # full (already woken) or closed: it wakes anyway
+        with contextlib.suppress(OSError):  # full: it is woken already
             os.write(self._wake_w, b"x")
         if self.is_alive():
             self.join(timeout_s)
