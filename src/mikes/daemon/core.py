@@ -191,13 +191,15 @@ class Daemon:
     # -- link callbacks (called from the link threads: keep short) ------------------------------
     def _on_status(self, status) -> None:
         self.state.base.modify(lambda b: BaseState(status=status, count=b.count + 1))
-        self.state.links.update(base_connected=True, base_last_s=status.t_s)
+        if not self.state.links.get().base_connected:  # (the link watcher keeps it after)
+            self.state.links.update(base_connected=True)
         self.odometry.push(status)
 
     def _on_scan(self, scan: Scan) -> None:
         self.state.scan.modify(lambda s: LatestScan(scan=scan, count=s.count + 1))
         self.state.links.update(lidar_connected=True, lidar_last_s=scan.t_s)
-        self.wake_control()
+        if self.control_thread is not None:
+            self.control_thread.wake_for_scan()
 
     def wake_control(self) -> None:
         """New data or a new wish: the control thread decides now (it sleeps otherwise)."""
