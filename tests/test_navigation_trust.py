@@ -16,7 +16,13 @@ from mikes.config import Config
 from mikes.geometry import Pose
 from mikes.mcl import Mcl
 from mikes.mcl.estimate import Estimate
-from mikes.navigation.arrival import AlongTrack, ArrivalChecker, along_direction_rad
+from mikes.navigation.arrival import (
+    AlongTrack,
+    ArrivalChecker,
+    along_direction_rad,
+    expected_scan,
+    look_place,
+)
 from mikes.navigation.follower import FollowState
 from mikes.navigation.navigator import Navigator, across_fix, drivable
 from mikes.odometry import Odometry, OdometryDelta
@@ -110,7 +116,9 @@ def _estimate(pose: Pose, sigma_along_mm: float, localized: bool = True) -> Esti
 
 def test_arrival_refused_while_unconfirmed(corridor):
     cfg, bmap, field = corridor
-    nav = Navigator(bmap, cfg.planner, cfg.follower, cfg.driver, cfg.obstacles, cfg.robot,
+    # no look (that one is tested below): standing at the door it stays unconfirmed
+    fp = dataclasses.replace(cfg.follower, arrival_look_mm=0.0)
+    nav = Navigator(bmap, cfg.planner, fp, cfg.driver, cfg.obstacles, cfg.robot,
                     cfg.safety, arrival=ArrivalChecker(bmap, cfg.follower, cfg.mcl, cfg.robot,
                                                        field))
     door = bmap.door("D")
@@ -276,8 +284,8 @@ def _arrive_by_track(corridor, back_mm: float, believed_ahead_mm: float = 0.0,
     ``believed_ahead_mm`` ahead of where the odometry says. ``steer_mm``: the follower's
     ``arrival_track_steer_mm`` (default: the config's)."""
     cfg, bmap, field = corridor
-    fp = cfg.follower if steer_mm is None else dataclasses.replace(
-        cfg.follower, arrival_track_steer_mm=steer_mm)
+    fp = dataclasses.replace(cfg.follower, arrival_look_mm=0.0)  # the track alone
+    fp = fp if steer_mm is None else dataclasses.replace(fp, arrival_track_steer_mm=steer_mm)
     nav = Navigator(bmap, cfg.planner, fp, cfg.driver, cfg.obstacles, cfg.robot,
                     cfg.safety, arrival=ArrivalChecker(bmap, cfg.follower, cfg.mcl, cfg.robot,
                                                        field))
@@ -464,3 +472,81 @@ def test_the_control_loop_gives_the_track_the_localizers_calibration(corridor):
     assert nav.track.result(here).driven_mm == pytest.approx(970.0)
     noise = cfg.follower.arrival_odometry_noise_frac * math.sqrt(1000.0 * 970.0)
     assert nav.track.bound_mm == pytest.approx(0.01 * 970.0 + 2.0 * math.hypot(30.0, noise))
+
+
+def test_look_place_is_the_nearest_place_along_the_corridor_that_fixes_it(corridor):
+    """From the mid-corridor door D (15 m from either end) the nearest place whose predicted
+    scan fixes the position along the corridor lies toward an end, within the lidar's range
+    of it; none within a short reach."""
+    cfg, bmap, field = corridor
+    checker = ArrivalChecker(bmap, cfg.follower, cfg.mcl, cfg.robot, field)
+    door = bmap.door("D")
+    along = along_direction_rad(door)
+    assert look_place(bmap, checker, door.goal_mm, along, cfg.robot, 5000.0) is None
+    (x, y), s = look_place(bmap, checker, door.goal_mm, along, cfg.robot, 14000.0)
+    assert y == pytest.approx(float(door.goal_mm[1]))
+    assert 7000.0 <= abs(s) <= 13000.0 and x == pytest.approx(door.goal_mm[0] + s * math.cos(
+        along))
+    # facing on toward the end, the scan there fixes the place; at the door it does not
+    sign = math.copysign(1.0, s)
+    facing = math.pi / 2 - math.atan2(sign * math.sin(along), sign * math.cos(along))
+    pose = Pose(x, y, facing)
+    assert checker.check(pose, expected_scan(bmap, pose, cfg.robot, 8000.0), along).confirmed
+    at_door = Pose(float(door.goal_mm[0]), y, facing)
+    assert not checker.check(at_door, expected_scan(bmap, at_door, cfg.robot, 8000.0),
+                             along).confirmed
+
+
+def test_an_unconfirmed_door_gets_one_look_and_the_track_confirms_it_after(corridor):
+    """Standing at D with nothing pinned, the navigator plans a look toward a corridor end;
+    pinned there, it drives back, and the track from that pin (a calibrated odometry: its
+    scale known to 0.2 %) confirms the door. With ``arrival_look_mm`` 0 it ends unconfirmed at
+    once."""
+    cfg, bmap, field = corridor
+    fp = dataclasses.replace(cfg.follower, arrival_look_mm=14000.0)
+    checker = ArrivalChecker(bmap, cfg.follower, cfg.mcl, cfg.robot, field)
+    gx, gy = (float(v) for v in bmap.door("D").goal_mm)
+    at_goal = Pose.from_deg(gx, gy, 90.0)
+    t = 0.0
+    cal = _calibration(1.0, 0.002)
+
+    def step(nav, pose, sigma, localized=False):
+        nonlocal t
+        t += 0.1
+        return nav.step(pose, _scan(bmap, pose, t_s=t), t, estimate=_estimate(
+            pose, sigma, localized), odometry=pose, calibration=cal)[1]
+
+    nav = Navigator(bmap, cfg.planner, dataclasses.replace(fp, arrival_look_mm=0.0),
+                    cfg.driver, cfg.obstacles, cfg.robot, cfg.safety, arrival=checker)
+    nav.set_goals(["D"], at_goal, t)
+    states = [step(nav, at_goal, 400.0).state for _ in range(40)]
+    assert states[-1] is FollowState.UNCONFIRMED and nav.looks == 0
+
+    nav = Navigator(bmap, cfg.planner, fp, cfg.driver, cfg.obstacles, cfg.robot, cfg.safety,
+                    arrival=checker)
+    nav.set_goals(["D"], at_goal, t)
+    for _ in range(40):
+        st = step(nav, at_goal, 400.0)
+        if nav.look_xy is not None:
+            break
+    assert st.state is FollowState.FOLLOWING and nav.looks == 1, nav.reason
+    lx, ly = nav.look_xy
+    assert "looked from" in nav.look_note and abs(lx - gx) >= 7000.0
+    assert np.allclose(nav.current_path[-1], (lx, ly))
+    heading = 90.0 if lx > gx else -90.0
+    # drive there (by teleport along the line), pinned sharply at the place: back to the door
+    for f in np.linspace(0.0, 1.0, 30):
+        step(nav, Pose.from_deg(gx + f * (lx - gx), gy, heading), 400.0)
+    assert nav.look_xy is not None  # not pinned yet, not there yet by the follower's step
+    step(nav, Pose.from_deg(lx, gy, heading), 30.0, localized=True)
+    assert nav.look_xy is None and np.allclose(nav.current_path[-1], (gx, gy))
+    assert nav.replan_reasons.get("look") == 1 and nav.look_planned_mm > 2 * abs(lx - gx) - 500
+    step(nav, Pose.from_deg(lx, gy, heading + 180.0), 400.0)  # turned round
+    for f in np.linspace(0.0, 1.0, 30):
+        st = step(nav, Pose.from_deg(lx + f * (gx - lx), gy, heading + 180.0), 400.0)
+    for _ in range(40):
+        if st.state is not FollowState.FOLLOWING and st.state is not FollowState.CONFIRMING:
+            break
+        st = step(nav, Pose.from_deg(gx, gy, heading + 180.0), 400.0)
+    assert st.state is FollowState.ARRIVED, nav.reason
+    assert nav.reason.startswith("confirmed by the track")

@@ -738,6 +738,11 @@ class FollowerParams:
         "track's place along the corridor where it is surer than the localizer's (0: never)",
         "mm", min=0, max=100000,
     )
+    arrival_look_mm: float = param(
+        10000.0, "a door that neither the scan nor the track confirms: drive once to the nearest "
+        "place along its corridor, at most this far, from which the map predicts a scan that "
+        "fixes the position along it, then back (0: never)", "mm", min=0, max=100000,
+    )
     arrival_odometry_scale_frac: float = param(
         0.04, "bound on the odometry's travel-scale error (fraction of the distance driven; "
         "systematic: a wrong wheel perimeter) that the track takes as true; 0.04 is two σ of "

@@ -28,7 +28,6 @@ from mikes.geometry import Pose
 from mikes.mcl import Mcl
 from mikes.mcl.calibration import OdometryCalibration
 from mikes.memory import trim
-from mikes.navigation.follower import FollowState
 from mikes.navigation.navigator import drivable
 from mikes.navigation.planner import PlanError
 from mikes.odometry import Odometry, OdometryDelta
@@ -279,7 +278,7 @@ class MclThread(ModuleThread):
         # FORCED_UPDATE_S is used anyway, so a robot at rest still localizes.
         loc = self.d.state.localization.get()
         # Standing at the goal confirming the place, the check wants the freshest estimate.
-        confirming = self.d.nav.state is FollowState.CONFIRMING
+        confirming = self.d.nav.wants_scans
         force = ((not loc.localized or confirming)
                  and scan.t_s - self._forced_t >= self.FORCED_UPDATE_S)
         updated = self.mcl.update(scan, compass_deg=compass, force=force)

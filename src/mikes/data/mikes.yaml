@@ -424,6 +424,8 @@ follower:
   arrival_track_bound_mm: 300.0
   # within this distance of the last goal, facing along its corridor, steer by the track's place along the corridor where it is surer than the localizer's (0: never) [mm]
   arrival_track_steer_mm: 3000.0
+  # a door that neither the scan nor the track confirms: drive once to the nearest place along its corridor, at most this far, from which the map predicts a scan that fixes the position along it, then back (0: never) [mm]
+  arrival_look_mm: 10000.0
   # bound on the odometry's travel-scale error (fraction of the distance driven; systematic: a wrong wheel perimeter) that the track takes as true; 0.04 is two σ of the simulator's uncalibrated wheels
   arrival_odometry_scale_frac: 0.04
   # σ of the odometry's random travel error over 1 m (grows with √distance), taken twice into the track's bound

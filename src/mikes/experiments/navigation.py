@@ -99,6 +99,11 @@ class Delivery:
     driven_mm: float = 0.0
     planned_mm: float = 0.0
     ratio: float = math.nan
+    #: the planned looks (navigator: a door neither the scan nor the track confirmed): how
+    #: many, their planned driving length there and back, and driven / (planned + that)
+    looks: int = 0
+    look_planned_mm: float = 0.0
+    ratio_with_look: float = math.nan
     wall_contacts: int = 0
     other_contacts: int = 0
     replans: int = 0
@@ -199,7 +204,7 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
             if mcl is not None:
                 mcl.predict(cal.predict(mcl_delta))
                 mcl_delta = OdometryDelta()
-                confirming = nav.state is FollowState.CONFIRMING
+                confirming = nav.wants_scans
                 if mcl.update(sc, compass_deg=compass, force=confirming):
                     updates += 1
                     est = mcl.estimate()
@@ -251,6 +256,11 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
     res.success = res.state == "arrived" and res.goal_error_mm <= SUCCESS_MM
     res.time_s = sim.t_s
     res.ratio = res.driven_mm / res.planned_mm if res.planned_mm > 0 else math.nan
+    res.looks, res.look_planned_mm = nav.looks, round(nav.look_planned_mm)
+    res.ratio_with_look = (res.driven_mm / (res.planned_mm + nav.look_planned_mm)
+                           if res.planned_mm > 0 else math.nan)
+    if nav.look_note:
+        res.extra["look"] = nav.look_note
     kinds = [k for _, k in sim.world.contact_events]
     res.wall_contacts = sum(1 for k in kinds if k == "wall")
     res.other_contacts = len(kinds) - res.wall_contacts
@@ -361,6 +371,14 @@ def _summary(rs: list[Delivery]) -> dict:
         "time_s_median": round(statistics.median([r.time_s for r in ok]), 1) if ok else None,
         "driven_over_planned_median": round(statistics.median(ratios), 3) if ratios else None,
         "driven_over_planned_p90": round(float(np.percentile(ratios, 90)), 3) if ratios else None,
+        "driven_over_planned_max": round(max(ratios), 3) if ratios else None,
+        "driven_over_planned_above_1_15": sum(1 for v in ratios if v > 1.15),
+        # the planned look's legs counted as planned (the other reading of "planned")
+        "driven_over_planned_with_look_max": round(max(
+            r.ratio_with_look for r in ok if math.isfinite(r.ratio_with_look)), 3)
+        if ratios else None,
+        "looks": sum(1 for r in rs if r.looks),
+        "looks_confirmed": sum(1 for r in ok if r.looks),
         "goal_error_mm_median": round(statistics.median([r.goal_error_mm for r in ok]), 0)
         if ok else None,
         "replans_median": statistics.median([r.replans for r in rs]) if rs else None,
@@ -402,7 +420,8 @@ def run(args: argparse.Namespace, config) -> int:
         print(f"6.2.3 [{len(results)}/{len(jobs)}] {r.localization:<8} "
               f"{'obstacles' if r.obstacles else 'clear':<9} seed {r.seed:>3} → {r.door:<6} "
               f"{'ok  ' if r.success else 'FAIL'} {r.state:<8} err {r.goal_error_mm:5.0f} mm "
-              f"{r.time_s:5.1f} s ratio {r.ratio:4.2f} walls {r.wall_contacts} "
+              f"{r.time_s:5.1f} s ratio {r.ratio:4.2f}/{r.ratio_with_look:4.2f} "
+              f"looks {r.looks} walls {r.wall_contacts} "
               f"other {r.other_contacts} replans {r.replans} {r.extra.get('replan_reasons')} "
               f"track {r.track_error_mm:+.0f}/{r.track_bound_mm:.0f} mm "
               f"over {r.track_driven_mm / 1000:.1f} m {r.reason} "

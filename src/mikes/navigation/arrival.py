@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from mikes.geometry import Pose
+from mikes.geometry import Pose, in_sector
 from mikes.mcl.calibration import OdometryCalibration
 from mikes.mcl.sensor import LikelihoodFieldModel, refined_distance_field, select_beams
 from mikes.odometry import OdometryDelta
@@ -227,3 +227,64 @@ class AlongTrack:
         travel = self.p.arrival_odometry_noise_frac * math.sqrt(1000.0 * self._driven_mm)
         return TrackBound(offset if math.isfinite(bound) else 0.0, bound, self._pin_sigma_mm,
                           self._driven_mm, self._scale_mm, travel, self._heading_mm)
+
+
+#: The planned look: places along the door's corridor tried this far apart …
+LOOK_STEP_MM = 500.0
+#: … and a place counts as a look when a noise-free scan there fixes the place along the
+#: corridor this much more sharply than ``arrival_sigma_mm`` asks (a real scan is noisier).
+LOOK_SHARP_FRAC = 0.5
+
+
+def expected_scan(bmap, pose: Pose, robot: RobotParams, range_max_mm: float,
+                  step_deg: float = 0.9) -> Scan:
+    """The noise-free scan the map predicts at ``pose``: the mapped walls (glass doors let the
+    beams through), no return beyond ``range_max_mm`` nor in the robot's rear sector."""
+    from mikes.raycast import cast
+
+    walls = bmap.walls_mm[~np.asarray(bmap.glass_door_mask, dtype=bool)]
+    angles = np.arange(0.0, 360.0, step_deg)
+    h = pose.heading_rad
+    ox = pose.x_mm + robot.lidar_offset_mm * math.sin(h)
+    oy = pose.y_mm + robot.lidar_offset_mm * math.cos(h)
+    ranges = np.asarray(cast(walls, ox, oy, h + np.radians(angles), range_max_mm * 1.2))
+    sector = robot.lidar_rear_sector_deg
+    rear = np.zeros(len(angles), dtype=bool)
+    if sector and len(sector) == 2 and sector[0] != sector[1]:
+        rear = in_sector(angles, sector)
+    lost = rear | (ranges >= range_max_mm)
+    ranges = np.where(lost, 0.0, ranges)
+    return Scan(0.0, angles, ranges, np.where(lost, 0, 47).astype(np.uint8), ~lost)
+
+
+def look_place(bmap, checker: ArrivalChecker, goal_xy: tuple[float, float], along_rad: float,
+               robot: RobotParams, max_mm: float) -> tuple[tuple[float, float], float] | None:
+    """Where to look from when a door cannot be confirmed: the place on the door's corridor
+    line nearest the door point (either way, at most ``max_mm``, clear of the walls by the
+    robot's radius) from which the map predicts a scan, facing on along the corridor away
+    from the door, that fixes the position along it (a junction, a corner or the corridor's
+    end comes within range). The localizer pins there, and the track carries the place back
+    over that distance only. Returns ``(place, signed distance along along_rad)`` or None."""
+    ux, uy = math.cos(along_rad), math.sin(along_rad)
+    gx, gy = goal_xy
+    clear = robot.radius_mm + 20.0
+    want = LOOK_SHARP_FRAC * checker.p.arrival_sigma_mm
+    n = int(max_mm // LOOK_STEP_MM)
+    blocked = {1: False, -1: False}
+    for k in range(1, n + 1):
+        for sign in (1, -1):
+            if blocked[sign]:
+                continue
+            s = sign * k * LOOK_STEP_MM
+            x, y = gx + s * ux, gy + s * uy
+            if not (0.0 <= x <= bmap.width_mm and 0.0 <= y <= bmap.height_mm) or float(
+                    bmap.distance.lookup(x, y)) < clear:
+                blocked[sign] = True  # the corridor ends (or narrows) there: no farther
+                continue
+            facing = math.pi / 2 - math.atan2(sign * uy, sign * ux)  # clockwise from map up
+            pose = Pose(x, y, facing)
+            check = checker.check(pose, expected_scan(bmap, pose, robot,
+                                                      checker.mcl.range_max_mm), along_rad)
+            if check.sigma_mm <= want and abs(check.offset_mm) <= checker.p.arrival_offset_mm:
+                return (x, y), s
+    return None

@@ -47,6 +47,7 @@ class ReplanReason(StrEnum):
     PATH_BLOCKED = "path blocked"  # by a temporary obstacle
     NEXT_STOP = "next stop"
     NOT_AT_GOAL = "not at the goal"  # the localizer moved the pose while confirming arrival
+    LOOK = "look"  # back to the door from a place that pinned the position along the corridor
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,7 @@ from mikes.navigation.arrival import (
     ArrivalChecker,
     TrackBound,
     along_direction_rad,
+    look_place,
 )
 from mikes.navigation.driver import Driver
 from mikes.navigation.follower import Follower, FollowerOutput, FollowState, ReplanReason
@@ -133,6 +134,14 @@ class Navigator:
         self._best_static_mm = math.inf
         self._confirm_since_s: float | None = None
         self._reapproaches = 0
+        #: The planned look (:meth:`_start_look`): where the robot drives to pin the place
+        #: along the corridor when the door cannot be confirmed; None when not looking.
+        self.look_xy: tuple[float, float] | None = None
+        self.looks = 0  # looks started on this leg
+        self.look_planned_mm = 0.0  # the looks' planned driving length there and back
+        self._look_pinned = False
+        self._look_stand_s: float | None = None  # when the robot began to stand at the look
+        self.look_note = ""
 
     # -- goals ---------------------------------------------------------------------------------
 
@@ -164,6 +173,12 @@ class Navigator:
         self.arrival_result = None
         self.arrival_sigma_along_mm = None
         self.arrival_track = None
+        self.look_xy = None
+        self.looks = 0
+        self.look_planned_mm = 0.0
+        self._look_pinned = False
+        self._look_stand_s: float | None = None  # when the robot began to stand at the look
+        self.look_note = ""
 
     def cancel(self) -> None:
         self.follower.clear()
@@ -197,7 +212,7 @@ class Navigator:
         that is at most ``ObstacleParams.max_detour_mm`` longer than the way through them (or
         after no progress: waiting did not help); otherwise through them — the driver stops
         before the obstacle and the robot waits for it to go (a person walking by)."""
-        goal = self.goals[self.leg]
+        goal = self.look_xy if self.look_xy is not None else self.goals[self.leg]
         here = (pose.x_mm, pose.y_mm)
         try:
             path = self.planner.plan(here, goal)  # mapped walls only
@@ -281,8 +296,11 @@ class Navigator:
         if odometry is not None and self.goals:
             self.track.move(odometry, pose, estimate.spread_deg if estimate is not None else 0.0,
                             calibration)
-            if estimate is not None and estimate is not self._last_estimate:
-                self.track.pin(pose, estimate)
+            if (estimate is not None and estimate is not self._last_estimate
+                    and self.track.pin(pose, estimate) and self.look_xy is not None
+                    and self.track.result(pose).pin_sigma_mm
+                    <= LOOK_PIN_FRAC * self.fp.arrival_sigma_mm):
+                self._look_pinned = True
         self._last_estimate = estimate
         if scan is not None and new_scan:
             self.learning = self.trusted(estimate)
@@ -299,6 +317,10 @@ class Navigator:
         steer = self.steer_pose(pose, estimate)
         if self.state is FollowState.CONFIRMING:
             return self._confirm(pose, scan, t_s, new_scan, estimate, steer)
+        if self._look_stand_s is not None:  # standing where it looks from, for the pin
+            if self._look_pinned or t_s - self._look_stand_s >= 2.0 * self.fp.arrival_wait_s:
+                self._end_look(pose, t_s)
+            return self.driver.stop(), NavStatus(self.state, self.reason or "looking", True)
         replanned = False
         path = self.follower.path
         if (path is not None and new_scan
@@ -317,6 +339,15 @@ class Navigator:
             if self.state is FollowState.FAILED:
                 return self.driver.stop(), NavStatus(self.state, self.reason, replanned, out)
             out = self._last_out = self.follower.step(steer, t_s)
+        if self.look_xy is not None and out.state is FollowState.ARRIVED and not self._look_pinned:
+            self._look_stand_s = t_s  # there, not pinned yet: stand and let the scans pin it
+            return self.driver.stop(), NavStatus(FollowState.FOLLOWING, "looking", True, out)
+        if self.look_xy is not None and (out.state is FollowState.ARRIVED or self._look_pinned):
+            self._end_look(pose, t_s)
+            if self.state is FollowState.FAILED:
+                return self.driver.stop(), NavStatus(self.state, self.reason, True, out)
+            return self.driver.stop(), NavStatus(FollowState.FOLLOWING, "back from the look",
+                                                 True, out)
         if out.state is FollowState.ARRIVED:
             if self.leg + 1 < len(self.goals):
                 self.leg += 1
@@ -341,6 +372,12 @@ class Navigator:
 
     # -- arrival -------------------------------------------------------------------------------
 
+    @property
+    def wants_scans(self) -> bool:
+        """Whether the robot stands for the localizer's scans (confirming the arrival, or where
+        it looks from): the filter is then updated although the robot does not move."""
+        return self.state is FollowState.CONFIRMING or self._look_stand_s is not None
+
     def _along_rad(self, pose: Pose) -> float:
         """The corridor's direction at the current goal: the door's wall, else the way the
         robot faces (a goal given as a point)."""
@@ -362,7 +399,7 @@ class Navigator:
         were seen."""
         d = self.fp.arrival_track_steer_mm
         if (not self.fp.arrival_track or d <= 0 or estimate is None or not self.goals
-                or self.leg != len(self.goals) - 1):
+                or self.leg != len(self.goals) - 1 or self.look_xy is not None):
             return pose
         gx, gy = self.goals[self.leg]
         if math.hypot(gx - pose.x_mm, gy - pose.y_mm) > d:
@@ -415,6 +452,8 @@ class Navigator:
         if self._confirm_since_s is None:
             self._confirm_since_s = t_s
         if t_s - self._confirm_since_s >= self.fp.arrival_wait_s:
+            if self._start_look(pose, t_s):
+                return self.driver.stop(), NavStatus(FollowState.FOLLOWING, self.look_note, True)
             check = self.arrival_result
             sigma = self.arrival_sigma_along_mm
             self.state = FollowState.UNCONFIRMED
@@ -424,9 +463,58 @@ class Navigator:
                               if sigma is not None else "")
                            + (f"; {self.arrival_track.describe()}"
                               if self.arrival_track is not None and self.fp.arrival_track
-                              else ""))
+                              else "")
+                           + (f"; {self.look_note}" if self.look_note else ""))
             return self.driver.stop(), NavStatus(self.state, self.reason)
         return self.driver.stop(), NavStatus(FollowState.CONFIRMING, "confirming the place")
+
+    def _start_look(self, pose: Pose, t_s: float) -> bool:
+        """Standing at the last goal unconfirmed: plan a look, once per leg. The nearest place
+        along the door's corridor (within ``FollowerParams.arrival_look_mm``) from which the map
+        predicts a scan that fixes the position along it (:func:`~mikes.navigation.arrival.
+        look_place`: a junction, a corner or the corridor's end in range); the robot drives
+        there until the localizer pins the place sharply (or it is there), then back to the
+        door, which the track then bounds over that short stretch instead of the long one from
+        the last feature on the way. Returns whether a look was started."""
+        name = self.goal_names[self.leg]
+        if (self.looks >= 1 or self.fp.arrival_look_mm <= 0 or self.arrival is None
+                or not self.fp.arrival_track or name not in self.bmap.door_names):
+            return False
+        self.looks += 1
+        along = self._along_rad(pose)
+        place = look_place(self.bmap, self.arrival, self.goals[self.leg], along, self.robot,
+                           self.fp.arrival_look_mm)
+        if place is None:
+            self.look_note = (f"no place within {self.fp.arrival_look_mm / 1000.0:.1f} m along "
+                              "the corridor to look from")
+            return False
+        try:
+            path = self.planner.plan((pose.x_mm, pose.y_mm), place[0],
+                                     self.obstacles.blocked(t_s))
+        except PlanError as exc:
+            self.look_note = f"no way to the place to look from ({exc})"
+            return False
+        self.look_xy, self._look_pinned = place[0], False
+        self.look_planned_mm += path.driving_length_mm
+        self.look_note = (f"looked from {abs(place[1]) / 1000.0:.1f} m along the corridor "
+                          f"({place[0][0]:.0f}, {place[0][1]:.0f})")
+        log.info("%s unconfirmed: a look from %.1f m along the corridor", name,
+                 abs(place[1]) / 1000.0)
+        self.state, self._confirm_since_s = FollowState.FOLLOWING, None
+        self.follower.set_path(path.waypoints_mm, t_s, replan=False)
+        return True
+
+    def _end_look(self, pose: Pose, t_s: float) -> None:
+        """The look pinned the place (or the robot stands where it looks from): back to the
+        door."""
+        self.look_xy, self._look_pinned, self._look_stand_s = None, False, None
+        before = self.follower.path
+        if self._replan(pose, t_s, ReplanReason.LOOK, count=False):
+            path = self.follower.path
+            if path is not None and path is not before:
+                from mikes.navigation.route import polyline_length
+
+                self.look_planned_mm += polyline_length(path)
 
     def _track_confirms(self, pose: Pose, check: ArrivalCheck, track: TrackBound,
                         estimate: Estimate | None, along_rad: float) -> bool:
@@ -462,6 +550,10 @@ def drivable(est: Estimate | None, params: MclParams) -> bool:
     across = math.pi - est.pose.heading_rad  # map frame, counter-clockwise from +x
     return est.sigma_along_mm(across) <= params.localized_max_spread_mm
 
+
+#: A look (:meth:`Navigator._start_look`) turns back once the localizer pins the place along
+#: the corridor with a σ at most this fraction of ``FollowerParams.arrival_sigma_mm``.
+LOOK_PIN_FRAC = 0.5
 
 #: An across-the-corridor correction (:func:`across_fix`) moves the pose at most this far.
 ACROSS_FIX_MAX_MM = 300.0
