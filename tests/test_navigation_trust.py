@@ -534,12 +534,15 @@ def test_an_unconfirmed_door_gets_one_look_and_the_track_confirms_it_after(corri
     assert "looked from" in nav.look_note and abs(lx - gx) >= 7000.0
     assert np.allclose(nav.current_path[-1], (lx, ly))
     heading = 90.0 if lx > gx else -90.0
-    # drive there (by teleport along the line), pinned sharply at the place: back to the door
+    # drive there (by teleport along the line) with a cloud too wide along the corridor for
+    # the check's window: no pin; there, a dominant hypothesis ±300 mm along (not localized: a
+    # far look-alike keeps the filter coarse) lets the sharp check pin it: back to the door
     for f in np.linspace(0.0, 1.0, 30):
-        step(nav, Pose.from_deg(gx + f * (lx - gx), gy, heading), 400.0)
-    assert nav.look_xy is not None  # not pinned yet, not there yet by the follower's step
-    step(nav, Pose.from_deg(lx, gy, heading), 30.0, localized=True)
+        step(nav, Pose.from_deg(gx + f * (lx - gx), gy, heading), 600.0)
+    assert nav.look_xy is not None and nav.wants_scans  # standing there, not pinned
+    step(nav, Pose.from_deg(lx, gy, heading), 300.0)
     assert nav.look_xy is None and np.allclose(nav.current_path[-1], (gx, gy))
+    assert nav.track.result(Pose.from_deg(lx, gy, heading)).pin_sigma_mm <= 50.0
     assert nav.replan_reasons.get("look") == 1 and nav.look_planned_mm > 2 * abs(lx - gx) - 500
     step(nav, Pose.from_deg(lx, gy, heading + 180.0), 400.0)  # turned round
     for f in np.linspace(0.0, 1.0, 30):

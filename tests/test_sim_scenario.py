@@ -113,3 +113,29 @@ def test_random_obstacles_are_seeded_in_the_corridor_away_from_doors():
         for t in (0.0, 3.0, 7.0):
             x, y = person.position(t)
             assert bmap.contains(x, y)
+
+
+def test_random_boxes_narrow_a_narrow_corridor_but_never_close_it(tmp_path):
+    """In a 1.7 m corridor (the lab's side corridors) every box leaves ``min_gap_mm`` free
+    between it and the wall across; without that rule some of the same draws close it."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from corridor_map import corridor_svg, load_corridor
+
+    _, bmap, _ = load_corridor(tmp_path, corridor_svg(3000, 170, 1455, 1545))
+
+    def gaps(min_gap_mm: float) -> list[float]:
+        out = []
+        for seed in range(12):
+            scen = random_obstacles(bmap, np.random.default_rng(seed), 4, 0,
+                                    min_gap_mm=min_gap_mm)
+            for box in scen.boxes:
+                y = box.vertices_mm[:, 1]
+                out.append(max(float(y.min()), 1700.0 - float(y.max())))
+        return out
+
+    kept = gaps(800.0)
+    assert kept and min(kept) >= 800.0 - 1.0
+    assert min(gaps(0.0)) < 800.0

@@ -219,6 +219,18 @@ class AlongTrack:
         self._driven_mm = self._scale_mm = self._heading_mm = 0.0
         return True
 
+    def pin_by_scan(self, belief: Pose, offset_mm: float, sigma_mm: float) -> bool:
+        """Pin where a sharp arrival check (:meth:`ArrivalChecker.check` along this direction)
+        puts the robot: ``offset_mm`` from ``belief`` along it, with its σ; only when its two σ
+        are tighter than the carried bound. Returns whether it pinned."""
+        if not math.isfinite(sigma_mm) or 2.0 * sigma_mm >= self.bound_mm:
+            return False
+        ux, uy = self._u
+        self._along_mm = belief.x_mm * ux + belief.y_mm * uy + offset_mm
+        self._pin_sigma_mm = sigma_mm
+        self._driven_mm = self._scale_mm = self._heading_mm = 0.0
+        return True
+
     def result(self, belief: Pose) -> TrackBound:
         """Where the track puts the robot relative to ``belief``, and how surely."""
         ux, uy = self._u
@@ -233,7 +245,7 @@ class AlongTrack:
 LOOK_STEP_MM = 500.0
 #: … and a place counts as a look when a noise-free scan there fixes the place along the
 #: corridor this much more sharply than ``arrival_sigma_mm`` asks (a real scan is noisier).
-LOOK_SHARP_FRAC = 0.5
+LOOK_SHARP_FRAC = 0.4
 
 
 def expected_scan(bmap, pose: Pose, robot: RobotParams, range_max_mm: float,

@@ -301,6 +301,9 @@ class Navigator:
                     and self.track.result(pose).pin_sigma_mm
                     <= LOOK_PIN_FRAC * self.fp.arrival_sigma_mm):
                 self._look_pinned = True
+            if (self.look_xy is not None and not self._look_pinned and scan is not None
+                    and new_scan and estimate is not None):
+                self._look_pinned = self._pin_by_scan(pose, scan, estimate)
         self._last_estimate = estimate
         if scan is not None and new_scan:
             self.learning = self.trusted(estimate)
@@ -504,6 +507,26 @@ class Navigator:
         self.follower.set_path(path.waypoints_mm, t_s, replan=False)
         return True
 
+    def _pin_by_scan(self, pose: Pose, scan: Scan, estimate: Estimate) -> bool:
+        """On a look: pin the track where the arrival check puts the robot along the corridor,
+        when the check is sharp (σ at most ``LOOK_PIN_FRAC`` × ``arrival_sigma_mm``) and the
+        localizer's strongest hypothesis dominates and is sure enough along the corridor (three
+        σ within the check's ``arrival_search_mm``) that the truth lies inside the window the
+        check searched. A far look-alike the filter still weighs (which keeps it coarse and
+        not localized) is outside that window; a near one would flatten the check's profile."""
+        along = self.track.along_rad
+        sigma = estimate.sigma_along_mm(along)
+        if (estimate.weight < self.arrival.mcl.localized_min_weight
+                or estimate.spread_deg > self.arrival.mcl.localized_max_spread_deg
+                or not 3.0 * sigma <= self.fp.arrival_search_mm):
+            return False
+        check = self.arrival.check(pose, scan, along)
+        if (check.sigma_mm > LOOK_PIN_FRAC * self.fp.arrival_sigma_mm
+                or abs(check.offset_mm) > 3.0 * sigma + check.sigma_mm):
+            return False
+        return self.track.pin_by_scan(pose, check.offset_mm, max(check.sigma_mm,
+                                                                 LOOK_SCAN_PIN_FLOOR_MM))
+
     def _end_look(self, pose: Pose, t_s: float) -> None:
         """The look pinned the place (or the robot stands where it looks from): back to the
         door."""
@@ -554,6 +577,8 @@ def drivable(est: Estimate | None, params: MclParams) -> bool:
 #: A look (:meth:`Navigator._start_look`) turns back once the localizer pins the place along
 #: the corridor with a σ at most this fraction of ``FollowerParams.arrival_sigma_mm``.
 LOOK_PIN_FRAC = 0.5
+#: The least σ a pin by the scan on a look is given (the check's profile is no truth either).
+LOOK_SCAN_PIN_FLOOR_MM = 20.0
 
 #: An across-the-corridor correction (:func:`across_fix`) moves the pose at most this far.
 ACROSS_FIX_MAX_MM = 300.0

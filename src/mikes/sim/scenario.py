@@ -290,6 +290,21 @@ def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> floa
     return float(np.hypot(*(a + t * ab - p)))
 
 
+def _gap_across_mm(bmap: Any, c: np.ndarray, box: Box) -> float:
+    """The free width ``box`` (centred at ``c``) leaves for passing it: over eight axes
+    through ``c``, the wider of the two sides' free lengths (range to the mapped walls minus
+    the box's own reach that way), and of those the narrowest — across a corridor that is the
+    gap beside the box, whichever wall the box stands by."""
+    from mikes.raycast import cast
+
+    a = np.radians(np.arange(0.0, 360.0, 22.5))  # clockwise from map up
+    u = np.column_stack([np.sin(a), np.cos(a)])
+    reach = np.max((box.vertices_mm - c) @ u.T, axis=0)
+    free = np.asarray(cast(bmap.walls_mm, c[0], c[1], a, 20000.0)) - reach
+    half = len(a) // 2
+    return float(np.min(np.maximum(free[:half], free[half:])))
+
+
 def random_obstacles(
     bmap: Any,
     rng: np.random.Generator,
@@ -304,11 +319,14 @@ def random_obstacles(
     walk_length_mm: tuple[float, float] = (3000.0, 9000.0),
     glass_doors: list[str] | None = None,
     attempts: int = 2000,
+    min_gap_mm: float = 800.0,
 ) -> Scenario:
     """Boxes and walking people placed at random in the corridor.
 
     Boxes stand near a wall (their centre 0.1–0.5 m farther from the wall than their own
-    half-diagonal), so a corridor is narrowed, not closed, and no box comes within
+    half-diagonal) and leaves at least ``min_gap_mm`` free between it and the wall across (the
+    lab's 1.7 m corridors: a 0.7 m box 0.5 m off one wall would close one), so a corridor is
+    narrowed, not closed, and no box comes within
     ``keep_clear_mm`` of a door goal or of a ``keep_clear_xy`` point (a start pose); no
     person's walk passes within ``keep_clear_mm`` of a ``keep_clear_xy`` point. People walk
     back and forth on a straight line of sight clear of the walls. When the corridor is too
@@ -338,7 +356,10 @@ def random_obstacles(
             continue
         if any(np.min(np.hypot(*(b.vertices_mm - c).T)) < half_diag + 800.0 for b in boxes):
             continue
-        boxes.append(rect_box(c[0], c[1], w, d, float(rng.uniform(0.0, 180.0))))
+        box = rect_box(c[0], c[1], w, d, float(rng.uniform(0.0, 180.0)))
+        if _gap_across_mm(bmap, c, box) < min_gap_mm:
+            continue
+        boxes.append(box)
 
     people: list[Person] = []
     tries = 0
