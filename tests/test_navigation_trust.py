@@ -553,3 +553,24 @@ def test_an_unconfirmed_door_gets_one_look_and_the_track_confirms_it_after(corri
         st = step(nav, Pose.from_deg(gx, gy, heading + 180.0), 400.0)
     assert st.state is FollowState.ARRIVED, nav.reason
     assert nav.reason.startswith("confirmed by the track")
+
+
+def test_a_look_not_pinned_goes_on_toward_the_feature_not_back(corridor):
+    cfg, bmap, field = corridor
+    fp = dataclasses.replace(cfg.follower, arrival_look_mm=14000.0)
+    nav = Navigator(bmap, cfg.planner, fp, cfg.driver, cfg.obstacles, cfg.robot, cfg.safety,
+                    arrival=ArrivalChecker(bmap, cfg.follower, cfg.mcl, cfg.robot, field))
+    gx, gy = (float(v) for v in bmap.door("D").goal_mm)
+    at_goal = Pose.from_deg(gx, gy, 90.0)
+    nav.set_goals(["D"], at_goal, 0.0)
+    for i in range(40):
+        nav.step(at_goal, _scan(bmap, at_goal, t_s=0.1 * i), 0.1 * i,
+                 estimate=_estimate(at_goal, 600.0, False), odometry=at_goal)
+        if nav.look_xy is not None:
+            break
+    first = nav.look_xy
+    assert first is not None
+    there = Pose(first[0], first[1], at_goal.heading_rad)
+    assert nav._look_on(there, 5.0)
+    assert abs(nav.look_xy[0] - gx) == pytest.approx(abs(first[0] - gx) + 1000.0)
+    assert nav.look_xy[1] == pytest.approx(first[1]) and "on 1.0 m" in nav.look_note

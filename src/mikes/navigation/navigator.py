@@ -141,6 +141,8 @@ class Navigator:
         self.look_planned_mm = 0.0  # the looks' planned driving length there and back
         self._look_pinned = False
         self._look_stand_s: float | None = None  # when the robot began to stand at the look
+        self._look_dir = (0.0, 0.0)  # the look's direction along the corridor (unit, map)
+        self._look_ons = 0
         self.look_note = ""
 
     # -- goals ---------------------------------------------------------------------------------
@@ -178,6 +180,8 @@ class Navigator:
         self.look_planned_mm = 0.0
         self._look_pinned = False
         self._look_stand_s: float | None = None  # when the robot began to stand at the look
+        self._look_dir = (0.0, 0.0)  # the look's direction along the corridor (unit, map)
+        self._look_ons = 0
         self.look_note = ""
 
     def cancel(self) -> None:
@@ -321,7 +325,8 @@ class Navigator:
         if self.state is FollowState.CONFIRMING:
             return self._confirm(pose, scan, t_s, new_scan, estimate, steer)
         if self._look_stand_s is not None:  # standing where it looks from, for the pin
-            if self._look_pinned or t_s - self._look_stand_s >= 2.0 * self.fp.arrival_wait_s:
+            waited = t_s - self._look_stand_s >= self.fp.arrival_wait_s
+            if self._look_pinned or (waited and not self._look_on(pose, t_s)):
                 self._end_look(pose, t_s)
             return self.driver.stop(), NavStatus(self.state, self.reason or "looking", True)
         replanned = False
@@ -498,6 +503,9 @@ class Navigator:
             self.look_note = f"no way to the place to look from ({exc})"
             return False
         self.look_xy, self._look_pinned = place[0], False
+        sign = 1.0 if place[1] > 0 else -1.0
+        self._look_dir = (sign * math.cos(along), sign * math.sin(along))
+        self._look_ons = 0
         self.look_planned_mm += path.driving_length_mm
         self.look_note = (f"looked from {abs(place[1]) / 1000.0:.1f} m along the corridor "
                           f"({place[0][0]:.0f}, {place[0][1]:.0f})")
@@ -512,8 +520,10 @@ class Navigator:
         when the check is sharp (σ at most ``LOOK_PIN_FRAC`` × ``arrival_sigma_mm``) and the
         localizer's strongest hypothesis dominates and is sure enough along the corridor (three
         σ within the check's ``arrival_search_mm``) that the truth lies inside the window the
-        check searched. A far look-alike the filter still weighs (which keeps it coarse and
-        not localized) is outside that window; a near one would flatten the check's profile."""
+        check searched, and — as for a confirmation — the check's place is within
+        ``arrival_offset_mm`` of the believed one (a look-alike in the window made a sharp
+        profile 1 m off the belief in tuning seed 9010). A far look-alike the filter still
+        weighs (which keeps it coarse and not localized) is outside that window."""
         along = self.track.along_rad
         sigma = estimate.sigma_along_mm(along)
         if (estimate.weight < self.arrival.mcl.localized_min_weight
@@ -522,10 +532,32 @@ class Navigator:
             return False
         check = self.arrival.check(pose, scan, along)
         if (check.sigma_mm > LOOK_PIN_FRAC * self.fp.arrival_sigma_mm
-                or abs(check.offset_mm) > 3.0 * sigma + check.sigma_mm):
-            return False
+                or abs(check.offset_mm) > self.fp.arrival_offset_mm):
+            return False  # as for a confirmation: sharp and centred on the belief
         return self.track.pin_by_scan(pose, check.offset_mm, max(check.sigma_mm,
                                                                  LOOK_SCAN_PIN_FLOOR_MM))
+
+    def _look_on(self, pose: Pose, t_s: float) -> bool:
+        """Standing where it looks from, not pinned: on ``LOOK_ON_MM`` farther along the
+        corridor toward what the map says fixes it (at most ``LOOK_ONS`` times, while the
+        corridor goes on), nearer the feature. Returns whether it goes on."""
+        if self._look_ons >= LOOK_ONS or self.look_xy is None:
+            return False
+        ux, uy = self._look_dir
+        x, y = self.look_xy[0] + LOOK_ON_MM * ux, self.look_xy[1] + LOOK_ON_MM * uy
+        if not (0.0 <= x <= self.bmap.width_mm and 0.0 <= y <= self.bmap.height_mm) or float(
+                self.bmap.distance.lookup(x, y)) < self.robot.radius_mm + 20.0:
+            return False
+        try:
+            path = self.planner.plan((pose.x_mm, pose.y_mm), (x, y), self.obstacles.blocked(t_s))
+        except PlanError:
+            return False
+        self._look_ons += 1
+        self.look_xy, self._look_stand_s = (x, y), None
+        self.look_planned_mm += path.driving_length_mm
+        self.look_note += f", on {LOOK_ON_MM / 1000.0:.1f} m"
+        self.follower.set_path(path.waypoints_mm, t_s, replan=False)
+        return True
 
     def _end_look(self, pose: Pose, t_s: float) -> None:
         """The look pinned the place (or the robot stands where it looks from): back to the
@@ -577,6 +609,9 @@ def drivable(est: Estimate | None, params: MclParams) -> bool:
 #: A look (:meth:`Navigator._start_look`) turns back once the localizer pins the place along
 #: the corridor with a σ at most this fraction of ``FollowerParams.arrival_sigma_mm``.
 LOOK_PIN_FRAC = 0.5
+#: Not pinned where it looks from: on this much farther along the corridor, at most this often.
+LOOK_ON_MM = 1000.0
+LOOK_ONS = 2
 #: The least σ a pin by the scan on a look is given (the check's profile is no truth either).
 LOOK_SCAN_PIN_FLOOR_MM = 20.0
 
