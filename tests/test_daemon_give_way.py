@@ -49,7 +49,7 @@ def _localizer(calls: list[str]) -> tuple[MclThread, SharedState, types.SimpleNa
     state = SharedState(START)
     d = types.SimpleNamespace(config=Config(), state=state, fusion=PoseFusion(state, START),
                               stopping=threading.Event(), bmap=None, start_pose=START,
-                              nav=types.SimpleNamespace(state=FollowState.IDLE),
+                              nav=types.SimpleNamespace(state=FollowState.IDLE, wants_scans=False),
                               odometry_thread=types.SimpleNamespace(pose_at=lambda t: START))
     mcl = MclThread(d)
     mcl.mcl = _Filter(calls)

@@ -185,7 +185,7 @@ def test_mcl_thread_pairs_each_scan_with_the_odometry_at_its_time_stamp():
     state = SharedState(start)
     d = types.SimpleNamespace(config=cfg, state=state, fusion=PoseFusion(state, start),
                               stopping=threading.Event(), bmap=None, start_pose=start,
-                              nav=types.SimpleNamespace(state=FollowState.IDLE))
+                              nav=types.SimpleNamespace(state=FollowState.IDLE, wants_scans=False))
     odo = OdometryModule(d)
     d.odometry_thread = odo
 
@@ -239,7 +239,7 @@ def test_localizer_publishes_only_after_an_update():
     state = SharedState(start)
     d = types.SimpleNamespace(config=Config(), state=state, fusion=PoseFusion(state, start),
                               stopping=threading.Event(), bmap=None, start_pose=start,
-                              nav=types.SimpleNamespace(state=FollowState.IDLE),
+                              nav=types.SimpleNamespace(state=FollowState.IDLE, wants_scans=False),
                               odometry_thread=types.SimpleNamespace(pose_at=lambda t: start))
     calls = []
 
