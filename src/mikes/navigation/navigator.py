@@ -41,6 +41,7 @@ from mikes.navigation.arrival import (
     ArrivalChecker,
     TrackBound,
     along_direction_rad,
+    look_place,
 )
 from mikes.navigation.driver import Driver
 from mikes.navigation.follower import Follower, FollowerOutput, FollowState, ReplanReason
@@ -133,6 +134,16 @@ class Navigator:
         self._best_static_mm = math.inf
         self._confirm_since_s: float | None = None
         self._reapproaches = 0
+        #: The planned look (:meth:`_start_look`): where the robot drives to pin the place
+        #: along the corridor when the door cannot be confirmed; None when not looking.
+        self.look_xy: tuple[float, float] | None = None
+        self.looks = 0  # looks started on this leg
+        self.look_planned_mm = 0.0  # the looks' planned driving length there and back
+        self._look_pinned = False
+        self._look_stand_s: float | None = None  # when the robot began to stand at the look
+        self._look_dir = (0.0, 0.0)  # the look's direction along the corridor (unit, map)
+        self._look_ons = 0
+        self.look_note = ""
 
     # -- goals ---------------------------------------------------------------------------------
 
@@ -164,6 +175,14 @@ class Navigator:
         self.arrival_result = None
         self.arrival_sigma_along_mm = None
         self.arrival_track = None
+        self.look_xy = None
+        self.looks = 0
+        self.look_planned_mm = 0.0
+        self._look_pinned = False
+        self._look_stand_s: float | None = None  # when the robot began to stand at the look
+        self._look_dir = (0.0, 0.0)  # the look's direction along the corridor (unit, map)
+        self._look_ons = 0
+        self.look_note = ""
 
     def cancel(self) -> None:
         self.follower.clear()
@@ -197,7 +216,7 @@ class Navigator:
         that is at most ``ObstacleParams.max_detour_mm`` longer than the way through them (or
         after no progress: waiting did not help); otherwise through them — the driver stops
         before the obstacle and the robot waits for it to go (a person walking by)."""
-        goal = self.goals[self.leg]
+        goal = self.look_xy if self.look_xy is not None else self.goals[self.leg]
         here = (pose.x_mm, pose.y_mm)
         try:
             path = self.planner.plan(here, goal)  # mapped walls only
@@ -281,8 +300,14 @@ class Navigator:
         if odometry is not None and self.goals:
             self.track.move(odometry, pose, estimate.spread_deg if estimate is not None else 0.0,
                             calibration)
-            if estimate is not None and estimate is not self._last_estimate:
-                self.track.pin(pose, estimate)
+            if (estimate is not None and estimate is not self._last_estimate
+                    and self.track.pin(pose, estimate) and self.look_xy is not None
+                    and self.track.result(pose).pin_sigma_mm
+                    <= LOOK_PIN_FRAC * self.fp.arrival_sigma_mm):
+                self._look_pinned = True
+            if (self.look_xy is not None and not self._look_pinned and scan is not None
+                    and new_scan and estimate is not None):
+                self._look_pinned = self._pin_by_scan(pose, scan, estimate)
         self._last_estimate = estimate
         if scan is not None and new_scan:
             self.learning = self.trusted(estimate)
@@ -299,6 +324,11 @@ class Navigator:
         steer = self.steer_pose(pose, estimate)
         if self.state is FollowState.CONFIRMING:
             return self._confirm(pose, scan, t_s, new_scan, estimate, steer)
+        if self._look_stand_s is not None:  # standing where it looks from, for the pin
+            waited = t_s - self._look_stand_s >= self.fp.arrival_wait_s
+            if self._look_pinned or (waited and not self._look_on(pose, t_s)):
+                self._end_look(pose, t_s)
+            return self.driver.stop(), NavStatus(self.state, self.reason or "looking", True)
         replanned = False
         path = self.follower.path
         if (path is not None and new_scan
@@ -317,6 +347,15 @@ class Navigator:
             if self.state is FollowState.FAILED:
                 return self.driver.stop(), NavStatus(self.state, self.reason, replanned, out)
             out = self._last_out = self.follower.step(steer, t_s)
+        if self.look_xy is not None and out.state is FollowState.ARRIVED and not self._look_pinned:
+            self._look_stand_s = t_s  # there, not pinned yet: stand and let the scans pin it
+            return self.driver.stop(), NavStatus(FollowState.FOLLOWING, "looking", True, out)
+        if self.look_xy is not None and (out.state is FollowState.ARRIVED or self._look_pinned):
+            self._end_look(pose, t_s)
+            if self.state is FollowState.FAILED:
+                return self.driver.stop(), NavStatus(self.state, self.reason, True, out)
+            return self.driver.stop(), NavStatus(FollowState.FOLLOWING, "back from the look",
+                                                 True, out)
         if out.state is FollowState.ARRIVED:
             if self.leg + 1 < len(self.goals):
                 self.leg += 1
@@ -341,6 +380,12 @@ class Navigator:
 
     # -- arrival -------------------------------------------------------------------------------
 
+    @property
+    def wants_scans(self) -> bool:
+        """Whether the robot stands for the localizer's scans (confirming the arrival, or where
+        it looks from): the filter is then updated although the robot does not move."""
+        return self.state is FollowState.CONFIRMING or self._look_stand_s is not None
+
     def _along_rad(self, pose: Pose) -> float:
         """The corridor's direction at the current goal: the door's wall, else the way the
         robot faces (a goal given as a point)."""
@@ -362,7 +407,7 @@ class Navigator:
         were seen."""
         d = self.fp.arrival_track_steer_mm
         if (not self.fp.arrival_track or d <= 0 or estimate is None or not self.goals
-                or self.leg != len(self.goals) - 1):
+                or self.leg != len(self.goals) - 1 or self.look_xy is not None):
             return pose
         gx, gy = self.goals[self.leg]
         if math.hypot(gx - pose.x_mm, gy - pose.y_mm) > d:
@@ -415,6 +460,8 @@ class Navigator:
         if self._confirm_since_s is None:
             self._confirm_since_s = t_s
         if t_s - self._confirm_since_s >= self.fp.arrival_wait_s:
+            if self._start_look(pose, t_s):
+                return self.driver.stop(), NavStatus(FollowState.FOLLOWING, self.look_note, True)
             check = self.arrival_result
             sigma = self.arrival_sigma_along_mm
             self.state = FollowState.UNCONFIRMED
@@ -424,9 +471,105 @@ class Navigator:
                               if sigma is not None else "")
                            + (f"; {self.arrival_track.describe()}"
                               if self.arrival_track is not None and self.fp.arrival_track
-                              else ""))
+                              else "")
+                           + (f"; {self.look_note}" if self.look_note else ""))
             return self.driver.stop(), NavStatus(self.state, self.reason)
         return self.driver.stop(), NavStatus(FollowState.CONFIRMING, "confirming the place")
+
+    def _start_look(self, pose: Pose, t_s: float) -> bool:
+        """Standing at the last goal unconfirmed: plan a look, once per leg. The nearest place
+        along the door's corridor (within ``FollowerParams.arrival_look_mm``) from which the map
+        predicts a scan that fixes the position along it (:func:`~mikes.navigation.arrival.
+        look_place`: a junction, a corner or the corridor's end in range); the robot drives
+        there until the localizer pins the place sharply (or it is there), then back to the
+        door, which the track then bounds over that short stretch instead of the long one from
+        the last feature on the way. Returns whether a look was started."""
+        name = self.goal_names[self.leg]
+        if (self.looks >= 1 or self.fp.arrival_look_mm <= 0 or self.arrival is None
+                or not self.fp.arrival_track or name not in self.bmap.door_names):
+            return False
+        self.looks += 1
+        along = self._along_rad(pose)
+        place = look_place(self.bmap, self.arrival, self.goals[self.leg], along, self.robot,
+                           self.fp.arrival_look_mm)
+        if place is None:
+            self.look_note = (f"no place within {self.fp.arrival_look_mm / 1000.0:.1f} m along "
+                              "the corridor to look from")
+            return False
+        try:
+            path = self.planner.plan((pose.x_mm, pose.y_mm), place[0],
+                                     self.obstacles.blocked(t_s))
+        except PlanError as exc:
+            self.look_note = f"no way to the place to look from ({exc})"
+            return False
+        self.look_xy, self._look_pinned = place[0], False
+        sign = 1.0 if place[1] > 0 else -1.0
+        self._look_dir = (sign * math.cos(along), sign * math.sin(along))
+        self._look_ons = 0
+        self.look_planned_mm += path.driving_length_mm
+        self.look_note = (f"looked from {abs(place[1]) / 1000.0:.1f} m along the corridor "
+                          f"({place[0][0]:.0f}, {place[0][1]:.0f})")
+        log.info("%s unconfirmed: a look from %.1f m along the corridor", name,
+                 abs(place[1]) / 1000.0)
+        self.state, self._confirm_since_s = FollowState.FOLLOWING, None
+        self.follower.set_path(path.waypoints_mm, t_s, replan=False)
+        return True
+
+    def _pin_by_scan(self, pose: Pose, scan: Scan, estimate: Estimate) -> bool:
+        """On a look: pin the track where the arrival check puts the robot along the corridor,
+        when the check is sharp (σ at most ``LOOK_PIN_FRAC`` × ``arrival_sigma_mm``) and the
+        localizer's strongest hypothesis dominates and is sure enough along the corridor (three
+        σ within the check's ``arrival_search_mm``) that the truth lies inside the window the
+        check searched, and — as for a confirmation — the check's place is within
+        ``arrival_offset_mm`` of the believed one (a look-alike in the window made a sharp
+        profile 1 m off the belief in tuning seed 9010). A far look-alike the filter still
+        weighs (which keeps it coarse and not localized) is outside that window."""
+        along = self.track.along_rad
+        sigma = estimate.sigma_along_mm(along)
+        if (estimate.weight < self.arrival.mcl.localized_min_weight
+                or estimate.spread_deg > self.arrival.mcl.localized_max_spread_deg
+                or not 3.0 * sigma <= self.fp.arrival_search_mm):
+            return False
+        check = self.arrival.check(pose, scan, along)
+        if (check.sigma_mm > LOOK_PIN_FRAC * self.fp.arrival_sigma_mm
+                or abs(check.offset_mm) > self.fp.arrival_offset_mm):
+            return False  # as for a confirmation: sharp and centred on the belief
+        return self.track.pin_by_scan(pose, check.offset_mm, max(check.sigma_mm,
+                                                                 LOOK_SCAN_PIN_FLOOR_MM))
+
+    def _look_on(self, pose: Pose, t_s: float) -> bool:
+        """Standing where it looks from, not pinned: on ``LOOK_ON_MM`` farther along the
+        corridor toward what the map says fixes it (at most ``LOOK_ONS`` times, while the
+        corridor goes on), nearer the feature. Returns whether it goes on."""
+        if self._look_ons >= LOOK_ONS or self.look_xy is None:
+            return False
+        ux, uy = self._look_dir
+        x, y = self.look_xy[0] + LOOK_ON_MM * ux, self.look_xy[1] + LOOK_ON_MM * uy
+        if not (0.0 <= x <= self.bmap.width_mm and 0.0 <= y <= self.bmap.height_mm) or float(
+                self.bmap.distance.lookup(x, y)) < self.robot.radius_mm + 20.0:
+            return False
+        try:
+            path = self.planner.plan((pose.x_mm, pose.y_mm), (x, y), self.obstacles.blocked(t_s))
+        except PlanError:
+            return False
+        self._look_ons += 1
+        self.look_xy, self._look_stand_s = (x, y), None
+        self.look_planned_mm += path.driving_length_mm
+        self.look_note += f", on {LOOK_ON_MM / 1000.0:.1f} m"
+        self.follower.set_path(path.waypoints_mm, t_s, replan=False)
+        return True
+
+    def _end_look(self, pose: Pose, t_s: float) -> None:
+        """The look pinned the place (or the robot stands where it looks from): back to the
+        door."""
+        self.look_xy, self._look_pinned, self._look_stand_s = None, False, None
+        before = self.follower.path
+        if self._replan(pose, t_s, ReplanReason.LOOK, count=False):
+            path = self.follower.path
+            if path is not None and path is not before:
+                from mikes.navigation.route import polyline_length
+
+                self.look_planned_mm += polyline_length(path)
 
     def _track_confirms(self, pose: Pose, check: ArrivalCheck, track: TrackBound,
                         estimate: Estimate | None, along_rad: float) -> bool:
@@ -462,6 +605,15 @@ def drivable(est: Estimate | None, params: MclParams) -> bool:
     across = math.pi - est.pose.heading_rad  # map frame, counter-clockwise from +x
     return est.sigma_along_mm(across) <= params.localized_max_spread_mm
 
+
+#: A look (:meth:`Navigator._start_look`) turns back once the localizer pins the place along
+#: the corridor with a σ at most this fraction of ``FollowerParams.arrival_sigma_mm``.
+LOOK_PIN_FRAC = 0.5
+#: Not pinned where it looks from: on this much farther along the corridor, at most this often.
+LOOK_ON_MM = 1000.0
+LOOK_ONS = 2
+#: The least σ a pin by the scan on a look is given (the check's profile is no truth either).
+LOOK_SCAN_PIN_FLOOR_MM = 20.0
 
 #: An across-the-corridor correction (:func:`across_fix`) moves the pose at most this far.
 ACROSS_FIX_MAX_MM = 300.0
