@@ -400,3 +400,13 @@ def test_the_periodic_trim_waits_until_the_heap_has_grown(monkeypatch):
     assert memory.resident_mb() is None or memory.resident_mb() > 1.0
     monkeypatch.setattr(memory, "resident_mb", lambda: None)
     assert t.step() and len(calls) == 3 and t.trims == 3  # no resident set to read: trims
+
+
+def test_the_localizer_trims_after_a_big_cloud_and_once_per_place_found():
+    from mikes.daemon.threads import trim_due
+
+    assert trim_due(2000, 10000, False, False)  # the global cloud shrank: its pages go back
+    assert not trim_due(2000, 2000, False, False)  # searching at the floor: nothing to give
+    assert trim_due(2000, 2000, True, False)  # the place found: the start's pages go back
+    assert not trim_due(2000, 2000, True, True)  # tracking: its own pages stay in use
+    assert trim_due(2000, 2400, True, False)  # found again after a kidnapping

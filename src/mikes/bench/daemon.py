@@ -112,6 +112,14 @@ def _proc_status() -> tuple[float, int]:
     return rss_kb / 1024.0, threads
 
 
+def _peak_rss_mb() -> float:
+    """The most this process has been resident so far (VmHWM), MB; 0 where not known."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024.0
+    return 0.0
+
+
 def _cpu_s() -> float:
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
@@ -271,6 +279,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
             rss_mb.append(_rss_mb())
         cpu1, wall1, per1 = _cpu_s(), time.monotonic(), _thread_cpu()
         rss_end, threads1 = _proc_status()
+        rss_peak = _peak_rss_mb()
         lat = np.array(control.latencies_ms, dtype=float)
         steps = np.array(control.scan_steps, dtype=float).reshape(-1, 2)
         mcl_ms = np.array(mcl.update_ms_log, dtype=float)
@@ -374,7 +383,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
             "map_requests": len(map_ms), "map_request_ms_p50": _pct(map_ms, 50),
             "map_request_ms_p99": _pct(map_ms, 99)},
         "rss_mb": {"start": round(rss_start, 1), "after_warmup": round(rss_warm, 1),
-                   "end": round(rss_end, 1),
+                   "end": round(rss_end, 1), "peak": round(rss_peak, 1),
                    "slope_mb_per_min": round(slope, 2) if slope is not None else None},
         "threads": {"start": threads0, "end": threads1},
         "startup": startup,
@@ -439,7 +448,8 @@ def run(args: argparse.Namespace, config: Config) -> int:
           f"times, {r['gave_way_ms_total']} ms in all); {r['map_requests']} map requests, "
           f"p50 {r['map_request_ms_p50']} ms, p99 {r['map_request_ms_p99']} ms")
     print(f"  memory: {mem['start']} MB at the start, {mem['after_warmup']} MB after the "
-          f"warm-up, {mem['end']} MB at the end; slope {mem['slope_mb_per_min']} MB/min   "
+          f"warm-up, {mem['end']} MB at the end, {mem['peak']} MB at the most (the start's "
+          f"tables and search included); slope {mem['slope_mb_per_min']} MB/min   "
           "(goal ≤ 150 MB, ≤ 0.5 MB/min over --seconds 600)")
     print(f"  threads {threads0} → {threads1}")
     st = figures["stop_latency_ms"]

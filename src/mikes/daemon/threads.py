@@ -166,6 +166,17 @@ class OdometryModule:
             self.d.module_failed(self.name, exc)
 
 
+def trim_due(n_particles: int, most_since_trim: int, localized: bool,
+             was_localized: bool) -> bool:
+    """Whether the localizer hands freed heap pages back now (:func:`mikes.memory.trim`): its
+    particles fell below half the most since the last trim, or it has just found the place
+    (the start: the map's tables built, the global phase's searches). Those phases leave
+    pages that the tracking updates never take again; between them nothing is trimmed here, so
+    the tracking updates' own pages are not faulted in anew (the periodic trim waits for
+    growth)."""
+    return n_particles < 0.5 * most_since_trim or (localized and not was_localized)
+
+
 class MclThread(ModuleThread):
     """Localizer: one predict per new scan, an update when the filter takes one (it skips
     scans until the robot moved ``mcl.update_min_travel_mm`` or turned
@@ -183,6 +194,7 @@ class MclThread(ModuleThread):
         self._odom_at_last: Pose | None = None
         self._forced_t = -1e9
         self._trim_at_n = 0  # most particles since the last trim
+        self._was_localized = False  # the last published estimate's
         self.update_ms_log = History(20000)  # predict + update, ms (wall clock)
         #: this thread's own CPU time of the same predict + update, ms (the rest is waiting)
         self.update_cpu_ms_log = History(20000)
@@ -324,8 +336,10 @@ class MclThread(ModuleThread):
             idx = np.linspace(0, len(particles) - 1, self.MAX_DRAWN_PARTICLES).astype(int)
             particles, weights = particles[idx], weights[idx]
         n = int(est.n_particles)
-        if n < 0.5 * self._trim_at_n:
-            trim()  # the many particles before it left freed heap pages behind (mikes.memory)
+        due = trim_due(n, self._trim_at_n, bool(est.localized), self._was_localized)
+        self._was_localized = bool(est.localized)
+        if due:
+            trim()
             self._trim_at_n = n
         else:
             self._trim_at_n = max(self._trim_at_n, n)
