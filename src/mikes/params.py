@@ -462,10 +462,11 @@ class MclParams:
     )
     deskew: bool = param(True, "de-skew each scan with the odometry's motion during it")
     coarse_beams: int = param(
-        30, "of an update's beams (and, in proportion, of its no-return beams), how many weigh "
+        0, "of an update's beams (and, in proportion, of its no-return beams), how many weigh "
         "the cloud while the filter runs the coarse model (unsure: up to 10 000 particles), "
-        "spread evenly and their sum scaled up to all; neighbouring beams say nearly the same "
-        "under its wide sigmas; 0: all", min=0, max=720,
+        "spread evenly and their sum scaled up to all; 0: all (the default: at 30, 6.1.4 on "
+        "the lab's map, seeds 8101-8150, had 878 steps localized wrong after the kidnapping "
+        "against 190 with all beams)", min=0, max=720,
     )
     no_return_beams: int = param(
         20, "beams without a return (none, or beyond range_max) used per update as negative "

@@ -280,8 +280,8 @@ mcl:
   scan_latency_s: 0.0
   # de-skew each scan with the odometry's motion during it
   deskew: true
-  # of an update's beams (and, in proportion, of its no-return beams), how many weigh the cloud while the filter runs the coarse model (unsure: up to 10 000 particles), spread evenly and their sum scaled up to all; neighbouring beams say nearly the same under its wide sigmas; 0: all
-  coarse_beams: 30
+  # of an update's beams (and, in proportion, of its no-return beams), how many weigh the cloud while the filter runs the coarse model (unsure: up to 10 000 particles), spread evenly and their sum scaled up to all; 0: all (the default: at 30, 6.1.4 on the lab's map, seeds 8101-8150, had 878 steps localized wrong after the kidnapping against 190 with all beams)
+  coarse_beams: 0
   # beams without a return (none, or beyond range_max) used per update as negative information, spread evenly; 0 switches it off
   no_return_beams: 20
   # points along a beam without a return that are checked: one beyond a solid wall means the beam should have hit that wall [mm]
