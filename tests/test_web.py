@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import threading
 
 import pytest
 from daemon_harness import http_call
 
 from mikes.errors import MikesError
 from mikes.params import WebParams
-from mikes.web.server import WebServerThread
+from mikes.web.server import CONNECTION_THREAD, WebServerThread
 
 TOKEN = "s3cret"
 
@@ -73,6 +74,15 @@ def test_binds_localhost_by_default():
         assert thread.server.server_address[0] == "127.0.0.1"
     finally:
         thread.server.server_close()
+
+
+def test_a_connection_is_served_by_a_thread_named_for_it(server):
+    url, backend = server
+    names = []
+    backend.status = lambda: names.append(threading.current_thread().name) or {"mode": "idle"}
+    status, _, _ = call(url, "/api/status")
+    assert status == 200
+    assert names == [CONNECTION_THREAD]
 
 
 def test_page_and_static_files(server):

@@ -166,6 +166,20 @@ def _goal_request(body: Any) -> tuple[list[str], bool]:
     return [d.strip() for d in doors], mode == "append"
 
 
+#: the name of the thread that serves one client connection (one per kept-alive connection)
+CONNECTION_THREAD = "web-connection"
+
+
+class _Server(ThreadingHTTPServer):
+    """The standard library's server, its connection threads named :data:`CONNECTION_THREAD`
+    (not ``Thread-N (process_request_thread)``), so that the per-thread figures say what
+    they are."""
+
+    def process_request_thread(self, request: Any, client_address: Any) -> None:
+        threading.current_thread().name = CONNECTION_THREAD
+        super().process_request_thread(request, client_address)
+
+
 def make_server(params: WebParams, backend: WebBackend, port: int | None = None
                 ) -> ThreadingHTTPServer:
     """Bind the server (``port`` overrides the config, 0 picks a free port)."""
@@ -174,7 +188,7 @@ def make_server(params: WebParams, backend: WebBackend, port: int | None = None
     handler = _make_handler(params, backend)
     port = params.port if port is None else port
     try:
-        server = ThreadingHTTPServer((params.host, port), handler)
+        server = _Server((params.host, port), handler)
     except OSError as exc:
         where = f"{params.host}:{port}"
         if exc.errno == errno.EADDRINUSE:
