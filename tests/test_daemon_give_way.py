@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from mikes.config import Config
+from mikes.daemon.history import UpdateTrace
 from mikes.daemon.pose import PoseFusion
 from mikes.daemon.render_thread import RenderThread
 from mikes.daemon.threads import MclThread
@@ -152,22 +153,43 @@ def test_the_localizer_traces_its_updates_when_asked():
     _scan(state, 1)
     mcl.step()
     assert len(mcl.update_ms_log) == len(mcl.update_cpu_ms_log) == len(mcl.update_trace) == 1
-    wall_ms, cpu_ms, queued_ms, others, scheduled = mcl.update_trace[0]
+    wall_ms, cpu_ms, queued_ms, scheduled = mcl.update_trace.numbers[0]
     assert wall_ms >= 0 and cpu_ms >= 0 and queued_ms >= 0 and scheduled >= 0
+    assert mcl.update_trace.worst[0][:3] == (wall_ms, cpu_ms, queued_ms)
+    others = mcl.update_trace.worst[0][3]
     assert isinstance(others, dict) and "mcl" not in others
+
+
+def _trace(slow_ms: float, worst: int = 5) -> UpdateTrace:
+    trace = UpdateTrace(100, slow_ms, worst)
+    trace.append(3.0, 2.9, 0.0, {"render": 0.0}, 1)
+    trace.append(9.0, 4.0, 3.0, {"render": 1.0, "base-link": 0.2}, 4)
+    trace.append(7.0, 4.0, 1.0, {"render": 3.0}, 2)
+    return trace
 
 
 def test_the_bench_splits_the_slow_updates_wall_time():
     from mikes.bench.daemon import _mcl_waits
 
-    trace = [(3.0, 2.9, 0.0, {"render": 0.0}, 1),
-             (9.0, 4.0, 3.0, {"render": 1.0, "base-link": 0.2}, 4),
-             (7.0, 4.0, 1.0, {"render": 3.0}, 2)]
-    slow = _mcl_waits(trace, 5.0)
+    slow = _mcl_waits(_trace(5.0))
     assert slow["updates"] == 2 and slow["wall_ms_mean"] == 8.0 and slow["cpu_ms_mean"] == 4.0
     assert slow["runqueue_ms_mean"] == 2.0 and slow["lock_wait_ms_mean"] == 2.0
     assert slow["others_cpu_ms_mean"] == {"render": 2.0, "base-link": 0.1}
-    assert _mcl_waits(trace, 10.0) == {"updates": 0}
+    assert _mcl_waits(_trace(10.0)) == {"updates": 0}
+
+
+def test_the_update_trace_keeps_its_memory_bounded():
+    """Every update's numbers in a ring of fixed size; the other threads' CPU only summed over
+    the slow updates and kept for the slowest few (no dict per update)."""
+    trace = _trace(5.0, worst=2)
+    assert len(trace) == 3 and trace.numbers[1].tolist() == [9.0, 4.0, 3.0, 4.0]
+    assert [t[0] for t in trace.worst] == [9.0, 7.0]
+    assert trace.worst[0][3] == {"render": 1.0, "base-link": 0.2}
+    for _ in range(500):
+        trace.append(1.0, 1.0, 0.0, {"render": 0.1}, 1)
+    assert len(trace) == 100 and len(trace.worst) == 2 and trace.slow == 2
+    trace.clear()
+    assert len(trace) == 0 and trace.slow == 0 and not trace.worst and not trace.slow_others
 
 
 def test_shutdown_releases_a_frame_waiting_for_the_localizer():

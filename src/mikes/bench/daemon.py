@@ -54,6 +54,7 @@ from typing import Any
 
 import numpy as np
 
+from mikes.daemon.history import SLOW_UPDATE_MS, UpdateTrace
 from mikes.errors import MikesError
 from mikes.params import Config
 
@@ -285,7 +286,9 @@ def run(args: argparse.Namespace, config: Config) -> int:
         mcl_ms = np.array(mcl.update_ms_log, dtype=float)
         mcl_n = np.array(mcl.update_particles_log, dtype=float)
         mcl_cpu = np.array(mcl.update_cpu_ms_log, dtype=float)
-        mcl_trace = list(mcl.update_trace)
+        trace = mcl.update_trace
+        mcl_trace = trace.numbers.array().reshape(-1, 4)  # wall, CPU, runqueue ms, slices
+        worst, slow = trace.worst, _mcl_waits(trace)
         frames = list(render.frame_log)[frames0:] if render is not None else []
         files = render.files_written - files0 if render is not None else 0
         gave = ((render.gave_way - gave0[0], render.gave_way_s - gave0[1])
@@ -325,7 +328,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
     cpu_at_n = mcl_cpu[mcl_n == localized_n] if mcl_n.size else mcl_cpu
     # asleep during the update: neither running nor ready to run, i.e. waiting for the
     # interpreter lock (the update blocks on nothing else)
-    lock_wait = np.array([max(0.0, t[0] - t[1] - t[2]) for t in mcl_trace], dtype=float)
+    lock_wait = np.maximum(0.0, mcl_trace[:, 0] - mcl_trace[:, 1] - mcl_trace[:, 2])
     fr = np.array(frames, dtype=float).reshape(-1, 3)
     figures = {
         "seconds": round(wall, 1),
@@ -362,18 +365,19 @@ def run(args: argparse.Namespace, config: Config) -> int:
             "cpu_by_count": _by_count(mcl_n, mcl_cpu),
             "waiting_share": round(1.0 - float(mcl_cpu.sum() / mcl_ms.sum()), 3)
             if mcl_ms.size else None,
-            "runqueue_share": round(sum(t[2] for t in mcl_trace) / float(mcl_ms.sum()), 3)
-            if mcl_trace and mcl_ms.size else None,
+            "runqueue_share": round(float(mcl_trace[:, 2].sum() / mcl_ms.sum()), 3)
+            if len(mcl_trace) and mcl_ms.size else None,
             "lock_wait_ms_p50": _pct(lock_wait, 50), "lock_wait_ms_p99": _pct(lock_wait, 99),
             "lock_wait_share": round(float(lock_wait.sum() / mcl_ms.sum()), 3)
             if lock_wait.size and mcl_ms.size else None,
-            "scheduled_p50": _pct([t[4] for t in mcl_trace], 50),
-            "scheduled_p99": _pct([t[4] for t in mcl_trace], 99),
+            "scheduled_p50": _pct(mcl_trace[:, 3], 50),
+            "scheduled_p99": _pct(mcl_trace[:, 3], 99),
             "worst": [{"wall_ms": round(t[0], 2), "cpu_ms": round(t[1], 2),
                        "runqueue_ms": round(t[2], 2), "scheduled": t[4],
-                       "others_cpu_ms": dict(sorted(t[3].items(), key=lambda kv: -kv[1])[:4])}
-                      for t in sorted(mcl_trace, key=lambda t: -t[0])[:5]],
-            "slow": _mcl_waits(mcl_trace, SLOW_UPDATE_MS)},
+                       "others_cpu_ms": {k: round(v, 2) for k, v in sorted(
+                           t[3].items(), key=lambda kv: -kv[1])[:4]}}
+                      for t in worst],
+            "slow": slow},
         "render": {
             "frames": int(len(fr)), "files_written": int(files),
             "cpu_ms_per_frame_p50": _pct(fr[:, 0], 50), "cpu_ms_per_frame_max":
@@ -486,28 +490,18 @@ def _by_count(counts: np.ndarray, values: np.ndarray, most: int = 3) -> dict:
     return out
 
 
-#: an MCL update slower than this (wall clock) counts as slow in the bench's breakdown
-SLOW_UPDATE_MS = 5.0
-
-
-def _mcl_waits(trace: list, slow_ms: float) -> dict:
-    """Over the updates slower than ``slow_ms``: how many; their mean wall ms, own CPU ms, ms
-    runnable but not running (other processes had the cores), and the rest (sleeping: the
-    interpreter lock); the mean CPU ms the other threads used meanwhile, by thread (the lock's
-    other holders; on 2 cores part of it ran beside the update)."""
-    slow = [t for t in trace if t[0] > slow_ms]
-    if not slow:
+def _mcl_waits(trace: UpdateTrace) -> dict:
+    """Over the updates slower than the trace's ``slow_ms``: how many; their mean wall ms, own
+    CPU ms, ms runnable but not running (other processes had the cores), and the rest
+    (sleeping: the interpreter lock); the mean CPU ms the other threads used meanwhile, by
+    thread (the lock's other holders; on 2 cores part of it ran beside the update)."""
+    n = trace.slow
+    if not n:
         return {"updates": 0}
-    names = sorted({name for t in slow for name in t[3]})
-    mean = {name: round(sum(t[3].get(name, 0.0) for t in slow) / len(slow), 2)
-            for name in names}
-
-    def avg(i: int) -> float:
-        return round(sum(t[i] for t in slow) / len(slow), 2)
-
-    return {"updates": len(slow), "wall_ms_mean": avg(0), "cpu_ms_mean": avg(1),
-            "runqueue_ms_mean": avg(2),
-            "lock_wait_ms_mean": round(avg(0) - avg(1) - avg(2), 2),
+    wall, cpu, queued = (round(v / n, 2) for v in trace.slow_sums)
+    mean = {name: round(v / n, 2) for name, v in sorted(trace.slow_others.items())}
+    return {"updates": n, "wall_ms_mean": wall, "cpu_ms_mean": cpu, "runqueue_ms_mean": queued,
+            "lock_wait_ms_mean": round(wall - cpu - queued, 2),
             "others_cpu_ms_mean": {k: v for k, v in sorted(mean.items(), key=lambda kv: -kv[1])
                                    if v >= 0.01}}
 

@@ -18,12 +18,11 @@ import logging
 import os
 import threading
 import time
-from collections import deque
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from mikes.daemon.history import History
+from mikes.daemon.history import History, UpdateTrace
 from mikes.geometry import Pose
 from mikes.mcl import Mcl
 from mikes.mcl.calibration import OdometryCalibration
@@ -198,11 +197,11 @@ class MclThread(ModuleThread):
         self.update_ms_log = History(20000)  # predict + update, ms (wall clock)
         #: this thread's own CPU time of the same predict + update, ms (the rest is waiting)
         self.update_cpu_ms_log = History(20000)
-        #: with ``trace_threads`` set (the bench), per update: (wall ms, CPU ms, ms ready but
+        #: with ``trace_threads`` set (the bench), per update: wall ms, CPU ms, ms ready but
         #: not running, the CPU ms every other thread used meanwhile by name, the times the
-        #: thread was given a core)
+        #: thread was given a core (see UpdateTrace)
         self.trace_threads = os.environ.get(TRACE_ENV, "") not in ("", "0")
-        self.update_trace: deque = deque(maxlen=20000)
+        self.update_trace = UpdateTrace(20000)
         #: the scan cell's version this thread last finished with (see scan_pending)
         self._handled_version = 0
         self._idle = threading.Condition()
@@ -308,9 +307,9 @@ class MclThread(ModuleThread):
         if others is not None:
             queued_s, slices = _sched_stat()
             after = _thread_cpu_s()
-            self.update_trace.append((ms, cpu_ms, (queued_s - queued0) * 1000.0, {
-                name: round((cpu - others.get(name, 0.0)) * 1000.0, 2)
-                for name, cpu in after.items() if name != self.name}, slices - slices0))
+            self.update_trace.append(ms, cpu_ms, (queued_s - queued0) * 1000.0, {
+                name: (cpu - others.get(name, 0.0)) * 1000.0
+                for name, cpu in after.items() if name != self.name}, slices - slices0)
         if force:
             self._forced_t = scan.t_s
         self._publish(scan.t_s, ms, odom, est)
