@@ -82,6 +82,13 @@ def test_trajectory_is_bounded_and_thinned():
     arr = tr.array()
     assert len(arr) == 10 and arr.shape == (10, 2)
     assert np.all(np.diff(arr[:, 0]) >= 50)
+    assert arr[-1, 0] == 950.0 and arr[0, 0] == 500.0  # the newest ten, oldest first
+    tr.add(955.0, 0.0)  # within 50 mm of the newest: not kept
+    assert len(tr) == 10 and tr.array()[-1, 0] == 950.0
+    tr.clear()
+    assert len(tr) == 0 and tr.array().shape == (0, 2)
+    tr.add(1.0, 2.0)
+    assert tr.array().tolist() == [[1.0, 2.0]]
 
 
 class FakeLink:

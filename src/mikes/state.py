@@ -265,36 +265,47 @@ class TeleopWish:
 
 
 class Trajectory:
-    """The driven trajectory: a bounded ring of (x_mm, y_mm), thinned by distance."""
+    """The driven trajectory: a bounded ring of (x_mm, y_mm), thinned by distance.
+
+    Preallocated (numpy): its memory is taken once, not a tuple per point until it is full
+    (5000 points: ~14 minutes of driving, which a long run's memory slope saw grow).
+    """
 
     def __init__(self, max_points: int, min_step_mm: float = 50.0) -> None:
         self._lock = threading.Lock()
-        self._points: deque[tuple[float, float]] = deque(maxlen=max_points)
+        self._xy = np.zeros((max(1, int(max_points)), 2))
+        self._n = 0  # points added since the last clear
+        self._last: tuple[float, float] | None = None  # the newest point (the thinning's)
         self._min_step_mm = min_step_mm
 
     def add(self, x_mm: float, y_mm: float) -> None:
         """Append a point unless it is within ``min_step_mm`` of the previous one."""
         with self._lock:
-            if self._points:
-                px, py = self._points[-1]
-                if (px - x_mm) ** 2 + (py - y_mm) ** 2 < self._min_step_mm**2:
-                    return
-            self._points.append((float(x_mm), float(y_mm)))
+            last = self._last
+            if last is not None and ((last[0] - x_mm) ** 2 + (last[1] - y_mm) ** 2
+                                     < self._min_step_mm**2):
+                return
+            self._last = (float(x_mm), float(y_mm))
+            self._xy[self._n % len(self._xy)] = self._last
+            self._n += 1
 
     def clear(self) -> None:
         with self._lock:
-            self._points.clear()
+            self._n = 0
+            self._last = None
 
     def array(self) -> np.ndarray:
-        """A copy as a (K,2) float array."""
+        """A copy as a (K,2) float array, oldest point first."""
         with self._lock:
-            if not self._points:
-                return np.zeros((0, 2))
-            return np.array(self._points, dtype=np.float64)
+            n, size = self._n, len(self._xy)
+            if n <= size:
+                return self._xy[:n].copy()
+            i = n % size
+            return np.concatenate([self._xy[i:], self._xy[:i]])
 
     def __len__(self) -> int:
         with self._lock:
-            return len(self._points)
+            return min(self._n, len(self._xy))
 
 
 class ErrorLog:
