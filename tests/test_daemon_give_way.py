@@ -223,3 +223,32 @@ def test_the_web_backend_gives_way_to_a_pending_update(monkeypatch):
     calls.append("answered")
     t.join(5)
     assert calls == ["predict", "update", "answered"]
+
+
+def test_the_localizer_settles_the_allocator_at_its_first_fix(monkeypatch):
+    """The start's mmap threshold (mikes.memory) until the place is found, then the steady
+    state's, once; the trim at the fix comes after it."""
+    import mikes.daemon.threads as threads
+
+    calls: list[str] = []
+    monkeypatch.setattr(threads, "settle_allocator", lambda: calls.append("settle") or True)
+    monkeypatch.setattr(threads, "trim", lambda: calls.append("trim") or True)
+    mcl, state, _ = _localizer([])
+    localized = [False]
+    mcl.mcl.estimate = lambda: Estimate(START, 1.0, 1.0, 1.0, localized[0], 1, 0.0, [])
+    for i in range(1, 3):
+        _scan(state, i)
+        mcl.step()
+    assert calls == []  # searching: still the start
+    localized[0] = True
+    for i in range(3, 6):
+        _scan(state, i)
+        mcl.step()
+    assert calls == ["settle", "trim"]
+    localized[0] = False  # lost, and found again: a trim, the allocator stays settled
+    _scan(state, 6)
+    mcl.step()
+    localized[0] = True
+    _scan(state, 7)
+    mcl.step()
+    assert calls == ["settle", "trim", "trim"]

@@ -390,6 +390,7 @@ def test_allocator_tuning_takes_effect_where_the_c_library_is_glibc():
     if platform.libc_ver()[0] != "glibc":
         pytest.skip("not glibc: the tuning is a no-op")
     assert memory.tune_allocator()
+    assert memory.settle_allocator()
     memory.trim()  # returns whether pages were given back; it must not fail either way
 
 
@@ -399,14 +400,17 @@ def test_the_periodic_trim_waits_until_the_heap_has_grown(monkeypatch):
     calls = []
     monkeypatch.setattr(memory, "trim", lambda: calls.append(1) or True)
     t = memory.PeriodicTrim(growth_mb=2.0)
-    assert t.step(140.0)  # the first check trims
+    assert not t.step(140.0) and t.at_mb == 140.0  # the first check: the baseline
     # the next updates take the same pages again: no trim, which would only make them fault
     assert not t.step(139.0) and not t.step(141.9)
     assert t.step(142.5) and t.at_mb == 142.5  # grown by more than 2 MB: trimmed
     assert not t.step(143.0)
+    assert t.step(144.6) and t.at_mb == 144.6
     assert memory.resident_mb() is None or memory.resident_mb() > 1.0
     monkeypatch.setattr(memory, "resident_mb", lambda: None)
     assert t.step() and len(calls) == 3 and t.trims == 3  # no resident set to read: trims
+    fresh = memory.PeriodicTrim(growth_mb=2.0)
+    assert fresh.step() and len(calls) == 4  # nor at the first check
 
 
 def test_the_localizer_trims_after_a_big_cloud_and_once_per_place_found():

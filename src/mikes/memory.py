@@ -15,14 +15,27 @@ Measured with ``mikes bench daemon`` (RSS in the simulator, development machine)
   particles) in the heap, where they are reused, and gives anything larger back at once
   (~6 MB less resident in ``mikes bench daemon``).
 
-Both are no-ops where the C library is not glibc.
+- the start (the map's tables, the planner's graph, the localizer's tables and its search for
+  the place) frees many temporaries of a few hundred kB to a few MB between blocks it keeps:
+  from the heap they leave holes that nothing reuses whole, which a trim hands back and the
+  steady state's small blocks then fault in again, page by page, for minutes (the memory
+  slope of a long run). Until the localizer has found the place (:func:`settle_allocator`),
+  blocks from ``START_MMAP_THRESHOLD_BYTES`` up are therefore mapped on their own and given
+  back whole when freed. ``mikes bench daemon`` (120 s, load 7): peak 159 → 151 MB, and the
+  trim at the first fix hands back 3 MB instead of 12–16. (256 kB instead of 2 MB: peak 150
+  MB, but the updates while finding the place took p50 31 instead of 8 ms, each of their
+  arrays mapped and faulted in anew.)
+
+All are no-ops where the C library is not glibc.
 
 A trim hands back every free page, also those the localizer's next update takes again: that
 update then faults them in anew (a 2000-particle update's lookup took 2–6 ms instead of 0.5 in
 the first call after ``malloc_trim``), so a trim every few seconds puts a slow update in the
 tail each time. :class:`PeriodicTrim` trims only once the resident set has grown
-``TRIM_GROWTH_MB`` beyond what it was at the last trim: in the steady state the same pages
-are freed and reused and nothing is trimmed.
+``TRIM_GROWTH_MB`` beyond what it was at its first check or its last trim: in the steady state
+the same pages are freed and reused and nothing is trimmed. (Its first check trimmed too, a few
+seconds after the localizer's trim at the first fix: the steady state's free pages, which
+the next minute faulted in again.)
 """
 
 from __future__ import annotations
@@ -42,6 +55,8 @@ _M_ARENA_MAX = -8
 ARENA_MAX = 2
 #: blocks from this size up are mapped on their own and returned when freed
 MMAP_THRESHOLD_BYTES = 8 * 1024 * 1024
+#: the same until the localizer has found the place (the start's tables and search)
+START_MMAP_THRESHOLD_BYTES = 2 * 1024 * 1024
 
 
 @functools.cache
@@ -56,14 +71,22 @@ def _glibc() -> ctypes.CDLL | None:
         return None
 
 
-def tune_allocator(arenas: int = ARENA_MAX, mmap_threshold: int = MMAP_THRESHOLD_BYTES) -> bool:
-    """Cap glibc's malloc arenas and fix its mmap threshold (call before the threads start);
-    True when both took effect."""
+def tune_allocator(arenas: int = ARENA_MAX,
+                   mmap_threshold: int = START_MMAP_THRESHOLD_BYTES) -> bool:
+    """Cap glibc's malloc arenas and fix its mmap threshold, the start's (call before the map
+    is loaded and the threads start); True when both took effect."""
     libc = _glibc()
     if libc is None:
         return False
     return bool(libc.mallopt(_M_ARENA_MAX, arenas)) & bool(
         libc.mallopt(_M_MMAP_THRESHOLD, mmap_threshold))
+
+
+def settle_allocator(mmap_threshold: int = MMAP_THRESHOLD_BYTES) -> bool:
+    """The start is over (the localizer found the place): the steady state's mmap threshold,
+    so that the per-update arrays are reused from the heap; True when it took effect."""
+    libc = _glibc()
+    return bool(libc is not None and libc.mallopt(_M_MMAP_THRESHOLD, mmap_threshold))
 
 
 def trim() -> bool:
@@ -72,7 +95,8 @@ def trim() -> bool:
     return bool(libc is not None and libc.malloc_trim(0))
 
 
-#: the resident set grows this much beyond what it was at the last trim before the next one
+#: the resident set grows this much beyond what it was at the first check or the last trim
+#: before the next one
 TRIM_GROWTH_MB = 2.0
 
 
@@ -88,7 +112,8 @@ def resident_mb() -> float | None:
 
 class PeriodicTrim:
     """The daemon's periodic trim: ``step()`` trims (:func:`trim`) only when the resident set
-    is ``growth_mb`` above what it was before the last trim (always when it cannot be read)."""
+    is ``growth_mb`` above what it was at the first step or before the last trim (always when
+    it cannot be read)."""
 
     def __init__(self, growth_mb: float = TRIM_GROWTH_MB) -> None:
         self.growth_mb = growth_mb
@@ -98,6 +123,9 @@ class PeriodicTrim:
     def step(self, rss_mb: float | None = None) -> bool:
         """Trim if due; True when it trimmed. ``rss_mb``: the resident set (default: read)."""
         rss = resident_mb() if rss_mb is None else rss_mb
+        if rss is not None and self.at_mb is None:
+            self.at_mb = rss  # the first check: what later growth is measured from
+            return False
         if rss is not None and self.at_mb is not None and rss <= self.at_mb + self.growth_mb:
             return False
         self.at_mb = rss

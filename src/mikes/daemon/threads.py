@@ -26,7 +26,7 @@ from mikes.daemon.history import History, UpdateTrace
 from mikes.geometry import Pose
 from mikes.mcl import Mcl
 from mikes.mcl.calibration import OdometryCalibration
-from mikes.memory import PeriodicTrim, trim
+from mikes.memory import PeriodicTrim, settle_allocator, trim
 from mikes.navigation.navigator import drivable
 from mikes.navigation.planner import PlanError
 from mikes.odometry import Odometry, OdometryDelta
@@ -194,6 +194,7 @@ class MclThread(ModuleThread):
         self._forced_t = -1e9
         self._trim_at_n = 0  # most particles since the last trim
         self._was_localized = False  # the last published estimate's
+        self._settled = False  # the allocator's start is over (the first fix)
         self.update_ms_log = History(20000)  # predict + update, ms (wall clock)
         #: this thread's own CPU time of the same predict + update, ms (the rest is waiting)
         self.update_cpu_ms_log = History(20000)
@@ -337,6 +338,9 @@ class MclThread(ModuleThread):
         n = int(est.n_particles)
         due = trim_due(n, self._trim_at_n, bool(est.localized), self._was_localized)
         self._was_localized = bool(est.localized)
+        if est.localized and not self._settled:
+            settle_allocator()  # the start is over: the steady state's heap (mikes.memory)
+            self._settled = True
         if due:
             trim()
             self._trim_at_n = n
