@@ -252,3 +252,17 @@ def test_the_localizer_settles_the_allocator_at_its_first_fix(monkeypatch):
     _scan(state, 7)
     mcl.step()
     assert calls == ["settle", "trim", "trim"]
+
+
+def test_a_global_search_settles_the_allocator_at_its_first_update(monkeypatch):
+    import mikes.daemon.threads as threads
+
+    calls: list[str] = []
+    monkeypatch.setattr(threads, "settle_allocator", lambda: calls.append("settle") or True)
+    mcl, state, _ = _localizer([])
+    n = threads.SETTLE_ABOVE_PARTICLES + 1
+    mcl.mcl.estimate = lambda: Estimate(START, 1.0, 1.0, 1.0, False, n, 0.0, [])
+    for i in range(1, 4):
+        _scan(state, i)
+        mcl.step()
+    assert calls == ["settle"]

@@ -19,9 +19,11 @@ Measured with ``mikes bench daemon`` (RSS in the simulator, development machine)
   the place) frees many temporaries of a few hundred kB to a few MB between blocks it keeps:
   from the heap they leave holes that nothing reuses whole, which a trim hands back and the
   steady state's small blocks then fault in again, page by page, for minutes (the memory
-  slope of a long run). Until the localizer has found the place (:func:`settle_allocator`),
-  blocks from ``START_MMAP_THRESHOLD_BYTES`` up are therefore mapped on their own and given
-  back whole when freed. ``mikes bench daemon`` (120 s, load 7): peak 159 → 151 MB, and the
+  slope of a long run). Until the localizer has found the place, or weighs a global search's
+  cloud (whose per-update arrays would each be mapped and faulted in anew:
+  :func:`settle_allocator`, ``daemon.threads.SETTLE_ABOVE_PARTICLES``), blocks from
+  ``START_MMAP_THRESHOLD_BYTES`` up are therefore mapped on their own and given back whole
+  when freed. ``mikes bench daemon`` (120 s, load 7): peak 159 → 151 MB, and the
   trim at the first fix hands back 3 MB instead of 12–16. (256 kB instead of 2 MB: peak 150
   MB, but the updates while finding the place took p50 31 instead of 8 ms, each of their
   arrays mapped and faulted in anew.)

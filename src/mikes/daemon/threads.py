@@ -46,6 +46,10 @@ AFTER_CONTROL_MAX_S = 0.05
 LINK_WATCH_S = 0.1
 #: the link watcher hands the allocator's free pages back this often (mikes.memory)
 TRIM_PERIOD_S = 10.0
+#: the allocator's start ends at the first fix, or at once when an update weighed more
+#: particles than this (a global search: its per-update arrays of several MB would each be
+#: mapped and faulted in anew under the start's mmap threshold, mikes.memory)
+SETTLE_ABOVE_PARTICLES = 5000
 
 
 def _parse_fault(env: str | None) -> tuple[str, float | str] | None:
@@ -338,7 +342,7 @@ class MclThread(ModuleThread):
         n = int(est.n_particles)
         due = trim_due(n, self._trim_at_n, bool(est.localized), self._was_localized)
         self._was_localized = bool(est.localized)
-        if est.localized and not self._settled:
+        if not self._settled and (est.localized or n > SETTLE_ABOVE_PARTICLES):
             settle_allocator()  # the start is over: the steady state's heap (mikes.memory)
             self._settled = True
         if due:
