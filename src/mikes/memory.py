@@ -51,6 +51,7 @@ import resource
 log = logging.getLogger(__name__)
 
 #: glibc's mallopt parameter numbers
+_M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
 _M_ARENA_MAX = -8
 #: at most this many malloc arenas (the main one and one shared by the threads)
@@ -59,6 +60,9 @@ ARENA_MAX = 2
 MMAP_THRESHOLD_BYTES = 8 * 1024 * 1024
 #: the same until the localizer has found the place (the start's tables and search)
 START_MMAP_THRESHOLD_BYTES = 2 * 1024 * 1024
+#: after the start, free memory at the top of a heap is kept up to this much (not handed back
+#: by every ``free``): the per-update arrays are taken and freed there each update
+TRIM_THRESHOLD_BYTES = 2 * MMAP_THRESHOLD_BYTES
 
 
 @functools.cache
@@ -84,11 +88,18 @@ def tune_allocator(arenas: int = ARENA_MAX,
         libc.mallopt(_M_MMAP_THRESHOLD, mmap_threshold))
 
 
-def settle_allocator(mmap_threshold: int = MMAP_THRESHOLD_BYTES) -> bool:
+def settle_allocator(mmap_threshold: int = MMAP_THRESHOLD_BYTES,
+                     trim_threshold: int = TRIM_THRESHOLD_BYTES) -> bool:
     """The start is over (the localizer found the place): the steady state's mmap threshold,
-    so that the per-update arrays are reused from the heap; True when it took effect."""
+    so that the per-update arrays are reused from the heap, and a trim threshold that keeps
+    them there; True when both took effect.
+
+    (With no start-up holes to reuse, the per-update arrays come from the top of the heap, and
+    glibc's default trim threshold of 128 kB gave them back at every ``free``: each update
+    faulted them in anew, its own CPU p50 3.6 → 5.1 ms in ``mikes bench daemon``.)"""
     libc = _glibc()
-    return bool(libc is not None and libc.mallopt(_M_MMAP_THRESHOLD, mmap_threshold))
+    return libc is not None and bool(libc.mallopt(_M_MMAP_THRESHOLD, mmap_threshold)) & bool(
+        libc.mallopt(_M_TRIM_THRESHOLD, trim_threshold))
 
 
 def trim() -> bool:
