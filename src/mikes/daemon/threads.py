@@ -198,7 +198,7 @@ class MclThread(ModuleThread):
         self._forced_t = -1e9
         self._trim_at_n = 0  # most particles since the last trim
         self._was_localized = False  # the last published estimate's
-        self._settled = False  # the allocator's start is over (the first fix)
+        self._settled = False  # the allocator's start is over (SETTLE_ABOVE_PARTICLES)
         self.update_ms_log = History(20000)  # predict + update, ms (wall clock)
         #: this thread's own CPU time of the same predict + update, ms (the rest is waiting)
         self.update_cpu_ms_log = History(20000)
