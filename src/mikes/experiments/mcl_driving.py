@@ -21,6 +21,8 @@ import argparse
 import json
 import sys
 import time
+from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,6 +31,7 @@ import numpy as np
 from mikes.experiments.shared import (
     STEP_S,
     errors,
+    loaded_map,
     open_heading,
     start_pose,
     true_odometry_error,
@@ -49,6 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pictures", type=int, default=3, help="PNGs for the first N runs")
     parser.add_argument("--through-codecs", action="store_true",
                         help="send every record through the wire codecs (slower)")
+    parser.add_argument("--jobs", type=int, default=1, help="parallel worker processes")
 
 
 @dataclass
@@ -72,6 +76,9 @@ class RunResult:
     update_particles: list[int] = field(default_factory=list)
     update_cpu_ms: list[float] = field(default_factory=list)
     update_localized: list[bool] = field(default_factory=list)
+    # before the first localization, per update: travel (m) and why it was not localized
+    # (see :func:`_holding`)
+    holding: list[tuple[float, str]] = field(default_factory=list)
 
 
 def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> RunResult:
@@ -115,6 +122,9 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
                 res.update_cpu_ms.append(1000.0 * (time.process_time() - cpu0))
                 res.update_particles.append(n_weighed)
                 res.update_localized.append(mcl.estimate().localized)
+                if kidnap_at is None and res.localized_travel_m is None:
+                    res.holding.append((round(travel / 1000.0, 2),
+                                        _holding(mcl, sim.true_pose)))
                 cal.update(mcl.estimate(), mcl.gate)
             est = mcl.estimate()
             true = sim.true_pose
@@ -160,6 +170,58 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
     if picture is not None:
         _picture(bmap, mcl, np.array(true_xy), np.array(est_xy), picture, seed)
     return res
+
+
+def _holding(mcl, true) -> str:
+    """Why an update left the filter not localized, for the split of the late runs: the
+    strongest place wrong (``wrong``: beyond 500 mm / 10° of the truth), or right but held by
+    a live rival (``rival``), by the coarse model (``coarse``: the cloud not yet compact), or
+    by the commitment's confirming updates (``confirm``); ``localized`` if it was."""
+    if mcl.estimate().localized:
+        return "localized"
+    top = mcl.strongest_pose
+    if top is None:
+        return "wrong"
+    pe, he = errors(top, true)
+    if pe > RIGHT_MM or he > RIGHT_DEG:
+        return "wrong"
+    if mcl.rivals:
+        return "rival"
+    return "confirm" if mcl.fine else "coarse"
+
+
+def _late_split(results: list[RunResult], within_m: float = 10.0, held_m: float = 3.0
+                ) -> dict:
+    """The runs not localized at the right place within ``within_m``, split by what held the
+    filter at that mark: the strongest place right for the last ``held_m`` or more of driving
+    (the filter was cautious: how it held, by the code of :func:`_holding` at the mark), or
+    not (the places were not told apart: ambiguous, or wrong)."""
+    cautious: Counter = Counter()
+    unsure = 0
+    late = []
+    for r in results:
+        if (r.localized_travel_m is not None and r.localized_travel_m <= within_m
+                and r.localized_right):
+            continue
+        upto = [(m, c) for m, c in r.holding if m <= within_m]
+        right_since = None
+        for m, c in reversed(upto):
+            if c == "wrong":
+                break
+            right_since = m
+        held = right_since is not None and upto[-1][0] - right_since >= held_m
+        if held:
+            cautious[upto[-1][1]] += 1
+        else:
+            unsure += 1
+        late.append({"seed": r.seed, "localized_m": r.localized_travel_m,
+                     "right_since_m": right_since,
+                     "at_mark": upto[-1][1] if upto else None,
+                     "wrong_share": round(sum(c == "wrong" for _, c in upto) / len(upto), 2)
+                     if upto else None})
+    return {"late_runs": len(late), "late_strongest_right_runs": dict(cautious),
+            "late_strongest_right_total": sum(cautious.values()),
+            "late_strongest_wrong_or_changing": unsure, "late": late}
 
 
 def _picture(bmap, mcl, true_xy: np.ndarray, est_xy: np.ndarray, path: Path, seed: int) -> None:
@@ -208,27 +270,39 @@ def _update_cost(results: list[RunResult]) -> dict:
     return out
 
 
-def run(args: argparse.Namespace, config) -> int:
-    from mikes.mapmodel import load_map
-    from mikes.mcl.sensor import refined_distance_field
+def _worker(job) -> RunResult:
+    config, seed, args, picture = job
+    bmap, mcl_field = loaded_map(config, config.map.path)
+    return run_one(bmap, config, seed, mcl_field, args, picture)
 
-    bmap = load_map(config.map.path, config.map, config.robot)
-    mcl_field = refined_distance_field(bmap)
+
+def _progress(results: list[RunResult], r: RunResult, i: int, args, t0: float) -> None:
+    results.append(r)
+    done = sum(1 for x in results if x.localized_right and x.localized_travel_m is not None
+               and x.localized_travel_m <= 10.0)
+    print(f"\r6.1.4: run {i + 1}/{args.runs} seed {r.seed}: localized "
+          f"{r.localized_travel_m} m right={r.localized_right} recovered "
+          f"{r.recovered_travel_m} m wrong after kidnap {r.wrong_after_kidnap} · ok so far "
+          f"{done}/{i + 1} · {time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)
+
+
+def run(args: argparse.Namespace, config) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results: list[RunResult] = []
     t0 = time.monotonic()
-    for i in range(args.runs):
-        seed = args.seed + i
-        pic = out / f"6.1.4_run{seed}.png" if i < args.pictures else None
-        r = run_one(bmap, config, seed, mcl_field, args, pic)
-        results.append(r)
-        done = sum(1 for x in results if x.localized_right and x.localized_travel_m is not None
-                   and x.localized_travel_m <= 10.0)
-        print(f"\r6.1.4: run {i + 1}/{args.runs} seed {seed}: localized "
-              f"{r.localized_travel_m} m right={r.localized_right} recovered "
-              f"{r.recovered_travel_m} m · ok so far {done}/{i + 1} · "
-              f"{time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)
+    plain = argparse.Namespace(travel_m=args.travel_m, recover_m=args.recover_m,
+                               through_codecs=args.through_codecs)  # picklable for workers
+    jobs = [(config, args.seed + i, plain,
+             out / f"6.1.4_run{args.seed + i}.png" if i < args.pictures else None)
+            for i in range(args.runs)]
+    if args.jobs > 1:
+        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+            for i, r in enumerate(pool.map(_worker, jobs, chunksize=1)):
+                _progress(results, r, i, args, t0)
+    else:
+        for i, job in enumerate(jobs):
+            _progress(results, _worker(job), i, args, t0)
     pos = [e for r in results for e in r.pos_errors_mm]
     head = [e for r in results for e in r.heading_errors_deg]
     n = len(results)
@@ -278,6 +352,9 @@ def run(args: argparse.Namespace, config) -> int:
             r.calibration["stretches_rejected"] for r in results),
         # what the filter costs: particles weighed and CPU (process_time) per update
         **_update_cost(results),
+        # why the late runs were late: the filter cautious (its strongest place right for
+        # metres) or the places not told apart
+        **_late_split(results),
         "seconds": round(time.monotonic() - t0, 1),
         "per_run": [{"seed": r.seed, "localized_m": r.localized_travel_m,
                      "right": r.localized_right, "recovered_m": r.recovered_travel_m,

@@ -48,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mikes.experiments.shared import loaded_map
 from mikes.geometry import Pose
 from mikes.mcl.gate import JumpGate
 
@@ -318,21 +319,8 @@ def _picture(bmap, scenario, res: Delivery, planned, nav, true_xy, belief_xy, do
 
 def _worker(job):
     config, map_path, seed, loc, obst, args, out_dir = job
-    bmap, field_ = _load(config, map_path)
+    bmap, field_ = loaded_map(config, map_path)
     return run_one(bmap, config, seed, loc, obst, args, field_, out_dir)
-
-
-_CACHE: dict = {}
-
-
-def _load(config, map_path):
-    if map_path not in _CACHE:
-        from mikes.mapmodel import load_map
-        from mikes.mcl.sensor import refined_distance_field
-
-        bmap = load_map(map_path, config.map, config.robot)
-        _CACHE[map_path] = (bmap, refined_distance_field(bmap))
-    return _CACHE[map_path]
 
 
 def _median5(values: list[float]) -> float | None:

@@ -52,3 +52,18 @@ def true_odometry_error(world) -> dict[str, float]:
             "drift_deg_per_m": math.degrees((left - right) * (1.0 - slip)
                                             / world.robot.wheel_base_mm * 1000.0),
             "turn_scale": (1.0 + 0.5 * (left + right)) * (1.0 - slip)}
+
+
+_LOADED: dict = {}
+
+
+def loaded_map(config, map_path) -> tuple:
+    """The map at ``map_path`` and its MCL distance field, loaded once per process (the
+    experiments' worker processes run many seeds on one map)."""
+    if map_path not in _LOADED:
+        from mikes.mapmodel import load_map
+        from mikes.mcl.sensor import refined_distance_field
+
+        bmap = load_map(map_path, config.map, config.robot)
+        _LOADED[map_path] = (bmap, refined_distance_field(bmap))
+    return _LOADED[map_path]

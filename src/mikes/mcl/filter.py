@@ -511,6 +511,16 @@ class Mcl:
             self._estimate = self.gate.filter(raw, step=False)
         return self._estimate
 
+    @property
+    def strongest_pose(self) -> Pose | None:
+        """The last update's strongest place, before the jump gate (None before any)."""
+        return self._top_pose
+
+    @property
+    def fine(self) -> bool:
+        """Whether the next update weighs the cloud with the sharp model (not finding a place)."""
+        return self._fine
+
     def raw_estimate(self) -> Estimate:
         """The filter's strongest hypothesis, without the jump gate."""
         return estimate(self.particles, self.weights, self.params, self.t_s)
