@@ -91,13 +91,17 @@ class Rivals:
         self.poses: list[Pose] = []
         self.llr: list[float] = []  # evidence for the strongest place over each rival
         self.dropped = 0  # rivals the scans told apart
+        self.won = 0  # rivals the scans favoured over the strongest place (see winner)
+        #: After :meth:`observe`: the rival the scans favour over the strongest place by
+        #: ``rival_drop_llr`` (its pose and the summed evidence, negative), or None.
+        self.winner: tuple[Pose, float] | None = None
         self._top: Pose | None = None
 
     def __bool__(self) -> bool:
         return bool(self.poses)
 
     def reset(self) -> None:
-        self.poses, self.llr, self._top = [], [], None
+        self.poses, self.llr, self._top, self.winner = [], [], None, None
 
     def predict(self, delta: OdometryDelta) -> None:
         self.poses = [delta.apply(p) for p in self.poses]
@@ -235,6 +239,7 @@ class Rivals:
         """One update: take new rivals from the hypotheses ``hyps`` (strongest first), weigh
         each against the strongest, drop those the scans told apart or that merged with it."""
         p = self.params
+        self.winner = None
         if not hyps or not len(beams):
             return
         top = hyps[0].pose
@@ -301,6 +306,14 @@ class Rivals:
             keep_p.append(best)
             keep_l.append(llr)
         self.poses, self.llr = keep_p, keep_l
+        # The scans can also decide the other way: under the coarse model the weight follows
+        # the particle counts, not the evidence (6.1.4 seed 8102 after the kidnapping: a rival
+        # at the true place favoured by 400 of log-likelihood over 80 updates while the
+        # strongest place kept the weight), so the filter is told (see Mcl.update).
+        if keep_l and min(keep_l) < -p.rival_drop_llr:
+            i = int(np.argmin(keep_l))
+            self.winner = (keep_p[i], keep_l[i])
+            self.won += 1
 
     def keep_alive(self, particles: np.ndarray, rng: np.random.Generator) -> int:
         """Give each rival at least ``rival_keep_particles`` particles (replacing random ones
