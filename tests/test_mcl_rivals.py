@@ -171,3 +171,50 @@ def test_tracking_a_place_with_rivals_needs_no_global_cloud(corridor):
     mcl.update(_scan(bmap, here, t_s=0.1), force=True)
     mcl.resample()
     assert mcl.particles.shape[0] >= p.particles_min_unlocalized
+
+
+def test_a_rival_the_scans_favour_is_named_the_winner(corridor):
+    """The mirror of the drop: the strongest place is the look-alike, the rival the true
+    place. 8 m west the true place sees the west end, the look-alike does not: the rival is
+    kept and named the winner (not dropped), with the evidence against the strongest place."""
+    cfg, bmap, field = corridor
+    mcl = Mcl(bmap, cfg.mcl, cfg.robot, np.random.default_rng(1), field)
+    rng = np.random.default_rng(2)
+    y = _mid_y(bmap)
+    true, look = Pose(14000.0, y, WEST), Pose(20000.0, y, WEST)
+    rivals = Rivals(cfg.mcl)
+    rivals.observe(mcl.sensor, mcl.corridor, [_hyp(look, 0.98), _hyp(true, 0.02)],
+                   mcl.beams(_scan(bmap, true)), rng)
+    assert len(rivals.poses) == 1 and rivals.winner is None
+    step = OdometryDelta(forward_mm=8000.0)
+    rivals.predict(step)
+    true, look = step.apply(true), step.apply(look)
+    for _ in range(3):
+        rivals.observe(mcl.sensor, mcl.corridor, [_hyp(look, 0.98)],
+                       mcl.beams(_scan(bmap, true)), rng)
+    assert rivals.winner is not None and rivals.dropped == 0
+    pose, llr = rivals.winner
+    assert llr < -cfg.mcl.rival_drop_llr
+    assert math.hypot(pose.x_mm - true.x_mm, pose.y_mm - true.y_mm) < 500.0
+
+
+def test_the_weight_moves_to_a_rival_the_scans_favour(corridor):
+    """Under the coarse model the weight follows the particle counts: 1 800 particles at the
+    look-alike, 200 at the true place, which the scans already favoured. The update hands the
+    weight to the true place, and it ends the strongest."""
+    cfg, bmap, field = corridor
+    p = cfg.mcl
+    mcl = Mcl(bmap, p, cfg.robot, np.random.default_rng(3), field)
+    y = _mid_y(bmap)
+    true, look = Pose(6000.0, y, WEST), Pose(12000.0, y, WEST)
+    mcl.init_global()
+    rng = np.random.default_rng(4)
+    mcl.particles = np.concatenate([_cloud(look, 1800, rng), _cloud(true, 200, rng)])
+    mcl.weights = np.full(2000, 1.0 / 2000)
+    mcl._fine = False
+    mcl.rivals.add(look, true)
+    mcl.rivals.llr = [-2.0 * p.rival_drop_llr]
+    mcl.update(_scan(bmap, true), force=True)
+    top = mcl.strongest_pose
+    assert top is not None and abs(top.x_mm - true.x_mm) < 500.0
+    assert mcl.rivals.won >= 1
