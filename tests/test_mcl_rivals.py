@@ -176,7 +176,8 @@ def test_tracking_a_place_with_rivals_needs_no_global_cloud(corridor):
 def test_a_rival_the_scans_favour_is_named_the_winner(corridor):
     """The mirror of the drop: the strongest place is the look-alike, the rival the true
     place. 8 m west the true place sees the west end, the look-alike does not: the rival is
-    kept and named the winner (not dropped), with the evidence against the strongest place."""
+    kept and, once it has led on jump_gate_confirm updates in a row, named the winner (not
+    dropped), with the evidence against the strongest place."""
     cfg, bmap, field = corridor
     mcl = Mcl(bmap, cfg.mcl, cfg.robot, np.random.default_rng(1), field)
     rng = np.random.default_rng(2)
@@ -189,9 +190,10 @@ def test_a_rival_the_scans_favour_is_named_the_winner(corridor):
     step = OdometryDelta(forward_mm=8000.0)
     rivals.predict(step)
     true, look = step.apply(true), step.apply(look)
-    for _ in range(3):
+    for i in range(cfg.mcl.jump_gate_confirm):
+        assert rivals.winner is None  # one update's lead is not enough
         rivals.observe(mcl.sensor, mcl.corridor, [_hyp(look, 0.98)],
-                       mcl.beams(_scan(bmap, true)), rng)
+                       mcl.beams(_scan(bmap, true, t_s=0.1 * i)), rng)
     assert rivals.winner is not None and rivals.dropped == 0
     pose, llr = rivals.winner
     assert llr < -cfg.mcl.rival_drop_llr
@@ -200,8 +202,8 @@ def test_a_rival_the_scans_favour_is_named_the_winner(corridor):
 
 def test_the_weight_moves_to_a_rival_the_scans_favour(corridor):
     """Under the coarse model the weight follows the particle counts: 1 800 particles at the
-    look-alike, 200 at the true place, which the scans already favoured. The update hands the
-    weight to the true place, and it ends the strongest."""
+    look-alike, 200 at the true place, which the scans already favoured on the updates
+    before. The update hands the weight to the true place, and it ends the strongest."""
     cfg, bmap, field = corridor
     p = cfg.mcl
     mcl = Mcl(bmap, p, cfg.robot, np.random.default_rng(3), field)
@@ -214,6 +216,7 @@ def test_the_weight_moves_to_a_rival_the_scans_favour(corridor):
     mcl._fine = False
     mcl.rivals.add(look, true)
     mcl.rivals.llr = [-2.0 * p.rival_drop_llr]
+    mcl.rivals._leading = p.jump_gate_confirm - 1  # it has led on the updates before
     mcl.update(_scan(bmap, true), force=True)
     top = mcl.strongest_pose
     assert top is not None and abs(top.x_mm - true.x_mm) < 500.0

@@ -76,9 +76,10 @@ class RunResult:
     update_particles: list[int] = field(default_factory=list)
     update_cpu_ms: list[float] = field(default_factory=list)
     update_localized: list[bool] = field(default_factory=list)
-    # before the first localization, per update: travel (m) and why it was not localized
-    # (see :func:`_holding`)
-    holding: list[tuple[float, str]] = field(default_factory=list)
+    # before the first localization, per update: travel (m), why it was not localized (see
+    # :func:`_holding`) and, when the strongest place was wrong, by how much the scan favoured
+    # the true place over it (log-likelihood, likelihood_exponent applied; else 0)
+    holding: list[tuple[float, str, float]] = field(default_factory=list)
 
 
 def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> RunResult:
@@ -95,6 +96,7 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
     odo = Odometry(config.robot, config.odometry)
     cal = OdometryCalibration(config.odometry)
     res = RunResult(seed)
+    diag_rng = np.random.default_rng(seed + 20_000)  # the diagnosis' own draws
     statuses, _ = sim.advance(0.2)
     for s in statuses:
         odo.update(s)
@@ -123,8 +125,10 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
                 res.update_particles.append(n_weighed)
                 res.update_localized.append(mcl.estimate().localized)
                 if kidnap_at is None and res.localized_travel_m is None:
-                    res.holding.append((round(travel / 1000.0, 2),
-                                        _holding(mcl, sim.true_pose)))
+                    code = _holding(mcl, sim.true_pose)
+                    res.holding.append((round(travel / 1000.0, 2), code,
+                                        _truth_margin(mcl, sim.true_pose, diag_rng)
+                                        if code == "wrong" else 0.0))
                 cal.update(mcl.estimate(), mcl.gate)
             est = mcl.estimate()
             true = sim.true_pose
@@ -190,20 +194,34 @@ def _holding(mcl, true) -> str:
     return "confirm" if mcl.fine else "coarse"
 
 
-def _late_split(results: list[RunResult], within_m: float = 10.0, held_m: float = 3.0
-                ) -> dict:
+def _truth_margin(mcl, true, rng: np.random.Generator) -> float:
+    """How much the last update's scan favoured the true place over the strongest one."""
+    top = mcl.strongest_pose
+    if top is None or mcl.last_beams is None or not len(mcl.last_beams):
+        return 0.0
+    at_true, at_top = mcl.rivals.fits(mcl.sensor, [true, top], mcl.last_beams, rng)
+    return at_true - at_top
+
+
+def _late_split(results: list[RunResult], drop_llr: float, within_m: float = 10.0,
+                held_m: float = 3.0) -> dict:
     """The runs not localized at the right place within ``within_m``, split by what held the
     filter at that mark: the strongest place right for the last ``held_m`` or more of driving
     (the filter was cautious: how it held, by the code of :func:`_holding` at the mark), or
-    not (the places were not told apart: ambiguous, or wrong)."""
+    not (the places were not told apart). Of the latter, those whose scans favoured the true
+    place over the wrong strongest ones by more than ``drop_llr`` in all were observably
+    different places: the filter's search, not the building, kept them apart."""
     cautious: Counter = Counter()
-    unsure = 0
+    unsure = observable = 0
     late = []
     for r in results:
         if (r.localized_travel_m is not None and r.localized_travel_m <= within_m
                 and r.localized_right):
             continue
-        upto = [(m, c) for m, c in r.holding if m <= within_m]
+        upto = [(m, c) for m, c, _ in r.holding if m <= within_m]
+        # the scans' evidence for the true place over the wrong strongest ones: beyond
+        # rival_drop_llr (100 : 1) the places were observably different
+        margin = sum(v for m, c, v in r.holding if m <= within_m and c == "wrong")
         right_since = None
         for m, c in reversed(upto):
             if c == "wrong":
@@ -214,14 +232,17 @@ def _late_split(results: list[RunResult], within_m: float = 10.0, held_m: float 
             cautious[upto[-1][1]] += 1
         else:
             unsure += 1
+            observable += margin > drop_llr
         late.append({"seed": r.seed, "localized_m": r.localized_travel_m,
                      "right_since_m": right_since,
                      "at_mark": upto[-1][1] if upto else None,
                      "wrong_share": round(sum(c == "wrong" for _, c in upto) / len(upto), 2)
-                     if upto else None})
+                     if upto else None,
+                     "truth_margin_llr": round(margin, 1)})
     return {"late_runs": len(late), "late_strongest_right_runs": dict(cautious),
             "late_strongest_right_total": sum(cautious.values()),
-            "late_strongest_wrong_or_changing": unsure, "late": late}
+            "late_strongest_wrong_or_changing": unsure,
+            "late_wrong_but_observable": observable, "late": late}
 
 
 def _picture(bmap, mcl, true_xy: np.ndarray, est_xy: np.ndarray, path: Path, seed: int) -> None:
@@ -354,7 +375,7 @@ def run(args: argparse.Namespace, config) -> int:
         **_update_cost(results),
         # why the late runs were late: the filter cautious (its strongest place right for
         # metres) or the places not told apart
-        **_late_split(results),
+        **_late_split(results, config.mcl.rival_drop_llr),
         "seconds": round(time.monotonic() - t0, 1),
         "per_run": [{"seed": r.seed, "localized_m": r.localized_travel_m,
                      "right": r.localized_right, "recovered_m": r.recovered_travel_m,

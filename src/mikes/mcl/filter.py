@@ -156,6 +156,7 @@ class Mcl:
         #: Commitments held off because a place along the corridor came close (mcl/rivals.py).
         self.challenged = 0
         self._top_pose: Pose | None = None  # the last update's strongest place
+        self.last_beams: Beams | None = None  # the beams the last update weighed
         # localized updates in a row at the chosen place that passed the probe, and the gate's
         # switch count when it was chosen
         self._vouched = 0
@@ -265,6 +266,7 @@ class Mcl:
         self.t_s = scan.t_s
         self._last_compass = compass_deg
         beams = self.beams(scan)
+        self.last_beams = beams
         self._scan_seen(scan)
         coarse = isinstance(self.sensor, LikelihoodFieldModel) and not self._fine
         if isinstance(self.sensor, LikelihoodFieldModel):

@@ -92,9 +92,11 @@ class Rivals:
         self.llr: list[float] = []  # evidence for the strongest place over each rival
         self.dropped = 0  # rivals the scans told apart
         self.won = 0  # rivals the scans favoured over the strongest place (see winner)
-        #: After :meth:`observe`: the rival the scans favour over the strongest place by
-        #: ``rival_drop_llr`` (its pose and the summed evidence, negative), or None.
+        #: After :meth:`observe`: the rival the scans have favoured over the strongest place
+        #: by ``rival_drop_llr`` on ``jump_gate_confirm`` updates in a row (its pose and the
+        #: summed evidence, negative), or None.
         self.winner: tuple[Pose, float] | None = None
+        self._leading = 0  # updates in a row on which a rival led by rival_drop_llr
         self._top: Pose | None = None
 
     def __bool__(self) -> bool:
@@ -102,6 +104,7 @@ class Rivals:
 
     def reset(self) -> None:
         self.poses, self.llr, self._top, self.winner = [], [], None, None
+        self._leading = 0
 
     def predict(self, delta: OdometryDelta) -> None:
         self.poses = [delta.apply(p) for p in self.poses]
@@ -143,6 +146,14 @@ class Rivals:
         return [self._searched(cand[i * SEARCH_POSES:(i + 1) * SEARCH_POSES],
                                ll[i * SEARCH_POSES:(i + 1) * SEARCH_POSES])
                 for i in range(len(poses))]
+
+    def fits(self, sensor, poses: list[Pose], beams, rng: np.random.Generator) -> list[float]:
+        """The best log-likelihood (sharp model, ``likelihood_exponent`` applied) the local
+        search finds around each of ``poses`` on ``beams``, with common draws: how well the
+        scan fits each place, comparable between them (experiment 6.1.4's diagnosis)."""
+        noise = rng.standard_normal((SEARCH_POSES - 1, 3))
+        return [self.params.likelihood_exponent * ll
+                for _, ll in self._search_all(sensor, poses, beams, noise)]
 
     @staticmethod
     def _probe_poses(pose: Pose, noise: np.ndarray) -> np.ndarray:
@@ -249,6 +260,7 @@ class Rivals:
             # is measured against the new one. Otherwise the evidence starts over.
             was = next((i for i, r in enumerate(self.poses)
                         if _distance_mm(top, r) <= p.jump_gate_mm), None)
+            self._leading = 0
             if was is None:
                 self.llr = [0.0] * len(self.poses)
             else:
@@ -289,6 +301,7 @@ class Rivals:
                 self.poses.append(probe)
                 self.llr.append(0.0)
         if not self.poses:
+            self._leading = 0
             return
         bests = self._search_all(sensor, self.poses, beams, noise)
         noises = [rng.standard_normal((PROBE_POSES, 3)) for _ in self.poses]
@@ -309,8 +322,11 @@ class Rivals:
         # The scans can also decide the other way: under the coarse model the weight follows
         # the particle counts, not the evidence (6.1.4 seed 8102 after the kidnapping: a rival
         # at the true place favoured by 400 of log-likelihood over 80 updates while the
-        # strongest place kept the weight), so the filter is told (see Mcl.update).
-        if keep_l and min(keep_l) < -p.rival_drop_llr:
+        # strongest place kept the weight), so the filter is told (see Mcl.update). One
+        # update's lead is not enough: just after a kidnapping the strongest cluster's mean
+        # heading can be 10-15° off (seed 9102: conceded at the true place on one update).
+        self._leading = self._leading + 1 if keep_l and min(keep_l) < -p.rival_drop_llr else 0
+        if self._leading >= p.jump_gate_confirm:
             i = int(np.argmin(keep_l))
             self.winner = (keep_p[i], keep_l[i])
             self.won += 1
