@@ -221,25 +221,3 @@ def test_the_weight_moves_to_a_rival_the_scans_favour(corridor):
     top = mcl.strongest_pose
     assert top is not None and abs(top.x_mm - true.x_mm) < 500.0
     assert mcl.rivals.won >= 1
-
-
-def test_the_census_takes_a_better_fitting_place_as_a_rival(corridor):
-    """The strongest place is a look-alike in the corridor's middle; the robot is near the
-    west end, which the scan sees. A census candidate there fits the scan better and becomes
-    a rival; a candidate at a place that fits worse (the corridor's east end) does not, and
-    neither does one within jump_gate_mm of the strongest place."""
-    cfg, bmap, field = corridor
-    mcl = Mcl(bmap, cfg.mcl, cfg.robot, np.random.default_rng(1), field)
-    rng = np.random.default_rng(2)
-    y = _mid_y(bmap)
-    true, look = Pose(4500.0, y, WEST), Pose(15000.0, y, WEST)
-    beams = mcl.beams(_scan(bmap, true))
-    rivals = Rivals(cfg.mcl)
-    rivals.observe(mcl.sensor, mcl.corridor, [_hyp(look, 1.0)], beams, rng)
-    assert not rivals
-    worse = np.array([[26000.0, y, WEST], [look.x_mm + 300.0, y, WEST]])
-    assert not rivals.consider(mcl.sensor, mcl.corridor, worse, beams, rng)
-    assert not rivals
-    better = np.array([[look.x_mm + 300.0, y, WEST], [true.x_mm + 40.0, y + 20.0, WEST]])
-    assert rivals.consider(mcl.sensor, mcl.corridor, better, beams, rng)
-    assert len(rivals.poses) == 1 and abs(rivals.poses[0].x_mm - true.x_mm) < 300.0

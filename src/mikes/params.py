@@ -595,13 +595,6 @@ class MclParams:
         "can move to it when a scan prefers it)", min=0, max=1000000,
     )
     rivals_max: int = param(4, "most rivals kept at once", min=0, max=100)
-    rival_census: int = param(
-        2000, "while not localized, this many particles drawn at random per update are also "
-        "weighed with the sharp model; the best-fitting of them, away from the strongest place "
-        "and the rivals, becomes a rival if the scan fits it better (the coarse model's weight "
-        "follows particle counts, so a true place with a few hundred particles can go unseen "
-        "among look-alikes; 0: off)", min=0, max=1000000,
-    )
     commit_margin_llr: float = param(
         0.0, "committing to a place (see commit_min_inliers) also wants each of those updates to "
         "favour it by this log likelihood ratio (likelihood_exponent applied) over the best place "

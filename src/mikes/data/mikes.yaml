@@ -358,8 +358,6 @@ mcl:
   rival_keep_particles: 200
   # most rivals kept at once
   rivals_max: 4
-  # while not localized, this many particles drawn at random per update are also weighed with the sharp model; the best-fitting of them, away from the strongest place and the rivals, becomes a rival if the scan fits it better (the coarse model's weight follows particle counts, so a true place with a few hundred particles can go unseen among look-alikes; 0: off)
-  rival_census: 2000
   # committing to a place (see commit_min_inliers) also wants each of those updates to favour it by this log likelihood ratio (likelihood_exponent applied) over the best place probed along and across its corridor; a place that comes closer becomes a rival
   commit_margin_llr: 0.0
   # …and its position's standard deviation along its least certain direction (the covariance's major axis) is below this (120: four sigmas inside half a metre) [mm]

@@ -42,7 +42,7 @@ from mikes.mcl.gate import JumpGate
 from mikes.mcl.kld import bin_labels, kld_count
 from mikes.mcl.motion import DifferentialMotionModel
 from mikes.mcl.resample import should_resample, systematic
-from mikes.mcl.rivals import ALONG_REFINE, Rivals
+from mikes.mcl.rivals import Rivals
 from mikes.mcl.sensor import (
     BeamModel,
     Beams,
@@ -155,8 +155,6 @@ class Mcl:
         self.rivals = Rivals(params)
         #: Commitments held off because a place along the corridor came close (mcl/rivals.py).
         self.challenged = 0
-        #: Rivals taken from the census of the cloud's particles (``rival_census``).
-        self.census_rivals = 0
         self._top_pose: Pose | None = None  # the last update's strongest place
         self.last_beams: Beams | None = None  # the beams the last update weighed
         # localized updates in a row at the chosen place that passed the probe, and the gate's
@@ -326,17 +324,6 @@ class Mcl:
             self.rivals.reset()
         else:
             self.rivals.observe(self.sensor, self.corridor, raw.hypotheses, beams, self.rng)
-            if p.rival_census > 0 and len(beams) and raw.hypotheses:
-                # the cloud's clusters are no census of the places the scan fits: a few of
-                # its particles weighed with the sharp model name another candidate
-                n = self.particles.shape[0]
-                pick = (self.rng.choice(n, p.rival_census, replace=False)
-                        if n > p.rival_census else np.arange(n))
-                ll_pick = self.sensor.log_likelihood(self.particles[pick], beams, coarse=False)
-                best = pick[np.argsort(ll_pick)[::-1][:4 * ALONG_REFINE]]
-                if self.rivals.consider(self.sensor, self.corridor, self.particles[best], beams,
-                                        self.rng):
-                    self.census_rivals += 1
             if self.rivals.winner is not None and raw.hypotheses:
                 # the scans favour a rival: the strongest place's particles lose by that ratio
                 self._concede(raw.pose, self.rivals.winner[1])

@@ -237,45 +237,6 @@ class Rivals:
                 best, best_ll = at, ll_at
         return best
 
-    def consider(self, sensor, corridor, candidates: np.ndarray, beams,
-                 rng: np.random.Generator) -> bool:
-        """One update's census (poses ``candidates``, best-fitting first, from the cloud):
-        the first few farther than ``jump_gate_mm`` from the strongest place and from every
-        rival are refined by the local search. The best of them becomes a rival if the scan
-        fits it better than the strongest place, in place of the rival with the most evidence
-        against it when ``rivals_max`` are kept. Returns whether one was taken."""
-        p = self.params
-        top = self._top
-        if top is None or p.rivals_max <= 0 or not len(beams) or not len(candidates):
-            return False
-        taken: list[Pose] = []
-        for c in candidates:
-            pose = Pose(float(c[0]), float(c[1]), float(c[2]))
-            if all(_distance_mm(pose, q) > p.jump_gate_mm for q in (top, *self.poses, *taken)):
-                taken.append(pose)
-                if len(taken) >= ALONG_REFINE:
-                    break
-        if not taken:
-            return False
-        inside = corridor.contains(np.array([t.x_mm for t in taken]),
-                                   np.array([t.y_mm for t in taken]))
-        taken = [t for t, ok in zip(taken, inside, strict=True) if ok]
-        if not taken:
-            return False
-        noise = rng.standard_normal((SEARCH_POSES - 1, 3))
-        (_, ll_top), *found = self._search_all(sensor, [top, *taken], beams, noise)
-        best, ll_best = max(found, key=lambda f: f[1])
-        if ll_best <= ll_top or any(_distance_mm(best, q) <= p.jump_gate_mm
-                                    for q in (top, *self.poses)):
-            return False
-        if len(self.poses) >= p.rivals_max:
-            worst = int(np.argmax(self.llr))
-            self.poses.pop(worst)
-            self.llr.pop(worst)
-        self.poses.append(best)
-        self.llr.append(0.0)
-        return True
-
     def add(self, top: Pose, rival: Pose) -> None:
         """Keep ``rival`` against the strongest place ``top``, with no evidence yet."""
         if self._top is None or _distance_mm(top, self._top) > self.params.jump_gate_mm:
