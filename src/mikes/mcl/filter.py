@@ -315,19 +315,6 @@ class Mcl:
         # one's posterior is smoothed by design, and a sparse global cloud that collapsed onto
         # one place under it has not yet been checked at the resolution the claim needs.
         self._coarse_last = coarse
-        # Entering the sharp model decides between the hypotheses: under it the one with more
-        # particles nearly always holds the best-placed ones, so its share runs to 1 whatever
-        # the scan says. That is only right once no rival is left that explains the scan as
-        # well (a look-alike stretch); until then the coarse model keeps both alive and lets
-        # the scans decide. Once sharp, a compact top hypothesis keeps it (tracking).
-        if self._fine or not isinstance(self.sensor, LikelihoodFieldModel):
-            self.rivals.reset()
-        else:
-            self.rivals.observe(self.sensor, self.corridor, raw.hypotheses, beams, self.rng)
-            if self.rivals.winner is not None and raw.hypotheses:
-                # the scans favour a rival: the strongest place's particles lose by that ratio
-                self._concede(raw.pose, self.rivals.winner[1])
-                raw = estimate(self.particles, self.weights, p, self.t_s, k=2 + p.rivals_max)
         if isinstance(self.sensor, LikelihoodFieldModel) and raw.hypotheses:
             top = raw.pose
             self.inlier_fraction = self.sensor.inlier_fraction(
@@ -337,6 +324,15 @@ class Mcl:
         self._localized = raw.localized
         compact = (raw.weight >= p.localized_min_weight
                    and raw.sigma_major_mm <= p.fine_max_spread_mm)
+        # Entering the sharp model decides between the hypotheses: under it the one with more
+        # particles nearly always holds the best-placed ones, so its share runs to 1 whatever
+        # the scan says. That is only right once no rival is left that explains the scan as
+        # well (a look-alike stretch); until then the coarse model keeps both alive and lets
+        # the scans decide. Once sharp, a compact top hypothesis keeps it (tracking).
+        if self._fine or not isinstance(self.sensor, LikelihoodFieldModel):
+            self.rivals.reset()
+        else:
+            self.rivals.observe(self.sensor, self.corridor, raw.hypotheses, beams, self.rng)
         self._fine = compact and (self._fine or not (self.rivals or self._rival(raw, beams)))
         if raw.localized and self._unvouched(raw.pose):
             # A commitment must also beat the places along its corridor that the cloud has no
@@ -359,22 +355,6 @@ class Mcl:
             self.resample()
         self._estimate = est  # resampling redraws the same posterior
         return True
-
-    def _concede(self, top: Pose, llr: float) -> None:
-        """The particles within ``jump_gate_mm`` (at least ``cluster_radius_mm``) of the
-        strongest place ``top`` weighed down by ``exp(llr)`` (``llr`` < 0: the evidence the
-        scans gave a rival over it), the weights renormalised."""
-        r = max(self.params.jump_gate_mm, self.params.cluster_radius_mm)
-        dx = self.particles[:, 0] - top.x_mm
-        dy = self.particles[:, 1] - top.y_mm
-        near = dx * dx + dy * dy <= r * r
-        if not near.any() or near.all():
-            return
-        w = self.weights.copy()
-        w[near] *= math.exp(max(llr, -700.0))
-        total = float(w.sum())
-        if total > 0.0 and np.isfinite(total):
-            self.weights = w / total
 
     def _committing(self, pose: Pose) -> bool:
         """Whether the jump gate would count a localized estimate at ``pose`` toward a

@@ -91,20 +91,13 @@ class Rivals:
         self.poses: list[Pose] = []
         self.llr: list[float] = []  # evidence for the strongest place over each rival
         self.dropped = 0  # rivals the scans told apart
-        self.won = 0  # rivals the scans favoured over the strongest place (see winner)
-        #: After :meth:`observe`: the rival the scans have favoured over the strongest place
-        #: by ``rival_drop_llr`` on ``jump_gate_confirm`` updates in a row (its pose and the
-        #: summed evidence, negative), or None.
-        self.winner: tuple[Pose, float] | None = None
-        self._leading = 0  # updates in a row on which a rival led by rival_drop_llr
         self._top: Pose | None = None
 
     def __bool__(self) -> bool:
         return bool(self.poses)
 
     def reset(self) -> None:
-        self.poses, self.llr, self._top, self.winner = [], [], None, None
-        self._leading = 0
+        self.poses, self.llr, self._top = [], [], None
 
     def predict(self, delta: OdometryDelta) -> None:
         self.poses = [delta.apply(p) for p in self.poses]
@@ -250,7 +243,6 @@ class Rivals:
         """One update: take new rivals from the hypotheses ``hyps`` (strongest first), weigh
         each against the strongest, drop those the scans told apart or that merged with it."""
         p = self.params
-        self.winner = None
         if not hyps or not len(beams):
             return
         top = hyps[0].pose
@@ -260,7 +252,6 @@ class Rivals:
             # is measured against the new one. Otherwise the evidence starts over.
             was = next((i for i, r in enumerate(self.poses)
                         if _distance_mm(top, r) <= p.jump_gate_mm), None)
-            self._leading = 0
             if was is None:
                 self.llr = [0.0] * len(self.poses)
             else:
@@ -301,7 +292,6 @@ class Rivals:
                 self.poses.append(probe)
                 self.llr.append(0.0)
         if not self.poses:
-            self._leading = 0
             return
         bests = self._search_all(sensor, self.poses, beams, noise)
         noises = [rng.standard_normal((PROBE_POSES, 3)) for _ in self.poses]
@@ -319,17 +309,6 @@ class Rivals:
             keep_p.append(best)
             keep_l.append(llr)
         self.poses, self.llr = keep_p, keep_l
-        # The scans can also decide the other way: under the coarse model the weight follows
-        # the particle counts, not the evidence (6.1.4 seed 8102 after the kidnapping: a rival
-        # at the true place favoured by 400 of log-likelihood over 80 updates while the
-        # strongest place kept the weight), so the filter is told (see Mcl.update). One
-        # update's lead is not enough: just after a kidnapping the strongest cluster's mean
-        # heading can be 10-15° off (seed 9102: conceded at the true place on one update).
-        self._leading = self._leading + 1 if keep_l and min(keep_l) < -p.rival_drop_llr else 0
-        if self._leading >= p.jump_gate_confirm:
-            i = int(np.argmin(keep_l))
-            self.winner = (keep_p[i], keep_l[i])
-            self.won += 1
 
     def keep_alive(self, particles: np.ndarray, rng: np.random.Generator) -> int:
         """Give each rival at least ``rival_keep_particles`` particles (replacing random ones
