@@ -140,6 +140,14 @@ class Rivals:
                                ll[i * SEARCH_POSES:(i + 1) * SEARCH_POSES])
                 for i in range(len(poses))]
 
+    def fits(self, sensor, poses: list[Pose], beams, rng: np.random.Generator) -> list[float]:
+        """The best log-likelihood (sharp model, ``likelihood_exponent`` applied) the local
+        search finds around each of ``poses`` on ``beams``, with common draws: how well the
+        scan fits each place, comparable between them (experiment 6.1.4's diagnosis)."""
+        noise = rng.standard_normal((SEARCH_POSES - 1, 3))
+        return [self.params.likelihood_exponent * ll
+                for _, ll in self._search_all(sensor, poses, beams, noise)]
+
     @staticmethod
     def _probe_poses(pose: Pose, noise: np.ndarray) -> np.ndarray:
         """The wider probe's ``PROBE_POSES`` poses spread ``PROBE_MM`` around ``pose``
