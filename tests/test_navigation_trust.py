@@ -574,3 +574,56 @@ def test_a_look_not_pinned_goes_on_toward_the_feature_not_back(corridor):
     assert nav._look_on(there, 5.0)
     assert abs(nav.look_xy[0] - gx) == pytest.approx(abs(first[0] - gx) + 1000.0)
     assert nav.look_xy[1] == pytest.approx(first[1]) and "on 1.0 m" in nav.look_note
+
+
+def test_a_door_its_scan_cannot_confirm_gets_its_look_planned_on_the_way(corridor):
+    """Coming along the corridor to D (its own scan cannot fix the place), the first plan goes
+    by the nearest place on the way from which the map predicts a fix facing the door: the
+    plan is no longer than the way straight there (half a metre at most), the robot stands
+    there for a pin (one far back on the way does not count), then goes on to the door; the
+    look's legs are in the first plan, not added after the fact."""
+    cfg, bmap, field = corridor
+    fp = dataclasses.replace(cfg.follower, arrival_look_mm=14000.0)
+    checker = ArrivalChecker(bmap, cfg.follower, cfg.mcl, cfg.robot, field)
+    nav = Navigator(bmap, cfg.planner, fp, cfg.driver, cfg.obstacles, cfg.robot, cfg.safety,
+                    arrival=checker)
+    gx, gy = (float(v) for v in bmap.door("D").goal_mm)
+    start = Pose.from_deg(1000.0, gy, 90.0)  # west end, facing east along the corridor
+    direct = nav.planner.plan((start.x_mm, start.y_mm), (gx, gy)).driving_length_mm
+    route = nav.set_goals(["D"], start, 0.0)
+    assert nav.planned_looks == 1 and nav.look_xy is not None, nav.planned_look_note
+    lx, ly = nav.look_xy
+    assert start.x_mm < lx < gx and ly == pytest.approx(gy)  # on the way, before the door
+    assert direct <= route.legs[0].driving_length_mm <= direct + 500.0
+    assert np.allclose(nav.current_path[-1], (lx, ly))  # the follower drives to it first
+    t = 0.0
+
+    def step(pose, sigma, localized=True):
+        nonlocal t
+        t += 0.1
+        return nav.step(pose, _scan(bmap, pose, t_s=t), t, estimate=_estimate(
+            pose, sigma, localized), odometry=pose)
+
+    step(start, 20.0)  # pinned sharply at the start, far back: the look goes on
+    assert nav.look_xy is not None
+    for f in np.linspace(0.0, 1.0, 30):  # along the corridor, unsure along it
+        step(Pose.from_deg(start.x_mm + f * (lx - start.x_mm), gy, 90.0), 400.0, False)
+    assert nav.look_xy is not None and nav.wants_scans  # standing there for a pin
+    # it turns on the spot to face the corridor's end it came from (what fixes the place)
+    cmd, st = step(Pose.from_deg(lx, gy, 90.0), 400.0, False)
+    assert cmd.left_dps == -cmd.right_dps != 0 and st.reason == "turning to look"
+    # facing it, the scan pins the place (the localizer still unsure): on to the door
+    cmd, st = step(Pose.from_deg(lx, gy, -90.0), 400.0, False)
+    assert cmd.left_dps == cmd.right_dps == 0
+    assert nav.track.result(Pose.from_deg(lx, gy, -90.0)).pin_sigma_mm <= 50.0
+    assert nav.look_xy is None and np.allclose(nav.current_path[-1], (gx, gy))
+    assert nav.look_planned_mm == 0.0 and nav.looks == 0
+    assert nav.track.result(Pose.from_deg(lx, gy, -90.0)).driven_mm == pytest.approx(0.0)
+
+    # from the door itself, or with looks off, nothing is planned
+    nav.set_goals(["D"], Pose.from_deg(gx, gy, 90.0), t)
+    assert nav.planned_looks == 0 and nav.look_xy is None
+    off = Navigator(bmap, cfg.planner, dataclasses.replace(fp, arrival_look_mm=0.0), cfg.driver,
+                    cfg.obstacles, cfg.robot, cfg.safety, arrival=checker)
+    off.set_goals(["D"], start, 0.0)
+    assert off.planned_looks == 0 and off.look_xy is None

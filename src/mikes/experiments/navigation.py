@@ -103,6 +103,9 @@ class Delivery:
     #: many, their planned driving length there and back, and driven / (planned + that)
     looks: int = 0
     look_planned_mm: float = 0.0
+    #: looks planned into the first plan (on the way to a door its own scan cannot confirm;
+    #: their legs are in ``planned_mm``)
+    planned_looks: int = 0
     ratio_with_look: float = math.nan
     wall_contacts: int = 0
     other_contacts: int = 0
@@ -257,6 +260,7 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
     res.time_s = sim.t_s
     res.ratio = res.driven_mm / res.planned_mm if res.planned_mm > 0 else math.nan
     res.looks, res.look_planned_mm = nav.looks, round(nav.look_planned_mm)
+    res.planned_looks = nav.planned_looks
     res.ratio_with_look = (res.driven_mm / (res.planned_mm + nav.look_planned_mm)
                            if res.planned_mm > 0 else math.nan)
     if nav.look_note:
@@ -379,6 +383,8 @@ def _summary(rs: list[Delivery]) -> dict:
         if ratios else None,
         "looks": sum(1 for r in rs if r.looks),
         "looks_confirmed": sum(1 for r in ok if r.looks),
+        "planned_looks": sum(1 for r in rs if r.planned_looks),
+        "planned_looks_confirmed": sum(1 for r in ok if r.planned_looks),
         "goal_error_mm_median": round(statistics.median([r.goal_error_mm for r in ok]), 0)
         if ok else None,
         "replans_median": statistics.median([r.replans for r in rs]) if rs else None,
@@ -421,7 +427,7 @@ def run(args: argparse.Namespace, config) -> int:
               f"{'obstacles' if r.obstacles else 'clear':<9} seed {r.seed:>3} → {r.door:<6} "
               f"{'ok  ' if r.success else 'FAIL'} {r.state:<8} err {r.goal_error_mm:5.0f} mm "
               f"{r.time_s:5.1f} s ratio {r.ratio:4.2f}/{r.ratio_with_look:4.2f} "
-              f"looks {r.looks} walls {r.wall_contacts} "
+              f"looks {r.planned_looks}+{r.looks} walls {r.wall_contacts} "
               f"other {r.other_contacts} replans {r.replans} {r.extra.get('replan_reasons')} "
               f"track {r.track_error_mm:+.0f}/{r.track_bound_mm:.0f} mm "
               f"over {r.track_driven_mm / 1000:.1f} m {r.reason} "

@@ -269,22 +269,37 @@ def expected_scan(bmap, pose: Pose, robot: RobotParams, range_max_mm: float,
     return Scan(0.0, angles, ranges, np.where(lost, 0, 47).astype(np.uint8), ~lost)
 
 
+def predicts_fix(bmap, checker: ArrivalChecker, xy: tuple[float, float], facing_rad: float,
+                 along_rad: float, robot: RobotParams) -> bool:
+    """Whether the noise-free scan the map predicts at ``xy`` facing ``facing_rad`` (clockwise
+    from map up) fixes the position along ``along_rad`` (σ ``LOOK_SHARP_FRAC`` ×
+    ``arrival_sigma_mm``, centred)."""
+    pose = Pose(float(xy[0]), float(xy[1]), facing_rad)
+    check = checker.check(pose, expected_scan(bmap, pose, robot, checker.mcl.range_max_mm),
+                          along_rad)
+    return (check.sigma_mm <= LOOK_SHARP_FRAC * checker.p.arrival_sigma_mm
+            and abs(check.offset_mm) <= checker.p.arrival_offset_mm)
+
+
 def look_place(bmap, checker: ArrivalChecker, goal_xy: tuple[float, float], along_rad: float,
-               robot: RobotParams, max_mm: float) -> tuple[tuple[float, float], float] | None:
+               robot: RobotParams, max_mm: float, side: int = 0, toward_door: bool = False,
+               ) -> tuple[tuple[float, float], float] | None:
     """Where to look from when a door cannot be confirmed: the place on the door's corridor
-    line nearest the door point (either way, at most ``max_mm``, clear of the walls by the
-    robot's radius) from which the map predicts a scan, facing on along the corridor away
-    from the door, that fixes the position along it (a junction, a corner or the corridor's
-    end comes within range). The localizer pins there, and the track carries the place back
-    over that distance only. Returns ``(place, signed distance along along_rad)`` or None."""
+    line nearest the door point (either way, or only on ``side`` +1 / −1 of it along
+    ``along_rad``; at most ``max_mm``, clear of the walls by the robot's radius) from which the
+    map predicts a scan that fixes the position along it (a junction, a corner or the
+    corridor's end comes within range), facing on along the corridor away from the door — or,
+    ``toward_door``, facing the door (a place on the way there, passed on the approach). The
+    localizer pins there, and the track carries the place back over that distance only.
+    Returns ``(place, signed distance along along_rad)`` or None."""
     ux, uy = math.cos(along_rad), math.sin(along_rad)
     gx, gy = goal_xy
     clear = robot.radius_mm + 20.0
-    want = LOOK_SHARP_FRAC * checker.p.arrival_sigma_mm
     n = int(max_mm // LOOK_STEP_MM)
+    signs = (1, -1) if side == 0 else ((1,) if side > 0 else (-1,))
     blocked = {1: False, -1: False}
     for k in range(1, n + 1):
-        for sign in (1, -1):
+        for sign in signs:
             if blocked[sign]:
                 continue
             s = sign * k * LOOK_STEP_MM
@@ -293,10 +308,8 @@ def look_place(bmap, checker: ArrivalChecker, goal_xy: tuple[float, float], alon
                     bmap.distance.lookup(x, y)) < clear:
                 blocked[sign] = True  # the corridor ends (or narrows) there: no farther
                 continue
-            facing = math.pi / 2 - math.atan2(sign * uy, sign * ux)  # clockwise from map up
-            pose = Pose(x, y, facing)
-            check = checker.check(pose, expected_scan(bmap, pose, robot,
-                                                      checker.mcl.range_max_mm), along_rad)
-            if check.sigma_mm <= want and abs(check.offset_mm) <= checker.p.arrival_offset_mm:
+            way = -sign if toward_door else sign
+            facing = math.pi / 2 - math.atan2(way * uy, way * ux)  # clockwise from map up
+            if predicts_fix(bmap, checker, (x, y), facing, along_rad, robot):
                 return (x, y), s
     return None

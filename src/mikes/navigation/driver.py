@@ -88,6 +88,18 @@ class Driver:
         self._blocked_since_s = None
         return self._command(0.0, 0.0)
 
+    def turn_in_place(self, heading_rad: float, pose: Pose) -> Velocity | MotorPower:
+        """Turn on the spot toward ``heading_rad`` (its turn rate, slowing over the last 10°);
+        the stop command once within 2° (a round robot turns without sweeping anything)."""
+        err = float(wrap_angle(heading_rad - pose.heading_rad))
+        if abs(err) <= math.radians(2.0):
+            return self.stop()
+        w = math.copysign(math.radians(self.p.turn_rate_deg_s), err)
+        if abs(err) < math.radians(10.0):
+            w *= abs(err) / math.radians(10.0)
+        self.last = DriveDecision(DriveMode.TURN, 0.0, w, 0.0, math.inf, math.inf, err)
+        return self._command(0.0, w)
+
     def _command(self, v_mm_s: float, w_rad_s: float) -> Velocity | MotorPower:
         half = 0.5 * self.robot.wheel_base_mm
         left = v_mm_s + w_rad_s * half

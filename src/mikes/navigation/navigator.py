@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mikes.geometry import Pose
+from mikes.geometry import Pose, wrap_angle
 from mikes.mcl.calibration import OdometryCalibration
 from mikes.mcl.estimate import Estimate
 from mikes.navigation.arrival import (
@@ -42,11 +42,13 @@ from mikes.navigation.arrival import (
     TrackBound,
     along_direction_rad,
     look_place,
+    predicts_fix,
 )
 from mikes.navigation.driver import Driver
 from mikes.navigation.follower import Follower, FollowerOutput, FollowState, ReplanReason
 from mikes.navigation.obstacles import ObstacleLayer
 from mikes.navigation.planner import PlanError, Route, planner_for_map, resolve_goal
+from mikes.navigation.route import Path
 from mikes.params import (
     DriverParams,
     FollowerParams,
@@ -144,6 +146,16 @@ class Navigator:
         self._look_dir = (0.0, 0.0)  # the look's direction along the corridor (unit, map)
         self._look_ons = 0
         self.look_note = ""
+        #: The look planned into the route (:meth:`_look_on_the_way`): the last leg's place on
+        #: the way to its door where the robot stands for a pin, or None; whether the current
+        #: look is that one (its legs are in the first plan); notes for logs and experiments.
+        self._via_xy: tuple[float, float] | None = None
+        self._look_is_planned = False
+        self._look_face_rad = 0.0  # the planned look's facing while it stands there
+        self.planned_looks = 0
+        self.planned_look_note = ""
+        #: (door, side) → the place on that side predicting a fix facing the door, or None
+        self._via_cache: dict[tuple[str, int], tuple[tuple[float, float], float] | None] = {}
 
     # -- goals ---------------------------------------------------------------------------------
 
@@ -159,13 +171,83 @@ class Navigator:
         self.goals, self.goal_names, self.leg, self.replans = pts, names, 0, 0
         self._last_out = None
         route = self.planner.plan_route((pose.x_mm, pose.y_mm), pts, names)
+        self._via_xy, first = None, None
+        via = self._look_on_the_way(route.legs[-1], len(pts) - 1)
+        if via is not None:  # the last leg goes by the place to look from
+            self._via_xy, first, second = via
+            route = Route(route.legs[:-1] + (_joined(first, second),), route.stops)
         self.route = route
         self.planned_length_mm = route.legs[0].driving_length_mm
         self.follower.set_path(route.legs[0].waypoints_mm, t_s)
         self.state, self.reason = FollowState.FOLLOWING, ""
         self._new_leg(pose)
+        self.planned_looks, self.planned_look_note = 0, ""
+        if first is not None and len(pts) == 1:
+            self._begin_planned_look()
+            self.follower.set_path(first.waypoints_mm, t_s)
         self._reapproaches = 0
         return route
+
+    def _look_on_the_way(self, leg: Path, index: int,
+                         ) -> tuple[tuple[float, float], Path, Path] | None:
+        """The confirmation planned into the route: when the scan at stop ``index``'s door
+        cannot fix the place along its corridor (predicted by ray-casting the map there, facing
+        the way the leg arrives), the nearest place on the side the leg comes from, within
+        ``FollowerParams.arrival_look_mm``, from which the map predicts a fix facing away from
+        the door (:func:`~mikes.navigation.arrival.look_place`: toward the junction or the
+        corridor's end the robot came by). When the leg passes it anyway (within
+        ``VIA_NEAR_MM``) and going by it is at most ``VIA_EXTRA_MM`` longer, the leg goes by
+        it: the robot turns there to face that way, stands for a pin, turns back and goes on,
+        and the track carries the place from there, not from wherever the last pin on the way
+        happened to be. Turning on the spot costs time, not distance. Returns (place, the leg
+        to it, the leg from it) or None."""
+        name = self.goal_names[index]
+        if (self.arrival is None or self.fp.arrival_look_mm <= 0 or not self.fp.arrival_track
+                or name not in self.bmap.door_names):
+            return None
+        wp = np.asarray(leg.waypoints_mm, dtype=float)
+        if len(wp) < 2:
+            return None
+        gx, gy = self.goals[index]
+        along = along_direction_rad(self.bmap.door(name))
+        ux, uy = math.cos(along), math.sin(along)
+        before = _point_back(wp, VIA_APPROACH_MM)
+        bx, by = before[0] - gx, before[1] - gy
+        come = bx * ux + by * uy
+        if math.hypot(bx, by) < 0.5 * VIA_APPROACH_MM or abs(come) < 0.5 * math.hypot(bx, by):
+            return None  # the leg does not come along the door's corridor
+        side = 1 if come > 0 else -1
+        facing = math.pi / 2 - math.atan2(-by, -bx)  # toward the door, clockwise from map up
+        key = (name, side)
+        if key not in self._via_cache:
+            place = None
+            if not predicts_fix(self.bmap, self.arrival, (gx, gy), facing, along, self.robot):
+                place = look_place(self.bmap, self.arrival, (gx, gy), along, self.robot,
+                                   self.fp.arrival_look_mm, side=side)
+            self._via_cache[key] = place
+        place = self._via_cache[key]
+        if place is None or _distance_to_polyline(place[0], wp) > VIA_NEAR_MM:
+            return None
+        try:
+            first = self.planner.plan(leg.start_mm, place[0])
+            second = self.planner.plan(place[0], leg.goal_mm)
+        except PlanError:
+            return None
+        if first.driving_length_mm + second.driving_length_mm > (leg.driving_length_mm
+                                                                  + VIA_EXTRA_MM):
+            return None
+        return place[0], first, second
+
+    def _begin_planned_look(self) -> None:
+        """The last leg starts: drive to the planned place first (:meth:`_look_on_the_way`)."""
+        gx, gy = self.goals[self.leg]
+        x, y = self._via_xy
+        self.look_xy, self._look_pinned, self._look_is_planned = (x, y), False, True
+        # face away from the door, along its corridor (clockwise from map up)
+        self._look_face_rad = math.pi / 2 - math.atan2(y - gy, x - gx)
+        self.planned_looks += 1
+        self.planned_look_note = (f"planned a look on the way, "
+                                  f"{math.hypot(x - gx, y - gy) / 1000.0:.1f} m before the door")
 
     def _new_leg(self, pose: Pose) -> None:
         self.track.reset(self._along_rad(pose))
@@ -183,6 +265,7 @@ class Navigator:
         self._look_dir = (0.0, 0.0)  # the look's direction along the corridor (unit, map)
         self._look_ons = 0
         self.look_note = ""
+        self._look_is_planned = False
 
     def cancel(self) -> None:
         self.follower.clear()
@@ -303,10 +386,10 @@ class Navigator:
             if (estimate is not None and estimate is not self._last_estimate
                     and self.track.pin(pose, estimate) and self.look_xy is not None
                     and self.track.result(pose).pin_sigma_mm
-                    <= LOOK_PIN_FRAC * self.fp.arrival_sigma_mm):
+                    <= LOOK_PIN_FRAC * self.fp.arrival_sigma_mm and self._look_near(pose)):
                 self._look_pinned = True
             if (self.look_xy is not None and not self._look_pinned and scan is not None
-                    and new_scan and estimate is not None):
+                    and new_scan and estimate is not None and self._look_near(pose)):
                 self._look_pinned = self._pin_by_scan(pose, scan, estimate)
         self._last_estimate = estimate
         if scan is not None and new_scan:
@@ -325,6 +408,13 @@ class Navigator:
         if self.state is FollowState.CONFIRMING:
             return self._confirm(pose, scan, t_s, new_scan, estimate, steer)
         if self._look_stand_s is not None:  # standing where it looks from, for the pin
+            if (self._look_is_planned and not self._look_pinned and abs(wrap_angle(
+                    self._look_face_rad - pose.heading_rad)) > math.radians(LOOK_TURN_DEG)):
+                # on the way, facing the door: turn to face what fixes the place (the wait
+                # for the pin starts once it does)
+                self._look_stand_s = t_s
+                return (self.driver.turn_in_place(self._look_face_rad, pose),
+                        NavStatus(self.state, "turning to look", True))
             waited = t_s - self._look_stand_s >= self.fp.arrival_wait_s
             if self._look_pinned or (waited and not self._look_on(pose, t_s)):
                 self._end_look(pose, t_s)
@@ -360,6 +450,8 @@ class Navigator:
             if self.leg + 1 < len(self.goals):
                 self.leg += 1
                 self._new_leg(pose)
+                if self.leg == len(self.goals) - 1 and self._via_xy is not None:
+                    self._begin_planned_look()
                 self._replan(pose, t_s, ReplanReason.NEXT_STOP, count=False)
                 self.follower.reset_replans()
                 out = self._last_out = self.follower.step(pose, t_s)
@@ -537,11 +629,20 @@ class Navigator:
         return self.track.pin_by_scan(pose, check.offset_mm, max(check.sigma_mm,
                                                                  LOOK_SCAN_PIN_FLOOR_MM))
 
+    def _look_near(self, pose: Pose) -> bool:
+        """Whether a pin now ends the current look: any pin on a look from the door; on the
+        planned look, only within ``VIA_NEAR_MM`` of its place (one far back on the way is the
+        pin the look is there to replace)."""
+        if not self._look_is_planned or self.look_xy is None:
+            return True
+        return math.hypot(pose.x_mm - self.look_xy[0], pose.y_mm - self.look_xy[1]) <= (
+            2.0 * VIA_NEAR_MM)
+
     def _look_on(self, pose: Pose, t_s: float) -> bool:
         """Standing where it looks from, not pinned: on ``LOOK_ON_MM`` farther along the
         corridor toward what the map says fixes it (at most ``LOOK_ONS`` times, while the
         corridor goes on), nearer the feature. Returns whether it goes on."""
-        if self._look_ons >= LOOK_ONS or self.look_xy is None:
+        if self._look_ons >= LOOK_ONS or self.look_xy is None or self._look_is_planned:
             return False
         ux, uy = self._look_dir
         x, y = self.look_xy[0] + LOOK_ON_MM * ux, self.look_xy[1] + LOOK_ON_MM * uy
@@ -562,11 +663,13 @@ class Navigator:
     def _end_look(self, pose: Pose, t_s: float) -> None:
         """The look pinned the place (or the robot stands where it looks from): back to the
         door."""
+        planned = self._look_is_planned
         self.look_xy, self._look_pinned, self._look_stand_s = None, False, None
+        self._look_is_planned = False
         before = self.follower.path
         if self._replan(pose, t_s, ReplanReason.LOOK, count=False):
             path = self.follower.path
-            if path is not None and path is not before:
+            if path is not None and path is not before and not planned:
                 from mikes.navigation.route import polyline_length
 
                 self.look_planned_mm += polyline_length(path)
@@ -615,6 +718,15 @@ LOOK_ONS = 2
 #: The least σ a pin by the scan on a look is given (the check's profile is no truth either).
 LOOK_SCAN_PIN_FLOOR_MM = 20.0
 
+#: The look planned into the route (:meth:`Navigator._look_on_the_way`): the leg must pass this
+#: close to the place; going by it may make the leg at most this much longer; the way the leg
+#: arrives at the door is read this far back along it.
+VIA_NEAR_MM = 500.0
+VIA_EXTRA_MM = 500.0
+VIA_APPROACH_MM = 1500.0
+#: … and it turns to face what fixes the place until within this of that heading.
+LOOK_TURN_DEG = 10.0
+
 #: An across-the-corridor correction (:func:`across_fix`) moves the pose at most this far.
 ACROSS_FIX_MAX_MM = 300.0
 
@@ -651,3 +763,33 @@ def _sigma_max_mm(est: Estimate) -> float:
         return math.inf
     half = 0.5 * (xx + yy)
     return math.sqrt(max(half + math.sqrt(max(0.25 * (xx - yy) ** 2 + xy * xy, 0.0)), 0.0))
+
+
+def _joined(first: Path, second: Path) -> Path:
+    """Two consecutive legs (``second`` starts where ``first`` ends) as one."""
+    return Path(np.vstack([first.cells, second.cells[1:]]), first.cost + second.cost,
+                first.length_mm + second.length_mm,
+                np.vstack([first.waypoints_mm, second.waypoints_mm[1:]]), first.start_mm,
+                second.goal_mm, first.expanded + second.expanded)
+
+
+def _point_back(xy: np.ndarray, back_mm: float) -> np.ndarray:
+    """The point ``back_mm`` before a polyline's end, along it (its start if shorter)."""
+    left = back_mm
+    for a, b in zip(xy[-1:0:-1], xy[-2::-1], strict=True):
+        seg = float(np.hypot(*(b - a)))
+        if seg >= left:
+            return a + (b - a) * (left / seg)
+        left -= seg
+    return xy[0]
+
+
+def _distance_to_polyline(p: tuple[float, float], xy: np.ndarray) -> float:
+    """Least distance (mm) from a point to a polyline (n ≥ 2, 2)."""
+    a, b = xy[:-1], xy[1:]
+    d = b - a
+    L2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
+    q = np.asarray(p, dtype=float)
+    t = np.clip(np.einsum("ij,ij->i", q - a, d) / L2, 0.0, 1.0)
+    c = a + t[:, None] * d
+    return float(np.min(np.hypot(c[:, 0] - q[0], c[:, 1] - q[1])))
