@@ -21,9 +21,12 @@ MCL, from the estimate's spread along the corridor, or by the track (the calibra
 carried from the last pin, its scale bound two σ of the calibration's); the
 localizer is updated while the robot stands at the goal confirming. Per run the track's bound
 and its true error at the stop are recorded (``track_bound_exceeded`` counts the runs where the
-bound was not true). Outcomes: ``arrived`` (confirmed), ``unconfirmed`` (stood at the
-goal without a confirming scan: not a success, whatever the true error), ``failed`` (with the
-navigator's reason), ``timeout``.
+bound was not true). A door whose own scan cannot fix the place gets a look planned into the
+first plan when a place on the way predicts a fix (``planned_looks``; the first plan then goes
+by it, ``direct_mm`` is the way without it); a door still unconfirmed there gets one look after
+the fact (``looks``, their legs in ``look_planned_mm``, not in ``planned_mm``). Outcomes:
+``arrived`` (confirmed), ``unconfirmed`` (stood at the goal without a confirming scan: not a
+success, whatever the true error), ``failed`` (with the navigator's reason), ``timeout``.
 
 Recorded per run: success (the navigator reports a confirmed arrival and the true pose is within
 30 cm of the goal point), wall contacts (and contacts with boxes / people), simulated time,
@@ -106,6 +109,8 @@ class Delivery:
     #: looks planned into the first plan (on the way to a door its own scan cannot confirm;
     #: their legs are in ``planned_mm``)
     planned_looks: int = 0
+    #: the first plan's length without the planned look (the shortest way to the door)
+    direct_mm: float = 0.0
     ratio_with_look: float = math.nan
     wall_contacts: int = 0
     other_contacts: int = 0
@@ -187,6 +192,7 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
         return res
     planned = route.legs[0].waypoints_mm.copy()
     res.planned_mm = route.legs[0].driving_length_mm
+    res.direct_mm = nav.direct_length_mm
     true_xy, belief_xy = [(start.x_mm, start.y_mm)], [(start.x_mm, start.y_mm)]
     last_true = start
     scan = None
@@ -385,6 +391,9 @@ def _summary(rs: list[Delivery]) -> dict:
         "looks_confirmed": sum(1 for r in ok if r.looks),
         "planned_looks": sum(1 for r in rs if r.planned_looks),
         "planned_looks_confirmed": sum(1 for r in ok if r.planned_looks),
+        # against the shortest way (the planned look's stand on the way not counted as planned)
+        "driven_over_direct_max": round(max(r.driven_mm / r.direct_mm for r in ok
+                                            if r.direct_mm > 0), 3) if ok else None,
         "goal_error_mm_median": round(statistics.median([r.goal_error_mm for r in ok]), 0)
         if ok else None,
         "replans_median": statistics.median([r.replans for r in rs]) if rs else None,

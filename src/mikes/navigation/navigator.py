@@ -126,6 +126,7 @@ class Navigator:
         self.leg = 0
         self.replans = 0
         self.planned_length_mm = 0.0
+        self.direct_length_mm = 0.0
         self.state = FollowState.IDLE
         self.reason = ""
         self._last_block_replan_s = -math.inf
@@ -171,6 +172,8 @@ class Navigator:
         self.goals, self.goal_names, self.leg, self.replans = pts, names, 0, 0
         self._last_out = None
         route = self.planner.plan_route((pose.x_mm, pose.y_mm), pts, names)
+        #: the first leg's length without a look planned into it (what it costs is reported)
+        self.direct_length_mm = route.legs[0].driving_length_mm
         self._via_xy, first = None, None
         via = self._look_on_the_way(route.legs[-1], len(pts) - 1)
         if via is not None:  # the last leg goes by the place to look from
@@ -631,12 +634,12 @@ class Navigator:
 
     def _look_near(self, pose: Pose) -> bool:
         """Whether a pin now ends the current look: any pin on a look from the door; on the
-        planned look, only within ``VIA_NEAR_MM`` of its place (one far back on the way is the
+        planned look, only within ``LOOK_NEAR_MM`` of its place (one far back on the way is the
         pin the look is there to replace)."""
         if not self._look_is_planned or self.look_xy is None:
             return True
-        return math.hypot(pose.x_mm - self.look_xy[0], pose.y_mm - self.look_xy[1]) <= (
-            2.0 * VIA_NEAR_MM)
+        return math.hypot(pose.x_mm - self.look_xy[0],
+                          pose.y_mm - self.look_xy[1]) <= LOOK_NEAR_MM
 
     def _look_on(self, pose: Pose, t_s: float) -> bool:
         """Standing where it looks from, not pinned: on ``LOOK_ON_MM`` farther along the
@@ -719,11 +722,13 @@ LOOK_ONS = 2
 LOOK_SCAN_PIN_FLOOR_MM = 20.0
 
 #: The look planned into the route (:meth:`Navigator._look_on_the_way`): the leg must pass this
-#: close to the place; going by it may make the leg at most this much longer; the way the leg
-#: arrives at the door is read this far back along it.
-VIA_NEAR_MM = 500.0
+#: close to the place (a smoothed path runs diagonally down a corridor: the place is on the
+#: door's line); going by it may make the leg at most this much longer; the way the leg
+#: arrives at the door is read this far back along it; a pin ends the look this close to it.
+VIA_NEAR_MM = 1000.0
 VIA_EXTRA_MM = 500.0
 VIA_APPROACH_MM = 1500.0
+LOOK_NEAR_MM = 1000.0
 #: … and it turns to face what fixes the place until within this of that heading.
 LOOK_TURN_DEG = 10.0
 
