@@ -121,6 +121,7 @@ class TrackBound:
     scale_sigma_mm: float = 0.0
     travel_sigma_mm: float = 0.0
     heading_sigma_mm: float = 0.0
+    by_scan: bool = False  #: the pin was the arrival check's (a look), not the localizer's
 
     @property
     def pinned(self) -> bool:
@@ -129,7 +130,8 @@ class TrackBound:
     def describe(self) -> str:
         if not self.pinned:
             return "no place on the way pinned the position along the corridor"
-        return (f"the track from a pin {self.driven_mm / 1000.0:.1f} m back (±"
+        return (f"the track from a pin{' by the scan' if self.by_scan else ''} "
+                f"{self.driven_mm / 1000.0:.1f} m back (±"
                 f"{self.pin_sigma_mm:.0f} mm there) puts the robot {self.offset_mm:+.0f} mm "
                 f"± {self.bound_mm:.0f} mm along the corridor from where it believes it is "
                 f"(σ of the scale {self.scale_sigma_mm:.0f}, travel {self.travel_sigma_mm:.0f}, "
@@ -168,6 +170,7 @@ class AlongTrack:
         self._last_odom: Pose | None = None
         self._along_mm = 0.0
         self._pin_sigma_mm = math.inf
+        self._pin_by_scan = False
         self._driven_mm = 0.0
         self._scale_mm = 0.0
         self._heading_mm = 0.0
@@ -216,6 +219,7 @@ class AlongTrack:
         ux, uy = self._u
         self._along_mm = belief.x_mm * ux + belief.y_mm * uy
         self._pin_sigma_mm = sigma
+        self._pin_by_scan = False
         self._driven_mm = self._scale_mm = self._heading_mm = 0.0
         return True
 
@@ -228,6 +232,7 @@ class AlongTrack:
         ux, uy = self._u
         self._along_mm = belief.x_mm * ux + belief.y_mm * uy + offset_mm
         self._pin_sigma_mm = sigma_mm
+        self._pin_by_scan = True
         self._driven_mm = self._scale_mm = self._heading_mm = 0.0
         return True
 
@@ -238,7 +243,8 @@ class AlongTrack:
         bound = self.bound_mm
         travel = self.p.arrival_odometry_noise_frac * math.sqrt(1000.0 * self._driven_mm)
         return TrackBound(offset if math.isfinite(bound) else 0.0, bound, self._pin_sigma_mm,
-                          self._driven_mm, self._scale_mm, travel, self._heading_mm)
+                          self._driven_mm, self._scale_mm, travel, self._heading_mm,
+                          self._pin_by_scan)
 
 
 #: The planned look: places along the door's corridor tried this far apart …
