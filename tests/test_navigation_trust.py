@@ -23,7 +23,7 @@ from mikes.navigation.arrival import (
     expected_scan,
     look_place,
 )
-from mikes.navigation.follower import FollowState
+from mikes.navigation.follower import FollowState, ReplanReason
 from mikes.navigation.navigator import Navigator, across_fix, drivable
 from mikes.odometry import Odometry, OdometryDelta
 from mikes.raycast import cast
@@ -619,6 +619,13 @@ def test_a_door_its_scan_cannot_confirm_gets_its_look_planned_on_the_way(corrido
     assert nav.look_xy is None and np.allclose(nav.current_path[-1], (gx, gy))
     assert nav.look_planned_mm == 0.0 and nav.looks == 0
     assert nav.track.result(Pose.from_deg(lx, gy, -90.0)).driven_mm == pytest.approx(0.0)
+
+    # a planned look whose way is blocked is given up: on to the door at once
+    nav.set_goals(["D"], start, t)
+    assert nav.look_xy is not None
+    assert nav._replan(start, t, ReplanReason.PATH_BLOCKED, count=False)
+    assert nav.look_xy is None and np.allclose(nav.current_path[-1], (gx, gy))
+    assert "given up" in nav.planned_look_note
 
     # from the door itself, or with looks off, nothing is planned
     nav.set_goals(["D"], Pose.from_deg(gx, gy, 90.0), t)

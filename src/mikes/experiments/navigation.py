@@ -271,6 +271,8 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
                            if res.planned_mm > 0 else math.nan)
     if nav.look_note:
         res.extra["look"] = nav.look_note
+    if nav.planned_look_note:
+        res.extra["planned_look"] = nav.planned_look_note
     kinds = [k for _, k in sim.world.contact_events]
     res.wall_contacts = sum(1 for k in kinds if k == "wall")
     res.other_contacts = len(kinds) - res.wall_contacts

@@ -302,6 +302,13 @@ class Navigator:
         that is at most ``ObstacleParams.max_detour_mm`` longer than the way through them (or
         after no progress: waiting did not help); otherwise through them — the driver stops
         before the obstacle and the robot waits for it to go (a person walking by)."""
+        if self._look_is_planned and why in (ReplanReason.NO_PROGRESS,
+                                             ReplanReason.PATH_BLOCKED):
+            # the way to the planned look is blocked (a box, a person there): not worth a
+            # wait or a detour — on to the door, whose own look after the fact remains
+            self.look_xy, self._look_pinned, self._look_stand_s = None, False, None
+            self._look_is_planned = False
+            self.planned_look_note += " (given up: the way there was blocked)"
         goal = self.look_xy if self.look_xy is not None else self.goals[self.leg]
         here = (pose.x_mm, pose.y_mm)
         try:
