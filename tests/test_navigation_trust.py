@@ -620,6 +620,13 @@ def test_a_door_its_scan_cannot_confirm_gets_its_look_planned_on_the_way(corrido
     assert nav.look_planned_mm == 0.0 and nav.looks == 0
     assert nav.track.result(Pose.from_deg(lx, gy, -90.0)).driven_mm == pytest.approx(0.0)
 
+    # at the door, unconfirmed: the nearest place to look from is the one pinned on the way,
+    # so no look after the fact drives back there
+    assert nav._planned_pin_xy == pytest.approx((lx, ly))
+    nav.state = FollowState.CONFIRMING
+    assert not nav._start_look(Pose.from_deg(gx, gy, 90.0), t)
+    assert nav.looks == 1 and "pinned on the way" in nav.look_note
+
     # a planned look whose way is blocked is given up: on to the door at once
     nav.set_goals(["D"], start, t)
     assert nav.look_xy is not None

@@ -153,6 +153,7 @@ class Navigator:
         self._via_xy: tuple[float, float] | None = None
         self._look_is_planned = False
         self._look_face_rad = 0.0  # the planned look's facing while it stands there
+        self._planned_pin_xy: tuple[float, float] | None = None  # where it pinned on the way
         self.planned_looks = 0
         self.planned_look_note = ""
         #: (door, side) → the place on that side predicting a fix facing the door, or None
@@ -269,6 +270,7 @@ class Navigator:
         self._look_ons = 0
         self.look_note = ""
         self._look_is_planned = False
+        self._planned_pin_xy = None
 
     def cancel(self) -> None:
         self.follower.clear()
@@ -594,6 +596,12 @@ class Navigator:
         along = self._along_rad(pose)
         place = look_place(self.bmap, self.arrival, self.goals[self.leg], along, self.robot,
                            self.fp.arrival_look_mm)
+        if place is not None and self._planned_pin_xy is not None and math.hypot(
+                place[0][0] - self._planned_pin_xy[0],
+                place[0][1] - self._planned_pin_xy[1]) <= LOOK_NEAR_MM:
+            self.look_note = ("the place to look from is the one pinned on the way: no look "
+                              "after it")
+            return False
         if place is None:
             self.look_note = (f"no place within {self.fp.arrival_look_mm / 1000.0:.1f} m along "
                               "the corridor to look from")
@@ -674,6 +682,8 @@ class Navigator:
         """The look pinned the place (or the robot stands where it looks from): back to the
         door."""
         planned = self._look_is_planned
+        if planned and self._look_pinned and self.look_xy is not None:
+            self._planned_pin_xy = self.look_xy  # pinned on the way, there
         self.look_xy, self._look_pinned, self._look_stand_s = None, False, None
         self._look_is_planned = False
         before = self.follower.path
