@@ -121,6 +121,7 @@ class TrackBound:
     scale_sigma_mm: float = 0.0
     travel_sigma_mm: float = 0.0
     heading_sigma_mm: float = 0.0
+    by_scan: bool = False  #: the pin was the arrival check's (a look), not the localizer's
 
     @property
     def pinned(self) -> bool:
@@ -129,7 +130,8 @@ class TrackBound:
     def describe(self) -> str:
         if not self.pinned:
             return "no place on the way pinned the position along the corridor"
-        return (f"the track from a pin {self.driven_mm / 1000.0:.1f} m back (±"
+        return (f"the track from a pin{' by the scan' if self.by_scan else ''} "
+                f"{self.driven_mm / 1000.0:.1f} m back (±"
                 f"{self.pin_sigma_mm:.0f} mm there) puts the robot {self.offset_mm:+.0f} mm "
                 f"± {self.bound_mm:.0f} mm along the corridor from where it believes it is "
                 f"(σ of the scale {self.scale_sigma_mm:.0f}, travel {self.travel_sigma_mm:.0f}, "
@@ -168,6 +170,7 @@ class AlongTrack:
         self._last_odom: Pose | None = None
         self._along_mm = 0.0
         self._pin_sigma_mm = math.inf
+        self._pin_by_scan = False
         self._driven_mm = 0.0
         self._scale_mm = 0.0
         self._heading_mm = 0.0
@@ -216,6 +219,7 @@ class AlongTrack:
         ux, uy = self._u
         self._along_mm = belief.x_mm * ux + belief.y_mm * uy
         self._pin_sigma_mm = sigma
+        self._pin_by_scan = False
         self._driven_mm = self._scale_mm = self._heading_mm = 0.0
         return True
 
@@ -228,6 +232,7 @@ class AlongTrack:
         ux, uy = self._u
         self._along_mm = belief.x_mm * ux + belief.y_mm * uy + offset_mm
         self._pin_sigma_mm = sigma_mm
+        self._pin_by_scan = True
         self._driven_mm = self._scale_mm = self._heading_mm = 0.0
         return True
 
@@ -238,7 +243,8 @@ class AlongTrack:
         bound = self.bound_mm
         travel = self.p.arrival_odometry_noise_frac * math.sqrt(1000.0 * self._driven_mm)
         return TrackBound(offset if math.isfinite(bound) else 0.0, bound, self._pin_sigma_mm,
-                          self._driven_mm, self._scale_mm, travel, self._heading_mm)
+                          self._driven_mm, self._scale_mm, travel, self._heading_mm,
+                          self._pin_by_scan)
 
 
 #: The planned look: places along the door's corridor tried this far apart …
@@ -269,22 +275,37 @@ def expected_scan(bmap, pose: Pose, robot: RobotParams, range_max_mm: float,
     return Scan(0.0, angles, ranges, np.where(lost, 0, 47).astype(np.uint8), ~lost)
 
 
+def predicts_fix(bmap, checker: ArrivalChecker, xy: tuple[float, float], facing_rad: float,
+                 along_rad: float, robot: RobotParams) -> bool:
+    """Whether the noise-free scan the map predicts at ``xy`` facing ``facing_rad`` (clockwise
+    from map up) fixes the position along ``along_rad`` (σ ``LOOK_SHARP_FRAC`` ×
+    ``arrival_sigma_mm``, centred)."""
+    pose = Pose(float(xy[0]), float(xy[1]), facing_rad)
+    check = checker.check(pose, expected_scan(bmap, pose, robot, checker.mcl.range_max_mm),
+                          along_rad)
+    return (check.sigma_mm <= LOOK_SHARP_FRAC * checker.p.arrival_sigma_mm
+            and abs(check.offset_mm) <= checker.p.arrival_offset_mm)
+
+
 def look_place(bmap, checker: ArrivalChecker, goal_xy: tuple[float, float], along_rad: float,
-               robot: RobotParams, max_mm: float) -> tuple[tuple[float, float], float] | None:
+               robot: RobotParams, max_mm: float, side: int = 0, toward_door: bool = False,
+               ) -> tuple[tuple[float, float], float] | None:
     """Where to look from when a door cannot be confirmed: the place on the door's corridor
-    line nearest the door point (either way, at most ``max_mm``, clear of the walls by the
-    robot's radius) from which the map predicts a scan, facing on along the corridor away
-    from the door, that fixes the position along it (a junction, a corner or the corridor's
-    end comes within range). The localizer pins there, and the track carries the place back
-    over that distance only. Returns ``(place, signed distance along along_rad)`` or None."""
+    line nearest the door point (either way, or only on ``side`` +1 / −1 of it along
+    ``along_rad``; at most ``max_mm``, clear of the walls by the robot's radius) from which the
+    map predicts a scan that fixes the position along it (a junction, a corner or the
+    corridor's end comes within range), facing on along the corridor away from the door — or,
+    ``toward_door``, facing the door (a place on the way there, passed on the approach). The
+    localizer pins there, and the track carries the place back over that distance only.
+    Returns ``(place, signed distance along along_rad)`` or None."""
     ux, uy = math.cos(along_rad), math.sin(along_rad)
     gx, gy = goal_xy
     clear = robot.radius_mm + 20.0
-    want = LOOK_SHARP_FRAC * checker.p.arrival_sigma_mm
     n = int(max_mm // LOOK_STEP_MM)
+    signs = (1, -1) if side == 0 else ((1,) if side > 0 else (-1,))
     blocked = {1: False, -1: False}
     for k in range(1, n + 1):
-        for sign in (1, -1):
+        for sign in signs:
             if blocked[sign]:
                 continue
             s = sign * k * LOOK_STEP_MM
@@ -293,10 +314,8 @@ def look_place(bmap, checker: ArrivalChecker, goal_xy: tuple[float, float], alon
                     bmap.distance.lookup(x, y)) < clear:
                 blocked[sign] = True  # the corridor ends (or narrows) there: no farther
                 continue
-            facing = math.pi / 2 - math.atan2(sign * uy, sign * ux)  # clockwise from map up
-            pose = Pose(x, y, facing)
-            check = checker.check(pose, expected_scan(bmap, pose, robot,
-                                                      checker.mcl.range_max_mm), along_rad)
-            if check.sigma_mm <= want and abs(check.offset_mm) <= checker.p.arrival_offset_mm:
+            way = -sign if toward_door else sign
+            facing = math.pi / 2 - math.atan2(way * uy, way * ux)  # clockwise from map up
+            if predicts_fix(bmap, checker, (x, y), facing, along_rad, robot):
                 return (x, y), s
     return None
