@@ -115,6 +115,25 @@ def test_hypotheses_equal_the_plain_clustering(seed):
     params = MclParams()
     got = [_as_tuple(h) for h in hypotheses(cloud, weights, params, k=3)]
     assert got == _plain_hypotheses(cloud, weights, params, 3)
+    given = hypotheses(cloud, weights, params, k=3,
+                       sin_cos=(np.sin(cloud[:, 2]), np.cos(cloud[:, 2])))
+    assert [_as_tuple(h) for h in given] == got
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_hypotheses_of_a_tracking_cloud_equal_the_plain_clustering(seed):
+    """One compact cloud (all of it the first hypothesis's members: no copies are made), with
+    a few strays and without."""
+    rng = np.random.default_rng(9150 + seed)
+    cloud = np.column_stack([rng.normal(21500, 80, 2000), rng.normal(36630, 60, 2000),
+                             wrap_angle(rng.normal(math.pi - 0.01, 0.02, 2000))])
+    if seed:
+        cloud[:seed * 7] = [30000.0, 20000.0, 1.0]
+    weights = rng.random(len(cloud))
+    params = MclParams()
+    got = [_as_tuple(h) for h in hypotheses(cloud, weights, params, k=2)]
+    assert got == _plain_hypotheses(cloud, weights, params, 2)
+    assert got[0][4] == 2000 - seed * 7
 
 
 def _plain_kld_count(stream, params, lo):
@@ -222,3 +241,34 @@ def test_coarse_tables_hold_the_log_mean_density_of_the_fine_cells_they_cover():
             want, abs=1e-3)
     assert np.array_equal(model.log_likelihood(parts, beams, coarse=False),
                           fine.log_likelihood(parts, beams, coarse=False))
+
+
+def test_the_likelihood_from_given_sines_and_cosines_equals_its_own():
+    """The update hands the sensor model the headings' sines and cosines it also clusters
+    with: the same sums, in chunks and with no-return probes too."""
+    from mikes.mcl.sensor import Beams, LikelihoodFieldModel
+
+    rng = np.random.default_rng(9310)
+    yy, _ = np.mgrid[0:90, 0:120]
+    d = np.abs(np.minimum(np.abs(yy - 45.0) * 50.0, 2000.0) - 1250.0) + rng.uniform(0, 30,
+                                                                                 yy.shape)
+    model = LikelihoodFieldModel(d, 50.0, MclParams(), corridor=np.abs(yy - 45) < 25)
+    n_beams = 30
+    ang = np.linspace(-2.0, 2.0, n_beams)
+    r_mm = rng.uniform(300, 7000, n_beams)
+    probes = np.array([1500.0, 3500.0])[:, None] * np.array([np.cos(0.1), np.cos(2.5)])
+    beams = Beams(forward_mm=(r_mm * np.cos(ang)).astype(np.float32),
+                  right_mm=(r_mm * np.sin(ang)).astype(np.float32),
+                  angle_rad=ang.astype(np.float32), range_mm=r_mm.astype(np.float32),
+                  is_max=np.zeros(n_beams, bool), lidar_offset_mm=0.0,
+                  probe_forward_mm=probes.ravel().astype(np.float32),
+                  probe_right_mm=(probes.ravel() * 0.3).astype(np.float32))
+    for n in (300, 9000):  # one pass, and chunks
+        parts = np.column_stack([rng.uniform(0, 6000, n), rng.uniform(1000, 3500, n),
+                                 rng.uniform(-math.pi, math.pi, n)])
+        h = np.ascontiguousarray(parts[:, 2])
+        for coarse in (False, True):
+            assert np.array_equal(
+                model.log_likelihood(parts, beams, coarse=coarse,
+                                     sin_cos=(np.sin(h), np.cos(h))),
+                model.log_likelihood(parts, beams, coarse=coarse))

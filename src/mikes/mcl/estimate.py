@@ -130,8 +130,11 @@ MIN_WEIGHT = 1e-3
 
 
 def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
-               k: int = 2) -> list[Hypothesis]:
-    """Up to ``k`` hypotheses, strongest first (weights need not be normalised)."""
+               k: int = 2, sin_cos: tuple[np.ndarray, np.ndarray] | None = None
+               ) -> list[Hypothesis]:
+    """Up to ``k`` hypotheses, strongest first (weights need not be normalised).
+    ``sin_cos``: the sines and cosines of the particles' headings, when the caller has them
+    (the update's sensor model computes the same)."""
     total = float(weights.sum())
     if particles.shape[0] == 0 or total <= 0:
         return []
@@ -152,8 +155,7 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
     xs = np.ascontiguousarray(particles[:, 0])
     ys = np.ascontiguousarray(particles[:, 1])
     hs = np.ascontiguousarray(particles[:, 2])
-    sin_h = np.sin(hs)
-    cos_h = np.cos(hs)
+    sin_h, cos_h = (np.sin(hs), np.cos(hs)) if sin_cos is None else sin_cos
     rad_h = math.radians(params.cluster_radius_deg)
     r2 = params.cluster_radius_mm ** 2
     box = np.zeros((nx, ny, nh), dtype=bool)  # the peak's cell and its 26 neighbours
@@ -180,7 +182,12 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
         weight = float(w_near.sum())
         if weight <= 0:  # (also when no particle is near)
             break
-        near_stats = _cluster_stats(pts[near], w_near, sin_h[near], cos_h[near], True)
+        if len(near) == len(wr) and pts.flags.c_contiguous:
+            # all that is left (a compact cloud): the arrays themselves, not copies of them
+            # (the same values in the same layout: the same sums)
+            near_stats = _cluster_stats(pts, wr, sin_h, cos_h, True)
+        else:
+            near_stats = _cluster_stats(pts[near], w_near, sin_h[near], cos_h[near], True)
         members, stats = near, near_stats
         for _refine in range(2):
             centre = stats[0]
@@ -200,7 +207,10 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
                 weight = float(w_near.sum())
                 break
             members, weight = cand, w_sum
-            stats = _cluster_stats(pts[cand], w_cand, sin_h[cand], cos_h[cand], True)
+            if len(cand) == len(wr) and pts.flags.c_contiguous:
+                stats = _cluster_stats(pts, wr, sin_h, cos_h, True)
+            else:
+                stats = _cluster_stats(pts[cand], w_cand, sin_h[cand], cos_h[cand], True)
         pose, spread_mm, spread_deg, cov = stats
         out.append(Hypothesis(pose, weight, spread_mm, spread_deg, len(members), cov))
         left -= out[-1].weight
@@ -214,9 +224,11 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
 
 
 def estimate(particles: np.ndarray, weights: np.ndarray, params: MclParams,
-             t_s: float | None = None, k: int = 2) -> Estimate:
-    """The strongest hypothesis as an :class:`Estimate` with the ``localized`` decision."""
-    hyps = hypotheses(particles, weights, params, k=k)
+             t_s: float | None = None, k: int = 2,
+             sin_cos: tuple[np.ndarray, np.ndarray] | None = None) -> Estimate:
+    """The strongest hypothesis as an :class:`Estimate` with the ``localized`` decision
+    (``sin_cos``: see :func:`hypotheses`)."""
+    hyps = hypotheses(particles, weights, params, k=k, sin_cos=sin_cos)
     n = int(particles.shape[0])
     if not hyps:
         return Estimate(Pose(0.0, 0.0, 0.0), math.inf, 180.0, 0.0, False, n, t_s, [])

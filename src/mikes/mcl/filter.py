@@ -269,7 +269,13 @@ class Mcl:
         coarse = isinstance(self.sensor, LikelihoodFieldModel) and not self._fine
         if isinstance(self.sensor, LikelihoodFieldModel):
             self.sensor.coarse = coarse
-        ll_scan = self.sensor.log_likelihood(self.particles, beams)
+        # the headings' sines and cosines: the sensor model and the clustering both use them
+        headings = np.ascontiguousarray(self.particles[:, 2])
+        sin_cos = np.sin(headings), np.cos(headings)
+        if isinstance(self.sensor, LikelihoodFieldModel):
+            ll_scan = self.sensor.log_likelihood(self.particles, beams, sin_cos=sin_cos)
+        else:
+            ll_scan = self.sensor.log_likelihood(self.particles, beams)
         inside = self.corridor.contains(self.particles[:, 0], self.particles[:, 1])
         # Beams are not independent: the exponent stands for the share of independent ones.
         # The coarse model's sigmas are global_sigma_scale times wider, so one pose error moves
@@ -308,7 +314,7 @@ class Mcl:
         # blur it (and it is what the next resampling's particle count depends on).
         # (while unsure, more hypotheses are sought: the look-alikes become rivals)
         raw = estimate(self.particles, self.weights, p, self.t_s,
-                       k=2 if self._fine else 2 + p.rivals_max)
+                       k=2 if self._fine else 2 + p.rivals_max, sin_cos=sin_cos)
         # Certainty is only claimed from an update weighed with the sharp model: the coarse
         # one's posterior is smoothed by design, and a sparse global cloud that collapsed onto
         # one place under it has not yet been checked at the resolution the claim needs.

@@ -382,14 +382,19 @@ class LikelihoodFieldModel:
                                beams.right_mm, coarse, self._prepared(beams, coarse)[1])
         return self._cells(self._frame(particles, coarse), *points, coarse)
 
-    def _frame(self, particles: np.ndarray, coarse: bool) -> tuple[np.ndarray, np.ndarray]:
+    def _frame(self, particles: np.ndarray, coarse: bool,
+               sin_cos: tuple[np.ndarray, np.ndarray] | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
         """The particles' side of :meth:`endpoint_cells` (position in cells, sine and cosine of
-        the heading), which the beams' and the probes' endpoints share."""
+        the heading), which the beams' and the probes' endpoints share (``sin_cos``: the
+        headings' sines and cosines, float64, when the caller has them)."""
         n = particles.shape[0]
         inv = 1.0 / self.level_grids[int(bool(coarse))][0]
-        h = particles[:, 2]
-        s = np.sin(h).astype(np.float32)
-        c = np.cos(h).astype(np.float32)
+        if sin_cos is None:
+            h = particles[:, 2]
+            sin_cos = np.sin(h), np.cos(h)
+        s = sin_cos[0].astype(np.float32)
+        c = sin_cos[1].astype(np.float32)
         # Endpoint in cells, shifted by one for the ring: x = px + f·sin h + r·cos h,
         # y = py + f·cos h − r·sin h, done as two (N,3)@(3,B) products.
         px = np.empty((n, 3), dtype=np.float32)
@@ -498,9 +503,11 @@ class LikelihoodFieldModel:
         return out
 
     def log_likelihood(self, particles: np.ndarray, beams: Beams,
-                       coarse: bool | None = None) -> np.ndarray:
+                       coarse: bool | None = None,
+                       sin_cos: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """log p(scan | particle) for every particle, (N,) float64 (0 with no beams); under
-        the coarse model from :meth:`thinned` beams."""
+        the coarse model from :meth:`thinned` beams. ``sin_cos``: the sines and cosines of
+        the particles' headings, when the caller has them (the same values)."""
         n = particles.shape[0]
         out = np.zeros(n, dtype=np.float64)
         if n == 0:
@@ -515,7 +522,7 @@ class LikelihoodFieldModel:
             offsets, m, _ = self._prepared(beams, coarse)
             chunk = n_chunk = max(1, self.CHUNK_ELEMENTS // len(beams))  # stay in cache
             for a in range(0, n, chunk):
-                frame = self._frame(particles[a:a + chunk], coarse)
+                frame = self._frame(particles[a:a + chunk], coarse, _rows(sin_cos, a, chunk))
                 idx = self._cells(frame, beams.forward_mm, beams.right_mm, coarse, m)
                 idx += offsets
                 values = np.take(table, idx)
@@ -531,12 +538,13 @@ class LikelihoodFieldModel:
             # all particles in one pass of each (the usual count), on the fine level: the
             # probes reuse the beams' frame (the same arrays from the same input)
             shared = frame if len(beams) and not coarse and n <= min(chunk, n_chunk) else None
+            n_probes = len(self.params.no_return_probes_mm)
             for a in range(0, n, chunk):
                 idx = self._cells(shared if shared is not None
-                                  else self._frame(particles[a:a + chunk], False), *pts, False,
-                                 m_probes)
+                                  else self._frame(particles[a:a + chunk], False,
+                                                   _rows(sin_cos, a, chunk)), *pts, False,
+                                  m_probes)
                 # a beam is penalised once, whichever of its probes lie beyond a wall
-                n_probes = len(self.params.no_return_probes_mm)
                 hit = np.take(self.probe_table, idx).reshape(idx.shape[0], n_probes, -1)
                 any_hit = hit[:, 0].copy()
                 for q in range(1, n_probes):
@@ -544,6 +552,12 @@ class LikelihoodFieldModel:
                 out[a:a + chunk] += (p_scale * self.no_return_log) * any_hit.sum(
                     axis=1, dtype=np.int32)
         return out
+
+
+def _rows(pair: tuple[np.ndarray, np.ndarray] | None, a: int, n: int
+          ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Rows ``a`` to ``a + n`` of both arrays of ``pair`` (None stays None)."""
+    return None if pair is None else (pair[0][a:a + n], pair[1][a:a + n])
 
 
 def refined_distance_field(bmap, margin_mm: float = 1000.0,
