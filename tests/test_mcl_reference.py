@@ -256,7 +256,7 @@ def test_the_likelihood_from_given_sines_and_cosines_equals_its_own():
     n_beams = 30
     ang = np.linspace(-2.0, 2.0, n_beams)
     r_mm = rng.uniform(300, 7000, n_beams)
-    probes = np.array([1500.0, 3500.0])[:, None] * np.array([np.cos(0.1), np.cos(2.5)])
+    probes = np.array(MclParams().no_return_probes_mm)[:, None] * np.array([0.99, -0.8])
     beams = Beams(forward_mm=(r_mm * np.cos(ang)).astype(np.float32),
                   right_mm=(r_mm * np.sin(ang)).astype(np.float32),
                   angle_rad=ang.astype(np.float32), range_mm=r_mm.astype(np.float32),
