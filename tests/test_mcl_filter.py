@@ -166,3 +166,20 @@ def test_a_scan_the_chosen_place_does_not_explain_is_weighed_at_once(model_world
     mcl.predict(OdometryDelta(forward_mm=10.0))
     assert mcl.update(_scan_at(bmap, elsewhere, 10.1))
     assert not mcl.estimate().localized
+
+
+def test_the_resampling_short_cut_keeps_what_the_full_kld_test_keeps(model_world, monkeypatch):
+    """A converged cloud's resampling skips weighing the KLD draws (mcl/kld.py
+    keeps_minimum): the particles and the random stream after it are the same."""
+    import mikes.mcl.filter as filter_module
+
+    taken = []
+    real = filter_module.keeps_minimum
+    monkeypatch.setattr(filter_module, "keeps_minimum",
+                        lambda *a: taken.append(real(*a)) or taken[-1])
+    fast, _ = track(model_world, 5)
+    assert any(taken)
+    monkeypatch.setattr(filter_module, "keeps_minimum", lambda *a: False)
+    full, _ = track(model_world, 5)
+    assert np.array_equal(fast.particles, full.particles)
+    assert fast.rng.bit_generator.state == full.rng.bit_generator.state

@@ -161,6 +161,27 @@ def test_kld_count_equals_the_plain_test(spread_mm):
         assert kld_count(stream, params, lo) == _plain_kld_count(stream, params, lo)
 
 
+@pytest.mark.parametrize("spread_mm", [30.0, 150.0, 600.0, 3000.0])
+def test_keeps_minimum_only_when_the_kld_test_keeps_the_minimum(spread_mm):
+    from mikes.mcl.kld import bin_labels, keeps_minimum
+
+    params = MclParams(particles_min=50, particles_max=20000)
+    rng = np.random.default_rng(9210)
+    cloud = np.column_stack([rng.normal(5000, spread_mm, 2000),
+                             rng.normal(-3000, spread_mm, 2000),
+                             wrap_angle(rng.normal(3.0, spread_mm / 3000.0, 2000))])
+    labels, n_labels = bin_labels(cloud, params)
+    for lo in (50, 500, 2000):
+        if keeps_minimum(labels, n_labels, params, lo):
+            for _ in range(5):
+                draws = rng.integers(0, 2000, 2 * lo + 7)
+                assert kld_count(None, params, lo, labels=(labels[draws], n_labels)) == lo
+    if spread_mm <= 150.0:  # a tracking cloud: the short cut is taken
+        assert keeps_minimum(labels, n_labels, params, 2000)
+    if spread_mm >= 3000.0:  # spread over many bins: the test must weigh the draws
+        assert not keeps_minimum(labels, n_labels, params, 50)
+
+
 def test_a_plain_field_borrowing_the_corridor_tables_scores_as_its_own():
     """The arrival check's plain field uses the localizer's tables, patched behind walls."""
     from mikes.mcl.sensor import Beams, LikelihoodFieldModel

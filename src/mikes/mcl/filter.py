@@ -39,7 +39,7 @@ from mikes.geometry import Pose, wrap_angle
 from mikes.mcl.compass import CompassModel
 from mikes.mcl.estimate import Estimate, Hypothesis, estimate, hypotheses
 from mikes.mcl.gate import JumpGate
-from mikes.mcl.kld import bin_labels, kld_count
+from mikes.mcl.kld import bin_labels, keeps_minimum, kld_count
 from mikes.mcl.motion import DifferentialMotionModel
 from mikes.mcl.resample import should_resample, systematic
 from mikes.mcl.rivals import Rivals
@@ -474,6 +474,13 @@ class Mcl:
         m = min(p.particles_max, 2 * max(lo, self.particles.shape[0]))
         labels, n_labels = bin_labels(self.particles, p)  # the draws' bins: their particles'
         while True:
+            if m > lo and keeps_minimum(labels, n_labels, p, lo):
+                # The test keeps ``lo`` whatever the draws are: the same random numbers are
+                # drawn (systematic's offset, the permutation), the draws are not looked at.
+                self.rng.random()
+                self.rng.permutation(m)
+                n = min(lo, p.particles_max)
+                break
             draws = self.rng.permutation(systematic(self.weights, m, self.rng))
             n = kld_count(None, p, lo, labels=(labels[draws], n_labels))
             if n < m or m >= p.particles_max:

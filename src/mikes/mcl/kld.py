@@ -85,3 +85,16 @@ def kld_count(stream: np.ndarray | None, params: MclParams, minimum: int | None 
     ok = np.flatnonzero((drawn >= need) & (drawn >= lo))
     n = int(ok[0]) + 1 if ok.size else m
     return int(min(max(n, lo), params.particles_max, m))
+
+
+def keeps_minimum(labels: np.ndarray, n_labels: int, params: MclParams, minimum: int) -> bool:
+    """Whether the sequential test keeps exactly ``minimum`` of any stream drawn from the
+    particles whose :func:`bin_labels` are ``labels`` (as :func:`kld_count` would, for a
+    stream longer than ``minimum``): the draws occupy at most the bins the particles do, and
+    if every count of occupied bins up to that many needs at most ``minimum`` draws, the test
+    is met at draw ``minimum`` and not before (a converged cloud: the usual case)."""
+    if labels.size == 0 or minimum < 1:
+        return False
+    occupied = int(np.count_nonzero(np.bincount(labels, minlength=n_labels)))
+    need = kld_bound(np.arange(1, occupied + 1), params.kld_epsilon, params.kld_z)
+    return bool(need.max() <= minimum)
