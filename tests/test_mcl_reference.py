@@ -293,3 +293,42 @@ def test_the_likelihood_from_given_sines_and_cosines_equals_its_own():
                 model.log_likelihood(parts, beams, coarse=coarse,
                                      sin_cos=(np.sin(h), np.cos(h))),
                 model.log_likelihood(parts, beams, coarse=coarse))
+
+
+def test_the_likelihood_sums_equal_the_plain_sums():
+    """The beams' sums run in a faster loop where the table's values sum exactly in any
+    order, and the no-return counts in float32: both equal the plain float64 and integer
+    sums."""
+    from mikes.mcl.sensor import Beams, LikelihoodFieldModel, _exact_sum_terms
+
+    assert _exact_sum_terms(np.array([-5.36, -11.98], np.float32)) > 10 ** 8
+    assert _exact_sum_terms(np.array([-5.36, 0.0], np.float32)) == 0
+    assert _exact_sum_terms(np.array([-1e-30, -11.98], np.float32)) == 0
+    rng = np.random.default_rng(9320)
+    yy, _ = np.mgrid[0:90, 0:120]
+    d = np.abs(np.minimum(np.abs(yy - 45.0) * 50.0, 2000.0) - 1250.0) + rng.uniform(0, 30,
+                                                                                 yy.shape)
+    model = LikelihoodFieldModel(d, 50.0, MclParams(), corridor=np.abs(yy - 45) < 25)
+    n_beams, n_open = 60, 20
+    ang = np.linspace(-2.0, 2.0, n_beams)
+    r_mm = rng.uniform(300, 7000, n_beams)
+    open_ang = rng.uniform(-2.5, 2.5, n_open)
+    probes = np.array(MclParams().no_return_probes_mm)[:, None]
+    beams = Beams(forward_mm=(r_mm * np.cos(ang)).astype(np.float32),
+                  right_mm=(r_mm * np.sin(ang)).astype(np.float32),
+                  angle_rad=ang.astype(np.float32), range_mm=r_mm.astype(np.float32),
+                  is_max=np.zeros(n_beams, bool), lidar_offset_mm=0.0,
+                  probe_forward_mm=(probes * np.cos(open_ang)).ravel().astype(np.float32),
+                  probe_right_mm=(probes * np.sin(open_ang)).ravel().astype(np.float32))
+    parts = np.column_stack([rng.uniform(0, 6000, 2000), rng.uniform(1000, 3500, 2000),
+                             rng.uniform(-math.pi, math.pi, 2000)])
+    got = model.log_likelihood(parts, beams, coarse=False)
+    assert model._exact_beams[0] >= n_beams
+    idx = model.endpoint_cells(parts, beams) + model.beam_offsets(beams)
+    plain = np.take(model.level_table(False), idx).sum(axis=1, dtype=np.float64)
+    cells = model.endpoint_cells(parts, beams, points=(beams.probe_forward_mm,
+                                                       beams.probe_right_mm))
+    hit = model.probe_table[cells].reshape(len(parts), len(probes), n_open).any(axis=1)
+    assert hit.any()
+    plain += model.no_return_log * hit.sum(axis=1)
+    assert np.array_equal(got, plain)

@@ -217,6 +217,9 @@ class LikelihoodFieldModel:
         self._p_rand = params.z_random / params.range_max_mm
         self._distance_mm = d
         self._tables: list[np.ndarray | None] = [None, None]  # fine, coarse: built on first use
+        #: per level, how many of the own tables' values always sum exactly in float64
+        #: (:func:`_exact_sum_terms`)
+        self._exact_beams = [0, 0]
         #: per level, the model whose tables this one uses instead (see _donor)
         self._borrowed: list[LikelihoodFieldModel | None] = [None, None]
         self._behind_flat: np.ndarray | None = None
@@ -275,6 +278,7 @@ class LikelihoodFieldModel:
                     table[k, 1 + r0 // f:1 + r0 // f + h, 1:-1] = values
             table = table.ravel()
             self._tables[level] = table
+            self._exact_beams[level] = _exact_sum_terms(table)
             if self.behind_wall.any():
                 with _DONORS_LOCK:
                     _DONORS.add(self)
@@ -528,7 +532,11 @@ class LikelihoodFieldModel:
                 values = np.take(table, idx)
                 if borrowed:
                     self._patch_borrowed(values, idx, offsets, coarse)
-                out[a:a + chunk] = values.sum(axis=1, dtype=np.float64)
+                if len(beams) <= self._exact_beams[int(coarse)] and not borrowed:
+                    # the sums are exact in any order: a faster loop gives the same values
+                    out[a:a + chunk] = np.einsum("ij->i", values, dtype=np.float64)
+                else:
+                    out[a:a + chunk] = values.sum(axis=1, dtype=np.float64)
             if b_scale != 1.0:
                 out *= b_scale
         if self.probe_table is not None and len(beams.probe_forward_mm):
@@ -549,9 +557,26 @@ class LikelihoodFieldModel:
                 any_hit = hit[:, 0].copy()
                 for q in range(1, n_probes):
                     any_hit |= hit[:, q]
-                out[a:a + chunk] += (p_scale * self.no_return_log) * any_hit.sum(
-                    axis=1, dtype=np.int32)
+                # (counts below 2²⁴: exact in float32 in any order, and faster than a sum)
+                counts = any_hit.astype(np.float32) @ np.ones(any_hit.shape[1], np.float32)
+                out[a:a + chunk] += np.float64(p_scale * self.no_return_log) * counts
         return out
+
+
+def _exact_sum_terms(values: np.ndarray) -> int:
+    """How many of ``values`` (float32) always sum exactly in float64, in any order: every
+    value is a whole multiple of the float32 spacing at the smallest nonzero magnitude, so a
+    sum is exact while its magnitude stays below 2⁵³ of those spacings (0: no such bound)."""
+    if not values.size:
+        return 0
+    lo, hi = float(values.min()), float(values.max())  # (no temporaries of the table's size)
+    if not (math.isfinite(lo) and math.isfinite(hi)) or lo <= 0.0 <= hi:
+        return 0  # (values of both signs, or zeros: not worth the search for the smallest)
+    smallest, largest = min(abs(lo), abs(hi)), max(abs(lo), abs(hi))
+    if smallest < 2.0 ** -126:  # subnormal: no whole spacing to count in
+        return 0
+    spacing = 2.0 ** (math.frexp(smallest)[1] - 24)  # float32's at the smallest magnitude
+    return int(min(2.0 ** 53 * spacing / largest, 1 << 30))
 
 
 def _rows(pair: tuple[np.ndarray, np.ndarray] | None, a: int, n: int
