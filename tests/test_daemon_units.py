@@ -410,3 +410,46 @@ def test_the_localizer_trims_after_a_big_cloud_and_once_per_place_found():
     assert trim_due(2000, 2000, True, False)  # the place found: the start's pages go back
     assert not trim_due(2000, 2000, True, True)  # tracking: its own pages stay in use
     assert trim_due(2000, 2400, True, False)  # found again after a kidnapping
+
+
+def test_the_localizer_wakes_once_per_scan_from_the_control_step():
+    """While control acts on scans, the localizer sleeps on the control step, not on the scan
+    cell: a new scan alone does not end its wait (the bound does), the step that acted on it
+    does; an idle control loop leaves it to wait for scans."""
+    import types
+
+    from mikes.daemon.threads import AFTER_CONTROL_MAX_S, MclThread
+    from mikes.records import Scan
+    from mikes.state import LatestScan
+
+    ctl, st = _control()
+    d = types.SimpleNamespace(config=ctl.d.config, state=st, stopping=threading.Event(),
+                              control_thread=ctl)
+    mcl = MclThread(d)
+    st.scan.set(LatestScan(Scan(0.1, np.zeros(1), np.zeros(1)), count=1))
+    started = time.monotonic()
+    mcl.wait_trigger()  # the scan is in, no step acted on it: only the bound ends the wait
+    assert time.monotonic() - started >= 0.8 * AFTER_CONTROL_MAX_S
+    assert st.scan.get_versioned()[0].count == 1 and mcl._seen_count == 1
+
+    def act():
+        time.sleep(0.2)
+        st.scan.set(LatestScan(Scan(0.2, np.zeros(1), np.zeros(1)), count=2))
+        ctl._decide = lambda: setattr(ctl, "_scan_count", 2)
+        ctl.step()
+
+    ctl_wait = AFTER_CONTROL_MAX_S
+    waker = threading.Thread(target=act)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr("mikes.daemon.threads.AFTER_CONTROL_MAX_S", 5.0)
+        waker.start()
+        started = time.monotonic()
+        mcl.wait_trigger()  # the step for scan 2 wakes it
+        took = time.monotonic() - started
+    waker.join()
+    assert 0.15 <= took < 4.0 and mcl._seen_count == 2
+    ctl.idle = True  # idle: a scan is what ends the wait
+    st.scan.set(LatestScan(Scan(0.3, np.zeros(1), np.zeros(1)), count=3))
+    started = time.monotonic()
+    mcl.wait_trigger()
+    assert time.monotonic() - started < 0.5 + ctl_wait and mcl._seen_count == 3

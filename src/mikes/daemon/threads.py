@@ -191,6 +191,7 @@ class MclThread(ModuleThread):
         #: learns the odometry's scale from the localizer's pinned fixes (mcl/calibration.py)
         self.calibration = OdometryCalibration(getattr(daemon.config, "odometry", None))
         self._scan_version = 0
+        self._seen_count = 0  # the newest scan's count when this thread last woke
         self._odom_at_last: Pose | None = None
         self._forced_t = -1e9
         self._trim_at_n = 0  # most particles since the last trim
@@ -226,9 +227,19 @@ class MclThread(ModuleThread):
         self._publish(time.monotonic(), 0.0)
 
     def wait_trigger(self) -> None:
+        control = getattr(self.d, "control_thread", None)
+        if control is not None and not control.idle:
+            # One wake-up per scan, the control step's: the motor command of a scan comes
+            # first (see ControlThread.wait_handled), and the step that acted on a scan this
+            # thread has not seen wakes it. Within AFTER_CONTROL_MAX_S either way, as when it
+            # woke for the scan itself and then waited for the step.
+            control.wait_handled(self._seen_count + 1, AFTER_CONTROL_MAX_S)
+            latest, self._scan_version = self.d.state.scan.get_versioned()
+            self._seen_count = latest.count
+            return
         latest, self._scan_version = self.d.state.scan.wait_newer(self._scan_version,
                                                                   self.period_s)
-        control = getattr(self.d, "control_thread", None)
+        self._seen_count = latest.count
         if control is not None and latest.scan is not None:
             # the motor command of this scan first (see ControlThread.wait_handled)
             control.wait_handled(latest.count, AFTER_CONTROL_MAX_S)
