@@ -332,3 +332,61 @@ def test_the_likelihood_sums_equal_the_plain_sums():
     assert hit.any()
     plain += model.no_return_log * hit.sum(axis=1)
     assert np.array_equal(got, plain)
+
+
+def test_the_motion_model_equals_the_plain_formula():
+    from mikes.mcl.motion import DifferentialMotionModel, decompose
+    from mikes.odometry import OdometryDelta
+
+    params = MclParams()
+    model = DifferentialMotionModel(params)
+    rng = np.random.default_rng(9330)
+    parts = np.column_stack([rng.uniform(0, 9000, 3000), rng.uniform(0, 9000, 3000),
+                             rng.uniform(-math.pi, math.pi, 3000)])
+    for delta in (OdometryDelta(120.0, 15.0, 0.2), OdometryDelta(-80.0, 3.0, -0.05),
+                  OdometryDelta(0.0, 0.0, 0.4)):
+        for seed in (None, 5):
+            got = model.sample(parts.copy(), delta,
+                               None if seed is None else np.random.default_rng(seed))
+            rot1, trans, rot2 = decompose(delta)
+            want = parts.copy()
+            if seed is None:
+                r1, tr, r2 = rot1, trans, rot2
+            else:
+                s1, st, s2 = model.noise_std(delta)
+                noise = np.random.default_rng(seed).standard_normal((3, len(parts)))
+                r1, tr, r2 = rot1 + s1 * noise[0], trans + st * noise[1], rot2 + s2 * noise[2]
+            h = want[:, 2]
+            h += r1
+            want[:, 0] += tr * np.sin(h)
+            want[:, 1] += tr * np.cos(h)
+            h += r2
+            want[:, 2] = _plain_wrap(h)
+            assert np.array_equal(got, want)
+
+
+def test_the_inlier_fraction_equals_the_plain_count():
+    from mikes.mcl.sensor import Beams, LikelihoodFieldModel
+
+    rng = np.random.default_rng(9340)
+    yy, _ = np.mgrid[0:90, 0:120]
+    d = (np.abs(np.minimum(np.abs(yy - 45.0) * 50.0, 2000.0) - 1250.0)
+         + rng.uniform(0, 30, yy.shape)).astype(np.float32)
+    params = MclParams()
+    model = LikelihoodFieldModel(d, 50.0, params, corridor=np.abs(yy - 45) < 25)
+    ang = np.linspace(-3.0, 3.0, 60)
+    r_mm = rng.uniform(300, 9000, 60)
+    beams = Beams(forward_mm=(r_mm * np.cos(ang)).astype(np.float32),
+                  right_mm=(r_mm * np.sin(ang)).astype(np.float32),
+                  angle_rad=ang.astype(np.float32), range_mm=r_mm.astype(np.float32),
+                  is_max=np.zeros(60, bool), lidar_offset_mm=0.0)
+    for pose in ([3000.0, 2250.0, 0.0], [50.0, 100.0, 1.0], [5900.0, 4400.0, -2.0],
+                 [-500.0, 2000.0, 0.3]):
+        idx = model.endpoint_cells(np.array([pose]), beams)[0]
+        iy, ix = np.divmod(idx, model.stride)
+        on = (iy >= 1) & (iy <= model.rows) & (ix >= 1) & (ix <= model.cols)
+        dist = np.full(len(idx), np.inf)
+        dist[on] = d[iy[on] - 1, ix[on] - 1]
+        sig = np.hypot(params.hit_sigma_mm,
+                       params.hit_sigma_range_frac * beams.range_mm.astype(np.float64))
+        assert model.inlier_fraction(np.array(pose), beams) == float(np.mean(dist <= 2 * sig))

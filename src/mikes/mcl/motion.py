@@ -70,18 +70,26 @@ class DifferentialMotionModel:
         rot1, trans, rot2 = decompose(delta)
         if rot1 == 0.0 and trans == 0.0 and rot2 == 0.0:
             return particles
-        h = particles[:, 2]
         if rng is None:
             r1, tr, r2 = rot1, trans, rot2
         else:
+            # rot1 + s1·noise etc., computed in the noise's own rows (the same values)
             s1, st, s2 = self.noise_std(delta)
             noise = rng.standard_normal((3, n))
-            r1 = rot1 + s1 * noise[0]
-            tr = trans + st * noise[1]
-            r2 = rot2 + s2 * noise[2]
-        h += r1
-        particles[:, 0] += tr * np.sin(h)
-        particles[:, 1] += tr * np.cos(h)
+            r1, tr, r2 = noise
+            r1 *= s1
+            r1 += rot1
+            tr *= st
+            tr += trans
+            r2 *= s2
+            r2 += rot2
+        h = particles[:, 2] + r1  # (a contiguous copy: the same values, faster to work on)
+        step = np.sin(h)
+        step *= tr
+        particles[:, 0] += step
+        step = np.cos(h)
+        step *= tr
+        particles[:, 1] += step
         h += r2
         particles[:, 2] = wrap_angle(h)
         return particles

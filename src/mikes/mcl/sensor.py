@@ -236,6 +236,7 @@ class LikelihoodFieldModel:
         self.no_return_log = math.log(params.no_return_weight)
         self.probe_table = probe.ravel() if corridor is not None else None
         self._prep: tuple = (None, [None, None])  # see _prepared
+        self._inlier_bound: tuple = (None, None)  # see inlier_fraction
         self._thin: tuple = (None, None)  # see thinned
 
     def level_table(self, coarse: bool) -> np.ndarray:
@@ -465,12 +466,18 @@ class LikelihoodFieldModel:
             return 0.0
         idx = self.endpoint_cells(np.asarray(pose, dtype=np.float64).reshape(1, 3), beams)[0]
         iy, ix = np.divmod(idx, self.stride)  # in the ring layout: the ring is off the map, far
-        on_map = (iy >= 1) & (iy <= self.rows) & (ix >= 1) & (ix <= self.cols)
-        d = np.full(idx.shape, np.inf, dtype=np.float32)
-        d[on_map] = self._distance_mm[iy[on_map] - 1, ix[on_map] - 1]
-        sig = np.hypot(self.params.hit_sigma_mm, self.params.hit_sigma_range_frac
-                       * beams.range_mm.astype(np.float64))
-        return float(np.mean(d <= 2.0 * sig))
+        iy -= 1
+        ix -= 1
+        # on the map: 0 ≤ ix < cols and 0 ≤ iy < rows (the ring's −1 is huge as unsigned)
+        on_map = (ix.view(np.uint32) < self.cols) & (iy.view(np.uint32) < self.rows)
+        cache = self._inlier_bound  # (beams, 2 hit sigmas per beam): replaced whole (threads)
+        if cache[0] is not beams:
+            cache = (beams, 2.0 * np.hypot(self.params.hit_sigma_mm,
+                                           self.params.hit_sigma_range_frac
+                                           * beams.range_mm.astype(np.float64)))
+            self._inlier_bound = cache
+        near = self._distance_mm[iy[on_map], ix[on_map]] <= cache[1][on_map]
+        return np.count_nonzero(near) / len(beams)
 
     #: Endpoints (particles × beams) looked up per pass: the particles go in chunks of this
     #: many lookups, so the temporaries stay in the processor's cache. 2¹⁷: the usual 2000
