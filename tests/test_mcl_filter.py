@@ -183,3 +183,21 @@ def test_the_resampling_short_cut_keeps_what_the_full_kld_test_keeps(model_world
     full, _ = track(model_world, 5)
     assert np.array_equal(fast.particles, full.particles)
     assert fast.rng.bit_generator.state == full.rng.bit_generator.state
+
+
+def test_the_untempered_weights_are_those_of_the_plain_normalisation(model_world):
+    """The tempering test's own weights are the update's when it does not temper."""
+    cfg, bmap, field = model_world
+    mcl = Mcl(bmap, cfg.mcl, cfg.robot, np.random.default_rng(3), field)
+    rng = np.random.default_rng(4)
+    logw = np.log(rng.random(500))
+    ll = rng.normal(0.0, 2.0, 500)
+    ll[:3] = -np.inf
+    scaled, weights = mcl._tempered(logw, ll)
+    assert scaled is ll and weights is not None
+    z = logw + ll
+    w = np.exp(z - np.max(z))
+    assert np.array_equal(weights, w / w.sum())
+    sharp = ll * 400.0  # a scan too sharp for the cloud: tempered, the caller normalises
+    scaled, weights = mcl._tempered(logw, sharp)
+    assert weights is None and mcl.tempered_updates == 1

@@ -390,3 +390,15 @@ def test_the_inlier_fraction_equals_the_plain_count():
         sig = np.hypot(params.hit_sigma_mm,
                        params.hit_sigma_range_frac * beams.range_mm.astype(np.float64))
         assert model.inlier_fraction(np.array(pose), beams) == float(np.mean(dist <= 2 * sig))
+
+
+def test_the_compass_likelihood_equals_the_plain_formula():
+    from mikes.mcl.compass import CompassModel
+
+    model = CompassModel(MclParams())
+    h = np.random.default_rng(9350).uniform(-math.pi, math.pi, 2000)
+    for reading in (0.0, 91.5, 359.0):
+        err = _plain_wrap(model.map_heading(reading) - h)
+        g = np.exp(-0.5 * (err / model.sigma) ** 2) / (model.sigma * math.sqrt(2 * math.pi))
+        want = np.log((1.0 - model.outlier) * g + model.outlier / (2 * math.pi))
+        assert np.array_equal(model.log_likelihood(h, reading), want)

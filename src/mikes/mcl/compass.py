@@ -32,8 +32,16 @@ class CompassModel:
 
     def log_likelihood(self, headings_rad: np.ndarray, reading_deg: float) -> np.ndarray:
         err = wrap_angle(self.map_heading(reading_deg) - np.asarray(headings_rad))
-        g = np.exp(-0.5 * (err / self.sigma) ** 2) / (self.sigma * math.sqrt(2 * math.pi))
-        return np.log((1.0 - self.outlier) * g + self.outlier / (2 * math.pi))
+        # exp(−½(err/σ)²)/(σ√2π), mixed with the outlier density, logged: mostly in place (the
+        # same values as the formula)
+        g = err / self.sigma
+        g *= g
+        g *= -0.5
+        g = np.exp(g)
+        g /= self.sigma * math.sqrt(2 * math.pi)
+        g *= 1.0 - self.outlier
+        g += self.outlier / (2 * math.pi)
+        return np.log(g)
 
     def sample(self, n: int, reading_deg: float | None, rng: np.random.Generator) -> np.ndarray:
         """``n`` headings drawn from the model (uniform without a reading)."""

@@ -145,7 +145,9 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
     y0 = float(particles[:, 1].min())
     bx = ((particles[:, 0] - x0) / cell).astype(np.int64)
     by = ((particles[:, 1] - y0) / cell).astype(np.int64)
-    bh = (mod_2pi(particles[:, 2]) / (2 * math.pi) * nh).astype(np.int64) % nh
+    hs = np.ascontiguousarray(particles[:, 2])
+    bh = (mod_2pi(hs) / (2 * math.pi) * nh).astype(np.int64)
+    bh[bh == nh] = 0  # (% nh: the bins are 0…nh, nh from an angle that rounds to 2π)
     nx, ny = int(bx.max()) + 1, int(by.max()) + 1
     flat = (bx * ny + by) * nh + bh
     # What is left to cluster, compacted as the hypotheses take their members (the same
@@ -154,7 +156,6 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
     pts, wr = particles, w
     xs = np.ascontiguousarray(particles[:, 0])
     ys = np.ascontiguousarray(particles[:, 1])
-    hs = np.ascontiguousarray(particles[:, 2])
     sin_h, cos_h = (np.sin(hs), np.cos(hs)) if sin_cos is None else sin_cos
     rad_h = math.radians(params.cluster_radius_deg)
     r2 = params.cluster_radius_mm ** 2
@@ -174,17 +175,18 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
         pby, pbh = divmod(rem, nh)
         # the heading bins within one of the peak's, around the circle
         box[:] = False
-        box[max(pbx - 1, 0):pbx + 2, max(pby - 1, 0):pby + 2,
-            [(pbh - 1) % nh, pbh, (pbh + 1) % nh]] = True
+        for h in ((pbh - 1) % nh, pbh, (pbh + 1) % nh):  # (slices: no fancy assignment)
+            box[max(pbx - 1, 0):pbx + 2, max(pby - 1, 0):pby + 2, h] = True
         # member sets as sorted indices (one nonzero per set, not one per array it picks)
         near = np.flatnonzero(box.ravel()[flat])
-        w_near = wr[near]
+        # all that is left (a compact cloud): the arrays themselves, not copies of them (the
+        # same values in the same layout: the same sums)
+        everything = len(near) == len(wr) and pts.flags.c_contiguous
+        w_near = wr if everything else wr[near]
         weight = float(w_near.sum())
         if weight <= 0:  # (also when no particle is near)
             break
-        if len(near) == len(wr) and pts.flags.c_contiguous:
-            # all that is left (a compact cloud): the arrays themselves, not copies of them
-            # (the same values in the same layout: the same sums)
+        if everything:
             near_stats = _cluster_stats(pts, wr, sin_h, cos_h, True)
         else:
             near_stats = _cluster_stats(pts[near], w_near, sin_h[near], cos_h[near], True)
@@ -198,7 +200,7 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
             cand = close[dh <= rad_h]
             if np.array_equal(cand, members):
                 # the same members give the same statistics (and the same set again): done
-                weight = float(wr[cand].sum())
+                weight = float((wr if len(cand) == len(wr) else wr[cand]).sum())
                 break
             w_cand = wr[cand]
             w_sum = float(w_cand.sum())

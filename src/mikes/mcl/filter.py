@@ -300,15 +300,18 @@ class Mcl:
                 self.w_slow += p.alpha_slow * (w_avg - self.w_slow)
                 self.w_fast += p.alpha_fast * (w_avg - self.w_fast)
         logw = np.log(np.maximum(self.weights, 1e-300))
-        logw += self._tempered(logw, ll)
-        top = float(np.max(logw))
-        if not np.isfinite(top):
-            self.zero_weight_updates += 1
-            log.warning("mcl: every particle has zero weight; weights reset to uniform")
-            self.weights = np.full(self.particles.shape[0], 1.0 / self.particles.shape[0])
-        else:
-            w = np.exp(logw - top)
-            self.weights = w / w.sum()
+        scaled, weights = self._tempered(logw, ll)  # (weights: of logw + ll, when untempered)
+        if weights is None:
+            logw += scaled
+            top = float(np.max(logw))
+            if not np.isfinite(top):
+                self.zero_weight_updates += 1
+                log.warning("mcl: every particle has zero weight; weights reset to uniform")
+                weights = np.full(self.particles.shape[0], 1.0 / self.particles.shape[0])
+            else:
+                w = np.exp(logw - top)
+                weights = w / w.sum()
+        self.weights = weights
         self.updates += 1
         # The estimate is read from the weighted posterior, before resampling and roughening
         # blur it (and it is what the next resampling's particle count depends on).
@@ -415,24 +418,32 @@ class Mcl:
         pose = np.array([second.pose.x_mm, second.pose.y_mm, second.pose.heading_rad])
         return self.sensor.inlier_fraction(pose, beams) >= self.params.commit_min_inliers
 
-    def _tempered(self, logw: np.ndarray, ll: np.ndarray) -> np.ndarray:
+    def _tempered(self, logw: np.ndarray, ll: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray | None]:
         """``ll`` scaled down (tempered) just enough that the weighted set keeps an effective
         sample size of ``min_ess_fraction``·N: a scan sharper than the particles can represent
         (a long step, a big turn) must not put all the weight on one particle, which would then
-        look like certainty (a spread of millimetres) at whatever pose it happens to be."""
+        look like certainty (a spread of millimetres) at whatever pose it happens to be.
+        With ``ll`` itself, also the normalised weights of ``logw + ll`` (its test computed
+        them: the same values as the update would)."""
         floor = self.params.min_ess_fraction * ll.shape[0]
         if floor <= 1.0 or not np.isfinite(ll).any():
-            return ll
+            return ll, None
+        whole: list = []
 
         def ess_of(beta: float) -> float:
             z = logw + beta * ll
             z -= np.max(z)
             w = np.exp(z)
             s1 = w.sum()
+            if beta == 1.0:
+                whole.append((w, s1))
             return float(s1 * s1 / np.dot(w, w))
 
         if ess_of(1.0) >= floor:
-            return ll
+            w, s1 = whole[0]
+            w /= s1
+            return ll, w
         lo, hi = 0.0, 1.0
         for _ in range(12):
             mid = 0.5 * (lo + hi)
@@ -442,7 +453,7 @@ class Mcl:
                 hi = mid
         self.tempered_updates += 1
         with np.errstate(invalid="ignore"):
-            return np.where(np.isfinite(ll), lo * ll, -np.inf)
+            return np.where(np.isfinite(ll), lo * ll, -np.inf), None
 
     def injection_probability(self) -> float:
         """Augmented MCL's ``max(0, 1 − w_fast/w_slow)``, or, when larger, how far the strongest
