@@ -44,6 +44,9 @@ class _Filter:
     def estimate(self) -> Estimate:
         return Estimate(START, 1.0, 1.0, 1.0, False, 1, 0.0, [])
 
+    def finish_update(self) -> None:
+        self.calls.append("resample")
+
 
 def _localizer(calls: list[str]) -> tuple[MclThread, SharedState, types.SimpleNamespace]:
     state = SharedState(START)
@@ -107,7 +110,7 @@ def test_the_pictures_wait_for_the_update_of_a_pending_scan():
     render.give_way()
     calls.append("drawn")
     t.join(5)
-    assert calls == ["predict", "update", "drawn"]
+    assert calls == ["predict", "update", "resample", "drawn"]
     assert render.gave_way == 1 and render.gave_way_s > 0
 
 
@@ -200,4 +203,4 @@ def test_the_web_backend_gives_way_to_a_pending_update(monkeypatch):
     backend.give_way()
     calls.append("answered")
     t.join(5)
-    assert calls == ["predict", "update", "answered"]
+    assert calls == ["predict", "update", "resample", "answered"]

@@ -209,6 +209,9 @@ def test_mcl_thread_pairs_each_scan_with_the_odometry_at_its_time_stamp():
             from mikes.mcl.estimate import Estimate
             return Estimate(start, 1.0, 1.0, 1.0, False, 1, 0.0, [])
 
+        def finish_update(self):
+            pass
+
     mcl = MclThread(d)
     mcl.mcl = Recorder()
     per_tick = cfg.robot.wheel_perimeter_mm / cfg.robot.ticks_per_revolution
@@ -259,6 +262,9 @@ def test_localizer_publishes_only_after_an_update():
             calls.append("estimate")
             return Estimate(start, 1.0, 1.0, 1.0, False, 1, 0.0, [])
 
+        def finish_update(self):
+            calls.append("resample")
+
     mcl = MclThread(d)
     mcl.mcl = Filter()
     version = state.localization.get_versioned()[1]
@@ -269,7 +275,8 @@ def test_localizer_publishes_only_after_an_update():
         if not take:
             assert calls == ["predict", "update"]
             assert state.localization.get_versioned()[1] == version
-    assert calls[2:] == ["predict", "update", "estimate"]
+    # the resampling after the estimate is published
+    assert calls[2:] == ["predict", "update", "estimate", "resample"]
     assert state.localization.get_versioned()[1] > version
     assert state.localization.get().updates == 1 and len(mcl.update_ms_log) == 1
 

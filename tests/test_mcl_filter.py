@@ -39,7 +39,7 @@ def model_world():
     return _world(MODEL)
 
 
-def track(world, seed: int, seconds: float = 4.0):
+def track(world, seed: int, seconds: float = 4.0, cls=Mcl):
     cfg, bmap, field = world
     rng = np.random.default_rng(seed)
     while True:
@@ -48,7 +48,7 @@ def track(world, seed: int, seconds: float = 4.0):
             break
     start = Pose(float(xy[0]), float(xy[1]), float(rng.uniform(-math.pi, math.pi)))
     sim = lockstep.LockstepSim(bmap, cfg, seed, start, through_codecs=False)
-    mcl = Mcl(bmap, cfg.mcl, cfg.robot, np.random.default_rng(seed), field)
+    mcl = cls(bmap, cfg.mcl, cfg.robot, np.random.default_rng(seed), field)
     odo = Odometry(cfg.robot)
     st, _ = sim.advance(0.2)
     for s in st:
@@ -201,3 +201,29 @@ def test_the_untempered_weights_are_those_of_the_plain_normalisation(model_world
     sharp = ll * 400.0  # a scan too sharp for the cloud: tempered, the caller normalises
     scaled, weights = mcl._tempered(logw, sharp)
     assert weights is None and mcl.tempered_updates == 1
+
+
+def test_a_deferred_resampling_gives_the_same_filter(model_world):
+    """With defer_resampling (the daemon: the estimate is published first), the resampling
+    runs in finish_update or before the next step: the same estimates, particles and random
+    stream as resampling inside the update."""
+    plain, _ = track(model_world, 7, seconds=2.0)
+
+    class Deferred(Mcl):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            self.defer_resampling = True
+            self.pending_seen = 0
+
+        def update(self, *a, **k):
+            took = super().update(*a, **k)
+            self.pending_seen += self._resample_pending
+            return took
+
+    deferred, _ = track(model_world, 7, seconds=2.0, cls=Deferred)
+    assert deferred.pending_seen > 0
+    deferred.finish_update()
+    assert np.array_equal(deferred.particles, plain.particles)
+    assert np.array_equal(deferred.weights, plain.weights)
+    assert deferred.estimate() == plain.estimate()
+    assert deferred.rng.bit_generator.state == plain.rng.bit_generator.state

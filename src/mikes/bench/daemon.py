@@ -265,6 +265,7 @@ def run(args: argparse.Namespace, config: Config) -> int:
         control.scan_steps.clear()
         mcl.update_ms_log.clear()
         mcl.update_cpu_ms_log.clear()
+        mcl.resample_cpu_ms_log.clear()
         mcl.update_particles_log.clear()
         mcl.update_trace.clear()
         frames0 = len(render.frame_log) if render is not None else 0
@@ -285,6 +286,9 @@ def run(args: argparse.Namespace, config: Config) -> int:
         mcl_ms = np.array(mcl.update_ms_log, dtype=float)
         mcl_n = np.array(mcl.update_particles_log, dtype=float)
         mcl_cpu = np.array(mcl.update_cpu_ms_log, dtype=float)
+        mcl_resample = np.array(mcl.resample_cpu_ms_log, dtype=float)
+        k = min(len(mcl_cpu), len(mcl_resample))
+        mcl_whole = mcl_cpu[:k] + mcl_resample[:k]  # (one resampling after each update)
         mcl_trace = list(mcl.update_trace)
         frames = list(render.frame_log)[frames0:] if render is not None else []
         files = render.files_written - files0 if render is not None else 0
@@ -360,6 +364,9 @@ def run(args: argparse.Namespace, config: Config) -> int:
             "cpu_p50": _pct(mcl_cpu, 50), "cpu_p99": _pct(mcl_cpu, 99),
             "cpu_at_median_count_p99": _pct(cpu_at_n, 99),
             "cpu_by_count": _by_count(mcl_n, mcl_cpu),
+            "resample_cpu_p50": _pct(mcl_resample, 50), "resample_cpu_p99": _pct(mcl_resample, 99),
+            "with_resample_cpu_p50": _pct(mcl_whole, 50),
+            "with_resample_cpu_p99": _pct(mcl_whole, 99),
             "waiting_share": round(1.0 - float(mcl_cpu.sum() / mcl_ms.sum()), 3)
             if mcl_ms.size else None,
             "runqueue_share": round(sum(t[2] for t in mcl_trace) / float(mcl_ms.sum()), 3)
@@ -431,6 +438,10 @@ def run(args: argparse.Namespace, config: Config) -> int:
           f"(the interpreter lock: p50 {m['lock_wait_ms_p50']} ms, p99 {m['lock_wait_ms_p99']} "
           f"ms per update); given a core p50 {m['scheduled_p50']}, p99 {m['scheduled_p99']} "
           "times per update")
+    print(f"    then, after the estimate is published, the resampling for the next update: "
+          f"own CPU p50 {m['resample_cpu_p50']}, p99 {m['resample_cpu_p99']} ms; the update "
+          f"and its resampling together: p50 {m['with_resample_cpu_p50']}, p99 "
+          f"{m['with_resample_cpu_p99']} ms")
     if m["cpu_by_count"]:
         print("    its own CPU by particle count: " + "; ".join(
             f"at {n} ({f['updates']} updates) p50 {f['p50']}, p99 {f['p99']} ms"

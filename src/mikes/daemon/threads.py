@@ -199,6 +199,8 @@ class MclThread(ModuleThread):
         self.update_ms_log = History(20000)  # predict + update, ms (wall clock)
         #: this thread's own CPU time of the same predict + update, ms (the rest is waiting)
         self.update_cpu_ms_log = History(20000)
+        #: this thread's CPU time of the resampling after each update's publish, ms
+        self.resample_cpu_ms_log = History(20000)
         #: with ``trace_threads`` set (the bench), per update: (wall ms, CPU ms, ms ready but
         #: not running, the CPU ms every other thread used meanwhile by name, the times the
         #: thread was given a core)
@@ -215,6 +217,7 @@ class MclThread(ModuleThread):
         rng = np.random.default_rng(d.config.seed)
         self.mcl = Mcl(d.bmap, d.config.mcl, d.config.robot, rng,
                        getattr(d, "mcl_field", None))
+        self.mcl.defer_resampling = True  # the estimate is published first (see _localize)
         dp = d.config.daemon
         pose = d.start_pose
         inside = bool(d.bmap.contains(pose.x_mm, pose.y_mm))
@@ -325,6 +328,10 @@ class MclThread(ModuleThread):
         if force:
             self._forced_t = scan.t_s
         self._publish(scan.t_s, ms, odom, est)
+        # the resampling for the next update, after the estimate is out (Mcl.defer_resampling)
+        cpu1 = time.thread_time()
+        self.mcl.finish_update()
+        self.resample_cpu_ms_log.append((time.thread_time() - cpu1) * 1000.0)
 
     def _learn(self, est) -> None:
         """Give the calibration the update's estimate; log a stretch used or rejected."""

@@ -160,6 +160,11 @@ class Mcl:
         # switch count when it was chosen
         self._vouched = 0
         self._vouched_switch = -1
+        #: Leave an update's resampling for :meth:`finish_update` (the daemon publishes the
+        #: estimate first: it is read from the weighted particles, before the resampling, which
+        #: only prepares the next update). The same random numbers in the same order.
+        self.defer_resampling = False
+        self._resample_pending = False
 
     # ---------------------------------------------------------------- initialisation
     def _random_particles(self, n: int, compass_deg: float | None) -> np.ndarray:
@@ -185,6 +190,7 @@ class Mcl:
     def init_global(self, compass_deg: float | None = None, n: int | None = None) -> None:
         """Particles uniform over the corridor; headings from the compass reading if given
         (the mixture keeps some uniform), else uniform."""
+        self.finish_update()  # (its random numbers drawn as they were)
         n = n or self.params.particles_max
         self._last_compass = compass_deg
         self.particles = self._random_particles(n, compass_deg)
@@ -194,6 +200,7 @@ class Mcl:
     def init_pose(self, pose: Pose, spread_mm: float | None = None,
                   spread_deg: float | None = None, n: int | None = None) -> None:
         """Particles Gaussian around ``pose`` (spreads default to init_spread_mm/_deg)."""
+        self.finish_update()  # (its random numbers drawn as they were)
         p = self.params
         n = n or p.particles_min
         s_mm = p.init_spread_mm if spread_mm is None else spread_mm
@@ -208,8 +215,16 @@ class Mcl:
         self.gate.reset(pose)
 
     # ---------------------------------------------------------------- filter steps
+    def finish_update(self) -> None:
+        """The resampling of the last update, when :attr:`defer_resampling` left it for
+        later (the next :meth:`predict` or :meth:`update` runs it first otherwise)."""
+        if self._resample_pending:
+            self._resample_pending = False
+            self.resample()
+
     def predict(self, delta: OdometryDelta) -> None:
         """Move the particles by an odometry increment (robot frame) with motion noise."""
+        self.finish_update()
         self._since_scan = self._since_scan.then(delta)
         if self.particles.shape[0] == 0:
             return
@@ -249,6 +264,7 @@ class Mcl:
         p = self.params
         if self.particles.shape[0] == 0:
             raise RuntimeError("Mcl.update before init_global/init_pose")
+        self.finish_update()
         # Tracking a known place needs fewer updates than finding it (global localization,
         # a kidnapping noticed): the localized thresholds apply while the last update's
         # estimate was localized.
@@ -359,7 +375,10 @@ class Mcl:
         self._top_pose = raw.pose if raw.hypotheses else None
         est = self.gate.filter(raw, inliers=self.inlier_fraction)
         if should_resample(self.weights, p.resample_ess_ratio):
-            self.resample()
+            if self.defer_resampling:
+                self._resample_pending = True
+            else:
+                self.resample()
         self._estimate = est  # resampling redraws the same posterior
         return True
 
