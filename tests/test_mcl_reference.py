@@ -402,3 +402,59 @@ def test_the_compass_likelihood_equals_the_plain_formula():
         g = np.exp(-0.5 * (err / model.sigma) ** 2) / (model.sigma * math.sqrt(2 * math.pi))
         want = np.log((1.0 - model.outlier) * g + model.outlier / (2 * math.pi))
         assert np.array_equal(model.log_likelihood(h, reading), want)
+
+
+def test_select_beams_equals_the_beams_and_probes_skewed_one_set_after_the_other():
+    """The beams and the open beams are de-skewed together: the same values as apart."""
+    from mikes.mcl.sensor import select_beams
+    from mikes.params import RobotParams
+    from mikes.records import Scan
+
+    rng = np.random.default_rng(9360)
+    angles = np.sort(rng.uniform(0, 360, 400))
+    ranges = rng.uniform(100, 12000, 400)
+    ranges[rng.random(400) < 0.2] = 0.0  # no return
+    scan = Scan(5.0, angles, ranges, np.full(400, 47), ranges > 0, 0.1)
+    params, robot = MclParams(), RobotParams()
+    motion = (40.0, -3.0, 0.05, 0.1)
+    got = select_beams(scan, params, robot, motion=motion)
+    assert len(got) == params.beams and len(got.probe_forward_mm) > 0
+    off = robot.lidar_offset_mm
+
+    def skew(sel):
+        fwd, right, turn, period = motion
+        frac = np.mod(angles[sel], 360.0) / 360.0
+        k = -(params.scan_latency_s + (1.0 - frac) * scan.duration_s) / period
+        return k * fwd, k * right, k * turn
+
+    valid = ranges > 0
+    front = ~in_sector_of(angles, robot.lidar_rear_sector_deg)
+    is_max = valid & (ranges >= params.range_max_mm)
+    idx = np.flatnonzero(valid & front & (ranges >= params.range_min_mm) & ~is_max)
+    idx = idx[(np.arange(params.beams) * idx.size) // params.beams]
+    open_idx = np.flatnonzero(front & (~valid | is_max))
+    open_idx = open_idx[(np.arange(params.no_return_beams) * open_idx.size)
+                        // params.no_return_beams]
+    probes = np.asarray(params.no_return_probes_mm)
+    sf, sr, st = skew(open_idx)
+    ob = (np.radians(angles[open_idx]) + st)[None, :]
+    pf = sf[None, :] + off * np.cos(st)[None, :] + probes[:, None] * np.cos(ob)
+    pr = sr[None, :] + off * np.sin(st)[None, :] + probes[:, None] * np.sin(ob)
+    sf, sr, st = skew(idx)
+    b = np.radians(angles[idx]) + st
+    r = np.minimum(ranges[idx], params.range_max_mm)
+    assert np.array_equal(got.forward_mm, (sf + off * np.cos(st) + r * np.cos(b))
+                          .astype(np.float32))
+    assert np.array_equal(got.right_mm, (sr + off * np.sin(st) + r * np.sin(b))
+                          .astype(np.float32))
+    assert np.array_equal(got.angle_rad, b.astype(np.float32))
+    assert np.array_equal(got.probe_forward_mm, pf.ravel().astype(np.float32))
+    assert np.array_equal(got.probe_right_mm, pr.ravel().astype(np.float32))
+
+
+def in_sector_of(angles, sector):
+    from mikes.geometry import in_sector
+
+    if sector and len(sector) == 2 and sector[0] != sector[1]:
+        return in_sector(angles, sector)
+    return np.zeros(len(angles), dtype=bool)

@@ -127,17 +127,20 @@ def select_beams(scan: Scan, params: MclParams, robot: RobotParams,
         return k * fwd, k * right, k * turn
 
     probes = np.asarray(params.no_return_probes_mm, dtype=np.float64)
-    sf, sr, st = skew(open_idx)
+    # the beams' and the open beams' samples de-skewed together (element by element: the
+    # same values as one set after the other), then split
+    nb, both = len(idx), np.concatenate([idx, open_idx])
+    sf, sr, st = skew(both)
+    a = np.radians(angles[both]) + st
+    cos_st, sin_st, cos_a, sin_a = np.cos(st), np.sin(st), np.cos(a), np.sin(a)
     # probe-major layout (P, open beams): the model ORs whole probe rows
-    ob = (np.radians(angles[open_idx]) + st)[None, :]
-    pf = (sf[None, :] + off * np.cos(st)[None, :] + probes[:, None] * np.cos(ob))
-    pr = (sr[None, :] + off * np.sin(st)[None, :] + probes[:, None] * np.sin(ob))
-    sf, sr, st = skew(idx)
-    b = np.radians(angles[idx]) + st
+    pf = (sf[None, nb:] + off * cos_st[None, nb:] + probes[:, None] * cos_a[None, nb:])
+    pr = (sr[None, nb:] + off * sin_st[None, nb:] + probes[:, None] * sin_a[None, nb:])
+    b = a[:nb]
     r = np.minimum(ranges[idx], params.range_max_mm)
     return Beams(
-        forward_mm=(sf + off * np.cos(st) + r * np.cos(b)).astype(np.float32),
-        right_mm=(sr + off * np.sin(st) + r * np.sin(b)).astype(np.float32),
+        forward_mm=(sf[:nb] + off * cos_st[:nb] + r * cos_a[:nb]).astype(np.float32),
+        right_mm=(sr[:nb] + off * sin_st[:nb] + r * sin_a[:nb]).astype(np.float32),
         angle_rad=b.astype(np.float32),
         range_mm=r.astype(np.float32),
         is_max=is_max[idx],
