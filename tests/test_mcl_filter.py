@@ -39,7 +39,7 @@ def model_world():
     return _world(MODEL)
 
 
-def track(world, seed: int, seconds: float = 4.0):
+def track(world, seed: int, seconds: float = 4.0, cls=Mcl):
     cfg, bmap, field = world
     rng = np.random.default_rng(seed)
     while True:
@@ -48,7 +48,7 @@ def track(world, seed: int, seconds: float = 4.0):
             break
     start = Pose(float(xy[0]), float(xy[1]), float(rng.uniform(-math.pi, math.pi)))
     sim = lockstep.LockstepSim(bmap, cfg, seed, start, through_codecs=False)
-    mcl = Mcl(bmap, cfg.mcl, cfg.robot, np.random.default_rng(seed), field)
+    mcl = cls(bmap, cfg.mcl, cfg.robot, np.random.default_rng(seed), field)
     odo = Odometry(cfg.robot)
     st, _ = sim.advance(0.2)
     for s in st:
@@ -166,3 +166,64 @@ def test_a_scan_the_chosen_place_does_not_explain_is_weighed_at_once(model_world
     mcl.predict(OdometryDelta(forward_mm=10.0))
     assert mcl.update(_scan_at(bmap, elsewhere, 10.1))
     assert not mcl.estimate().localized
+
+
+def test_the_resampling_short_cut_keeps_what_the_full_kld_test_keeps(model_world, monkeypatch):
+    """A converged cloud's resampling skips weighing the KLD draws (mcl/kld.py
+    keeps_minimum): the particles and the random stream after it are the same."""
+    import mikes.mcl.filter as filter_module
+
+    taken = []
+    real = filter_module.keeps_minimum
+    monkeypatch.setattr(filter_module, "keeps_minimum",
+                        lambda *a: taken.append(real(*a)) or taken[-1])
+    fast, _ = track(model_world, 5)
+    assert any(taken)
+    monkeypatch.setattr(filter_module, "keeps_minimum", lambda *a: False)
+    full, _ = track(model_world, 5)
+    assert np.array_equal(fast.particles, full.particles)
+    assert fast.rng.bit_generator.state == full.rng.bit_generator.state
+
+
+def test_the_untempered_weights_are_those_of_the_plain_normalisation(model_world):
+    """The tempering test's own weights are the update's when it does not temper."""
+    cfg, bmap, field = model_world
+    mcl = Mcl(bmap, cfg.mcl, cfg.robot, np.random.default_rng(3), field)
+    rng = np.random.default_rng(4)
+    logw = np.log(rng.random(500))
+    ll = rng.normal(0.0, 2.0, 500)
+    ll[:3] = -np.inf
+    scaled, weights = mcl._tempered(logw, ll)
+    assert scaled is ll and weights is not None
+    z = logw + ll
+    w = np.exp(z - np.max(z))
+    assert np.array_equal(weights, w / w.sum())
+    sharp = ll * 400.0  # a scan too sharp for the cloud: tempered, the caller normalises
+    scaled, weights = mcl._tempered(logw, sharp)
+    assert weights is None and mcl.tempered_updates == 1
+
+
+def test_a_deferred_resampling_gives_the_same_filter(model_world):
+    """With defer_resampling (the daemon: the estimate is published first), the resampling
+    runs in finish_update or before the next step: the same estimates, particles and random
+    stream as resampling inside the update."""
+    plain, _ = track(model_world, 7, seconds=2.0)
+
+    class Deferred(Mcl):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            self.defer_resampling = True
+            self.pending_seen = 0
+
+        def update(self, *a, **k):
+            took = super().update(*a, **k)
+            self.pending_seen += self._resample_pending
+            return took
+
+    deferred, _ = track(model_world, 7, seconds=2.0, cls=Deferred)
+    assert deferred.pending_seen > 0
+    deferred.finish_update()
+    assert np.array_equal(deferred.particles, plain.particles)
+    assert np.array_equal(deferred.weights, plain.weights)
+    assert deferred.estimate() == plain.estimate()
+    assert deferred.rng.bit_generator.state == plain.rng.bit_generator.state

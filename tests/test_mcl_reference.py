@@ -115,6 +115,25 @@ def test_hypotheses_equal_the_plain_clustering(seed):
     params = MclParams()
     got = [_as_tuple(h) for h in hypotheses(cloud, weights, params, k=3)]
     assert got == _plain_hypotheses(cloud, weights, params, 3)
+    given = hypotheses(cloud, weights, params, k=3,
+                       sin_cos=(np.sin(cloud[:, 2]), np.cos(cloud[:, 2])))
+    assert [_as_tuple(h) for h in given] == got
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_hypotheses_of_a_tracking_cloud_equal_the_plain_clustering(seed):
+    """One compact cloud (all of it the first hypothesis's members: no copies are made), with
+    a few strays and without."""
+    rng = np.random.default_rng(9150 + seed)
+    cloud = np.column_stack([rng.normal(21500, 80, 2000), rng.normal(36630, 60, 2000),
+                             wrap_angle(rng.normal(math.pi - 0.01, 0.02, 2000))])
+    if seed:
+        cloud[:seed * 7] = [30000.0, 20000.0, 1.0]
+    weights = rng.random(len(cloud))
+    params = MclParams()
+    got = [_as_tuple(h) for h in hypotheses(cloud, weights, params, k=2)]
+    assert got == _plain_hypotheses(cloud, weights, params, 2)
+    assert got[0][4] == 2000 - seed * 7
 
 
 def _plain_kld_count(stream, params, lo):
@@ -140,6 +159,27 @@ def test_kld_count_equals_the_plain_test(spread_mm):
     stream = stream[rng.integers(0, 6000, 6000)]  # repeated draws, as resampling gives
     for lo in (50, 500):
         assert kld_count(stream, params, lo) == _plain_kld_count(stream, params, lo)
+
+
+@pytest.mark.parametrize("spread_mm", [30.0, 150.0, 600.0, 3000.0])
+def test_keeps_minimum_only_when_the_kld_test_keeps_the_minimum(spread_mm):
+    from mikes.mcl.kld import bin_labels, keeps_minimum
+
+    params = MclParams(particles_min=50, particles_max=20000)
+    rng = np.random.default_rng(9210)
+    cloud = np.column_stack([rng.normal(5000, spread_mm, 2000),
+                             rng.normal(-3000, spread_mm, 2000),
+                             wrap_angle(rng.normal(3.0, spread_mm / 3000.0, 2000))])
+    labels, n_labels = bin_labels(cloud, params)
+    for lo in (50, 500, 2000):
+        if keeps_minimum(labels, n_labels, params, lo):
+            for _ in range(5):
+                draws = rng.integers(0, 2000, 2 * lo + 7)
+                assert kld_count(None, params, lo, labels=(labels[draws], n_labels)) == lo
+    if spread_mm <= 150.0:  # a tracking cloud: the short cut is taken
+        assert keeps_minimum(labels, n_labels, params, 2000)
+    if spread_mm >= 3000.0:  # spread over many bins: the test must weigh the draws
+        assert not keeps_minimum(labels, n_labels, params, 50)
 
 
 def test_a_plain_field_borrowing_the_corridor_tables_scores_as_its_own():
@@ -222,3 +262,199 @@ def test_coarse_tables_hold_the_log_mean_density_of_the_fine_cells_they_cover():
             want, abs=1e-3)
     assert np.array_equal(model.log_likelihood(parts, beams, coarse=False),
                           fine.log_likelihood(parts, beams, coarse=False))
+
+
+def test_the_likelihood_from_given_sines_and_cosines_equals_its_own():
+    """The update hands the sensor model the headings' sines and cosines it also clusters
+    with: the same sums, in chunks and with no-return probes too."""
+    from mikes.mcl.sensor import Beams, LikelihoodFieldModel
+
+    rng = np.random.default_rng(9310)
+    yy, _ = np.mgrid[0:90, 0:120]
+    d = np.abs(np.minimum(np.abs(yy - 45.0) * 50.0, 2000.0) - 1250.0) + rng.uniform(0, 30,
+                                                                                 yy.shape)
+    model = LikelihoodFieldModel(d, 50.0, MclParams(), corridor=np.abs(yy - 45) < 25)
+    n_beams = 30
+    ang = np.linspace(-2.0, 2.0, n_beams)
+    r_mm = rng.uniform(300, 7000, n_beams)
+    probes = np.array(MclParams().no_return_probes_mm)[:, None] * np.array([0.99, -0.8])
+    beams = Beams(forward_mm=(r_mm * np.cos(ang)).astype(np.float32),
+                  right_mm=(r_mm * np.sin(ang)).astype(np.float32),
+                  angle_rad=ang.astype(np.float32), range_mm=r_mm.astype(np.float32),
+                  is_max=np.zeros(n_beams, bool), lidar_offset_mm=0.0,
+                  probe_forward_mm=probes.ravel().astype(np.float32),
+                  probe_right_mm=(probes.ravel() * 0.3).astype(np.float32))
+    for n in (300, 9000):  # one pass, and chunks
+        parts = np.column_stack([rng.uniform(0, 6000, n), rng.uniform(1000, 3500, n),
+                                 rng.uniform(-math.pi, math.pi, n)])
+        h = np.ascontiguousarray(parts[:, 2])
+        for coarse in (False, True):
+            assert np.array_equal(
+                model.log_likelihood(parts, beams, coarse=coarse,
+                                     sin_cos=(np.sin(h), np.cos(h))),
+                model.log_likelihood(parts, beams, coarse=coarse))
+
+
+def test_the_likelihood_sums_equal_the_plain_sums():
+    """The beams' sums run in a faster loop where the table's values sum exactly in any
+    order, and the no-return counts in float32: both equal the plain float64 and integer
+    sums."""
+    from mikes.mcl.sensor import Beams, LikelihoodFieldModel, _exact_sum_terms
+
+    assert _exact_sum_terms(np.array([-5.36, -11.98], np.float32)) > 10 ** 8
+    assert _exact_sum_terms(np.array([-5.36, 0.0], np.float32)) == 0
+    assert _exact_sum_terms(np.array([-1e-30, -11.98], np.float32)) == 0
+    rng = np.random.default_rng(9320)
+    yy, _ = np.mgrid[0:90, 0:120]
+    d = np.abs(np.minimum(np.abs(yy - 45.0) * 50.0, 2000.0) - 1250.0) + rng.uniform(0, 30,
+                                                                                 yy.shape)
+    model = LikelihoodFieldModel(d, 50.0, MclParams(), corridor=np.abs(yy - 45) < 25)
+    n_beams, n_open = 60, 20
+    ang = np.linspace(-2.0, 2.0, n_beams)
+    r_mm = rng.uniform(300, 7000, n_beams)
+    open_ang = rng.uniform(-2.5, 2.5, n_open)
+    probes = np.array(MclParams().no_return_probes_mm)[:, None]
+    beams = Beams(forward_mm=(r_mm * np.cos(ang)).astype(np.float32),
+                  right_mm=(r_mm * np.sin(ang)).astype(np.float32),
+                  angle_rad=ang.astype(np.float32), range_mm=r_mm.astype(np.float32),
+                  is_max=np.zeros(n_beams, bool), lidar_offset_mm=0.0,
+                  probe_forward_mm=(probes * np.cos(open_ang)).ravel().astype(np.float32),
+                  probe_right_mm=(probes * np.sin(open_ang)).ravel().astype(np.float32))
+    parts = np.column_stack([rng.uniform(0, 6000, 2000), rng.uniform(1000, 3500, 2000),
+                             rng.uniform(-math.pi, math.pi, 2000)])
+    got = model.log_likelihood(parts, beams, coarse=False)
+    assert model._exact_beams[0] >= n_beams
+    idx = model.endpoint_cells(parts, beams) + model.beam_offsets(beams)
+    plain = np.take(model.level_table(False), idx).sum(axis=1, dtype=np.float64)
+    cells = model.endpoint_cells(parts, beams, points=(beams.probe_forward_mm,
+                                                       beams.probe_right_mm))
+    hit = model.probe_table[cells].reshape(len(parts), len(probes), n_open).any(axis=1)
+    assert hit.any()
+    plain += model.no_return_log * hit.sum(axis=1)
+    assert np.array_equal(got, plain)
+
+
+def test_the_motion_model_equals_the_plain_formula():
+    from mikes.mcl.motion import DifferentialMotionModel, decompose
+    from mikes.odometry import OdometryDelta
+
+    params = MclParams()
+    model = DifferentialMotionModel(params)
+    rng = np.random.default_rng(9330)
+    parts = np.column_stack([rng.uniform(0, 9000, 3000), rng.uniform(0, 9000, 3000),
+                             rng.uniform(-math.pi, math.pi, 3000)])
+    for delta in (OdometryDelta(120.0, 15.0, 0.2), OdometryDelta(-80.0, 3.0, -0.05),
+                  OdometryDelta(0.0, 0.0, 0.4)):
+        for seed in (None, 5):
+            got = model.sample(parts.copy(), delta,
+                               None if seed is None else np.random.default_rng(seed))
+            rot1, trans, rot2 = decompose(delta)
+            want = parts.copy()
+            if seed is None:
+                r1, tr, r2 = rot1, trans, rot2
+            else:
+                s1, st, s2 = model.noise_std(delta)
+                noise = np.random.default_rng(seed).standard_normal((3, len(parts)))
+                r1, tr, r2 = rot1 + s1 * noise[0], trans + st * noise[1], rot2 + s2 * noise[2]
+            h = want[:, 2]
+            h += r1
+            want[:, 0] += tr * np.sin(h)
+            want[:, 1] += tr * np.cos(h)
+            h += r2
+            want[:, 2] = _plain_wrap(h)
+            assert np.array_equal(got, want)
+
+
+def test_the_inlier_fraction_equals_the_plain_count():
+    from mikes.mcl.sensor import Beams, LikelihoodFieldModel
+
+    rng = np.random.default_rng(9340)
+    yy, _ = np.mgrid[0:90, 0:120]
+    d = (np.abs(np.minimum(np.abs(yy - 45.0) * 50.0, 2000.0) - 1250.0)
+         + rng.uniform(0, 30, yy.shape)).astype(np.float32)
+    params = MclParams()
+    model = LikelihoodFieldModel(d, 50.0, params, corridor=np.abs(yy - 45) < 25)
+    ang = np.linspace(-3.0, 3.0, 60)
+    r_mm = rng.uniform(300, 9000, 60)
+    beams = Beams(forward_mm=(r_mm * np.cos(ang)).astype(np.float32),
+                  right_mm=(r_mm * np.sin(ang)).astype(np.float32),
+                  angle_rad=ang.astype(np.float32), range_mm=r_mm.astype(np.float32),
+                  is_max=np.zeros(60, bool), lidar_offset_mm=0.0)
+    for pose in ([3000.0, 2250.0, 0.0], [50.0, 100.0, 1.0], [5900.0, 4400.0, -2.0],
+                 [-500.0, 2000.0, 0.3]):
+        idx = model.endpoint_cells(np.array([pose]), beams)[0]
+        iy, ix = np.divmod(idx, model.stride)
+        on = (iy >= 1) & (iy <= model.rows) & (ix >= 1) & (ix <= model.cols)
+        dist = np.full(len(idx), np.inf)
+        dist[on] = d[iy[on] - 1, ix[on] - 1]
+        sig = np.hypot(params.hit_sigma_mm,
+                       params.hit_sigma_range_frac * beams.range_mm.astype(np.float64))
+        assert model.inlier_fraction(np.array(pose), beams) == float(np.mean(dist <= 2 * sig))
+
+
+def test_the_compass_likelihood_equals_the_plain_formula():
+    from mikes.mcl.compass import CompassModel
+
+    model = CompassModel(MclParams())
+    h = np.random.default_rng(9350).uniform(-math.pi, math.pi, 2000)
+    for reading in (0.0, 91.5, 359.0):
+        err = _plain_wrap(model.map_heading(reading) - h)
+        g = np.exp(-0.5 * (err / model.sigma) ** 2) / (model.sigma * math.sqrt(2 * math.pi))
+        want = np.log((1.0 - model.outlier) * g + model.outlier / (2 * math.pi))
+        assert np.array_equal(model.log_likelihood(h, reading), want)
+
+
+def test_select_beams_equals_the_beams_and_probes_skewed_one_set_after_the_other():
+    """The beams and the open beams are de-skewed together: the same values as apart."""
+    from mikes.mcl.sensor import select_beams
+    from mikes.params import RobotParams
+    from mikes.records import Scan
+
+    rng = np.random.default_rng(9360)
+    angles = np.sort(rng.uniform(0, 360, 400))
+    ranges = rng.uniform(100, 12000, 400)
+    ranges[rng.random(400) < 0.2] = 0.0  # no return
+    scan = Scan(5.0, angles, ranges, np.full(400, 47), ranges > 0, 0.1)
+    params, robot = MclParams(), RobotParams()
+    motion = (40.0, -3.0, 0.05, 0.1)
+    got = select_beams(scan, params, robot, motion=motion)
+    assert len(got) == params.beams and len(got.probe_forward_mm) > 0
+    off = robot.lidar_offset_mm
+
+    def skew(sel):
+        fwd, right, turn, period = motion
+        frac = np.mod(angles[sel], 360.0) / 360.0
+        k = -(params.scan_latency_s + (1.0 - frac) * scan.duration_s) / period
+        return k * fwd, k * right, k * turn
+
+    valid = ranges > 0
+    front = ~in_sector_of(angles, robot.lidar_rear_sector_deg)
+    is_max = valid & (ranges >= params.range_max_mm)
+    idx = np.flatnonzero(valid & front & (ranges >= params.range_min_mm) & ~is_max)
+    idx = idx[(np.arange(params.beams) * idx.size) // params.beams]
+    open_idx = np.flatnonzero(front & (~valid | is_max))
+    open_idx = open_idx[(np.arange(params.no_return_beams) * open_idx.size)
+                        // params.no_return_beams]
+    probes = np.asarray(params.no_return_probes_mm)
+    sf, sr, st = skew(open_idx)
+    ob = (np.radians(angles[open_idx]) + st)[None, :]
+    pf = sf[None, :] + off * np.cos(st)[None, :] + probes[:, None] * np.cos(ob)
+    pr = sr[None, :] + off * np.sin(st)[None, :] + probes[:, None] * np.sin(ob)
+    sf, sr, st = skew(idx)
+    b = np.radians(angles[idx]) + st
+    r = np.minimum(ranges[idx], params.range_max_mm)
+    assert np.array_equal(got.forward_mm, (sf + off * np.cos(st) + r * np.cos(b))
+                          .astype(np.float32))
+    assert np.array_equal(got.right_mm, (sr + off * np.sin(st) + r * np.sin(b))
+                          .astype(np.float32))
+    assert np.array_equal(got.angle_rad, b.astype(np.float32))
+    assert np.array_equal(got.probe_forward_mm, pf.ravel().astype(np.float32))
+    assert np.array_equal(got.probe_right_mm, pr.ravel().astype(np.float32))
+
+
+def in_sector_of(angles, sector):
+    from mikes.geometry import in_sector
+
+    if sector and len(sector) == 2 and sector[0] != sector[1]:
+        return in_sector(angles, sector)
+    return np.zeros(len(angles), dtype=bool)

@@ -194,6 +194,7 @@ class MclThread(ModuleThread):
         #: learns the odometry's scale from the localizer's pinned fixes (mcl/calibration.py)
         self.calibration = OdometryCalibration(getattr(daemon.config, "odometry", None))
         self._scan_version = 0
+        self._seen_count = 0  # the newest scan's count when this thread last woke
         self._odom_at_last: Pose | None = None
         self._forced_t = -1e9
         self._trim_at_n = 0  # most particles since the last trim
@@ -202,6 +203,8 @@ class MclThread(ModuleThread):
         self.update_ms_log = History(20000)  # predict + update, ms (wall clock)
         #: this thread's own CPU time of the same predict + update, ms (the rest is waiting)
         self.update_cpu_ms_log = History(20000)
+        #: this thread's CPU time of the resampling after each update's publish, ms
+        self.resample_cpu_ms_log = History(20000)
         #: with ``trace_threads`` set (the bench), per update: wall ms, CPU ms, ms ready but
         #: not running, the CPU ms every other thread used meanwhile by name, the times the
         #: thread was given a core (see UpdateTrace)
@@ -218,6 +221,7 @@ class MclThread(ModuleThread):
         rng = np.random.default_rng(d.config.seed)
         self.mcl = Mcl(d.bmap, d.config.mcl, d.config.robot, rng,
                        getattr(d, "mcl_field", None))
+        self.mcl.defer_resampling = True  # the estimate is published first (see _localize)
         dp = d.config.daemon
         pose = d.start_pose
         inside = bool(d.bmap.contains(pose.x_mm, pose.y_mm))
@@ -230,9 +234,19 @@ class MclThread(ModuleThread):
         self._publish(time.monotonic(), 0.0)
 
     def wait_trigger(self) -> None:
+        control = getattr(self.d, "control_thread", None)
+        if control is not None and not control.idle:
+            # One wake-up per scan, the control step's: the motor command of a scan comes
+            # first (see ControlThread.wait_handled), and the step that acted on a scan this
+            # thread has not seen wakes it. Within AFTER_CONTROL_MAX_S either way, as when it
+            # woke for the scan itself and then waited for the step.
+            control.wait_handled(self._seen_count + 1, AFTER_CONTROL_MAX_S)
+            latest, self._scan_version = self.d.state.scan.get_versioned()
+            self._seen_count = latest.count
+            return
         latest, self._scan_version = self.d.state.scan.wait_newer(self._scan_version,
                                                                   self.period_s)
-        control = getattr(self.d, "control_thread", None)
+        self._seen_count = latest.count
         if control is not None and latest.scan is not None:
             # the motor command of this scan first (see ControlThread.wait_handled)
             control.wait_handled(latest.count, AFTER_CONTROL_MAX_S)
@@ -318,6 +332,10 @@ class MclThread(ModuleThread):
         if force:
             self._forced_t = scan.t_s
         self._publish(scan.t_s, ms, odom, est)
+        # the resampling for the next update, after the estimate is out (Mcl.defer_resampling)
+        cpu1 = time.thread_time()
+        self.mcl.finish_update()
+        self.resample_cpu_ms_log.append((time.thread_time() - cpu1) * 1000.0)
 
     def _learn(self, est) -> None:
         """Give the calibration the update's estimate; log a stretch used or rejected."""

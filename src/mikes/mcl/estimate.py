@@ -130,8 +130,11 @@ MIN_WEIGHT = 1e-3
 
 
 def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
-               k: int = 2) -> list[Hypothesis]:
-    """Up to ``k`` hypotheses, strongest first (weights need not be normalised)."""
+               k: int = 2, sin_cos: tuple[np.ndarray, np.ndarray] | None = None
+               ) -> list[Hypothesis]:
+    """Up to ``k`` hypotheses, strongest first (weights need not be normalised).
+    ``sin_cos``: the sines and cosines of the particles' headings, when the caller has them
+    (the update's sensor model computes the same)."""
     total = float(weights.sum())
     if particles.shape[0] == 0 or total <= 0:
         return []
@@ -142,7 +145,9 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
     y0 = float(particles[:, 1].min())
     bx = ((particles[:, 0] - x0) / cell).astype(np.int64)
     by = ((particles[:, 1] - y0) / cell).astype(np.int64)
-    bh = (mod_2pi(particles[:, 2]) / (2 * math.pi) * nh).astype(np.int64) % nh
+    hs = np.ascontiguousarray(particles[:, 2])
+    bh = (mod_2pi(hs) / (2 * math.pi) * nh).astype(np.int64)
+    bh[bh == nh] = 0  # (% nh: the bins are 0…nh, nh from an angle that rounds to 2π)
     nx, ny = int(bx.max()) + 1, int(by.max()) + 1
     flat = (bx * ny + by) * nh + bh
     # What is left to cluster, compacted as the hypotheses take their members (the same
@@ -151,9 +156,7 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
     pts, wr = particles, w
     xs = np.ascontiguousarray(particles[:, 0])
     ys = np.ascontiguousarray(particles[:, 1])
-    hs = np.ascontiguousarray(particles[:, 2])
-    sin_h = np.sin(hs)
-    cos_h = np.cos(hs)
+    sin_h, cos_h = (np.sin(hs), np.cos(hs)) if sin_cos is None else sin_cos
     rad_h = math.radians(params.cluster_radius_deg)
     r2 = params.cluster_radius_mm ** 2
     box = np.zeros((nx, ny, nh), dtype=bool)  # the peak's cell and its 26 neighbours
@@ -172,15 +175,21 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
         pby, pbh = divmod(rem, nh)
         # the heading bins within one of the peak's, around the circle
         box[:] = False
-        box[max(pbx - 1, 0):pbx + 2, max(pby - 1, 0):pby + 2,
-            [(pbh - 1) % nh, pbh, (pbh + 1) % nh]] = True
+        for h in ((pbh - 1) % nh, pbh, (pbh + 1) % nh):  # (slices: no fancy assignment)
+            box[max(pbx - 1, 0):pbx + 2, max(pby - 1, 0):pby + 2, h] = True
         # member sets as sorted indices (one nonzero per set, not one per array it picks)
         near = np.flatnonzero(box.ravel()[flat])
-        w_near = wr[near]
+        # all that is left (a compact cloud): the arrays themselves, not copies of them (the
+        # same values in the same layout: the same sums)
+        everything = len(near) == len(wr) and pts.flags.c_contiguous
+        w_near = wr if everything else wr[near]
         weight = float(w_near.sum())
         if weight <= 0:  # (also when no particle is near)
             break
-        near_stats = _cluster_stats(pts[near], w_near, sin_h[near], cos_h[near], True)
+        if everything:
+            near_stats = _cluster_stats(pts, wr, sin_h, cos_h, True)
+        else:
+            near_stats = _cluster_stats(pts[near], w_near, sin_h[near], cos_h[near], True)
         members, stats = near, near_stats
         for _refine in range(2):
             centre = stats[0]
@@ -191,7 +200,7 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
             cand = close[dh <= rad_h]
             if np.array_equal(cand, members):
                 # the same members give the same statistics (and the same set again): done
-                weight = float(wr[cand].sum())
+                weight = float((wr if len(cand) == len(wr) else wr[cand]).sum())
                 break
             w_cand = wr[cand]
             w_sum = float(w_cand.sum())
@@ -200,7 +209,10 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
                 weight = float(w_near.sum())
                 break
             members, weight = cand, w_sum
-            stats = _cluster_stats(pts[cand], w_cand, sin_h[cand], cos_h[cand], True)
+            if len(cand) == len(wr) and pts.flags.c_contiguous:
+                stats = _cluster_stats(pts, wr, sin_h, cos_h, True)
+            else:
+                stats = _cluster_stats(pts[cand], w_cand, sin_h[cand], cos_h[cand], True)
         pose, spread_mm, spread_deg, cov = stats
         out.append(Hypothesis(pose, weight, spread_mm, spread_deg, len(members), cov))
         left -= out[-1].weight
@@ -214,9 +226,11 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
 
 
 def estimate(particles: np.ndarray, weights: np.ndarray, params: MclParams,
-             t_s: float | None = None, k: int = 2) -> Estimate:
-    """The strongest hypothesis as an :class:`Estimate` with the ``localized`` decision."""
-    hyps = hypotheses(particles, weights, params, k=k)
+             t_s: float | None = None, k: int = 2,
+             sin_cos: tuple[np.ndarray, np.ndarray] | None = None) -> Estimate:
+    """The strongest hypothesis as an :class:`Estimate` with the ``localized`` decision
+    (``sin_cos``: see :func:`hypotheses`)."""
+    hyps = hypotheses(particles, weights, params, k=k, sin_cos=sin_cos)
     n = int(particles.shape[0])
     if not hyps:
         return Estimate(Pose(0.0, 0.0, 0.0), math.inf, 180.0, 0.0, False, n, t_s, [])

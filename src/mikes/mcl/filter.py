@@ -39,7 +39,7 @@ from mikes.geometry import Pose, wrap_angle
 from mikes.mcl.compass import CompassModel
 from mikes.mcl.estimate import Estimate, Hypothesis, estimate, hypotheses
 from mikes.mcl.gate import JumpGate
-from mikes.mcl.kld import bin_labels, kld_count
+from mikes.mcl.kld import bin_labels, keeps_minimum, kld_count
 from mikes.mcl.motion import DifferentialMotionModel
 from mikes.mcl.resample import should_resample, systematic
 from mikes.mcl.rivals import Rivals
@@ -161,6 +161,11 @@ class Mcl:
         # switch count when it was chosen
         self._vouched = 0
         self._vouched_switch = -1
+        #: Leave an update's resampling for :meth:`finish_update` (the daemon publishes the
+        #: estimate first: it is read from the weighted particles, before the resampling, which
+        #: only prepares the next update). The same random numbers in the same order.
+        self.defer_resampling = False
+        self._resample_pending = False
 
     # ---------------------------------------------------------------- initialisation
     def _random_particles(self, n: int, compass_deg: float | None) -> np.ndarray:
@@ -186,6 +191,7 @@ class Mcl:
     def init_global(self, compass_deg: float | None = None, n: int | None = None) -> None:
         """Particles uniform over the corridor; headings from the compass reading if given
         (the mixture keeps some uniform), else uniform."""
+        self.finish_update()  # (its random numbers drawn as they were)
         n = n or self.params.particles_max
         self._last_compass = compass_deg
         self.particles = self._random_particles(n, compass_deg)
@@ -195,6 +201,7 @@ class Mcl:
     def init_pose(self, pose: Pose, spread_mm: float | None = None,
                   spread_deg: float | None = None, n: int | None = None) -> None:
         """Particles Gaussian around ``pose`` (spreads default to init_spread_mm/_deg)."""
+        self.finish_update()  # (its random numbers drawn as they were)
         p = self.params
         n = n or p.particles_min
         s_mm = p.init_spread_mm if spread_mm is None else spread_mm
@@ -209,8 +216,16 @@ class Mcl:
         self.gate.reset(pose)
 
     # ---------------------------------------------------------------- filter steps
+    def finish_update(self) -> None:
+        """The resampling of the last update, when :attr:`defer_resampling` left it for
+        later (the next :meth:`predict` or :meth:`update` runs it first otherwise)."""
+        if self._resample_pending:
+            self._resample_pending = False
+            self.resample()
+
     def predict(self, delta: OdometryDelta) -> None:
         """Move the particles by an odometry increment (robot frame) with motion noise."""
+        self.finish_update()
         self._since_scan = self._since_scan.then(delta)
         if self.particles.shape[0] == 0:
             return
@@ -250,6 +265,7 @@ class Mcl:
         p = self.params
         if self.particles.shape[0] == 0:
             raise RuntimeError("Mcl.update before init_global/init_pose")
+        self.finish_update()
         # Tracking a known place needs fewer updates than finding it (global localization,
         # a kidnapping noticed): the localized thresholds apply while the last update's
         # estimate was localized.
@@ -271,7 +287,13 @@ class Mcl:
         coarse = isinstance(self.sensor, LikelihoodFieldModel) and not self._fine
         if isinstance(self.sensor, LikelihoodFieldModel):
             self.sensor.coarse = coarse
-        ll_scan = self.sensor.log_likelihood(self.particles, beams)
+        # the headings' sines and cosines: the sensor model and the clustering both use them
+        headings = np.ascontiguousarray(self.particles[:, 2])
+        sin_cos = np.sin(headings), np.cos(headings)
+        if isinstance(self.sensor, LikelihoodFieldModel):
+            ll_scan = self.sensor.log_likelihood(self.particles, beams, sin_cos=sin_cos)
+        else:
+            ll_scan = self.sensor.log_likelihood(self.particles, beams)
         inside = self.corridor.contains(self.particles[:, 0], self.particles[:, 1])
         # Beams are not independent: the exponent stands for the share of independent ones.
         # The coarse model's sigmas are global_sigma_scale times wider, so one pose error moves
@@ -296,21 +318,24 @@ class Mcl:
                 self.w_slow += p.alpha_slow * (w_avg - self.w_slow)
                 self.w_fast += p.alpha_fast * (w_avg - self.w_fast)
         logw = np.log(np.maximum(self.weights, 1e-300))
-        logw += self._tempered(logw, ll)
-        top = float(np.max(logw))
-        if not np.isfinite(top):
-            self.zero_weight_updates += 1
-            log.warning("mcl: every particle has zero weight; weights reset to uniform")
-            self.weights = np.full(self.particles.shape[0], 1.0 / self.particles.shape[0])
-        else:
-            w = np.exp(logw - top)
-            self.weights = w / w.sum()
+        scaled, weights = self._tempered(logw, ll)  # (weights: of logw + ll, when untempered)
+        if weights is None:
+            logw += scaled
+            top = float(np.max(logw))
+            if not np.isfinite(top):
+                self.zero_weight_updates += 1
+                log.warning("mcl: every particle has zero weight; weights reset to uniform")
+                weights = np.full(self.particles.shape[0], 1.0 / self.particles.shape[0])
+            else:
+                w = np.exp(logw - top)
+                weights = w / w.sum()
+        self.weights = weights
         self.updates += 1
         # The estimate is read from the weighted posterior, before resampling and roughening
         # blur it (and it is what the next resampling's particle count depends on).
         # (while unsure, more hypotheses are sought: the look-alikes become rivals)
         raw = estimate(self.particles, self.weights, p, self.t_s,
-                       k=2 if self._fine else 2 + p.rivals_max)
+                       k=2 if self._fine else 2 + p.rivals_max, sin_cos=sin_cos)
         # Certainty is only claimed from an update weighed with the sharp model: the coarse
         # one's posterior is smoothed by design, and a sparse global cloud that collapsed onto
         # one place under it has not yet been checked at the resolution the claim needs.
@@ -352,7 +377,10 @@ class Mcl:
         self._top_pose = raw.pose if raw.hypotheses else None
         est = self.gate.filter(raw, inliers=self.inlier_fraction)
         if should_resample(self.weights, p.resample_ess_ratio):
-            self.resample()
+            if self.defer_resampling:
+                self._resample_pending = True
+            else:
+                self.resample()
         self._estimate = est  # resampling redraws the same posterior
         return True
 
@@ -411,24 +439,32 @@ class Mcl:
         pose = np.array([second.pose.x_mm, second.pose.y_mm, second.pose.heading_rad])
         return self.sensor.inlier_fraction(pose, beams) >= self.params.commit_min_inliers
 
-    def _tempered(self, logw: np.ndarray, ll: np.ndarray) -> np.ndarray:
+    def _tempered(self, logw: np.ndarray, ll: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray | None]:
         """``ll`` scaled down (tempered) just enough that the weighted set keeps an effective
         sample size of ``min_ess_fraction``·N: a scan sharper than the particles can represent
         (a long step, a big turn) must not put all the weight on one particle, which would then
-        look like certainty (a spread of millimetres) at whatever pose it happens to be."""
+        look like certainty (a spread of millimetres) at whatever pose it happens to be.
+        With ``ll`` itself, also the normalised weights of ``logw + ll`` (its test computed
+        them: the same values as the update would)."""
         floor = self.params.min_ess_fraction * ll.shape[0]
         if floor <= 1.0 or not np.isfinite(ll).any():
-            return ll
+            return ll, None
+        whole: list = []
 
         def ess_of(beta: float) -> float:
             z = logw + beta * ll
             z -= np.max(z)
             w = np.exp(z)
             s1 = w.sum()
+            if beta == 1.0:
+                whole.append((w, s1))
             return float(s1 * s1 / np.dot(w, w))
 
         if ess_of(1.0) >= floor:
-            return ll
+            w, s1 = whole[0]
+            w /= s1
+            return ll, w
         lo, hi = 0.0, 1.0
         for _ in range(12):
             mid = 0.5 * (lo + hi)
@@ -438,7 +474,7 @@ class Mcl:
                 hi = mid
         self.tempered_updates += 1
         with np.errstate(invalid="ignore"):
-            return np.where(np.isfinite(ll), lo * ll, -np.inf)
+            return np.where(np.isfinite(ll), lo * ll, -np.inf), None
 
     def injection_probability(self) -> float:
         """Augmented MCL's ``max(0, 1 − w_fast/w_slow)``, or, when larger, how far the strongest
@@ -470,6 +506,13 @@ class Mcl:
         m = min(p.particles_max, 2 * max(lo, self.particles.shape[0]))
         labels, n_labels = bin_labels(self.particles, p)  # the draws' bins: their particles'
         while True:
+            if m > lo and keeps_minimum(labels, n_labels, p, lo):
+                # The test keeps ``lo`` whatever the draws are: the same random numbers are
+                # drawn (systematic's offset, the permutation), the draws are not looked at.
+                self.rng.random()
+                self.rng.permutation(m)
+                n = min(lo, p.particles_max)
+                break
             draws = self.rng.permutation(systematic(self.weights, m, self.rng))
             n = kld_count(None, p, lo, labels=(labels[draws], n_labels))
             if n < m or m >= p.particles_max:

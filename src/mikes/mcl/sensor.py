@@ -127,17 +127,20 @@ def select_beams(scan: Scan, params: MclParams, robot: RobotParams,
         return k * fwd, k * right, k * turn
 
     probes = np.asarray(params.no_return_probes_mm, dtype=np.float64)
-    sf, sr, st = skew(open_idx)
+    # the beams' and the open beams' samples de-skewed together (element by element: the
+    # same values as one set after the other), then split
+    nb, both = len(idx), np.concatenate([idx, open_idx])
+    sf, sr, st = skew(both)
+    a = np.radians(angles[both]) + st
+    cos_st, sin_st, cos_a, sin_a = np.cos(st), np.sin(st), np.cos(a), np.sin(a)
     # probe-major layout (P, open beams): the model ORs whole probe rows
-    ob = (np.radians(angles[open_idx]) + st)[None, :]
-    pf = (sf[None, :] + off * np.cos(st)[None, :] + probes[:, None] * np.cos(ob))
-    pr = (sr[None, :] + off * np.sin(st)[None, :] + probes[:, None] * np.sin(ob))
-    sf, sr, st = skew(idx)
-    b = np.radians(angles[idx]) + st
+    pf = (sf[None, nb:] + off * cos_st[None, nb:] + probes[:, None] * cos_a[None, nb:])
+    pr = (sr[None, nb:] + off * sin_st[None, nb:] + probes[:, None] * sin_a[None, nb:])
+    b = a[:nb]
     r = np.minimum(ranges[idx], params.range_max_mm)
     return Beams(
-        forward_mm=(sf + off * np.cos(st) + r * np.cos(b)).astype(np.float32),
-        right_mm=(sr + off * np.sin(st) + r * np.sin(b)).astype(np.float32),
+        forward_mm=(sf[:nb] + off * cos_st[:nb] + r * cos_a[:nb]).astype(np.float32),
+        right_mm=(sr[:nb] + off * sin_st[:nb] + r * sin_a[:nb]).astype(np.float32),
         angle_rad=b.astype(np.float32),
         range_mm=r.astype(np.float32),
         is_max=is_max[idx],
@@ -217,6 +220,9 @@ class LikelihoodFieldModel:
         self._p_rand = params.z_random / params.range_max_mm
         self._distance_mm = d
         self._tables: list[np.ndarray | None] = [None, None]  # fine, coarse: built on first use
+        #: per level, how many of the own tables' values always sum exactly in float64
+        #: (:func:`_exact_sum_terms`)
+        self._exact_beams = [0, 0]
         #: per level, the model whose tables this one uses instead (see _donor)
         self._borrowed: list[LikelihoodFieldModel | None] = [None, None]
         self._behind_flat: np.ndarray | None = None
@@ -233,6 +239,7 @@ class LikelihoodFieldModel:
         self.no_return_log = math.log(params.no_return_weight)
         self.probe_table = probe.ravel() if corridor is not None else None
         self._prep: tuple = (None, [None, None])  # see _prepared
+        self._inlier_bound: tuple = (None, None)  # see inlier_fraction
         self._thin: tuple = (None, None)  # see thinned
 
     def level_table(self, coarse: bool) -> np.ndarray:
@@ -275,6 +282,7 @@ class LikelihoodFieldModel:
                     table[k, 1 + r0 // f:1 + r0 // f + h, 1:-1] = values
             table = table.ravel()
             self._tables[level] = table
+            self._exact_beams[level] = _exact_sum_terms(table)
             if self.behind_wall.any():
                 with _DONORS_LOCK:
                     _DONORS.add(self)
@@ -382,14 +390,19 @@ class LikelihoodFieldModel:
                                beams.right_mm, coarse, self._prepared(beams, coarse)[1])
         return self._cells(self._frame(particles, coarse), *points, coarse)
 
-    def _frame(self, particles: np.ndarray, coarse: bool) -> tuple[np.ndarray, np.ndarray]:
+    def _frame(self, particles: np.ndarray, coarse: bool,
+               sin_cos: tuple[np.ndarray, np.ndarray] | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
         """The particles' side of :meth:`endpoint_cells` (position in cells, sine and cosine of
-        the heading), which the beams' and the probes' endpoints share."""
+        the heading), which the beams' and the probes' endpoints share (``sin_cos``: the
+        headings' sines and cosines, float64, when the caller has them)."""
         n = particles.shape[0]
         inv = 1.0 / self.level_grids[int(bool(coarse))][0]
-        h = particles[:, 2]
-        s = np.sin(h).astype(np.float32)
-        c = np.cos(h).astype(np.float32)
+        if sin_cos is None:
+            h = particles[:, 2]
+            sin_cos = np.sin(h), np.cos(h)
+        s = sin_cos[0].astype(np.float32)
+        c = sin_cos[1].astype(np.float32)
         # Endpoint in cells, shifted by one for the ring: x = px + f·sin h + r·cos h,
         # y = py + f·cos h − r·sin h, done as two (N,3)@(3,B) products.
         px = np.empty((n, 3), dtype=np.float32)
@@ -456,12 +469,18 @@ class LikelihoodFieldModel:
             return 0.0
         idx = self.endpoint_cells(np.asarray(pose, dtype=np.float64).reshape(1, 3), beams)[0]
         iy, ix = np.divmod(idx, self.stride)  # in the ring layout: the ring is off the map, far
-        on_map = (iy >= 1) & (iy <= self.rows) & (ix >= 1) & (ix <= self.cols)
-        d = np.full(idx.shape, np.inf, dtype=np.float32)
-        d[on_map] = self._distance_mm[iy[on_map] - 1, ix[on_map] - 1]
-        sig = np.hypot(self.params.hit_sigma_mm, self.params.hit_sigma_range_frac
-                       * beams.range_mm.astype(np.float64))
-        return float(np.mean(d <= 2.0 * sig))
+        iy -= 1
+        ix -= 1
+        # on the map: 0 ≤ ix < cols and 0 ≤ iy < rows (the ring's −1 is huge as unsigned)
+        on_map = (ix.view(np.uint32) < self.cols) & (iy.view(np.uint32) < self.rows)
+        cache = self._inlier_bound  # (beams, 2 hit sigmas per beam): replaced whole (threads)
+        if cache[0] is not beams:
+            cache = (beams, 2.0 * np.hypot(self.params.hit_sigma_mm,
+                                           self.params.hit_sigma_range_frac
+                                           * beams.range_mm.astype(np.float64)))
+            self._inlier_bound = cache
+        near = self._distance_mm[iy[on_map], ix[on_map]] <= cache[1][on_map]
+        return np.count_nonzero(near) / len(beams)
 
     #: Endpoints (particles × beams) looked up per pass: the particles go in chunks of this
     #: many lookups, so the temporaries stay in the processor's cache. 2¹⁷: the usual 2000
@@ -498,9 +517,11 @@ class LikelihoodFieldModel:
         return out
 
     def log_likelihood(self, particles: np.ndarray, beams: Beams,
-                       coarse: bool | None = None) -> np.ndarray:
+                       coarse: bool | None = None,
+                       sin_cos: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """log p(scan | particle) for every particle, (N,) float64 (0 with no beams); under
-        the coarse model from :meth:`thinned` beams."""
+        the coarse model from :meth:`thinned` beams. ``sin_cos``: the sines and cosines of
+        the particles' headings, when the caller has them (the same values)."""
         n = particles.shape[0]
         out = np.zeros(n, dtype=np.float64)
         if n == 0:
@@ -515,13 +536,17 @@ class LikelihoodFieldModel:
             offsets, m, _ = self._prepared(beams, coarse)
             chunk = n_chunk = max(1, self.CHUNK_ELEMENTS // len(beams))  # stay in cache
             for a in range(0, n, chunk):
-                frame = self._frame(particles[a:a + chunk], coarse)
+                frame = self._frame(particles[a:a + chunk], coarse, _rows(sin_cos, a, chunk))
                 idx = self._cells(frame, beams.forward_mm, beams.right_mm, coarse, m)
                 idx += offsets
                 values = np.take(table, idx)
                 if borrowed:
                     self._patch_borrowed(values, idx, offsets, coarse)
-                out[a:a + chunk] = values.sum(axis=1, dtype=np.float64)
+                if len(beams) <= self._exact_beams[int(coarse)] and not borrowed:
+                    # the sums are exact in any order: a faster loop gives the same values
+                    out[a:a + chunk] = np.einsum("ij->i", values, dtype=np.float64)
+                else:
+                    out[a:a + chunk] = values.sum(axis=1, dtype=np.float64)
             if b_scale != 1.0:
                 out *= b_scale
         if self.probe_table is not None and len(beams.probe_forward_mm):
@@ -531,19 +556,43 @@ class LikelihoodFieldModel:
             # all particles in one pass of each (the usual count), on the fine level: the
             # probes reuse the beams' frame (the same arrays from the same input)
             shared = frame if len(beams) and not coarse and n <= min(chunk, n_chunk) else None
+            n_probes = len(self.params.no_return_probes_mm)
             for a in range(0, n, chunk):
                 idx = self._cells(shared if shared is not None
-                                  else self._frame(particles[a:a + chunk], False), *pts, False,
-                                 m_probes)
+                                  else self._frame(particles[a:a + chunk], False,
+                                                   _rows(sin_cos, a, chunk)), *pts, False,
+                                  m_probes)
                 # a beam is penalised once, whichever of its probes lie beyond a wall
-                n_probes = len(self.params.no_return_probes_mm)
                 hit = np.take(self.probe_table, idx).reshape(idx.shape[0], n_probes, -1)
                 any_hit = hit[:, 0].copy()
                 for q in range(1, n_probes):
                     any_hit |= hit[:, q]
-                out[a:a + chunk] += (p_scale * self.no_return_log) * any_hit.sum(
-                    axis=1, dtype=np.int32)
+                # (counts below 2²⁴: exact in float32 in any order, and faster than a sum)
+                counts = any_hit.astype(np.float32) @ np.ones(any_hit.shape[1], np.float32)
+                out[a:a + chunk] += np.float64(p_scale * self.no_return_log) * counts
         return out
+
+
+def _exact_sum_terms(values: np.ndarray) -> int:
+    """How many of ``values`` (float32) always sum exactly in float64, in any order: every
+    value is a whole multiple of the float32 spacing at the smallest nonzero magnitude, so a
+    sum is exact while its magnitude stays below 2⁵³ of those spacings (0: no such bound)."""
+    if not values.size:
+        return 0
+    lo, hi = float(values.min()), float(values.max())  # (no temporaries of the table's size)
+    if not (math.isfinite(lo) and math.isfinite(hi)) or lo <= 0.0 <= hi:
+        return 0  # (values of both signs, or zeros: not worth the search for the smallest)
+    smallest, largest = min(abs(lo), abs(hi)), max(abs(lo), abs(hi))
+    if smallest < 2.0 ** -126:  # subnormal: no whole spacing to count in
+        return 0
+    spacing = 2.0 ** (math.frexp(smallest)[1] - 24)  # float32's at the smallest magnitude
+    return int(min(2.0 ** 53 * spacing / largest, 1 << 30))
+
+
+def _rows(pair: tuple[np.ndarray, np.ndarray] | None, a: int, n: int
+          ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Rows ``a`` to ``a + n`` of both arrays of ``pair`` (None stays None)."""
+    return None if pair is None else (pair[0][a:a + n], pair[1][a:a + n])
 
 
 def refined_distance_field(bmap, margin_mm: float = 1000.0,
