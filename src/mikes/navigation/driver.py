@@ -94,11 +94,17 @@ class Driver:
         err = float(wrap_angle(heading_rad - pose.heading_rad))
         if abs(err) <= math.radians(2.0):
             return self.stop()
-        w = math.copysign(math.radians(self.p.turn_rate_deg_s), err)
-        if abs(err) < math.radians(10.0):
-            w *= abs(err) / math.radians(10.0)
+        w = self._turn_rate(err)
         self.last = DriveDecision(DriveMode.TURN, 0.0, w, 0.0, math.inf, math.inf, err)
         return self._command(0.0, w)
+
+    def _turn_rate(self, err_rad: float) -> float:
+        """The turn in place's rate toward a heading error: ``turn_rate_deg_s``, slowing over
+        the last 10°."""
+        w = math.copysign(math.radians(self.p.turn_rate_deg_s), err_rad)
+        if abs(err_rad) < math.radians(10.0):
+            w *= abs(err_rad) / math.radians(10.0)
+        return w
 
     def _command(self, v_mm_s: float, w_rad_s: float) -> Velocity | MotorPower:
         half = 0.5 * self.robot.wheel_base_mm
@@ -187,9 +193,7 @@ class Driver:
         if abs(err) > arc_max:
             self._turning = True
         if self._turning:
-            w = math.copysign(math.radians(p.turn_rate_deg_s), err)
-            if abs(err) < math.radians(10.0):
-                w *= abs(err) / math.radians(10.0)
+            w = self._turn_rate(err)
             self.last = DriveDecision(DriveMode.TURN, 0.0, w, 0.0, left_gap, right_gap, err)
             self._blocked_dir = 0.0
             return self._command(0.0, w)
