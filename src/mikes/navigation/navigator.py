@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mikes.geometry import Pose, wrap_angle
+from mikes.mapmodel import segment_distance
 from mikes.mcl.calibration import OdometryCalibration
 from mikes.mcl.estimate import Estimate
 from mikes.navigation.arrival import (
@@ -808,10 +809,5 @@ def _point_back(xy: np.ndarray, back_mm: float) -> np.ndarray:
 
 def _distance_to_polyline(p: tuple[float, float], xy: np.ndarray) -> float:
     """Least distance (mm) from a point to a polyline (n ≥ 2, 2)."""
-    a, b = xy[:-1], xy[1:]
-    d = b - a
-    L2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-12)
-    q = np.asarray(p, dtype=float)
-    t = np.clip(np.einsum("ij,ij->i", q - a, d) / L2, 0.0, 1.0)
-    c = a + t[:, None] * d
-    return float(np.min(np.hypot(c[:, 0] - q[0], c[:, 1] - q[1])))
+    return float(segment_distance(np.asarray(p, dtype=float),
+                                  np.column_stack([xy[:-1], xy[1:]]))[0])
