@@ -10,6 +10,7 @@ import stat
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -257,15 +258,20 @@ class Backend:
 
 def test_goal_flood_gets_429_after_the_burst_and_stop_still_passes():
     backend = Backend()
-    params = WebParams(token=GOOD, commands_per_s=5.0, command_burst=10, teleop_hold_ms=1000.0)
+    # One token per 10 s: however slow a loaded machine makes the 40 requests, at most one or
+    # two tokens come back during them, so what is counted is the limiter, not the speed.
+    params = WebParams(token=GOOD, commands_per_s=0.1, command_burst=10,
+                       teleop_hold_ms=30000.0)
     thread = WebServerThread(params, backend, port=0)
     thread.start()
     url = thread.url.rstrip("/")
     try:
+        start_s = time.monotonic()
         codes = [http_call(url, "/api/goal", {"doors": ["I17"]}, token=GOOD)[0]
                  for _ in range(40)]
+        refilled = int(0.1 * (time.monotonic() - start_s)) + 1
         assert codes[:10] == [200] * 10
-        assert codes.count(429) >= 25 and set(codes) == {200, 429}
+        assert codes.count(200) <= 10 + refilled and set(codes) == {200, 429}
         status, _, body = http_call(url, "/api/goal", {"doors": ["I17"]}, token=GOOD)
         assert status == 429 and "too many commands" in json.loads(body)["error"]
         assert http_call(url, "/api/goal", {"doors": ["I17"]}, token="wrong")[0] == 403
