@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mikes.geometry import in_sector
+from mikes.geometry import in_sector, wrap_angle
 from mikes.params import MclParams, RobotParams
 from mikes.records import Scan
 
@@ -241,6 +241,7 @@ class LikelihoodFieldModel:
         self._prep: tuple = (None, [None, None])  # see _prepared
         self._inlier_bound: tuple = (None, None)  # see inlier_fraction
         self._thin: tuple = (None, None)  # see thinned
+        self._probe_margin: np.ndarray | None = None  # see probe_margin
 
     def level_table(self, coarse: bool) -> np.ndarray:
         """The flat log-likelihood tables of one level (fine or coarse), one per range class,
@@ -516,6 +517,89 @@ class LikelihoodFieldModel:
         self._thin = (beams, out)
         return out
 
+    #: From this many particles on, :meth:`log_likelihood` looks up only the no-return beams
+    #: whose probes can score differently between them (:meth:`varying_probes`).
+    PROBE_SHORTCUT_MIN = 256
+
+    @property
+    def probe_margin(self) -> np.ndarray:
+        """Per cell of :attr:`probe_table` (flat, ring layout, uint8): the Chebyshev distance,
+        in cells, to the nearest cell of the other value (capped at 255): every cell nearer
+        than that along both axes holds the same value. Built on first use."""
+        if self._probe_margin is None:
+            from scipy import ndimage
+
+            table = self.probe_table.reshape(self.rows + 2, self.cols + 2)
+            margin = np.full(table.shape, 255, dtype=np.uint8)
+            for value in (0, 1):
+                mine = table == value
+                d = ndimage.distance_transform_cdt(mine, metric="chessboard")
+                d[d < 0] = 255  # (no cell of the other value at all)
+                margin[mine] = np.minimum(d[mine], 255)
+            self._probe_margin = margin.ravel()
+        return self._probe_margin
+
+    def varying_probes(self, particles: np.ndarray, beams: Beams
+                       ) -> tuple[np.ndarray, list[int], int]:
+        """The no-return probes that can score differently between ``particles``, and how
+        many no-return beams are penalised for every one of them.
+
+        Seen from a pose central to the cloud, a probe point whose cell lies more cells from
+        any cell of the other value (:attr:`probe_margin`) than the point can move over the
+        cloud (the positions' half-range, plus its distance from the axle times the headings'
+        half-range, plus two cells for the rounding to cells) is in a cell of that same value
+        for every particle. A beam with such a probe beyond a wall is penalised for all; one
+        with none beyond a wall is penalised where one of its other probes is. A tracking
+        cloud's probes are mostly such.
+
+        Returns the probes to look up (indices into the beams' probe points) in layers: the
+        first ``layers[0]`` are one probe of each beam that needs a lookup, the next
+        ``layers[1]`` a second one of the first ``layers[1]`` of those beams, and so on (a
+        beam is penalised if any of its probes in the layers is beyond a wall); and the count
+        of beams penalised for all."""
+        n_probes = len(self.params.no_return_probes_mm)
+        f = beams.probe_forward_mm.astype(np.float64)
+        r = beams.probe_right_mm.astype(np.float64)
+        n_open = len(f) // n_probes
+        # (per column: a reduction over axis 0 of the (N, 3) array is several times slower)
+        x_lo, x_hi = float(particles[:, 0].min()), float(particles[:, 0].max())
+        y_lo, y_hi = float(particles[:, 1].min()), float(particles[:, 1].max())
+        h_lo, h_hi = float(particles[:, 2].min()), float(particles[:, 2].max())
+        if h_hi - h_lo > math.pi:  # (maybe around ±π: the range of the wrapped differences)
+            h0 = float(particles[0, 2])
+            dh = wrap_angle(particles[:, 2] - h0)
+            h_lo, h_hi = h0 + float(dh.min()), h0 + float(dh.max())
+        heading = 0.5 * (h_lo + h_hi)
+        inv = 1.0 / self.cell_mm
+        reach = math.hypot(0.5 * (x_hi - x_lo), 0.5 * (y_hi - y_lo))
+        moves = (reach + np.hypot(f, r) * (0.5 * (h_hi - h_lo))) * inv + 2.0
+        s, c = math.sin(heading), math.cos(heading)
+        cx = (0.5 * (x_lo + x_hi) - self.origin_mm[0]) * inv + 1.0 + (f * s + r * c) * inv
+        cy = (0.5 * (y_lo + y_hi) - self.origin_mm[1]) * inv + 1.0 + (f * c - r * s) * inv
+        on = (cx >= 0) & (cx < self.cols + 2) & (cy >= 0) & (cy < self.rows + 2)
+        cells = (np.where(on, cy, 0).astype(np.int64) * self.stride
+                 + np.where(on, cx, 0).astype(np.int64))
+        same = (on & (self.probe_margin[cells] > moves)).reshape(n_probes, n_open)
+        behind = (self.probe_table[cells] != 0).reshape(n_probes, n_open)
+        always = (same & behind).any(axis=0)
+        look = ~same & ~always  # (probe-major: probe q of beam b at q · n_open + b)
+        per_beam = look.sum(axis=0)
+        beams_by_count = np.argsort(-per_beam, kind="stable")
+        beams_by_count = beams_by_count[per_beam[beams_by_count] > 0]
+        layers: list[int] = []
+        picks = []
+        rows = look[:, beams_by_count]
+        order = np.cumsum(rows, axis=0)  # the layer of each looked-up probe, from 1
+        for layer in range(1, n_probes + 1):
+            q, j = np.nonzero((order == layer) & rows)
+            if not len(j):
+                break
+            k = np.argsort(j, kind="stable")
+            picks.append(q[k] * n_open + beams_by_count[j[k]])
+            layers.append(len(j))
+        points = np.concatenate(picks) if picks else np.zeros(0, np.int64)
+        return points, layers, int(np.count_nonzero(always))
+
     def log_likelihood(self, particles: np.ndarray, beams: Beams,
                        coarse: bool | None = None,
                        sin_cos: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
@@ -550,26 +634,40 @@ class LikelihoodFieldModel:
             if b_scale != 1.0:
                 out *= b_scale
         if self.probe_table is not None and len(beams.probe_forward_mm):
-            pts = (beams.probe_forward_mm, beams.probe_right_mm)
             m_probes = self._prepared(beams, False)[2]
-            chunk = max(1, self.CHUNK_ELEMENTS // len(pts[0]))
+            n_probes = len(self.params.no_return_probes_mm)
+            always = 0  # no-return beams penalised for every particle
+            n_open = m_probes.shape[1] // n_probes
+            layers = [n_open] * n_probes  # all probes, probe-major
+            if n >= self.PROBE_SHORTCUT_MIN:
+                points, layers, always = self.varying_probes(particles, beams)
+                m_probes = m_probes[:, points]
+            weight = np.float64(p_scale * self.no_return_log)
+            n_points = m_probes.shape[1]
+            if not n_points:
+                out += weight * np.float32(always)  # (the same product as the counts')
+                return out
+            chunk = max(1, self.CHUNK_ELEMENTS // n_points)
             # all particles in one pass of each (the usual count), on the fine level: the
             # probes reuse the beams' frame (the same arrays from the same input)
             shared = frame if len(beams) and not coarse and n <= min(chunk, n_chunk) else None
-            n_probes = len(self.params.no_return_probes_mm)
             for a in range(0, n, chunk):
                 idx = self._cells(shared if shared is not None
                                   else self._frame(particles[a:a + chunk], False,
-                                                   _rows(sin_cos, a, chunk)), *pts, False,
-                                  m_probes)
+                                                   _rows(sin_cos, a, chunk)), None, None,
+                                  False, m_probes)
                 # a beam is penalised once, whichever of its probes lie beyond a wall
-                hit = np.take(self.probe_table, idx).reshape(idx.shape[0], n_probes, -1)
-                any_hit = hit[:, 0].copy()
-                for q in range(1, n_probes):
-                    any_hit |= hit[:, q]
+                hit = np.take(self.probe_table, idx)
+                any_hit = hit[:, :layers[0]].copy()
+                at = layers[0]
+                for width in layers[1:]:
+                    any_hit[:, :width] |= hit[:, at:at + width]
+                    at += width
                 # (counts below 2²⁴: exact in float32 in any order, and faster than a sum)
                 counts = any_hit.astype(np.float32) @ np.ones(any_hit.shape[1], np.float32)
-                out[a:a + chunk] += np.float64(p_scale * self.no_return_log) * counts
+                if always:
+                    counts += np.float32(always)
+                out[a:a + chunk] += weight * counts
         return out
 
 
