@@ -129,6 +129,53 @@ def _cluster_stats(particles: np.ndarray, weights: np.ndarray, sin_h: np.ndarray
 MIN_WEIGHT = 1e-3
 
 
+def _heading_bins(h: np.ndarray, nh: int) -> np.ndarray:
+    """The clustering grid's heading cells (0 … nh − 1) of headings ``h``."""
+    bh = (mod_2pi(h) / (2 * math.pi) * nh).astype(np.int64)
+    bh[bh == nh] = 0  # (% nh: the bins are 0…nh, nh from an angle that rounds to 2π)
+    return bh
+
+
+def _one_cluster(particles: np.ndarray, w: np.ndarray, params: MclParams, x0: float,
+                 y0: float, nh: int, sin_cos: tuple[np.ndarray, np.ndarray] | None
+                 ) -> Hypothesis | None:
+    """:func:`hypotheses` of a compact cloud (a tracking one), without the density grid: when
+    the cloud's grid cells fit in one peak's 3 × 3 × 3 box and every particle lies within the
+    clustering radii of the whole cloud's mean, the clustering's first hypothesis is the whole
+    cloud, from the same sums, and nothing is left for another (None: not such a cloud).
+    (``w`` normalised, ``x0``/``y0`` the positions' minima.)"""
+    if not particles.flags.c_contiguous:
+        return None
+    cell = params.cluster_cell_mm
+    if (int((float(particles[:, 0].max()) - x0) / cell) > 2
+            or int((float(particles[:, 1].max()) - y0) / cell) > 2):
+        return None
+    hs = particles[:, 2]
+    h_lo, h_hi = float(hs.min()), float(hs.max())
+    if h_hi - h_lo < math.pi:
+        # the heading cells run from the lowest heading's to the highest's (around the
+        # circle: the headings span less than half a turn)
+        lo, hi = _heading_bins(np.array([h_lo, h_hi]), nh)
+        if (int(hi) - int(lo)) % nh > 2:
+            return None
+    else:  # (across ±π, or spread out): the cells taken, three in a row around the circle?
+        taken = np.flatnonzero(np.bincount(_heading_bins(hs, nh), minlength=nh))
+        if len(taken) > 3 or not any(all((b - start) % nh <= 2 for b in taken.tolist())
+                                     for start in taken.tolist()):
+            return None
+    sin_h, cos_h = (np.sin(hs), np.cos(hs)) if sin_cos is None else sin_cos
+    stats = _cluster_stats(particles, w, sin_h, cos_h, True)
+    centre = stats[0]
+    dx = particles[:, 0] - centre.x_mm
+    dy = particles[:, 1] - centre.y_mm
+    if not (np.all(dx * dx + dy * dy <= params.cluster_radius_mm ** 2)
+            and np.all(np.abs(wrap_angle(hs - centre.heading_rad))
+                       <= math.radians(params.cluster_radius_deg))):
+        return None
+    pose, spread_mm, spread_deg, cov = stats
+    return Hypothesis(pose, float(w.sum()), spread_mm, spread_deg, int(particles.shape[0]), cov)
+
+
 def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
                k: int = 2, sin_cos: tuple[np.ndarray, np.ndarray] | None = None
                ) -> list[Hypothesis]:
@@ -143,11 +190,13 @@ def hypotheses(particles: np.ndarray, weights: np.ndarray, params: MclParams,
     nh = max(1, int(round(360.0 / params.cluster_cell_deg)))
     x0 = float(particles[:, 0].min())
     y0 = float(particles[:, 1].min())
+    one = _one_cluster(particles, w, params, x0, y0, nh, sin_cos)
+    if one is not None:
+        return [one]
     bx = ((particles[:, 0] - x0) / cell).astype(np.int64)
     by = ((particles[:, 1] - y0) / cell).astype(np.int64)
     hs = np.ascontiguousarray(particles[:, 2])
-    bh = (mod_2pi(hs) / (2 * math.pi) * nh).astype(np.int64)
-    bh[bh == nh] = 0  # (% nh: the bins are 0…nh, nh from an angle that rounds to 2π)
+    bh = _heading_bins(hs, nh)
     nx, ny = int(bx.max()) + 1, int(by.max()) + 1
     flat = (bx * ny + by) * nh + bh
     # What is left to cluster, compacted as the hypotheses take their members (the same
