@@ -136,6 +136,36 @@ def test_hypotheses_of_a_tracking_cloud_equal_the_plain_clustering(seed):
     assert got[0][4] == 2000 - seed * 7
 
 
+@pytest.mark.parametrize("heading", [0.3, math.pi - 0.01, -0.001, math.radians(29.99)])
+def test_a_compact_cloud_skips_the_density_grid_with_the_same_hypotheses(heading, monkeypatch):
+    """A tracking cloud (all of it within one peak's cells and the clustering radii) is one
+    hypothesis, found without the grid: the same as the grid's, also across ±π and at a
+    heading cell's edge; a cloud with a stray cluster or wider than the radius is not."""
+    import mikes.mcl.estimate as estimate
+
+    rng = np.random.default_rng(9160)
+    params = MclParams()
+    for spread_mm, strays, fast in ((80.0, 0, True), (150.0, 0, True), (80.0, 9, False),
+                                    (900.0, 0, False)):
+        cloud = np.column_stack([rng.normal(21500, spread_mm, 2000),
+                                 rng.normal(36630, 0.7 * spread_mm, 2000),
+                                 wrap_angle(rng.normal(heading, 0.02, 2000))])
+        cloud[:strays] = [30000.0, 20000.0, 1.0]
+        weights = rng.random(len(cloud)) ** 4
+        weights[5] = 0.0  # (a particle outside the corridor)
+        got = hypotheses(cloud, weights, params, k=2)
+        w = weights / weights.sum()
+        taken = estimate._one_cluster(cloud, w, params, float(cloud[:, 0].min()),
+                                      float(cloud[:, 1].min()), 12, None) is not None
+        assert taken == fast
+        with monkeypatch.context() as m:
+            m.setattr(estimate, "_one_cluster", lambda *args: None)
+            assert [_as_tuple(h) for h in got] == [
+                _as_tuple(h) for h in hypotheses(cloud, weights, params, k=2)]
+        if fast:
+            assert len(got) == 1 and got[0].count == 2000
+
+
 def _plain_kld_count(stream, params, lo):
     """The sequential test written with np.unique's first occurrences."""
     from mikes.mcl.kld import bin_ids
@@ -332,6 +362,41 @@ def test_the_likelihood_sums_equal_the_plain_sums():
     assert hit.any()
     plain += model.no_return_log * hit.sum(axis=1)
     assert np.array_equal(got, plain)
+
+
+def test_the_no_return_probes_looked_up_only_where_they_can_differ():
+    """A tracking cloud's no-return probes far from any solid wall's edge score alike for
+    every particle: they are counted without a lookup, the rest looked up, and the counts
+    equal those of looking every probe up (also for a spread-out cloud, where all are)."""
+    from mikes.mcl.sensor import Beams, LikelihoodFieldModel
+
+    rng = np.random.default_rng(9321)
+    yy, xx = np.mgrid[0:90, 0:300]
+    inside = (np.abs(yy - 45) < 25) | ((np.abs(xx - 150) < 12) & (yy > 40))
+    d = ndimage.distance_transform_edt(inside) * 50.0
+    model = LikelihoodFieldModel(d, 50.0, MclParams(), corridor=inside)
+    n_open = 20
+    open_ang = np.linspace(-2.8, 2.8, n_open)
+    probes = np.array(MclParams().no_return_probes_mm)[:, None]
+    beams = Beams(forward_mm=np.zeros(0, np.float32), right_mm=np.zeros(0, np.float32),
+                  angle_rad=np.zeros(0, np.float32), range_mm=np.zeros(0, np.float32),
+                  is_max=np.zeros(0, bool), lidar_offset_mm=0.0,
+                  probe_forward_mm=(probes * np.cos(open_ang)).ravel().astype(np.float32),
+                  probe_right_mm=(probes * np.sin(open_ang)).ravel().astype(np.float32))
+    for spread_mm, spread_rad, some in ((60.0, 0.02, True), (150.0, 0.05, True),
+                                        (3000.0, 3.0, False)):
+        parts = np.column_stack([rng.normal(7400, spread_mm, 2000),
+                                 rng.normal(2250, spread_mm, 2000),
+                                 wrap_angle(rng.normal(1.2, spread_rad, 2000))])
+        points, layers, always = model.varying_probes(parts, beams)
+        assert sum(layers) == len(points)
+        assert (len(points) < len(probes) * n_open) == some
+        got = model.log_likelihood(parts, beams, coarse=False)
+        cells = model.endpoint_cells(parts, beams, points=(beams.probe_forward_mm,
+                                                           beams.probe_right_mm))
+        hit = model.probe_table[cells].reshape(len(parts), len(probes), n_open).any(axis=1)
+        assert hit.any() and not hit.all()
+        assert np.array_equal(got, model.no_return_log * hit.sum(axis=1))
 
 
 def test_the_motion_model_equals_the_plain_formula():
