@@ -242,6 +242,7 @@ class LikelihoodFieldModel:
         self._inlier_bound: tuple = (None, None)  # see inlier_fraction
         self._thin: tuple = (None, None)  # see thinned
         self._probe_margin: np.ndarray | None = None  # see probe_margin
+        self._probe_points: tuple = (None, None)  # see varying_probes
 
     def level_table(self, coarse: bool) -> np.ndarray:
         """The flat log-likelihood tables of one level (fine or coarse), one per range class,
@@ -558,8 +559,14 @@ class LikelihoodFieldModel:
         beam is penalised if any of its probes in the layers is beyond a wall); and the count
         of beams penalised for all."""
         n_probes = len(self.params.no_return_probes_mm)
-        f = beams.probe_forward_mm.astype(np.float64)
-        r = beams.probe_right_mm.astype(np.float64)
+        cache = self._probe_points  # (beams, the points in cells and their reach): replaced whole
+        if cache[0] is not beams:
+            inv = 1.0 / self.cell_mm
+            f = beams.probe_forward_mm.astype(np.float64) * inv
+            r = beams.probe_right_mm.astype(np.float64) * inv
+            cache = (beams, (f, r, np.hypot(f, r)))
+            self._probe_points = cache
+        f, r, reach_cells = cache[1]
         n_open = len(f) // n_probes
         # (per column: a reduction over axis 0 of the (N, 3) array is several times slower)
         x_lo, x_hi = float(particles[:, 0].min()), float(particles[:, 0].max())
@@ -571,32 +578,30 @@ class LikelihoodFieldModel:
             h_lo, h_hi = h0 + float(dh.min()), h0 + float(dh.max())
         heading = 0.5 * (h_lo + h_hi)
         inv = 1.0 / self.cell_mm
-        reach = math.hypot(0.5 * (x_hi - x_lo), 0.5 * (y_hi - y_lo))
-        moves = (reach + np.hypot(f, r) * (0.5 * (h_hi - h_lo))) * inv + 2.0
+        moves = (math.hypot(0.5 * (x_hi - x_lo), 0.5 * (y_hi - y_lo)) * inv
+                 + reach_cells * (0.5 * (h_hi - h_lo)) + 2.0)
         s, c = math.sin(heading), math.cos(heading)
-        cx = (0.5 * (x_lo + x_hi) - self.origin_mm[0]) * inv + 1.0 + (f * s + r * c) * inv
-        cy = (0.5 * (y_lo + y_hi) - self.origin_mm[1]) * inv + 1.0 + (f * c - r * s) * inv
+        cx = (0.5 * (x_lo + x_hi) - self.origin_mm[0]) * inv + 1.0 + (f * s + r * c)
+        cy = (0.5 * (y_lo + y_hi) - self.origin_mm[1]) * inv + 1.0 + (f * c - r * s)
         on = (cx >= 0) & (cx < self.cols + 2) & (cy >= 0) & (cy < self.rows + 2)
         cells = (np.where(on, cy, 0).astype(np.int64) * self.stride
                  + np.where(on, cx, 0).astype(np.int64))
         same = (on & (self.probe_margin[cells] > moves)).reshape(n_probes, n_open)
-        behind = (self.probe_table[cells] != 0).reshape(n_probes, n_open)
+        behind = self.probe_table[cells].reshape(n_probes, n_open) != 0
         always = (same & behind).any(axis=0)
         look = ~same & ~always  # (probe-major: probe q of beam b at q · n_open + b)
-        per_beam = look.sum(axis=0)
-        beams_by_count = np.argsort(-per_beam, kind="stable")
-        beams_by_count = beams_by_count[per_beam[beams_by_count] > 0]
+        per_beam = np.count_nonzero(look, axis=0)
+        by_count = np.argsort(-per_beam, kind="stable")
+        first = np.argsort(~look, axis=0, kind="stable")  # per beam, its looked-up probes first
         layers: list[int] = []
         picks = []
-        rows = look[:, beams_by_count]
-        order = np.cumsum(rows, axis=0)  # the layer of each looked-up probe, from 1
-        for layer in range(1, n_probes + 1):
-            q, j = np.nonzero((order == layer) & rows)
-            if not len(j):
+        for layer in range(n_probes):
+            k = int(np.count_nonzero(per_beam > layer))
+            if not k:
                 break
-            k = np.argsort(j, kind="stable")
-            picks.append(q[k] * n_open + beams_by_count[j[k]])
-            layers.append(len(j))
+            b = by_count[:k]
+            picks.append(first[layer, b] * n_open + b)
+            layers.append(k)
         points = np.concatenate(picks) if picks else np.zeros(0, np.int64)
         return points, layers, int(np.count_nonzero(always))
 
