@@ -522,11 +522,17 @@ class LikelihoodFieldModel:
     #: whose probes can score differently between them (:meth:`varying_probes`).
     PROBE_SHORTCUT_MIN = 256
 
+    #: Side, in cells, of the blocks :attr:`probe_margin` keeps one (the least) margin for.
+    PROBE_MARGIN_BLOCK = 4
+
     @property
     def probe_margin(self) -> np.ndarray:
-        """Per cell of :attr:`probe_table` (flat, ring layout, uint8): the Chebyshev distance,
-        in cells, to the nearest cell of the other value (capped at 255): every cell nearer
-        than that along both axes holds the same value. Built on first use."""
+        """Per block of ``PROBE_MARGIN_BLOCK`` × ``PROBE_MARGIN_BLOCK`` cells of
+        :attr:`probe_table` (ring layout, (rows, cols) of blocks, uint8): the least, over the
+        block's cells, of the Chebyshev distance in cells to the nearest cell of the other
+        value (capped at 255), so every cell nearer than that to a cell of the block along
+        both axes holds that cell's value. Blocks, not cells: 1/16 of the memory (54 kB on
+        the lab's map), a margin at most three cells short. Built on first use."""
         if self._probe_margin is None:
             from scipy import ndimage
 
@@ -537,7 +543,11 @@ class LikelihoodFieldModel:
                 d = ndimage.distance_transform_cdt(mine, metric="chessboard")
                 d[d < 0] = 255  # (no cell of the other value at all)
                 margin[mine] = np.minimum(d[mine], 255)
-            self._probe_margin = margin.ravel()
+            k = self.PROBE_MARGIN_BLOCK
+            rows, cols = -(-table.shape[0] // k), -(-table.shape[1] // k)
+            padded = np.zeros((rows * k, cols * k), dtype=np.uint8)
+            padded[:table.shape[0], :table.shape[1]] = margin
+            self._probe_margin = padded.reshape(rows, k, cols, k).min(axis=(1, 3))
         return self._probe_margin
 
     def varying_probes(self, particles: np.ndarray, beams: Beams
@@ -546,12 +556,12 @@ class LikelihoodFieldModel:
         many no-return beams are penalised for every one of them.
 
         Seen from a pose central to the cloud, a probe point whose cell lies more cells from
-        any cell of the other value (:attr:`probe_margin`) than the point can move over the
-        cloud (the positions' half-range, plus its distance from the axle times the headings'
-        half-range, plus two cells for the rounding to cells) is in a cell of that same value
-        for every particle. A beam with such a probe beyond a wall is penalised for all; one
-        with none beyond a wall is penalised where one of its other probes is. A tracking
-        cloud's probes are mostly such.
+        any cell of the other value (:attr:`probe_margin`, its block's) than the point can
+        move over the cloud (the positions' half-range, plus its distance from the axle times
+        the headings' half-range, plus two cells for the rounding to cells) is in a cell of
+        that same value for every particle. A beam with such a probe beyond a wall is
+        penalised for all; one with none beyond a wall is penalised where one of its other
+        probes is. A tracking cloud's probes are mostly such.
 
         Returns the probes to look up (indices into the beams' probe points) in layers: the
         first ``layers[0]`` are one probe of each beam that needs a lookup, the next
@@ -584,9 +594,12 @@ class LikelihoodFieldModel:
         cx = (0.5 * (x_lo + x_hi) - self.origin_mm[0]) * inv + 1.0 + (f * s + r * c)
         cy = (0.5 * (y_lo + y_hi) - self.origin_mm[1]) * inv + 1.0 + (f * c - r * s)
         on = (cx >= 0) & (cx < self.cols + 2) & (cy >= 0) & (cy < self.rows + 2)
-        cells = (np.where(on, cy, 0).astype(np.int64) * self.stride
-                 + np.where(on, cx, 0).astype(np.int64))
-        same = (on & (self.probe_margin[cells] > moves)).reshape(n_probes, n_open)
+        iy = np.where(on, cy, 0).astype(np.int64)
+        ix = np.where(on, cx, 0).astype(np.int64)
+        cells = iy * self.stride + ix
+        k = self.PROBE_MARGIN_BLOCK
+        margin = self.probe_margin[iy // k, ix // k]
+        same = (on & (margin > moves)).reshape(n_probes, n_open)
         behind = self.probe_table[cells].reshape(n_probes, n_open) != 0
         always = (same & behind).any(axis=0)
         look = ~same & ~always  # (probe-major: probe q of beam b at q · n_open + b)
