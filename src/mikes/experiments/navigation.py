@@ -270,6 +270,8 @@ def run_one(bmap, config, seed: int, localization: str, with_obstacles: bool, ar
     res.planned_looks = nav.planned_looks
     res.ratio_with_look = (res.driven_mm / (res.planned_mm + nav.look_planned_mm)
                            if res.planned_mm > 0 else math.nan)
+    if nav.track.refused:  # localized estimates the track's carried place disagreed with
+        res.extra["pins_refused"] = nav.track.refused
     if nav.look_note:
         res.extra["look"] = nav.look_note
     if nav.planned_look_note:
@@ -400,6 +402,10 @@ def _summary(rs: list[Delivery]) -> dict:
         "track_bound_exceeded": sum(1 for r in rs if abs(r.track_error_mm) > r.track_bound_mm),
         "confirmed_by_track": sum(1 for r in rs if r.state == "arrived"
                                   and r.reason.startswith("confirmed by the track")),
+        # the scan confirmed, but a pinned track put the robot elsewhere: not taken
+        "scan_and_track_disagreed": sum(1 for r in rs if "the scan and the track disagree"
+                                        in r.reason),
+        "runs_with_pins_refused": sum(1 for r in rs if r.extra.get("pins_refused")),
         "failed": [{"seed": r.seed, "door": r.door, "state": r.state, "reason": r.reason,
                     "goal_error_mm": round(r.goal_error_mm), "png": r.png}
                    for r in rs if not r.success],
@@ -429,7 +435,8 @@ def run(args: argparse.Namespace, config) -> int:
               f"looks {r.planned_looks}+{r.looks} walls {r.wall_contacts} "
               f"other {r.other_contacts} replans {r.replans} {r.extra.get('replan_reasons')} "
               f"track {r.track_error_mm:+.0f}/{r.track_bound_mm:.0f} mm "
-              f"over {r.track_driven_mm / 1000:.1f} m {r.reason} "
+              f"over {r.track_driven_mm / 1000:.1f} m pins refused "
+              f"{r.extra.get('pins_refused', 0)} {r.reason} "
               f"({time.monotonic() - t0:.0f} s)", file=sys.stderr, flush=True)
 
     if args.jobs > 1:

@@ -174,6 +174,7 @@ class AlongTrack:
         self._driven_mm = 0.0
         self._scale_mm = 0.0
         self._heading_mm = 0.0
+        self.refused = 0  # pins refused: the estimate disagreed with the carried place
 
     @property
     def bound_mm(self) -> float:
@@ -214,10 +215,18 @@ class AlongTrack:
         if estimate is None or not estimate.localized:
             return False
         sigma = estimate.sigma_along_mm(self.along_rad)
-        if not math.isfinite(sigma) or 2.0 * sigma >= self.bound_mm:
+        bound = self.bound_mm
+        if not math.isfinite(sigma) or 2.0 * sigma >= bound:
             return False
         ux, uy = self._u
-        self._along_mm = belief.x_mm * ux + belief.y_mm * uy
+        here = belief.x_mm * ux + belief.y_mm * uy
+        if math.isfinite(bound) and abs(here - self._along_mm) > bound + 2.0 * sigma:
+            # the estimate and the carried place disagree beyond both bounds: one is wrong
+            # (boxes fitted the map 1.5 m off and made the localizer sure there, 6.2.3 seed
+            # 6405); the pin is not moved to it, and the arrival check sees the disagreement
+            self.refused += 1
+            return False
+        self._along_mm = here
         self._pin_sigma_mm = sigma
         self._pin_by_scan = False
         self._driven_mm = self._scale_mm = self._heading_mm = 0.0

@@ -552,12 +552,12 @@ class Navigator:
             sigma = estimate.sigma_along_mm(along) if estimate is not None else 0.0
             self.arrival_sigma_along_mm = sigma
             sure = estimate is None or (estimate.localized and sigma <= self.fp.arrival_sigma_mm)
-            if check.confirmed and sure:
+            track = self.arrival_track = self.track.result(pose)
+            if check.confirmed and sure and not self._track_disagrees(check, track):
                 self.state = FollowState.ARRIVED
                 self.reason = (f"{check.describe()}; localizer ±{sigma:.0f} mm along the "
                                "corridor")
                 return self.driver.stop(), NavStatus(self.state, self.reason)
-            track = self.arrival_track = self.track.result(pose)
             if self._track_confirms(pose, check, track, estimate, along):
                 self.state = FollowState.ARRIVED
                 self.reason = f"confirmed by the track: {track.describe()}"
@@ -572,6 +572,9 @@ class Navigator:
             self.state = FollowState.UNCONFIRMED
             self.reason = ("arrived, unconfirmed: "
                            + (check.describe() if check is not None else "no scan")
+                           + ("; the scan and the track disagree" if check is not None
+                              and check.confirmed and self.arrival_track is not None
+                              and self._track_disagrees(check, self.arrival_track) else "")
                            + (f"; localizer ±{sigma:.0f} mm along the corridor"
                               if sigma is not None else "")
                            + (f"; {self.arrival_track.describe()}"
@@ -694,6 +697,17 @@ class Navigator:
                 from mikes.navigation.route import polyline_length
 
                 self.look_planned_mm += polyline_length(path)
+
+    def _track_disagrees(self, check: ArrivalCheck, track: TrackBound) -> bool:
+        """Whether a sharp scan and a pinned track put the robot at places along the corridor
+        farther apart than their joint bound (the track's bound plus two σ of the scan). Boxes
+        beside a door can make the scan match the map at a wrong place: the face of a box in
+        a junction, 1.5 m off, fitted the block's corner there (6.2.3 seed 6405, "confirmed"
+        1.5 m from the door while a look's pin 2 m back put it 1.6 m off ± 72 mm). Neither is
+        then taken: the arrival stays unconfirmed."""
+        if not self.fp.arrival_track or not track.pinned:
+            return False
+        return abs(check.offset_mm - track.offset_mm) > track.bound_mm + 2.0 * check.sigma_mm
 
     def _track_confirms(self, pose: Pose, check: ArrivalCheck, track: TrackBound,
                         estimate: Estimate | None, along_rad: float) -> bool:
