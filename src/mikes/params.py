@@ -666,6 +666,15 @@ class PlannerParams:
         "points",
         min=0, max=256,
     )
+    tight_cost: float = param(
+        4.0, "extra cost per cell for a tight cell: one the walls' inflation blocks although the "
+        "robot's centre there is tight_clearance_mm from every mapped wall (a gap beside an "
+        "unmapped box in a narrow corridor stays open; 0: tight cells are never used)", min=0,
+        max=1000,
+    )
+    tight_clearance_mm: float = param(
+        300.0, "… that distance (the robot's radius and a margin)", "mm", min=0, max=10000,
+    )
 
 
 @dataclass(frozen=True)

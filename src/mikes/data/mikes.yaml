@@ -385,6 +385,10 @@ planner:
   snap_radius_mm: 1000.0
   # extra ALT landmarks (farthest-point sampled by path length) besides the doors' goal points
   landmarks: 24
+  # extra cost per cell for a tight cell: one the walls' inflation blocks although the robot's centre there is tight_clearance_mm from every mapped wall (a gap beside an unmapped box in a narrow corridor stays open; 0: tight cells are never used)
+  tight_cost: 4.0
+  # … that distance (the robot's radius and a margin) [mm]
+  tight_clearance_mm: 300.0
 
 # path follower
 follower:

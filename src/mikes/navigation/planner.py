@@ -64,6 +64,16 @@ class Planner:
     ``grid`` is the MAP helper's ``OccupancyGrid`` (``blocked``, ``cell_mm``, ``to_cell``,
     ``to_world``). ``landmarks_xy`` are extra landmark points in mm (the doors' goal points);
     ``params.landmarks`` more are picked by farthest-point sampling.
+
+    ``wall_distance_mm`` (rows, cols): each cell centre's distance to the nearest mapped wall.
+    With it, *tight* cells — blocked only by the walls' inflation (not crossed by a wall nor
+    outside), their centre at least ``params.tight_clearance_mm`` from every wall — are
+    passable at ``params.tight_cost`` extra per cell. One cell of inflation on a 250 mm grid
+    grows a wall by 375–625 mm, more than the robot's 250 mm radius: beside a box in a 1.7 m
+    corridor it shut the 0.85 m gap the robot fits through (6.2.3 runs "blocked" with a way
+    round of 66–109 m). The robot's real clearance decides there, at a price that keeps
+    every other path off them. Start and goal still snap to free cells, and the driving
+    path's shortcuts never cross tight cells (their clearance is 0).
     """
 
     def __init__(
@@ -71,6 +81,7 @@ class Planner:
         grid,
         params: PlannerParams | None = None,
         landmarks_xy: Sequence[Sequence[float]] | np.ndarray | None = None,
+        wall_distance_mm: np.ndarray | None = None,
     ) -> None:
         self.grid = grid
         self.params = params or PlannerParams()
@@ -79,10 +90,18 @@ class Planner:
         self.rows, self.cols = blocked.shape
         self.cell_mm = float(grid.cell_mm)
         self.free = ~blocked
+        self.tight = np.zeros_like(blocked)
+        if wall_distance_mm is not None and self.params.tight_cost > 0:
+            walls = np.zeros_like(blocked)
+            for name in ("wall_cells", "outside"):
+                if getattr(grid, name, None) is not None:
+                    walls |= np.asarray(getattr(grid, name), dtype=bool)
+            self.tight = blocked & ~walls & (np.asarray(wall_distance_mm)
+                                             >= self.params.tight_clearance_mm)
         self.penalty = wall_penalty(blocked, self.cell_mm, self.params.wall_cost_distance_mm)
         self._free_flat = self.free.ravel()
         # 4-connected components equal the planner's connectivity (no corner cutting).
-        self.component, _ = ndimage.label(self.free)
+        self.component, _ = ndimage.label(self.free | self.tight)
         self._component_flat = self.component.ravel()
         self.clearance = ndimage.distance_transform_edt(self.free)  # cells to nearest blocked
         self._build_graph()
@@ -92,8 +111,9 @@ class Planner:
 
     def _build_graph(self) -> None:
         rows, cols = self.rows, self.cols
-        free = self.free
+        free = self.free | self.tight
         pen = self.penalty
+        tight = self.tight.ravel().astype(np.float64) * float(self.params.tight_cost)
         w = float(self.params.wall_cost_weight)
         src_all, dst_all, cost_all = [], [], []
         iy, ix = np.mgrid[0:rows, 0:cols]
@@ -105,7 +125,8 @@ class Planner:
                 ok[ok] &= free[iy[ok], nx[ok]] & free[ny[ok], ix[ok]]
             u = (iy * cols + ix)[ok]
             v = (ny * cols + nx)[ok]
-            c = length * (1.0 + w * 0.5 * (pen.ravel()[u] + pen.ravel()[v]))
+            c = length * (1.0 + w * 0.5 * (pen.ravel()[u] + pen.ravel()[v])
+                          + 0.5 * (tight[u] + tight[v]))
             src_all.append(u)
             dst_all.append(v)
             cost_all.append(c)
@@ -344,14 +365,20 @@ class Planner:
 _PLANNERS: dict[int, tuple[weakref.ref, PlannerParams, Planner]] = {}
 
 
-def planner_for(grid, params: PlannerParams | None = None, landmarks_xy=None) -> Planner:
+def _cached(grid, params: PlannerParams) -> Planner | None:
+    hit = _PLANNERS.get(id(grid))
+    return hit[2] if hit is not None and hit[0]() is grid and hit[1] == params else None
+
+
+def planner_for(grid, params: PlannerParams | None = None, landmarks_xy=None,
+                wall_distance_mm: np.ndarray | None = None) -> Planner:
     """The cached :class:`Planner` of a grid (built on first use; rebuilt when params change)."""
     params = params or PlannerParams()
     key = id(grid)
-    hit = _PLANNERS.get(key)
-    if hit is not None and hit[0]() is grid and hit[1] == params:
-        return hit[2]
-    planner = Planner(grid, params, landmarks_xy)
+    hit = _cached(grid, params)
+    if hit is not None:
+        return hit
+    planner = Planner(grid, params, landmarks_xy, wall_distance_mm)
     try:
         ref = weakref.ref(grid, lambda _r, k=key, cache=_PLANNERS: cache.pop(k, None))
     except TypeError:
@@ -361,9 +388,19 @@ def planner_for(grid, params: PlannerParams | None = None, landmarks_xy=None) ->
 
 
 def planner_for_map(bmap, params: PlannerParams | None = None) -> Planner:
-    """The cached planner of a building map, with every door's goal point as a landmark."""
+    """The cached planner of a building map, with every door's goal point as a landmark and
+    its tight cells (:class:`Planner`) from the map's distance field."""
+    params = params or PlannerParams()
+    grid = bmap.grid
+    hit = _cached(grid, params)
+    if hit is not None:
+        return hit
     goals = np.array([d.goal_mm for d in bmap.doors], dtype=float).reshape(-1, 2)
-    return planner_for(bmap.grid, params, goals)
+    iy, ix = np.mgrid[0:grid.blocked.shape[0], 0:grid.blocked.shape[1]]
+    cx, cy = grid.to_world(ix, iy)
+    wall_mm = np.asarray(bmap.distance.lookup(np.asarray(cx, dtype=float),
+                                              np.asarray(cy, dtype=float)), dtype=float)
+    return planner_for(grid, params, goals, wall_mm)
 
 
 def plan(grid, start_xy: Sequence[float], goal_xy: Sequence[float],
