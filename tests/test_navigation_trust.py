@@ -641,3 +641,45 @@ def test_a_door_its_scan_cannot_confirm_gets_its_look_planned_on_the_way(corrido
                     cfg.obstacles, cfg.robot, cfg.safety, arrival=checker)
     off.set_goals(["D"], start, 0.0)
     assert off.planned_looks == 0 and off.look_xy is None
+
+
+def test_a_scan_confirmation_the_pinned_track_disagrees_with_is_not_taken(corridor):
+    """Near the corridor's end the scan confirms the place (6.2.3 seed 6405: boxes in a
+    junction made such a scan fit 1.5 m off). A track pinned sharply 1.5 m elsewhere along the
+    corridor disagrees beyond their joint bound: unconfirmed, saying so; a track that agrees
+    lets the scan confirm."""
+    cfg, bmap, field = corridor
+    checker = ArrivalChecker(bmap, cfg.follower, cfg.mcl, cfg.robot, field)
+    fp = dataclasses.replace(cfg.follower, arrival_look_mm=0.0)
+    goal = (27500.0, 850.0)
+    here = Pose.from_deg(*goal, 90.0)
+    for track_offset_mm, want in ((-1500.0, FollowState.UNCONFIRMED),
+                                  (30.0, FollowState.ARRIVED)):
+        nav = Navigator(bmap, cfg.planner, fp, cfg.driver, cfg.obstacles, cfg.robot,
+                        cfg.safety, arrival=checker)
+        nav.set_goals([goal], here, 0.0)
+        assert nav.track.pin_by_scan(here, track_offset_mm, 30.0)
+        for i in range(40):
+            _, st = nav.step(here, _scan(bmap, here, t_s=0.1 * i), 0.1 * i,
+                             estimate=_estimate(here, 40.0))
+            if st.state in (FollowState.ARRIVED, FollowState.UNCONFIRMED):
+                break
+        assert st.state is want, (track_offset_mm, nav.reason)
+    assert "the scan and the track disagree" not in nav.reason
+
+
+def test_a_localizer_pin_beyond_the_carried_bound_is_refused():
+    """A sharp localized estimate 1 m from where the track carries the place (sure to ± 60 mm)
+    does not move the pin: one of them is wrong, and the arrival check sees the disagreement;
+    one within the bounds pins."""
+    track = AlongTrack(Config().follower)
+    track.reset(0.0)  # along +x
+    here = Pose.from_deg(10000.0, 850.0, 90.0)
+    assert track.pin_by_scan(here, 0.0, 30.0)
+    far = Pose.from_deg(11000.0, 850.0, 90.0)
+    assert not track.pin(far, _estimate(far, 20.0))
+    assert track.refused == 1
+    assert track.result(far).offset_mm == pytest.approx(-1000.0)
+    near = Pose.from_deg(10040.0, 850.0, 90.0)
+    assert track.pin(near, _estimate(near, 20.0))
+    assert track.result(near).offset_mm == pytest.approx(0.0)
