@@ -137,3 +137,46 @@ def test_a_box_in_a_narrow_corridor_leaves_the_gap_the_robot_fits(tmp_path):
         else:
             with pytest.raises(PlanError):
                 planner.plan(start, goal, extra_blocked=blocked)
+
+
+def test_tight_cells_keep_a_gap_beside_a_box_open_that_the_inflation_shuts(tmp_path):
+    """A box 0.9 m deep leaves 0.8 m of a 1.7 m corridor: the walls' one-cell inflation shuts
+    it on the 250 mm grid although the robot (0.5 m) fits; the map's planner passes through
+    the tight cells there, its centre kept the robot's radius and a margin from the wall and
+    the box. 0.5 m left stays closed."""
+    import dataclasses
+
+    from mikes.navigation.planner import PlanError, planner_for_map
+
+    cfg = load_config(None)
+    bmap = _corridor(tmp_path, cfg)
+    y_wall = min(bmap.walls_mm[:, 1].min(), bmap.walls_mm[:, 3].min())
+    tight = planner_for_map(bmap, cfg.planner)
+    inflated = planner_for_map(bmap, dataclasses.replace(cfg.planner, tight_cost=0.0))
+    assert tight.tight.any() and not inflated.tight.any()
+    start, goal = (1500.0, y_wall + 850.0), (8500.0, y_wall + 850.0)
+    pose = Pose(start[0], start[1], 1.5707963)  # facing +x
+    x0, x1 = 3500.0, 3900.0
+    for depth_mm, passable in ((900.0, True), (1200.0, False)):
+        layer = ObstacleLayer(bmap, cfg.obstacles, cfg.robot)
+        y1 = y_wall + depth_mm
+        obstacle = np.array([[x0, y_wall, x0, y1], [x0, y1, x1, y1], [x1, y1, x1, y_wall]])
+        layer.update(pose, scan_at(bmap, pose, obstacle), 0.0)
+        blocked = layer.blocked(0.0)
+        with pytest.raises(PlanError):
+            inflated.plan(start, goal, extra_blocked=blocked)
+        if not passable:
+            with pytest.raises(PlanError):
+                tight.plan(start, goal, extra_blocked=blocked)
+            continue
+        way = tight.plan(start, goal, extra_blocked=blocked).waypoints_mm
+        t = np.linspace(0.0, 1.0, 50)[:, None]
+        pts = np.vstack([a + t * (b - a) for a, b in zip(way[:-1], way[1:], strict=True)])
+        # the body (radius 250 mm) clears the box's returns seen and the far wall all the way
+        seen = layer.last_points_mm
+        to_box = np.hypot(pts[:, None, 0] - seen[None, :, 0], pts[:, None, 1] - seen[None, :, 1])
+        assert to_box.min() >= cfg.robot.radius_mm
+        assert (pts[:, 1] <= y_wall + 1700.0 - cfg.robot.radius_mm).all()
+    # without a box the tight cells cost more than they save: the plan keeps off them
+    free_way = tight.plan(start, goal)
+    assert free_way.cost == pytest.approx(inflated.plan(start, goal).cost)
