@@ -837,8 +837,7 @@ class ObstacleParams:
     )
     max_blocked_replans: int = param(
         20, "this many replans for a blocked path without getting 1 m closer to the goal (by "
-        "the mapped walls) → round the obstacles however far (once per leg); as many again on "
-        "the way round → failed, with the reason", min=1, max=10000,
+        "the mapped walls) → failed, with the reason", min=1, max=10000,
     )
 
 

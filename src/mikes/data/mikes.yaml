@@ -471,7 +471,7 @@ obstacles:
   learn_max_along_mm: 1200.0
   # … and its strongest hypothesis holds at least this fraction of the weight
   learn_min_weight: 0.9
-  # this many replans for a blocked path without getting 1 m closer to the goal (by the mapped walls) → round the obstacles however far (once per leg); as many again on the way round → failed, with the reason
+  # this many replans for a blocked path without getting 1 m closer to the goal (by the mapped walls) → failed, with the reason
   max_blocked_replans: 20
 
 # obstacle-avoiding driver

@@ -4,9 +4,8 @@
 the daemon and the simulator experiments call: ``step(pose, scan, t_s, estimate=…) -> command``.
 It replans when the path is blocked by a temporary obstacle, when the robot is more than
 ``PlannerParams.replan_distance_mm`` from the path, and when the follower asks; a path that
-stays blocked (``ObstacleParams.max_blocked_replans`` replans without getting closer) goes
-round the obstacles however far that is, and blocked again on the way round fails with that
-reason.
+stays blocked (``ObstacleParams.max_blocked_replans`` replans without getting closer) fails
+with that reason.
 
 Given the localizer's estimate, the pose is judged before it is used for more than steering:
 the temporary-obstacle layer learns (marks and clears cells) only while the robot is localized
@@ -137,7 +136,6 @@ class Navigator:
         self.learning = True  # whether the last scan was trusted for the obstacle layer
         self._blocked_run = 0  # blocked replans since the goal last came 1 m closer
         self._best_static_mm = math.inf
-        self._going_round = False  # the way stayed blocked: round the obstacles, however far
         self._confirm_since_s: float | None = None
         self._reapproaches = 0
         #: The planned look (:meth:`_start_look`): where the robot drives to pin the place
@@ -260,7 +258,6 @@ class Navigator:
         self.track.reset(self._along_rad(pose))
         self._blocked_run = 0
         self._best_static_mm = math.inf
-        self._going_round = False
         self._confirm_since_s = None
         self.arrival_result = None
         self.arrival_sigma_along_mm = None
@@ -306,9 +303,8 @@ class Navigator:
                 detail: str = "") -> bool:
         """A new path from ``pose`` to the current stop. Around the temporary obstacles when
         that is at most ``ObstacleParams.max_detour_mm`` longer than the way through them (or
-        after no progress: waiting did not help, or once the way stayed blocked: going round);
-        otherwise through them — the driver stops before the obstacle and the robot waits for
-        it to go (a person walking by)."""
+        after no progress: waiting did not help); otherwise through them — the driver stops
+        before the obstacle and the robot waits for it to go (a person walking by)."""
         if self._look_is_planned and why in (ReplanReason.NO_PROGRESS,
                                              ReplanReason.PATH_BLOCKED):
             # the way to the planned look is blocked (a box, a person there): not worth a
@@ -339,28 +335,19 @@ class Navigator:
                     around = self.planner.plan(here, goal, self.obstacles.blocked(t_s))
                     way = f"; the way round them: {around.length_mm / 1000.0:.1f} m"
                 except PlanError:
-                    around, way = None, "; no way round them"
-                if around is not None and not self._going_round:
-                    # waited that long and they stay (a box that closes the way): the way
-                    # round, however long, from now on on this leg
-                    self._going_round, self._blocked_run = True, 0
-                    log.info("the way to %s stays blocked: round them (%.1f m)",
-                             self.goal_names[self.leg], around.length_mm / 1000.0)
-                else:
-                    self.state, self.reason = FollowState.FAILED, (
-                        f"blocked: the way to {self.goal_names[self.leg]} stayed blocked by "
-                        f"unmapped obstacles ({self._blocked_run - 1} replans without getting "
-                        f"1 m closer{', after going round once' if self._going_round else ''}; "
-                        f"{path.length_mm / 1000.0:.1f} m to go{way})")
-                    return False
+                    way = "; no way round them"
+                self.state, self.reason = FollowState.FAILED, (
+                    f"blocked: the way to {self.goal_names[self.leg]} stayed blocked by "
+                    f"unmapped obstacles ({self._blocked_run - 1} replans without getting 1 m "
+                    f"closer; {path.length_mm / 1000.0:.1f} m to go{way})")
+                return False
         blocked = self.obstacles.blocked(t_s)
         if blocked.any():
             try:
                 around = self.planner.plan(here, goal, blocked)
             except PlanError:
                 around = None
-            if around is not None and (why is ReplanReason.NO_PROGRESS or self._going_round
-                                       or around.cost
+            if around is not None and (why is ReplanReason.NO_PROGRESS or around.cost
                                        <= path.cost + self.obstacles.p.max_detour_mm):
                 path = around
         self.replans += 1
