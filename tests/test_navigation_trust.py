@@ -683,3 +683,32 @@ def test_a_localizer_pin_beyond_the_carried_bound_is_refused():
     near = Pose.from_deg(10040.0, 850.0, 90.0)
     assert track.pin(near, _estimate(near, 20.0))
     assert track.result(near).offset_mm == pytest.approx(0.0)
+
+
+def test_a_look_stuck_on_its_way_is_given_up_for_the_door(corridor):
+    """On its way to the look place the robot makes no progress (a box the layer did not learn
+    while unsure, 6.2.3 seed 6419 "failed" there): the look is given up and the path goes back
+    to the door, not on to the look place until the follower fails."""
+    cfg, bmap, field = corridor
+    fp = dataclasses.replace(cfg.follower, arrival_look_mm=14000.0)
+    checker = ArrivalChecker(bmap, cfg.follower, cfg.mcl, cfg.robot, field)
+    gx, gy = (float(v) for v in bmap.door("D").goal_mm)
+    at_goal = Pose.from_deg(gx, gy, 90.0)
+    nav = Navigator(bmap, cfg.planner, fp, cfg.driver, cfg.obstacles, cfg.robot, cfg.safety,
+                    arrival=checker)
+    nav.set_goals(["D"], at_goal, 0.0)
+    t = 0.0
+    for _ in range(40):
+        t += 0.1
+        nav.step(at_goal, _scan(bmap, at_goal, t_s=t), t, estimate=_estimate(at_goal, 400.0))
+        if nav.look_xy is not None:
+            break
+    assert nav.looks == 1 and nav.look_xy is not None
+    lx = nav.look_xy[0]
+    stuck = Pose.from_deg(gx + (700.0 if lx > gx else -700.0), gy, 90.0 if lx > gx else -90.0)
+    for _ in range(150):  # 15 s without moving: past the follower's no-progress time
+        t += 0.1
+        _, st = nav.step(stuck, _scan(bmap, stuck, t_s=t), t, estimate=_estimate(stuck, 400.0))
+    assert nav.look_xy is None and "given up: no progress" in nav.look_note
+    assert st.state is not FollowState.FAILED, nav.reason
+    assert np.allclose(nav.current_path[-1], (gx, gy))
