@@ -78,8 +78,9 @@ class RunResult:
     update_localized: list[bool] = field(default_factory=list)
     # before the first localization, per update: travel (m), why it was not localized (see
     # :func:`_holding`) and, when the strongest place was wrong, by how much the scan favoured
-    # the true place over it (log-likelihood, likelihood_exponent applied; else 0)
-    holding: list[tuple[float, str, float]] = field(default_factory=list)
+    # the true place over it and over the best of it and the rivals, the places the filter
+    # held in view (log-likelihood, likelihood_exponent applied; else 0, 0)
+    holding: list[tuple[float, str, float, float]] = field(default_factory=list)
 
 
 def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> RunResult:
@@ -127,8 +128,8 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
                 if kidnap_at is None and res.localized_travel_m is None:
                     code = _holding(mcl, sim.true_pose)
                     res.holding.append((round(travel / 1000.0, 2), code,
-                                        _truth_margin(mcl, sim.true_pose, diag_rng)
-                                        if code == "wrong" else 0.0))
+                                        *(_truth_margins(mcl, sim.true_pose, diag_rng)
+                                          if code == "wrong" else (0.0, 0.0))))
                 cal.update(mcl.estimate(), mcl.gate)
             est = mcl.estimate()
             true = sim.true_pose
@@ -194,13 +195,16 @@ def _holding(mcl, true) -> str:
     return "confirm" if mcl.fine else "coarse"
 
 
-def _truth_margin(mcl, true, rng: np.random.Generator) -> float:
-    """How much the last update's scan favoured the true place over the strongest one."""
+def _truth_margins(mcl, true, rng: np.random.Generator) -> tuple[float, float]:
+    """How much the last update's scan favoured the true place over the strongest one, and
+    over the best-fitting of the strongest one and the rivals (the places in view: at or
+    below 0 one of them explains the scan as well as the true place does)."""
     top = mcl.strongest_pose
     if top is None or mcl.last_beams is None or not len(mcl.last_beams):
-        return 0.0
-    at_true, at_top = mcl.rivals.fits(mcl.sensor, [true, top], mcl.last_beams, rng)
-    return at_true - at_top
+        return 0.0, 0.0
+    at_true, at_top, *at_rivals = mcl.rivals.fits(mcl.sensor, [true, top, *mcl.rivals.poses],
+                                                  mcl.last_beams, rng)
+    return at_true - at_top, at_true - max([at_top, *at_rivals])
 
 
 def _late_split(results: list[RunResult], drop_llr: float, within_m: float = 10.0,
@@ -210,18 +214,24 @@ def _late_split(results: list[RunResult], drop_llr: float, within_m: float = 10.
     (the filter was cautious: how it held, by the code of :func:`_holding` at the mark), or
     not (the places were not told apart). Of the latter, those whose scans favoured the true
     place over the wrong strongest ones by more than ``drop_llr`` in all were observably
-    different places: the filter's search, not the building, kept them apart."""
+    different places. Of those, the ones whose scans also favoured the true place by more than
+    ``drop_llr`` over the best of the places in view (the strongest and the rivals, update by
+    update) had lost it: the search, not the building, kept them apart. In the others a place
+    in view explained the scans as well as the true one (a look-alike, or the true place
+    itself among the rivals): the scans did not single it out."""
     cautious: Counter = Counter()
-    unsure = observable = 0
+    unsure = observable = lost = 0
     late = []
     for r in results:
         if (r.localized_travel_m is not None and r.localized_travel_m <= within_m
                 and r.localized_right):
             continue
-        upto = [(m, c) for m, c, _ in r.holding if m <= within_m]
+        upto = [(m, c) for m, c, _, _ in r.holding if m <= within_m]
         # the scans' evidence for the true place over the wrong strongest ones: beyond
-        # rival_drop_llr (100 : 1) the places were observably different
-        margin = sum(v for m, c, v in r.holding if m <= within_m and c == "wrong")
+        # rival_drop_llr (100 : 1) the places were observably different; and over the best
+        # place in view
+        margin = sum(v for m, c, v, _ in r.holding if m <= within_m and c == "wrong")
+        best = sum(v for m, c, _, v in r.holding if m <= within_m and c == "wrong")
         right_since = None
         for m, c in reversed(upto):
             if c == "wrong":
@@ -233,16 +243,19 @@ def _late_split(results: list[RunResult], drop_llr: float, within_m: float = 10.
         else:
             unsure += 1
             observable += margin > drop_llr
+            lost += margin > drop_llr and best > drop_llr
         late.append({"seed": r.seed, "localized_m": r.localized_travel_m,
                      "right_since_m": right_since,
                      "at_mark": upto[-1][1] if upto else None,
                      "wrong_share": round(sum(c == "wrong" for _, c in upto) / len(upto), 2)
                      if upto else None,
-                     "truth_margin_llr": round(margin, 1)})
+                     "truth_margin_llr": round(margin, 1),
+                     "truth_margin_in_view_llr": round(best, 1)})
     return {"late_runs": len(late), "late_strongest_right_runs": dict(cautious),
             "late_strongest_right_total": sum(cautious.values()),
             "late_strongest_wrong_or_changing": unsure,
-            "late_wrong_but_observable": observable, "late": late}
+            "late_wrong_but_observable": observable,
+            "late_wrong_truth_lost_from_view": lost, "late": late}
 
 
 def _picture(bmap, mcl, true_xy: np.ndarray, est_xy: np.ndarray, path: Path, seed: int) -> None:
