@@ -601,6 +601,17 @@ class MclParams:
         "probed along and across its corridor; a place that comes closer becomes a rival",
         min=-1000, max=1000,
     )
+    lookalike_test: Literal["off", "after_kidnap", "always"] = param(
+        "after_kidnap", "test a commitment against the map's far look-alikes of the place "
+        "(mcl/lookalike.py: translated copies of its corridor 3 m away and farther, off the "
+        "rivals' probe lines and beyond the lidar's range): "
+        "after_kidnap, once the filter has held a place (a kidnapping or a re-spread); always, "
+        "also the first one after a global start; off")
+    lookalike_margin_llr: float = param(
+        0.0, "a far look-alike whose fit of the scan comes within this log likelihood ratio "
+        "(likelihood_exponent applied) of the committed place's becomes a rival, and nothing is "
+        "committed until the scans tell the two apart", min=-1000, max=1000,
+    )
     localized_max_spread_mm: float = param(
         120.0, "…and its position's standard deviation along its least certain direction (the "
         "covariance's major axis) is below this (120: four sigmas inside half a metre)", "mm",

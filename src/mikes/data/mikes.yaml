@@ -360,6 +360,10 @@ mcl:
   rivals_max: 4
   # committing to a place (see commit_min_inliers) also wants each of those updates to favour it by this log likelihood ratio (likelihood_exponent applied) over the best place probed along and across its corridor; a place that comes closer becomes a rival
   commit_margin_llr: 0.0
+  # test a commitment against the map's far look-alikes of the place (mcl/lookalike.py: translated copies of its corridor 3 m away and farther, off the rivals' probe lines and beyond the lidar's range): after_kidnap, once the filter has held a place (a kidnapping or a re-spread); always, also the first one after a global start; off
+  lookalike_test: after_kidnap
+  # a far look-alike whose fit of the scan comes within this log likelihood ratio (likelihood_exponent applied) of the committed place's becomes a rival, and nothing is committed until the scans tell the two apart
+  lookalike_margin_llr: 0.0
   # …and its position's standard deviation along its least certain direction (the covariance's major axis) is below this (120: four sigmas inside half a metre) [mm]
   localized_max_spread_mm: 120.0
   # …and its heading spread is below this [deg]

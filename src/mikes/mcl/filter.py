@@ -40,6 +40,7 @@ from mikes.mcl.compass import CompassModel
 from mikes.mcl.estimate import Estimate, Hypothesis, estimate, hypotheses
 from mikes.mcl.gate import JumpGate
 from mikes.mcl.kld import bin_labels, keeps_minimum, kld_count
+from mikes.mcl.lookalike import LookalikeTable
 from mikes.mcl.motion import DifferentialMotionModel
 from mikes.mcl.resample import should_resample, systematic
 from mikes.mcl.rivals import Rivals
@@ -155,6 +156,9 @@ class Mcl:
         self.rivals = Rivals(params)
         #: Commitments held off because a place along the corridor came close (mcl/rivals.py).
         self.challenged = 0
+        #: ... and because a far look-alike of the place fitted as well (mcl/lookalike.py).
+        self.lookalike_held = 0
+        self._held_place = False  # a place was held since the start: a commitment is a re-find
         self._top_pose: Pose | None = None  # the last update's strongest place
         self.last_beams: Beams | None = None  # the beams the last update weighed
         # localized updates in a row at the chosen place that passed the probe, and the gate's
@@ -187,6 +191,7 @@ class Mcl:
         self._top_pose = None
         self._vouched, self._vouched_switch = 0, -1
         self.rivals.reset()
+        self._held_place = False
 
     def init_global(self, compass_deg: float | None = None, n: int | None = None) -> None:
         """Particles uniform over the corridor; headings from the compass reading if given
@@ -213,6 +218,7 @@ class Mcl:
             wrap_angle(pose.heading_rad + s_rad * noise[:, 2]),
         ])
         self._reset_state()
+        self._held_place = True
         self.gate.reset(pose)
 
     # ---------------------------------------------------------------- filter steps
@@ -365,7 +371,16 @@ class Mcl:
             # model, until the scans tell the two apart.
             rival = self.rivals.challenger(self.sensor, self.corridor, raw.pose, beams,
                                            self.rng)
+            alike = []
+            if rival is None and self._lookalike_due():
+                # ... and the map's far copies of the place (the lab's two wings)
+                alike = LookalikeTable.of(self.bmap, p.range_max_mm).challengers(
+                    self.sensor, self.corridor, raw.pose, beams, p)
+                self.lookalike_held += bool(alike)
+                rival = alike[0] if alike else None
             if rival is not None:
+                for other in alike[1:]:
+                    self.rivals.add(raw.pose, other)
                 self.rivals.add(raw.pose, rival)
                 self.challenged += 1
                 self._fine = False
@@ -376,6 +391,7 @@ class Mcl:
                 self._vouched += 1
         self._top_pose = raw.pose if raw.hypotheses else None
         est = self.gate.filter(raw, inliers=self.inlier_fraction)
+        self._held_place = self._held_place or est.localized
         if should_resample(self.weights, p.resample_ess_ratio):
             if self.defer_resampling:
                 self._resample_pending = True
@@ -406,6 +422,13 @@ class Mcl:
         if self._vouched_switch != self.gate.switches:
             self._vouched_switch, self._vouched = self.gate.switches, 0
         return self._vouched < self.gate.confirm
+
+    def _lookalike_due(self) -> bool:
+        """Whether a commitment is tested against the map's far look-alikes of its place
+        (``lookalike_test``): after a place was held (a kidnapping, a re-spread: the cloud
+        that finds the new place is thin, and the first copy it lands on wins), or always."""
+        mode = self.params.lookalike_test
+        return mode == "always" or (mode == "after_kidnap" and self._held_place)
 
     def _tracking(self) -> bool:
         """Whether the last update's strongest place is the chosen one and explains

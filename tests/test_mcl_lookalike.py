@@ -1,0 +1,139 @@
+"""Far look-alikes (mcl/lookalike.py) on a hand-built map of two translated copies of a
+corridor, 22 m apart: copy A is 12 m long, copy B 14 m (it reaches 2 m farther west). Within
+8 m of their east ends, and more than 8 m from their west ends, the two see the same scan; only
+nearer the west end do they differ (A's end wall is nearer)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from corridor_map import load_corridor
+
+from mikes.config import Config
+from mikes.geometry import Pose
+from mikes.mcl import Mcl
+from mikes.mcl.lookalike import FAR_MM, NEAR_MM, SEPARATE_MM, LookalikeTable
+from mikes.odometry import OdometryDelta
+from mikes.raycast import cast
+from mikes.records import Scan
+
+OFFSET_MM = 22000.0  # copy B's east end from copy A's
+A_WEST_MM, A_EAST_MM = 10000.0, 22000.0
+WEST = -math.pi / 2  # heading towards −x (0 is +y, clockwise)
+#: The outer wall (cm, SVG frame): A from x 1000 to 2200 and B from 3000 to 4400, both 170 cm
+#: wide; a 50 cm passage behind solid walls joins A's west end to B's west end (one polygon),
+#: out of the lidar's sight from the places the tests use.
+RING_CM = [(1000, 170), (1000, 110), (250, 110), (250, 650), (2750, 650), (2750, 60),
+           (3000, 60), (3000, 0), (4400, 0), (4400, 170), (3000, 170), (3000, 110), (2800, 110),
+           (2800, 700), (200, 700), (200, 60), (1000, 60), (1000, 0), (2200, 0), (2200, 170),
+           (1000, 170)]
+
+
+def _two_copies_svg() -> str:
+    rows = ['<svg xmlns="http://www.w3.org/2000/svg" width="4400" height="700">']
+    for i, ((ax, ay), (bx, by)) in enumerate(zip(RING_CM, RING_CM[1:], strict=False)):
+        rows.append(f'<line x1="{ax}" y1="{ay}" x2="{bx}" y2="{by}" lineId="{i}"/>')
+    rows.append("</svg>")
+    return "\n".join(rows)
+
+
+def _mid_y(bmap) -> float:
+    """The corridors' middle line (the passage runs at y 0-500 mm)."""
+    ys = np.arange(3000.0, 7000.0, 10.0)
+    inside = ys[np.asarray(bmap.contains(np.full_like(ys, 20000.0), ys), dtype=bool)]
+    return float(inside.mean())
+
+
+@pytest.fixture(scope="module")
+def copies(tmp_path_factory):
+    return load_corridor(tmp_path_factory.mktemp("maps"), _two_copies_svg())
+
+
+def _scan(bmap, pose: Pose, t_s: float = 0.0) -> Scan:
+    angles = np.arange(720) * 0.5
+    ox, oy = pose.forward(Config().robot.lidar_offset_mm)
+    r = cast(bmap.walls_mm, ox, oy, pose.heading_rad + np.radians(angles), 8000.0)
+    valid = r < 8000.0
+    return Scan(t_s, angles, np.where(valid, r, 0.0), np.zeros(len(angles), np.uint8), valid)
+
+
+def test_the_table_finds_the_translated_copy(copies):
+    cfg, bmap, _ = copies
+    table = LookalikeTable.of(bmap, cfg.mcl.range_max_mm)
+    assert LookalikeTable.of(bmap, cfg.mcl.range_max_mm) is table  # built once per map
+    y = _mid_y(bmap)
+    # 1.5 m from A's east end: its copy in B, carried by the same offset from the grid
+    x = A_EAST_MM - 1500.0
+    places = table.lookalikes(x, y)
+    d = np.hypot(places[:, 0] - (x + OFFSET_MM), places[:, 1] - y)
+    assert len(places) and d.min() < 300.0
+    # the candidates are other places (beyond the rivals' 3 m grid), distinct in each band
+    away = np.hypot(places[:, 0] - x, places[:, 1] - y)
+    assert np.all(away > NEAR_MM)
+    for band in (places[away <= FAR_MM], places[away > FAR_MM]):
+        gaps = np.hypot(*(band[:, None, :] - band[None, :, :]).transpose(2, 0, 1))
+        assert np.all(gaps[np.triu_indices(len(band), 1)] > SEPARATE_MM)
+    # off the corridor: nothing
+    assert len(table.lookalikes(26000.0, y)) == 0
+
+
+def _cloud(pose: Pose, n: int, rng: np.random.Generator) -> np.ndarray:
+    parts = np.empty((n, 3))
+    parts[:, 0] = pose.x_mm + 40.0 * rng.standard_normal(n)
+    parts[:, 1] = pose.y_mm + 20.0 * rng.standard_normal(n)
+    parts[:, 2] = pose.heading_rad + math.radians(0.5) * rng.standard_normal(n)
+    return parts
+
+
+@pytest.mark.parametrize("mode", ["after_kidnap", "off"])
+def test_no_commitment_while_the_copy_fits_as_well(copies, mode):
+    """After a kidnapping (a place was held: init_pose) the whole cloud lands on copy B of the
+    true place in A: no place within the lidar's range tells them apart. With the look-alike
+    test the true place is kept as a rival and nothing is claimed while both fit; driving
+    west, the scans tell them apart (A's west wall and its passage come into range 2 m before
+    B's) and the filter commits to the true place. Without it (``off``) the filter commits to
+    the copy."""
+    cfg, bmap, field = copies
+    p = dataclasses.replace(cfg.mcl, lookalike_test=mode)
+    mcl = Mcl(bmap, p, cfg.robot, np.random.default_rng(5), field)
+    y = _mid_y(bmap)
+    true = Pose(A_EAST_MM - 1500.0, y, WEST)
+    copy = Pose(true.x_mm + OFFSET_MM, y, WEST)
+    mcl.init_pose(Pose(A_WEST_MM + 3000.0, y, WEST), spread_mm=40.0, spread_deg=0.5)
+    mcl.particles = _cloud(copy, p.particles_min, np.random.default_rng(6))
+    mcl.weights = np.full(p.particles_min, 1.0 / p.particles_min)
+    mcl._fine = True
+    wrong = right = 0
+    step = OdometryDelta(forward_mm=100.0)
+    for i in range(95):  # 9.5 m west, to 1 m from A's west end
+        if i:
+            mcl.predict(step)
+            true = step.apply(true)
+        mcl.update(_scan(bmap, true, t_s=0.1 * i), force=True)
+        est = mcl.estimate()
+        off = math.hypot(est.pose.x_mm - true.x_mm, est.pose.y_mm - true.y_mm)
+        wrong += bool(est.localized and off > 500.0)
+        right += bool(est.localized and off <= 500.0)
+        if mode == "after_kidnap" and true.x_mm > A_WEST_MM + 9000.0:
+            assert not est.localized  # both copies fit: unsure, not wrong
+    if mode == "off":
+        assert wrong and mcl.lookalike_held == 0
+        return
+    assert wrong == 0 and mcl.lookalike_held >= 1
+    assert right  # the drive told them apart
+
+
+def test_a_global_start_is_not_tested_after_kidnap_only(copies):
+    """``after_kidnap``: the first place after a global start is not tested (the uniform cloud
+    holds every copy); ``always`` tests it too."""
+    cfg, bmap, field = copies
+    for mode, due in (("after_kidnap", False), ("always", True)):
+        mcl = Mcl(bmap, dataclasses.replace(cfg.mcl, lookalike_test=mode), cfg.robot,
+                  np.random.default_rng(1), field)
+        mcl.init_global()
+        assert mcl._lookalike_due() is due
+        mcl.init_pose(Pose(A_WEST_MM + 3000.0, _mid_y(bmap), WEST))
+        assert mcl._lookalike_due()
