@@ -9,7 +9,8 @@ along the same corridor, and 6 m later (turning in place) to the other wing 44 m
 right, 100 % of the beams explained; the compass cannot tell a translated copy.
 
 :class:`LookalikeTable` is built once per map (cached per map object, like the planner's and the
-pictures' tables): a grid of corridor positions (``STEP_MM``), each with the ranges ray-cast in
+pictures' tables): a grid of corridor positions (``STEP_MM``, coarser in a building with more
+than ``MAX_POSITIONS``), each with the ranges ray-cast in
 ``DIRECTIONS`` map directions out to the lidar's range (a 360° scan's signature, independent of
 the robot's heading). Two positions look alike when the ranges agree (within ``TOL_MM`` +
 ``TOL_FRAC`` of the range) in ``SHARE`` of the directions. For each position the table keeps
@@ -41,8 +42,10 @@ from mikes.geometry import Pose, wrap_angle
 from mikes.params import MclParams
 from mikes.raycast import cast
 
-#: The grid of positions (mm) and the clearance a position needs from the walls.
+#: The grid of positions (mm) and the clearance a position needs from the walls; a bigger
+#: building gets a coarser grid, so that the pairs compared stay bounded (about MAX_POSITIONS²).
 STEP_MM = 300.0
+MAX_POSITIONS = 6000
 CLEARANCE_MM = 200.0
 #: Signature: ranges in this many map directions, evenly spread.
 DIRECTIONS = 36
@@ -67,9 +70,10 @@ SEPARATE_MM = 1500.0
 PREFILTER = 128
 #: Most floats the pairwise comparison holds at once (1 MB each for its temporaries).
 BLOCK_ELEMENTS = 1 << 18
-#: The online search around a look-alike: a grid of this half-width and step at the committed
-#: heading, then a finer one around its best point in position and heading.
-COARSE_MM, COARSE_STEP_MM = 450.0, 150.0
+#: The online search around a look-alike: a grid of COARSE_CELLS half-cells of the table's
+#: grid either way (±450 mm at 150 mm on STEP_MM) at the committed heading, then a finer one
+#: around its best point in position and heading.
+COARSE_CELLS = 3
 FINE_MM, FINE_STEP_MM = 100.0, 50.0
 FINE_DEG = 1.0
 #: How many look-alikes (best first after the coarse grid) get the finer search.
@@ -102,10 +106,13 @@ class LookalikeTable:
     def __init__(self, bmap, range_mm: float) -> None:
         x0, y0, x1, y1 = bmap.bounds_mm
         self.origin_mm = (x0, y0)
-        self.cols = max(1, int(math.ceil((x1 - x0) / STEP_MM)))
-        self.rows = max(1, int(math.ceil((y1 - y0) / STEP_MM)))
-        gx, gy = np.meshgrid(x0 + (np.arange(self.cols) + 0.5) * STEP_MM,
-                             y0 + (np.arange(self.rows) + 0.5) * STEP_MM)
+        expected = float(getattr(bmap, "corridor_area_m2", 0.0)) * 1e6 / STEP_MM ** 2
+        self.step_mm = STEP_MM * max(1.0, math.sqrt(expected / MAX_POSITIONS))
+        step = self.step_mm
+        self.cols = max(1, int(math.ceil((x1 - x0) / step)))
+        self.rows = max(1, int(math.ceil((y1 - y0) / step)))
+        gx, gy = np.meshgrid(x0 + (np.arange(self.cols) + 0.5) * step,
+                             y0 + (np.arange(self.rows) + 0.5) * step)
         gx, gy = gx.ravel(), gy.ravel()
         ok = np.asarray(bmap.contains(gx, gy), dtype=bool)
         ok[ok] = np.asarray(bmap.distance.lookup(gx[ok], gy[ok])) >= CLEARANCE_MM
@@ -181,8 +188,8 @@ class LookalikeTable:
     def lookalikes(self, x_mm: float, y_mm: float) -> np.ndarray:
         """(k, 2) the places that look like ``(x, y)``: its grid position's look-alikes,
         carried by its offset from that position (empty off the grid)."""
-        ix = int(math.floor((x_mm - self.origin_mm[0]) / STEP_MM))
-        iy = int(math.floor((y_mm - self.origin_mm[1]) / STEP_MM))
+        ix = int(math.floor((x_mm - self.origin_mm[0]) / self.step_mm))
+        iy = int(math.floor((y_mm - self.origin_mm[1]) / self.step_mm))
         if not (0 <= ix < self.cols and 0 <= iy < self.rows):
             return np.zeros((0, 2))
         i = int(self.index[iy * self.cols + ix])
@@ -203,7 +210,8 @@ class LookalikeTable:
         places = self.lookalikes(pose.x_mm, pose.y_mm)
         if not len(places) or not len(beams):
             return []
-        coarse = np.concatenate([_grid_poses(x, y, pose.heading_rad, COARSE_MM, COARSE_STEP_MM)
+        half = 0.5 * self.step_mm
+        coarse = np.concatenate([_grid_poses(x, y, pose.heading_rad, COARSE_CELLS * half, half)
                                  for x, y in places])
         ll = sensor.log_likelihood(coarse, beams, coarse=False)
         ll[~corridor.contains(coarse[:, 0], coarse[:, 1])] = -np.inf
