@@ -137,3 +137,19 @@ def test_a_global_start_is_not_tested_after_kidnap_only(copies):
         assert mcl._lookalike_due() is due
         mcl.init_pose(Pose(A_WEST_MM + 3000.0, _mid_y(bmap), WEST))
         assert mcl._lookalike_due()
+
+
+def test_a_big_building_gets_a_coarser_grid(copies, monkeypatch):
+    """The pairs compared stay bounded: past MAX_POSITIONS the grid's step grows, and the
+    copy is still found (the online search's grid grows with it)."""
+    cfg, bmap, _ = copies
+    from mikes.mcl import lookalike
+
+    full = lookalike.LookalikeTable(bmap, cfg.mcl.range_max_mm)
+    monkeypatch.setattr(lookalike, "MAX_POSITIONS", len(full.positions) // 4)
+    small = lookalike.LookalikeTable(bmap, cfg.mcl.range_max_mm)
+    assert small.step_mm > 1.5 * full.step_mm
+    assert len(small.positions) <= 0.5 * len(full.positions)
+    x, y = A_EAST_MM - 1500.0, _mid_y(bmap)
+    places = small.lookalikes(x, y)
+    assert len(places) and np.hypot(places[:, 0] - (x + OFFSET_MM), places[:, 1] - y).min() < 500.0
