@@ -371,11 +371,14 @@ def test_across_fix_keeps_the_belief_off_the_walls_while_the_place_along_is_unsu
 def _look_alike_filter(corridor, rival_min_weight: float, rivals_max: int | None = None):
     """A filter whose particles sit 92 % around A and 8 % around B, 8 m further along the
     corridor (neither sees an end wall or the door within the lidar's range), and scans at A
-    (``rivals_max`` 0: without the kept rivals of mcl/rivals.py)."""
+    (``rivals_max`` 0: without the kept rivals of mcl/rivals.py, nor the far look-alike test
+    of mcl/lookalike.py, which guards the same: the cloud was made by init_pose)."""
     cfg, bmap, field = corridor
     params = dataclasses.replace(cfg.mcl, fine_rival_min_weight=rival_min_weight,
                                  rivals_max=cfg.mcl.rivals_max if rivals_max is None
-                                 else rivals_max)
+                                 else rivals_max,
+                                 lookalike_test="off" if rivals_max == 0
+                                 else cfg.mcl.lookalike_test)
     a = Pose(6000.0, 850.0, math.pi / 2)  # facing +x, along the corridor
     b = Pose(a.x_mm + 8000.0, a.y_mm, a.heading_rad)
     sim = LockstepSim(bmap, cfg, 5, a, through_codecs=False)
