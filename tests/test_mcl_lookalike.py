@@ -127,16 +127,21 @@ def test_no_commitment_while_the_copy_fits_as_well(copies, mode):
 
 
 def test_a_global_start_is_not_tested_after_kidnap_only(copies):
-    """``after_kidnap``: the first place after a global start is not tested (the uniform cloud
-    holds every copy); ``always`` tests it too."""
+    """``after_kidnap``: the first place after a global start, and the place given to
+    init_pose, are not tested (the uniform cloud holds every copy; a given place is known);
+    ``always`` tests them too."""
     cfg, bmap, field = copies
     for mode, due in (("after_kidnap", False), ("always", True)):
         mcl = Mcl(bmap, dataclasses.replace(cfg.mcl, lookalike_test=mode), cfg.robot,
                   np.random.default_rng(1), field)
         mcl.init_global()
-        assert mcl._lookalike_due() is due
-        mcl.init_pose(Pose(A_WEST_MM + 3000.0, _mid_y(bmap), WEST))
-        assert mcl._lookalike_due()
+        far = Pose(A_EAST_MM - 1500.0, _mid_y(bmap), WEST)
+        assert mcl._lookalike_due(far) is due
+        # a given start place is no find; a far place after it is
+        start = Pose(A_WEST_MM + 3000.0, _mid_y(bmap), WEST)
+        mcl.init_pose(start)
+        assert mcl._lookalike_due(start) is due
+        assert mcl._lookalike_due(far)
 
 
 def test_a_big_building_gets_a_coarser_grid(copies, monkeypatch):

@@ -159,6 +159,7 @@ class Mcl:
         #: ... and because a far look-alike of the place fitted as well (mcl/lookalike.py).
         self.lookalike_held = 0
         self._held_place = False  # a place was held since the start: a commitment is a re-find
+        self._start_switches = 0  # the gate's switches at the start (a given place is no find)
         self._top_pose: Pose | None = None  # the last update's strongest place
         self.last_beams: Beams | None = None  # the beams the last update weighed
         # localized updates in a row at the chosen place that passed the probe, and the gate's
@@ -192,6 +193,7 @@ class Mcl:
         self._vouched, self._vouched_switch = 0, -1
         self.rivals.reset()
         self._held_place = False
+        self._start_switches = self.gate.switches
 
     def init_global(self, compass_deg: float | None = None, n: int | None = None) -> None:
         """Particles uniform over the corridor; headings from the compass reading if given
@@ -372,7 +374,7 @@ class Mcl:
             rival = self.rivals.challenger(self.sensor, self.corridor, raw.pose, beams,
                                            self.rng)
             alike = []
-            if rival is None and self._lookalike_due():
+            if rival is None and self._lookalike_due(raw.pose):
                 # ... and the map's far copies of the place (the lab's two wings)
                 alike = LookalikeTable.of(self.bmap, p.range_max_mm).challengers(
                     self.sensor, self.corridor, raw.pose, beams, p)
@@ -423,12 +425,16 @@ class Mcl:
             self._vouched_switch, self._vouched = self.gate.switches, 0
         return self._vouched < self.gate.confirm
 
-    def _lookalike_due(self) -> bool:
-        """Whether a commitment is tested against the map's far look-alikes of its place
-        (``lookalike_test``): after a place was held (a kidnapping, a re-spread: the cloud
-        that finds the new place is thin, and the first copy it lands on wins), or always."""
+    def _lookalike_due(self, pose: Pose) -> bool:
+        """Whether a commitment to ``pose`` is tested against the map's far look-alikes of
+        its place (``lookalike_test``): always, or a place found after one was held (a
+        kidnapping, a re-spread: the cloud that finds the new place is thin, and the first
+        copy it lands on wins): a far jump, or a place the gate took by one. The place given
+        to :meth:`init_pose` is not a find."""
         mode = self.params.lookalike_test
-        return mode == "always" or (mode == "after_kidnap" and self._held_place)
+        return mode == "always" or (
+            mode == "after_kidnap" and self._held_place
+            and (self._committing(pose) or self.gate.switches != self._start_switches))
 
     def _tracking(self) -> bool:
         """Whether the last update's strongest place is the chosen one and explains
