@@ -5,9 +5,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from mikes.config import Config
+from mikes.geometry import Pose
 from mikes.mapmodel import load_map
 from mikes.mcl.sensor import refined_distance_field
+from mikes.raycast import cast
+from mikes.records import Scan
 
 
 def corridor_svg(length_cm: int, width_cm: int, door_from_cm: int, door_to_cm: int) -> str:
@@ -32,3 +37,20 @@ def load_corridor(folder: Path, svg: str):
     cfg = Config()
     bmap = load_map(path, cfg.map, cfg.robot)
     return cfg, bmap, refined_distance_field(bmap)
+
+
+def mid_y(bmap, x_mm: float, y_from_mm: float, y_to_mm: float) -> float:
+    """The middle of the corridor that crosses ``x_mm`` between ``y_from_mm`` and ``y_to_mm``."""
+    ys = np.arange(y_from_mm, y_to_mm, 10.0)
+    inside = ys[np.asarray(bmap.contains(np.full_like(ys, x_mm), ys), dtype=bool)]
+    return float(inside.mean())
+
+
+def cast_scan(bmap, pose: Pose, t_s: float = 0.0) -> Scan:
+    """A noise-free 720-beam scan of ``bmap`` from the lidar of a robot at ``pose`` (8 m range;
+    beams that reach nothing are invalid)."""
+    angles = np.arange(720) * 0.5
+    ox, oy = pose.forward(Config().robot.lidar_offset_mm)
+    r = cast(bmap.walls_mm, ox, oy, pose.heading_rad + np.radians(angles), 8000.0)
+    valid = r < 8000.0
+    return Scan(t_s, angles, np.where(valid, r, 0.0), np.zeros(len(angles), np.uint8), valid)

@@ -10,15 +10,12 @@ import math
 
 import numpy as np
 import pytest
-from corridor_map import load_corridor
+from corridor_map import cast_scan, load_corridor, mid_y
 
-from mikes.config import Config
 from mikes.geometry import Pose
 from mikes.mcl import Mcl
 from mikes.mcl.lookalike import FAR_MM, NEAR_MM, SEPARATE_MM, LookalikeTable
 from mikes.odometry import OdometryDelta
-from mikes.raycast import cast
-from mikes.records import Scan
 
 OFFSET_MM = 22000.0  # copy B's east end from copy A's
 A_WEST_MM, A_EAST_MM = 10000.0, 22000.0
@@ -40,11 +37,6 @@ def _two_copies_svg() -> str:
     return "\n".join(rows)
 
 
-def _mid_y(bmap) -> float:
-    """The corridors' middle line (the passage runs at y 0-500 mm)."""
-    ys = np.arange(3000.0, 7000.0, 10.0)
-    inside = ys[np.asarray(bmap.contains(np.full_like(ys, 20000.0), ys), dtype=bool)]
-    return float(inside.mean())
 
 
 @pytest.fixture(scope="module")
@@ -52,19 +44,13 @@ def copies(tmp_path_factory):
     return load_corridor(tmp_path_factory.mktemp("maps"), _two_copies_svg())
 
 
-def _scan(bmap, pose: Pose, t_s: float = 0.0) -> Scan:
-    angles = np.arange(720) * 0.5
-    ox, oy = pose.forward(Config().robot.lidar_offset_mm)
-    r = cast(bmap.walls_mm, ox, oy, pose.heading_rad + np.radians(angles), 8000.0)
-    valid = r < 8000.0
-    return Scan(t_s, angles, np.where(valid, r, 0.0), np.zeros(len(angles), np.uint8), valid)
 
 
 def test_the_table_finds_the_translated_copy(copies):
     cfg, bmap, _ = copies
     table = LookalikeTable.of(bmap, cfg.mcl.range_max_mm)
     assert LookalikeTable.of(bmap, cfg.mcl.range_max_mm) is table  # built once per map
-    y = _mid_y(bmap)
+    y = mid_y(bmap, 20000.0, 3000.0, 7000.0)
     # 1.5 m from A's east end: its copy in B, carried by the same offset from the grid
     x = A_EAST_MM - 1500.0
     places = table.lookalikes(x, y)
@@ -99,7 +85,7 @@ def test_no_commitment_while_the_copy_fits_as_well(copies, mode):
     cfg, bmap, field = copies
     p = dataclasses.replace(cfg.mcl, lookalike_test=mode)
     mcl = Mcl(bmap, p, cfg.robot, np.random.default_rng(5), field)
-    y = _mid_y(bmap)
+    y = mid_y(bmap, 20000.0, 3000.0, 7000.0)
     true = Pose(A_EAST_MM - 1500.0, y, WEST)
     copy = Pose(true.x_mm + OFFSET_MM, y, WEST)
     mcl.init_pose(Pose(A_WEST_MM + 3000.0, y, WEST), spread_mm=40.0, spread_deg=0.5)
@@ -112,7 +98,7 @@ def test_no_commitment_while_the_copy_fits_as_well(copies, mode):
         if i:
             mcl.predict(step)
             true = step.apply(true)
-        mcl.update(_scan(bmap, true, t_s=0.1 * i), force=True)
+        mcl.update(cast_scan(bmap, true, t_s=0.1 * i), force=True)
         est = mcl.estimate()
         off = math.hypot(est.pose.x_mm - true.x_mm, est.pose.y_mm - true.y_mm)
         wrong += bool(est.localized and off > 500.0)
@@ -135,10 +121,10 @@ def test_a_global_start_is_not_tested_after_kidnap_only(copies):
         mcl = Mcl(bmap, dataclasses.replace(cfg.mcl, lookalike_test=mode), cfg.robot,
                   np.random.default_rng(1), field)
         mcl.init_global()
-        far = Pose(A_EAST_MM - 1500.0, _mid_y(bmap), WEST)
+        far = Pose(A_EAST_MM - 1500.0, mid_y(bmap, 20000.0, 3000.0, 7000.0), WEST)
         assert mcl._lookalike_due(far) is due
         # a given start place is no find; a far place after it is
-        start = Pose(A_WEST_MM + 3000.0, _mid_y(bmap), WEST)
+        start = Pose(A_WEST_MM + 3000.0, mid_y(bmap, 20000.0, 3000.0, 7000.0), WEST)
         mcl.init_pose(start)
         assert mcl._lookalike_due(start) is due
         assert mcl._lookalike_due(far)
@@ -155,6 +141,6 @@ def test_a_big_building_gets_a_coarser_grid(copies, monkeypatch):
     small = lookalike.LookalikeTable(bmap, cfg.mcl.range_max_mm)
     assert small.step_mm > 1.5 * full.step_mm
     assert len(small.positions) <= 0.5 * len(full.positions)
-    x, y = A_EAST_MM - 1500.0, _mid_y(bmap)
+    x, y = A_EAST_MM - 1500.0, mid_y(bmap, 20000.0, 3000.0, 7000.0)
     places = small.lookalikes(x, y)
     assert len(places) and np.hypot(places[:, 0] - (x + OFFSET_MM), places[:, 1] - y).min() < 500.0

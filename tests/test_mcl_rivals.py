@@ -9,16 +9,13 @@ import math
 
 import numpy as np
 import pytest
-from corridor_map import corridor_svg, load_corridor
+from corridor_map import cast_scan, corridor_svg, load_corridor, mid_y
 
-from mikes.config import Config
 from mikes.geometry import Pose
 from mikes.mcl import Mcl
 from mikes.mcl.estimate import Hypothesis
 from mikes.mcl.rivals import Rivals
 from mikes.odometry import OdometryDelta
-from mikes.raycast import cast
-from mikes.records import Scan
 
 LENGTH_CM, WIDTH_CM = 3000, 170
 WEST = -math.pi / 2  # heading towards −x (0 is +y, clockwise)
@@ -30,18 +27,8 @@ def corridor(tmp_path_factory):
                          corridor_svg(LENGTH_CM, WIDTH_CM, 200, 290))
 
 
-def _mid_y(bmap) -> float:
-    ys = np.arange(0.0, 3000.0, 10.0)
-    inside = ys[np.asarray(bmap.contains(np.full_like(ys, 15000.0), ys), dtype=bool)]
-    return float(inside.mean())
 
 
-def _scan(bmap, pose: Pose, t_s: float = 0.0) -> Scan:
-    angles = np.arange(720) * 0.5
-    ox, oy = pose.forward(Config().robot.lidar_offset_mm)
-    r = cast(bmap.walls_mm, ox, oy, pose.heading_rad + np.radians(angles), 8000.0)
-    valid = r < 8000.0
-    return Scan(t_s, angles, np.where(valid, r, 0.0), np.zeros(len(angles), np.uint8), valid)
 
 
 def _hyp(pose: Pose, weight: float) -> Hypothesis:
@@ -52,18 +39,18 @@ def test_a_look_alike_is_kept_until_a_scan_tells_it_apart(corridor):
     cfg, bmap, field = corridor
     mcl = Mcl(bmap, cfg.mcl, cfg.robot, np.random.default_rng(1), field)
     rng = np.random.default_rng(2)
-    y = _mid_y(bmap)
+    y = mid_y(bmap, 15000.0, 0.0, 3000.0)
     true, look = Pose(14000.0, y, WEST), Pose(20000.0, y, WEST)
     rivals = Rivals(cfg.mcl)
     # a place that does not explain the scan is no rival (4 m from the west end it would see
     # that wall where the scan has nothing)
     rivals.observe(mcl.sensor, mcl.corridor, [_hyp(true, 0.9), _hyp(Pose(4000.0, y, 0.0), 0.1)],
-                   mcl.beams(_scan(bmap, true)), rng)
+                   mcl.beams(cast_scan(bmap, true)), rng)
     assert not rivals
     # the look-alike with 2 % of the weight explains the scan as well: kept, however long
     for _ in range(30):
         rivals.observe(mcl.sensor, mcl.corridor, [_hyp(true, 0.98), _hyp(look, 0.02)],
-                       mcl.beams(_scan(bmap, true)), rng)
+                       mcl.beams(cast_scan(bmap, true)), rng)
     assert len(rivals.poses) == 1
     assert math.hypot(rivals.poses[0].x_mm - look.x_mm, rivals.poses[0].y_mm - y) < 200.0
     assert abs(rivals.llr[0]) < cfg.mcl.rival_drop_llr
@@ -73,8 +60,8 @@ def test_a_look_alike_is_kept_until_a_scan_tells_it_apart(corridor):
     rivals.predict(step)
     true = step.apply(true)
     for _ in range(5):
-        rivals.observe(mcl.sensor, mcl.corridor, [_hyp(true, 0.99)], mcl.beams(_scan(bmap, true)),
-                       rng)
+        rivals.observe(mcl.sensor, mcl.corridor, [_hyp(true, 0.99)],
+                       mcl.beams(cast_scan(bmap, true)), rng)
     assert not rivals and rivals.dropped == 1
 
 
@@ -87,7 +74,7 @@ def test_no_localized_claim_while_a_look_alike_explains_the_scan(corridor, rival
     cfg, bmap, field = corridor
     p = dataclasses.replace(cfg.mcl, rivals_max=rivals_max)
     mcl = Mcl(bmap, p, cfg.robot, np.random.default_rng(3), field)
-    y = _mid_y(bmap)
+    y = mid_y(bmap, 15000.0, 0.0, 3000.0)
     wrong, true = Pose(14000.0, y, WEST), Pose(20000.0, y, WEST)
     n = p.particles_min_unlocalized
     rng = np.random.default_rng(4)
@@ -103,7 +90,7 @@ def test_no_localized_claim_while_a_look_alike_explains_the_scan(corridor, rival
     mcl.weights = np.full(n, 1.0 / n)
     claimed = 0
     for i in range(15):
-        assert mcl.update(_scan(bmap, true, t_s=0.1 * i), force=True)
+        assert mcl.update(cast_scan(bmap, true, t_s=0.1 * i), force=True)
         est = mcl.raw_estimate() if mcl._fine else mcl.estimate()
         claimed += bool(mcl._fine and est.localized)
     if rivals_max == 0:
@@ -132,7 +119,7 @@ def test_a_commitment_must_beat_the_places_along_its_corridor(corridor, margin):
     cfg, bmap, field = corridor
     p = dataclasses.replace(cfg.mcl, commit_margin_llr=margin)
     mcl = Mcl(bmap, p, cfg.robot, np.random.default_rng(5), field)
-    y = _mid_y(bmap)
+    y = mid_y(bmap, 15000.0, 0.0, 3000.0)
     true, poorer = Pose(4500.0, y, WEST), Pose(6000.0, y, WEST)
     mcl.init_global()
     mcl.particles = _cloud(poorer, p.particles_min, np.random.default_rng(6))
@@ -140,7 +127,7 @@ def test_a_commitment_must_beat_the_places_along_its_corridor(corridor, margin):
     mcl._fine = True
     wrong = 0
     for i in range(12):
-        mcl.update(_scan(bmap, true, t_s=0.1 * i), force=True)
+        mcl.update(cast_scan(bmap, true, t_s=0.1 * i), force=True)
         est = mcl.estimate()
         wrong += bool(est.localized and abs(est.pose.x_mm - true.x_mm) > 500.0)
     if margin < -100.0:
@@ -158,16 +145,16 @@ def test_tracking_a_place_with_rivals_needs_no_global_cloud(corridor):
     cfg, bmap, field = corridor
     p = cfg.mcl
     mcl = Mcl(bmap, p, cfg.robot, np.random.default_rng(10), field)
-    y = _mid_y(bmap)
+    y = mid_y(bmap, 15000.0, 0.0, 3000.0)
     here, look = Pose(14000.0, y, WEST), Pose(20000.0, y, WEST)
     mcl.init_pose(here, spread_mm=40.0, spread_deg=0.5)
-    mcl.update(_scan(bmap, here), force=True)
+    mcl.update(cast_scan(bmap, here), force=True)
     mcl.rivals.add(here, look)
     mcl._fine = mcl._localized = False
     mcl.resample()
     assert p.particles_min <= mcl.particles.shape[0] < p.particles_min_unlocalized
     assert np.count_nonzero(np.abs(mcl.particles[:, 0] - look.x_mm) < 750.0) >= 100
     mcl.gate.reset(look)  # the chosen place is elsewhere: finding it again is a search
-    mcl.update(_scan(bmap, here, t_s=0.1), force=True)
+    mcl.update(cast_scan(bmap, here, t_s=0.1), force=True)
     mcl.resample()
     assert mcl.particles.shape[0] >= p.particles_min_unlocalized
