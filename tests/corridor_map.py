@@ -3,6 +3,7 @@ its length but for one door in the north wall, the look-alike case of the lab's 
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -54,3 +55,12 @@ def cast_scan(bmap, pose: Pose, t_s: float = 0.0) -> Scan:
     r = cast(bmap.walls_mm, ox, oy, pose.heading_rad + np.radians(angles), 8000.0)
     valid = r < 8000.0
     return Scan(t_s, angles, np.where(valid, r, 0.0), np.zeros(len(angles), np.uint8), valid)
+
+
+def tight_cloud(pose: Pose, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3) particles about ``pose``: σ 40 mm along x, 20 mm along y, 0.5° in heading."""
+    parts = np.empty((n, 3))
+    parts[:, 0] = pose.x_mm + 40.0 * rng.standard_normal(n)
+    parts[:, 1] = pose.y_mm + 20.0 * rng.standard_normal(n)
+    parts[:, 2] = pose.heading_rad + math.radians(0.5) * rng.standard_normal(n)
+    return parts

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 import pytest
-from corridor_map import cast_scan, load_corridor, mid_y
+from corridor_map import cast_scan, load_corridor, mid_y, tight_cloud
 
 from mikes.geometry import Pose
 from mikes.mcl import Mcl
@@ -66,14 +66,6 @@ def test_the_table_finds_the_translated_copy(copies):
     assert len(table.lookalikes(26000.0, y)) == 0
 
 
-def _cloud(pose: Pose, n: int, rng: np.random.Generator) -> np.ndarray:
-    parts = np.empty((n, 3))
-    parts[:, 0] = pose.x_mm + 40.0 * rng.standard_normal(n)
-    parts[:, 1] = pose.y_mm + 20.0 * rng.standard_normal(n)
-    parts[:, 2] = pose.heading_rad + math.radians(0.5) * rng.standard_normal(n)
-    return parts
-
-
 @pytest.mark.parametrize("mode", ["after_kidnap", "off"])
 def test_no_commitment_while_the_copy_fits_as_well(copies, mode):
     """After a kidnapping (a place was held: init_pose) the whole cloud lands on copy B of the
@@ -89,7 +81,7 @@ def test_no_commitment_while_the_copy_fits_as_well(copies, mode):
     true = Pose(A_EAST_MM - 1500.0, y, WEST)
     copy = Pose(true.x_mm + OFFSET_MM, y, WEST)
     mcl.init_pose(Pose(A_WEST_MM + 3000.0, y, WEST), spread_mm=40.0, spread_deg=0.5)
-    mcl.particles = _cloud(copy, p.particles_min, np.random.default_rng(6))
+    mcl.particles = tight_cloud(copy, p.particles_min, np.random.default_rng(6))
     mcl.weights = np.full(p.particles_min, 1.0 / p.particles_min)
     mcl._fine = True
     wrong = right = 0

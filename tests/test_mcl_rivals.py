@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from corridor_map import cast_scan, corridor_svg, load_corridor, mid_y
+from corridor_map import cast_scan, corridor_svg, load_corridor, mid_y, tight_cloud
 
 from mikes.geometry import Pose
 from mikes.mcl import Mcl
@@ -102,14 +102,6 @@ def test_no_localized_claim_while_a_look_alike_explains_the_scan(corridor, rival
     assert np.count_nonzero(np.abs(dx) < 750.0) >= 0.95 * p.rival_keep_particles
 
 
-def _cloud(pose: Pose, n: int, rng: np.random.Generator) -> np.ndarray:
-    parts = np.empty((n, 3))
-    parts[:, 0] = pose.x_mm + 40.0 * rng.standard_normal(n)
-    parts[:, 1] = pose.y_mm + 20.0 * rng.standard_normal(n)
-    parts[:, 2] = pose.heading_rad + math.radians(0.5) * rng.standard_normal(n)
-    return parts
-
-
 @pytest.mark.parametrize("margin", [0.0, -1000.0])
 def test_a_commitment_must_beat_the_places_along_its_corridor(corridor, margin):
     """All particles 1.5 m east of the true place near the west end (no particle where the
@@ -122,7 +114,7 @@ def test_a_commitment_must_beat_the_places_along_its_corridor(corridor, margin):
     y = mid_y(bmap, 15000.0, 0.0, 3000.0)
     true, poorer = Pose(4500.0, y, WEST), Pose(6000.0, y, WEST)
     mcl.init_global()
-    mcl.particles = _cloud(poorer, p.particles_min, np.random.default_rng(6))
+    mcl.particles = tight_cloud(poorer, p.particles_min, np.random.default_rng(6))
     mcl.weights = np.full(p.particles_min, 1.0 / p.particles_min)
     mcl._fine = True
     wrong = 0
