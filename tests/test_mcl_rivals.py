@@ -150,3 +150,38 @@ def test_tracking_a_place_with_rivals_needs_no_global_cloud(corridor):
     mcl.update(cast_scan(bmap, here, t_s=0.1), force=True)
     mcl.resample()
     assert mcl.particles.shape[0] >= p.particles_min_unlocalized
+
+
+@pytest.mark.parametrize("reading_off_deg, max_deg, claims", [
+    (0.0, 60.0, True),      # the compass agrees: the far place is taken
+    (180.0, 60.0, False),   # it points the other way: refused, random particles look elsewhere
+    (40.0, 60.0, True),     # a disturbance of tens of degrees does not refuse it
+    (180.0, 180.0, True),   # the veto off: the scans alone decide
+])
+def test_the_compass_vetoes_a_commitment_that_points_elsewhere(corridor, reading_off_deg,
+                                                                 max_deg, claims):
+    """A place held (init_pose) and the whole cloud on a far place that explains the scans (a
+    kidnapping): the jump is committed only if the compass does not point more than
+    ``commit_max_compass_deg`` away from the place's heading (a turned copy of the place,
+    which the compass's small weight per update cannot outvote)."""
+    cfg, bmap, field = corridor
+    p = dataclasses.replace(cfg.mcl, commit_max_compass_deg=max_deg)
+    mcl = Mcl(bmap, p, cfg.robot, np.random.default_rng(7), field)
+    y = mid_y(bmap, 15000.0, 0.0, 3000.0)
+    true = Pose(4000.0, y, WEST)
+    mcl.init_pose(Pose(20000.0, y, WEST), spread_mm=40.0, spread_deg=0.5)
+    mcl.particles = tight_cloud(true, p.particles_min, np.random.default_rng(8))
+    mcl.weights = np.full(p.particles_min, 1.0 / p.particles_min)
+    reading = math.degrees(WEST) + reading_off_deg
+    step = OdometryDelta(forward_mm=50.0)
+    claimed = 0
+    for i in range(15):
+        if i:
+            mcl.predict(step)
+            true = step.apply(true)
+        mcl.update(cast_scan(bmap, true, t_s=0.1 * i), compass_deg=reading, force=True)
+        claimed += mcl.estimate().localized
+    assert bool(claimed) == claims
+    assert (mcl.compass_refused > 0) == (not claims)
+    if not claims:
+        assert mcl.injected_total > 0

@@ -612,6 +612,13 @@ class MclParams:
         "(likelihood_exponent applied) of the committed place's becomes a rival, and nothing is "
         "committed until the scans tell the two apart", min=-1000, max=1000,
     )
+    commit_max_compass_deg: float = param(
+        60.0, "a commitment (the first place, a far jump, a re-find) is refused while the compass "
+        "reading points more than this away from the place's heading, and random particles are "
+        "injected (a turned copy of the place: one reading's weight in an update is small, so "
+        "the scans outvote it; readings are disturbed by up to tens of degrees; 180: never)",
+        "deg", min=0, max=180,
+    )
     localized_max_spread_mm: float = param(
         120.0, "…and its position's standard deviation along its least certain direction (the "
         "covariance's major axis) is below this (120: four sigmas inside half a metre)", "mm",

@@ -364,6 +364,8 @@ mcl:
   lookalike_test: after_kidnap
   # a far look-alike whose fit of the scan comes within this log likelihood ratio (likelihood_exponent applied) of the committed place's becomes a rival, and nothing is committed until the scans tell the two apart
   lookalike_margin_llr: 0.0
+  # a commitment (the first place, a far jump, a re-find) is refused while the compass reading points more than this away from the place's heading, and random particles are injected (a turned copy of the place: one reading's weight in an update is small, so the scans outvote it; readings are disturbed by up to tens of degrees; 180: never) [deg]
+  commit_max_compass_deg: 60.0
   # …and its position's standard deviation along its least certain direction (the covariance's major axis) is below this (120: four sigmas inside half a metre) [mm]
   localized_max_spread_mm: 120.0
   # …and its heading spread is below this [deg]

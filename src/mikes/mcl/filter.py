@@ -158,6 +158,9 @@ class Mcl:
         self.challenged = 0
         #: ... and because a far look-alike of the place fitted as well (mcl/lookalike.py).
         self.lookalike_held = 0
+        #: ... and because the compass pointed elsewhere (``commit_max_compass_deg``).
+        self.compass_refused = 0
+        self._compass_inject = False  # the next resampling injects its most random particles
         self._held_place = False  # a place was held since the start: a commitment is a re-find
         self._start_switches = 0  # the gate's switches at the start (a given place is no find)
         self._top_pose: Pose | None = None  # the last update's strongest place
@@ -191,6 +194,7 @@ class Mcl:
         self._estimate = None
         self._top_pose = None
         self._vouched, self._vouched_switch = 0, -1
+        self._compass_inject = False
         self.rivals.reset()
         self._held_place = False
         self._start_switches = self.gate.switches
@@ -367,6 +371,17 @@ class Mcl:
         else:
             self.rivals.observe(self.sensor, self.corridor, raw.hypotheses, beams, self.rng)
         self._fine = compact and (self._fine or not (self.rivals or self._rival(raw, beams)))
+        if raw.localized and self._unvouched(raw.pose) and self._compass_disagrees(
+                raw.pose, compass_deg):
+            # A turned copy of the place (after a kidnapping the old cloud's headings carry
+            # over): the compass's small weight per update does not outvote the scans, so it
+            # vetoes the commitment, and random particles headed by it look for the place.
+            self.compass_refused += 1
+            self._compass_inject = True
+            self._fine = False
+            raw = dataclasses.replace(raw, localized=False)
+            self._localized = False
+            self._vouched = 0
         if raw.localized and self._unvouched(raw.pose):
             # A commitment must also beat the places along its corridor that the cloud has no
             # particles at: one that comes close is kept as a rival, back under the coarse
@@ -401,6 +416,15 @@ class Mcl:
                 self.resample()
         self._estimate = est  # resampling redraws the same posterior
         return True
+
+    def _compass_disagrees(self, pose: Pose, compass_deg: float | None) -> bool:
+        """Whether the compass reading points more than ``commit_max_compass_deg`` away from
+        ``pose``'s heading (never without a compass or a reading)."""
+        p = self.params
+        if not p.compass_enabled or compass_deg is None or p.commit_max_compass_deg >= 180.0:
+            return False
+        off = wrap_angle(self.compass.map_heading(compass_deg) - pose.heading_rad)
+        return abs(float(off)) > math.radians(p.commit_max_compass_deg)
 
     def _committing(self, pose: Pose) -> bool:
         """Whether the jump gate would count a localized estimate at ``pose`` toward a
@@ -523,6 +547,8 @@ class Mcl:
             # filter that was right.
             if miss <= 0.0:
                 drop = 0.0
+        if self._compass_inject:  # the compass refused a commitment: look elsewhere
+            return p.injection_max_fraction
         return min(max(0.0, drop, miss), p.injection_max_fraction)
 
     def resample(self) -> None:
@@ -558,6 +584,7 @@ class Mcl:
             new[:, 2] = wrap_angle(new[:, 2] + scale * math.radians(p.roughening_deg)
                                    * jitter[:, 2])
         p_inj = self.injection_probability()
+        self._compass_inject = False
         n_inj = int(self.rng.binomial(n, p_inj)) if p_inj > 0 else 0
         if n_inj:
             where = self.rng.choice(n, n_inj, replace=False)
