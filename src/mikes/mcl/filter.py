@@ -371,18 +371,15 @@ class Mcl:
         else:
             self.rivals.observe(self.sensor, self.corridor, raw.hypotheses, beams, self.rng)
         self._fine = compact and (self._fine or not (self.rivals or self._rival(raw, beams)))
-        if raw.localized and self._unvouched(raw.pose) and self._compass_disagrees(
-                raw.pose, compass_deg):
+        unvouched = raw.localized and self._unvouched(raw.pose)
+        if unvouched and self._compass_disagrees(raw.pose, compass_deg):
             # A turned copy of the place (after a kidnapping the old cloud's headings carry
             # over): the compass's small weight per update does not outvote the scans, so it
             # vetoes the commitment, and random particles headed by it look for the place.
             self.compass_refused += 1
             self._compass_inject = True
-            self._fine = False
-            raw = dataclasses.replace(raw, localized=False)
-            self._localized = False
-            self._vouched = 0
-        if raw.localized and self._unvouched(raw.pose):
+            raw = self._hold_off(raw)
+        elif unvouched:
             # A commitment must also beat the places along its corridor that the cloud has no
             # particles at: one that comes close is kept as a rival, back under the coarse
             # model, until the scans tell the two apart.
@@ -400,10 +397,7 @@ class Mcl:
                     self.rivals.add(raw.pose, other)
                 self.rivals.add(raw.pose, rival)
                 self.challenged += 1
-                self._fine = False
-                raw = dataclasses.replace(raw, localized=False)
-                self._localized = False
-                self._vouched = 0
+                raw = self._hold_off(raw)
             else:
                 self._vouched += 1
         self._top_pose = raw.pose if raw.hypotheses else None
@@ -416,6 +410,14 @@ class Mcl:
                 self.resample()
         self._estimate = est  # resampling redraws the same posterior
         return True
+
+    def _hold_off(self, raw: Estimate) -> Estimate:
+        """A commitment refused (a rival, the compass): not localized, back under the coarse
+        model, and the place's run of vouched updates starts again."""
+        self._fine = False
+        self._localized = False
+        self._vouched = 0
+        return dataclasses.replace(raw, localized=False)
 
     def _compass_disagrees(self, pose: Pose, compass_deg: float | None) -> bool:
         """Whether the compass reading points more than ``commit_max_compass_deg`` away from
