@@ -715,3 +715,26 @@ def test_a_look_stuck_on_its_way_is_given_up_for_the_door(corridor):
     assert nav.look_xy is None and "given up: no progress" in nav.look_note
     assert st.state is not FollowState.FAILED, nav.reason
     assert np.allclose(nav.current_path[-1], (gx, gy))
+
+
+def test_a_look_pins_by_the_scan_only_where_the_estimate_lies_in_the_checked_window(corridor):
+    """On a look near the corridor's end the scan's sharp profile pins the track when the
+    localizer's dominant hypothesis agrees with the belief. When the hypothesis is as narrow
+    but 2 m along the corridor from the belief (6.2.3 seed 6640: the belief ran 2.1 m behind the
+    truth, which the localizer had found again), the check searched around the belief, not
+    there: no pin, whatever it finds."""
+    cfg, bmap, field = corridor
+    checker = ArrivalChecker(bmap, cfg.follower, cfg.mcl, cfg.robot, field)
+    nav = Navigator(bmap, cfg.planner, cfg.follower, cfg.driver, cfg.obstacles, cfg.robot,
+                    cfg.safety, arrival=checker)
+    here = Pose.from_deg(27500.0, 850.0, 90.0)  # 2.5 m from the east end, facing it
+    nav.set_goals(["D"], here, 0.0)
+    nav.track.reset(0.0)  # along +x
+    scan = _scan(bmap, here)
+    away = Pose.from_deg(here.x_mm - 2000.0, here.y_mm, 90.0)
+    assert not nav._pin_by_scan(here, scan, _estimate(away, 150.0, localized=False))
+    assert not nav.track.result(here).pinned
+    off = Pose.from_deg(here.x_mm - 600.0, here.y_mm, 90.0)  # in the window, but not the scan's
+    assert not nav._pin_by_scan(here, scan, _estimate(off, 150.0, localized=False))
+    assert nav._pin_by_scan(here, scan, _estimate(here, 150.0, localized=False))
+    assert nav.track.result(here).pinned and abs(nav.track.result(here).offset_mm) <= 60.0

@@ -643,17 +643,28 @@ class Navigator:
         check searched, and — as for a confirmation — the check's place is within
         ``arrival_offset_mm`` of the believed one (a look-alike in the window made a sharp
         profile 1 m off the belief in tuning seed 9010). A far look-alike the filter still
-        weighs (which keeps it coarse and not localized) is outside that window."""
+        weighs (which keeps it coarse and not localized) is outside that window.
+
+        The window is the belief's, so the hypothesis must lie in it, not only be narrow: its
+        place along the corridor plus three σ within ``arrival_search_mm`` of the belief, and
+        the check's place within three of its σ (6.2.3 seed 6640: the belief ran 2.1 m behind
+        the truth on a jump the gate had let through; the localizer had found the truth again,
+        ±146 mm, but the belief had not taken it yet, and the check, searching around the
+        belief, pinned a sharp profile 108 mm from it: the track carried that 2.1 m error to the
+        door and refused the right belief there)."""
         along = self.track.along_rad
         sigma = estimate.sigma_along_mm(along)
+        ux, uy = math.cos(along), math.sin(along)
+        apart = (estimate.pose.x_mm - pose.x_mm) * ux + (estimate.pose.y_mm - pose.y_mm) * uy
         if (estimate.weight < self.arrival.mcl.localized_min_weight
                 or estimate.spread_deg > self.arrival.mcl.localized_max_spread_deg
-                or not 3.0 * sigma <= self.fp.arrival_search_mm):
+                or not abs(apart) + 3.0 * sigma <= self.fp.arrival_search_mm):
             return False
         check = self.arrival.check(pose, scan, along)
         if (check.sigma_mm > LOOK_PIN_FRAC * self.fp.arrival_sigma_mm
-                or abs(check.offset_mm) > self.fp.arrival_offset_mm):
-            return False  # as for a confirmation: sharp and centred on the belief
+                or abs(check.offset_mm) > self.fp.arrival_offset_mm
+                or abs(check.offset_mm - apart) > 3.0 * sigma):
+            return False  # as for a confirmation: sharp, centred on the belief and the estimate
         return self.track.pin_by_scan(pose, check.offset_mm, max(check.sigma_mm,
                                                                  LOOK_SCAN_PIN_FLOOR_MM))
 
