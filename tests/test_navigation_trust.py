@@ -738,3 +738,33 @@ def test_a_look_pins_by_the_scan_only_where_the_estimate_lies_in_the_checked_win
     assert not nav._pin_by_scan(here, scan, _estimate(off, 150.0, localized=False))
     assert nav._pin_by_scan(here, scan, _estimate(here, 150.0, localized=False))
     assert nav.track.result(here).pinned and abs(nav.track.result(here).offset_mm) <= 60.0
+
+
+def test_a_door_with_nothing_to_look_from_on_the_way_gets_its_look_planned_past_it(tmp_path):
+    """Door D 18 m along a 30 m corridor, coming from the west end: neither the door's own scan
+    nor any place within 8 m on the way predicts a fix (the west end is farther), but a place
+    past the door sees the east end. The first plan goes past the door to it and back (a look
+    after the fact would drive the same), no more than twice its distance longer; it faces on,
+    away from the door. Within a reach too short for it, nothing is planned."""
+    cfg, bmap, field = load_corridor(tmp_path, corridor_svg(3000, 170, 1800 - 45, 1800 + 45))
+    checker = ArrivalChecker(bmap, cfg.follower, cfg.mcl, cfg.robot, field)
+    gx, gy = (float(v) for v in bmap.door("D").goal_mm)
+    start = Pose.from_deg(1000.0, gy, 90.0)  # west end, facing east
+    fp = dataclasses.replace(cfg.follower, arrival_look_mm=8000.0)
+    nav = Navigator(bmap, cfg.planner, fp, cfg.driver, cfg.obstacles, cfg.robot, cfg.safety,
+                    arrival=checker)
+    direct = nav.planner.plan((start.x_mm, start.y_mm), (gx, gy)).driving_length_mm
+    route = nav.set_goals(["D"], start, 0.0)
+    assert nav.planned_looks == 1 and "past the door" in nav.planned_look_note
+    lx, ly = nav.look_xy
+    assert gx < lx <= gx + 8000.0 and ly == pytest.approx(gy)
+    assert direct < route.legs[0].driving_length_mm <= direct + 2.0 * (lx - gx) + 500.0
+    assert nav.direct_length_mm == pytest.approx(direct)
+    assert np.allclose(nav.current_path[-1], (lx, ly))  # there first, then back to the door
+    assert np.allclose(route.legs[0].waypoints_mm[-1], (gx, gy))
+    assert math.cos(nav._look_face_rad) == pytest.approx(0.0, abs=1e-6)  # facing east, on
+    assert math.sin(nav._look_face_rad) == pytest.approx(1.0)
+    short = Navigator(bmap, cfg.planner, dataclasses.replace(fp, arrival_look_mm=3000.0),
+                      cfg.driver, cfg.obstacles, cfg.robot, cfg.safety, arrival=checker)
+    short.set_goals(["D"], start, 0.0)
+    assert short.planned_looks == 0 and short.look_xy is None

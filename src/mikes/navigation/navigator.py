@@ -155,10 +155,14 @@ class Navigator:
         self._look_is_planned = False
         self._look_face_rad = 0.0  # the planned look's facing while it stands there
         self._planned_pin_xy: tuple[float, float] | None = None  # where it pinned on the way
+        self._beyond_looked = False  # a look planned past the door was driven (no look after)
         self.planned_looks = 0
         self.planned_look_note = ""
-        #: (door, side) → the place on that side predicting a fix facing the door, or None
-        self._via_cache: dict[tuple[str, int], tuple[tuple[float, float], float] | None] = {}
+        #: (door, side) → (the place to look from predicting a fix, or None; whether it lies
+        #: past the door, on the other side from ``side``)
+        self._via_cache: dict[tuple[str, int],
+                              tuple[tuple[tuple[float, float], float] | None, bool]] = {}
+        self._via_beyond = False
 
     # -- goals ---------------------------------------------------------------------------------
 
@@ -176,7 +180,7 @@ class Navigator:
         route = self.planner.plan_route((pose.x_mm, pose.y_mm), pts, names)
         #: the first leg's length without a look planned into it (what it costs is reported)
         self.direct_length_mm = route.legs[0].driving_length_mm
-        self._via_xy, first = None, None
+        self._via_xy, first, self._via_beyond = None, None, False
         via = self._look_on_the_way(route.legs[-1], len(pts) - 1)
         if via is not None:  # the last leg goes by the place to look from
             self._via_xy, first, second = via
@@ -204,8 +208,16 @@ class Navigator:
         ``VIA_NEAR_MM``) and going by it is at most ``VIA_EXTRA_MM`` longer, the leg goes by
         it: the robot turns there to face that way, stands for a pin, turns back and goes on,
         and the track carries the place from there, not from wherever the last pin on the way
-        happened to be. Turning on the spot costs time, not distance. Returns (place, the leg
-        to it, the leg from it) or None."""
+        happened to be. Turning on the spot costs time, not distance.
+
+        When no place on that side predicts a fix, the nearest such place past the door (within
+        ``arrival_look_mm``, facing on away from it: a corridor's end or a junction beyond) is
+        planned instead: the leg goes past the door to it and back, at most twice its distance
+        (and ``VIA_EXTRA_MM``) longer. That is the look after the fact the door would need
+        anyway (a track carried from the last fix on the way, 10 m or more back, is bounded too
+        wide to confirm it), now in the first plan: 6.2.3 seeds 6649 (I8, a look after the fact
+        5.8 m past the door) drove 1.30 × the first plan. Returns (place, the leg to it, the
+        leg from it) or None."""
         name = self.goal_names[index]
         if (self.arrival is None or self.fp.arrival_look_mm <= 0 or not self.fp.arrival_track
                 or name not in self.bmap.door_names):
@@ -225,22 +237,27 @@ class Navigator:
         facing = math.pi / 2 - math.atan2(-by, -bx)  # toward the door, clockwise from map up
         key = (name, side)
         if key not in self._via_cache:
-            place = None
+            place, beyond = None, False
             if not predicts_fix(self.bmap, self.arrival, (gx, gy), facing, along, self.robot):
                 place = look_place(self.bmap, self.arrival, (gx, gy), along, self.robot,
                                    self.fp.arrival_look_mm, side=side)
-            self._via_cache[key] = place
-        place = self._via_cache[key]
-        if place is None or _distance_to_polyline(place[0], wp) > VIA_NEAR_MM:
+                if place is None:  # nothing on the way: past the door and back
+                    place = look_place(self.bmap, self.arrival, (gx, gy), along, self.robot,
+                                       self.fp.arrival_look_mm, side=-side)
+                    beyond = place is not None
+            self._via_cache[key] = (place, beyond)
+        place, beyond = self._via_cache[key]
+        if place is None or (not beyond and _distance_to_polyline(place[0], wp) > VIA_NEAR_MM):
             return None
         try:
             first = self.planner.plan(leg.start_mm, place[0])
             second = self.planner.plan(place[0], leg.goal_mm)
         except PlanError:
             return None
-        if first.driving_length_mm + second.driving_length_mm > (leg.driving_length_mm
-                                                                  + VIA_EXTRA_MM):
+        extra = VIA_EXTRA_MM + (2.0 * abs(place[1]) if beyond else 0.0)
+        if first.driving_length_mm + second.driving_length_mm > leg.driving_length_mm + extra:
             return None
+        self._via_beyond = beyond
         return place[0], first, second
 
     def _begin_planned_look(self) -> None:
@@ -250,9 +267,13 @@ class Navigator:
         self.look_xy, self._look_pinned, self._look_is_planned = (x, y), False, True
         # face away from the door, along its corridor (clockwise from map up)
         self._look_face_rad = math.pi / 2 - math.atan2(y - gy, x - gx)
+        if self._via_beyond:  # past the door: not pinned there, it goes on as a look after would
+            d = math.hypot(x - gx, y - gy)
+            self._look_dir, self._look_ons = ((x - gx) / d, (y - gy) / d), 0
         self.planned_looks += 1
         self.planned_look_note = (f"planned a look on the way, "
-                                  f"{math.hypot(x - gx, y - gy) / 1000.0:.1f} m before the door")
+                                  f"{math.hypot(x - gx, y - gy) / 1000.0:.1f} m "
+                                  f"{'past' if self._via_beyond else 'before'} the door")
 
     def _new_leg(self, pose: Pose) -> None:
         self.track.reset(self._along_rad(pose))
@@ -272,6 +293,7 @@ class Navigator:
         self.look_note = ""
         self._look_is_planned = False
         self._planned_pin_xy = None
+        self._beyond_looked = False
 
     def cancel(self) -> None:
         self.follower.clear()
@@ -612,6 +634,10 @@ class Navigator:
             self.look_note = ("the place to look from is the one pinned on the way: no look "
                               "after it")
             return False
+        if self._beyond_looked:
+            self.look_note = ("the look past the door was planned and driven: no look after "
+                              "it")
+            return False
         if place is None:
             self.look_note = (f"no place within {self.fp.arrival_look_mm / 1000.0:.1f} m along "
                               "the corridor to look from")
@@ -681,7 +707,8 @@ class Navigator:
         """Standing where it looks from, not pinned: on ``LOOK_ON_MM`` farther along the
         corridor toward what the map says fixes it (at most ``LOOK_ONS`` times, while the
         corridor goes on), nearer the feature. Returns whether it goes on."""
-        if self._look_ons >= LOOK_ONS or self.look_xy is None or self._look_is_planned:
+        if (self._look_ons >= LOOK_ONS or self.look_xy is None
+                or (self._look_is_planned and not self._via_beyond)):
             return False
         ux, uy = self._look_dir
         x, y = self.look_xy[0] + LOOK_ON_MM * ux, self.look_xy[1] + LOOK_ON_MM * uy
@@ -694,7 +721,8 @@ class Navigator:
             return False
         self._look_ons += 1
         self.look_xy, self._look_stand_s = (x, y), None
-        self.look_planned_mm += path.driving_length_mm
+        # a planned look's way back is in the first plan only from where it was planned
+        self.look_planned_mm += path.driving_length_mm * (2.0 if self._look_is_planned else 1.0)
         self.look_note += f", on {LOOK_ON_MM / 1000.0:.1f} m"
         self.follower.set_path(path.waypoints_mm, t_s, replan=False)
         return True
@@ -705,6 +733,8 @@ class Navigator:
         planned = self._look_is_planned
         if planned and self._look_pinned and self.look_xy is not None:
             self._planned_pin_xy = self.look_xy  # pinned on the way, there
+        if planned and self._via_beyond:
+            self._beyond_looked = True  # pinned or not: a look after would drive the same
         self.look_xy, self._look_pinned, self._look_stand_s = None, False, None
         self._look_is_planned = False
         before = self.follower.path
