@@ -764,6 +764,15 @@ def test_a_door_with_nothing_to_look_from_on_the_way_gets_its_look_planned_past_
     assert np.allclose(route.legs[0].waypoints_mm[-1], (gx, gy))
     assert math.cos(nav._look_face_rad) == pytest.approx(0.0, abs=1e-6)  # facing east, on
     assert math.sin(nav._look_face_rad) == pytest.approx(1.0)
+    # there, no pin comes: it goes on toward the end as a look after the fact would, and
+    # that leg, there and back, is counted beyond the first plan
+    there = Pose.from_deg(lx, ly, 90.0)
+    assert nav._look_on(there, 10.0)
+    assert nav.look_xy[0] == pytest.approx(lx + 1000.0) and nav.look_planned_mm >= 1800.0
+    # whatever the look found, no look after the fact drives there again
+    nav._end_look(Pose.from_deg(lx + 1000.0, ly, 90.0), 20.0)
+    assert not nav._start_look(Pose.from_deg(gx, gy, -90.0), 40.0)
+    assert "no look after it" in nav.look_note
     short = Navigator(bmap, cfg.planner, dataclasses.replace(fp, arrival_look_mm=3000.0),
                       cfg.driver, cfg.obstacles, cfg.robot, cfg.safety, arrival=checker)
     short.set_goals(["D"], start, 0.0)
