@@ -777,3 +777,12 @@ def test_a_door_with_nothing_to_look_from_on_the_way_gets_its_look_planned_past_
                       cfg.driver, cfg.obstacles, cfg.robot, cfg.safety, arrival=checker)
     short.set_goals(["D"], start, 0.0)
     assert short.planned_looks == 0 and short.look_xy is None
+    # within a longer reach the west end gives a place on the way, but more than 5 m before
+    # the door (a track from there would not confirm it) and farther than the one past it:
+    # the one past it is planned; in the middle of the corridor the two are alike, and the
+    # one on the way is kept (the test above)
+    far = Navigator(bmap, cfg.planner, dataclasses.replace(fp, arrival_look_mm=14000.0),
+                    cfg.driver, cfg.obstacles, cfg.robot, cfg.safety, arrival=checker)
+    far.set_goals(["D"], start, 0.0)
+    assert far.look_xy == pytest.approx((lx, ly)) and "past the door" in far.planned_look_note
+    assert look_place(bmap, checker, (gx, gy), 0.0, cfg.robot, 14000.0, side=-1) is not None

@@ -210,14 +210,16 @@ class Navigator:
         and the track carries the place from there, not from wherever the last pin on the way
         happened to be. Turning on the spot costs time, not distance.
 
-        When no place on that side predicts a fix, the nearest such place past the door (within
-        ``arrival_look_mm``, facing on away from it: a corridor's end or a junction beyond) is
-        planned instead: the leg goes past the door to it and back, at most twice its distance
+        When no place on that side predicts a fix, or only one farther than ``VIA_TRACK_MM``
+        and farther than the nearest such place past the door (within ``arrival_look_mm``,
+        facing on away from it: a corridor's end or a junction beyond), that one is planned
+        instead: the leg goes past the door to it and back, at most twice its distance
         (and ``VIA_EXTRA_MM``) longer. That is the look after the fact the door would need
         anyway (a track carried from the last fix on the way, 10 m or more back, is bounded too
         wide to confirm it), now in the first plan: 6.2.3 seeds 6649 (I8, a look after the fact
-        5.8 m past the door) drove 1.30 × the first plan. Returns (place, the leg to it, the
-        leg from it) or None."""
+        5.8 m past the door) drove 1.30 × the first plan; 6613 (I41) looked on the way 9.5 m
+        before the door, was unconfirmed there and looked after the fact 2 m past it, 1.25.
+        Returns (place, the leg to it, the leg from it) or None."""
         name = self.goal_names[index]
         if (self.arrival is None or self.fp.arrival_look_mm <= 0 or not self.fp.arrival_track
                 or name not in self.bmap.door_names):
@@ -241,10 +243,11 @@ class Navigator:
             if not predicts_fix(self.bmap, self.arrival, (gx, gy), facing, along, self.robot):
                 place = look_place(self.bmap, self.arrival, (gx, gy), along, self.robot,
                                    self.fp.arrival_look_mm, side=side)
-                if place is None:  # nothing on the way: past the door and back
-                    place = look_place(self.bmap, self.arrival, (gx, gy), along, self.robot,
-                                       self.fp.arrival_look_mm, side=-side)
-                    beyond = place is not None
+                if place is None or abs(place[1]) > VIA_TRACK_MM:  # or past the door and back
+                    past = look_place(self.bmap, self.arrival, (gx, gy), along, self.robot,
+                                      self.fp.arrival_look_mm, side=-side)
+                    if past is not None and (place is None or abs(past[1]) < abs(place[1])):
+                        place, beyond = past, True
             self._via_cache[key] = (place, beyond)
         place, beyond = self._via_cache[key]
         if place is None or (not beyond and _distance_to_polyline(place[0], wp) > VIA_NEAR_MM):
@@ -806,6 +809,10 @@ LOOK_SCAN_PIN_FLOOR_MM = 20.0
 #: arrives at the door is read this far back along it; a pin ends the look this close to it.
 VIA_NEAR_MM = 1000.0
 VIA_EXTRA_MM = 500.0
+#: A planned look on the way farther than this from the door leaves a track too long to
+#: confirm it (6.2.3, tracks from a pin 6.6–9.6 m back were bounded 331–401 mm, 4.2 m back
+#: 193 mm): a nearer place past the door is planned instead.
+VIA_TRACK_MM = 5000.0
 VIA_APPROACH_MM = 1500.0
 LOOK_NEAR_MM = 1000.0
 #: … and it turns to face what fixes the place until within this of that heading.
