@@ -67,6 +67,15 @@ class RunResult:
     recovered_travel_m: float | None = None
     wrong_after_kidnap_m: float = 0.0  # travel while it claimed localized at the old place
     wrong_after_kidnap: int = 0  # steps localized at a wrong place after the kidnapping
+    # where the recovery's travel goes (m from the kidnapping, None: not within the run): the
+    # first update not localized at the old place, the first random particles injected (or a
+    # re-spread), the first update whose strongest place was right (500 mm / 10°); the last is
+    # ``recovered_travel_m`` (localized right)
+    kidnap_unlocalized_m: float | None = None
+    kidnap_injected_m: float | None = None
+    kidnap_strongest_right_m: float | None = None
+    # particles injected from the kidnapping until localized right (or the run's end)
+    kidnap_injected: int = 0
     travel_m: float = 0.0
     contacts: int = 0
     calibration: dict = field(default_factory=dict)  # the learned odometry figure at the end
@@ -107,6 +116,7 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
     travel = 0.0
     kidnap_at = None
     kidnap_marked = False
+    injected_at_kidnap = 0
     true_xy, est_xy = [], []
     max_travel = 1000.0 * (args.travel_m + args.recover_m + 10.0)
     while travel < max_travel and sim.t_s < 600:
@@ -157,7 +167,10 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
                     sim.teleport(start_pose(bmap, rng))
                     kidnap_at = travel
                     res.kidnapped = True
+                    injected_at_kidnap = _injected(mcl)
             else:
+                _trace_recovery(res, mcl, est, true, (travel - kidnap_at) / 1000.0,
+                                _injected(mcl) - injected_at_kidnap)
                 if est.localized and not right and res.recovered_travel_m is None:
                     res.wrong_after_kidnap_m += delta.translation_mm / 1000.0
                     res.wrong_after_kidnap += 1
@@ -175,6 +188,28 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
     if picture is not None:
         _picture(bmap, mcl, np.array(true_xy), np.array(est_xy), picture, seed)
     return res
+
+
+def _injected(mcl) -> int:
+    """Random particles the filter has put in so far (injections and re-spreads)."""
+    return mcl.injected_total + getattr(mcl, "respread_particles", 0)
+
+
+def _trace_recovery(res: RunResult, mcl, est, true, since_m: float, injected: int) -> None:
+    """Marks the travel since the kidnapping at which each stage of the recovery was first
+    reached (see :class:`RunResult`), until the filter is localized right again."""
+    if res.recovered_travel_m is not None:
+        return
+    res.kidnap_injected = injected
+    if res.kidnap_unlocalized_m is None and not est.localized:
+        res.kidnap_unlocalized_m = round(since_m, 2)
+    if res.kidnap_injected_m is None and injected > 0:
+        res.kidnap_injected_m = round(since_m, 2)
+    top = mcl.strongest_pose
+    if res.kidnap_strongest_right_m is None and top is not None:
+        pe, he = errors(top, true)
+        if pe <= RIGHT_MM and he <= RIGHT_DEG:
+            res.kidnap_strongest_right_m = round(since_m, 2)
 
 
 def _holding(mcl, true) -> str:
@@ -373,6 +408,10 @@ def run(args: argparse.Namespace, config) -> int:
             [r.wrong_after_kidnap_m for r in kid], 50),
         "after_kidnap_localized_wrong_travel_m_p95": _pct(
             [r.wrong_after_kidnap_m for r in kid], 95),
+        # where the recovery's travel went (see RunResult), over the kidnapped runs
+        **{f"kidnap_{stage}_m_median": _pct([v for r in kid if (v := getattr(
+            r, f"kidnap_{stage}_m")) is not None], 50)
+           for stage in ("unlocalized", "injected", "strongest_right")},
         "contacts_total": sum(r.contacts for r in results),
         # the odometry's travel scale: the learned one's error vs the uncalibrated one's
         "scale_error_calibrated_median": round(float(np.median(
@@ -395,6 +434,10 @@ def run(args: argparse.Namespace, config) -> int:
                      "wrong_updates": r.wrong_localizations,
                      "wrong_after_kidnap": r.wrong_after_kidnap,
                      "wrong_after_kidnap_m": round(r.wrong_after_kidnap_m, 2),
+                     "kidnap_unlocalized_m": r.kidnap_unlocalized_m,
+                     "kidnap_injected_m": r.kidnap_injected_m,
+                     "kidnap_strongest_right_m": r.kidnap_strongest_right_m,
+                     "kidnap_injected": r.kidnap_injected,
                      "travel_m": round(r.travel_m, 1), "calibration": r.calibration,
                      "true_odometry": r.true_odometry} for r in results],
     }
