@@ -227,3 +227,73 @@ def test_a_deferred_resampling_gives_the_same_filter(model_world):
     assert np.array_equal(deferred.weights, plain.weights)
     assert deferred.estimate() == plain.estimate()
     assert deferred.rng.bit_generator.state == plain.rng.bit_generator.state
+
+
+def _walk(mcl, bmap, scan_of, steps: int, t0_s: float) -> list[bool]:
+    """``steps`` updates 50 mm apart, each weighing ``scan_of(pose)`` for the chosen place
+    moved on; whether each left the filter localized."""
+    out = []
+    for i in range(steps):
+        mcl.predict(OdometryDelta(forward_mm=50.0))
+        here = mcl.gate.pose
+        assert mcl.update(scan_of(here, t0_s + 0.1 * i), force=True)
+        out.append(mcl.estimate().localized)
+    return out
+
+
+def test_a_kidnapped_robots_scan_re_spreads_the_cloud(model_world):
+    """Carried off while localized: the chosen place stops explaining the scans at once and
+    for good, and within a few updates the cloud is re-spread like a global start (not a
+    trickle of random particles), a share kept at the old place."""
+    cfg, bmap, field = model_world
+    mcl, _ = track(model_world, 3)
+    assert mcl.estimate().localized and mcl.respreads == 0
+    p = mcl.params
+    rng = np.random.default_rng(7)
+    here = mcl.gate.pose
+    while True:  # the robot carried to a corridor pose at least 5 m away, turned
+        x, y = bmap.sample_free(1, rng)[0]
+        if math.hypot(x - here.x_mm, y - here.y_mm) > 5000.0:
+            break
+    there = [Pose(float(x), float(y), here.heading_rad + 1.0)]
+
+    def carried(_believed, t_s):
+        there[0] = Pose(there[0].x_mm + 50.0 * math.cos(there[0].heading_rad),
+                        there[0].y_mm + 50.0 * math.sin(there[0].heading_rad),
+                        there[0].heading_rad)
+        return _scan_at(bmap, there[0], t_s)
+
+    _walk(mcl, bmap, carried, p.respread_confirm + 1, 10.0)
+    assert mcl.respreads == 1
+    assert mcl.respread_particles == p.particles_max - p.particles_min
+    assert mcl.particles.shape[0] == p.particles_max
+
+
+@pytest.mark.parametrize("drop", [None, 0.1])
+def test_a_person_passing_does_not_re_spread_the_cloud(model_world, drop):
+    """A person walking past 0.4 m away hides a sector of 70° of the scan for a few updates:
+    the chosen place's share drops partly and briefly; nothing is re-spread and the filter is
+    localized again after. (A test for a drop of 0.1 would take the person for a kidnapping.)"""
+    import dataclasses
+
+    cfg, bmap, field = model_world
+    mcl, _ = track(model_world, 3)
+    assert mcl.estimate().localized
+    if drop is not None:
+        mcl.params = dataclasses.replace(mcl.params, respread_drop=drop)
+
+    def with_person(pose, t_s):
+        scan = _scan_at(bmap, pose, t_s)
+        start_deg = 20.0 + 15.0 * (t_s - 11.0) / 0.1  # the person walks across the view
+        hidden = (scan.angles_deg >= start_deg) & (scan.angles_deg < start_deg + 70.0)
+        scan.ranges_mm[hidden] = 400.0
+        scan.valid[hidden] = True
+        return scan
+
+    def free(pose, t_s):
+        return _scan_at(bmap, pose, t_s)
+
+    assert all(_walk(mcl, bmap, free, 3, 10.0))
+    _walk(mcl, bmap, with_person, 6, 11.0)
+    assert all(_walk(mcl, bmap, free, 3, 12.0)) or drop is not None
+    assert (mcl.respreads == 0) is (drop is None)

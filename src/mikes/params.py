@@ -541,6 +541,17 @@ class MclParams:
         0.25, "at most this fraction of particles is replaced by random ones per resampling",
         min=0, max=1,
     )
+    respread_drop: float = param(
+        0.35, "a kidnapping: while localized, the held place's share of explained beams falls "
+        "this far below its own recent level on respread_confirm updates in a row; the cloud is "
+        "then re-spread like a global start (particles_max, headings from the compass), the "
+        "place's particles_min kept (a person or a box drops the share partly and briefly: 0 "
+        "turns the test off)", min=0, max=1,
+    )
+    respread_confirm: int = param(
+        2, "updates in a row the held place's share must stay respread_drop below its level "
+        "before the cloud is re-spread", min=1, max=100,
+    )
     kld_epsilon: float = param(0.03, "KLD sampling: allowed error between sample and true "
                                "posterior", min=0.001, max=1)
     kld_z: float = param(2.33, "KLD sampling: upper standard normal quantile (2.33 = 0.99)",

@@ -324,6 +324,10 @@ mcl:
   alpha_fast: 0.1
   # at most this fraction of particles is replaced by random ones per resampling
   injection_max_fraction: 0.25
+  # a kidnapping: while localized, the held place's share of explained beams falls this far below its own recent level on respread_confirm updates in a row; the cloud is then re-spread like a global start (particles_max, headings from the compass), the place's particles_min kept (a person or a box drops the share partly and briefly: 0 turns the test off)
+  respread_drop: 0.35
+  # updates in a row the held place's share must stay respread_drop below its level before the cloud is re-spread
+  respread_confirm: 2
   # KLD sampling: allowed error between sample and true posterior
   kld_epsilon: 0.03
   # KLD sampling: upper standard normal quantile (2.33 = 0.99)

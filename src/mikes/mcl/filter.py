@@ -161,6 +161,14 @@ class Mcl:
         #: ... and because the compass pointed elsewhere (``commit_max_compass_deg``).
         self.compass_refused = 0
         self._compass_inject = False  # the next resampling injects its most random particles
+        #: Kidnappings noticed (the held place's share of explained beams fell at once and
+        #: stayed down, :meth:`_kidnapped`) and the random particles their re-spreads put in.
+        self.respreads = 0
+        self.respread_particles = 0
+        self._inlier_level: float | None = None  # the held place's recent share (a mean)
+        self._drop_run = 0  # updates in a row with the share far below that level
+        self._held_last = False  # the last update was localized or tracking the chosen place
+        self._respread = False  # the next resampling re-spreads the cloud
         self._held_place = False  # a place was held since the start: a commitment is a re-find
         self._start_switches = 0  # the gate's switches at the start (a given place is no find)
         self._top_pose: Pose | None = None  # the last update's strongest place
@@ -195,6 +203,8 @@ class Mcl:
         self._top_pose = None
         self._vouched, self._vouched_switch = 0, -1
         self._compass_inject = False
+        self._inlier_level, self._drop_run, self._respread = None, 0, False
+        self._held_last = False
         self.rivals.reset()
         self._held_place = False
         self._start_switches = self.gate.switches
@@ -358,6 +368,7 @@ class Mcl:
                 np.array([top.x_mm, top.y_mm, top.heading_rad]), beams)
         if raw.localized and (coarse or self.inlier_fraction < p.localized_min_inliers):
             raw = dataclasses.replace(raw, localized=False)
+        self._respread = self._respread or self._kidnapped(raw.pose, beams)
         self._localized = raw.localized
         compact = (raw.weight >= p.localized_min_weight
                    and raw.sigma_major_mm <= p.fine_max_spread_mm)
@@ -403,13 +414,69 @@ class Mcl:
         self._top_pose = raw.pose if raw.hypotheses else None
         est = self.gate.filter(raw, inliers=self.inlier_fraction)
         self._held_place = self._held_place or est.localized
-        if should_resample(self.weights, p.resample_ess_ratio):
+        self._held_last = est.localized or self._tracking()
+        if self._respread or should_resample(self.weights, p.resample_ess_ratio):
             if self.defer_resampling:
                 self._resample_pending = True
             else:
                 self.resample()
         self._estimate = est  # resampling redraws the same posterior
         return True
+
+    #: Smoothing of the held place's recent share of explained beams (:meth:`_kidnapped`):
+    #: about the last five localized updates.
+    INLIER_LEVEL_ALPHA = 0.2
+
+    def _kidnapped(self, top: Pose, beams: Beams) -> bool:
+        """Whether this update's scan says the robot was carried off: the chosen place, held
+        by the last update (localized or tracking; and through a run of low updates that
+        followed), explains ``respread_drop`` less of the scan than its own recent level, on
+        ``respread_confirm`` updates in a row. A tracked place explains its scans steadily; a
+        kidnapping drops the share at once and for good, while a person or a box in view drops
+        it partly and for a few scans. Costs ~nothing: while the strongest place ``top`` is the
+        chosen one its share is the update's :attr:`inlier_fraction`; only when another place
+        took the weight is the chosen one's share computed (one pose)."""
+        p = self.params
+        held = self.gate.pose
+        if (p.respread_drop <= 0.0 or held is None or not (self._held_last or self._drop_run)
+                or not isinstance(self.sensor, LikelihoodFieldModel)):
+            self._inlier_level, self._drop_run = None, 0
+            return False
+        share = self.inlier_fraction
+        if math.hypot(top.x_mm - held.x_mm, top.y_mm - held.y_mm) > self.gate.jump_mm:
+            share = self.sensor.inlier_fraction(
+                np.array([held.x_mm, held.y_mm, held.heading_rad]), beams)
+        level = self._inlier_level
+        if level is not None and share < level - p.respread_drop:
+            self._drop_run += 1
+            if self._drop_run < p.respread_confirm:
+                return False
+            self._inlier_level, self._drop_run = None, 0
+            return True
+        self._drop_run = 0
+        self._inlier_level = share if level is None else (
+            level + self.INLIER_LEVEL_ALPHA * (share - level))
+        return False
+
+    def _respread_cloud(self) -> None:
+        """A kidnapping noticed (:meth:`_kidnapped`): the cloud becomes a global start's
+        (``particles_max``, uniform over the corridor, headings from the compass), keeping
+        ``particles_min`` drawn from the held place (were the drop clutter after all, it
+        wins again on the next scans). The search runs under the coarse model, the old
+        place's rivals forgotten; the chosen place stays, so the new one is a far jump that the
+        gate, the probe and the look-alike test must vouch for."""
+        p = self.params
+        keep = min(p.particles_min, p.particles_max)
+        kept = self.particles[systematic(self.weights, keep, self.rng)]
+        fresh = self._random_particles(p.particles_max - keep, self._last_compass)
+        self.particles = np.vstack([kept, fresh])
+        self.weights = np.full(self.particles.shape[0], 1.0 / self.particles.shape[0])
+        self.respreads += 1
+        self.respread_particles += fresh.shape[0]
+        self.resamples += 1
+        self._respread = self._compass_inject = False
+        self._fine = False
+        self.rivals.reset()
 
     def _hold_off(self, raw: Estimate) -> Estimate:
         """A commitment refused (a rival, the compass): not localized, back under the coarse
@@ -556,6 +623,9 @@ class Mcl:
     def resample(self) -> None:
         """Low-variance resampling to a KLD-chosen count, with augmented-MCL injection."""
         p = self.params
+        if self._respread:
+            self._respread_cloud()
+            return
         lo = (p.particles_min if self._localized or self._tracking()
               else max(p.particles_min, p.particles_min_unlocalized))
         # KLD on a stream of candidate draws: start at twice what is needed now and double
