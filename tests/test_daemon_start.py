@@ -112,6 +112,12 @@ def test_healthy_start_is_quiet_and_waits_to_be_localized(tmp_path):
         log = (tmp_path / "logs" / "last").read_text(encoding="utf-8")
         warnings = [line for line in log.splitlines() if " WARNING " in line or " ERROR " in line]
         assert warnings == [], warnings
+        # the look-alike table is built at start, not by the localizer at its first use
+        until = time.monotonic() + 30
+        while "look-alike table: " not in log and time.monotonic() < until:
+            time.sleep(0.2)
+            log = (tmp_path / "logs" / "last").read_text(encoding="utf-8")
+        assert "look-alike table: " in log, log[-3000:]
         # a goal now: planned from the localized pose
         code, body = d.request("POST", "/api/goal", {"doors": ["I4"]})
         assert code == 200, body

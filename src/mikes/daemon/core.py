@@ -35,6 +35,7 @@ from mikes.io.base_link import BaseLink
 from mikes.io.lidar_link import LidarLink
 from mikes.io.serial_port import device_problem
 from mikes.mapmodel import load_map
+from mikes.mcl.lookalike import LookalikeTable
 from mikes.mcl.sensor import refined_distance_field
 from mikes.memory import tune_allocator
 from mikes.navigation.arrival import ArrivalChecker
@@ -101,6 +102,10 @@ class Daemon:
         self.threads: list[ModuleThread] = []
         self.web = None
         self.teleop_thread = None
+        #: the start's build of the look-alike table (:meth:`_start_lookalike_table`), and
+        #: its (wall s, CPU s, bytes kept) once done
+        self.lookalike_thread: threading.Thread | None = None
+        self.lookalike_built: tuple[float, float, int] | None = None
         # One refined distance field for the localizer and the arrival check.
         self.mcl_field = refined_distance_field(self.bmap)
         self.nav = Navigator(self.bmap, config.planner, config.follower, config.driver,
@@ -121,6 +126,7 @@ class Daemon:
     def start(self) -> None:
         """Links (and the simulator), module threads, views."""
         cfg = self.config
+        self._start_lookalike_table()
         if cfg.web.enabled:  # bind first: a port in use stops the start before anything runs
             self.web = WebServerThread(cfg.web, self.backend, port=self.web_port)
         base_params, lidar_params = cfg.base, cfg.lidar
@@ -165,6 +171,28 @@ class Daemon:
             self.teleop_thread = TeleopThread(self.teleop_fd, cfg.daemon,
                                               self.backend.on_teleop, self.backend.status)
             self.teleop_thread.start()
+
+    def _start_lookalike_table(self) -> None:
+        """The map's look-alike table (mcl/lookalike.py), built at start in a thread of its
+        own while the links come up and the robot finds its place: the localizer needs it at
+        its first commitment after a kidnapping, and building it there stalled the localizer
+        (1–2.5 s here, several times that on a Pi). Kept with the map; a localizer that asks
+        before it is ready waits for it (:meth:`LookalikeTable.of`)."""
+        mcl = self.config.mcl
+        if mcl.lookalike_test == "off" or mcl.sensor_model == "beam":
+            return
+
+        def build() -> None:
+            t0, cpu0 = time.monotonic(), time.thread_time()
+            table = LookalikeTable.of(self.bmap, mcl.range_max_mm)
+            self.lookalike_built = (time.monotonic() - t0, time.thread_time() - cpu0,
+                                    table.nbytes)
+            log.info("look-alike table: %d positions, %.2f MB, built in %.2f s (%.2f s CPU)",
+                     len(table.positions), table.nbytes / 1e6, *self.lookalike_built[:2])
+
+        self.lookalike_thread = threading.Thread(target=build, name="lookalike-table",
+                                                 daemon=True)
+        self.lookalike_thread.start()
 
     def _check_devices(self) -> None:
         """A serial device that is missing or may not be opened: one line that names it and
