@@ -212,6 +212,23 @@ def run(args: argparse.Namespace, config: Config) -> int:
     sim = subprocess.Popen([*cmd, "sim", "both", "--commands-log", str(commands_log)],
                            stdout=subprocess.PIPE, text=True, preexec_fn=_below_the_daemon)
     page = None
+    daemon = None
+
+    def cleanup() -> None:
+        """The daemon, the page's client and the emulators, each bounded, after the figures
+        are printed: a slow exit (x12m at load 17: the page client's 10 s ran out) loses none."""
+        if daemon is not None:
+            daemon.state.request_exit(0, "bench done")
+            daemon.shutdown()
+        for proc in (p for p in (page, sim) if p is not None):
+            for end in (proc.terminate, proc.kill):
+                if proc.poll() is not None:
+                    break
+                end()
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    proc.wait(5)
+        tmp.cleanup()
+
     try:
         line = sim.stdout.readline().strip()
         paths = dict(part.split("=", 1) for part in line.split() if "=" in part)
@@ -259,8 +276,14 @@ def run(args: argparse.Namespace, config: Config) -> int:
         while (not daemon.state.localization.get().localized
                and time.monotonic() < localize_end):
             time.sleep(0.05)
+        # ... and for the start's look-alike table (a start-up cost: its line below)
+        if daemon.lookalike_thread is not None:
+            daemon.lookalike_thread.join(max(0.0, localize_end - time.monotonic()))
         warm_t = time.monotonic()
         startup = _startup_figures(mcl, warm_t - started_t)
+        startup["lookalike_table"] = (
+            dict(zip(("wall_s", "cpu_s", "bytes"), daemon.lookalike_built, strict=True))
+            if daemon.lookalike_built is not None else None)
         rss_warm, threads0 = _proc_status()
         control.latencies_ms.clear()
         control.scan_steps.clear()
@@ -298,182 +321,193 @@ def run(args: argparse.Namespace, config: Config) -> int:
         gave = ((render.gave_way - gave0[0], render.gave_way_s - gave0[1])
                 if render is not None else (0, 0.0))
         map_ms: list[float] = []
+        page_answered = page is None
         stop.set()
         if page is not None:
-            out, _ = page.communicate("", timeout=10)  # closing stdin ends it
-            stats = json.loads(out.strip().splitlines()[-1])
-            # the requests of the measured time (one map request a second from the start)
-            skip = int((warm_t - started_t) // 1.0)
-            map_ms = stats["map_ms"][skip:]
+            with contextlib.suppress(subprocess.TimeoutExpired, ValueError, IndexError):
+                out, _ = page.communicate("", timeout=10)  # closing stdin ends it
+                stats = json.loads(out.strip().splitlines()[-1])
+                # the requests of the measured time (one map request a second from the start)
+                skip = int((warm_t - started_t) // 1.0)
+                map_ms = stats["map_ms"][skip:]
+                page_answered = True
         feeder.join(1.0)
+        load1 = os.getloadavg()
         stops = _time_stops(daemon, config, doors, args.stops, commands_log)
-        daemon.state.request_exit(0, "bench done")
-        daemon.shutdown()
-    finally:
-        if page is not None and page.poll() is None:
-            page.kill()
-            page.wait(5)
-        sim.terminate()
-        sim.wait(5)
-        tmp.cleanup()
-    load1 = os.getloadavg()
-    wall = wall1 - wall0
-    cpu_s = {name: per1[name][0] - per0.get(name, (0.0, 0))[0] for name in per1}
-    wakeups = {name: per1[name][1] - per0.get(name, (0.0, 0))[1] for name in per1}
-    by_thread = {name: 100.0 * v / wall for name, v in cpu_s.items()}
-    # the bench's own threads (goal feeder, this loop) are not the daemon
-    own = sum(v for k, v in by_thread.items() if k.startswith("bench-") or k == "MainThread")
-    cpu_pct = 100.0 * (cpu1 - cpu0) / wall - own
-    late_ms = (steps[:, 0] - steps[:, 1]) * 1000.0 if len(steps) else np.zeros(0)
-    jitter_ms = np.abs(np.diff(late_ms))
-    slope = float(np.polyfit(rss_t, rss_mb, 1)[0]) * 60.0 if len(rss_t) >= 3 else None
-    localized_n = float(np.median(mcl_n)) if mcl_n.size else None
-    at_n = mcl_ms[mcl_n == localized_n] if mcl_n.size else mcl_ms
-    cpu_at_n = mcl_cpu[mcl_n == localized_n] if mcl_n.size else mcl_cpu
-    # asleep during the update: neither running nor ready to run, i.e. waiting for the
-    # interpreter lock (the update blocks on nothing else)
-    lock_wait = np.maximum(0.0, mcl_trace[:, 0] - mcl_trace[:, 1] - mcl_trace[:, 2])
-    fr = np.array(frames, dtype=float).reshape(-1, 3)
-    figures = {
-        "seconds": round(wall, 1),
-        "load_average": {"start": [round(v, 2) for v in load0],
-                         "end": [round(v, 2) for v in load1]},
-        "page_open": bool(page is not None),
-        "deliveries": deliveries[0],
-        "driving_commands": int(lat.size),
-        "latency_ms": {"p50": _pct(lat, 50), "p99": _pct(lat, 99),
-                       "max": round(float(lat.max()), 2) if lat.size else None},
-        "control_ms": {"late_p50": _pct(late_ms, 50), "late_p99": _pct(late_ms, 99),
-                       "jitter_p99": _pct(jitter_ms, 99), "steps": int(len(steps))},
-        "cpu_percent_of_one_core": round(cpu_pct, 1),
-        "pi3_estimate_percent_of_one_core": round(8.0 * cpu_pct),
-        "cpu_percent_by_thread": {
-            name: round(v, 1) for name, v in sorted(by_thread.items(), key=lambda kv: -kv[1])
-            if v > 0.05 and not name.startswith("bench-") and name != "MainThread"},
-        "cpu_s_per_min_by_thread": {
-            name: round(60.0 * v / wall, 3) for name, v in sorted(cpu_s.items(),
-                                                                  key=lambda kv: -kv[1])
-            if v > 0.0005 * wall and not name.startswith("bench-") and name != "MainThread"},
-        "wakeups_per_s_by_thread": {
-            name: round(wakeups[name] / wall, 1) for name in sorted(cpu_s, key=lambda k: -cpu_s[k])
-            if cpu_s[name] > 0.0005 * wall and not name.startswith("bench-")
-            and name != "MainThread"},
-        "mcl_update_ms": {
-            "updates": int(mcl_ms.size), "p50": _pct(mcl_ms, 50), "p99": _pct(mcl_ms, 99),
-            "particles_min": int(mcl_n.min()) if mcl_n.size else None,
-            "particles_max": int(mcl_n.max()) if mcl_n.size else None,
-            "particles_median": int(localized_n) if localized_n is not None else None,
-            "at_median_count_p50": _pct(at_n, 50), "at_median_count_p99": _pct(at_n, 99),
-            "cpu_p50": _pct(mcl_cpu, 50), "cpu_p99": _pct(mcl_cpu, 99),
-            "cpu_at_median_count_p99": _pct(cpu_at_n, 99),
-            "cpu_by_count": _by_count(mcl_n, mcl_cpu),
-            "resample_cpu_p50": _pct(mcl_resample, 50), "resample_cpu_p99": _pct(mcl_resample, 99),
-            "with_resample_cpu_p50": _pct(mcl_whole, 50),
-            "with_resample_cpu_p99": _pct(mcl_whole, 99),
-            "waiting_share": round(1.0 - float(mcl_cpu.sum() / mcl_ms.sum()), 3)
-            if mcl_ms.size else None,
-            "runqueue_share": round(float(mcl_trace[:, 2].sum() / mcl_ms.sum()), 3)
-            if len(mcl_trace) and mcl_ms.size else None,
-            "lock_wait_ms_p50": _pct(lock_wait, 50), "lock_wait_ms_p99": _pct(lock_wait, 99),
-            "lock_wait_share": round(float(lock_wait.sum() / mcl_ms.sum()), 3)
-            if lock_wait.size and mcl_ms.size else None,
-            "scheduled_p50": _pct(mcl_trace[:, 3], 50),
-            "scheduled_p99": _pct(mcl_trace[:, 3], 99),
-            "worst": [{"wall_ms": round(t[0], 2), "cpu_ms": round(t[1], 2),
-                       "runqueue_ms": round(t[2], 2), "scheduled": t[4],
-                       "others_cpu_ms": {k: round(v, 2) for k, v in sorted(
-                           t[3].items(), key=lambda kv: -kv[1])[:4]}}
-                      for t in worst],
-            "slow": slow},
-        "render": {
-            "frames": int(len(fr)), "files_written": int(files),
-            "cpu_ms_per_frame_p50": _pct(fr[:, 0], 50), "cpu_ms_per_frame_max":
-                round(float(fr[:, 0].max()), 1) if len(fr) else None,
-            "wall_ms_per_frame_p50": _pct(fr[:, 1], 50),
-            "gave_way": gave[0], "gave_way_ms_total": round(1000.0 * gave[1], 1),
-            "map_requests": len(map_ms), "map_request_ms_p50": _pct(map_ms, 50),
-            "map_request_ms_p99": _pct(map_ms, 99)},
-        "rss_mb": {"start": round(rss_start, 1), "after_warmup": round(rss_warm, 1),
-                   "end": round(rss_end, 1), "peak": round(rss_peak, 1),
-                   "slope_mb_per_min": round(slope, 2) if slope is not None else None},
-        "threads": {"start": threads0, "end": threads1},
-        "startup": startup,
-        "stop_latency_ms": stops,
-        "goal": "CPU ≤ 8 % of one core, scan-to-command p99 ≤ 20 ms, MCL update p99 ≤ 5 ms, "
-                "control jitter p99 ≤ 10 ms, RSS ≤ 150 MB after warm-up, ≤ 0.5 MB/min",
-    }
-    if args.json:
-        print(json.dumps(figures, indent=2, ensure_ascii=False))
+    except BaseException:
+        cleanup()
+        raise
+    try:  # (the figures are printed before the shutdown: see cleanup)
+        wall = wall1 - wall0
+        cpu_s = {name: per1[name][0] - per0.get(name, (0.0, 0))[0] for name in per1}
+        wakeups = {name: per1[name][1] - per0.get(name, (0.0, 0))[1] for name in per1}
+        by_thread = {name: 100.0 * v / wall for name, v in cpu_s.items()}
+        # the bench's own threads (goal feeder, this loop) are not the daemon
+        own = sum(v for k, v in by_thread.items() if k.startswith("bench-") or k == "MainThread")
+        cpu_pct = 100.0 * (cpu1 - cpu0) / wall - own
+        late_ms = (steps[:, 0] - steps[:, 1]) * 1000.0 if len(steps) else np.zeros(0)
+        jitter_ms = np.abs(np.diff(late_ms))
+        slope = float(np.polyfit(rss_t, rss_mb, 1)[0]) * 60.0 if len(rss_t) >= 3 else None
+        localized_n = float(np.median(mcl_n)) if mcl_n.size else None
+        at_n = mcl_ms[mcl_n == localized_n] if mcl_n.size else mcl_ms
+        cpu_at_n = mcl_cpu[mcl_n == localized_n] if mcl_n.size else mcl_cpu
+        # asleep during the update: neither running nor ready to run, i.e. waiting for the
+        # interpreter lock (the update blocks on nothing else)
+        lock_wait = np.maximum(0.0, mcl_trace[:, 0] - mcl_trace[:, 1] - mcl_trace[:, 2])
+        fr = np.array(frames, dtype=float).reshape(-1, 3)
+        figures = {
+            "seconds": round(wall, 1),
+            "load_average": {"start": [round(v, 2) for v in load0],
+                             "end": [round(v, 2) for v in load1]},
+            "page_open": bool(page is not None),
+            "deliveries": deliveries[0],
+            "driving_commands": int(lat.size),
+            "latency_ms": {"p50": _pct(lat, 50), "p99": _pct(lat, 99),
+                           "max": round(float(lat.max()), 2) if lat.size else None},
+            "control_ms": {"late_p50": _pct(late_ms, 50), "late_p99": _pct(late_ms, 99),
+                           "jitter_p99": _pct(jitter_ms, 99), "steps": int(len(steps))},
+            "cpu_percent_of_one_core": round(cpu_pct, 1),
+            "pi3_estimate_percent_of_one_core": round(8.0 * cpu_pct),
+            "cpu_percent_by_thread": {
+                name: round(v, 1) for name, v in sorted(by_thread.items(), key=lambda kv: -kv[1])
+                if v > 0.05 and not name.startswith("bench-") and name != "MainThread"},
+            "cpu_s_per_min_by_thread": {
+                name: round(60.0 * v / wall, 3) for name, v in sorted(cpu_s.items(),
+                                                                      key=lambda kv: -kv[1])
+                if v > 0.0005 * wall and not name.startswith("bench-")
+                and name != "MainThread"},
+            "wakeups_per_s_by_thread": {
+                name: round(wakeups[name] / wall, 1)
+                for name in sorted(cpu_s, key=lambda k: -cpu_s[k])
+                if cpu_s[name] > 0.0005 * wall and not name.startswith("bench-")
+                and name != "MainThread"},
+            "mcl_update_ms": {
+                "updates": int(mcl_ms.size), "p50": _pct(mcl_ms, 50), "p99": _pct(mcl_ms, 99),
+                "particles_min": int(mcl_n.min()) if mcl_n.size else None,
+                "particles_max": int(mcl_n.max()) if mcl_n.size else None,
+                "particles_median": int(localized_n) if localized_n is not None else None,
+                "at_median_count_p50": _pct(at_n, 50), "at_median_count_p99": _pct(at_n, 99),
+                "cpu_p50": _pct(mcl_cpu, 50), "cpu_p99": _pct(mcl_cpu, 99),
+                "cpu_at_median_count_p99": _pct(cpu_at_n, 99),
+                "cpu_by_count": _by_count(mcl_n, mcl_cpu),
+                "resample_cpu_p50": _pct(mcl_resample, 50),
+                "resample_cpu_p99": _pct(mcl_resample, 99),
+                "with_resample_cpu_p50": _pct(mcl_whole, 50),
+                "with_resample_cpu_p99": _pct(mcl_whole, 99),
+                "waiting_share": round(1.0 - float(mcl_cpu.sum() / mcl_ms.sum()), 3)
+                if mcl_ms.size else None,
+                "runqueue_share": round(float(mcl_trace[:, 2].sum() / mcl_ms.sum()), 3)
+                if len(mcl_trace) and mcl_ms.size else None,
+                "lock_wait_ms_p50": _pct(lock_wait, 50), "lock_wait_ms_p99": _pct(lock_wait, 99),
+                "lock_wait_share": round(float(lock_wait.sum() / mcl_ms.sum()), 3)
+                if lock_wait.size and mcl_ms.size else None,
+                "scheduled_p50": _pct(mcl_trace[:, 3], 50),
+                "scheduled_p99": _pct(mcl_trace[:, 3], 99),
+                "worst": [{"wall_ms": round(t[0], 2), "cpu_ms": round(t[1], 2),
+                           "runqueue_ms": round(t[2], 2), "scheduled": t[4],
+                           "others_cpu_ms": {k: round(v, 2) for k, v in sorted(
+                               t[3].items(), key=lambda kv: -kv[1])[:4]}}
+                          for t in worst],
+                "slow": slow},
+            "render": {
+                "frames": int(len(fr)), "files_written": int(files),
+                "cpu_ms_per_frame_p50": _pct(fr[:, 0], 50), "cpu_ms_per_frame_max":
+                    round(float(fr[:, 0].max()), 1) if len(fr) else None,
+                "wall_ms_per_frame_p50": _pct(fr[:, 1], 50),
+                "gave_way": gave[0], "gave_way_ms_total": round(1000.0 * gave[1], 1),
+                "map_requests": len(map_ms), "map_request_ms_p50": _pct(map_ms, 50),
+                "map_request_ms_p99": _pct(map_ms, 99)},
+            "rss_mb": {"start": round(rss_start, 1), "after_warmup": round(rss_warm, 1),
+                       "end": round(rss_end, 1), "peak": round(rss_peak, 1),
+                       "slope_mb_per_min": round(slope, 2) if slope is not None else None},
+            "threads": {"start": threads0, "end": threads1},
+            "startup": startup,
+            "stop_latency_ms": stops,
+            "goal": "CPU ≤ 8 % of one core, scan-to-command p99 ≤ 20 ms, MCL update p99 ≤ 5 ms, "
+                    "control jitter p99 ≤ 10 ms, RSS ≤ 150 MB after warm-up, ≤ 0.5 MB/min",
+        }
+        if args.json:
+            print(json.dumps(figures, indent=2, ensure_ascii=False))
+            return 0
+        la, c, m, r, mem = (figures[k] for k in ("latency_ms", "control_ms", "mcl_update_ms",
+                                                  "render", "rss_mb"))
+        load = figures["load_average"]
+        print(f"mikes bench daemon: {figures['seconds']} s measured, {deliveries[0]} deliveries, "
+              f"{lat.size} driving commands, page {'open' if page else 'closed'}")
+        print(f"  load average {load['start'][0]} at the start, {load['end'][0]} at the end "
+              f"({os.cpu_count()} cores; figures from a busy machine are high)")
+        su = figures["startup"]
+        print(f"  warm-up: {su['warmup_s']} s (--warmup {args.warmup:g} s, then until localized: "
+              f"{'yes' if su['localized'] else 'NOT localized'}); before it "
+              f"{su['mcl_updates']} MCL "
+              f"updates at up to {su['particles_max']} particles, p50 {su['mcl_p50_ms']} ms, p99 "
+              f"{su['mcl_p99_ms']} ms (finding the place; not in the figures below)")
+        la_table = su["lookalike_table"]
+        if la_table is not None:
+            print(f"    the look-alike table, built at start beside it: {la_table['wall_s']:.2f} s "
+                  f"wall, {la_table['cpu_s']:.2f} s CPU, {la_table['bytes'] / 1e6:.2f} MB kept")
+        print(f"  scan-to-command latency: p50 {la['p50']} ms, p99 {la['p99']} ms, "
+              f"max {la['max']} ms   (goal p99 ≤ 20 ms)")
+        print(f"  control step after its scan: p50 {c['late_p50']} ms, p99 {c['late_p99']} ms; "
+              f"period jitter p99 {c['jitter_p99']} ms over {c['steps']} scans   (goal ≤ 10 ms)")
+        print(f"  daemon CPU: {figures['cpu_percent_of_one_core']} % of one core   (goal ≤ 8 %)")
+        print("  by thread: " + ", ".join(f"{k} {v} %"
+                                          for k, v in figures["cpu_percent_by_thread"].items()))
+        print("  CPU s per minute: " + ", ".join(
+            f"{k} {v:.2f}" for k, v in figures["cpu_s_per_min_by_thread"].items()))
+        print("  wake-ups per s: " + ", ".join(
+            f"{k} {v:.0f}" for k, v in figures["wakeups_per_s_by_thread"].items()))
+        print(f"  Pi 3 estimate (×8 per core): {figures['pi3_estimate_percent_of_one_core']} % "
+              "of one core")
+        print(f"  MCL update: {m['updates']} updates, p50 {m['p50']} ms, p99 {m['p99']} ms; "
+              f"particles {m['particles_min']}..{m['particles_max']}, at the usual "
+              f"{m['particles_median']}: p50 {m['at_median_count_p50']} ms, "
+              f"p99 {m['at_median_count_p99']} ms   (goal p99 ≤ 5 ms)")
+        print(f"    its own CPU (thread time): p50 {m['cpu_p50']} ms, p99 {m['cpu_p99']} ms "
+              "(at the "
+              f"usual count p99 {m['cpu_at_median_count_p99']} ms); "
+              "of its wall time: waiting (wall − CPU) "
+              f"{100.0 * (m['waiting_share'] or 0.0):.0f} %, "
+              f"{100.0 * (m['runqueue_share'] or 0.0):.0f} % ready but not running (other "
+              f"processes had the cores), {100.0 * (m['lock_wait_share'] or 0.0):.0f} % asleep "
+              f"(the interpreter lock: p50 {m['lock_wait_ms_p50']} ms, p99 {m['lock_wait_ms_p99']} "
+              f"ms per update); given a core p50 {m['scheduled_p50']}, p99 {m['scheduled_p99']} "
+              "times per update")
+        print(f"    then, after the estimate is published, the resampling for the next update: "
+              f"own CPU p50 {m['resample_cpu_p50']}, p99 {m['resample_cpu_p99']} ms; the update "
+              f"and its resampling together: p50 {m['with_resample_cpu_p50']}, p99 "
+              f"{m['with_resample_cpu_p99']} ms")
+        if m["cpu_by_count"]:
+            print("    its own CPU by particle count: " + "; ".join(
+                f"at {n} ({f['updates']} updates) p50 {f['p50']}, p99 {f['p99']} ms"
+                for n, f in m["cpu_by_count"].items()))
+        sl = m["slow"]
+        if sl["updates"]:
+            print(f"    {sl['updates']} updates over {SLOW_UPDATE_MS:g} ms, on average: "
+                  f"{sl['wall_ms_mean']} ms wall = {sl['cpu_ms_mean']} CPU + "
+                  f"{sl['runqueue_ms_mean']} ready but not running (other processes) + "
+                  f"{sl['lock_wait_ms_mean']} asleep (the interpreter lock); meanwhile, CPU ms of: "
+                  + ", ".join(f"{k} {v}" for k, v in sl["others_cpu_ms_mean"].items()))
+        print(f"  pictures: {r['frames']} frames, {r['files_written']} files written, "
+              f"{r['cpu_ms_per_frame_p50']} ms CPU per frame (max {r['cpu_ms_per_frame_max']}), "
+              f"{r['wall_ms_per_frame_p50']} ms wall (gave way to the localizer {r['gave_way']} "
+              f"times, {r['gave_way_ms_total']} ms in all); {r['map_requests']} map requests, "
+              f"p50 {r['map_request_ms_p50']} ms, p99 {r['map_request_ms_p99']} ms"
+              + ("" if page_answered else " (the page's client did not report them in 10 s)"))
+        print(f"  memory: {mem['start']} MB at the start, {mem['after_warmup']} MB after the "
+              f"warm-up, {mem['end']} MB at the end, {mem['peak']} MB at the most (the start's "
+              f"tables and search included); slope {mem['slope_mb_per_min']} MB/min   "
+              "(goal ≤ 150 MB, ≤ 0.5 MB/min over --seconds 600)")
+        print(f"  threads {threads0} → {threads1}")
+        st = figures["stop_latency_ms"]
+        print(f"  STOP latency (POST /api/stop → @S at the base emulator), {st['stops']} stops: "
+              f"p50 {st['p50']} ms, p99 {st['p99']} ms, max {st['max']} ms   (goal p99 ≤ 50 ms)")
+        r = st["during_replan"]
+        print(f"    of them {r['stops']} while the navigator lock was held (planning): "
+              f"p99 {r['p99']} ms, max {r['max']} ms; {st['missed']} without an @S within 1 s")
         return 0
-    la, c, m, r, mem = (figures[k] for k in ("latency_ms", "control_ms", "mcl_update_ms",
-                                              "render", "rss_mb"))
-    load = figures["load_average"]
-    print(f"mikes bench daemon: {figures['seconds']} s measured, {deliveries[0]} deliveries, "
-          f"{lat.size} driving commands, page {'open' if page else 'closed'}")
-    print(f"  load average {load['start'][0]} at the start, {load['end'][0]} at the end "
-          f"({os.cpu_count()} cores; figures from a busy machine are high)")
-    su = figures["startup"]
-    print(f"  warm-up: {su['warmup_s']} s (--warmup {args.warmup:g} s, then until localized: "
-          f"{'yes' if su['localized'] else 'NOT localized'}); before it {su['mcl_updates']} MCL "
-          f"updates at up to {su['particles_max']} particles, p50 {su['mcl_p50_ms']} ms, p99 "
-          f"{su['mcl_p99_ms']} ms (finding the place; not in the figures below)")
-    print(f"  scan-to-command latency: p50 {la['p50']} ms, p99 {la['p99']} ms, "
-          f"max {la['max']} ms   (goal p99 ≤ 20 ms)")
-    print(f"  control step after its scan: p50 {c['late_p50']} ms, p99 {c['late_p99']} ms; "
-          f"period jitter p99 {c['jitter_p99']} ms over {c['steps']} scans   (goal ≤ 10 ms)")
-    print(f"  daemon CPU: {figures['cpu_percent_of_one_core']} % of one core   (goal ≤ 8 %)")
-    print("  by thread: " + ", ".join(f"{k} {v} %"
-                                      for k, v in figures["cpu_percent_by_thread"].items()))
-    print("  CPU s per minute: " + ", ".join(
-        f"{k} {v:.2f}" for k, v in figures["cpu_s_per_min_by_thread"].items()))
-    print("  wake-ups per s: " + ", ".join(
-        f"{k} {v:.0f}" for k, v in figures["wakeups_per_s_by_thread"].items()))
-    print(f"  Pi 3 estimate (×8 per core): {figures['pi3_estimate_percent_of_one_core']} % "
-          "of one core")
-    print(f"  MCL update: {m['updates']} updates, p50 {m['p50']} ms, p99 {m['p99']} ms; "
-          f"particles {m['particles_min']}..{m['particles_max']}, at the usual "
-          f"{m['particles_median']}: p50 {m['at_median_count_p50']} ms, "
-          f"p99 {m['at_median_count_p99']} ms   (goal p99 ≤ 5 ms)")
-    print(f"    its own CPU (thread time): p50 {m['cpu_p50']} ms, p99 {m['cpu_p99']} ms (at the "
-          f"usual count p99 {m['cpu_at_median_count_p99']} ms); "
-          f"of its wall time: waiting (wall − CPU) {100.0 * (m['waiting_share'] or 0.0):.0f} %, "
-          f"{100.0 * (m['runqueue_share'] or 0.0):.0f} % ready but not running (other "
-          f"processes had the cores), {100.0 * (m['lock_wait_share'] or 0.0):.0f} % asleep "
-          f"(the interpreter lock: p50 {m['lock_wait_ms_p50']} ms, p99 {m['lock_wait_ms_p99']} "
-          f"ms per update); given a core p50 {m['scheduled_p50']}, p99 {m['scheduled_p99']} "
-          "times per update")
-    print(f"    then, after the estimate is published, the resampling for the next update: "
-          f"own CPU p50 {m['resample_cpu_p50']}, p99 {m['resample_cpu_p99']} ms; the update "
-          f"and its resampling together: p50 {m['with_resample_cpu_p50']}, p99 "
-          f"{m['with_resample_cpu_p99']} ms")
-    if m["cpu_by_count"]:
-        print("    its own CPU by particle count: " + "; ".join(
-            f"at {n} ({f['updates']} updates) p50 {f['p50']}, p99 {f['p99']} ms"
-            for n, f in m["cpu_by_count"].items()))
-    sl = m["slow"]
-    if sl["updates"]:
-        print(f"    {sl['updates']} updates over {SLOW_UPDATE_MS:g} ms, on average: "
-              f"{sl['wall_ms_mean']} ms wall = {sl['cpu_ms_mean']} CPU + "
-              f"{sl['runqueue_ms_mean']} ready but not running (other processes) + "
-              f"{sl['lock_wait_ms_mean']} asleep (the interpreter lock); meanwhile, CPU ms of: "
-              + ", ".join(f"{k} {v}" for k, v in sl["others_cpu_ms_mean"].items()))
-    print(f"  pictures: {r['frames']} frames, {r['files_written']} files written, "
-          f"{r['cpu_ms_per_frame_p50']} ms CPU per frame (max {r['cpu_ms_per_frame_max']}), "
-          f"{r['wall_ms_per_frame_p50']} ms wall (gave way to the localizer {r['gave_way']} "
-          f"times, {r['gave_way_ms_total']} ms in all); {r['map_requests']} map requests, "
-          f"p50 {r['map_request_ms_p50']} ms, p99 {r['map_request_ms_p99']} ms")
-    print(f"  memory: {mem['start']} MB at the start, {mem['after_warmup']} MB after the "
-          f"warm-up, {mem['end']} MB at the end, {mem['peak']} MB at the most (the start's "
-          f"tables and search included); slope {mem['slope_mb_per_min']} MB/min   "
-          "(goal ≤ 150 MB, ≤ 0.5 MB/min over --seconds 600)")
-    print(f"  threads {threads0} → {threads1}")
-    st = figures["stop_latency_ms"]
-    print(f"  STOP latency (POST /api/stop → @S at the base emulator), {st['stops']} stops: "
-          f"p50 {st['p50']} ms, p99 {st['p99']} ms, max {st['max']} ms   (goal p99 ≤ 50 ms)")
-    r = st["during_replan"]
-    print(f"    of them {r['stops']} while the navigator lock was held (planning): "
-          f"p99 {r['p99']} ms, max {r['max']} ms; {st['missed']} without an @S within 1 s")
-    return 0
+    finally:
+        cleanup()
 
 
 #: the warm-up waits at most this long past ``--warmup`` for the daemon to be localized
