@@ -48,6 +48,9 @@ class _Filter:
     def finish_update(self) -> None:
         self.calls.append("resample")
 
+    def draw_ahead(self) -> None:
+        self.calls.append("ahead")
+
 
 def _localizer(calls: list[str]) -> tuple[MclThread, SharedState, types.SimpleNamespace]:
     state = SharedState(START)
@@ -111,7 +114,7 @@ def test_the_pictures_wait_for_the_update_of_a_pending_scan():
     render.give_way()
     calls.append("drawn")
     t.join(5)
-    assert calls == ["predict", "update", "resample", "drawn"]
+    assert calls == ["predict", "update", "resample", "ahead", "drawn"]
     assert render.gave_way == 1 and render.gave_way_s > 0
 
 
@@ -225,7 +228,7 @@ def test_the_web_backend_gives_way_to_a_pending_update(monkeypatch):
     backend.give_way()
     calls.append("answered")
     t.join(5)
-    assert calls == ["predict", "update", "resample", "answered"]
+    assert calls == ["predict", "update", "resample", "ahead", "answered"]
 
 
 def test_the_localizer_settles_the_allocator_at_its_first_fix(monkeypatch):

@@ -219,6 +219,9 @@ def test_mcl_thread_pairs_each_scan_with_the_odometry_at_its_time_stamp():
         def finish_update(self):
             pass
 
+        def draw_ahead(self):
+            pass
+
     mcl = MclThread(d)
     mcl.mcl = Recorder()
     per_tick = cfg.robot.wheel_perimeter_mm / cfg.robot.ticks_per_revolution
@@ -272,6 +275,9 @@ def test_localizer_publishes_only_after_an_update():
         def finish_update(self):
             calls.append("resample")
 
+        def draw_ahead(self):
+            calls.append("ahead")
+
     mcl = MclThread(d)
     mcl.mcl = Filter()
     version = state.localization.get_versioned()[1]
@@ -280,10 +286,10 @@ def test_localizer_publishes_only_after_an_update():
         state.scan.set(LatestScan(Scan(0.1 * i, np.zeros(1), np.zeros(1)), count=i + 1))
         mcl.step()
         if not take:
-            assert calls == ["predict", "update"]
+            assert calls == ["predict", "update", "ahead"]  # (the next motion noise)
             assert state.localization.get_versioned()[1] == version
-    # the resampling after the estimate is published
-    assert calls[2:] == ["predict", "update", "estimate", "resample"]
+    # the resampling after the estimate is published, then the next motion noise
+    assert calls[3:] == ["predict", "update", "estimate", "resample", "ahead"]
     assert state.localization.get_versioned()[1] > version
     assert state.localization.get().updates == 1 and len(mcl.update_ms_log) == 1
 

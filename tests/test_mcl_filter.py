@@ -9,6 +9,7 @@ import pytest
 from mikes.config import Config
 from mikes.geometry import Pose, wrap_angle
 from mikes.mcl import Mcl
+from mikes.mcl.ahead import DrawAhead
 from mikes.mcl.sensor import refined_distance_field
 from mikes.odometry import Odometry, OdometryDelta
 from mikes.records import Velocity
@@ -227,3 +228,52 @@ def test_a_deferred_resampling_gives_the_same_filter(model_world):
     assert np.array_equal(deferred.weights, plain.weights)
     assert deferred.estimate() == plain.estimate()
     assert deferred.rng.bit_generator.state == plain.rng.bit_generator.state
+
+
+def test_motion_noise_drawn_ahead_gives_the_same_filter(model_world):
+    """With the next motion noise drawn after each update and skipped scan (the daemon:
+    Mcl.draw_ahead, after the publish), the filter draws the same random numbers in the same
+    order: the same particles, estimates and random stream as without."""
+    plain, _ = track(model_world, 7, seconds=2.0)
+
+    class Ahead(Mcl):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            self.defer_resampling = True
+            self.used_ahead = 0
+
+        def predict(self, delta):
+            kept = isinstance(self.rng, DrawAhead) and self.rng.pending
+            super().predict(delta)
+            self.used_ahead += kept and not self.rng.pending
+
+        def update(self, *a, **k):
+            took = super().update(*a, **k)
+            self.finish_update()
+            self.draw_ahead()
+            return took
+
+    ahead, _ = track(model_world, 7, seconds=2.0, cls=Ahead)
+    assert ahead.used_ahead > 0
+    assert np.array_equal(ahead.particles, plain.particles)
+    assert np.array_equal(ahead.weights, plain.weights)
+    assert ahead.estimate() == plain.estimate()
+    assert ahead.rng.bit_generator.state == plain.rng.bit_generator.state
+
+
+def test_draw_ahead_keeps_the_random_stream():
+    """Whatever call comes after numbers drawn ahead, every call gets what the plain generator
+    gives it in the same order."""
+    calls = [("ahead", (3, 5)), ("standard_normal", (3, 5)), ("ahead", (3, 5)),
+             ("random", 4), ("ahead", (3, 5)), ("ahead", (3, 5)), ("standard_normal", (5, 3)),
+             ("ahead", (3, 5)), ("ahead", (3, 4)), ("standard_normal", (3, 4)),
+             ("ahead", (3, 5)), ("integers", 9), ("standard_normal", (3, 5))]
+    plain, ahead = np.random.default_rng(3), DrawAhead(np.random.default_rng(3))
+    for name, arg in calls:
+        if name == "ahead":
+            ahead.ahead(arg)
+            continue
+        got = getattr(ahead, name)(arg)
+        assert np.array_equal(got, getattr(plain, name)(arg)), (name, arg)
+    ahead.ahead((3, 5))
+    assert ahead.bit_generator.state == plain.bit_generator.state

@@ -473,7 +473,8 @@ def run(args: argparse.Namespace, config: Config) -> int:
               f"(the interpreter lock: p50 {m['lock_wait_ms_p50']} ms, p99 {m['lock_wait_ms_p99']} "
               f"ms per update); given a core p50 {m['scheduled_p50']}, p99 {m['scheduled_p99']} "
               "times per update")
-        print(f"    then, after the estimate is published, the resampling for the next update: "
+        print(f"    then, after the estimate is published, the resampling for the next update "
+              "and the next motion noise: "
               f"own CPU p50 {m['resample_cpu_p50']}, p99 {m['resample_cpu_p99']} ms; the update "
               f"and its resampling together: p50 {m['with_resample_cpu_p50']}, p99 "
               f"{m['with_resample_cpu_p99']} ms")

@@ -203,7 +203,8 @@ class MclThread(ModuleThread):
         self.update_ms_log = History(20000)  # predict + update, ms (wall clock)
         #: this thread's own CPU time of the same predict + update, ms (the rest is waiting)
         self.update_cpu_ms_log = History(20000)
-        #: this thread's CPU time of the resampling after each update's publish, ms
+        #: this thread's CPU time of the resampling after each update's publish (and of the next
+        #: motion noise, Mcl.draw_ahead), ms
         self.resample_cpu_ms_log = History(20000)
         #: with ``trace_threads`` set (the bench), per update: wall ms, CPU ms, ms ready but
         #: not running, the CPU ms every other thread used meanwhile by name, the times the
@@ -317,6 +318,7 @@ class MclThread(ModuleThread):
         if not updated:
             # the filter only moved its particles by the odometry, which the pose fusion
             # applies anyway: nothing new to publish (no estimate, no copies of the particles)
+            self.mcl.draw_ahead()  # the next scan's motion noise, now (Mcl.draw_ahead)
             return
         est = self.mcl.estimate()  # once: the calibration and the published state share it
         self._learn(est)
@@ -332,9 +334,11 @@ class MclThread(ModuleThread):
         if force:
             self._forced_t = scan.t_s
         self._publish(scan.t_s, ms, odom, est)
-        # the resampling for the next update, after the estimate is out (Mcl.defer_resampling)
+        # the resampling for the next update, after the estimate is out (Mcl.defer_resampling),
+        # and the next scan's motion noise (Mcl.draw_ahead)
         cpu1 = time.thread_time()
         self.mcl.finish_update()
+        self.mcl.draw_ahead()
         self.resample_cpu_ms_log.append((time.thread_time() - cpu1) * 1000.0)
 
     def _learn(self, est) -> None:

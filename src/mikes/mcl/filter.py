@@ -36,6 +36,7 @@ import math
 import numpy as np
 
 from mikes.geometry import Pose, wrap_angle
+from mikes.mcl.ahead import DrawAhead
 from mikes.mcl.compass import CompassModel
 from mikes.mcl.estimate import Estimate, Hypothesis, estimate, hypotheses
 from mikes.mcl.gate import JumpGate
@@ -234,6 +235,17 @@ class Mcl:
         if self._resample_pending:
             self._resample_pending = False
             self.resample()
+
+    def draw_ahead(self) -> None:
+        """Draw the next :meth:`predict`'s motion noise now (the daemon: after the publish, while
+        it waits for the next scan), so that the update's path does not: the same random
+        numbers in the same order (mcl/ahead.py). Nothing while a resampling is pending."""
+        n = self.particles.shape[0]
+        if self._resample_pending or not n:
+            return
+        if not isinstance(self.rng, DrawAhead):
+            self.rng = DrawAhead(self.rng)
+        self.rng.ahead((3, n))
 
     def predict(self, delta: OdometryDelta) -> None:
         """Move the particles by an odometry increment (robot frame) with motion noise."""
