@@ -175,6 +175,8 @@ class Mcl:
         #: only prepares the next update). The same random numbers in the same order.
         self.defer_resampling = False
         self._resample_pending = False
+        #: (the weights, their log) computed by draw_ahead for the next update
+        self._logw_ahead: tuple[np.ndarray, np.ndarray] | None = None
 
     # ---------------------------------------------------------------- initialisation
     def _random_particles(self, n: int, compass_deg: float | None) -> np.ndarray:
@@ -246,6 +248,9 @@ class Mcl:
         if not isinstance(self.rng, DrawAhead):
             self.rng = DrawAhead(self.rng)
         self.rng.ahead((3, n))
+        # ... and the log of the weights, which the next update starts from (a prediction
+        # moves the particles, not their weights)
+        self._logw_ahead = (self.weights, np.log(np.maximum(self.weights, 1e-300)))
 
     def predict(self, delta: OdometryDelta) -> None:
         """Move the particles by an odometry increment (robot frame) with motion noise."""
@@ -341,7 +346,9 @@ class Mcl:
             else:
                 self.w_slow += p.alpha_slow * (w_avg - self.w_slow)
                 self.w_fast += p.alpha_fast * (w_avg - self.w_fast)
-        logw = np.log(np.maximum(self.weights, 1e-300))
+        ahead, self._logw_ahead = self._logw_ahead, None
+        logw = (ahead[1] if ahead is not None and ahead[0] is self.weights
+                else np.log(np.maximum(self.weights, 1e-300)))
         scaled, weights = self._tempered(logw, ll)  # (weights: of logw + ll, when untempered)
         if weights is None:
             logw += scaled
