@@ -250,7 +250,8 @@ class Mcl:
         self.rng.ahead((3, n))
         # ... and the log of the weights, which the next update starts from (a prediction
         # moves the particles, not their weights)
-        self._logw_ahead = (self.weights, np.log(np.maximum(self.weights, 1e-300)))
+        if self._logw_ahead is None or self._logw_ahead[0] is not self.weights:
+            self._logw_ahead = (self.weights, np.log(np.maximum(self.weights, 1e-300)))
 
     def predict(self, delta: OdometryDelta) -> None:
         """Move the particles by an odometry increment (robot frame) with motion noise."""
