@@ -136,3 +136,19 @@ def test_a_big_building_gets_a_coarser_grid(copies, monkeypatch):
     x, y = A_EAST_MM - 1500.0, mid_y(bmap, 20000.0, 3000.0, 7000.0)
     places = small.lookalikes(x, y)
     assert len(places) and np.hypot(places[:, 0] - (x + OFFSET_MM), places[:, 1] - y).min() < 500.0
+
+
+def test_a_build_stops_when_asked_and_keeps_nothing(tmp_path):
+    """The daemon's start-up build stops at its shutdown (between blocks), and a stopped build
+    leaves no table: the next use builds a whole one."""
+    import threading
+
+    from mikes.mcl import lookalike
+
+    cfg, bmap, _ = load_corridor(tmp_path, _two_copies_svg())  # (a map no test built one for)
+    stop = threading.Event()
+    stop.set()
+    with pytest.raises(lookalike.BuildStoppedError):
+        LookalikeTable.of(bmap, cfg.mcl.range_max_mm, stop)
+    table = LookalikeTable.of(bmap, cfg.mcl.range_max_mm, threading.Event())
+    assert len(table.positions) and (table.alike >= 0).any()

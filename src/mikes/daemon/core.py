@@ -35,7 +35,7 @@ from mikes.io.base_link import BaseLink
 from mikes.io.lidar_link import LidarLink
 from mikes.io.serial_port import device_problem
 from mikes.mapmodel import load_map
-from mikes.mcl.lookalike import LookalikeTable
+from mikes.mcl.lookalike import BuildStoppedError, LookalikeTable
 from mikes.mcl.sensor import refined_distance_field
 from mikes.memory import tune_allocator
 from mikes.navigation.arrival import ArrivalChecker
@@ -126,7 +126,6 @@ class Daemon:
     def start(self) -> None:
         """Links (and the simulator), module threads, views."""
         cfg = self.config
-        self._start_lookalike_table()
         if cfg.web.enabled:  # bind first: a port in use stops the start before anything runs
             self.web = WebServerThread(cfg.web, self.backend, port=self.web_port)
         base_params, lidar_params = cfg.base, cfg.lidar
@@ -134,6 +133,7 @@ class Daemon:
             base_params, lidar_params = self._start_sim()
         else:
             self._check_devices()
+        self._start_lookalike_table()  # (once the start can no longer fail on a port or device)
         # integrated in the base link's thread, as each status line is read (no wake-up of
         # its own); ``odometry_thread`` is the name the localizer reads it by
         self.odometry = self.odometry_thread = OdometryModule(self)
@@ -184,7 +184,10 @@ class Daemon:
 
         def build() -> None:
             t0, cpu0 = time.monotonic(), time.thread_time()
-            table = LookalikeTable.of(self.bmap, mcl.range_max_mm)
+            try:  # (a shutdown stops it between blocks: see _join_threads)
+                table = LookalikeTable.of(self.bmap, mcl.range_max_mm, self.stopping)
+            except BuildStoppedError:
+                return
             self.lookalike_built = (time.monotonic() - t0, time.thread_time() - cpu0,
                                     table.nbytes)
             log.info("look-alike table: %d positions, %.2f MB, built in %.2f s (%.2f s CPU)",
@@ -339,10 +342,13 @@ class Daemon:
         return ended
 
     def _join_threads(self, timeout_s: float) -> bool:
+        # (the look-alike table's build too: a thread inside numpy when the interpreter
+        # exits can crash it)
+        threads = [*self.threads, *(t for t in (self.lookalike_thread,) if t is not None)]
         deadline = time.monotonic() + timeout_s
-        for t in self.threads:
+        for t in threads:
             t.join(max(0.0, deadline - time.monotonic()))
-        return not any(t.is_alive() for t in self.threads)
+        return not any(t.is_alive() for t in threads)
 
     @staticmethod
     def lingering_threads() -> list[str]:

@@ -100,10 +100,15 @@ def _grid_poses(x_mm: float, y_mm: float, heading_rad: float, half_mm: float, st
     return np.concatenate(out)
 
 
-class LookalikeTable:
-    """The far look-alikes of a map's corridor positions (see the module's docstring)."""
+class BuildStoppedError(Exception):
+    """A build of :class:`LookalikeTable` stopped when asked (the daemon shutting down)."""
 
-    def __init__(self, bmap, range_mm: float) -> None:
+
+class LookalikeTable:
+    """The far look-alikes of a map's corridor positions (see the module's docstring).
+    ``stop``: an event checked between blocks of the build (:class:`BuildStoppedError` when set)."""
+
+    def __init__(self, bmap, range_mm: float, stop: threading.Event | None = None) -> None:
         x0, y0, x1, y1 = bmap.bounds_mm
         self.origin_mm = (x0, y0)
         expected = float(getattr(bmap, "corridor_area_m2", 0.0)) * 1e6 / STEP_MM ** 2
@@ -136,6 +141,8 @@ class LookalikeTable:
         take = min(PREFILTER, n)
         block = max(1, BLOCK_ELEMENTS // max(1, n, 2 * take * DIRECTIONS))
         for a in range(0, n, block):
+            if stop is not None and stop.is_set():
+                raise BuildStoppedError
             b = min(n, a + block)
             d = sq[a:b, None] + sq[None, :] - 2.0 * (ranges[a:b] @ ranges.T)
             d2 = ((pos[a:b, None, :] - pos[None, :, :]) ** 2).sum(axis=2)
@@ -172,13 +179,14 @@ class LookalikeTable:
         return out
 
     @classmethod
-    def of(cls, bmap, range_mm: float) -> LookalikeTable:
-        """The table of ``bmap`` at this range, built on first use and kept with the map."""
+    def of(cls, bmap, range_mm: float, stop: threading.Event | None = None) -> LookalikeTable:
+        """The table of ``bmap`` at this range, built on first use and kept with the map
+        (``stop``: see the class)."""
         with _TABLES_LOCK:
             per_map = _TABLES.setdefault(bmap, {})
             table = per_map.get(range_mm)
             if table is None:
-                table = per_map[range_mm] = cls(bmap, range_mm)
+                table = per_map[range_mm] = cls(bmap, range_mm, stop)
             return table
 
     @property
