@@ -185,3 +185,95 @@ def test_the_compass_vetoes_a_commitment_that_points_elsewhere(corridor, reading
     assert (mcl.compass_refused > 0) == (not claims)
     if not claims:
         assert mcl.injected_total > 0
+
+
+def _two_clouds(p, wrong: Pose, true: Pose) -> np.ndarray:
+    """99.5 % of ``particles_min_unlocalized`` particles about ``wrong``, 0.5 % about ``true``."""
+    n = p.particles_min_unlocalized
+    rng = np.random.default_rng(4)
+    parts = np.empty((n, 3))
+    k = n // 200
+    for sl, pose in ((slice(0, n - k), wrong), (slice(n - k, n), true)):
+        m = sl.stop - sl.start
+        parts[sl, 0] = pose.x_mm + 60.0 * rng.standard_normal(m)
+        parts[sl, 1] = pose.y_mm + 30.0 * rng.standard_normal(m)
+        parts[sl, 2] = pose.heading_rad + math.radians(1.0) * rng.standard_normal(m)
+    return parts
+
+
+@pytest.mark.parametrize("takeover", [True, False])
+def test_the_weight_moves_to_a_rival_the_scans_favour(corridor, takeover):
+    """Most particles 12 m from the west end (open corridor ahead within the lidar's 8 m), a few
+    at the true place 6 m from it (the end wall and the door ahead). Both explain most of the
+    scan, so the true place is a rival; the scans favour it update after update. With the
+    takeover its cloud takes the weight and the filter localizes there; without (the coarse
+    model's weight follows the particle count) the wrong place keeps 97 % after 20 updates."""
+    cfg, bmap, field = corridor
+    p = dataclasses.replace(cfg.mcl, rival_takeover=takeover)
+    mcl = Mcl(bmap, p, cfg.robot, np.random.default_rng(3), field)
+    y = mid_y(bmap, 15000.0, 0.0, 3000.0)
+    wrong, true = Pose(12000.0, y, WEST), Pose(6000.0, y, WEST)
+    mcl.init_global()
+    mcl.particles = _two_clouds(p, wrong, true)
+    mcl.weights = np.full(mcl.particles.shape[0], 1.0 / mcl.particles.shape[0])
+    wrong_claims = 0
+    for i in range(20):
+        assert mcl.update(cast_scan(bmap, true, t_s=0.1 * i), force=True)
+        est = mcl.estimate()
+        wrong_claims += bool(est.localized and abs(est.pose.x_mm - true.x_mm) > 500.0)
+    at_true = float(mcl.weights[np.abs(mcl.particles[:, 0] - true.x_mm) < 750.0].sum())
+    assert wrong_claims == 0
+    if not takeover:
+        assert at_true < 0.1 and not mcl.estimate().localized and mcl.rivals.takeovers == 0
+        return
+    assert mcl.rivals.takeovers == 1 and at_true > 0.9
+    est = mcl.estimate()
+    assert est.localized and abs(est.pose.x_mm - true.x_mm) < 100.0
+
+
+def test_no_takeover_and_no_claim_while_two_places_tie(corridor):
+    """The same clouds 6 m apart in the corridor's middle, where the scans cannot tell them
+    apart: the place with more particles stays the strongest, the other stays a rival, and
+    nothing is claimed."""
+    cfg, bmap, field = corridor
+    mcl = Mcl(bmap, cfg.mcl, cfg.robot, np.random.default_rng(3), field)
+    y = mid_y(bmap, 15000.0, 0.0, 3000.0)
+    wrong, true = Pose(14000.0, y, WEST), Pose(20000.0, y, WEST)
+    mcl.init_global()
+    mcl.particles = _two_clouds(cfg.mcl, wrong, true)
+    mcl.weights = np.full(mcl.particles.shape[0], 1.0 / mcl.particles.shape[0])
+    for i in range(20):
+        assert mcl.update(cast_scan(bmap, true, t_s=0.1 * i), force=True)
+        assert not mcl.estimate().localized
+    assert mcl.rivals.takeovers == 0 and mcl.rivals
+
+
+def test_a_takeover_keeps_the_loser_in_view_and_carries_the_evidence(corridor):
+    """Rivals.observe on its own: a rival the scans favour over the strongest place by more
+    than rival_drop_llr and its spread becomes the strongest; the loser is kept as a rival
+    with its evidence started over (it is dropped only when told apart again), and its
+    particles move rigidly to the winner."""
+    cfg, bmap, field = corridor
+    mcl = Mcl(bmap, cfg.mcl, cfg.robot, np.random.default_rng(1), field)
+    rng = np.random.default_rng(2)
+    y = mid_y(bmap, 15000.0, 0.0, 3000.0)
+    true, wrong, third = Pose(6000.0, y, WEST), Pose(12000.0, y, WEST), Pose(18000.0, y, WEST)
+    rivals = Rivals(cfg.mcl)
+    beams = mcl.beams(cast_scan(bmap, true))
+    swap = None
+    for _ in range(10):
+        swap = rivals.observe(mcl.sensor, mcl.corridor,
+                              [_hyp(wrong, 0.9), _hyp(true, 0.05), _hyp(third, 0.05)], beams, rng)
+        if swap is not None:
+            break
+    assert swap is not None and rivals.takeovers == 1
+    loser, winner = swap
+    assert abs(loser.x_mm - wrong.x_mm) < 300.0 and abs(winner.x_mm - true.x_mm) < 300.0
+    xs = [r.x_mm for r in rivals.poses]
+    at = int(np.argmin([abs(x - wrong.x_mm) for x in xs]))
+    assert abs(xs[at] - wrong.x_mm) < 300.0 and rivals.llr[at] == 0.0
+    # the particles of the loser move rigidly to the winner
+    parts = tight_cloud(wrong, 100, np.random.default_rng(3))
+    before = parts.copy()
+    assert rivals.carry(parts, loser, winner) == 100
+    assert np.allclose(parts[:, 0] - before[:, 0], winner.x_mm - loser.x_mm, atol=50.0)

@@ -590,6 +590,14 @@ class MclParams:
         "likelihood ratio (summed over updates, likelihood_exponent applied; 4.6: 100 to 1)",
         min=0, max=1000,
     )
+    rival_takeover: bool = param(
+        True, "the scans' verdict acts both ways: a rival they favour over the strongest place "
+        "by rival_drop_llr takes its particles and becomes the strongest place (the loser stays "
+        "a rival, its evidence started over); off, only rivals are dropped")
+    rival_takeover_z: float = param(
+        3.0, "…and by this many times the spread of that evidence (the root of its updates' "
+        "summed squares: two places that fit alike trade ratios that random-walk)", min=0,
+        max=100)
     rival_keep_particles: int = param(
         200, "each rival keeps at least this many particles through resampling (so the weight "
         "can move to it when a scan prefers it)", min=0, max=1000000,

@@ -366,10 +366,24 @@ class Mcl:
         # the scan says. That is only right once no rival is left that explains the scan as
         # well (a look-alike stretch); until then the coarse model keeps both alive and lets
         # the scans decide. Once sharp, a compact top hypothesis keeps it (tracking).
+        swap = None
         if self._fine or not isinstance(self.sensor, LikelihoodFieldModel):
             self.rivals.reset()
         else:
-            self.rivals.observe(self.sensor, self.corridor, raw.hypotheses, beams, self.rng)
+            swap = self.rivals.observe(self.sensor, self.corridor, raw.hypotheses, beams,
+                                       self.rng)
+        if swap is not None:
+            # The scans favoured a rival over the strongest place: its particles move there
+            # (mcl/rivals.py), and this update's estimate is read again from them. The sharp
+            # model is not entered on it: the next update weighs the moved cloud first.
+            self.rivals.carry(self.particles, *swap)
+            raw = estimate(self.particles, self.weights, p, self.t_s, k=2 + p.rivals_max)
+            raw = dataclasses.replace(raw, localized=False)
+            self._localized = compact = False
+            if raw.hypotheses:
+                top = raw.pose
+                self.inlier_fraction = self.sensor.inlier_fraction(
+                    np.array([top.x_mm, top.y_mm, top.heading_rad]), beams)
         self._fine = compact and (self._fine or not (self.rivals or self._rival(raw, beams)))
         unvouched = raw.localized and self._unvouched(raw.pose)
         if unvouched and self._compass_disagrees(raw.pose, compass_deg):

@@ -90,19 +90,27 @@ class Rivals:
         self.params = params
         self.poses: list[Pose] = []
         self.llr: list[float] = []  # evidence for the strongest place over each rival
+        self.llr_sq: list[float] = []  # ... and its updates' squares, summed (its spread)
         self.dropped = 0  # rivals the scans told apart
+        self.takeovers = 0  # rivals the scans favoured over the strongest place (it was dropped)
         self._top: Pose | None = None
+        # the strongest place's best fit, refined update by update as a rival's pose is (with
+        # ``rival_takeover``: the two are then weighed alike)
+        self._top_fit: Pose | None = None
 
     def __bool__(self) -> bool:
         return bool(self.poses)
 
     def reset(self) -> None:
-        self.poses, self.llr, self._top = [], [], None
+        self.poses, self.llr, self.llr_sq, self._top = [], [], [], None
+        self._top_fit = None
 
     def predict(self, delta: OdometryDelta) -> None:
         self.poses = [delta.apply(p) for p in self.poses]
         if self._top is not None:
             self._top = delta.apply(self._top)
+        if self._top_fit is not None:
+            self._top_fit = delta.apply(self._top_fit)
 
     @staticmethod
     def _search_poses(pose: Pose, noise: np.ndarray) -> np.ndarray:
@@ -233,18 +241,39 @@ class Rivals:
     def add(self, top: Pose, rival: Pose) -> None:
         """Keep ``rival`` against the strongest place ``top``, with no evidence yet."""
         if self._top is None or _distance_mm(top, self._top) > self.params.jump_gate_mm:
-            self.poses, self.llr = [], []
+            self.poses, self.llr, self.llr_sq = [], [], []
         self._top = top
         if all(_distance_mm(rival, r) > self.params.jump_gate_mm for r in self.poses):
-            self.poses.append(rival)
-            self.llr.append(0.0)
+            self._append(rival)
 
-    def observe(self, sensor, corridor, hyps: list, beams, rng: np.random.Generator) -> None:
+    def _append(self, pose: Pose) -> None:
+        self.poses.append(pose)
+        self.llr.append(0.0)
+        self.llr_sq.append(0.0)
+
+    def _rebase(self, i: int) -> tuple[Pose, float, float]:
+        """Rival ``i`` taken out, every other one's evidence measured against it instead of
+        the strongest place (the spreads add: a bound); returns its pose, evidence, spread."""
+        pose, base, sq = self.poses.pop(i), self.llr.pop(i), self.llr_sq.pop(i)
+        self.llr = [v - base for v in self.llr]
+        self.llr_sq = [v + sq for v in self.llr_sq]
+        return pose, base, sq
+
+    def observe(self, sensor, corridor, hyps: list, beams, rng: np.random.Generator
+                ) -> tuple[Pose, Pose] | None:
         """One update: take new rivals from the hypotheses ``hyps`` (strongest first), weigh
-        each against the strongest, drop those the scans told apart or that merged with it."""
+        each against the strongest, drop those the scans told apart or that merged with it.
+
+        The verdict acts both ways (``rival_takeover``): when the scans favour a rival over
+        the strongest place by ``rival_drop_llr`` (and beyond the evidence's spread, see
+        :meth:`_takeover`), the rival becomes the strongest place, its evidence carried (every
+        other rival is measured against it), the loser stays a rival, and ``(loser, winner)``
+        is returned: the filter moves the loser's particles to the winner (:meth:`carry`). Under
+        the coarse model the weight follows basin width and particle count, not the scans: a
+        wrong place held 70 % of it while every rival beat it by e^300 (6.1.4, 8208)."""
         p = self.params
         if not hyps or not len(beams):
-            return
+            return None
         top = hyps[0].pose
         if self._top is not None and _distance_mm(top, self._top) > p.jump_gate_mm:
             # A new strongest place. Was it a rival, its evidence carries over: the old
@@ -254,12 +283,12 @@ class Rivals:
                         if _distance_mm(top, r) <= p.jump_gate_mm), None)
             if was is None:
                 self.llr = [0.0] * len(self.poses)
+                self.llr_sq = [0.0] * len(self.poses)
             else:
-                base = self.llr.pop(was)
-                self.poses.pop(was)
-                self.llr = [v - base for v in self.llr]
+                self._top_fit, base, sq = self._rebase(was)
                 self.poses.append(self._top)
                 self.llr.append(-base)
+                self.llr_sq.append(sq)
         self._top = top
         for h in hyps[1:]:
             if h.weight < p.rival_min_weight or _distance_mm(h.pose, top) <= p.jump_gate_mm:
@@ -273,8 +302,7 @@ class Rivals:
                 continue
             pose = np.array([h.pose.x_mm, h.pose.y_mm, h.pose.heading_rad])
             if sensor.inlier_fraction(pose, beams) >= p.commit_min_inliers:
-                self.poses.append(h.pose)
-                self.llr.append(0.0)
+                self._append(h.pose)
         # A place's cluster may sit metres off along a corridor from where the scan fits best
         # (the sharp model then pins it in a poorer local fit): a wider probe around each
         # place finds the better fit, a new rival near the strongest one, the better pose of
@@ -283,24 +311,42 @@ class Rivals:
         # The searches and probes of all places are weighed together, a lookup for each stage
         # (the probes' noise drawn in the order of one place after the other).
         noise = rng.standard_normal((SEARCH_POSES - 1, 3))
-        (_, ll_top), = self._search_all(sensor, [top], beams, noise)
-        if len(self.poses) < p.rivals_max:
-            (probe, ll), = self._probe_all(sensor, corridor, [top], beams,
+        if p.rival_takeover:
+            # Weighed as a rival is: a rival's pose is refined update by update (its search,
+            # its probe), the strongest one's is its cluster's mean, which can sit off the best
+            # fit; compared so, a rival beat the true place by 13 in 6 s (8507).
+            fit = self._top_fit
+            places = [top] if fit is None or _distance_mm(fit, top) > p.jump_gate_mm else [
+                top, fit]
+            top_fit, ll_top = max(self._search_all(sensor, places, beams, noise),
+                                  key=lambda r: r[1])
+            (probe, ll), = self._probe_all(sensor, corridor, [top_fit], beams,
                                            [rng.standard_normal((PROBE_POSES, 3))])
-            if (ll > ll_top + margin and _distance_mm(probe, top) > p.jump_gate_mm
-                    and all(_distance_mm(probe, r) > p.jump_gate_mm for r in self.poses)):
-                self.poses.append(probe)
-                self.llr.append(0.0)
+            if ll > ll_top + margin and _distance_mm(probe, top) <= p.jump_gate_mm:
+                top_fit, ll_top = probe, ll
+            self._top_fit = top_fit
+        else:
+            (_, ll_top), = self._search_all(sensor, [top], beams, noise)
+            if len(self.poses) < p.rivals_max:
+                (probe, ll), = self._probe_all(sensor, corridor, [top], beams,
+                                               [rng.standard_normal((PROBE_POSES, 3))])
+        if (len(self.poses) < p.rivals_max and ll > ll_top + margin
+                and _distance_mm(probe, top) > p.jump_gate_mm
+                and all(_distance_mm(probe, r) > p.jump_gate_mm for r in self.poses)):
+            self._append(probe)
         if not self.poses:
-            return
+            return None
         bests = self._search_all(sensor, self.poses, beams, noise)
         noises = [rng.standard_normal((PROBE_POSES, 3)) for _ in self.poses]
         probes = self._probe_all(sensor, corridor, [b for b, _ in bests], beams, noises)
-        keep_p, keep_l = [], []
-        for llr, (best, ll), (probe, ll_probe) in zip(self.llr, bests, probes, strict=True):
+        keep_p, keep_l, keep_s = [], [], []
+        for llr, sq, (best, ll), (probe, ll_probe) in zip(self.llr, self.llr_sq, bests, probes,
+                                                          strict=True):
             if ll_probe > ll + margin:
                 best, ll = probe, ll_probe
-            llr += p.likelihood_exponent * (ll_top - ll)
+            step = p.likelihood_exponent * (ll_top - ll)
+            llr += step
+            sq += step * step
             inside = bool(corridor.contains(np.array([best.x_mm]), np.array([best.y_mm]))[0])
             if (llr > p.rival_drop_llr or not inside
                     or _distance_mm(best, top) <= p.jump_gate_mm):
@@ -308,7 +354,52 @@ class Rivals:
                 continue
             keep_p.append(best)
             keep_l.append(llr)
-        self.poses, self.llr = keep_p, keep_l
+            keep_s.append(sq)
+        self.poses, self.llr, self.llr_sq = keep_p, keep_l, keep_s
+        return self._takeover(top)
+
+    def _takeover(self, top: Pose) -> tuple[Pose, Pose] | None:
+        """The rival the scans favour most over the strongest place ``top``, if by
+        ``rival_drop_llr`` and by ``rival_takeover_z`` times the spread of the evidence (the
+        root of its updates' summed squares), made the strongest one (see :meth:`observe`).
+
+        Two places that fit alike trade small ratios whose sum random-walks: at the start
+        the true place, strongest, lost 4.8 over a few updates to one 6 m along (6.1.4 tuning
+        seeds 8507, 8511), and dropping it then committed to the wrong one. So the spread
+        bar, and the loser stays in view as a rival with its evidence started over: it is
+        dropped only when the scans tell it apart again."""
+        p = self.params
+        if not p.rival_takeover or not self.llr:
+            return None
+        i = int(np.argmin(self.llr))
+        base = self.llr[i]
+        if base >= -p.rival_drop_llr or -base < p.rival_takeover_z * math.sqrt(self.llr_sq[i]):
+            return None
+        winner, _, _ = self._rebase(i)
+        self._append(self._top_fit or top)
+        self._top = self._top_fit = winner
+        self.takeovers += 1
+        return top, winner
+
+    def carry(self, particles: np.ndarray, loser: Pose, winner: Pose) -> int:
+        """Move the particles of the place ``loser`` (within ``cluster_radius_mm`` and
+        ``cluster_radius_deg`` of it) rigidly to ``winner``, in place: the cloud keeps its
+        shape and its weight, now at the place the scans favour. Returns how many moved."""
+        p = self.params
+        dx = particles[:, 0] - loser.x_mm
+        dy = particles[:, 1] - loser.y_mm
+        dh = wrap_angle(particles[:, 2] - loser.heading_rad)
+        at = ((dx * dx + dy * dy <= p.cluster_radius_mm ** 2)
+              & (np.abs(dh) <= math.radians(p.cluster_radius_deg)))
+        turn = wrap_angle(winner.heading_rad - loser.heading_rad)
+        c, s = math.cos(turn), math.sin(turn)
+        # headings are clockwise from +y (robot.md): a clockwise turn by ``turn`` maps an
+        # offset (x, y) to (x cos + y sin, −x sin + y cos)
+        x, y = dx[at], dy[at]
+        particles[at, 0] = winner.x_mm + x * c + y * s
+        particles[at, 1] = winner.y_mm - x * s + y * c
+        particles[at, 2] = wrap_angle(winner.heading_rad + dh[at])
+        return int(np.count_nonzero(at))
 
     def keep_alive(self, particles: np.ndarray, rng: np.random.Generator) -> int:
         """Give each rival at least ``rival_keep_particles`` particles (replacing random ones
