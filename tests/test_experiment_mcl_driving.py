@@ -40,6 +40,8 @@ def test_the_late_runs_are_split_by_what_held_the_filter():
     # the strongest place far worse than the true one, but a rival fits as well as the true
     # place: observable against the strongest, not lost from view
     tied = _run(6, None, [(m, "wrong", 5.0, -0.5) for m in range(10)])
+    # ... and the strongest place's own refined fit as good as the true place's
+    tied.holding = [(*h, -0.1) for h in tied.holding]
     split = _late_split([on_time, cautious, observable, ambiguous, wrong_first, tied],
                         drop_llr=4.6)
     assert split["late_runs"] == 5
@@ -52,6 +54,7 @@ def test_the_late_runs_are_split_by_what_held_the_filter():
     assert by_seed[3]["truth_margin_llr"] == 30.0 and by_seed[3]["wrong_share"] == 1.0
     assert by_seed[3]["truth_margin_in_view_llr"] == 20.0
     assert by_seed[6]["truth_margin_in_view_llr"] == -5.0
+    assert by_seed[6]["truth_margin_fit_llr"] == -1.0 and by_seed[3]["truth_margin_fit_llr"] == 0
 
 
 def test_the_fit_comparison_favours_the_place_that_sees_what_the_scan_sees(tmp_path):

@@ -598,6 +598,10 @@ class MclParams:
         3.0, "…and by this many times the spread of that evidence (the root of its updates' "
         "summed squares: two places that fit alike trade ratios that random-walk)", min=0,
         max=100)
+    rival_drop_z: float = param(
+        0.0, "…and a rival is dropped only once that evidence is also this many times its "
+        "spread (the root of its updates' summed squares; 0: rival_drop_llr alone)", min=0,
+        max=100)
     rival_keep_particles: int = param(
         200, "each rival keeps at least this many particles through resampling (so the weight "
         "can move to it when a scan prefers it)", min=0, max=1000000,

@@ -79,8 +79,9 @@ class RunResult:
     # before the first localization, per update: travel (m), why it was not localized (see
     # :func:`_holding`) and, when the strongest place was wrong, by how much the scan favoured
     # the true place over it and over the best of it and the rivals, the places the filter
-    # held in view (log-likelihood, likelihood_exponent applied; else 0, 0)
-    holding: list[tuple[float, str, float, float]] = field(default_factory=list)
+    # held in view (log-likelihood, likelihood_exponent applied; else 0, 0), and over the
+    # strongest place's own best fit (``Rivals.top_fit``; 0 where the filter keeps none)
+    holding: list[tuple[float, str, float, float, float]] = field(default_factory=list)
 
 
 def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> RunResult:
@@ -129,7 +130,7 @@ def run_one(bmap, config, seed: int, mcl_field, args, picture: Path | None) -> R
                     code = _holding(mcl, sim.true_pose)
                     res.holding.append((round(travel / 1000.0, 2), code,
                                         *(_truth_margins(mcl, sim.true_pose, diag_rng)
-                                          if code == "wrong" else (0.0, 0.0))))
+                                          if code == "wrong" else (0.0, 0.0, 0.0))))
                 cal.update(mcl.estimate(), mcl.gate)
             est = mcl.estimate()
             true = sim.true_pose
@@ -195,16 +196,23 @@ def _holding(mcl, true) -> str:
     return "confirm" if mcl.fine else "coarse"
 
 
-def _truth_margins(mcl, true, rng: np.random.Generator) -> tuple[float, float]:
-    """How much the last update's scan favoured the true place over the strongest one, and
-    over the best-fitting of the strongest one and the rivals (the places in view: at or
-    below 0 one of them explains the scan as well as the true place does)."""
+def _truth_margins(mcl, true, rng: np.random.Generator) -> tuple[float, float, float]:
+    """How much the last update's scan favoured the true place over the strongest one, over
+    the best-fitting of the strongest one and the rivals (the places in view: at or below 0
+    one of them explains the scan as well as the true place does), and over the strongest
+    place's own best fit (its pose refined update by update, as a rival's is: the strongest
+    one's cluster mean can sit off it, and the first margin then favours the true place,
+    searched from its exact pose, by that much more; 0 where the filter keeps no such fit)."""
     top = mcl.strongest_pose
     if top is None or mcl.last_beams is None or not len(mcl.last_beams):
-        return 0.0, 0.0
-    at_true, at_top, *at_rivals = mcl.rivals.fits(mcl.sensor, [true, top, *mcl.rivals.poses],
-                                                  mcl.last_beams, rng)
-    return at_true - at_top, at_true - max([at_top, *at_rivals])
+        return 0.0, 0.0, 0.0
+    fit = mcl.rivals.top_fit
+    at_true, at_top, *at_rivals = mcl.rivals.fits(
+        mcl.sensor, [true, top, *mcl.rivals.poses, *([fit] if fit is not None else [])],
+        mcl.last_beams, rng)
+    at_fit = at_rivals.pop() if fit is not None else None
+    return (at_true - at_top, at_true - max([at_top, *at_rivals]),
+            at_true - max(at_top, at_fit) if at_fit is not None else 0.0)
 
 
 def _late_split(results: list[RunResult], drop_llr: float, within_m: float = 10.0,
@@ -226,12 +234,14 @@ def _late_split(results: list[RunResult], drop_llr: float, within_m: float = 10.
         if (r.localized_travel_m is not None and r.localized_travel_m <= within_m
                 and r.localized_right):
             continue
-        upto = [(m, c) for m, c, _, _ in r.holding if m <= within_m]
+        upto = [(h[0], h[1]) for h in r.holding if h[0] <= within_m]
         # the scans' evidence for the true place over the wrong strongest ones: beyond
         # rival_drop_llr (100 : 1) the places were observably different; and over the best
         # place in view
-        margin = sum(v for m, c, v, _ in r.holding if m <= within_m and c == "wrong")
-        best = sum(v for m, c, _, v in r.holding if m <= within_m and c == "wrong")
+        wrong = [h for h in r.holding if h[0] <= within_m and h[1] == "wrong"]
+        margin = sum(h[2] for h in wrong)
+        best = sum(h[3] for h in wrong)
+        fit = sum(h[4] for h in wrong if len(h) > 4)
         right_since = None
         for m, c in reversed(upto):
             if c == "wrong":
@@ -250,7 +260,8 @@ def _late_split(results: list[RunResult], drop_llr: float, within_m: float = 10.
                      "wrong_share": round(sum(c == "wrong" for _, c in upto) / len(upto), 2)
                      if upto else None,
                      "truth_margin_llr": round(margin, 1),
-                     "truth_margin_in_view_llr": round(best, 1)})
+                     "truth_margin_in_view_llr": round(best, 1),
+                     "truth_margin_fit_llr": round(fit, 1)})
     return {"late_runs": len(late), "late_strongest_right_runs": dict(cautious),
             "late_strongest_right_total": sum(cautious.values()),
             "late_strongest_wrong_or_changing": unsure,

@@ -98,6 +98,11 @@ class Rivals:
         # ``rival_takeover``: the two are then weighed alike)
         self._top_fit: Pose | None = None
 
+    @property
+    def top_fit(self) -> Pose | None:
+        """The strongest place's best fit so far (with ``rival_takeover``; else None)."""
+        return self._top_fit
+
     def __bool__(self) -> bool:
         return bool(self.poses)
 
@@ -348,7 +353,7 @@ class Rivals:
             llr += step
             sq += step * step
             inside = bool(corridor.contains(np.array([best.x_mm]), np.array([best.y_mm]))[0])
-            if (llr > p.rival_drop_llr or not inside
+            if (llr > max(p.rival_drop_llr, p.rival_drop_z * math.sqrt(sq)) or not inside
                     or _distance_mm(best, top) <= p.jump_gate_mm):
                 self.dropped += 1
                 continue
