@@ -599,8 +599,8 @@ class MclParams:
         "summed squares: two places that fit alike trade ratios that random-walk)", min=0,
         max=100)
     rival_drop_z: float = param(
-        0.0, "…and a rival is dropped only once that evidence is also this many times its "
-        "spread (the root of its updates' summed squares; 0: rival_drop_llr alone)", min=0,
+        2.0, "…and a rival is dropped only once that evidence is also this many times its "
+        "spread (as rival_takeover_z's; 0: rival_drop_llr alone)", min=0,
         max=100)
     rival_keep_particles: int = param(
         200, "each rival keeps at least this many particles through resampling (so the weight "

@@ -358,8 +358,8 @@ mcl:
   rival_takeover: true
   # …and by this many times the spread of that evidence (the root of its updates' summed squares: two places that fit alike trade ratios that random-walk)
   rival_takeover_z: 3.0
-  # …and a rival is dropped only once that evidence is also this many times its spread (the root of its updates' summed squares; 0: rival_drop_llr alone)
-  rival_drop_z: 0.0
+  # …and a rival is dropped only once that evidence is also this many times its spread (as rival_takeover_z's; 0: rival_drop_llr alone)
+  rival_drop_z: 2.0
   # each rival keeps at least this many particles through resampling (so the weight can move to it when a scan prefers it)
   rival_keep_particles: 200
   # most rivals kept at once

@@ -90,7 +90,8 @@ class Rivals:
         self.params = params
         self.poses: list[Pose] = []
         self.llr: list[float] = []  # evidence for the strongest place over each rival
-        self.llr_sq: list[float] = []  # ... and its updates' squares, summed (its spread)
+        # ... and its updates' squares summed, and their count (the evidence's spread)
+        self.llr_sq: list[tuple[float, int]] = []
         self.dropped = 0  # rivals the scans told apart
         self.takeovers = 0  # rivals the scans favoured over the strongest place (it was dropped)
         self._top: Pose | None = None
@@ -254,14 +255,22 @@ class Rivals:
     def _append(self, pose: Pose) -> None:
         self.poses.append(pose)
         self.llr.append(0.0)
-        self.llr_sq.append(0.0)
+        self.llr_sq.append((0.0, 0))
 
-    def _rebase(self, i: int) -> tuple[Pose, float, float]:
+    def spread(self, i: int) -> float:
+        """The spread of rival ``i``'s summed evidence: the root of its updates' summed
+        squares (about √n times an update's size; evidence that keeps its sign then beats z
+        spreads after z² updates, a sum that random-walks, two places fitting alike, seldom
+        does). Not the deviations from their mean: evidence that comes after a tie (a corridor
+        end comes into view) deviates from the tie's mean."""
+        return math.sqrt(self.llr_sq[i][0])
+
+    def _rebase(self, i: int) -> tuple[Pose, float, tuple[float, int]]:
         """Rival ``i`` taken out, every other one's evidence measured against it instead of
         the strongest place (the spreads add: a bound); returns its pose, evidence, spread."""
         pose, base, sq = self.poses.pop(i), self.llr.pop(i), self.llr_sq.pop(i)
         self.llr = [v - base for v in self.llr]
-        self.llr_sq = [v + sq for v in self.llr_sq]
+        self.llr_sq = [(v + sq[0], max(n, sq[1])) for v, n in self.llr_sq]
         return pose, base, sq
 
     def observe(self, sensor, corridor, hyps: list, beams, rng: np.random.Generator
@@ -288,20 +297,24 @@ class Rivals:
                         if _distance_mm(top, r) <= p.jump_gate_mm), None)
             if was is None:
                 self.llr = [0.0] * len(self.poses)
-                self.llr_sq = [0.0] * len(self.poses)
+                self.llr_sq = [(0.0, 0)] * len(self.poses)
             else:
                 self._top_fit, base, sq = self._rebase(was)
                 self.poses.append(self._top)
                 self.llr.append(-base)
                 self.llr_sq.append(sq)
         self._top = top
+        means: dict[int, Pose] = {}  # rivals' cluster means, searched beside their own fit
         for h in hyps[1:]:
             if h.weight < p.rival_min_weight or _distance_mm(h.pose, top) <= p.jump_gate_mm:
                 continue
             near = [i for i, r in enumerate(self.poses)
                     if _distance_mm(h.pose, r) <= p.jump_gate_mm]
             if near:
-                self.poses[near[0]] = h.pose  # its particles place it better than the search
+                if p.rival_takeover:
+                    means[near[0]] = h.pose
+                else:
+                    self.poses[near[0]] = h.pose  # its particles place it better than the search
                 continue
             if len(self.poses) >= p.rivals_max:
                 continue
@@ -342,6 +355,14 @@ class Rivals:
         if not self.poses:
             return None
         bests = self._search_all(sensor, self.poses, beams, noise)
+        if means:
+            # both the rival's own fit and its cluster's mean, as for the strongest place (two
+            # searches for one and one for the other favour the first in a tie)
+            at = sorted(means)
+            for i, alt in zip(at, self._search_all(sensor, [means[i] for i in at], beams, noise),
+                              strict=True):
+                if alt[1] > bests[i][1]:
+                    bests[i] = alt
         noises = [rng.standard_normal((PROBE_POSES, 3)) for _ in self.poses]
         probes = self._probe_all(sensor, corridor, [b for b, _ in bests], beams, noises)
         keep_p, keep_l, keep_s = [], [], []
@@ -351,9 +372,10 @@ class Rivals:
                 best, ll = probe, ll_probe
             step = p.likelihood_exponent * (ll_top - ll)
             llr += step
-            sq += step * step
+            sq = (sq[0] + step * step, sq[1] + 1)
+            dev = math.sqrt(sq[0])
             inside = bool(corridor.contains(np.array([best.x_mm]), np.array([best.y_mm]))[0])
-            if (llr > max(p.rival_drop_llr, p.rival_drop_z * math.sqrt(sq)) or not inside
+            if (llr > max(p.rival_drop_llr, p.rival_drop_z * dev) or not inside
                     or _distance_mm(best, top) <= p.jump_gate_mm):
                 self.dropped += 1
                 continue
@@ -365,8 +387,8 @@ class Rivals:
 
     def _takeover(self, top: Pose) -> tuple[Pose, Pose] | None:
         """The rival the scans favour most over the strongest place ``top``, if by
-        ``rival_drop_llr`` and by ``rival_takeover_z`` times the spread of the evidence (the
-        root of its updates' summed squares), made the strongest one (see :meth:`observe`).
+        ``rival_drop_llr`` and by ``rival_takeover_z`` times the spread of the evidence
+        (:meth:`spread`), made the strongest one (see :meth:`observe`).
 
         Two places that fit alike trade small ratios whose sum random-walks: at the start
         the true place, strongest, lost 4.8 over a few updates to one 6 m along (6.1.4 tuning
@@ -378,7 +400,7 @@ class Rivals:
             return None
         i = int(np.argmin(self.llr))
         base = self.llr[i]
-        if base >= -p.rival_drop_llr or -base < p.rival_takeover_z * math.sqrt(self.llr_sq[i]):
+        if base >= -p.rival_drop_llr or -base < p.rival_takeover_z * self.spread(i):
             return None
         winner, _, _ = self._rebase(i)
         self._append(self._top_fit or top)
