@@ -299,7 +299,8 @@ class Rivals:
                 self.llr = [0.0] * len(self.poses)
                 self.llr_sq = [(0.0, 0)] * len(self.poses)
             else:
-                self._top_fit, base, sq = self._rebase(was)
+                fit, base, sq = self._rebase(was)
+                self._top_fit = fit if p.rival_takeover else None
                 self.poses.append(self._top)
                 self.llr.append(-base)
                 self.llr_sq.append(sq)
