@@ -277,3 +277,26 @@ def test_a_takeover_keeps_the_loser_in_view_and_carries_the_evidence(corridor):
     before = parts.copy()
     assert rivals.carry(parts, loser, winner) == 100
     assert np.allclose(parts[:, 0] - before[:, 0], winner.x_mm - loser.x_mm, atol=50.0)
+
+
+@pytest.mark.parametrize("drop_z", [2.0, 0.0])
+def test_a_rival_whose_evidence_random_walked_is_not_dropped(corridor, drop_z):
+    """Two places 6 m apart in the corridor's middle see the same scan. The rival's summed
+    evidence stands at 5 (past rival_drop_llr) after ten updates of ±3: a random walk, not a
+    verdict (6.1.4 seed 8637 lost its true place so). With the spread bar it is kept; without
+    (``rival_drop_z`` 0, as before) the next update drops it."""
+    cfg, bmap, field = corridor
+    p = dataclasses.replace(cfg.mcl, rival_drop_z=drop_z)
+    mcl = Mcl(bmap, p, cfg.robot, np.random.default_rng(1), field)
+    y = mid_y(bmap, 15000.0, 0.0, 3000.0)
+    top, look = Pose(14000.0, y, WEST), Pose(20000.0, y, WEST)
+    rivals = Rivals(p)
+    rivals.add(top, look)
+    rivals.llr, rivals.llr_sq = [5.0], [(90.0, 10)]
+    rivals.observe(mcl.sensor, mcl.corridor, [_hyp(top, 0.9), _hyp(look, 0.1)],
+                   mcl.beams(cast_scan(bmap, look)), np.random.default_rng(2))
+    if drop_z == 0.0:
+        assert not rivals and rivals.dropped == 1
+        return
+    assert len(rivals.poses) == 1 and rivals.llr[0] > p.rival_drop_llr
+    assert rivals.llr[0] < drop_z * rivals.spread(0)
