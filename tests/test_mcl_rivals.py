@@ -234,13 +234,14 @@ def test_the_weight_moves_to_a_rival_the_scans_favour(corridor, takeover):
 def test_no_takeover_and_no_claim_while_two_places_tie(corridor):
     """The same clouds 6 m apart in the corridor's middle, where the scans cannot tell them
     apart: the place with more particles stays the strongest, the other stays a rival, and
-    nothing is claimed."""
+    nothing is claimed (with the takeover on: off, nothing moves the weight anyway)."""
     cfg, bmap, field = corridor
-    mcl = Mcl(bmap, cfg.mcl, cfg.robot, np.random.default_rng(3), field)
+    p = dataclasses.replace(cfg.mcl, rival_takeover=True, rival_drop_z=2.0)
+    mcl = Mcl(bmap, p, cfg.robot, np.random.default_rng(3), field)
     y = mid_y(bmap, 15000.0, 0.0, 3000.0)
     wrong, true = Pose(14000.0, y, WEST), Pose(20000.0, y, WEST)
     mcl.init_global()
-    mcl.particles = _two_clouds(cfg.mcl, wrong, true)
+    mcl.particles = _two_clouds(p, wrong, true)
     mcl.weights = np.full(mcl.particles.shape[0], 1.0 / mcl.particles.shape[0])
     for i in range(20):
         assert mcl.update(cast_scan(bmap, true, t_s=0.1 * i), force=True)
@@ -252,13 +253,14 @@ def test_a_takeover_keeps_the_loser_in_view_and_carries_the_evidence(corridor):
     """Rivals.observe on its own: a rival the scans favour over the strongest place by more
     than rival_drop_llr and its spread becomes the strongest; the loser is kept as a rival
     with its evidence started over (it is dropped only when told apart again), and its
-    particles move rigidly to the winner."""
+    particles move rigidly to the winner (``mcl.rival_takeover`` on)."""
     cfg, bmap, field = corridor
-    mcl = Mcl(bmap, cfg.mcl, cfg.robot, np.random.default_rng(1), field)
+    p = dataclasses.replace(cfg.mcl, rival_takeover=True, rival_drop_z=2.0)
+    mcl = Mcl(bmap, p, cfg.robot, np.random.default_rng(1), field)
     rng = np.random.default_rng(2)
     y = mid_y(bmap, 15000.0, 0.0, 3000.0)
     true, wrong, third = Pose(6000.0, y, WEST), Pose(12000.0, y, WEST), Pose(18000.0, y, WEST)
-    rivals = Rivals(cfg.mcl)
+    rivals = Rivals(p)
     beams = mcl.beams(cast_scan(bmap, true))
     swap = None
     for _ in range(10):

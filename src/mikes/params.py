@@ -602,7 +602,7 @@ class MclParams:
         min=0, max=1000,
     )
     rival_takeover: bool = param(
-        True, "the scans' verdict acts both ways: a rival they favour over the strongest place "
+        False, "the scans' verdict acts both ways: a rival they favour over the strongest place "
         "by rival_drop_llr takes its particles and becomes the strongest place (the loser stays "
         "a rival, its evidence started over); off, only rivals are dropped")
     rival_takeover_z: float = param(
@@ -610,7 +610,7 @@ class MclParams:
         "summed squares: two places that fit alike trade ratios that random-walk)", min=0,
         max=100)
     rival_drop_z: float = param(
-        2.0, "…and a rival is dropped only once that evidence is also this many times its "
+        0.0, "…and a rival is dropped only once that evidence is also this many times its "
         "spread (as rival_takeover_z's; 0: rival_drop_llr alone)", min=0,
         max=100)
     rival_keep_particles: int = param(

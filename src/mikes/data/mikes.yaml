@@ -359,11 +359,11 @@ mcl:
   # a rival is dropped once the scans favour the strongest place over it by this log likelihood ratio (summed over updates, likelihood_exponent applied; 4.6: 100 to 1)
   rival_drop_llr: 4.6
   # the scans' verdict acts both ways: a rival they favour over the strongest place by rival_drop_llr takes its particles and becomes the strongest place (the loser stays a rival, its evidence started over); off, only rivals are dropped
-  rival_takeover: true
+  rival_takeover: false
   # …and by this many times the spread of that evidence (the root of its updates' summed squares: two places that fit alike trade ratios that random-walk)
   rival_takeover_z: 3.0
   # …and a rival is dropped only once that evidence is also this many times its spread (as rival_takeover_z's; 0: rival_drop_llr alone)
-  rival_drop_z: 2.0
+  rival_drop_z: 0.0
   # each rival keeps at least this many particles through resampling (so the weight can move to it when a scan prefers it)
   rival_keep_particles: 200
   # most rivals kept at once
