@@ -77,16 +77,8 @@ def test_no_localized_claim_while_a_look_alike_explains_the_scan(corridor, rival
     y = mid_y(bmap, 15000.0, 0.0, 3000.0)
     wrong, true = Pose(14000.0, y, WEST), Pose(20000.0, y, WEST)
     n = p.particles_min_unlocalized
-    rng = np.random.default_rng(4)
-    parts = np.empty((n, 3))
-    k = n // 200
-    for sl, pose in ((slice(0, n - k), wrong), (slice(n - k, n), true)):
-        m = sl.stop - sl.start
-        parts[sl, 0] = pose.x_mm + 60.0 * rng.standard_normal(m)
-        parts[sl, 1] = pose.y_mm + 30.0 * rng.standard_normal(m)
-        parts[sl, 2] = pose.heading_rad + math.radians(1.0) * rng.standard_normal(m)
     mcl.init_global()
-    mcl.particles = parts
+    mcl.particles = _two_clouds(p, wrong, true)
     mcl.weights = np.full(n, 1.0 / n)
     claimed = 0
     for i in range(15):
